@@ -1,0 +1,60 @@
+"""Evaluate the user's constraint and prior-mean callables, with clear errors."""
+
+import numpy as np
+
+
+def _call(func, name, X):
+    try:
+        value = func(X)
+    except Exception as exc:
+        raise ValueError(
+            f"{name}(X) raised {type(exc).__name__} on X of shape {X.shape}: {exc}"
+        ) from exc
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(
+            f"{name}(X) must return a numeric array, got {type(value).__name__}"
+        ) from exc
+
+
+def _check_finite(value, name):
+    bad = ~np.isfinite(value.reshape(value.shape[0], -1)).all(axis=1)
+    if np.any(bad):
+        rows = np.flatnonzero(bad)
+        raise ValueError(
+            f"{name}(X) returned NaN or inf at {rows.size} of {value.shape[0]} "
+            f"samples (first at row {rows[0]})"
+        )
+
+
+def evaluate_constraint(constraint, X, n_outputs=None):
+    """A = constraint(X), checked to have shape (n_samples, n_constraints, n_outputs)."""
+    A = _call(constraint, "constraint", X)
+    if A.ndim != 3 or A.shape[0] != X.shape[0]:
+        raise ValueError(
+            "constraint(X) must return A of shape (n_samples, n_constraints, "
+            f"n_outputs) with n_samples={X.shape[0]}; got shape {A.shape}"
+        )
+    if n_outputs is not None and A.shape[2] != n_outputs:
+        raise ValueError(
+            f"y has {n_outputs} output(s) but constraint(X) returned A of shape "
+            f"{A.shape}, whose last axis must equal the number of outputs"
+        )
+    _check_finite(A, "constraint")
+    return A
+
+
+def evaluate_prior_mean(prior_mean, X, n_outputs, one_dimensional):
+    """mu = prior_mean(X), checked to have shape (n_samples, n_outputs)."""
+    mean = _call(prior_mean, "prior_mean", X)
+    expected = (X.shape[0], n_outputs)
+    if one_dimensional and mean.shape == (X.shape[0],):
+        mean = mean[:, None]
+    if mean.shape != expected:
+        raise ValueError(
+            f"prior_mean(X) must return an array of shape {expected}; "
+            f"got shape {mean.shape}"
+        )
+    _check_finite(mean, "prior_mean")
+    return mean

@@ -1,0 +1,75 @@
+"""The ambient observation noise carried by WhiteKernel terms of a scalar kernel.
+
+scikit-learn's idiom ``C * RBF + WhiteKernel`` puts the noise variance on the
+diagonal of k(X). For a nonholonomic GP that noise is the ambient noise
+eta ~ N(0, sigma^2 I_n) of every observed vector, not a projected one: it also
+governs the off-distribution residual (I - P(q)) y. So the estimator needs
+sigma^2 and its gradient apart from the signal part of the kernel.
+"""
+
+import numpy as np
+from sklearn.gaussian_process.kernels import (
+    ConstantKernel,
+    Exponentiation,
+    KernelOperator,
+    Product,
+    Sum,
+    WhiteKernel,
+)
+
+
+def _contains_white(kernel):
+    if isinstance(kernel, WhiteKernel):
+        return True
+    if isinstance(kernel, KernelOperator):
+        return _contains_white(kernel.k1) or _contains_white(kernel.k2)
+    if isinstance(kernel, Exponentiation):
+        return _contains_white(kernel.kernel)
+    return any(
+        _contains_white(value)
+        for name, value in kernel.get_params(deep=False).items()
+        if hasattr(value, "theta") and value is not kernel
+    )
+
+
+def white_noise(kernel):
+    """Noise variance of the WhiteKernel terms of ``kernel`` and its gradient.
+
+    Parameters
+    ----------
+    kernel : sklearn.gaussian_process.kernels.Kernel
+        WhiteKernel terms may appear in sums, or scaled by a ConstantKernel.
+
+    Returns
+    -------
+    variance : float
+        sigma^2, the value the WhiteKernel terms add to the diagonal of k(X).
+    gradient : ndarray of shape (len(kernel.theta),)
+        d sigma^2 / d theta, theta being the kernel's log-hyperparameters.
+    """
+    n_theta = kernel.theta.shape[0]
+    if isinstance(kernel, WhiteKernel):
+        level = kernel.noise_level
+        return level, np.full(n_theta, level)  # d level / d log(level) = level
+    if not _contains_white(kernel):
+        return 0.0, np.zeros(n_theta)
+    if isinstance(kernel, Sum):
+        v1, g1 = white_noise(kernel.k1)
+        v2, g2 = white_noise(kernel.k2)
+        return v1 + v2, np.concatenate([g1, g2])
+    if isinstance(kernel, Product):
+        for scale, noisy, scale_first in (
+            (kernel.k1, kernel.k2, True),
+            (kernel.k2, kernel.k1, False),
+        ):
+            if isinstance(scale, ConstantKernel) and not _contains_white(scale):
+                c = scale.constant_value
+                v, g = white_noise(noisy)
+                g_scale = np.full(scale.theta.shape[0], c * v)
+                parts = [g_scale, c * g] if scale_first else [c * g, g_scale]
+                return c * v, np.concatenate(parts)
+    raise ValueError(
+        f"kernel={kernel!r}: a WhiteKernel may only appear as a term of a sum or "
+        "scaled by a ConstantKernel (e.g. C * RBF + WhiteKernel), because it is "
+        "read as the ambient observation noise."
+    )

@@ -1,0 +1,546 @@
+"""NonholonomicGPRegressor: GP regression with the nonholonomic kernel."""
+
+import warnings
+from numbers import Integral, Real
+
+import numpy as np
+import scipy.optimize
+from sklearn.base import (
+    BaseEstimator,
+    MultiOutputMixin,
+    RegressorMixin,
+    _fit_context,
+    clone,
+)
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.gaussian_process.kernels import RBF, Kernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import validate_data
+
+from ._basis import DistributionBasis
+from ._callables import evaluate_constraint, evaluate_prior_mean
+from ._likelihood import fit_reduced
+from ._noise import white_noise
+
+_FACTOR_ERROR = (
+    "The reduced Gram matrix of kernel {kernel} is not positive definite, or an "
+    "off-distribution residual has no noise to explain it. Raise the 'alpha' "
+    "parameter of NonholonomicGPRegressor or add a WhiteKernel to the kernel "
+    "(e.g. C * RBF + WhiteKernel) so that the observation noise is learned."
+)
+
+
+class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
+    r"""Gaussian process regression of vector fields that obey A(q) f(q) = 0.
+
+    The prior is the nonholonomic kernel
+    :math:`K_{NH}(q, q') = P(q)\, k(q, q')\, P(q')`, with the scalar kernel
+    :math:`k` given by ``kernel`` and :math:`P(q) = I - A(q)^+ A(q)` the
+    orthogonal projector onto the constraint distribution
+    :math:`D_q = \ker A(q)`. Every function of its RKHS, hence the posterior
+    mean, every posterior sample and the posterior covariance, is admissible:
+    :math:`A(q) f(q) = 0` for every q, to rounding.
+
+    Observations are :math:`y_i = f(q_i) + \eta_i`,
+    :math:`\eta_i \sim N(0, \sigma^2 I_n)` in the ambient space. The part of
+    :math:`y_i` outside :math:`D_{q_i}` is pure noise and enters the likelihood,
+    so :math:`\sigma^2` is learned from it too.
+
+    Inference is done in reduced coordinates: with an orthonormal basis
+    :math:`U(q)` of :math:`D_q` (``n x m``), the Gram matrix has blocks
+    :math:`k(q_i, q_j) U_i^T U_j` and size ``(N m) x (N m)``, never
+    ``(N n) x (N n)``. Where every point shares one basis (``constraint=None``,
+    or A constant in q) it is the Kronecker product ``K (x) I_m`` and a single
+    ``N x N`` Cholesky serves all outputs.
+
+    Parameters
+    ----------
+    kernel : sklearn.gaussian_process.kernels.Kernel, default=None
+        The scalar kernel k. ``None`` means ``ConstantKernel(1.0) * RBF(1.0)``.
+        Its hyperparameters are optimised during fit unless ``optimizer=None``.
+        A ``WhiteKernel`` term (``C * RBF + WhiteKernel``) is read as the
+        variance :math:`\sigma^2` of the ambient observation noise: it is added
+        to every observed coordinate, not projected, and it is not part of the
+        latent field whose std, covariance and samples ``predict`` and
+        ``sample_y`` return.
+    constraint : callable, default=None
+        ``constraint(X) -> A`` of shape (n_samples, n_constraints, n_outputs),
+        evaluated on the validated array X this estimator receives (after any
+        transformer in a pipeline). ``None`` means unconstrained: the standard
+        vector-valued GP with kernel ``k(q, q') I``. A need not have full row
+        rank and its rank may change with q: the rank of each A(q) is that of
+        an SVD with tolerance ``max(k, n) * eps * s_max`` (as
+        :func:`numpy.linalg.matrix_rank`). Use a module-level function, a
+        :func:`functools.partial` or an instance of a callable class so that
+        the estimator survives ``clone``, ``pickle`` and ``joblib``.
+    prior_mean : callable, default=None
+        ``prior_mean(X) -> mu`` of shape (n_samples, n_outputs): a nominal model
+        whose residual the GP learns. The prior mean of f is its projection
+        :math:`P(q) \mu(q)`, so predictions stay admissible even where the
+        nominal model is not.
+    alpha : float or ndarray of shape (n_samples,), default=1e-10
+        Variance added to the ambient noise of every training observation, as
+        in :class:`~sklearn.gaussian_process.GaussianProcessRegressor`; it also
+        keeps the Gram matrix positive definite.
+    optimizer : "fmin_l_bfgs_b", callable or None, default="fmin_l_bfgs_b"
+        Maximises the log marginal likelihood over the kernel's
+        log-hyperparameters with its analytic gradient. A callable is called
+        as ``optimizer(obj_func, initial_theta, bounds=bounds)`` and returns
+        ``(theta_opt, func_min)``; ``obj_func(theta, eval_gradient=True)``
+        returns the negative log marginal likelihood and its gradient.
+        ``None`` keeps the given hyperparameters.
+    n_restarts_optimizer : int, default=0
+        Further optimiser runs from log-uniform draws inside the bounds.
+    normalize_y : bool, default=False
+        Centre and scale the targets in a way that commutes with the
+        constraint: the per-output mean of the residual ``y - mu`` joins the
+        prior mean (and is projected with it), and a single scale, the RMS of
+        the centred residual over all outputs, divides every output. A
+        per-output scale would rotate D_q and break A f = 0. For 1-D y this is
+        scikit-learn's normalisation.
+    copy_X_train : bool, default=True
+        Store a copy of the training data rather than a reference.
+    random_state : int, RandomState instance or None, default=None
+        Draws the optimiser's restart points.
+
+    Attributes
+    ----------
+    kernel_ : Kernel
+        The scalar kernel with the fitted hyperparameters.
+    log_marginal_likelihood_value_ : float
+        Log marginal likelihood of ``kernel_.theta`` (of the normalised
+        targets when ``normalize_y=True``).
+    noise_variance_ : float
+        :math:`\sigma^2` of the ``WhiteKernel`` terms of ``kernel_``, in the
+        units of y (0 without a WhiteKernel; ``alpha`` comes on top).
+    X_train_ : ndarray of shape (n_samples, n_features)
+        Training inputs.
+    y_train_ : ndarray of shape (n_samples,) or (n_samples, n_outputs)
+        Training targets, as given.
+    n_outputs_ : int
+        Dimension n of the vector field.
+    L_ : ndarray
+        Lower Cholesky factor of the reduced Gram matrix (``(N m) x (N m)``),
+        or of the ``N x N`` matrix K + noise when the Gram matrix is
+        ``K (x) I_m``.
+    alpha_ : ndarray of shape (n_reduced,)
+        Dual weights of the reduced targets, sample-major.
+    n_features_in_ : int
+        Number of features seen during fit.
+    feature_names_in_ : ndarray of shape (n_features_in_,)
+        Names of features seen during fit, when X has string column names.
+
+    See Also
+    --------
+    sklearn.gaussian_process.GaussianProcessRegressor : the unconstrained GP.
+
+    Examples
+    --------
+    A unicycle moves only along its heading phi: A(q) = [sin phi, -cos phi, 0].
+
+    >>> import numpy as np
+    >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+    >>> from sknhgp import NonholonomicGPRegressor
+    >>> def no_side_slip(X):
+    ...     phi = X[:, 2]
+    ...     return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], axis=1)[:, None, :]
+    >>> rng = np.random.default_rng(0)
+    >>> X = rng.uniform(-2, 2, size=(30, 3))
+    >>> y = np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]], axis=1)
+    >>> y += 0.01 * rng.normal(size=y.shape)
+    >>> kernel = 1.0 * RBF([1.0, 1.0, 1.0]) + WhiteKernel(1e-3)
+    >>> gp = NonholonomicGPRegressor(kernel, constraint=no_side_slip).fit(X, y)
+    >>> bool(0.5 < gp.noise_variance_ / 0.01**2 < 2)  # sigma^2 learned from the noise
+    True
+    >>> mean, std = gp.predict(X[:5], return_std=True)
+    >>> mean.shape, std.shape
+    ((5, 3), (5, 3))
+    >>> violation = np.einsum("ikj,ij->ik", no_side_slip(X[:5]), mean)
+    >>> bool(np.abs(violation).max() < 1e-12)
+    True
+    """
+
+    _parameter_constraints: dict = {
+        "kernel": [None, Kernel],
+        "constraint": [None, callable],
+        "prior_mean": [None, callable],
+        "alpha": [Interval(Real, 0, None, closed="left"), np.ndarray],
+        "optimizer": [StrOptions({"fmin_l_bfgs_b"}), callable, None],
+        "n_restarts_optimizer": [Interval(Integral, 0, None, closed="left")],
+        "normalize_y": ["boolean"],
+        "copy_X_train": ["boolean"],
+        "random_state": ["random_state"],
+    }
+
+    def __init__(
+        self,
+        kernel=None,
+        *,
+        constraint=None,
+        prior_mean=None,
+        alpha=1e-10,
+        optimizer="fmin_l_bfgs_b",
+        n_restarts_optimizer=0,
+        normalize_y=False,
+        copy_X_train=True,
+        random_state=None,
+    ):
+        self.kernel = kernel
+        self.constraint = constraint
+        self.prior_mean = prior_mean
+        self.alpha = alpha
+        self.optimizer = optimizer
+        self.n_restarts_optimizer = n_restarts_optimizer
+        self.normalize_y = normalize_y
+        self.copy_X_train = copy_X_train
+        self.random_state = random_state
+
+    # ------------------------------------------------------------------ geometry
+    def _distribution(self, X, n_outputs):
+        """Orthonormal frames of D_q at the rows of X."""
+        if self.constraint is None:
+            return DistributionBasis.unconstrained(X.shape[0], n_outputs)
+        A = evaluate_constraint(self.constraint, X, n_outputs)
+        return DistributionBasis.from_constraint(A)
+
+    def _mean(self, X, n_outputs, one_dimensional):
+        """The nominal model mu(X), unprojected (zeros without prior_mean)."""
+        if self.prior_mean is None:
+            return np.zeros((X.shape[0], n_outputs))
+        return evaluate_prior_mean(self.prior_mean, X, n_outputs, one_dimensional)
+
+    # ----------------------------------------------------------------------- fit
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X, y):
+        """Fit the nonholonomic GP, optimising the kernel's hyperparameters.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Configurations q_i (or any features the constraint understands).
+        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
+            Observed vectors y_i = f(q_i) + noise; 1-D for a single output.
+
+        Returns
+        -------
+        self : NonholonomicGPRegressor
+            The fitted estimator.
+        """
+        self.kernel_ = C(1.0) * RBF(1.0) if self.kernel is None else clone(self.kernel)
+        self._rng = check_random_state(self.random_state)
+        X, y = validate_data(
+            self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
+        )
+        one_dimensional = y.ndim == 1
+        Y = y.reshape(y.shape[0], -1)
+        n_samples, n_outputs = Y.shape
+        alpha = np.asarray(self.alpha, dtype=np.float64)
+        if alpha.ndim > 1 or (alpha.ndim == 1 and alpha.shape[0] not in (1, n_samples)):
+            raise ValueError(
+                "alpha must be a scalar or an array with one entry per sample "
+                f"({n_samples}); got shape {alpha.shape}"
+            )
+        if not np.all(np.isfinite(alpha)) or np.any(alpha < 0):
+            raise ValueError("alpha must be finite and non-negative")
+
+        basis = self._distribution(X, n_outputs)
+        residual = Y - self._mean(X, n_outputs, one_dimensional)
+        if self.normalize_y:
+            self._y_mean = residual.mean(axis=0)
+            rms = np.sqrt(np.mean((residual - self._y_mean) ** 2))
+            self._y_scale = rms if rms > 10 * np.finfo(float).eps else 1.0
+        else:
+            self._y_mean, self._y_scale = np.zeros(n_outputs), 1.0
+
+        self.X_train_ = np.copy(X) if self.copy_X_train else X
+        self.y_train_ = np.copy(y) if self.copy_X_train else y
+        self.n_outputs_ = n_outputs
+        self._one_dimensional = one_dimensional
+        self._train_basis = basis
+        self._reduced_targets = basis.reduce((residual - self._y_mean) / self._y_scale)
+        self._off_energy = basis.off_distribution_energy(Y / self._y_scale)
+        self._noise_floor = np.broadcast_to(alpha, (n_samples,))
+
+        if self.optimizer is not None and self.kernel_.n_dims > 0:
+            self.kernel_.theta = self._optimize_theta()
+        try:
+            reduced = self._fit_reduced(self.kernel_)
+        except np.linalg.LinAlgError as exc:
+            raise np.linalg.LinAlgError(_FACTOR_ERROR.format(kernel=self.kernel_)) from exc
+        self._factor = reduced.factor
+        self.L_ = reduced.factor.L
+        self.alpha_ = reduced.alpha
+        self.log_marginal_likelihood_value_ = reduced.log_likelihood
+        self.noise_variance_ = white_noise(self.kernel_)[0] * self._y_scale**2
+        return self
+
+    def _fit_reduced(self, kernel, eval_gradient=False):
+        """Factor the reduced Gram matrix of the training data at kernel.theta."""
+        noise_var, noise_grad = white_noise(kernel)
+        if eval_gradient:
+            K, K_gradient = kernel(self.X_train_, eval_gradient=True)
+            K_gradient[np.arange(K.shape[0]), np.arange(K.shape[0])] -= noise_grad
+        else:
+            K, K_gradient = kernel(self.X_train_), None
+        K[np.diag_indices_from(K)] -= noise_var
+        return fit_reduced(
+            self._train_basis,
+            K,
+            noise_var + self._noise_floor,
+            self._reduced_targets,
+            self._off_energy,
+            K_gradient,
+            noise_grad,
+        )
+
+    def _optimize_theta(self):
+        def obj_func(theta, eval_gradient=True):
+            if eval_gradient:
+                lml, grad = self.log_marginal_likelihood(
+                    theta, eval_gradient=True, clone_kernel=False
+                )
+                return -lml, -grad
+            return -self.log_marginal_likelihood(theta, clone_kernel=False)
+
+        bounds = self.kernel_.bounds
+        starts = [self.kernel_.theta]
+        if self.n_restarts_optimizer > 0:
+            if not np.isfinite(bounds).all():
+                raise ValueError(
+                    "Multiple optimizer restarts (n_restarts_optimizer>0) "
+                    "requires that all bounds are finite."
+                )
+            starts += [
+                self._rng.uniform(bounds[:, 0], bounds[:, 1])
+                for _ in range(self.n_restarts_optimizer)
+            ]
+        optima = [self._constrained_optimization(obj_func, t, bounds) for t in starts]
+        theta, _ = min(optima, key=lambda optimum: optimum[1])
+        return theta
+
+    def _constrained_optimization(self, obj_func, initial_theta, bounds):
+        if callable(self.optimizer):
+            return self.optimizer(obj_func, initial_theta, bounds=bounds)
+        result = scipy.optimize.minimize(
+            obj_func, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds
+        )
+        if not result.success:
+            warnings.warn(
+                f"L-BFGS-B did not converge while fitting the kernel "
+                f"hyperparameters: {result.message}",
+                ConvergenceWarning,
+                stacklevel=4,
+            )
+        return result.x, result.fun
+
+    def log_marginal_likelihood(self, theta=None, eval_gradient=False, clone_kernel=True):
+        """Log marginal likelihood of the training data at kernel hyperparameters theta.
+
+        It is the exact likelihood of the ambient observations under
+        ``K_NH + sigma^2 I``: the reduced coordinates' Gaussian plus the
+        off-distribution residual, which is pure noise.
+
+        Parameters
+        ----------
+        theta : array-like of shape (n_kernel_params,), default=None
+            Log-hyperparameters of the kernel. ``None`` returns
+            ``log_marginal_likelihood_value_``.
+        eval_gradient : bool, default=False
+            Also return the gradient with respect to theta (needs theta).
+        clone_kernel : bool, default=True
+            Evaluate on a copy of ``kernel_``; False sets ``kernel_.theta``.
+
+        Returns
+        -------
+        log_likelihood : float
+            The log marginal likelihood (``-inf`` where the Gram matrix cannot
+            be factored).
+        log_likelihood_gradient : ndarray of shape (n_kernel_params,)
+            Its gradient; only returned when ``eval_gradient`` is True.
+        """
+        if theta is None:
+            if eval_gradient:
+                raise ValueError("Gradient can only be evaluated for theta!=None")
+            return self.log_marginal_likelihood_value_
+        theta = np.asarray(theta, dtype=np.float64)
+        if clone_kernel:
+            kernel = self.kernel_.clone_with_theta(theta)
+        else:
+            kernel = self.kernel_
+            kernel.theta = theta
+        try:
+            reduced = self._fit_reduced(kernel, eval_gradient)
+        except np.linalg.LinAlgError:
+            return (-np.inf, np.zeros_like(theta)) if eval_gradient else -np.inf
+        if eval_gradient:
+            return reduced.log_likelihood, reduced.gradient
+        return reduced.log_likelihood
+
+    # ------------------------------------------------------------------- predict
+    def _model(self, X):
+        """Validated X and what predicting there needs: kernel, frames, mean of f."""
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        fitted = hasattr(self, "X_train_")
+        if fitted:
+            kernel, n_outputs, one_dim = self.kernel_, self.n_outputs_, self._one_dimensional
+            basis = self._distribution(X, n_outputs)
+        elif self.constraint is not None:
+            kernel = C(1.0) * RBF(1.0) if self.kernel is None else self.kernel
+            A = evaluate_constraint(self.constraint, X)
+            basis, n_outputs, one_dim = DistributionBasis.from_constraint(A), A.shape[2], False
+        else:
+            kernel = C(1.0) * RBF(1.0) if self.kernel is None else self.kernel
+            n_outputs, one_dim = 1, True
+            if self.prior_mean is not None:
+                shape = np.shape(self.prior_mean(X))
+                n_outputs, one_dim = (1, True) if len(shape) == 1 else (shape[1], False)
+            basis = DistributionBasis.unconstrained(X.shape[0], n_outputs)
+        mean = self._mean(X, n_outputs, one_dim)
+        if fitted:
+            mean = mean + self._y_mean
+        mean = basis.project(mean)
+        if fitted:
+            weights = self._train_basis.lift(self.alpha_)  # g(x) = k(x, X) @ weights
+            mean += self._y_scale * basis.project(kernel(X, self.X_train_) @ weights)
+        return X, kernel, basis, mean, one_dim
+
+    def _kronecker_with_training(self, basis):
+        """True when test and training points share one frame: K (x) P structure."""
+        if not hasattr(self, "X_train_"):
+            return basis.shared and basis.uniform_dim is not None
+        train = self._train_basis
+        return (
+            train.shared
+            and basis.shared
+            and train.uniform_dim is not None
+            and basis.uniform_dim == train.uniform_dim
+            and basis.n_points > 0
+            and np.array_equal(basis.rotation[0], train.rotation[0])
+        )
+
+    def _explained(self, kernel, X, basis, kron):
+        """V = L^{-1} Cov(z, h(X)): what the data explain of the test coordinates.
+
+        Scalar form (N, n_test) when ``kron``, else (M, M_test).
+        """
+        if not hasattr(self, "X_train_"):
+            return np.zeros((0, X.shape[0] if kron else basis.n_reduced))
+        cross = kernel(X, self.X_train_)
+        if kron:
+            return self._factor.whiten(cross.T)
+        return self._factor.whiten(basis.gram(cross, self._train_basis).T)
+
+    def _latent_covariance(self, kernel, X, basis):
+        """Posterior covariance of the reduced coordinates h = U(x)^T f(x).
+
+        Returns (cov, m): Cov(h) = cov (x) I_m with cov of shape (n_test, n_test)
+        when m is not None, else cov of shape (M_test, M_test). Normalised units.
+        """
+        kron = self._kronecker_with_training(basis)
+        K = kernel(X)
+        K[np.diag_indices_from(K)] -= white_noise(kernel)[0]
+        V = self._explained(kernel, X, basis, kron)
+        prior = K if kron else basis.gram(K)
+        return prior - V.T @ V, (basis.uniform_dim if kron else None)
+
+    def _latent_variance(self, kernel, X, basis):
+        """Posterior variance of every output of f at every point, normalised units."""
+        kron = self._kronecker_with_training(basis)
+        k_diag = kernel.diag(X) - white_noise(kernel)[0]
+        V = self._explained(kernel, X, basis, kron)
+        diag_P = basis.projector_diagonal()
+        if kron:
+            return (k_diag - np.sum(V**2, axis=0))[:, None] * diag_P
+        explained = basis.lift(V.T)  # (n_test, n, M): rows of Cov(f(x), z) L^-T
+        return k_diag[:, None] * diag_P - np.sum(explained**2, axis=2)
+
+    def predict(self, X, return_std=False, return_cov=False):
+        """Posterior (or, unfitted, prior) of the latent vector field f at X.
+
+        The std, covariance and samples are those of the latent admissible
+        field f, without observation noise: only f satisfies A f = 0. The
+        predictive distribution of a new noisy observation adds
+        ``noise_variance_ + alpha`` to every output's variance.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Query points.
+        return_std : bool, default=False
+            Also return the posterior std of every output.
+        return_cov : bool, default=False
+            Also return the joint posterior covariance over points and outputs.
+
+        Returns
+        -------
+        y_mean : ndarray of shape (n_samples, n_outputs) or (n_samples,)
+            Posterior mean, admissible: A(x) y_mean(x) = 0.
+        y_std : ndarray of the shape of y_mean
+            Only with ``return_std``.
+        y_cov : ndarray of shape (n_samples * n_outputs, n_samples * n_outputs)
+            Only with ``return_cov``. Sample-major: entry
+            ``[i * n_outputs + a, j * n_outputs + b]`` is
+            Cov(f_a(x_i), f_b(x_j)), so ``y_cov.reshape(n, d, n, d)`` indexes
+            (point, output, point, output). Shape (n_samples, n_samples) for
+            1-D targets. A(x_i) annihilates it from both sides.
+        """
+        if return_std and return_cov:
+            raise RuntimeError("At most one of return_std or return_cov can be requested.")
+        X, kernel, basis, mean, one_dim = self._model(X)
+        scale2 = self._y_scale**2 if hasattr(self, "X_train_") else 1.0
+        squeeze = (lambda a: a[:, 0]) if one_dim else (lambda a: a)
+        if return_std:
+            var = self._latent_variance(kernel, X, basis)
+            tolerance = 1e-8 * max(np.max(np.abs(kernel.diag(X)), initial=0), 1.0)
+            if np.any(var < -tolerance):
+                warnings.warn("Predicted variances smaller than 0. Setting those variances to 0.")
+            return squeeze(mean), squeeze(np.sqrt(np.maximum(var, 0) * scale2))
+        if return_cov:
+            cov, m = self._latent_covariance(kernel, X, basis)
+            if m is not None:
+                U = basis.columns[:m].T
+                cov = np.kron(cov, U @ U.T)
+            else:
+                rows = basis.lift(cov).reshape(-1, basis.n_reduced)
+                cov = basis.lift(rows.T).reshape(rows.shape[0], rows.shape[0])
+            return squeeze(mean), cov * scale2
+        return squeeze(mean)
+
+    def sample_y(self, X, n_samples=1, random_state=0):
+        """Draw admissible vector fields from the posterior (or prior) at X.
+
+        Draws are made in the reduced coordinates h = U(x)^T f(x) and mapped
+        back with U(x), so each one satisfies A(x) f(x) = 0 to rounding.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples_X, n_features)
+            Query points.
+        n_samples : int, default=1
+            Number of draws.
+        random_state : int, RandomState instance or None, default=0
+            Seeds the draws.
+
+        Returns
+        -------
+        y_samples : ndarray of shape (n_samples_X, n_outputs, n_samples)
+            The draws; (n_samples_X, n_samples) for 1-D targets.
+        """
+        rng = check_random_state(random_state)
+        X, kernel, basis, mean, one_dim = self._model(X)
+        scale = self._y_scale if hasattr(self, "X_train_") else 1.0
+        cov, m = self._latent_covariance(kernel, X, basis)
+        eigenvalues, eigenvectors = np.linalg.eigh(cov)
+        root = eigenvectors * np.sqrt(np.maximum(eigenvalues, 0))
+        copies = 1 if m is None else m
+        noise = rng.standard_normal((cov.shape[0], copies * n_samples))
+        h = (root @ noise).reshape(basis.n_reduced, n_samples)
+        samples = mean[:, :, None] + scale * basis.lift(h)
+        return samples[:, 0, :] if one_dim else samples
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.requires_fit = False
+        return tags

@@ -1,0 +1,116 @@
+"""Test helpers: constraint fields and a naive reference from the paper's formula.
+
+The reference works in full ambient coordinates, with the (N n) x (N n) Gram
+matrix of K_NH(q, q') = P(q) k(q, q') P(q') and P(q) = I - A(q)^+ A(q). It shares
+no code with sknhgp.
+"""
+
+import numpy as np
+
+
+def rolling_disk_constraint(X, radius=1.0):
+    """A(q) of the vertical rolling disk, q = (x, y, phi, theta) (paper eq. (5))."""
+    phi = X[:, 2]
+    A = np.zeros((X.shape[0], 2, 4))
+    A[:, 0, 0] = 1.0
+    A[:, 1, 1] = 1.0
+    A[:, 0, 3] = -radius * np.cos(phi)
+    A[:, 1, 3] = -radius * np.sin(phi)
+    return A
+
+
+def rolling_disk_field(X):
+    """The paper's true field f* = B(q) (nu_nom + delta), section V."""
+    phi, theta = X[:, 2], X[:, 3]
+    eps = 0.18
+    nu1 = 1.0 + 0.10 * np.sin(phi) + 0.06 * np.cos(theta)
+    nu1 += eps * (0.60 * np.sin(phi - theta) + 0.25 * np.cos(2 * theta))
+    nu2 = 0.35 + 0.08 * np.cos(phi) - 0.05 * np.sin(theta)
+    nu2 += eps * (0.50 * np.cos(phi + theta) - 0.20 * np.sin(2 * phi))
+    return np.stack([np.cos(phi) * nu1, np.sin(phi) * nu1, nu2, nu1], axis=1)
+
+
+def unicycle_constraint(X):
+    """No side slip: A(q) = [sin phi, -cos phi, 0], q = (x, y, phi)."""
+    phi = X[:, 2]
+    return np.stack([np.sin(phi), -np.cos(phi), np.zeros_like(phi)], axis=1)[:, None, :]
+
+
+def constant_constraint(X, n=4):
+    """A constant constraint: the first two outputs are equal, the third vanishes."""
+    A = np.zeros((X.shape[0], 2, n))
+    A[:, 0, 0], A[:, 0, 1], A[:, 1, 2] = 1.0, -1.0, 1.0
+    return A
+
+
+class SmoothConstraint:
+    """A random smooth constraint field A(q) of shape (k, n) and rank <= ``rank``.
+
+    A(q) = mix @ (C0 + C1 sin(w1 . q) + C2 cos(w2 . q)), mix of shape (k, rank).
+    With ``drop``, the first row of the rank-``rank`` factor vanishes where
+    q_0 > 0, so the rank of A(q) changes with q.
+    """
+
+    def __init__(self, seed, n_features, n, k, rank, drop=False):
+        rng = np.random.default_rng(seed)
+        self.coefficients = rng.normal(size=(3, rank, n))
+        self.frequencies = rng.normal(size=(2, n_features))
+        self.mix = np.eye(k) if rank == k else rng.normal(size=(k, rank))
+        self.drop = drop
+
+    def __call__(self, X):
+        c0, c1, c2 = self.coefficients
+        s = np.sin(X @ self.frequencies[0])[:, None, None]
+        c = np.cos(X @ self.frequencies[1])[:, None, None]
+        A0 = c0 + c1 * s + c2 * c
+        if self.drop:
+            A0[X[:, 0] > 0, 0, :] = 0.0
+        return np.einsum("kr,irn->ikn", self.mix, A0)
+
+
+def projectors(A):
+    """P(q_i) = I - A(q_i)^+ A(q_i), with numpy.linalg.matrix_rank's tolerance."""
+    n_points, k, n = A.shape
+    rcond = max(k, n) * np.finfo(float).eps
+    return np.stack([np.eye(n) - np.linalg.pinv(a, rcond=rcond) @ a for a in A])
+
+
+def nh_gram(K, P_left, P_right):
+    """Ambient Gram matrix [P_i k_ij P_j], shape (N n, N' n)."""
+    blocks = np.einsum("iab,ij,jbc->iajc", P_left, K, P_right)
+    return blocks.reshape(P_left.shape[0] * P_left.shape[1], -1)
+
+
+def naive_posterior(kernel, constraint, X, Y, X_test, noise, prior_mean=None):
+    """Posterior mean, covariance and log marginal likelihood in ambient coordinates.
+
+    ``kernel`` is the signal kernel; observations carry ambient noise of variance
+    ``noise`` (a float, or one per observation). Returns mean (N_test, n), cov (N_test n, N_test n) and the LML.
+    """
+    n = Y.shape[1]
+    P = projectors(constraint(X))
+    P_test = projectors(constraint(X_test))
+    mu = np.zeros_like(Y) if prior_mean is None else prior_mean(X)
+    mu_test = np.zeros((X_test.shape[0], n)) if prior_mean is None else prior_mean(X_test)
+    mu = np.einsum("iab,ib->ia", P, mu)
+    mu_test = np.einsum("iab,ib->ia", P_test, mu_test)
+
+    K_yy = nh_gram(kernel(X), P, P) + np.diag(np.repeat(np.broadcast_to(noise, len(X)), n))
+    K_sy = nh_gram(kernel(X_test, X), P_test, P)
+    K_ss = nh_gram(kernel(X_test), P_test, P_test)
+    r = (Y - mu).ravel()
+    mean = mu_test.ravel() + K_sy @ np.linalg.solve(K_yy, r)
+    cov = K_ss - K_sy @ np.linalg.solve(K_yy, K_sy.T)
+    _, logdet = np.linalg.slogdet(K_yy)
+    lml = -0.5 * r @ np.linalg.solve(K_yy, r) - 0.5 * logdet - 0.5 * r.size * np.log(2 * np.pi)
+    return mean.reshape(-1, n), cov, lml
+
+
+def violation(A, F):
+    """max |A(q_i) f_i| / (max ||A(q_i)|| max |f|): admissibility, relative to size."""
+    worst = np.abs(np.einsum("ikn,in...->ik...", A, F)).max()
+    if worst == 0:
+        return 0.0
+    # the floor keeps subnormal values (far from all data) from counting as large
+    size = max(np.abs(F).max(), 1e-300)
+    return worst / (np.linalg.norm(A, axis=(1, 2)).max() * size)

@@ -1,0 +1,95 @@
+"""Frames of D_q = ker A(q): orthonormal, annihilated by A, and P = I - A^+ A."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from _reference import SmoothConstraint, constant_constraint, nh_gram, projectors
+from sknhgp._basis import DistributionBasis
+
+
+@st.composite
+def constraint_fields(draw):
+    n = draw(st.integers(2, 7))
+    k = draw(st.integers(1, n - 1))
+    rank = draw(st.integers(1, k))
+    d = draw(st.integers(1, 3))
+    field = SmoothConstraint(draw(st.integers(0, 2**32 - 1)), d, n, k, rank, draw(st.booleans()))
+    N = draw(st.integers(1, 9))
+    X = np.random.default_rng(draw(st.integers(0, 2**32 - 1))).normal(size=(N, d))
+    return field(X)
+
+
+@given(constraint_fields())
+def test_frames_are_orthonormal_bases_of_the_kernel_of_A(A):
+    basis = DistributionBasis.from_constraint(A)
+    n = A.shape[2]
+    P_ref = projectors(A)
+    for i in range(A.shape[0]):
+        U = basis.columns[basis.owner == i].T
+        assert U.shape[1] == n - np.linalg.matrix_rank(A[i])
+        np.testing.assert_allclose(U.T @ U, np.eye(U.shape[1]), atol=1e-12)
+        assert np.abs(A[i] @ U).max(initial=0) <= 1e-12 * np.linalg.norm(A[i])
+        np.testing.assert_allclose(U @ U.T, P_ref[i], atol=1e-12)
+
+
+@given(constraint_fields())
+def test_rotation_splits_vectors_exactly(A):
+    basis = DistributionBasis.from_constraint(A)
+    Y = np.random.default_rng(0).normal(size=(A.shape[0], A.shape[2]))
+    P = projectors(A)
+    projected = np.einsum("iab,ib->ia", P, Y)
+    np.testing.assert_allclose(basis.project(Y), projected, atol=1e-12)
+    off = np.sum((Y - projected) ** 2, axis=1)
+    np.testing.assert_allclose(basis.off_distribution_energy(Y), off, atol=1e-12)
+    np.testing.assert_allclose(
+        basis.projector_diagonal(), np.einsum("iaa->ia", P), atol=1e-12
+    )
+    # lift is the adjoint of reduce: <U^T y, h> = <y, U h>
+    h = np.random.default_rng(1).normal(size=basis.n_reduced)
+    assert np.isclose(basis.reduce(Y) @ h, np.sum(Y * basis.lift(h)))
+
+
+@given(constraint_fields())
+def test_reduced_gram_is_the_nh_gram_in_adapted_coordinates(A):
+    basis = DistributionBasis.from_constraint(A)
+    rng = np.random.default_rng(2)
+    Z = rng.normal(size=(A.shape[0], 2))
+    K = np.exp(-0.5 * np.sum((Z[:, None] - Z[None]) ** 2, axis=-1))
+    G = basis.gram(K)
+    # U_blk G U_blk^T = [P_i k_ij P_j]: lift both sides
+    lifted = basis.lift(basis.lift(G).reshape(-1, basis.n_reduced).T)
+    P = projectors(A)
+    ambient = lifted.reshape(P.shape[0] * P.shape[1], -1)
+    np.testing.assert_allclose(ambient, nh_gram(K, P, P), atol=1e-12)
+    assert np.linalg.eigvalsh(G).min(initial=0) >= -1e-12  # Prop. 2: PSD
+    # contract is the adjoint of gram: sum(S * K') = sum(W * gram(K'))
+    W = rng.normal(size=G.shape)
+    W = W + W.T
+    K2 = rng.normal(size=K.shape)
+    K2 = K2 + K2.T
+    assert np.isclose(np.sum(basis.contract(W) * K2), np.sum(W * basis.gram(K2)))
+
+
+def test_constant_constraint_is_detected_as_shared():
+    X = np.zeros((5, 3))
+    basis = DistributionBasis.from_constraint(constant_constraint(X))
+    assert basis.shared and basis.uniform_dim == 2
+    varying = constant_constraint(X)
+    varying[0, 1, 2] = 2.0
+    assert not DistributionBasis.from_constraint(varying).shared
+
+
+def test_rank_tolerance_drops_rounding_level_rows():
+    A = np.array([[[1.0, 0.0, 0.0], [1.0, 1e-17, 0.0]]])
+    assert DistributionBasis.from_constraint(A).rank[0] == 1
+    A = np.array([[[1.0, 0.0, 0.0], [1.0, 1e-6, 0.0]]])
+    assert DistributionBasis.from_constraint(A).rank[0] == 2
+
+
+@pytest.mark.parametrize("k", [0, 3])
+def test_no_and_full_rank_constraints(k):
+    A = np.zeros((4, k, 3)) if k == 0 else np.tile(np.eye(3), (4, 1, 1))
+    basis = DistributionBasis.from_constraint(A)
+    assert basis.n_reduced == 4 * (3 - k)

@@ -1,0 +1,146 @@
+"""The observation model, the prior mean, normalisation and the Kronecker path."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from _reference import (
+    constant_constraint,
+    naive_posterior,
+    rolling_disk_constraint,
+    rolling_disk_field,
+    unicycle_constraint,
+    violation,
+)
+from sknhgp import NonholonomicGPRegressor
+
+
+def paper_rolling_disk_data(seed):
+    """Section V: states along three true trajectories, perturbed, noisy y."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, 10, 0.05)
+    states = []
+    for q0 in ([0, 0, 0.2, 0.1], [0, 0, -0.6, 0.4], [0, 0, 0.8, -0.5]):
+        sol = solve_ivp(lambda _, q: rolling_disk_field(q[None])[0], (0, t[-1]), q0,
+                        t_eval=t, rtol=1e-9, atol=1e-9)
+        states.append(sol.y.T)
+    states = np.concatenate(states)
+    X = states[rng.choice(len(states), 120, replace=False)]
+    X[:, 2:] += 0.05 * rng.normal(size=(120, 2))
+    Y = rolling_disk_field(X) + 0.03 * rng.normal(size=(120, 4))
+    return X, Y
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_learned_noise_is_the_ambient_noise_of_the_paper(seed):
+    X, Y = paper_rolling_disk_data(seed)
+    kernel = C(1.0) * RBF([1.0] * 4, length_scale_bounds=(1e-2, 1e4)) + WhiteKernel(1e-2)
+    gp = NonholonomicGPRegressor(kernel, constraint=rolling_disk_constraint).fit(X, Y)
+    # 480 noisy numbers (240 of them off the distribution): sd of the estimate ~7%
+    assert gp.noise_variance_ == pytest.approx(0.03**2, rel=0.25)
+    X_test, _ = paper_rolling_disk_data(seed + 100)
+    mean = gp.predict(X_test)
+    assert violation(rolling_disk_constraint(X_test), mean) < 1e-10
+    assert np.sqrt(np.mean(np.sum((mean - rolling_disk_field(X_test)) ** 2, 1))) < 0.1
+
+
+def test_off_distribution_residual_informs_the_noise():
+    """Off-distribution noise alone fixes sigma^2, even where f is never seen."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(200, 3))
+    Y = 0.1 * rng.normal(size=(200, 3))  # f = 0: pure ambient noise
+    kernel = C(1.0, "fixed") * RBF(1.0, "fixed") + WhiteKernel(1.0)
+    gp = NonholonomicGPRegressor(kernel, constraint=unicycle_constraint).fit(X, Y)
+    off = np.mean(np.sum((np.einsum("ikn,in->ik", unicycle_constraint(X), Y)) ** 2, 1))
+    assert off == pytest.approx(0.01, rel=0.3)
+    assert gp.noise_variance_ == pytest.approx(0.01, rel=0.2)
+
+
+def nominal(X):
+    return np.column_stack([np.ones(len(X)), X[:, 0], np.sin(X[:, 2])])
+
+
+def test_prior_mean_is_projected_far_from_the_data():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, size=(20, 3))
+    Y = rng.normal(size=(20, 3))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(0.3), constraint=unicycle_constraint, prior_mean=nominal,
+        alpha=1e-2, optimizer=None,
+    ).fit(X, Y)
+    far = rng.uniform(50, 60, size=(5, 3))
+    A = unicycle_constraint(far)
+    projected = nominal(far) - np.einsum("ikn,ik->in", A, np.einsum("ikn,in->ik", A, nominal(far)))
+    np.testing.assert_allclose(gp.predict(far), projected, atol=1e-12)
+    assert violation(A, nominal(far)) > 1e-2  # the nominal model itself is not admissible
+
+
+@pytest.mark.parametrize("constraint", [unicycle_constraint, None])
+def test_normalize_y_is_scale_equivariant_and_admissible(constraint):
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(30, 3))
+    Y = np.column_stack([np.cos(X[:, 2]), np.sin(X[:, 2]), X[:, 0]]) + 0.01 * rng.normal(size=(30, 3))
+    X_test = rng.uniform(-2, 2, size=(8, 3))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.0), constraint=constraint, normalize_y=True, alpha=1e-3, optimizer=None
+    )
+    mean, std = gp.fit(X, Y).predict(X_test, return_std=True)
+    big_mean, big_std = gp.fit(X, 1e3 * Y).predict(X_test, return_std=True)
+    np.testing.assert_allclose(big_mean, 1e3 * mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(big_std, 1e3 * std, rtol=1e-9)
+    if constraint is not None:
+        assert violation(constraint(X_test), big_mean) < 1e-10
+        samples = gp.sample_y(X_test, 3)
+        assert violation(constraint(X_test), samples) < 1e-10
+
+
+def switching(X):
+    """Constant on x_0 < 5 (the training data), a different constant beyond."""
+    A = constant_constraint(X)
+    A[X[:, 0] >= 5, 1, :] = [0.0, 0.0, 1.0, 1.0]
+    return A
+
+
+@pytest.mark.parametrize("constraint", [constant_constraint, switching])
+@pytest.mark.parametrize("per_sample_alpha", [False, True])
+def test_kronecker_path_equals_the_naive_reference(constraint, per_sample_alpha):
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(15, 2))
+    Y = rng.normal(size=(15, 4))
+    X_test = np.vstack([rng.uniform(-2, 2, size=(4, 2)), rng.uniform(5, 6, size=(3, 2))])
+    noise = rng.uniform(0.01, 0.1, size=15) if per_sample_alpha else 0.05
+    signal = C(1.3) * RBF(0.8)
+    gp = NonholonomicGPRegressor(signal, constraint=constraint, alpha=noise, optimizer=None)
+    gp.fit(X, Y)
+    assert gp.L_.shape == (15, 15)  # one N x N Cholesky for all outputs
+    mean_ref, cov_ref, lml_ref = naive_posterior(signal, constraint, X, Y, X_test, noise)
+    mean, cov = gp.predict(X_test, return_cov=True)
+    np.testing.assert_allclose(mean, mean_ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-12)
+    _, std = gp.predict(X_test, return_std=True)
+    np.testing.assert_allclose(std**2, np.diag(cov_ref).reshape(std.shape), atol=1e-12)
+    assert gp.log_marginal_likelihood_value_ == pytest.approx(lml_ref, rel=1e-10)
+    assert violation(constraint(X_test), gp.sample_y(X_test, 3)) < 1e-10
+
+
+def test_user_optimizer_and_restarts_are_used():
+    rng = np.random.default_rng(0)
+    X, Y = rng.uniform(-2, 2, size=(25, 3)), rng.normal(size=(25, 3))
+    calls = []
+
+    def optimizer(obj_func, initial_theta, bounds):
+        value, gradient = obj_func(initial_theta)
+        calls.append((initial_theta.copy(), gradient.shape))
+        return initial_theta, value
+
+    gp = NonholonomicGPRegressor(
+        constraint=unicycle_constraint, optimizer=optimizer, n_restarts_optimizer=2,
+        random_state=0, alpha=1e-2,
+    ).fit(X, Y)
+    assert len(calls) == 3 and all(shape == (2,) for _, shape in calls)
+    best = min(calls, key=lambda c: -gp.log_marginal_likelihood(c[0]))[0]
+    np.testing.assert_allclose(gp.kernel_.theta, best)
+    fixed = NonholonomicGPRegressor(C(2.0) * RBF(0.5), optimizer=None).fit(X, Y)
+    assert fixed.kernel_.k1.constant_value == 2.0 and fixed.kernel_.k2.length_scale == 0.5

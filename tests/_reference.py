@@ -6,6 +6,7 @@ no code with sknhgp.
 """
 
 import numpy as np
+from hypothesis import strategies as st
 
 
 def rolling_disk_constraint(X, radius=1.0):
@@ -66,6 +67,30 @@ class SmoothConstraint:
         if self.drop:
             A0[X[:, 0] > 0, 0, :] = 0.0
         return np.einsum("kr,irn->ikn", self.mix, A0)
+
+
+@st.composite
+def constraint_fields(draw):
+    """Random smooth fields: n from 2 to 7, k from 1 to n-1, rank-deficient ones too.
+
+    Returns the constraint and the number of features it reads.
+    """
+    n = draw(st.integers(2, 7))
+    k = draw(st.integers(1, n - 1))
+    rank = draw(st.integers(1, k))
+    d = draw(st.integers(1, 3))
+    seed = draw(st.integers(0, 2**32 - 1))
+    return SmoothConstraint(seed, d, n, k, rank, drop=draw(st.booleans())), d
+
+
+class Nominal:
+    """A smooth prior mean with n outputs that is not admissible."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def __call__(self, X):
+        return np.stack([np.sin(X[:, 0] + j) for j in range(self.n)], axis=1)
 
 
 def projectors(A):

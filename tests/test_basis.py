@@ -5,23 +5,18 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from _reference import SmoothConstraint, constant_constraint, nh_gram, projectors
+from _reference import constant_constraint, constraint_fields, nh_gram, projectors
 from sknhgp._basis import DistributionBasis
 
 
 @st.composite
-def constraint_fields(draw):
-    n = draw(st.integers(2, 7))
-    k = draw(st.integers(1, n - 1))
-    rank = draw(st.integers(1, k))
-    d = draw(st.integers(1, 3))
-    field = SmoothConstraint(draw(st.integers(0, 2**32 - 1)), d, n, k, rank, draw(st.booleans()))
-    N = draw(st.integers(1, 9))
-    X = np.random.default_rng(draw(st.integers(0, 2**32 - 1))).normal(size=(N, d))
-    return field(X)
+def constraint_matrices(draw):
+    constraint, d = draw(constraint_fields())
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    return constraint(rng.normal(size=(draw(st.integers(1, 9)), d)))
 
 
-@given(constraint_fields())
+@given(constraint_matrices())
 def test_frames_are_orthonormal_bases_of_the_kernel_of_A(A):
     basis = DistributionBasis.from_constraint(A)
     n = A.shape[2]
@@ -34,7 +29,7 @@ def test_frames_are_orthonormal_bases_of_the_kernel_of_A(A):
         np.testing.assert_allclose(U @ U.T, P_ref[i], atol=1e-12)
 
 
-@given(constraint_fields())
+@given(constraint_matrices())
 def test_rotation_splits_vectors_exactly(A):
     basis = DistributionBasis.from_constraint(A)
     Y = np.random.default_rng(0).normal(size=(A.shape[0], A.shape[2]))
@@ -51,7 +46,7 @@ def test_rotation_splits_vectors_exactly(A):
     assert np.isclose(basis.reduce(Y) @ h, np.sum(Y * basis.lift(h)))
 
 
-@given(constraint_fields())
+@given(constraint_matrices())
 def test_reduced_gram_is_the_nh_gram_in_adapted_coordinates(A):
     basis = DistributionBasis.from_constraint(A)
     rng = np.random.default_rng(2)

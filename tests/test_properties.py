@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import SmoothConstraint, naive_posterior, nh_gram, projectors, violation
+from _reference import Nominal, constraint_fields, naive_posterior, nh_gram, projectors, violation
 from sknhgp import NonholonomicGPRegressor
 
 ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
@@ -22,26 +22,13 @@ def _relative(a, b):
     return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
 
 
-def nominal(X):
-    """A prior mean that is not admissible, so its projection matters."""
-    return np.stack([np.sin(X[:, 0] + j) for j in range(NOMINAL_WIDTH[0])], axis=1)
-
-
-NOMINAL_WIDTH = [0]
-
-
 @st.composite
 def problems(draw):
-    n = draw(st.integers(2, 7))
-    k = draw(st.integers(1, n - 1))
-    rank = draw(st.integers(1, k))
-    d = draw(st.integers(1, 3))
-    seed = draw(st.integers(0, 2**32 - 1))
-    constraint = SmoothConstraint(seed, d, n, k, rank, drop=draw(st.booleans()))
-    rng = np.random.default_rng(seed)
+    constraint, d = draw(constraint_fields())
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     N, N_test = draw(st.integers(2, 10)), draw(st.integers(1, 5))
     X, X_test = rng.normal(size=(N, d)), rng.normal(size=(N_test, d))
-    Y = rng.normal(size=(N, n))
+    Y = rng.normal(size=(N, constraint.coefficients.shape[2]))
     signal = C(draw(st.floats(0.3, 3.0))) * RBF(draw(st.floats(0.3, 3.0)))
     noise = draw(st.floats(1e-2, 1.0))
     return constraint, X, Y, X_test, signal, noise
@@ -50,7 +37,7 @@ def problems(draw):
 @given(problems(), st.booleans())
 def test_estimator_equals_naive_ambient_reference(problem, white):
     constraint, X, Y, X_test, signal, noise = problem
-    NOMINAL_WIDTH[0] = Y.shape[1]
+    nominal = Nominal(Y.shape[1])  # not admissible, so its projection matters
     # the noise enters once through alpha and once as a WhiteKernel: same model
     kernel = signal + WhiteKernel(noise, "fixed") if white else signal
     gp = NonholonomicGPRegressor(

@@ -265,6 +265,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
 
         if self.optimizer is not None and self.kernel_.n_dims > 0:
             self.kernel_.theta = self._optimize_theta()
+            self.kernel_._check_bounds_params()  # warns of optima at a bound, as sklearn
         try:
             reduced = self._fit_reduced(self.kernel_)
         except np.linalg.LinAlgError as exc:

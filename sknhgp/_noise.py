@@ -17,6 +17,8 @@ from sklearn.gaussian_process.kernels import (
     WhiteKernel,
 )
 
+from .kernels import ActiveDims
+
 
 def _contains_white(kernel):
     if isinstance(kernel, WhiteKernel):
@@ -53,6 +55,8 @@ def white_noise(kernel):
         return level, np.full(n_theta, level)  # d level / d log(level) = level
     if not _contains_white(kernel):
         return 0.0, np.zeros(n_theta)
+    if isinstance(kernel, ActiveDims):  # white noise does not depend on the columns
+        return white_noise(kernel.kernel)
     if isinstance(kernel, Sum):
         v1, g1 = white_noise(kernel.k1)
         v2, g2 = white_noise(kernel.k2)

@@ -1,6 +1,17 @@
 """Structure-preserving Gaussian-process learning of nonholonomic dynamics."""
 
+from . import constraints, kernels, metrics, systems
+from ._adapted import AdaptedCoordinatesGPRegressor
 from ._regressor import NonholonomicGPRegressor
+from ._rollout import rollout
 
-__all__ = ["NonholonomicGPRegressor"]
+__all__ = [
+    "NonholonomicGPRegressor",
+    "AdaptedCoordinatesGPRegressor",
+    "rollout",
+    "constraints",
+    "kernels",
+    "metrics",
+    "systems",
+]
 __version__ = "0.1.0"

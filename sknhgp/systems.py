@@ -1,0 +1,467 @@
+r"""Nonholonomic systems with known constraints, true and nominal fields, and data.
+
+Every system is kinematic: q' = f(q), with f(q) = B(q) \nu(q) in the
+distribution D_q = ker A(q). Following section V of the paper, the true field
+is a nominal one plus a smooth disturbance in adapted coordinates,
+
+    f_nom(q) = B(q) nu_nom(q),    f*(q) = B(q) (nu_nom(q) + delta(q)),
+
+so both are admissible by construction. ``training_data`` samples states along
+true trajectories, perturbs them, and observes y = f*(q) + eta with ambient
+noise eta ~ N(0, noise^2 I).
+
+Each system offers ``coordinates`` (names), ``angles`` (columns that are
+angles), ``constraint(X)`` (A, batched), ``basis(X)`` (B, batched),
+``true_field``, ``nominal_field``, ``training_data`` and ``test_trajectory``.
+Its bound methods pickle with it, so ``constraint=system.constraint`` survives
+``clone``, ``pickle`` and ``joblib``.
+"""
+
+import numpy as np
+from sklearn.utils import check_random_state
+
+from ._rollout import rollout
+
+__all__ = [
+    "NonholonomicSystem",
+    "VerticalRollingDisk",
+    "Unicycle",
+    "ChaplyginSleigh",
+    "KinematicCar",
+    "NonholonomicIntegrator",
+]
+
+
+def _columns(*columns):
+    """Stack per-sample columns (each (N, n)) into B of shape (N, n, m)."""
+    return np.stack(columns, axis=2)
+
+
+class NonholonomicSystem:
+    """Base class: a kinematic system q' = B(q) nu(q) under A(q) q' = 0.
+
+    Parameters
+    ----------
+    initial_conditions : array-like of shape (n_trajectories, n)
+        Starts of the true trajectories along which training states are sampled.
+    dt : float
+        Time step of the sampled trajectories.
+    train_horizon : float
+        Length of each training trajectory.
+    n_train : int
+        Number of training states, drawn without replacement from all sampled
+        states of all training trajectories.
+    state_noise : float
+        Std of the Gaussian perturbation added to the perturbed coordinates
+        (``perturbed``) of every training state.
+    noise : float
+        Std of the ambient observation noise on y.
+    observe_at_perturbed : bool
+        y is f*(q) at the perturbed state (True) or at the sampled one.
+    test_initial_condition : array-like of shape (n,)
+        Start of the test trajectory.
+    test_horizon : float
+        Length of the test trajectory.
+    """
+
+    coordinates = ()
+    angles = ()
+    perturbed = ()
+
+    def __init__(
+        self, initial_conditions, dt, train_horizon, n_train, state_noise, noise,
+        observe_at_perturbed, test_initial_condition, test_horizon,
+    ):
+        self.initial_conditions = initial_conditions
+        self.dt = dt
+        self.train_horizon = train_horizon
+        self.n_train = n_train
+        self.state_noise = state_noise
+        self.noise = noise
+        self.observe_at_perturbed = observe_at_perturbed
+        self.test_initial_condition = test_initial_condition
+        self.test_horizon = test_horizon
+
+    # -- to be provided by each system
+    def constraint(self, X):
+        """A(q) of shape (n_samples, k, n)."""
+        raise NotImplementedError
+
+    def basis(self, X):
+        """B(q) of shape (n_samples, n, m), columns spanning D_q."""
+        raise NotImplementedError
+
+    def nominal_velocity(self, X):
+        """nu_nom(q), shape (n_samples, m)."""
+        raise NotImplementedError
+
+    def disturbance(self, X):
+        """delta(q), shape (n_samples, m)."""
+        raise NotImplementedError
+
+    # -- derived
+    @property
+    def n_coordinates(self):
+        return len(self.coordinates)
+
+    def nominal_field(self, X):
+        """f_nom(q) = B(q) nu_nom(q), shape (n_samples, n)."""
+        X = np.atleast_2d(X)
+        return np.einsum("inm,im->in", self.basis(X), self.nominal_velocity(X))
+
+    def true_field(self, X):
+        """f*(q) = B(q) (nu_nom(q) + delta(q)), shape (n_samples, n)."""
+        X = np.atleast_2d(X)
+        nu = self.nominal_velocity(X) + self.disturbance(X)
+        return np.einsum("inm,im->in", self.basis(X), nu)
+
+    def time_grid(self, horizon):
+        return np.linspace(0.0, horizon, int(round(horizon / self.dt)) + 1)
+
+    def training_data(self, random_state=None):
+        """Noisy observations of f* at perturbed states along true trajectories.
+
+        Parameters
+        ----------
+        random_state : int, RandomState instance or None
+            Seeds the subsampling, the state perturbation and the noise.
+
+        Returns
+        -------
+        X : ndarray of shape (n_train, n)
+            Training states (perturbed).
+        y : ndarray of shape (n_train, n)
+            Observations y_i = f*(q_i) + eta_i.
+        """
+        rng = check_random_state(random_state)
+        t = self.time_grid(self.train_horizon)
+        states = rollout(self.true_field, np.asarray(self.initial_conditions, float), t)
+        states = states.reshape(-1, self.n_coordinates)
+        sampled = states[rng.choice(len(states), self.n_train, replace=False)]
+        perturbed = sampled.copy()
+        dims = list(self.perturbed)
+        perturbed[:, dims] += self.state_noise * rng.standard_normal((self.n_train, len(dims)))
+        at = perturbed if self.observe_at_perturbed else sampled
+        y = self.true_field(at) + self.noise * rng.standard_normal(at.shape)
+        return perturbed, y
+
+    def test_trajectory(self):
+        """The true trajectory from ``test_initial_condition``: (t, states)."""
+        t = self.time_grid(self.test_horizon)
+        return t, rollout(self.true_field, np.asarray(self.test_initial_condition, float), t)
+
+
+class VerticalRollingDisk(NonholonomicSystem):
+    r"""The vertical rolling disk of section V of the paper.
+
+    q = (x, y, phi, theta): contact point, heading and rolling angle. Rolling
+    without slipping, x' = R cos(phi) theta', y' = R sin(phi) theta':
+
+    .. math::
+        A(q) = \begin{bmatrix} 1 & 0 & 0 & -R\cos\varphi \\
+                               0 & 1 & 0 & -R\sin\varphi \end{bmatrix},
+        \quad B(q) = \begin{bmatrix} R\cos\varphi & 0 \\ R\sin\varphi & 0 \\
+                               0 & 1 \\ 1 & 0 \end{bmatrix}.
+
+    nu_nom = (Omega + 0.10 sin phi + 0.06 cos theta,
+    omega + 0.08 cos phi - 0.05 sin theta) and
+    delta = epsilon (0.60 sin(phi - theta) + 0.25 cos 2 theta,
+    0.50 cos(phi + theta) - 0.20 sin 2 phi), as in the paper.
+
+    Choices where the paper is silent (parameters here): the training
+    trajectories are as long as the test one (``train_horizon=25``, so the
+    training states cover the angles the test trajectory visits); the 120
+    training states are drawn at random without replacement from the
+    3 x 501 states of the three trajectories; y is observed at the perturbed
+    state (``observe_at_perturbed=True``); the test trajectory starts at
+    (0, 0, 0, 0).
+
+    Parameters
+    ----------
+    radius : float, default=1.0
+        Disk radius R.
+    Omega, omega : float, default=1.0, 0.35
+        Nominal rolling and turning rates.
+    epsilon : float, default=0.18
+        Amplitude of the disturbance delta.
+    initial_conditions, dt, train_horizon, n_train, state_noise, noise, \
+observe_at_perturbed, test_initial_condition, test_horizon
+        See :class:`NonholonomicSystem`; defaults are the paper's protocol.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.systems import VerticalRollingDisk
+    >>> disk = VerticalRollingDisk()
+    >>> X, y = disk.training_data(random_state=0)
+    >>> X.shape, y.shape
+    ((120, 4), (120, 4))
+    >>> bool(np.allclose(np.einsum("ikn,in->ik", disk.constraint(X), disk.true_field(X)), 0))
+    True
+    """
+
+    coordinates = ("x", "y", "phi", "theta")
+    angles = (2, 3)
+    perturbed = (2, 3)
+
+    def __init__(
+        self, radius=1.0, Omega=1.0, omega=0.35, epsilon=0.18, *,
+        initial_conditions=((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5)),
+        dt=0.05, train_horizon=25.0, n_train=120, state_noise=0.05, noise=0.03,
+        observe_at_perturbed=True, test_initial_condition=(0, 0, 0, 0), test_horizon=25.0,
+    ):
+        self.radius = radius
+        self.Omega = Omega
+        self.omega = omega
+        self.epsilon = epsilon
+        super().__init__(
+            initial_conditions, dt, train_horizon, n_train, state_noise, noise,
+            observe_at_perturbed, test_initial_condition, test_horizon,
+        )
+
+    def constraint(self, X):
+        phi = X[:, 2]
+        A = np.zeros((X.shape[0], 2, 4))
+        A[:, 0, 0] = A[:, 1, 1] = 1.0
+        A[:, 0, 3] = -self.radius * np.cos(phi)
+        A[:, 1, 3] = -self.radius * np.sin(phi)
+        return A
+
+    def basis(self, X):
+        phi, zero, one = X[:, 2], np.zeros(len(X)), np.ones(len(X))
+        roll = np.stack([self.radius * np.cos(phi), self.radius * np.sin(phi), zero, one], 1)
+        turn = np.stack([zero, zero, one, zero], 1)
+        return _columns(roll, turn)
+
+    def nominal_velocity(self, X):
+        phi, theta = X[:, 2], X[:, 3]
+        return np.stack([
+            self.Omega + 0.10 * np.sin(phi) + 0.06 * np.cos(theta),
+            self.omega + 0.08 * np.cos(phi) - 0.05 * np.sin(theta),
+        ], axis=1)
+
+    def disturbance(self, X):
+        phi, theta = X[:, 2], X[:, 3]
+        return self.epsilon * np.stack([
+            0.60 * np.sin(phi - theta) + 0.25 * np.cos(2 * theta),
+            0.50 * np.cos(phi + theta) - 0.20 * np.sin(2 * phi),
+        ], axis=1)
+
+
+class _Planar(NonholonomicSystem):
+    """Shared defaults of the planar examples: three starts, a 20 s test."""
+
+    def __init__(self, initial_conditions, test_initial_condition, **protocol):
+        defaults = dict(
+            dt=0.05, train_horizon=20.0, n_train=120, state_noise=0.05, noise=0.03,
+            observe_at_perturbed=True, test_horizon=20.0,
+        )
+        defaults.update(protocol)
+        super().__init__(
+            initial_conditions=initial_conditions,
+            test_initial_condition=test_initial_condition, **defaults,
+        )
+
+
+class Unicycle(_Planar):
+    r"""The unicycle (knife edge): q = (x, y, phi), no sideways slip (k = 1).
+
+    A(q) = [sin phi, -cos phi, 0]; B(q) = [(cos phi, sin phi, 0), (0, 0, 1)]
+    (drive and turn). nu_nom = (1 + 0.1 cos phi, 0.4 + 0.1 sin phi), and a
+    disturbance of size ``epsilon`` that depends on the position too.
+
+    Examples
+    --------
+    >>> from sknhgp.systems import Unicycle
+    >>> Unicycle().constraint(np.zeros((2, 3))).shape
+    (2, 1, 3)
+    """
+
+    coordinates = ("x", "y", "phi")
+    angles = (2,)
+    perturbed = (0, 1, 2)
+
+    def __init__(
+        self, epsilon=0.2, *,
+        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        test_initial_condition=(0, 0, 0.7), **protocol,
+    ):
+        self.epsilon = epsilon
+        super().__init__(initial_conditions, test_initial_condition, **protocol)
+
+    def constraint(self, X):
+        phi = X[:, 2]
+        return np.stack([np.sin(phi), -np.cos(phi), np.zeros_like(phi)], 1)[:, None, :]
+
+    def basis(self, X):
+        phi, zero = X[:, 2], np.zeros(len(X))
+        return _columns(
+            np.stack([np.cos(phi), np.sin(phi), zero], 1), np.stack([zero, zero, zero + 1], 1)
+        )
+
+    def nominal_velocity(self, X):
+        phi = X[:, 2]
+        return np.stack([1 + 0.1 * np.cos(phi), 0.4 + 0.1 * np.sin(phi)], 1)
+
+    def disturbance(self, X):
+        x, y, phi = X.T
+        return self.epsilon * np.stack(
+            [np.sin(0.8 * x) * np.cos(phi), 0.5 * np.cos(0.6 * y) + 0.3 * np.sin(2 * phi)], 1
+        )
+
+
+class ChaplyginSleigh(_Planar):
+    r"""The Chaplygin sleigh: q = (x, y, theta), the knife edge at distance ``a``.
+
+    The blade at (x, y) + a (cos theta, sin theta) cannot move sideways:
+    A(q) = [-sin theta, cos theta, -a] (k = 1, the constraint couples
+    translation and rotation, unlike the unicycle's);
+    B(q) = [(cos theta, sin theta, 0), (-a sin theta, a cos theta, 1)].
+
+    Examples
+    --------
+    >>> from sknhgp.systems import ChaplyginSleigh
+    >>> s = ChaplyginSleigh()
+    >>> q = np.array([[0.0, 0.0, 0.3]])
+    >>> bool(np.allclose(s.constraint(q)[0] @ s.basis(q)[0], 0))
+    True
+    """
+
+    coordinates = ("x", "y", "theta")
+    angles = (2,)
+    perturbed = (0, 1, 2)
+
+    def __init__(
+        self, a=0.5, epsilon=0.2, *,
+        initial_conditions=((0, 0, 0), (1, 0, 2), (0, 1, -2)),
+        test_initial_condition=(0.5, 0.5, 0.5), **protocol,
+    ):
+        self.a = a
+        self.epsilon = epsilon
+        super().__init__(initial_conditions, test_initial_condition, **protocol)
+
+    def constraint(self, X):
+        theta = X[:, 2]
+        return np.stack([-np.sin(theta), np.cos(theta), np.full_like(theta, -self.a)], 1)[:, None, :]
+
+    def basis(self, X):
+        theta, zero = X[:, 2], np.zeros(len(X))
+        return _columns(
+            np.stack([np.cos(theta), np.sin(theta), zero], 1),
+            np.stack([-self.a * np.sin(theta), self.a * np.cos(theta), zero + 1], 1),
+        )
+
+    def nominal_velocity(self, X):
+        theta = X[:, 2]
+        return np.stack([0.8 + 0.1 * np.sin(theta), 0.3 * np.cos(theta)], 1)
+
+    def disturbance(self, X):
+        x, y, theta = X.T
+        return self.epsilon * np.stack(
+            [np.cos(0.5 * x + theta), 0.5 * np.sin(0.7 * y - theta)], 1
+        )
+
+
+class KinematicCar(_Planar):
+    r"""A kinematic car: q = (x, y, theta, psi), heading theta, steering psi (k = 2).
+
+    Neither the rear wheel (at (x, y)) nor the front wheel (a wheelbase
+    ``length`` ahead, turned by psi) slips sideways:
+
+    A(q) = [[sin theta, -cos theta, 0, 0],
+    [sin(theta + psi), -cos(theta + psi), -L cos psi, 0]];
+    B(q) = [(L cos psi cos theta, L cos psi sin theta, sin psi, 0), (0, 0, 0, 1)]
+    (drive, smooth at every steering angle, and steer).
+
+    Examples
+    --------
+    >>> from sknhgp.systems import KinematicCar
+    >>> car = KinematicCar()
+    >>> q = np.array([[0.0, 0.0, 0.3, 0.2]])
+    >>> bool(np.allclose(car.constraint(q)[0] @ car.basis(q)[0], 0))
+    True
+    """
+
+    coordinates = ("x", "y", "theta", "psi")
+    angles = (2, 3)
+    perturbed = (2, 3)
+
+    def __init__(
+        self, length=1.0, epsilon=0.2, *,
+        initial_conditions=((0, 0, 0, 0), (0, 0, 1, 0.3), (0, 0, -1, -0.3)),
+        test_initial_condition=(0, 0, 0.5, 0.1), **protocol,
+    ):
+        self.length = length
+        self.epsilon = epsilon
+        super().__init__(initial_conditions, test_initial_condition, **protocol)
+
+    def constraint(self, X):
+        theta, psi = X[:, 2], X[:, 3]
+        A = np.zeros((X.shape[0], 2, 4))
+        A[:, 0, 0], A[:, 0, 1] = np.sin(theta), -np.cos(theta)
+        A[:, 1, 0], A[:, 1, 1] = np.sin(theta + psi), -np.cos(theta + psi)
+        A[:, 1, 2] = -self.length * np.cos(psi)
+        return A
+
+    def basis(self, X):
+        theta, psi, zero = X[:, 2], X[:, 3], np.zeros(len(X))
+        L = self.length
+        drive = np.stack([L * np.cos(psi) * np.cos(theta), L * np.cos(psi) * np.sin(theta),
+                          np.sin(psi), zero], 1)
+        return _columns(drive, np.stack([zero, zero, zero, zero + 1], 1))
+
+    def nominal_velocity(self, X):
+        theta, psi = X[:, 2], X[:, 3]
+        return np.stack([1.0 + 0.1 * np.cos(theta), -0.5 * psi + 0.2 * np.sin(theta)], 1)
+
+    def disturbance(self, X):
+        theta, psi = X[:, 2], X[:, 3]
+        return self.epsilon * np.stack(
+            [0.5 * np.sin(theta + 2 * psi), 0.4 * np.cos(theta) - 0.3 * np.sin(3 * psi)], 1
+        )
+
+
+class NonholonomicIntegrator(_Planar):
+    r"""Brockett's nonholonomic integrator: q = (x, y, z), z' = x y' - y x'.
+
+    A(q) = [y, -x, 1] (k = 1, depending on the position, not on an angle);
+    B(q) = [(1, 0, -y), (0, 1, x)].
+
+    Examples
+    --------
+    >>> from sknhgp.systems import NonholonomicIntegrator
+    >>> s = NonholonomicIntegrator()
+    >>> q = np.array([[0.4, -0.2, 1.0]])
+    >>> bool(np.allclose(s.constraint(q)[0] @ s.basis(q)[0], 0))
+    True
+    """
+
+    coordinates = ("x", "y", "z")
+    angles = ()
+    perturbed = (0, 1)
+
+    def __init__(
+        self, epsilon=0.2, *,
+        initial_conditions=((1, 0, 0), (0, 1, 0), (-1, -1, 0)),
+        test_initial_condition=(0.5, 0.5, 0), **protocol,
+    ):
+        self.epsilon = epsilon
+        protocol.setdefault("train_horizon", 10.0)
+        protocol.setdefault("test_horizon", 10.0)
+        super().__init__(initial_conditions, test_initial_condition, **protocol)
+
+    def constraint(self, X):
+        x, y = X[:, 0], X[:, 1]
+        return np.stack([y, -x, np.ones_like(x)], 1)[:, None, :]
+
+    def basis(self, X):
+        x, y, zero = X[:, 0], X[:, 1], np.zeros(len(X))
+        return _columns(np.stack([zero + 1, zero, -y], 1), np.stack([zero, zero + 1, x], 1))
+
+    def nominal_velocity(self, X):
+        x, y = X[:, 0], X[:, 1]
+        return np.stack([-y, x], 1) * 0.8  # a rotation in the plane
+
+    def disturbance(self, X):
+        x, y = X[:, 0], X[:, 1]
+        return self.epsilon * np.stack([np.sin(y) - 0.3 * x, np.cos(x) * 0.5 - 0.3 * y], 1)

@@ -1,0 +1,95 @@
+"""The adapted-coordinates variant: admissible, and the paper's model exactly."""
+
+import pickle
+
+import numpy as np
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from _reference import violation
+from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
+from sknhgp.systems import VerticalRollingDisk
+
+DISK = VerticalRollingDisk()
+
+
+def data():
+    X, y = DISK.training_data(random_state=0)
+    return X[:60], y[:60], X[60:70]
+
+
+def test_is_independent_gps_on_adapted_coordinates():
+    X, y, X_test = data()
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-2)
+    gp = AdaptedCoordinatesGPRegressor(kernel, basis=DISK.basis, random_state=0).fit(X, y)
+    nu = np.einsum("imn,in->im", np.linalg.pinv(DISK.basis(X)), y)
+    B_test = DISK.basis(X_test)
+    expected = np.zeros((len(X_test), 4))
+    for j, fitted in enumerate(gp.estimators_):
+        reference = GaussianProcessRegressor(kernel, random_state=fitted.random_state).fit(X, nu[:, j])
+        np.testing.assert_allclose(fitted.kernel_.theta, reference.kernel_.theta)
+        expected += B_test[:, :, j] * reference.predict(X_test)[:, None]
+    np.testing.assert_allclose(gp.predict(X_test), expected, rtol=1e-10, atol=1e-12)
+    assert gp.kernels_[0] != gp.kernels_[1]  # own hyperparameters per coordinate
+
+
+def test_mean_std_cov_and_samples_are_consistent_and_admissible():
+    X, y, X_test = data()
+    gp = AdaptedCoordinatesGPRegressor(
+        C(1.0) * RBF([1.0] * 4), basis=DISK.basis, prior_mean=DISK.nominal_field, alpha=1e-3
+    ).fit(X, y)
+    A = DISK.constraint(X_test)
+    mean, std = gp.predict(X_test, return_std=True)
+    mean2, cov = gp.predict(X_test, return_cov=True)
+    np.testing.assert_allclose(mean, mean2)
+    np.testing.assert_allclose(std**2, np.diag(cov).reshape(std.shape), rtol=1e-6, atol=1e-12)
+    assert violation(A, mean) < 1e-12
+    blocks = cov.reshape(len(X_test), 4, len(X_test), 4)
+    assert violation(A, blocks) < 1e-12
+    samples = gp.sample_y(X_test, 200, random_state=0)
+    assert samples.shape == (len(X_test), 4, 200) and violation(A, samples) < 1e-12
+    assert np.abs(samples.mean(axis=2) - mean).max() < 5 * std.max() / np.sqrt(200) + 1e-12
+    copy = pickle.loads(pickle.dumps(gp))
+    np.testing.assert_array_equal(copy.predict(X_test), mean)
+
+
+def test_orthonormal_basis_and_shared_hyperparameters_match_the_nh_gp_mean():
+    """With U orthonormal, fixed shared hyperparameters and the same noise on every
+    coordinate, nu-regression is the reduced-coordinate computation (Theorem 1)."""
+    X, y, X_test = data()
+
+    def orthonormal(Z):
+        return np.linalg.qr(DISK.basis(Z))[0]
+
+    kernel = C(0.5) * RBF([2.0] * 4)
+    adapted = AdaptedCoordinatesGPRegressor(kernel, basis=orthonormal, alpha=1e-2, optimizer=None)
+    nh = NonholonomicGPRegressor(kernel, constraint=DISK.constraint, alpha=1e-2, optimizer=None)
+    # the NH GP's blocks couple U_i^T U_j across points; the adapted GPs do not,
+    # so they agree where U is the same at every point: a constant heading
+    X, X_test = X.copy(), X_test.copy()
+    X[:, 2], X_test[:, 2] = 0.3, 0.3
+    np.testing.assert_allclose(adapted.fit(X, y).predict(X_test), nh.fit(X, y).predict(X_test),
+                               rtol=1e-9, atol=1e-12)
+
+
+def test_unfitted_prior():
+    X_test = data()[2]
+    mean, std = AdaptedCoordinatesGPRegressor(basis=DISK.basis).predict(X_test, return_std=True)
+    np.testing.assert_array_equal(mean, 0)
+    np.testing.assert_allclose(std**2, np.einsum("inm->in", DISK.basis(X_test) ** 2))
+
+
+def line(X):
+    """D_q = R: a basis that fits the estimator checks' 1-D y."""
+    return np.ones((len(X), 1, 1))
+
+
+def test_sklearn_estimator_checks_and_param_validation():
+    from sklearn.utils.estimator_checks import check_estimator, check_param_validation
+
+    check_param_validation("AdaptedCoordinatesGPRegressor", AdaptedCoordinatesGPRegressor(basis=line))
+    results = check_estimator(AdaptedCoordinatesGPRegressor(basis=line), on_fail=None)
+    failures = [(r["check_name"], str(r["exception"])[:300]) for r in results if r["status"] == "failed"]
+    # the only failure: that check fits y with 5 outputs, and this basis has one
+    assert [name for name, _ in failures] == ["check_regressor_multioutput"]

@@ -1,0 +1,136 @@
+"""Systems: textbook constraints, A B = 0 and the rank; data; FromBasis."""
+
+import pickle
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+from sknhgp import NonholonomicGPRegressor
+from sknhgp.constraints import FromBasis
+from sknhgp.systems import (
+    ChaplyginSleigh,
+    KinematicCar,
+    NonholonomicIntegrator,
+    Unicycle,
+    VerticalRollingDisk,
+)
+
+SYSTEMS = {
+    "disk": (VerticalRollingDisk(), 2),
+    "disk R=0.5": (VerticalRollingDisk(radius=0.5), 2),
+    "unicycle": (Unicycle(), 1),
+    "sleigh": (ChaplyginSleigh(), 1),
+    "car": (KinematicCar(), 2),
+    "integrator": (NonholonomicIntegrator(), 1),
+}
+
+
+def states(system, n=50, seed=0):
+    return np.random.default_rng(seed).uniform(-4, 4, size=(n, system.n_coordinates))
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_constraint_annihilates_basis_and_ranks_are_right(name):
+    system, k = SYSTEMS[name]
+    X = states(system)
+    A, B = system.constraint(X), system.basis(X)
+    n = system.n_coordinates
+    assert A.shape == (50, k, n) and B.shape == (50, n, n - k)
+    assert np.abs(np.einsum("ikn,inm->ikm", A, B)).max() < 1e-12
+    assert all(np.linalg.matrix_rank(a) == k for a in A)
+    assert all(np.linalg.matrix_rank(b) == n - k for b in B)
+    for field in (system.true_field, system.nominal_field):
+        assert np.abs(np.einsum("ikn,in->ik", A, field(X))).max() < 1e-12
+
+
+def test_textbook_constraints():
+    q = np.array([[0.3, -0.2, 0.7, 1.1]])
+    phi, theta, psi = 0.7, 0.7, 1.1
+    np.testing.assert_allclose(
+        VerticalRollingDisk(radius=2.0).constraint(q)[0],
+        [[1, 0, 0, -2 * np.cos(phi)], [0, 1, 0, -2 * np.sin(phi)]],
+    )
+    np.testing.assert_allclose(Unicycle().constraint(q[:, :3])[0], [[np.sin(phi), -np.cos(phi), 0]])
+    np.testing.assert_allclose(
+        ChaplyginSleigh(a=0.4).constraint(q[:, :3])[0], [[-np.sin(theta), np.cos(theta), -0.4]]
+    )
+    np.testing.assert_allclose(NonholonomicIntegrator().constraint(q[:, :3])[0], [[-0.2, -0.3, 1]])
+    car = KinematicCar(length=2.0).constraint(q)[0]
+    np.testing.assert_allclose(car[1], [np.sin(theta + psi), -np.cos(theta + psi), -2 * np.cos(psi), 0])
+
+
+def test_rolling_disk_is_the_papers():
+    disk = VerticalRollingDisk()
+    q = np.array([[0.0, 0.0, 0.4, -1.3]])
+    phi, theta = 0.4, -1.3
+    nu1 = 1.0 + 0.10 * np.sin(phi) + 0.06 * np.cos(theta)
+    nu1 += 0.18 * (0.60 * np.sin(phi - theta) + 0.25 * np.cos(2 * theta))
+    nu2 = 0.35 + 0.08 * np.cos(phi) - 0.05 * np.sin(theta)
+    nu2 += 0.18 * (0.50 * np.cos(phi + theta) - 0.20 * np.sin(2 * phi))
+    np.testing.assert_allclose(disk.true_field(q)[0], [np.cos(phi) * nu1, np.sin(phi) * nu1, nu2, nu1])
+    # the paper's explicit projector for R = 1 (section V)
+    c, s = np.cos(phi), np.sin(phi)
+    P = np.array([[c * c / 2, s * c / 2, 0, c / 2], [s * c / 2, s * s / 2, 0, s / 2],
+                  [0, 0, 1, 0], [c / 2, s / 2, 0, 0.5]])
+    B = disk.basis(q)[0]
+    np.testing.assert_allclose(B @ np.linalg.solve(B.T @ B, B.T), P, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", ["disk", "unicycle", "car"])
+def test_training_data_follow_the_protocol(name):
+    system, _ = SYSTEMS[name]
+    X, y = system.training_data(random_state=0)
+    assert X.shape == y.shape == (system.n_train, system.n_coordinates)
+    residual = y - system.true_field(X)
+    assert np.std(residual) == pytest.approx(system.noise, rel=0.15)
+    X2, y2 = system.training_data(random_state=0)
+    np.testing.assert_array_equal(X, X2)
+    np.testing.assert_array_equal(y, y2)
+    t, q = system.test_trajectory()
+    assert q.shape == (len(t), system.n_coordinates)
+    np.testing.assert_allclose(q[0], system.test_initial_condition)
+    np.testing.assert_allclose(t[1] - t[0], system.dt)
+
+
+def test_observe_at_sampled_state():
+    disk = VerticalRollingDisk(observe_at_perturbed=False, noise=0.0)
+    X, y = disk.training_data(random_state=0)
+    assert np.abs(y - disk.true_field(X)).max() > 1e-3  # X is perturbed, y is not
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_from_basis_gives_the_same_distribution(name):
+    system, _ = SYSTEMS[name]
+    X = states(system, 20)
+    A = FromBasis(system.basis)(X)
+    B = system.basis(X)
+    assert np.abs(np.einsum("ikn,inm->ikm", A, B)).max() < 1e-12
+    P_from_basis = np.eye(system.n_coordinates) - np.linalg.pinv(A) @ A
+    A_true = system.constraint(X)
+    P_true = np.eye(system.n_coordinates) - np.linalg.pinv(A_true) @ A_true
+    np.testing.assert_allclose(P_from_basis, P_true, atol=1e-12)
+
+
+def test_from_basis_with_changing_rank():
+    def basis(X):
+        B = np.zeros((len(X), 3, 2))
+        B[:, 0, 0] = 1.0
+        B[:, 1, 1] = X[:, 0]  # vanishes at x = 0: rank drops to 1
+        return B
+
+    X = np.array([[0.0], [1.0]])
+    A = FromBasis(basis)(X)
+    assert A.shape == (2, 2, 3)
+    assert [np.linalg.matrix_rank(a) for a in A] == [2, 1]
+    assert np.abs(np.einsum("ikn,inm->ikm", A, basis(X))).max() < 1e-15
+
+
+def test_system_methods_survive_clone_and_pickle():
+    disk = VerticalRollingDisk(radius=0.7)
+    X, y = disk.training_data(random_state=0)
+    for constraint in (disk.constraint, FromBasis(disk.basis)):
+        gp = NonholonomicGPRegressor(constraint=constraint, alpha=1e-3).fit(X[:40], y[:40])
+        copy = pickle.loads(pickle.dumps(gp))
+        np.testing.assert_array_equal(copy.predict(X[40:50]), gp.predict(X[40:50]))
+        clone(gp).fit(X[:40], y[:40])

@@ -83,7 +83,11 @@ def evaluate(disk, field):
 
 
 def compare(seeds, disk=None, verbose=True):
-    """Fit every model on every seed's data: metrics (model -> list over seeds), first seed's curves."""
+    """Fit every model on every seed's data.
+
+    Returns metrics (model -> list over seeds) and curves (model -> the first
+    seed's curves, with ``Delta_all``, Delta(t) of every seed).
+    """
     disk = VerticalRollingDisk() if disk is None else disk
     metrics, curves = {}, {}
     for seed in seeds:
@@ -94,7 +98,8 @@ def compare(seeds, disk=None, verbose=True):
             values, seed_curves = evaluate(disk, field)
             metrics.setdefault(name, []).append(values)
             if seed == seeds[0]:
-                curves[name] = seed_curves
+                curves[name] = dict(seed_curves, Delta_all=[])
+            curves[name]["Delta_all"].append(seed_curves["Delta"])
             if verbose:
                 print(f"  seed {seed}  {name:28s} mean e_f {values['mean field error']:.4f}"
                       f"  max e_nh {values['max constraint violation']:.1e}"
@@ -142,14 +147,17 @@ def plot(curves, output_dir):
     for name in shown:
         q = curves[name]["trajectory"]
         ax.plot(q[:, 0], q[:, 1], label=name)
-    ax.set(xlabel="x", ylabel="y", title="Trajectories in the plane", aspect="equal")
+    ax.set(xlabel="x", ylabel="y", title="Trajectories in the plane (first seed)", aspect="equal")
     ax.legend(fontsize=7, loc="lower left", framealpha=0.9)
     save(fig, "trajectories")
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for name in shown:
-        ax.plot(t, curves[name]["Delta"], label=name)
-    ax.set(xlabel="t", ylabel=r"$\Delta(t)$", title="Planar tracking error")
+        runs = np.array(curves[name]["Delta_all"])
+        (line,) = ax.plot(t, runs.mean(axis=0), label=name)
+        ax.fill_between(t, runs.min(axis=0), runs.max(axis=0), color=line.get_color(), alpha=0.12)
+    ax.set(xlabel="t", ylabel=r"$\Delta(t)$",
+           title=f"Planar tracking error: mean and range over {len(runs)} seeds")
     ax.legend(fontsize=8)
     save(fig, "planar_error")
 
@@ -166,7 +174,7 @@ def plot(curves, output_dir):
     for name in shown:
         ax.plot(t, curves[name]["e_f"], label=name)
     ax.set(xlabel="t (along the test trajectory)", ylabel=r"$\|\hat f(q) - f^\star(q)\|$",
-           title="Field error")
+           title="Field error (first seed)")
     ax.legend(fontsize=8)
     save(fig, "field_error")
     return paths

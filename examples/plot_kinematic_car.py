@@ -1,6 +1,6 @@
 """
 A kinematic car: the same comparison on a system with two wheels that must not slip
-=================================================================================
+===================================================================================
 
 A car with rear axle at (x, y), heading theta and steering angle psi: neither
 wheel may slip sideways, two constraints (k = 2) on n = 4 coordinates:

@@ -135,11 +135,10 @@ def plot(curves, output_dir):
     t, q_true = curves["nominal"]["t"], curves["nominal"]["true_trajectory"]
     paths = []
 
-    def save(fig, name):
+    def save(fig, name):  # figures stay open, for the documentation's gallery
         path = output_dir / f"rolling_disk_{name}.png"
         fig.tight_layout()
         fig.savefig(path, dpi=120)
-        plt.close(fig)
         paths.append(path)
 
     fig, ax = plt.subplots(figsize=(6, 5))

@@ -62,6 +62,30 @@ class NonholonomicSystem:
         Start of the test trajectory.
     test_horizon : float
         Length of the test trajectory.
+
+    Examples
+    --------
+    A new system provides A, B and the two velocity fields in adapted
+    coordinates; data and fields come with the base class:
+
+    >>> import numpy as np
+    >>> from sknhgp.systems import NonholonomicSystem
+    >>> class Skate(NonholonomicSystem):
+    ...     coordinates, angles, perturbed = ("x", "y", "phi"), (2,), (2,)
+    ...     def constraint(self, X):
+    ...         phi = X[:, 2]
+    ...         return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], 1)[:, None, :]
+    ...     def basis(self, X):
+    ...         c, s, z = np.cos(X[:, 2]), np.sin(X[:, 2]), 0 * X[:, 2]
+    ...         return np.stack([np.stack([c, s, z], 1), np.stack([z, z, z + 1], 1)], 2)
+    ...     def nominal_velocity(self, X):
+    ...         return np.ones((len(X), 2))
+    ...     def disturbance(self, X):
+    ...         return 0.1 * np.sin(X[:, :2])
+    >>> skate = Skate([(0, 0, 0)], 0.1, 5.0, 20, 0.05, 0.01, True, (0, 0, 1), 5.0)
+    >>> X, y = skate.training_data(random_state=0)
+    >>> X.shape
+    (20, 3)
     """
 
     coordinates = ()
@@ -184,9 +208,11 @@ class VerticalRollingDisk(NonholonomicSystem):
         Nominal rolling and turning rates.
     epsilon : float, default=0.18
         Amplitude of the disturbance delta.
-    initial_conditions, dt, train_horizon, n_train, state_noise, noise, \
-observe_at_perturbed, test_initial_condition, test_horizon
-        See :class:`NonholonomicSystem`; defaults are the paper's protocol.
+    **protocol
+        ``initial_conditions``, ``dt``, ``train_horizon``, ``n_train``,
+        ``state_noise``, ``noise``, ``observe_at_perturbed``,
+        ``test_initial_condition``, ``test_horizon``: see
+        :class:`NonholonomicSystem`; the defaults are the paper's protocol.
 
     Examples
     --------

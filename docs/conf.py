@@ -1,0 +1,51 @@
+"""Sphinx configuration of the sknhgp documentation."""
+
+from pathlib import Path
+
+import sknhgp
+
+project = "sknhgp"
+author = "The sknhgp developers"
+copyright = "2026, The sknhgp developers"
+release = version = sknhgp.__version__
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.mathjax",
+    "numpydoc",
+    "sphinx_gallery.gen_gallery",
+]
+
+autosummary_generate = True
+# Class pages list their own methods (docs/_templates/autosummary/class.rst).
+numpydoc_show_class_members = False
+numpydoc_class_members_toctree = False
+
+templates_path = ["_templates"]
+# sphinx-gallery's reset_argv is a function, which Sphinx cannot pickle.
+suppress_warnings = ["config.cache"]
+exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py"]
+
+html_theme = "pydata_sphinx_theme"
+html_title = "sknhgp"
+html_theme_options = {"navigation_with_keys": False, "show_toc_level": 2}
+
+
+def _gallery_arguments(sphinx_gallery_conf, script_vars):
+    """Keep the build short: the rolling-disk reproduction runs 5 seeds here."""
+    if script_vars["src_file"].endswith("plot_rolling_disk.py"):
+        return ["--seeds", "5", "--output-dir", str(Path(__file__).parent / "_build" / "figures")]
+    return []
+
+
+sphinx_gallery_conf = {
+    "examples_dirs": "../examples",
+    "gallery_dirs": "auto_examples",
+    "filename_pattern": r"/plot_",
+    "ignore_pattern": r"quickstart\.py",
+    "reset_argv": _gallery_arguments,
+    "download_all_examples": False,
+    "within_subsection_order": "FileNameSortKey",
+    "remove_config_comments": True,
+}

@@ -1,0 +1,54 @@
+"""
+Posterior uncertainty along a trajectory, and samples that stay admissible
+==========================================================================
+
+The posterior of the nonholonomic GP is a distribution over admissible
+vector fields: its covariance is annihilated by A(q) from both sides and every
+posterior sample satisfies A(q) f(q) = 0, not only the mean. We fit the
+rolling disk with half of the paper's data, draw the std bands of every output
+along the test trajectory, and check the samples.
+"""
+
+import matplotlib.pyplot as plt
+import numpy as np
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from sknhgp import NonholonomicGPRegressor
+from sknhgp.kernels import ActiveDims
+from sknhgp.metrics import constraint_violation
+from sknhgp.systems import VerticalRollingDisk
+
+disk = VerticalRollingDisk(n_train=60)
+X, y = disk.training_data(random_state=0)
+t, q = disk.test_trajectory()
+t, q = t[::5], q[::5]  # 101 points along the test trajectory
+
+kernel = C(1.0) * ActiveDims(RBF([1.0, 1.0]), [2, 3]) + WhiteKernel(1e-2)
+gp = NonholonomicGPRegressor(kernel, constraint=disk.constraint, normalize_y=True).fit(X, y)
+mean, std = gp.predict(q, return_std=True)
+samples = gp.sample_y(q, n_samples=5, random_state=0)
+
+# %%
+# Every sample is an admissible field: ||A(q) f(q)|| stays at rounding level.
+A = disk.constraint(q)
+worst = max(constraint_violation(A, samples[:, :, s]).max() for s in range(samples.shape[2]))
+print(f"largest ||A f|| over 5 posterior samples: {worst:.1e}")
+_, cov = gp.predict(q[:20], return_cov=True)  # (20 * 4, 20 * 4), sample-major
+A_cov = np.einsum("ikn,injm->ikjm", A[:20], cov.reshape(20, 4, 20, 4))
+print(f"largest |A Sigma| of the joint covariance (20 points): {np.abs(A_cov).max():.1e}")
+
+fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+truth = disk.true_field(q)
+for a, (ax, name) in enumerate(zip(axes.ravel(), ["x'", "y'", "phi'", "theta'"])):
+    ax.fill_between(t, mean[:, a] - 2 * std[:, a], mean[:, a] + 2 * std[:, a],
+                    alpha=0.3, label="mean ± 2 std")
+    ax.plot(t, samples[:, a, :], lw=0.7, color="C1", alpha=0.7)
+    ax.plot(t, truth[:, a], "k", lw=1.5, label="true")
+    ax.plot(t, mean[:, a], "C0", label="posterior mean")
+    ax.set(ylabel=name)
+axes[0, 0].legend(fontsize=8)
+for ax in axes[1]:
+    ax.set(xlabel="t along the test trajectory")
+fig.suptitle("Rolling disk: posterior bands and samples (orange), all admissible")
+fig.tight_layout()

@@ -15,7 +15,7 @@ from sklearn.base import (
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, Kernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
-from sklearn.utils import check_random_state
+from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import validate_data
 
@@ -23,6 +23,9 @@ from ._basis import DistributionBasis
 from ._callables import evaluate_constraint, evaluate_prior_mean
 from ._likelihood import fit_reduced
 from ._noise import white_noise
+
+# Working memory of one block of query points in predict (mean and std).
+_BLOCK_BYTES = 64 * 2**20
 
 _FACTOR_ERROR = (
     "The reduced Gram matrix of kernel {kernel} is not positive definite, or an "
@@ -380,9 +383,10 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         return reduced.log_likelihood
 
     # ------------------------------------------------------------------- predict
-    def _model(self, X):
+    def _model(self, X, validate=True):
         """Validated X and what predicting there needs: kernel, frames, mean of f."""
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        if validate:
+            X = validate_data(self, X, reset=False, dtype=np.float64)
         fitted = hasattr(self, "X_train_")
         if fitted:
             kernel, n_outputs, one_dim = self.kernel_, self.n_outputs_, self._one_dimensional
@@ -465,6 +469,11 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         predictive distribution of a new noisy observation adds
         ``noise_variance_ + alpha`` to every output's variance.
 
+        The mean and std are computed in blocks of query points, so their
+        working memory is bounded (about 64 MiB beyond the fitted model and
+        the returned arrays) whatever the number of query points. The joint
+        covariance is (n_samples * n_outputs)^2 numbers and is not blocked.
+
         Parameters
         ----------
         X : array-like of shape (n_samples, n_features)
@@ -489,16 +498,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """
         if return_std and return_cov:
             raise RuntimeError("At most one of return_std or return_cov can be requested.")
-        X, kernel, basis, mean, one_dim = self._model(X)
-        scale2 = self._y_scale**2 if hasattr(self, "X_train_") else 1.0
-        squeeze = (lambda a: a[:, 0]) if one_dim else (lambda a: a)
-        if return_std:
-            var = self._latent_variance(kernel, X, basis)
-            tolerance = 1e-8 * max(np.max(np.abs(kernel.diag(X)), initial=0), 1.0)
-            if np.any(var < -tolerance):
-                warnings.warn("Predicted variances smaller than 0. Setting those variances to 0.")
-            return squeeze(mean), squeeze(np.sqrt(np.maximum(var, 0) * scale2))
         if return_cov:
+            X, kernel, basis, mean, one_dim = self._model(X)
             cov, m = self._latent_covariance(kernel, X, basis)
             if m is not None:
                 U = basis.columns[:m].T
@@ -506,8 +507,42 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             else:
                 rows = basis.lift(cov).reshape(-1, basis.n_reduced)
                 cov = basis.lift(rows.T).reshape(rows.shape[0], rows.shape[0])
-            return squeeze(mean), cov * scale2
-        return squeeze(mean)
+            scale2 = self._y_scale**2 if hasattr(self, "X_train_") else 1.0
+            return (mean[:, 0] if one_dim else mean), cov * scale2
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        outputs = None
+        for rows in gen_batches(X.shape[0], self._block_size()):
+            block = self._predict_block(X[rows], return_std)
+            block = block if return_std else (block,)
+            if outputs is None:
+                outputs = [np.empty((X.shape[0],) + b.shape[1:]) for b in block]
+            for out, b in zip(outputs, block):
+                out[rows] = b
+        return tuple(outputs) if return_std else outputs[0]
+
+    def _block_size(self):
+        """Test points per block, so that a block's temporaries stay near _BLOCK_BYTES.
+
+        The largest is the (points, n, M) matrix of explained covariances of the
+        std; the kernel row k(x, X_train) and the frames are smaller.
+        """
+        if not hasattr(self, "X_train_"):
+            return 4096
+        per_point = 8 * self.n_outputs_ * max(self.alpha_.shape[0], self.X_train_.shape[0])
+        return max(1, _BLOCK_BYTES // (3 * per_point))
+
+    def _predict_block(self, X, return_std):
+        """Mean (and std) at a block of already validated query points."""
+        X, kernel, basis, mean, one_dim = self._model(X, validate=False)
+        squeeze = (lambda a: a[:, 0]) if one_dim else (lambda a: a)
+        if not return_std:
+            return squeeze(mean)
+        var = self._latent_variance(kernel, X, basis)
+        tolerance = 1e-8 * max(np.max(np.abs(kernel.diag(X)), initial=0), 1.0)
+        if np.any(var < -tolerance):
+            warnings.warn("Predicted variances smaller than 0. Setting those variances to 0.")
+        scale2 = self._y_scale**2 if hasattr(self, "X_train_") else 1.0
+        return squeeze(mean), squeeze(np.sqrt(np.maximum(var, 0) * scale2))
 
     def sample_y(self, X, n_samples=1, random_state=0):
         """Draw admissible vector fields from the posterior (or prior) at X.

@@ -174,3 +174,19 @@ def test_grid_search_over_nested_kernel_parameters_serial_and_parallel(unicycle)
     assert best != 0.1  # far too short for this smooth field
     assert parallel.best_estimator_.kernel_.k2.length_scale == best
     assert violation(unicycle_constraint(X_test), parallel.predict(X_test)) < 1e-10
+
+
+def test_prediction_in_blocks_equals_prediction_at_once(unicycle, monkeypatch):
+    import sknhgp._regressor as regressor
+
+    X, Y, X_test = unicycle
+    for constraint in (unicycle_constraint, None):
+        gp = _model(constraint).fit(X, Y)
+        mean, std = gp.predict(X_test, return_std=True)
+        monkeypatch.setattr(regressor, "_BLOCK_BYTES", 1)  # one point per block
+        assert gp._block_size() == 1
+        block_mean, block_std = gp.predict(X_test, return_std=True)
+        np.testing.assert_allclose(block_mean, mean, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(block_std, std, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(gp.predict(X_test), mean, rtol=1e-12, atol=1e-15)
+        monkeypatch.undo()

@@ -6,7 +6,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import validate_data
 
-from ._callables import _call, _check_finite, evaluate_prior_mean
+from ._callables import evaluate_basis, evaluate_prior_mean
 from ._regressor import NonholonomicGPRegressor
 
 
@@ -90,16 +90,6 @@ class AdaptedCoordinatesGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstima
         self.copy_X_train = copy_X_train
         self.random_state = random_state
 
-    def _basis(self, X, n_outputs):
-        B = _call(self.basis, "basis", X)
-        if B.ndim != 3 or B.shape[0] != X.shape[0] or (n_outputs and B.shape[1] != n_outputs):
-            raise ValueError(
-                "basis(X) must return B of shape (n_samples, n_outputs, m) with "
-                f"n_samples={X.shape[0]}, n_outputs={n_outputs}; got shape {B.shape}"
-            )
-        _check_finite(B, "basis")
-        return B
-
     def _coordinate_gp(self, random_state=None):
         return GaussianProcessRegressor(
             self.kernel, alpha=self.alpha, optimizer=self.optimizer,
@@ -127,7 +117,7 @@ class AdaptedCoordinatesGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstima
         Y = y.reshape(y.shape[0], -1)
         self.n_outputs_ = Y.shape[1]
         self._one_dimensional = y.ndim == 1
-        B = self._basis(X, self.n_outputs_)
+        B = evaluate_basis(self.basis, X, self.n_outputs_)
         nu = np.einsum("imn,in->im", np.linalg.pinv(B), Y - self._mean(X, self.n_outputs_))
         rng = check_random_state(self.random_state)
         self.estimators_ = [
@@ -143,13 +133,13 @@ class AdaptedCoordinatesGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstima
     def _mean(self, X, n_outputs):
         if self.prior_mean is None:
             return np.zeros((X.shape[0], n_outputs))
-        return evaluate_prior_mean(self.prior_mean, X, n_outputs, False)
+        return evaluate_prior_mean(self.prior_mean, X, n_outputs, self._predicts_1d())
 
     def _coordinates(self, X):
         """Validated X, B(X), the GPs of nu (unfitted: priors) and the projected mean."""
         X = validate_data(self, X, reset=False, dtype=np.float64)
         fitted = hasattr(self, "estimators_")
-        B = self._basis(X, self.n_outputs_ if fitted else None)
+        B = evaluate_basis(self.basis, X, self.n_outputs_ if fitted else None)
         gps = self.estimators_ if fitted else [self._coordinate_gp()] * B.shape[2]
         nu_mean = np.einsum("imn,in->im", np.linalg.pinv(B), self._mean(X, B.shape[1]))
         return X, B, gps, nu_mean

@@ -86,6 +86,11 @@ class DistributionBasis:
             return None
         return self.n_outputs - int(self.rank[0])
 
+    @property
+    def kronecker(self):
+        """Every point has the same frame: the reduced Gram matrix is K (x) I_m."""
+        return self.shared and self.uniform_dim is not None
+
     def rotate(self, Y):
         """Coordinates of Y (n_points, n) in the adapted frames V(q_i)^T y_i."""
         return np.einsum("ijk,ik->ij", self.rotation, Y)

@@ -58,3 +58,16 @@ def evaluate_prior_mean(prior_mean, X, n_outputs, one_dimensional):
         )
     _check_finite(mean, "prior_mean")
     return mean
+
+
+def evaluate_basis(basis, X, n_outputs=None):
+    """B = basis(X), checked to have shape (n_samples, n_outputs, m) and be finite."""
+    B = _call(basis, "basis", X)
+    if B.ndim != 3 or B.shape[0] != X.shape[0] or (n_outputs and B.shape[1] != n_outputs):
+        raise ValueError(
+            "basis(X) must return B of shape (n_samples, n_outputs, m) with "
+            f"n_samples={X.shape[0]}" + (f", n_outputs={n_outputs}" if n_outputs else "")
+            + f"; got shape {B.shape}"
+        )
+    _check_finite(B, "basis")
+    return B

@@ -40,6 +40,8 @@ class ReducedCholesky:
 
     def _apply(self, func, R):
         rows = self.L.shape[0]
+        if rows == 0:  # D_q = {0} at every training point: nothing to solve
+            return np.zeros(R.shape)
         stacked = R.reshape(rows, -1)  # Kronecker: (N, m * c); else (M, c)
         return func(stacked).reshape(R.shape)
 
@@ -57,6 +59,8 @@ class ReducedCholesky:
 
     def inverse(self):
         """(K + S)^{-1} or G^{-1} (the matrix that L factors), symmetric."""
+        if self.L.shape[0] == 0:
+            return np.zeros((0, 0))
         inv, info = lapack.dpotri(self.L, lower=True)
         if info != 0:
             raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
@@ -99,7 +103,7 @@ def fit_reduced(basis, K, noise, z, off_energy, K_gradient=None, noise_gradient=
     """
     n_points = basis.n_points
     m = basis.uniform_dim
-    kron = basis.shared and m is not None
+    kron = basis.kronecker
     if kron:
         G = K.copy()
         G[np.diag_indices_from(G)] += noise

@@ -66,7 +66,7 @@ def white_noise(kernel):
             (kernel.k1, kernel.k2, True),
             (kernel.k2, kernel.k1, False),
         ):
-            if isinstance(scale, ConstantKernel) and not _contains_white(scale):
+            if isinstance(scale, ConstantKernel):
                 c = scale.constant_value
                 v, g = white_noise(noisy)
                 g_scale = np.full(scale.theta.shape[0], c * v)

@@ -20,9 +20,9 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import validate_data
 
 from ._basis import DistributionBasis
-from ._callables import evaluate_constraint, evaluate_prior_mean
+from ._callables import _call, evaluate_constraint, evaluate_prior_mean
 from ._likelihood import fit_reduced
-from ._noise import white_noise
+from ._noise import _contains_white, white_noise
 
 # Working memory of one block of query points in predict (mean and std).
 _BLOCK_BYTES = 64 * 2**20
@@ -33,6 +33,10 @@ _FACTOR_ERROR = (
     "parameter of NonholonomicGPRegressor or add a WhiteKernel to the kernel "
     "(e.g. C * RBF + WhiteKernel) so that the observation noise is learned."
 )
+
+
+def _default_kernel():
+    return C(1.0) * RBF(1.0)
 
 
 class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
@@ -98,7 +102,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         Further optimiser runs from log-uniform draws inside the bounds.
     normalize_y : bool, default=False
         Centre and scale the targets in a way that commutes with the
-        constraint: the per-output mean of the residual ``y - mu`` joins the
+        constraint: the per-output mean of the residual ``y - P mu`` joins the
         prior mean (and is projected with it), and a single scale, the RMS of
         the centred residual over all outputs, divides every output. A
         per-output scale would rotate D_q and break A f = 0. For 1-D y this is
@@ -231,7 +235,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self : NonholonomicGPRegressor
             The fitted estimator.
         """
-        self.kernel_ = C(1.0) * RBF(1.0) if self.kernel is None else clone(self.kernel)
+        self.__dict__.pop("alpha_", None)  # a failed refit must not look fitted
+        self.kernel_ = _default_kernel() if self.kernel is None else clone(self.kernel)
         self._rng = check_random_state(self.random_state)
         X, y = validate_data(
             self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
@@ -249,7 +254,9 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             raise ValueError("alpha must be finite and non-negative")
 
         basis = self._distribution(X, n_outputs)
-        residual = Y - self._mean(X, n_outputs, one_dimensional)
+        # Only P(q) mu(q) enters the model: its off-distribution part must not
+        # shift or scale the targets.
+        residual = Y - basis.project(self._mean(X, n_outputs, one_dimensional))
         if self.normalize_y:
             self._y_mean = residual.mean(axis=0)
             rms = np.sqrt(np.mean((residual - self._y_mean) ** 2))
@@ -265,6 +272,13 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self._reduced_targets = basis.reduce((residual - self._y_mean) / self._y_scale)
         self._off_energy = basis.off_distribution_energy(Y / self._y_scale)
         self._noise_floor = np.broadcast_to(alpha, (n_samples,))
+        unexplained = (self._off_energy > 0) & (self._noise_floor <= 0)
+        if np.any(unexplained) and not _contains_white(self.kernel_):
+            raise ValueError(
+                f"{np.count_nonzero(unexplained)} of {n_samples} samples have a part of y "
+                "outside D_q, which only noise can explain, but alpha=0 and the kernel has "
+                "no WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
+            )
 
         if self.optimizer is not None and self.kernel_.n_dims > 0:
             self.kernel_.theta = self._optimize_theta()
@@ -387,21 +401,21 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """Validated X and what predicting there needs: kernel, frames, mean of f."""
         if validate:
             X = validate_data(self, X, reset=False, dtype=np.float64)
-        fitted = hasattr(self, "X_train_")
+        fitted = self._is_fitted()
         if fitted:
             kernel, n_outputs, one_dim = self.kernel_, self.n_outputs_, self._one_dimensional
             basis = self._distribution(X, n_outputs)
-        elif self.constraint is not None:
-            kernel = C(1.0) * RBF(1.0) if self.kernel is None else self.kernel
-            A = evaluate_constraint(self.constraint, X)
-            basis, n_outputs, one_dim = DistributionBasis.from_constraint(A), A.shape[2], False
-        else:
-            kernel = C(1.0) * RBF(1.0) if self.kernel is None else self.kernel
-            n_outputs, one_dim = 1, True
-            if self.prior_mean is not None:
-                shape = np.shape(self.prior_mean(X))
+        else:  # the prior: the output dimension comes from the constraint or prior mean
+            kernel = _default_kernel() if self.kernel is None else self.kernel
+            if self.constraint is not None:
+                A = evaluate_constraint(self.constraint, X)
+                basis, n_outputs, one_dim = DistributionBasis.from_constraint(A), A.shape[2], False
+            else:
+                shape = (X.shape[0],) if self.prior_mean is None else (
+                    _call(self.prior_mean, "prior_mean", X).shape
+                )
                 n_outputs, one_dim = (1, True) if len(shape) == 1 else (shape[1], False)
-            basis = DistributionBasis.unconstrained(X.shape[0], n_outputs)
+                basis = DistributionBasis.unconstrained(X.shape[0], n_outputs)
         mean = self._mean(X, n_outputs, one_dim)
         if fitted:
             mean = mean + self._y_mean
@@ -411,17 +425,17 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             mean += self._y_scale * basis.project(kernel(X, self.X_train_) @ weights)
         return X, kernel, basis, mean, one_dim
 
+    def _is_fitted(self):
+        return hasattr(self, "alpha_")
+
     def _kronecker_with_training(self, basis):
         """True when test and training points share one frame: K (x) P structure."""
-        if not hasattr(self, "X_train_"):
-            return basis.shared and basis.uniform_dim is not None
+        if not self._is_fitted():
+            return basis.kronecker
         train = self._train_basis
         return (
-            train.shared
-            and basis.shared
-            and train.uniform_dim is not None
-            and basis.uniform_dim == train.uniform_dim
-            and basis.n_points > 0
+            train.kronecker
+            and basis.kronecker
             and np.array_equal(basis.rotation[0], train.rotation[0])
         )
 
@@ -430,7 +444,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
 
         Scalar form (N, n_test) when ``kron``, else (M, M_test).
         """
-        if not hasattr(self, "X_train_"):
+        if not self._is_fitted():
             return np.zeros((0, X.shape[0] if kron else basis.n_reduced))
         cross = kernel(X, self.X_train_)
         if kron:
@@ -467,7 +481,9 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         The std, covariance and samples are those of the latent admissible
         field f, without observation noise: only f satisfies A f = 0. The
         predictive distribution of a new noisy observation adds
-        ``noise_variance_ + alpha`` to every output's variance.
+        ``noise_variance_`` (and ``alpha``, in the units of the normalised
+        targets when ``normalize_y=True``, as in scikit-learn) to every
+        output's variance.
 
         The mean and std are computed in blocks of query points, so their
         working memory is bounded (about 64 MiB beyond the fitted model and
@@ -507,7 +523,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             else:
                 rows = basis.lift(cov).reshape(-1, basis.n_reduced)
                 cov = basis.lift(rows.T).reshape(rows.shape[0], rows.shape[0])
-            scale2 = self._y_scale**2 if hasattr(self, "X_train_") else 1.0
+            scale2 = self._y_scale**2 if self._is_fitted() else 1.0
             return (mean[:, 0] if one_dim else mean), cov * scale2
         X = validate_data(self, X, reset=False, dtype=np.float64)
         outputs = None
@@ -526,7 +542,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         The largest is the (points, n, M) matrix of explained covariances of the
         std; the kernel row k(x, X_train) and the frames are smaller.
         """
-        if not hasattr(self, "X_train_"):
+        if not self._is_fitted():
             return 4096
         per_point = 8 * self.n_outputs_ * max(self.alpha_.shape[0], self.X_train_.shape[0])
         return max(1, _BLOCK_BYTES // (3 * per_point))
@@ -541,7 +557,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         tolerance = 1e-8 * max(np.max(np.abs(kernel.diag(X)), initial=0), 1.0)
         if np.any(var < -tolerance):
             warnings.warn("Predicted variances smaller than 0. Setting those variances to 0.")
-        scale2 = self._y_scale**2 if hasattr(self, "X_train_") else 1.0
+        scale2 = self._y_scale**2 if self._is_fitted() else 1.0
         return squeeze(mean), squeeze(np.sqrt(np.maximum(var, 0) * scale2))
 
     def sample_y(self, X, n_samples=1, random_state=0):
@@ -566,7 +582,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """
         rng = check_random_state(random_state)
         X, kernel, basis, mean, one_dim = self._model(X)
-        scale = self._y_scale if hasattr(self, "X_train_") else 1.0
+        scale = self._y_scale if self._is_fitted() else 1.0
         cov, m = self._latent_covariance(kernel, X, basis)
         eigenvalues, eigenvectors = np.linalg.eigh(cov)
         root = eigenvectors * np.sqrt(np.maximum(eigenvalues, 0))

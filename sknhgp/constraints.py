@@ -9,7 +9,7 @@ constraint whose kernel is exactly the span of B(q).
 import numpy as np
 
 from ._basis import rank_tolerance
-from ._callables import _call, _check_finite
+from ._callables import evaluate_basis
 
 __all__ = ["FromBasis"]
 
@@ -51,13 +51,7 @@ class FromBasis:
         self.basis = basis
 
     def __call__(self, X):
-        B = _call(self.basis, "basis", X)
-        if B.ndim != 3 or B.shape[0] != X.shape[0]:
-            raise ValueError(
-                f"basis(X) must return B of shape (n_samples, n, m) with "
-                f"n_samples={X.shape[0]}; got shape {B.shape}"
-            )
-        _check_finite(B, "basis")
+        B = evaluate_basis(self.basis, X)
         u, s, _ = np.linalg.svd(B, full_matrices=True)
         rank = np.sum(s > rank_tolerance(s, B.shape[1:])[:, None], axis=1)
         n = B.shape[1]

@@ -339,7 +339,8 @@ class Unicycle(_Planar):
 class ChaplyginSleigh(_Planar):
     r"""The Chaplygin sleigh: q = (x, y, theta), the knife edge at distance ``a``.
 
-    The blade at (x, y) + a (cos theta, sin theta) cannot move sideways:
+    The blade at (x, y) - a (cos theta, sin theta), a behind the point (x, y)
+    along the heading, cannot move sideways:
     A(q) = [-sin theta, cos theta, -a] (k = 1, the constraint couples
     translation and rotation, unlike the unicycle's);
     B(q) = [(cos theta, sin theta, 0), (-a sin theta, a cos theta, 1)].

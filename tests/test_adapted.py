@@ -93,3 +93,10 @@ def test_sklearn_estimator_checks_and_param_validation():
     failures = [(r["check_name"], str(r["exception"])[:300]) for r in results if r["status"] == "failed"]
     # the only failure: that check fits y with 5 outputs, and this basis has one
     assert [name for name, _ in failures] == ["check_regressor_multioutput"]
+
+
+def test_one_dimensional_targets_and_prior_mean():
+    X, y, X_test = data()
+    gp = AdaptedCoordinatesGPRegressor(basis=line, prior_mean=lambda Z: Z[:, 0]).fit(X, y[:, 0])
+    assert gp.predict(X_test).shape == (len(X_test),)
+    assert gp.sample_y(X_test, 3).shape == (len(X_test), 3)

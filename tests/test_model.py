@@ -144,3 +144,65 @@ def test_user_optimizer_and_restarts_are_used():
     np.testing.assert_allclose(gp.kernel_.theta, best)
     fixed = NonholonomicGPRegressor(C(2.0) * RBF(0.5), optimizer=None).fit(X, Y)
     assert fixed.kernel_.k1.constant_value == 2.0 and fixed.kernel_.k2.length_scale == 0.5
+
+
+def test_normalisation_ignores_the_off_distribution_part_of_the_nominal_model():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(30, 3))
+    Y = np.column_stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]])
+    Y += 0.01 * rng.normal(size=Y.shape)
+    sideways = unicycle_constraint(X)[:, 0, :]  # unit normal to D_q
+
+    def admissible_nominal(Z):
+        return np.column_stack([np.cos(Z[:, 2]), np.sin(Z[:, 2]), np.zeros(len(Z))])
+
+    def offset_nominal(Z):
+        return admissible_nominal(Z) + 50 * unicycle_constraint(Z)[:, 0, :]
+
+    assert np.abs(offset_nominal(X) - admissible_nominal(X) - 50 * sideways).max() < 1e-12
+    fits = [
+        NonholonomicGPRegressor(
+            C(1.0) * RBF(1.0) + WhiteKernel(1e-3), constraint=unicycle_constraint,
+            prior_mean=nominal_model, normalize_y=True, optimizer=None,
+        ).fit(X, Y)
+        for nominal_model in (admissible_nominal, offset_nominal)
+    ]
+    assert fits[0]._y_scale == pytest.approx(fits[1]._y_scale, rel=1e-12)
+    assert fits[0].log_marginal_likelihood_value_ == pytest.approx(
+        fits[1].log_marginal_likelihood_value_, rel=1e-10
+    )
+    X_test = rng.uniform(-2, 2, size=(5, 3))
+    np.testing.assert_allclose(fits[0].predict(X_test), fits[1].predict(X_test), atol=1e-12)
+
+
+class Rotations:
+    """A(q) an invertible 2 x 2 rotation: D_q = {0} at every q."""
+
+    def __call__(self, X):
+        c, s = np.cos(X[:, 0]), np.sin(X[:, 0])
+        return np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)
+
+
+def test_no_admissible_direction_anywhere():
+    rng = np.random.default_rng(0)
+    X, Y = rng.normal(size=(6, 1)), rng.normal(size=(6, 2))
+    kernel = C(1.0) * RBF(1.0) + WhiteKernel(0.5)
+    gp = NonholonomicGPRegressor(kernel, constraint=Rotations()).fit(X, Y)
+    assert gp.noise_variance_ == pytest.approx(np.mean(Y**2), rel=1e-4)  # all noise
+    mean, std = gp.predict(X, return_std=True)
+    np.testing.assert_array_equal(mean, 0)
+    np.testing.assert_allclose(std, 0, atol=1e-12)
+    assert gp.sample_y(X, 2).shape == (6, 2, 2)
+
+
+def test_a_failed_refit_leaves_the_prior_not_a_broken_model():
+    rng = np.random.default_rng(0)
+    X, Y = rng.normal(size=(8, 3)), rng.normal(size=(8, 3))
+    gp = NonholonomicGPRegressor(C(1.0) * RBF(1.0), alpha=1e-2, optimizer=None).fit(X, Y)
+    X_dup = X.copy()
+    X_dup[1] = X_dup[0]
+    gp.set_params(alpha=0.0)
+    with pytest.raises(np.linalg.LinAlgError):
+        gp.fit(X_dup, Y)
+    mean = gp.predict(X[:2])  # the prior, not an AttributeError
+    np.testing.assert_array_equal(mean, 0)

@@ -4,10 +4,12 @@ from . import constraints, kernels, metrics, systems
 from ._adapted import AdaptedCoordinatesGPRegressor
 from ._regressor import NonholonomicGPRegressor
 from ._rollout import rollout
+from ._sparse import SparseNonholonomicGPRegressor
 
 __all__ = [
     "NonholonomicGPRegressor",
     "AdaptedCoordinatesGPRegressor",
+    "SparseNonholonomicGPRegressor",
     "rollout",
     "constraints",
     "kernels",

@@ -235,7 +235,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self : NonholonomicGPRegressor
             The fitted estimator.
         """
-        self.__dict__.pop("alpha_", None)  # a failed refit must not look fitted
+        self.__dict__.pop("log_marginal_likelihood_value_", None)  # a failed refit is not fitted
         self.kernel_ = _default_kernel() if self.kernel is None else clone(self.kernel)
         self._rng = check_random_state(self.random_state)
         X, y = validate_data(
@@ -280,6 +280,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
                 "no WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
             )
 
+        self._prepare_approximation(X)
         if self.optimizer is not None and self.kernel_.n_dims > 0:
             self.kernel_.theta = self._optimize_theta()
             self.kernel_._check_bounds_params()  # warns of optima at a bound, as sklearn
@@ -287,12 +288,21 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             reduced = self._fit_reduced(self.kernel_)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(_FACTOR_ERROR.format(kernel=self.kernel_)) from exc
+        self._store_posterior(reduced)
+        self.noise_variance_ = white_noise(self.kernel_)[0] * self._y_scale**2
+        self.log_marginal_likelihood_value_ = reduced.log_likelihood
+        return self
+
+    def _prepare_approximation(self, X):
+        """Hook for approximations that choose something from X before fitting."""
+
+    def _store_posterior(self, reduced):
+        """Keep what prediction needs from the final factorisation."""
         self._factor = reduced.factor
         self.L_ = reduced.factor.L
         self.alpha_ = reduced.alpha
-        self.log_marginal_likelihood_value_ = reduced.log_likelihood
-        self.noise_variance_ = white_noise(self.kernel_)[0] * self._y_scale**2
-        return self
+        # the posterior mean of the unprojected g: g(x) = k(x, support) @ weights
+        self._support, self._weights = self.X_train_, self._train_basis.lift(self.alpha_)
 
     def _fit_reduced(self, kernel, eval_gradient=False):
         """Factor the reduced Gram matrix of the training data at kernel.theta."""
@@ -421,12 +431,12 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             mean = mean + self._y_mean
         mean = basis.project(mean)
         if fitted:
-            weights = self._train_basis.lift(self.alpha_)  # g(x) = k(x, X) @ weights
-            mean += self._y_scale * basis.project(kernel(X, self.X_train_) @ weights)
+            g = kernel(X, self._support) @ self._weights
+            mean += self._y_scale * basis.project(g)
         return X, kernel, basis, mean, one_dim
 
     def _is_fitted(self):
-        return hasattr(self, "alpha_")
+        return hasattr(self, "log_marginal_likelihood_value_")
 
     def _kronecker_with_training(self, basis):
         """True when test and training points share one frame: K (x) P structure."""

@@ -1,0 +1,338 @@
+r"""A sparse nonholonomic GP: Titsias' collapsed bound with inducing points.
+
+The latent field is f = P g with g ~ GP(0, k I_n). Inducing variables are the
+values u = g(Z) at M_u inducing inputs Z in configuration space, so
+Cov(u) = K_uu (x) I_n and Cov(u, z_i) = k(Z, q_i) U_i^T. The Nystrom
+approximation of the reduced Gram matrix is then the exact one with the scalar
+kernel replaced by Q = K_fu K_uu^{-1} K_uf, and the collapsed bound (Titsias,
+2009; GPflow's SGPR) is
+
+    F = log N(z | 0, Q_NH + S) - 1/2 sum_i m_i (k(q_i, q_i) - Q_ii) / s_i^2
+        + (the exact off-distribution term),
+
+computed through the (M_u n) x (M_u n) matrix
+
+    Sigma = K_uu (x) I_n + sum_i s_i^-2 (k_i k_i^T) (x) P(q_i),    k_i = k(Z, q_i),
+
+in blocks of training points: O(N n^2 M_u^2) time, O(M_u^2 n^2 + M_u B) memory
+(factored in whitened form, see sparse_bound).
+The posterior mean of g is k(x, Z) beta with beta = Sigma^{-1} c,
+c = sum_i s_i^-2 k_i (U_i z_i)^T, and predictions are projected at the query
+points, so they are admissible whatever the approximation.
+"""
+
+from dataclasses import dataclass
+from numbers import Integral
+
+import numpy as np
+from scipy.linalg import cho_solve, cholesky, solve_triangular
+from sklearn.cluster import KMeans
+from sklearn.utils import check_random_state, gen_batches
+from sklearn.utils._param_validation import Interval, StrOptions
+
+from ._likelihood import LOG_2PI, ReducedCholesky
+from ._noise import white_noise
+from ._regressor import _BLOCK_BYTES, NonholonomicGPRegressor
+
+# Added to K_uu, relative to its largest entry: the smallest of these that factors.
+_JITTERS = (1e-10, 1e-8, 1e-6)
+
+
+def _factor_inducing(K_uu, dK_uu):
+    """Cholesky of K_uu + jitter * max(diag K_uu) I, and the gradient of that matrix."""
+    largest = int(np.argmax(np.diag(K_uu)))
+    scale = max(K_uu[largest, largest], 1e-300)
+    for jitter in _JITTERS:
+        try:
+            L = cholesky(K_uu + jitter * scale * np.eye(len(K_uu)), lower=True,
+                         check_finite=False)
+        except np.linalg.LinAlgError:
+            continue
+        if dK_uu is not None:  # the jitter follows the prior variance
+            dK_uu = dK_uu + jitter * np.eye(len(K_uu))[:, :, None] * dK_uu[largest, largest]
+        return L, dK_uu
+    raise np.linalg.LinAlgError("K_uu is not positive definite: use fewer inducing points")
+
+
+@dataclass
+class SparseFit:
+    """What the bound at one theta leaves for prediction."""
+
+    L_uu: np.ndarray  # Cholesky of K_uu + jitter
+    L_sigma: np.ndarray  # Cholesky of Sigma, (M_u n) x (M_u n)
+    beta: np.ndarray  # Sigma^{-1} c, shape (M_u, n)
+    log_likelihood: float
+    gradient: np.ndarray | None
+
+
+def _projectors(basis, rows):
+    """P(q_i) for the training points ``rows``, shape (len, n, n)."""
+    frames = basis.rotation[rows] * basis.in_distribution[rows][:, :, None]
+    return np.einsum("iak,ial->ikl", frames, frames)
+
+
+def _signal(kernel, X, noise_var, noise_grad, eval_gradient):
+    """k(X) without its WhiteKernel part (and its gradient)."""
+    if eval_gradient:
+        K, dK = kernel(X, eval_gradient=True)
+        dK[np.arange(len(X)), np.arange(len(X))] -= noise_grad
+    else:
+        K, dK = kernel(X), None
+    K[np.diag_indices_from(K)] -= noise_var
+    return K, dK
+
+
+def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False, block=1024):
+    """Collapsed evidence lower bound of the sparse NH GP and its gradient.
+
+    Parameters are those of :func:`sknhgp._likelihood.fit_reduced`, with the
+    training inputs X, the inducing inputs Z and the kernel itself (its
+    gradient with respect to the inducing-point blocks is evaluated here).
+    ``noise`` is s_i^2 per training point.
+    """
+    n = basis.n_outputs
+    n_u = Z.shape[0]
+    noise_var, noise_grad = white_noise(kernel)
+    constrained = basis.rank > 0
+    if np.any(noise <= 0):
+        raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
+    D = 1.0 / noise
+    m = n - basis.rank
+    V = basis.lift(z)  # U_i z_i, ambient
+
+    K_uu, dK_uu = _signal(kernel, Z, noise_var, noise_grad, eval_gradient)
+    L_uu, dK_uu = _factor_inducing(K_uu, dK_uu)
+
+    # Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
+    # Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
+    # well conditioned when K_uu is nearly singular or the noise is tiny.
+    sigma_w = np.zeros((n_u, n, n_u, n))
+    sigma_w[:, np.arange(n), :, np.arange(n)] = np.eye(n_u)
+    c_w = np.zeros((n_u, n))
+    trace = 0.0
+    blocks = list(gen_batches(X.shape[0], block))
+    for rows in blocks:
+        A = solve_triangular(L_uu, kernel(Z, X[rows]), lower=True, check_finite=False)
+        P = _projectors(basis, rows)
+        weighted = A * D[rows]
+        for a in range(n):
+            for b in range(a, n):
+                term = (weighted * P[:, a, b]) @ A.T
+                sigma_w[:, a, :, b] += term
+                if b != a:
+                    sigma_w[:, b, :, a] += term
+        c_w += weighted @ V[rows]
+        k_diag = kernel.diag(X[rows]) - noise_var
+        trace += np.sum(D[rows] * m[rows] * (k_diag - np.sum(A**2, axis=0)))
+    size = n_u * n
+    L_w = cholesky(sigma_w.reshape(size, size), lower=True, check_finite=False)
+    L_sigma = np.kron(L_uu, np.eye(n)) @ L_w
+    whitened = solve_triangular(L_w, c_w.ravel(), lower=True, check_finite=False)
+    beta = solve_triangular(L_sigma, whitened, lower=True, trans="T", check_finite=False)
+    beta = beta.reshape(n_u, n)
+
+    s2, rank, energy = noise[constrained], basis.rank[constrained], off_energy[constrained]
+    bound = (
+        -0.5 * np.sum(D * np.sum(V**2, axis=1))
+        + 0.5 * np.sum(whitened**2)
+        - np.log(np.diag(L_w)).sum()
+        - 0.5 * np.sum(m * np.log(noise))
+        - 0.5 * trace
+        - 0.5 * basis.n_reduced * LOG_2PI
+        - 0.5 * np.sum(energy / s2 + rank * (LOG_2PI + np.log(s2)))
+    )
+    gradient = None
+    if eval_gradient:
+        gradient = _bound_gradient(
+            basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
+            noise_var, noise_grad, blocks,
+        )
+        gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
+    return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
+
+
+def _bound_gradient(basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
+                    noise_var, noise_grad, blocks):
+    """Reverse-mode gradient of the bound (without the off-distribution term)."""
+    n_u, n = beta.shape
+    size = n_u * n
+    sigma_inv = ReducedCholesky(L_sigma, 1).inverse()
+    W = (-0.5 * (np.outer(beta.ravel(), beta.ravel()) + sigma_inv)).reshape(n_u, n, n_u, n)
+    K_uu_inv = ReducedCholesky(L_uu, 1).inverse()
+    adj_uu = np.einsum("paqa->pq", W) + 0.5 * n * K_uu_inv
+    grad = np.zeros(noise_grad.shape)
+    noise_adjoint = 0.0
+    for rows in blocks:
+        stacked = np.vstack([Z, X[rows]])
+        K_s, dK_s = kernel(stacked, eval_gradient=True)
+        K_uf, dK_uf = K_s[:n_u, n_u:], dK_s[:n_u, n_u:]
+        diag = np.arange(n_u, stacked.shape[0])
+        k_diag = K_s[diag, diag] - noise_var
+        dk_diag = dK_s[diag, diag] - noise_grad
+        P = _projectors(basis, rows)
+        Dr, mr, Vr = D[rows], m[rows], V[rows]
+        # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]
+        g = np.zeros(K_uf.shape)
+        for a in range(n):
+            for b in range(n):
+                g += (W[:, a, :, b] @ K_uf) * P[:, b, a]
+        solved = K_uu_inv @ K_uf  # K_uu^{-1} k_i
+        q_diag = np.sum(K_uf * solved, axis=0)
+        adj_uf = Dr * (beta @ Vr.T) + 2 * Dr * g + Dr * mr * solved
+        adj_uu -= 0.5 * (solved * (Dr * mr)) @ solved.T
+        adj_diag = -0.5 * Dr * mr
+        grad += np.einsum("pi,pik->k", adj_uf, dK_uf) + adj_diag @ dk_diag
+        adj_D = (
+            np.sum((K_uf.T @ beta) * Vr, axis=1)
+            + np.sum(g * K_uf, axis=0)
+            - 0.5 * np.sum(Vr**2, axis=1)
+            + 0.5 * mr / Dr
+            - 0.5 * mr * (k_diag - q_diag)
+        )
+        noise_adjoint -= np.sum(adj_D * Dr**2)  # dD/ds^2 = -D^2
+    grad += np.einsum("pq,pqk->k", adj_uu, dK_uu)
+    return grad + noise_adjoint * noise_grad
+
+
+class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
+    r"""Sparse nonholonomic GP regression with inducing points (Titsias' bound).
+
+    The same model as :class:`NonholonomicGPRegressor` (constraint, kernel,
+    prior mean, ambient noise, normalisation), with the exact marginal
+    likelihood replaced by the collapsed variational bound of Titsias (2009)
+    for inducing values u = g(Z) of the unprojected latent g at M_u inducing
+    inputs Z. Fitting costs O(N n^2 M_u^2) time and O(n^2 M_u^2 + M_u B) memory
+    (B training points per block), linear in N. Predictions are projected at
+    the query points, so the mean, the std and every sample are exactly
+    admissible whatever the approximation. With Z = X the bound is the exact
+    log marginal likelihood, up to a jitter on K_uu (1e-10 of its largest
+    entry, raised to 1e-8 or 1e-6 only if K_uu does not factor).
+
+    Parameters
+    ----------
+    kernel, constraint, prior_mean, alpha, optimizer
+        As in :class:`NonholonomicGPRegressor`. ``optimizer`` maximises the
+        bound over the kernel's hyperparameters with its analytic gradient.
+    n_inducing : int, default=256
+        Number M_u of inducing inputs (all training points if fewer).
+    inducing_points : {"kmeans", "subset"} or array-like, default="kmeans"
+        How to choose Z: k-means centres of the training inputs (seeded by
+        ``random_state``), a random subset of them, or the given array of
+        shape (n_inducing, n_features). They are kept fixed during
+        optimisation: scikit-learn's kernels give no gradient with respect to
+        their inputs.
+    n_restarts_optimizer, normalize_y, copy_X_train, random_state
+        As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
+        the choice of the inducing inputs.
+
+    Attributes
+    ----------
+    inducing_points_ : ndarray of shape (M_u, n_features)
+        The inducing inputs Z.
+    log_marginal_likelihood_value_ : float
+        The bound at ``kernel_.theta``.
+    kernel_, noise_variance_, X_train_, y_train_, n_outputs_, n_features_in_
+        As in :class:`NonholonomicGPRegressor` (and ``feature_names_in_``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+    >>> from sknhgp import SparseNonholonomicGPRegressor
+    >>> from sknhgp.systems import Unicycle
+    >>> system = Unicycle(n_train=400)
+    >>> X, y = system.training_data(random_state=0)
+    >>> gp = SparseNonholonomicGPRegressor(
+    ...     1.0 * RBF([1.0] * 3) + WhiteKernel(1e-2), constraint=system.constraint,
+    ...     n_inducing=40, random_state=0).fit(X, y)
+    >>> gp.inducing_points_.shape
+    (40, 3)
+    >>> mean = gp.predict(X[:5])
+    >>> bool(np.abs(np.einsum("ikn,in->ik", system.constraint(X[:5]), mean)).max() < 1e-12)
+    True
+    """
+
+    _parameter_constraints: dict = {
+        **NonholonomicGPRegressor._parameter_constraints,
+        "n_inducing": [Interval(Integral, 1, None, closed="left")],
+        "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
+    }
+
+    def __init__(
+        self, kernel=None, *, constraint=None, prior_mean=None, n_inducing=256,
+        inducing_points="kmeans", alpha=1e-10, optimizer="fmin_l_bfgs_b",
+        n_restarts_optimizer=0, normalize_y=False, copy_X_train=True, random_state=None,
+    ):
+        super().__init__(
+            kernel, constraint=constraint, prior_mean=prior_mean, alpha=alpha,
+            optimizer=optimizer, n_restarts_optimizer=n_restarts_optimizer,
+            normalize_y=normalize_y, copy_X_train=copy_X_train, random_state=random_state,
+        )
+        self.n_inducing = n_inducing
+        self.inducing_points = inducing_points
+
+    def _prepare_approximation(self, X):
+        if not isinstance(self.inducing_points, str):
+            Z = np.asarray(self.inducing_points, dtype=np.float64)
+            if Z.ndim != 2 or Z.shape[1] != X.shape[1] or not np.all(np.isfinite(Z)):
+                raise ValueError(
+                    f"inducing_points must be a finite array of shape (n, {X.shape[1]}); "
+                    f"got shape {Z.shape}"
+                )
+        elif self.n_inducing >= X.shape[0]:
+            Z = X.copy()
+        elif self.inducing_points == "subset":
+            rng = check_random_state(self.random_state)
+            Z = X[np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))]
+        else:
+            seed = check_random_state(self.random_state).randint(np.iinfo(np.int32).max)
+            Z = KMeans(self.n_inducing, n_init=1, random_state=seed).fit(X).cluster_centers_
+        self.inducing_points_ = Z
+
+    def _fit_reduced(self, kernel, eval_gradient=False):
+        noise = white_noise(kernel)[0] + self._noise_floor
+        return sparse_bound(
+            self._train_basis, kernel, self.X_train_, self.inducing_points_, noise,
+            self._reduced_targets, self._off_energy, eval_gradient,
+        )
+
+    def _store_posterior(self, fit):
+        self._sparse = fit
+        self._support, self._weights = self.inducing_points_, fit.beta
+
+    def _block_size(self):
+        if not self._is_fitted():
+            return super()._block_size()
+        per_point = 8 * self.n_outputs_ * max(self.inducing_points_.shape[0] * self.n_outputs_, 1)
+        return max(1, _BLOCK_BYTES // (3 * per_point))
+
+    def _posterior_factors(self, kernel, X, basis):
+        """The two corrections to the prior of h = U(x)^T g(x), as whitened factors.
+
+        Cov(h) = gram(K - Q) + E^T E: R = L_uu^{-1} K_u* (Nystrom part) and
+        E = L_Sigma^{-1} [k(Z, x) U(x)] (the posterior of u).
+        """
+        fit = self._sparse
+        K_ux = kernel(self.inducing_points_, X)
+        R = solve_triangular(fit.L_uu, K_ux, lower=True, check_finite=False)
+        n_u, n = fit.beta.shape
+        # rows (p, a), columns: reduced coordinates b of the query points
+        H = K_ux[:, None, basis.owner] * basis.columns.T[None, :, :]
+        E = solve_triangular(fit.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
+        return R, E
+
+    def _latent_covariance(self, kernel, X, basis):
+        if not self._is_fitted():
+            return super()._latent_covariance(kernel, X, basis)
+        R, E = self._posterior_factors(kernel, X, basis)
+        K = kernel(X)
+        K[np.diag_indices_from(K)] -= white_noise(kernel)[0]
+        return basis.gram(K - R.T @ R) + E.T @ E, None
+
+    def _latent_variance(self, kernel, X, basis):
+        if not self._is_fitted():
+            return super()._latent_variance(kernel, X, basis)
+        R, E = self._posterior_factors(kernel, X, basis)
+        k_diag = kernel.diag(X) - white_noise(kernel)[0] - np.sum(R**2, axis=0)
+        lifted = basis.lift(E.T)  # (n_test, n, M_u n)
+        return k_diag[:, None] * basis.projector_diagonal() + np.sum(lifted**2, axis=2)

@@ -1,0 +1,138 @@
+"""The sparse NH GP: a lower bound, exact when Z = X, admissible, linear in N."""
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.utils.estimator_checks import check_param_validation, parametrize_with_checks
+
+from _reference import SmoothConstraint, constant_constraint, unicycle_constraint, violation
+from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+from sknhgp._sparse import sparse_bound
+
+CONSTRAINTS = {
+    "varying rank": SmoothConstraint(1, 2, 4, 2, 2, drop=True),
+    "rank-deficient": SmoothConstraint(2, 2, 4, 3, 2),
+    "constant": constant_constraint,
+    "none": None,
+}
+
+
+def problem(seed=0, N=30):
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(N, 2)), rng.normal(size=(N, 4)), rng.normal(size=(6, 2))
+
+
+KERNEL = C(1.3) * RBF(1.5) + WhiteKernel(0.05)
+
+
+@pytest.mark.parametrize("name", CONSTRAINTS)
+def test_with_all_points_inducing_it_is_the_exact_gp(name):
+    X, Y, X_test = problem()
+    params = dict(constraint=CONSTRAINTS[name], optimizer=None, alpha=1e-3)
+    kernel = C(1.3) * RBF(0.5) + WhiteKernel(0.05)  # K(X, X) well enough conditioned
+    exact = NonholonomicGPRegressor(kernel, **params).fit(X, Y)
+    sparse = SparseNonholonomicGPRegressor(kernel, n_inducing=len(X), **params).fit(X, Y)
+    np.testing.assert_array_equal(sparse.inducing_points_, X)
+    # agreement up to the 1e-10 jitter on K_uu, amplified by its conditioning
+    assert sparse.log_marginal_likelihood_value_ == pytest.approx(
+        exact.log_marginal_likelihood_value_, rel=1e-8
+    )
+    mean, std = exact.predict(X_test, return_std=True)
+    sparse_mean, sparse_std = sparse.predict(X_test, return_std=True)
+    np.testing.assert_allclose(sparse_mean, mean, atol=1e-7)
+    np.testing.assert_allclose(sparse_std, std, atol=1e-7)
+    np.testing.assert_allclose(
+        sparse.predict(X_test, return_cov=True)[1], exact.predict(X_test, return_cov=True)[1],
+        atol=1e-7,
+    )
+
+
+@pytest.mark.parametrize("name", CONSTRAINTS)
+@pytest.mark.parametrize("n_inducing", [3, 10])
+def test_is_a_lower_bound_with_the_right_gradient(name, n_inducing):
+    X, Y, _ = problem(1)
+    params = dict(constraint=CONSTRAINTS[name], optimizer=None, alpha=1e-3)
+    exact = NonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
+    sparse = SparseNonholonomicGPRegressor(
+        KERNEL, n_inducing=n_inducing, random_state=0, **params
+    ).fit(X, Y)
+    assert sparse.log_marginal_likelihood_value_ < exact.log_marginal_likelihood_value_
+    theta = sparse.kernel_.theta + 0.2
+    value, gradient = sparse.log_marginal_likelihood(theta, eval_gradient=True)
+    assert value < exact.log_marginal_likelihood(theta)
+    step = 1e-4  # K_uu's conditioning makes smaller steps round-off bound
+    for p in range(theta.size):
+        e = np.zeros_like(theta)
+        e[p] = step
+        fd = (sparse.log_marginal_likelihood(theta + e)
+              - sparse.log_marginal_likelihood(theta - e)) / (2 * step)
+        assert gradient[p] == pytest.approx(fd, rel=1e-6, abs=1e-6)
+
+
+def test_blocks_do_not_change_the_bound():
+    X, Y, _ = problem(2, N=50)
+    gp = SparseNonholonomicGPRegressor(
+        KERNEL, constraint=CONSTRAINTS["varying rank"], n_inducing=7, random_state=0,
+        optimizer=None,
+    ).fit(X, Y)
+    args = (gp._train_basis, gp.kernel_, X, gp.inducing_points_,
+            0.05 + gp._noise_floor, gp._reduced_targets, gp._off_energy, True)
+    whole, blocked = sparse_bound(*args, block=1024), sparse_bound(*args, block=7)
+    assert blocked.log_likelihood == pytest.approx(whole.log_likelihood, rel=1e-12)
+    np.testing.assert_allclose(blocked.gradient, whole.gradient, rtol=1e-10)
+
+
+def test_predictions_are_admissible_and_consistent():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(200, 3))
+    Y = np.column_stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]])
+    Y += 0.03 * rng.normal(size=Y.shape)
+    gp = SparseNonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), constraint=unicycle_constraint,
+        n_inducing=60, random_state=0,
+    ).fit(X, Y)
+    assert gp.noise_variance_ == pytest.approx(0.03**2, rel=0.3)
+    X_test = rng.uniform(-2, 2, size=(15, 3))
+    A = unicycle_constraint(X_test)
+    mean, std = gp.predict(X_test, return_std=True)
+    _, cov = gp.predict(X_test, return_cov=True)
+    np.testing.assert_allclose(std**2, np.diag(cov).reshape(std.shape), rtol=1e-8, atol=1e-14)
+    assert violation(A, mean) < 1e-10
+    assert violation(A, cov.reshape(15, 3, 15, 3)) < 1e-10
+    samples = gp.sample_y(X_test, 2000, random_state=0)
+    assert violation(A, samples) < 1e-10
+    np.testing.assert_allclose(np.cov(samples.reshape(45, -1)), cov, atol=0.1 * np.abs(cov).max())
+    assert np.mean(np.linalg.norm(mean - np.column_stack(
+        [np.cos(X_test[:, 2]), np.sin(X_test[:, 2]), 0.3 * X_test[:, 0]]), axis=1)) < 0.05
+
+
+def test_inducing_point_choices():
+    X, Y, _ = problem(3, N=40)
+    base = dict(constraint=unicycle_constraint, optimizer=None, alpha=1e-2, n_inducing=6)
+    X3, Y3 = np.column_stack([X, X[:, 0]]), Y[:, :3]
+    subset = SparseNonholonomicGPRegressor(inducing_points="subset", random_state=0, **base)
+    Z = subset.fit(X3, Y3).inducing_points_
+    assert Z.shape == (6, 3) and all(any(np.array_equal(z, x) for x in X3) for z in Z)
+    given = SparseNonholonomicGPRegressor(inducing_points=X3[:4], **base).fit(X3, Y3)
+    np.testing.assert_array_equal(given.inducing_points_, X3[:4])
+    with pytest.raises(ValueError, match="inducing_points must be a finite array of shape"):
+        SparseNonholonomicGPRegressor(inducing_points=np.ones((4, 2)), **base).fit(X3, Y3)
+
+
+# 50 inducing points for the check's 200 samples of a rough 10-d function: a valid
+# but coarse approximation, below the R^2 > 0.5 that this check asks of a regressor
+# (with n_inducing >= n_samples the estimator is exact and passes it).
+_COARSE = "R^2 > 0.5 on 200 rough samples needs more than 50 inducing points"
+
+
+@parametrize_with_checks(
+    [SparseNonholonomicGPRegressor(n_inducing=50)],
+    expected_failed_checks=lambda est: {"check_regressors_train": _COARSE},
+)
+def test_sklearn_estimator_checks(estimator, check):
+    check(estimator)
+
+
+def test_param_validation():
+    check_param_validation("SparseNonholonomicGPRegressor", SparseNonholonomicGPRegressor())

@@ -110,17 +110,18 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     sigma_w[:, np.arange(n), :, np.arange(n)] = np.eye(n_u)
     c_w = np.zeros((n_u, n))
     trace = 0.0
+    upper = np.triu_indices(n)
+    off = upper[0] != upper[1]
     blocks = list(gen_batches(X.shape[0], block))
     for rows in blocks:
         A = solve_triangular(L_uu, kernel(Z, X[rows]), lower=True, check_finite=False)
         P = _projectors(basis, rows)
         weighted = A * D[rows]
-        for a in range(n):
-            for b in range(a, n):
-                term = (weighted * P[:, a, b]) @ A.T
-                sigma_w[:, a, :, b] += term
-                if b != a:
-                    sigma_w[:, b, :, a] += term
+        # sum_i D_i a_i a_i^T P_i[a, b] for the pairs a <= b, in one product
+        scaled = weighted[None] * P[:, upper[0], upper[1]].T[:, None, :]
+        terms = (scaled.reshape(-1, A.shape[1]) @ A.T).reshape(len(upper[0]), n_u, n_u)
+        sigma_w[:, upper[0], :, upper[1]] += terms
+        sigma_w[:, upper[1][off], :, upper[0][off]] += terms[off]
         c_w += weighted @ V[rows]
         k_diag = kernel.diag(X[rows]) - noise_var
         trace += np.sum(D[rows] * m[rows] * (k_diag - np.sum(A**2, axis=0)))
@@ -143,9 +144,11 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     )
     gradient = None
     if eval_gradient:
+        # kernel gradients come from k([Z; X_block]): blocks of ~n_u points waste least
+        gradient_blocks = list(gen_batches(X.shape[0], max(n_u, 64)))
         gradient = _bound_gradient(
             basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
-            noise_var, noise_grad, blocks,
+            noise_var, noise_grad, gradient_blocks,
         )
         gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
     return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
@@ -160,6 +163,7 @@ def _bound_gradient(basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
     W = (-0.5 * (np.outer(beta.ravel(), beta.ravel()) + sigma_inv)).reshape(n_u, n, n_u, n)
     K_uu_inv = ReducedCholesky(L_uu, 1).inverse()
     adj_uu = np.einsum("paqa->pq", W) + 0.5 * n * K_uu_inv
+    W_rows = W.transpose(0, 1, 3, 2).reshape(n_u * n * n, n_u)  # rows (p, a, b)
     grad = np.zeros(noise_grad.shape)
     noise_adjoint = 0.0
     for rows in blocks:
@@ -172,10 +176,8 @@ def _bound_gradient(basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
         P = _projectors(basis, rows)
         Dr, mr, Vr = D[rows], m[rows], V[rows]
         # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]
-        g = np.zeros(K_uf.shape)
-        for a in range(n):
-            for b in range(n):
-                g += (W[:, a, :, b] @ K_uf) * P[:, b, a]
+        T = (W_rows @ K_uf).reshape(n_u, n, n, -1)  # sum_q W[p,a,q,b] k_i[q]
+        g = np.einsum("pabi,iba->pi", T, P)
         solved = K_uu_inv @ K_uf  # K_uu^{-1} k_i
         q_diag = np.sum(K_uf * solved, axis=0)
         adj_uf = Dr * (beta @ Vr.T) + 2 * Dr * g + Dr * mr * solved

@@ -218,8 +218,9 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
     n_inducing : int, default=256
         Number M_u of inducing inputs (all training points if fewer).
     inducing_points : {"kmeans", "subset"} or array-like, default="kmeans"
-        How to choose Z: k-means centres of the training inputs (seeded by
-        ``random_state``), a random subset of them, or the given array of
+        How to choose Z: k-means centres of the training inputs (of a random
+        subset of 40 per centre on large data; seeded by ``random_state``), a
+        random subset of them, or the given array of
         shape (n_inducing, n_features). They are kept fixed during
         optimisation: scikit-learn's kernels give no gradient with respect to
         their inputs.
@@ -286,9 +287,13 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         elif self.inducing_points == "subset":
             rng = check_random_state(self.random_state)
             Z = X[np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))]
-        else:
-            seed = check_random_state(self.random_state).randint(np.iinfo(np.int32).max)
-            Z = KMeans(self.n_inducing, n_init=1, random_state=seed).fit(X).cluster_centers_
+        else:  # k-means on at most 40 points per centre: the centres barely move beyond
+            rng = check_random_state(self.random_state)
+            sample = X if X.shape[0] <= 40 * self.n_inducing else X[
+                rng.choice(X.shape[0], 40 * self.n_inducing, replace=False)
+            ]
+            seed = rng.randint(np.iinfo(np.int32).max)
+            Z = KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
         self.inducing_points_ = Z
 
     def _fit_reduced(self, kernel, eval_gradient=False):

@@ -41,12 +41,13 @@ X_test, _ = log(2_000)
 F_test, A_test = disk.true_field(X_test), disk.constraint(X_test)
 
 # %%
-# Hyperparameters from a quick sparse fit (64 inducing points, 4 000 samples),
-# then fixed for the comparison.
+# Hyperparameters from the exact GP on a 500-sample subset, then fixed for the
+# comparison. (A sparse fit with too few inducing points can prefer a degenerate
+# optimum, a nearly constant field with more noise: the trace term of the bound
+# penalises length scales its inducing points cannot resolve.)
 kernel = C(1.0) * ActiveDims(RBF([1.0, 1.0]), [2, 3]) + WhiteKernel(1e-2)
 start = time.perf_counter()
-tuned = SparseNonholonomicGPRegressor(kernel, constraint=disk.constraint, n_inducing=64,
-                                      random_state=0).fit(X[:4000], y[:4000])
+tuned = NonholonomicGPRegressor(kernel, constraint=disk.constraint).fit(X[:500], y[:500])
 print(f"tuned in {time.perf_counter() - start:.1f} s: {tuned.kernel_}")
 fixed = dict(constraint=disk.constraint, optimizer=None)
 

@@ -92,23 +92,25 @@ def main():
     std = NonholonomicGPRegressor(kernel, alpha=noise, optimizer=None)
     skl = GaussianProcessRegressor(kernel, alpha=noise, optimizer=None)
 
-    t = race(
-        {
-            "NH GP fit": lambda: nh.fit(X, Y),
-            "Cholesky of reduced Gram": lambda: cholesky(reduced, lower=True, check_finite=False),
-            "naive ambient fit": lambda: naive_fit(kernel, X, Y, noise),
-            "NH GP, constraint=None": lambda: std.fit(X, Y),
-            "sklearn GPR": lambda: skl.fit(X, Y),
-        },
-        args.repeats,
-    )
+    candidates = {
+        "NH GP fit": lambda: nh.fit(X, Y),
+        # one LAPACK potrf call (Fortran order, so scipy copies nothing but the input)
+        "Cholesky of reduced Gram": lambda: cholesky(reduced.T, lower=True, check_finite=False),
+        "naive ambient fit": lambda: naive_fit(kernel, X, Y, noise),
+        "NH GP, constraint=None": lambda: std.fit(X, Y),
+        "sklearn GPR": lambda: skl.fit(X, Y),
+    }
+    if N > 2000:  # the (4N)^2 ambient matrix and its einsum temporaries: tens of GB
+        del candidates["naive ambient fit"]
+    t = race(candidates, args.repeats)
     M = reduced.shape[0]
     print(f"fixed hyperparameters, N = {N}, n = 4, k = 2, reduced size N m = {M}")
     for name, value in t.items():
         print(f"  {name:28s} {value * 1e3:9.1f} ms")
     rows = [
         ("NH fit / one Cholesky (N m)", t["NH GP fit"] / t["Cholesky of reduced Gram"], "<= 3"),
-        ("naive (N n) fit / NH fit", t["naive ambient fit"] / t["NH GP fit"], ">= 3"),
+        ("naive (N n) fit / NH fit",
+         t.get("naive ambient fit", np.nan) / t["NH GP fit"], ">= 3 (N <= 2000 only)"),
         ("constraint=None / sklearn GPR", t["NH GP, constraint=None"] / t["sklearn GPR"], "<= 1.2"),
     ]
 

@@ -38,10 +38,14 @@ class DistributionBasis:
         Kronecker product K (x) I_m.
     """
 
-    def __init__(self, rotation, rank, shared):
+    def __init__(self, rotation, rank, shared, particular=None):
         self.rotation = rotation
         self.rank = rank
         self.shared = shared
+        # f_p(q_i) = A(q_i)^+ b(q_i): A f_p = b for affine constraints, 0 otherwise
+        self.particular = (
+            np.zeros(rotation.shape[:2]) if particular is None else particular
+        )
         n_points, n = rotation.shape[:2]
         # in_distribution[i, j]: coordinate j of the rotated frame at q_i lies in D_q.
         self.in_distribution = np.arange(n)[None, :] >= rank[:, None]
@@ -49,16 +53,28 @@ class DistributionBasis:
         self.columns = self.rotation[self.in_distribution]  # (M, n): U(q_i)^T rows
 
     @classmethod
-    def from_constraint(cls, A):
-        """Frames of ker A(q_i) from A of shape (n_points, k, n)."""
+    def from_constraint(cls, A, b=None):
+        """Frames of ker A(q_i) from A of shape (n_points, k, n).
+
+        With b of shape (n_points, k) (affine constraints A f = b) the frames
+        also carry the minimum-norm particular solution A^+ b, which lies in
+        the row space of A: the least-squares solution where b is not in the
+        range of A.
+        """
         n_points, k, n = A.shape
         shared = n_points > 0 and bool(np.all(A == A[:1]))
-        _, s, vt = np.linalg.svd(A[:1] if shared else A, full_matrices=True)
+        u, s, vt = np.linalg.svd(A[:1] if shared else A, full_matrices=True)
         rank = np.sum(s > rank_tolerance(s, (k, n))[:, None], axis=1)
+        particular = None
+        if b is not None:
+            kept = np.arange(s.shape[1])[None, :] < rank[:, None]
+            inverse = np.where(kept, 1.0 / np.where(kept, s, 1.0), 0.0)
+            coefficients = np.einsum("ikj,ik->ij", u[:, :, : s.shape[1]], b) * inverse
+            particular = np.einsum("ij,ijn->in", coefficients, vt[:, : s.shape[1]])
         if shared:
             vt = np.broadcast_to(vt, (n_points, n, n))
             rank = np.broadcast_to(rank, (n_points,))
-        return cls(vt, rank, shared)
+        return cls(vt, rank, shared, particular)
 
     @classmethod
     def unconstrained(cls, n_points, n):

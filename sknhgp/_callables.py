@@ -3,13 +3,17 @@
 import numpy as np
 
 
-def _call(func, name, X):
+def _call(func, name, X, as_array=True):
     try:
         value = func(X)
     except Exception as exc:
         raise ValueError(
             f"{name}(X) raised {type(exc).__name__} on X of shape {X.shape}: {exc}"
         ) from exc
+    return _as_array(value, name) if as_array else value
+
+
+def _as_array(value, name):
     try:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -29,8 +33,14 @@ def _check_finite(value, name):
 
 
 def evaluate_constraint(constraint, X, n_outputs=None):
-    """A = constraint(X), checked to have shape (n_samples, n_constraints, n_outputs)."""
-    A = _call(constraint, "constraint", X)
+    """A = constraint(X), or (A, b) for affine constraints A f = b, checked.
+
+    Returns (A, b): A of shape (n_samples, n_constraints, n_outputs) and b of
+    shape (n_samples, n_constraints), None for homogeneous constraints.
+    """
+    value = _call(constraint, "constraint", X, as_array=False)
+    A, b = value if isinstance(value, tuple) and len(value) == 2 else (value, None)
+    A = _as_array(A, "constraint")
     if A.ndim != 3 or A.shape[0] != X.shape[0]:
         raise ValueError(
             "constraint(X) must return A of shape (n_samples, n_constraints, "
@@ -42,7 +52,15 @@ def evaluate_constraint(constraint, X, n_outputs=None):
             f"{A.shape}, whose last axis must equal the number of outputs"
         )
     _check_finite(A, "constraint")
-    return A
+    if b is not None:
+        b = _as_array(b, "constraint")
+        if b.shape != A.shape[:2]:
+            raise ValueError(
+                f"constraint(X) returned (A, b) with A of shape {A.shape}: b must have "
+                f"shape (n_samples, n_constraints) = {A.shape[:2]}; got {b.shape}"
+            )
+        _check_finite(b, "constraint")
+    return A, b
 
 
 def evaluate_prior_mean(prior_mean, X, n_outputs, one_dimensional):

@@ -115,7 +115,9 @@ def fit_reduced(basis, K, noise, z, off_energy, K_gradient=None, noise_gradient=
     constrained = basis.rank > 0
     if np.any(noise[constrained] <= 0):
         raise np.linalg.LinAlgError("zero noise variance on off-distribution residual")
-    L = cholesky(G, lower=True, check_finite=False, overwrite_a=True)
+    # G is symmetric: its transpose is the same matrix in Fortran order, which
+    # LAPACK factors in place without a copy.
+    L = cholesky(G.T, lower=True, check_finite=False, overwrite_a=True)
     factor = ReducedCholesky(L, targets.shape[1])
     alpha = cho_solve((L, True), targets, check_finite=False)
 

@@ -79,7 +79,12 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         vector-valued GP with kernel ``k(q, q') I``. A need not have full row
         rank and its rank may change with q: the rank of each A(q) is that of
         an SVD with tolerance ``max(k, n) * eps * s_max`` (as
-        :func:`numpy.linalg.matrix_rank`). Use a module-level function, a
+        :func:`numpy.linalg.matrix_rank`). For affine constraints
+        A(q) f(q) = b(q) (acceleration-level constraints, for instance) return
+        the pair ``(A, b)``, b of shape (n_samples, n_constraints): the model is
+        then f = A^+ b + P g, a particular solution plus the projected GP, and
+        the mean and every sample satisfy A f = b (least squares where b is not
+        in the range of A). Use a module-level function, a
         :func:`functools.partial` or an instance of a callable class so that
         the estimator survives ``clone``, ``pickle`` and ``joblib``.
     prior_mean : callable, default=None
@@ -209,8 +214,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """Orthonormal frames of D_q at the rows of X."""
         if self.constraint is None:
             return DistributionBasis.unconstrained(X.shape[0], n_outputs)
-        A = evaluate_constraint(self.constraint, X, n_outputs)
-        return DistributionBasis.from_constraint(A)
+        return DistributionBasis.from_constraint(*evaluate_constraint(self.constraint, X, n_outputs))
 
     def _mean(self, X, n_outputs, one_dimensional):
         """The nominal model mu(X), unprojected (zeros without prior_mean)."""
@@ -254,8 +258,9 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             raise ValueError("alpha must be finite and non-negative")
 
         basis = self._distribution(X, n_outputs)
-        # Only P(q) mu(q) enters the model: its off-distribution part must not
-        # shift or scale the targets.
+        # The model is f = f_p + P (mu + mean) + scale * P g, f_p = A^+ b. Only P mu
+        # enters it: the off-distribution part of mu must not shift or scale y.
+        Y = Y - basis.particular
         residual = Y - basis.project(self._mean(X, n_outputs, one_dimensional))
         if self.normalize_y:
             self._y_mean = residual.mean(axis=0)
@@ -418,8 +423,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         else:  # the prior: the output dimension comes from the constraint or prior mean
             kernel = _default_kernel() if self.kernel is None else self.kernel
             if self.constraint is not None:
-                A = evaluate_constraint(self.constraint, X)
-                basis, n_outputs, one_dim = DistributionBasis.from_constraint(A), A.shape[2], False
+                basis = DistributionBasis.from_constraint(*evaluate_constraint(self.constraint, X))
+                n_outputs, one_dim = basis.n_outputs, False
             else:
                 shape = (X.shape[0],) if self.prior_mean is None else (
                     _call(self.prior_mean, "prior_mean", X).shape
@@ -429,7 +434,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         mean = self._mean(X, n_outputs, one_dim)
         if fitted:
             mean = mean + self._y_mean
-        mean = basis.project(mean)
+        mean = basis.particular + basis.project(mean)
         if fitted:
             g = kernel(X, self._support) @ self._weights
             mean += self._y_scale * basis.project(g)

@@ -93,6 +93,25 @@ class Nominal:
         return np.stack([np.sin(X[:, 0] + j) for j in range(self.n)], axis=1)
 
 
+class AffineConstraint:
+    """A(q) f = b(q) with b = A(q) h(q) for a smooth h: consistent even where A is
+    rank-deficient."""
+
+    def __init__(self, homogeneous, n, seed=0):
+        self.homogeneous = homogeneous
+        self.weights = np.random.default_rng(seed).normal(size=n)
+
+    def __call__(self, X):
+        A = self.homogeneous(X)
+        h = np.sin(X[:, :1] + self.weights[None, :])
+        return A, np.einsum("ikn,in->ik", A, h)
+
+
+def split(value):
+    """(A, b) from what a constraint returns (b = 0 for homogeneous ones)."""
+    return value if isinstance(value, tuple) else (value, np.zeros(value.shape[:2]))
+
+
 def projectors(A):
     """P(q_i) = I - A(q_i)^+ A(q_i), with numpy.linalg.matrix_rank's tolerance."""
     n_points, k, n = A.shape
@@ -113,12 +132,16 @@ def naive_posterior(kernel, constraint, X, Y, X_test, noise, prior_mean=None):
     ``noise`` (a float, or one per observation). Returns mean (N_test, n), cov (N_test n, N_test n) and the LML.
     """
     n = Y.shape[1]
-    P = projectors(constraint(X))
-    P_test = projectors(constraint(X_test))
+    (A, b), (A_test, b_test) = split(constraint(X)), split(constraint(X_test))
+    P, P_test = projectors(A), projectors(A_test)
     mu = np.zeros_like(Y) if prior_mean is None else prior_mean(X)
     mu_test = np.zeros((X_test.shape[0], n)) if prior_mean is None else prior_mean(X_test)
-    mu = np.einsum("iab,ib->ia", P, mu)
-    mu_test = np.einsum("iab,ib->ia", P_test, mu_test)
+    # the mean of f: the particular solution A^+ b plus the projected nominal model
+    rcond = max(A.shape[1:]) * np.finfo(float).eps
+    mu = np.einsum("iab,ib->ia", P, mu) + np.einsum("ink,ik->in", np.linalg.pinv(A, rcond=rcond), b)
+    mu_test = np.einsum("iab,ib->ia", P_test, mu_test) + np.einsum(
+        "ink,ik->in", np.linalg.pinv(A_test, rcond=rcond), b_test
+    )
 
     K_yy = nh_gram(kernel(X), P, P) + np.diag(np.repeat(np.broadcast_to(noise, len(X)), n))
     K_sy = nh_gram(kernel(X_test, X), P_test, P)

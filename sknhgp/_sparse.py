@@ -30,6 +30,7 @@ from sklearn.cluster import KMeans
 from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
 
+from ._cross_gradient import cross_kernel_gradient, diag_kernel_gradient
 from ._likelihood import LOG_2PI, ReducedCholesky
 from ._noise import white_noise
 from ._regressor import _BLOCK_BYTES, NonholonomicGPRegressor
@@ -144,11 +145,9 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     )
     gradient = None
     if eval_gradient:
-        # kernel gradients come from k([Z; X_block]): blocks of ~n_u points waste least
-        gradient_blocks = list(gen_batches(X.shape[0], max(n_u, 64)))
         gradient = _bound_gradient(
             basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
-            noise_var, noise_grad, gradient_blocks,
+            noise_var, noise_grad, blocks,
         )
         gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
     return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
@@ -167,12 +166,9 @@ def _bound_gradient(basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
     grad = np.zeros(noise_grad.shape)
     noise_adjoint = 0.0
     for rows in blocks:
-        stacked = np.vstack([Z, X[rows]])
-        K_s, dK_s = kernel(stacked, eval_gradient=True)
-        K_uf, dK_uf = K_s[:n_u, n_u:], dK_s[:n_u, n_u:]
-        diag = np.arange(n_u, stacked.shape[0])
-        k_diag = K_s[diag, diag] - noise_var
-        dk_diag = dK_s[diag, diag] - noise_grad
+        K_uf, dK_uf = cross_kernel_gradient(kernel, Z, X[rows])
+        k_diag, dk_diag = diag_kernel_gradient(kernel, X[rows])
+        k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
         P = _projectors(basis, rows)
         Dr, mr, Vr = D[rows], m[rows], V[rows]
         # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]

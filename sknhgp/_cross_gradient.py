@@ -1,0 +1,75 @@
+"""k(X, Y) and its gradient with respect to the kernel's log-hyperparameters.
+
+scikit-learn kernels return a gradient only for k(X, X). The sparse bound needs
+it for the cross kernel k(Z, X) between inducing and training inputs. This
+module computes it for the kernels a configuration-space model is built from
+(sums, products, ConstantKernel, RBF, WhiteKernel, ActiveDims) and falls back
+to the gradient of k([X; Y]), which costs (|X| + |Y|)^2 instead of |X| |Y|,
+for any other kernel.
+"""
+
+import numpy as np
+from sklearn.gaussian_process.kernels import (
+    RBF,
+    ConstantKernel,
+    Product,
+    Sum,
+    WhiteKernel,
+)
+
+from .kernels import ActiveDims
+
+
+def cross_kernel_gradient(kernel, X, Y):
+    """k(X, Y) of shape (|X|, |Y|) and its gradient, shape (|X|, |Y|, n_theta)."""
+    if isinstance(kernel, Sum):
+        K1, G1 = cross_kernel_gradient(kernel.k1, X, Y)
+        K2, G2 = cross_kernel_gradient(kernel.k2, X, Y)
+        return K1 + K2, np.concatenate([G1, G2], axis=2)
+    if isinstance(kernel, Product):
+        K1, G1 = cross_kernel_gradient(kernel.k1, X, Y)
+        K2, G2 = cross_kernel_gradient(kernel.k2, X, Y)
+        return K1 * K2, np.concatenate([G1 * K2[:, :, None], K1[:, :, None] * G2], axis=2)
+    if isinstance(kernel, ActiveDims):
+        return cross_kernel_gradient(kernel.kernel, kernel._select(X), kernel._select(Y))
+    n_theta = kernel.theta.shape[0]
+    if isinstance(kernel, ConstantKernel):
+        K = np.full((X.shape[0], Y.shape[0]), kernel.constant_value)
+        return K, np.repeat(K[:, :, None], n_theta, axis=2)  # d c / d log c = c
+    if isinstance(kernel, WhiteKernel):  # zero between distinct argument sets
+        return np.zeros((X.shape[0], Y.shape[0])), np.zeros((X.shape[0], Y.shape[0], n_theta))
+    if type(kernel) is RBF:  # not its subclass Matern
+        scale = np.broadcast_to(np.asarray(kernel.length_scale, float), (X.shape[1],))
+        scaled = (X[:, None, :] - Y[None, :, :]) / scale
+        K = np.exp(-0.5 * np.sum(scaled**2, axis=2))
+        if n_theta == 0:
+            return K, np.zeros(K.shape + (0,))
+        if np.ndim(kernel.length_scale) == 0 or len(np.atleast_1d(kernel.length_scale)) == 1:
+            return K, (K * np.sum(scaled**2, axis=2))[:, :, None]
+        return K, K[:, :, None] * scaled**2  # d K / d log l_d = K (x_d - y_d)^2 / l_d^2
+    # any other kernel: the off-diagonal block of the stacked kernel's gradient
+    K, G = kernel(np.vstack([X, Y]), eval_gradient=True)
+    return K[: X.shape[0], X.shape[0]:], G[: X.shape[0], X.shape[0]:]
+
+
+def diag_kernel_gradient(kernel, X):
+    """k(x_i, x_i) of shape (|X|,) and its gradient, shape (|X|, n_theta)."""
+    if isinstance(kernel, Sum):
+        d1, g1 = diag_kernel_gradient(kernel.k1, X)
+        d2, g2 = diag_kernel_gradient(kernel.k2, X)
+        return d1 + d2, np.concatenate([g1, g2], axis=1)
+    if isinstance(kernel, Product):
+        d1, g1 = diag_kernel_gradient(kernel.k1, X)
+        d2, g2 = diag_kernel_gradient(kernel.k2, X)
+        return d1 * d2, np.concatenate([g1 * d2[:, None], d1[:, None] * g2], axis=1)
+    if isinstance(kernel, ActiveDims):
+        return diag_kernel_gradient(kernel.kernel, kernel._select(X))
+    n_theta = kernel.theta.shape[0]
+    if isinstance(kernel, (ConstantKernel, WhiteKernel)):
+        value = kernel.diag(X)  # c, or the noise level: d value / d log value = value
+        return value, np.repeat(value[:, None], n_theta, axis=1)
+    if type(kernel) is RBF:  # not its subclass Matern
+        return np.ones(X.shape[0]), np.zeros((X.shape[0], n_theta))
+    K, G = kernel(X, eval_gradient=True)
+    index = np.arange(X.shape[0])
+    return K[index, index], G[index, index]

@@ -1,0 +1,32 @@
+"""Cross-kernel gradients equal the off-diagonal block of the stacked kernel's."""
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process.kernels import RBF, ExpSineSquared, Matern, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from sknhgp._cross_gradient import cross_kernel_gradient, diag_kernel_gradient
+from sknhgp.kernels import ActiveDims, torus_kernel
+
+KERNELS = [
+    C(1.3) * RBF([0.7, 1.1, 2.0]) + WhiteKernel(0.1),
+    C(2.0) * ActiveDims(RBF([0.5, 1.5]), [0, 2]),
+    RBF(0.9) + C(0.5, "fixed") * Matern(1.2, nu=1.5),
+    C(0.7) * torus_kernel([1, 2], [1.0, 0.5]),
+    ExpSineSquared(1.0, 3.0) * RBF(2.0, "fixed"),
+    RBF([1.0, 2.0, 3.0], "fixed"),
+]
+
+
+@pytest.mark.parametrize("kernel", KERNELS, ids=repr)
+def test_cross_and_diagonal_gradients(kernel):
+    rng = np.random.default_rng(0)
+    X, Y = rng.normal(size=(5, 3)), rng.normal(size=(7, 3))
+    K_s, G_s = kernel(np.vstack([X, Y]), eval_gradient=True)
+    K, G = cross_kernel_gradient(kernel, X, Y)
+    np.testing.assert_allclose(K, K_s[:5, 5:], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(G, G_s[:5, 5:], rtol=1e-10, atol=1e-14)
+    d, g = diag_kernel_gradient(kernel, Y)
+    index = np.arange(5, 12)
+    np.testing.assert_allclose(d, K_s[index, index], rtol=1e-12)
+    np.testing.assert_allclose(g, G_s[index, index], rtol=1e-10, atol=1e-14)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from numbers import Integral
 
 import numpy as np
-from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.linalg import cholesky, solve_triangular
 from sklearn.cluster import KMeans
 from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
@@ -157,7 +157,6 @@ def _bound_gradient(basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
                     noise_var, noise_grad, blocks):
     """Reverse-mode gradient of the bound (without the off-distribution term)."""
     n_u, n = beta.shape
-    size = n_u * n
     sigma_inv = ReducedCholesky(L_sigma, 1).inverse()
     W = (-0.5 * (np.outer(beta.ravel(), beta.ravel()) + sigma_inv)).reshape(n_u, n, n_u, n)
     K_uu_inv = ReducedCholesky(L_uu, 1).inverse()

@@ -71,3 +71,27 @@ def test_far_from_data_the_prediction_is_the_particular_solution():
         far = rng.uniform(50, 60, size=(5, 3))
         expected = np.stack([np.cos(far[:, 2]), np.sin(far[:, 2]), 0 * far[:, 2]], axis=1)
         np.testing.assert_allclose(gp.predict(far), expected, atol=1e-12)
+
+
+class ConstantAffine:
+    """A constant A (the Kronecker path) with b varying in q."""
+
+    def __call__(self, X):
+        A = np.tile(np.array([[1.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 2.0]]), (len(X), 1, 1))
+        return A, np.column_stack([np.sin(X[:, 0]), np.cos(X[:, 1])])
+
+
+def test_constant_matrix_with_varying_offset_uses_one_small_cholesky():
+    rng = np.random.default_rng(0)
+    X, Y, X_test = rng.normal(size=(12, 2)), rng.normal(size=(12, 4)), rng.normal(size=(5, 2))
+    signal = C(1.0) * RBF(1.0)
+    gp = NonholonomicGPRegressor(signal, constraint=ConstantAffine(), alpha=0.05, optimizer=None)
+    gp.fit(X, Y)
+    assert gp.L_.shape == (12, 12)
+    mean_ref, cov_ref, lml_ref = naive_posterior(signal, ConstantAffine(), X, Y, X_test, 0.05)
+    mean, cov = gp.predict(X_test, return_cov=True)
+    np.testing.assert_allclose(mean, mean_ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-12)
+    assert abs(gp.log_marginal_likelihood_value_ - lml_ref) < 1e-9 * abs(lml_ref)
+    A, b = ConstantAffine()(X_test)
+    assert affine_violation(A, b, gp.sample_y(X_test, 3)) < 1e-10

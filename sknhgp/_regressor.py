@@ -536,7 +536,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
                 U = basis.columns[:m].T
                 cov = np.kron(cov, U @ U.T)
             else:
-                rows = basis.lift(cov).reshape(-1, basis.n_reduced)
+                rows = basis.lift(cov).reshape(basis.n_points * basis.n_outputs, basis.n_reduced)
                 cov = basis.lift(rows.T).reshape(rows.shape[0], rows.shape[0])
             scale2 = self._y_scale**2 if self._is_fitted() else 1.0
             return (mean[:, 0] if one_dim else mean), cov * scale2

@@ -211,7 +211,8 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         As in :class:`NonholonomicGPRegressor`. ``optimizer`` maximises the
         bound over the kernel's hyperparameters with its analytic gradient.
     n_inducing : int, default=256
-        Number M_u of inducing inputs (all training points if fewer).
+        Number M_u of inducing inputs (all training points if fewer); ignored
+        when ``inducing_points`` is an array.
     inducing_points : {"kmeans", "subset"} or array-like, default="kmeans"
         How to choose Z: k-means centres of the training inputs (of a random
         subset of 40 per centre on large data; seeded by ``random_state``), a

@@ -95,3 +95,23 @@ def test_constant_matrix_with_varying_offset_uses_one_small_cholesky():
     assert abs(gp.log_marginal_likelihood_value_ - lml_ref) < 1e-9 * abs(lml_ref)
     A, b = ConstantAffine()(X_test)
     assert affine_violation(A, b, gp.sample_y(X_test, 3)) < 1e-10
+
+
+def test_fully_determined_fields_have_no_posterior_spread():
+    """A(x) of full rank fixes f = A^{-1} b: zero std, zero covariance, exact samples."""
+    def determined(X):
+        c, s = np.cos(X[:, 0]), np.sin(X[:, 0])
+        A = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)
+        return A, np.ones((len(X), 2))
+
+    rng = np.random.default_rng(0)
+    X, Y, X_test = rng.normal(size=(8, 1)), rng.normal(size=(8, 2)), rng.normal(size=(3, 1))
+    for estimator in (NonholonomicGPRegressor, SparseNonholonomicGPRegressor):
+        gp = estimator(C(1.0) * RBF(1.0) + WhiteKernel(0.1), constraint=determined).fit(X, Y)
+        A, b = determined(X_test)
+        expected = np.linalg.solve(A, b[:, :, None])[:, :, 0]
+        mean, cov = gp.predict(X_test, return_cov=True)
+        np.testing.assert_allclose(mean, expected, atol=1e-12)
+        np.testing.assert_array_equal(cov, 0)
+        np.testing.assert_allclose(gp.sample_y(X_test, 2), np.repeat(expected[:, :, None], 2, 2),
+                                   atol=1e-12)

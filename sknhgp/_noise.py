@@ -77,3 +77,24 @@ def white_noise(kernel):
         "scaled by a ConstantKernel (e.g. C * RBF + WhiteKernel), because it is "
         "read as the ambient observation noise."
     )
+
+
+def signal_kernel(kernel, X, eval_gradient=False):
+    """k(X) without its WhiteKernel part (and that part's gradient removed too).
+
+    Returns (K, K_gradient); K_gradient is None unless ``eval_gradient``.
+    """
+    noise_var, noise_grad = white_noise(kernel)
+    diagonal = np.diag_indices(X.shape[0])
+    if eval_gradient:
+        K, K_gradient = kernel(X, eval_gradient=True)
+        K_gradient[diagonal] -= noise_grad
+    else:
+        K, K_gradient = kernel(X), None
+    K[diagonal] -= noise_var
+    return K, K_gradient
+
+
+def signal_diag(kernel, X):
+    """diag k(X) without its WhiteKernel part: the latent field's prior variance."""
+    return kernel.diag(X) - white_noise(kernel)[0]

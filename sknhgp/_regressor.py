@@ -22,7 +22,7 @@ from sklearn.utils.validation import validate_data
 from ._basis import DistributionBasis
 from ._callables import _call, evaluate_constraint, evaluate_prior_mean
 from ._likelihood import fit_reduced
-from ._noise import _contains_white, white_noise
+from ._noise import _contains_white, signal_diag, signal_kernel, white_noise
 
 # Working memory of one block of query points in predict (mean and std).
 _BLOCK_BYTES = 64 * 2**20
@@ -312,12 +312,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
     def _fit_reduced(self, kernel, eval_gradient=False):
         """Factor the reduced Gram matrix of the training data at kernel.theta."""
         noise_var, noise_grad = white_noise(kernel)
-        if eval_gradient:
-            K, K_gradient = kernel(self.X_train_, eval_gradient=True)
-            K_gradient[np.arange(K.shape[0]), np.arange(K.shape[0])] -= noise_grad
-        else:
-            K, K_gradient = kernel(self.X_train_), None
-        K[np.diag_indices_from(K)] -= noise_var
+        K, K_gradient = signal_kernel(kernel, self.X_train_, eval_gradient)
         return fit_reduced(
             self._train_basis,
             K,
@@ -473,8 +468,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         when m is not None, else cov of shape (M_test, M_test). Normalised units.
         """
         kron = self._kronecker_with_training(basis)
-        K = kernel(X)
-        K[np.diag_indices_from(K)] -= white_noise(kernel)[0]
+        K = signal_kernel(kernel, X)[0]
         V = self._explained(kernel, X, basis, kron)
         prior = K if kron else basis.gram(K)
         return prior - V.T @ V, (basis.uniform_dim if kron else None)
@@ -482,7 +476,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
     def _latent_variance(self, kernel, X, basis):
         """Posterior variance of every output of f at every point, normalised units."""
         kron = self._kronecker_with_training(basis)
-        k_diag = kernel.diag(X) - white_noise(kernel)[0]
+        k_diag = signal_diag(kernel, X)
         V = self._explained(kernel, X, basis, kron)
         diag_P = basis.projector_diagonal()
         if kron:

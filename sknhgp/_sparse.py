@@ -32,7 +32,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 
 from ._cross_gradient import cross_kernel_gradient, diag_kernel_gradient
 from ._likelihood import LOG_2PI, ReducedCholesky
-from ._noise import white_noise
+from ._noise import signal_diag, signal_kernel, white_noise
 from ._regressor import _BLOCK_BYTES, NonholonomicGPRegressor
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
@@ -72,17 +72,6 @@ def _projectors(basis, rows):
     return np.einsum("iak,ial->ikl", frames, frames)
 
 
-def _signal(kernel, X, noise_var, noise_grad, eval_gradient):
-    """k(X) without its WhiteKernel part (and its gradient)."""
-    if eval_gradient:
-        K, dK = kernel(X, eval_gradient=True)
-        dK[np.arange(len(X)), np.arange(len(X))] -= noise_grad
-    else:
-        K, dK = kernel(X), None
-    K[np.diag_indices_from(K)] -= noise_var
-    return K, dK
-
-
 def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False, block=1024):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
@@ -101,7 +90,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     m = n - basis.rank
     V = basis.lift(z)  # U_i z_i, ambient
 
-    K_uu, dK_uu = _signal(kernel, Z, noise_var, noise_grad, eval_gradient)
+    K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
     L_uu, dK_uu = _factor_inducing(K_uu, dK_uu)
 
     # Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
@@ -328,14 +317,13 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         if not self._is_fitted():
             return super()._latent_covariance(kernel, X, basis)
         R, E = self._posterior_factors(kernel, X, basis)
-        K = kernel(X)
-        K[np.diag_indices_from(K)] -= white_noise(kernel)[0]
+        K = signal_kernel(kernel, X)[0]
         return basis.gram(K - R.T @ R) + E.T @ E, None
 
     def _latent_variance(self, kernel, X, basis):
         if not self._is_fitted():
             return super()._latent_variance(kernel, X, basis)
         R, E = self._posterior_factors(kernel, X, basis)
-        k_diag = kernel.diag(X) - white_noise(kernel)[0] - np.sum(R**2, axis=0)
+        k_diag = signal_diag(kernel, X) - np.sum(R**2, axis=0)
         lifted = basis.lift(E.T)  # (n_test, n, M_u n)
         return k_diag[:, None] * basis.projector_diagonal() + np.sum(lifted**2, axis=2)

@@ -68,10 +68,11 @@ class AdaptedCoordinatesGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstima
     True
     """
 
-    # The GP settings are NonholonomicGPRegressor's; a basis replaces the constraint.
+    # The GP settings are NonholonomicGPRegressor's; a basis replaces the constraint
+    # (and its metric: the coordinates are those of the Euclidean B^+).
     _parameter_constraints: dict = {
         **{k: v for k, v in NonholonomicGPRegressor._parameter_constraints.items()
-           if k != "constraint"},
+           if k not in ("constraint", "metric")},
         "basis": [callable],
     }
 

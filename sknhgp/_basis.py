@@ -6,6 +6,15 @@ last m_i = n - r_i rows are an orthonormal basis U(q_i)^T of D_q. Rotating a
 vector by V^T splits it into its off-distribution part (first r_i coordinates)
 and its reduced coordinates in D_q (last m_i coordinates); the projector of the
 paper is P(q) = I - A(q)^+ A(q) = U(q) U(q)^T.
+
+With a metric M(q) (a mass matrix: Gauss' principle of least constraint) the
+projector onto D_q is the M-orthogonal one,
+
+    P_M(q) = I - M^-1 A^T (A M^-1 A^T)^+ A = U (U^T M U)^-1 U^T M = U C,
+
+whose range is still D_q. The rows of the coupling C(q) = (U^T M U)^-1 U^T M
+give the reduced coordinates nu = C g of a projected field P_M g = U nu (C = U^T
+without a metric), so the reduced Gram matrix has blocks k(q_i, q_j) C_i C_j^T.
 """
 
 import numpy as np
@@ -34,35 +43,47 @@ class DistributionBasis:
     rank : ndarray of shape (n_points,)
         r_i = rank A(q_i).
     shared : bool
-        Every point has the same frame, so the reduced Gram matrix is a
-        Kronecker product K (x) I_m.
+        Every point has the same frame (and coupling), so the reduced Gram
+        matrix is a Kronecker product K (x) C C^T.
+    particular : ndarray of shape (n_points, n), optional
+        A particular solution f_p of affine constraints A f = b (zeros).
+    coupling : ndarray of shape (n_points, n, n), optional
+        C(q_i) in the rows of the rotated frame that lie in D_q, zeros in the
+        others; ``None`` is the Euclidean C = U^T.
     """
 
-    def __init__(self, rotation, rank, shared, particular=None):
+    def __init__(self, rotation, rank, shared, particular=None, coupling=None):
         self.rotation = rotation
         self.rank = rank
         self.shared = shared
-        # f_p(q_i) = A(q_i)^+ b(q_i): A f_p = b for affine constraints, 0 otherwise
         self.particular = (
             np.zeros(rotation.shape[:2]) if particular is None else particular
         )
-        n_points, n = rotation.shape[:2]
+        n = rotation.shape[1]
         # in_distribution[i, j]: coordinate j of the rotated frame at q_i lies in D_q.
         self.in_distribution = np.arange(n)[None, :] >= rank[:, None]
         self.owner = np.nonzero(self.in_distribution)[0]
         self.columns = self.rotation[self.in_distribution]  # (M, n): U(q_i)^T rows
+        self.weighted = coupling is not None
+        self.coupling_frames = (
+            coupling if self.weighted else self.rotation * self.in_distribution[:, :, None]
+        )
+        self.coupling = self.coupling_frames[self.in_distribution]  # (M, n): C(q_i) rows
 
     @classmethod
-    def from_constraint(cls, A, b=None):
+    def from_constraint(cls, A, b=None, M=None):
         """Frames of ker A(q_i) from A of shape (n_points, k, n).
 
         With b of shape (n_points, k) (affine constraints A f = b) the frames
-        also carry the minimum-norm particular solution A^+ b, which lies in
-        the row space of A: the least-squares solution where b is not in the
-        range of A.
+        also carry a particular solution: the minimum-norm A^+ b, which lies in
+        the row space of A (the least-squares solution where b is not in the
+        range of A), or with a metric M (n_points, n, n) the one Gauss'
+        principle picks, (I - P_M) A^+ b = M^-1 A^T (A M^-1 A^T)^+ b.
         """
         n_points, k, n = A.shape
         shared = n_points > 0 and bool(np.all(A == A[:1]))
+        if M is not None:
+            shared = shared and bool(np.all(M == M[:1]))
         u, s, vt = np.linalg.svd(A[:1] if shared else A, full_matrices=True)
         rank = np.sum(s > rank_tolerance(s, (k, n))[:, None], axis=1)
         particular = None
@@ -71,10 +92,19 @@ class DistributionBasis:
             inverse = np.where(kept, 1.0 / np.where(kept, s, 1.0), 0.0)
             coefficients = np.einsum("ikj,ik->ij", u[:, :, : s.shape[1]], b) * inverse
             particular = np.einsum("ij,ijn->in", coefficients, vt[:, : s.shape[1]])
+        coupling = None
+        if M is not None:
+            coupling = _coupling(vt, rank, M[:1] if shared else M)
+            if particular is not None:  # minus P_M A^+ b = U C A^+ b
+                projected = np.einsum("ijk,ij->ik", vt, np.einsum("ijk,ik->ij", coupling, particular))
+                particular = particular - projected
         if shared:
-            vt = np.broadcast_to(vt, (n_points, n, n))
+            vt, coupling, particular = (
+                None if a is None else np.broadcast_to(a, (n_points,) + a.shape[1:])
+                for a in (vt, coupling, particular)
+            )
             rank = np.broadcast_to(rank, (n_points,))
-        return cls(vt, rank, shared, particular)
+        return cls(vt, rank, shared, particular, coupling)
 
     @classmethod
     def unconstrained(cls, n_points, n):
@@ -104,8 +134,8 @@ class DistributionBasis:
 
     @property
     def kronecker(self):
-        """Every point has the same frame: the reduced Gram matrix is K (x) I_m."""
-        return self.shared and self.uniform_dim is not None
+        """Every point has the same frame and C C^T = I: the reduced Gram matrix is K (x) I_m."""
+        return self.shared and self.uniform_dim is not None and not self.weighted
 
     def rotate(self, Y):
         """Coordinates of Y (n_points, n) in the adapted frames V(q_i)^T y_i."""
@@ -130,17 +160,40 @@ class DistributionBasis:
         full[self.in_distribution] = H
         return np.einsum("ijk,ij...->ik...", self.rotation, full)
 
+    def couple(self, G):
+        """Reduced coordinates C(q_i) g_i of the projected P(q_i) g_i, shape (M,)."""
+        return np.einsum("bk,bk->b", self.coupling, G[self.owner])
+
+    def pullback(self, H):
+        """C(q_i)^T h_i for reduced coordinates H of shape (M, ...), the adjoint of couple.
+
+        Returns shape (n_points, n, ...).
+        """
+        full = np.zeros((self.n_points, self.n_outputs) + H.shape[1:])
+        full[self.in_distribution] = H
+        return np.einsum("ijk,ij...->ik...", self.coupling_frames, full)
+
     def project(self, Y):
-        """P(q_i) y_i for Y of shape (n_points, n)."""
-        return self.lift(self.reduce(Y))
+        """P(q_i) y_i (P_M(q_i) y_i with a metric) for Y of shape (n_points, n)."""
+        return self.lift(self.couple(Y))
+
+    def projector(self):
+        """P(q_i) = U(q_i) C(q_i) at every point, shape (n_points, n, n)."""
+        return np.einsum("ijk,ijl->ikl", self.rotation, self.coupling_frames)
 
     def projector_diagonal(self):
-        """diag P(q_i) for each point, shape (n_points, n)."""
-        squares = self.rotation**2 * self.in_distribution[:, :, None]
-        return squares.sum(axis=1)
+        """diag P(q_i) P(q_i)^T for each point, shape (n_points, n): prior variance of f / k."""
+        if not self.weighted:  # P P^T = P = U U^T
+            return np.sum(self.rotation**2 * self.in_distribution[:, :, None], axis=1)
+        return np.sum(self.projector() ** 2, axis=2)
+
+    def coupling_gram(self, rows=slice(None)):
+        """C(q_i)^T C(q_i) (P(q_i) without a metric) for the points ``rows``."""
+        frames = self.coupling_frames[rows]
+        return np.einsum("iak,ial->ikl", frames, frames)
 
     def gram(self, K, other=None):
-        """Reduced Gram matrix with blocks k(q_i, q'_j) U(q_i)^T U(q'_j).
+        """Reduced Gram matrix with blocks k(q_i, q'_j) C(q_i) C(q'_j)^T.
 
         ``K`` is the scalar kernel matrix between the points of ``self`` and of
         ``other`` (default: ``self``); the result has shape (M, M').
@@ -149,10 +202,10 @@ class DistributionBasis:
         m, m_other = self.uniform_dim, other.uniform_dim
         if self.shared and other.shared and m is not None and m_other is not None:
             # One m x m' block U^T U' for every pair: a Kronecker product.
-            inner = self.columns[:m] @ other.columns[:m_other].T
+            inner = self.coupling[:m] @ other.coupling[:m_other].T
             gram = K[:, None, :, None] * inner[None, :, None, :]
             return gram.reshape(self.n_reduced, other.n_reduced)
-        inner = self.columns @ other.columns.T
+        inner = self.coupling @ other.coupling.T
         if m is not None and m_other is not None:
             blocks = inner.reshape(self.n_points, m, other.n_points, m_other)
             blocks *= K[:, None, :, None]
@@ -165,7 +218,7 @@ class DistributionBasis:
 
         Used for the likelihood gradient, which is linear in the kernel matrix.
         """
-        weighted = W * (self.columns @ self.columns.T)
+        weighted = W * (self.coupling @ self.coupling.T)
         m = self.uniform_dim
         if m is not None:
             return weighted.reshape(self.n_points, m, self.n_points, m).sum(axis=(1, 3))
@@ -174,3 +227,18 @@ class DistributionBasis:
             shape=(self.n_points, self.n_reduced),
         )
         return members @ (members @ weighted).T
+
+
+def _coupling(rotation, rank, M):
+    """C = (U^T M U)^-1 U^T M in the D_q rows of each rotated frame, zeros elsewhere.
+
+    In the rotated frame R = V^T the metric is R M R^T; its D_q block is
+    inverted by solving with that block padded by the identity elsewhere, so
+    points of any rank are done in one batched solve.
+    """
+    n = rotation.shape[1]
+    inside = np.arange(n)[None, :] >= rank[:, None]
+    rotated = rotation @ M @ rotation.transpose(0, 2, 1)
+    block = np.where(inside[:, :, None] & inside[:, None, :], rotated, 0.0)
+    block += np.eye(n) * ~inside[:, :, None]
+    return np.linalg.solve(block, rotated * inside[:, :, None]) @ rotation

@@ -89,3 +89,30 @@ def evaluate_basis(basis, X, n_outputs=None):
         )
     _check_finite(B, "basis")
     return B
+
+
+def evaluate_metric(metric, X, n_outputs):
+    """M = metric(X), checked to be (n_samples, n_outputs, n_outputs), symmetric, positive definite."""
+    M = _call(metric, "metric", X)
+    expected = (X.shape[0], n_outputs, n_outputs)
+    if M.shape != expected:
+        raise ValueError(f"metric(X) must return M of shape {expected}; got shape {M.shape}")
+    _check_finite(M, "metric")
+    scale = np.abs(M).max(axis=(1, 2), initial=0.0)
+    asymmetric = np.abs(M - M.transpose(0, 2, 1)).max(axis=(1, 2), initial=0.0) > 1e-10 * scale
+    if np.any(asymmetric):
+        raise ValueError(
+            f"metric(X) must be symmetric; it is not at {np.count_nonzero(asymmetric)} "
+            f"of {X.shape[0]} samples (first at row {np.flatnonzero(asymmetric)[0]})"
+        )
+    try:
+        np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        eigenvalues = np.linalg.eigvalsh(M)
+        bad = np.flatnonzero(eigenvalues[:, 0] <= 0)
+        raise ValueError(
+            f"metric(X) must be positive definite; it is not at {bad.size} of "
+            f"{X.shape[0]} samples (first at row {bad[0]}, smallest eigenvalue "
+            f"{eigenvalues[bad[0], 0]:.3g})"
+        ) from None
+    return M

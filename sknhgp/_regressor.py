@@ -20,7 +20,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import validate_data
 
 from ._basis import DistributionBasis
-from ._callables import _call, evaluate_constraint, evaluate_prior_mean
+from ._callables import _call, evaluate_constraint, evaluate_metric, evaluate_prior_mean
 from ._likelihood import fit_reduced
 from ._noise import _contains_white, signal_diag, signal_kernel, white_noise
 
@@ -87,6 +87,19 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         in the range of A). Use a module-level function, a
         :func:`functools.partial` or an instance of a callable class so that
         the estimator survives ``clone``, ``pickle`` and ``joblib``.
+    metric : callable, default=None
+        ``metric(X) -> M`` of shape (n_samples, n_outputs, n_outputs),
+        symmetric positive definite: a mass matrix, for Gauss' principle of
+        least constraint. The projector is then the M-orthogonal
+        :math:`P_M = I - M^{-1} A^T (A M^{-1} A^T)^+ A`, so that the model
+        is f = f_p + P_M g, the constrained accelerations of free
+        accelerations g; its range is still D_q and inference still runs in
+        the reduced coordinates (with Gram blocks
+        :math:`k\, C_i C_j^T`, :math:`C = (U^T M U)^{-1} U^T M`). The
+        particular solution of affine constraints becomes
+        :math:`M^{-1} A^T (A M^{-1} A^T)^+ b`. Only the direction of M matters,
+        not its scale. ``None`` is the Euclidean projector. Ignored without a
+        constraint.
     prior_mean : callable, default=None
         ``prior_mean(X) -> mu`` of shape (n_samples, n_outputs): a nominal model
         whose residual the GP learns. The prior mean of f is its projection
@@ -177,6 +190,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
     _parameter_constraints: dict = {
         "kernel": [None, Kernel],
         "constraint": [None, callable],
+        "metric": [None, callable],
         "prior_mean": [None, callable],
         "alpha": [Interval(Real, 0, None, closed="left"), np.ndarray],
         "optimizer": [StrOptions({"fmin_l_bfgs_b"}), callable, None],
@@ -191,6 +205,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         kernel=None,
         *,
         constraint=None,
+        metric=None,
         prior_mean=None,
         alpha=1e-10,
         optimizer="fmin_l_bfgs_b",
@@ -201,6 +216,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
     ):
         self.kernel = kernel
         self.constraint = constraint
+        self.metric = metric
         self.prior_mean = prior_mean
         self.alpha = alpha
         self.optimizer = optimizer
@@ -210,11 +226,13 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self.random_state = random_state
 
     # ------------------------------------------------------------------ geometry
-    def _distribution(self, X, n_outputs):
-        """Orthonormal frames of D_q at the rows of X."""
+    def _distribution(self, X, n_outputs=None):
+        """Orthonormal frames of D_q at the rows of X (and the coupling of P_M)."""
         if self.constraint is None:
             return DistributionBasis.unconstrained(X.shape[0], n_outputs)
-        return DistributionBasis.from_constraint(*evaluate_constraint(self.constraint, X, n_outputs))
+        A, b = evaluate_constraint(self.constraint, X, n_outputs)
+        M = None if self.metric is None else evaluate_metric(self.metric, X, A.shape[2])
+        return DistributionBasis.from_constraint(A, b, M)
 
     def _mean(self, X, n_outputs, one_dimensional):
         """The nominal model mu(X), unprojected (zeros without prior_mean)."""
@@ -261,10 +279,12 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         # The model is f = f_p + P (mu + mean) + scale * P g, f_p = A^+ b. Only P mu
         # enters it: the off-distribution part of mu must not shift or scale y.
         Y = Y - basis.particular
-        residual = Y - basis.project(self._mean(X, n_outputs, one_dimensional))
+        mu = self._mean(X, n_outputs, one_dimensional)
+        residual = Y - basis.project(mu)
         if self.normalize_y:
             self._y_mean = residual.mean(axis=0)
-            rms = np.sqrt(np.mean((residual - self._y_mean) ** 2))
+            residual = Y - basis.project(mu + self._y_mean)  # P_M ybar != ybar
+            rms = np.sqrt(np.mean(residual**2))
             self._y_scale = rms if rms > 10 * np.finfo(float).eps else 1.0
         else:
             self._y_mean, self._y_scale = np.zeros(n_outputs), 1.0
@@ -274,7 +294,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self.n_outputs_ = n_outputs
         self._one_dimensional = one_dimensional
         self._train_basis = basis
-        self._reduced_targets = basis.reduce((residual - self._y_mean) / self._y_scale)
+        self._reduced_targets = basis.reduce(residual / self._y_scale)
         self._off_energy = basis.off_distribution_energy(Y / self._y_scale)
         self._noise_floor = np.broadcast_to(alpha, (n_samples,))
         unexplained = (self._off_energy > 0) & (self._noise_floor <= 0)
@@ -307,7 +327,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self.L_ = reduced.factor.L
         self.alpha_ = reduced.alpha
         # the posterior mean of the unprojected g: g(x) = k(x, support) @ weights
-        self._support, self._weights = self.X_train_, self._train_basis.lift(self.alpha_)
+        self._support, self._weights = self.X_train_, self._train_basis.pullback(self.alpha_)
 
     def _fit_reduced(self, kernel, eval_gradient=False):
         """Factor the reduced Gram matrix of the training data at kernel.theta."""
@@ -418,7 +438,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         else:  # the prior: the output dimension comes from the constraint or prior mean
             kernel = _default_kernel() if self.kernel is None else self.kernel
             if self.constraint is not None:
-                basis = DistributionBasis.from_constraint(*evaluate_constraint(self.constraint, X))
+                basis = self._distribution(X)
                 n_outputs, one_dim = basis.n_outputs, False
             else:
                 shape = (X.shape[0],) if self.prior_mean is None else (

@@ -1,23 +1,24 @@
 r"""A sparse nonholonomic GP: Titsias' collapsed bound with inducing points.
 
-The latent field is f = P g with g ~ GP(0, k I_n). Inducing variables are the
+The latent field is f = P g with g ~ GP(0, k I_n) (P_M with a metric). Inducing variables are the
 values u = g(Z) at M_u inducing inputs Z in configuration space, so
-Cov(u) = K_uu (x) I_n and Cov(u, z_i) = k(Z, q_i) U_i^T. The Nystrom
+Cov(u) = K_uu (x) I_n and Cov(u, z_i) = k(Z, q_i) C_i^T (C_i = U_i^T without a
+metric, see _basis). The Nystrom
 approximation of the reduced Gram matrix is then the exact one with the scalar
 kernel replaced by Q = K_fu K_uu^{-1} K_uf, and the collapsed bound (Titsias,
 2009; GPflow's SGPR) is
 
-    F = log N(z | 0, Q_NH + S) - 1/2 sum_i m_i (k(q_i, q_i) - Q_ii) / s_i^2
+    F = log N(z | 0, Q_NH + S) - 1/2 sum_i tr(C_i C_i^T) (k(q_i, q_i) - Q_ii) / s_i^2
         + (the exact off-distribution term),
 
 computed through the (M_u n) x (M_u n) matrix
 
-    Sigma = K_uu (x) I_n + sum_i s_i^-2 (k_i k_i^T) (x) P(q_i),    k_i = k(Z, q_i),
+    Sigma = K_uu (x) I_n + sum_i s_i^-2 (k_i k_i^T) (x) C_i^T C_i,    k_i = k(Z, q_i),
 
 in blocks of training points: O(N n^2 M_u^2) time, O(M_u^2 n^2 + M_u B) memory
 (factored in whitened form, see sparse_bound).
 The posterior mean of g is k(x, Z) beta with beta = Sigma^{-1} c,
-c = sum_i s_i^-2 k_i (U_i z_i)^T, and predictions are projected at the query
+c = sum_i s_i^-2 k_i (C_i^T z_i)^T, and predictions are projected at the query
 points, so they are admissible whatever the approximation.
 """
 
@@ -66,12 +67,6 @@ class SparseFit:
     gradient: np.ndarray | None
 
 
-def _projectors(basis, rows):
-    """P(q_i) for the training points ``rows``, shape (len, n, n)."""
-    frames = basis.rotation[rows] * basis.in_distribution[rows][:, :, None]
-    return np.einsum("iak,ial->ikl", frames, frames)
-
-
 def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False, block=1024):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
@@ -88,7 +83,10 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
     D = 1.0 / noise
     m = n - basis.rank
-    V = basis.lift(z)  # U_i z_i, ambient
+    # tr C_i C_i^T: the reduced prior variance per unit of k (m_i without a metric)
+    traces = np.sum(basis.coupling_frames**2, axis=(1, 2))
+    V = basis.pullback(z)  # C_i^T z_i, ambient
+    z_energy = np.bincount(basis.owner, z**2, minlength=basis.n_points)
 
     K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
     L_uu, dK_uu = _factor_inducing(K_uu, dK_uu)
@@ -105,7 +103,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     blocks = list(gen_batches(X.shape[0], block))
     for rows in blocks:
         A = solve_triangular(L_uu, kernel(Z, X[rows]), lower=True, check_finite=False)
-        P = _projectors(basis, rows)
+        P = basis.coupling_gram(rows)
         weighted = A * D[rows]
         # sum_i D_i a_i a_i^T P_i[a, b] for the pairs a <= b, in one product
         scaled = weighted[None] * P[:, upper[0], upper[1]].T[:, None, :]
@@ -114,7 +112,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
         sigma_w[:, upper[1][off], :, upper[0][off]] += terms[off]
         c_w += weighted @ V[rows]
         k_diag = kernel.diag(X[rows]) - noise_var
-        trace += np.sum(D[rows] * m[rows] * (k_diag - np.sum(A**2, axis=0)))
+        trace += np.sum(D[rows] * traces[rows] * (k_diag - np.sum(A**2, axis=0)))
     size = n_u * n
     L_w = cholesky(sigma_w.reshape(size, size), lower=True, check_finite=False)
     L_sigma = np.kron(L_uu, np.eye(n)) @ L_w
@@ -124,7 +122,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
 
     s2, rank, energy = noise[constrained], basis.rank[constrained], off_energy[constrained]
     bound = (
-        -0.5 * np.sum(D * np.sum(V**2, axis=1))
+        -0.5 * np.sum(D * z_energy)
         + 0.5 * np.sum(whitened**2)
         - np.log(np.diag(L_w)).sum()
         - 0.5 * np.sum(m * np.log(noise))
@@ -135,15 +133,15 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     gradient = None
     if eval_gradient:
         gradient = _bound_gradient(
-            basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
+            basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta, dK_uu,
             noise_var, noise_grad, blocks,
         )
         gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
     return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
 
 
-def _bound_gradient(basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
-                    noise_var, noise_grad, blocks):
+def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta,
+                    dK_uu, noise_var, noise_grad, blocks):
     """Reverse-mode gradient of the bound (without the off-distribution term)."""
     n_u, n = beta.shape
     sigma_inv = ReducedCholesky(L_sigma, 1).inverse()
@@ -157,23 +155,23 @@ def _bound_gradient(basis, kernel, X, Z, D, m, V, L_uu, L_sigma, beta, dK_uu,
         K_uf, dK_uf = cross_kernel_gradient(kernel, Z, X[rows])
         k_diag, dk_diag = diag_kernel_gradient(kernel, X[rows])
         k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
-        P = _projectors(basis, rows)
-        Dr, mr, Vr = D[rows], m[rows], V[rows]
+        P = basis.coupling_gram(rows)
+        Dr, mr, tr, Vr = D[rows], m[rows], traces[rows], V[rows]
         # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]
         T = (W_rows @ K_uf).reshape(n_u, n, n, -1)  # sum_q W[p,a,q,b] k_i[q]
         g = np.einsum("pabi,iba->pi", T, P)
         solved = K_uu_inv @ K_uf  # K_uu^{-1} k_i
         q_diag = np.sum(K_uf * solved, axis=0)
-        adj_uf = Dr * (beta @ Vr.T) + 2 * Dr * g + Dr * mr * solved
-        adj_uu -= 0.5 * (solved * (Dr * mr)) @ solved.T
-        adj_diag = -0.5 * Dr * mr
+        adj_uf = Dr * (beta @ Vr.T) + 2 * Dr * g + Dr * tr * solved
+        adj_uu -= 0.5 * (solved * (Dr * tr)) @ solved.T
+        adj_diag = -0.5 * Dr * tr
         grad += np.einsum("pi,pik->k", adj_uf, dK_uf) + adj_diag @ dk_diag
         adj_D = (
             np.sum((K_uf.T @ beta) * Vr, axis=1)
             + np.sum(g * K_uf, axis=0)
-            - 0.5 * np.sum(Vr**2, axis=1)
+            - 0.5 * z_energy[rows]
             + 0.5 * mr / Dr
-            - 0.5 * mr * (k_diag - q_diag)
+            - 0.5 * tr * (k_diag - q_diag)
         )
         noise_adjoint -= np.sum(adj_D * Dr**2)  # dD/ds^2 = -D^2
     grad += np.einsum("pq,pqk->k", adj_uu, dK_uu)
@@ -196,7 +194,7 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
 
     Parameters
     ----------
-    kernel, constraint, prior_mean, alpha, optimizer
+    kernel, constraint, metric, prior_mean, alpha, optimizer
         As in :class:`NonholonomicGPRegressor`. ``optimizer`` maximises the
         bound over the kernel's hyperparameters with its analytic gradient.
     n_inducing : int, default=256
@@ -247,12 +245,12 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
     }
 
     def __init__(
-        self, kernel=None, *, constraint=None, prior_mean=None, n_inducing=256,
+        self, kernel=None, *, constraint=None, metric=None, prior_mean=None, n_inducing=256,
         inducing_points="kmeans", alpha=1e-10, optimizer="fmin_l_bfgs_b",
         n_restarts_optimizer=0, normalize_y=False, copy_X_train=True, random_state=None,
     ):
         super().__init__(
-            kernel, constraint=constraint, prior_mean=prior_mean, alpha=alpha,
+            kernel, constraint=constraint, metric=metric, prior_mean=prior_mean, alpha=alpha,
             optimizer=optimizer, n_restarts_optimizer=n_restarts_optimizer,
             normalize_y=normalize_y, copy_X_train=copy_X_train, random_state=random_state,
         )
@@ -302,14 +300,14 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         """The two corrections to the prior of h = U(x)^T g(x), as whitened factors.
 
         Cov(h) = gram(K - Q) + E^T E: R = L_uu^{-1} K_u* (Nystrom part) and
-        E = L_Sigma^{-1} [k(Z, x) U(x)] (the posterior of u).
+        E = L_Sigma^{-1} [k(Z, x) C(x)^T] (the posterior of u).
         """
         fit = self._sparse
         K_ux = kernel(self.inducing_points_, X)
         R = solve_triangular(fit.L_uu, K_ux, lower=True, check_finite=False)
         n_u, n = fit.beta.shape
         # rows (p, a), columns: reduced coordinates b of the query points
-        H = K_ux[:, None, basis.owner] * basis.columns.T[None, :, :]
+        H = K_ux[:, None, basis.owner] * basis.coupling.T[None, :, :]
         E = solve_triangular(fit.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
         return R, E
 

@@ -112,36 +112,64 @@ def split(value):
     return value if isinstance(value, tuple) else (value, np.zeros(value.shape[:2]))
 
 
-def projectors(A):
-    """P(q_i) = I - A(q_i)^+ A(q_i), with numpy.linalg.matrix_rank's tolerance."""
-    n_points, k, n = A.shape
-    rcond = max(k, n) * np.finfo(float).eps
-    return np.stack([np.eye(n) - np.linalg.pinv(a, rcond=rcond) @ a for a in A])
+class MetricField:
+    """A smooth random SPD metric M(q) = L(q) L(q)^T + 0.2 I of size n x n."""
+
+    def __init__(self, seed, n_features, n):
+        rng = np.random.default_rng(seed)
+        self.coefficients = rng.normal(size=(2, n, n))
+        self.frequencies = rng.normal(size=n_features)
+
+    def __call__(self, X):
+        s = np.sin(X @ self.frequencies)[:, None, None]
+        L = self.coefficients[0] + s * self.coefficients[1]
+        return L @ L.transpose(0, 2, 1) + 0.2 * np.eye(L.shape[1])
+
+
+def _pinv(A):
+    """A^+ with numpy.linalg.matrix_rank's tolerance."""
+    return np.linalg.pinv(A, rcond=max(A.shape[-2:]) * np.finfo(float).eps)
+
+
+def projectors(A, M=None):
+    """P(q_i) = I - A^+ A, or with a metric P_M = I - M^-1 A^T (A M^-1 A^T)^+ A."""
+    n = A.shape[2]
+    if M is None:
+        return np.eye(n) - _pinv(A) @ A
+    M_inv_At = np.linalg.solve(M, A.transpose(0, 2, 1))
+    return np.eye(n) - M_inv_At @ _pinv(A @ M_inv_At) @ A
+
+
+def particular_solutions(A, b, M=None):
+    """A^+ b, or with a metric M^-1 A^T (A M^-1 A^T)^+ b (Gauss' principle)."""
+    if M is None:
+        return np.einsum("ink,ik->in", _pinv(A), b)
+    M_inv_At = np.linalg.solve(M, A.transpose(0, 2, 1))
+    return np.einsum("ink,ik->in", M_inv_At @ _pinv(A @ M_inv_At), b)
 
 
 def nh_gram(K, P_left, P_right):
-    """Ambient Gram matrix [P_i k_ij P_j], shape (N n, N' n)."""
-    blocks = np.einsum("iab,ij,jbc->iajc", P_left, K, P_right)
+    """Ambient Gram matrix [P_i k_ij P_j^T], shape (N n, N' n)."""
+    blocks = np.einsum("iab,ij,jcb->iajc", P_left, K, P_right)
     return blocks.reshape(P_left.shape[0] * P_left.shape[1], -1)
 
 
-def naive_posterior(kernel, constraint, X, Y, X_test, noise, prior_mean=None):
+def naive_posterior(kernel, constraint, X, Y, X_test, noise, prior_mean=None, metric=None):
     """Posterior mean, covariance and log marginal likelihood in ambient coordinates.
 
     ``kernel`` is the signal kernel; observations carry ambient noise of variance
-    ``noise`` (a float, or one per observation). Returns mean (N_test, n), cov (N_test n, N_test n) and the LML.
+    ``noise`` (a float, or one per observation). Returns mean (N_test, n), cov
+    (N_test n, N_test n) and the LML. With ``metric`` the projector is P_M.
     """
     n = Y.shape[1]
     (A, b), (A_test, b_test) = split(constraint(X)), split(constraint(X_test))
-    P, P_test = projectors(A), projectors(A_test)
+    M, M_test = (None, None) if metric is None else (metric(X), metric(X_test))
+    P, P_test = projectors(A, M), projectors(A_test, M_test)
     mu = np.zeros_like(Y) if prior_mean is None else prior_mean(X)
     mu_test = np.zeros((X_test.shape[0], n)) if prior_mean is None else prior_mean(X_test)
-    # the mean of f: the particular solution A^+ b plus the projected nominal model
-    rcond = max(A.shape[1:]) * np.finfo(float).eps
-    mu = np.einsum("iab,ib->ia", P, mu) + np.einsum("ink,ik->in", np.linalg.pinv(A, rcond=rcond), b)
-    mu_test = np.einsum("iab,ib->ia", P_test, mu_test) + np.einsum(
-        "ink,ik->in", np.linalg.pinv(A_test, rcond=rcond), b_test
-    )
+    # the mean of f: the particular solution plus the projected nominal model
+    mu = np.einsum("iab,ib->ia", P, mu) + particular_solutions(A, b, M)
+    mu_test = np.einsum("iab,ib->ia", P_test, mu_test) + particular_solutions(A_test, b_test, M_test)
 
     K_yy = nh_gram(kernel(X), P, P) + np.diag(np.repeat(np.broadcast_to(noise, len(X)), n))
     K_sy = nh_gram(kernel(X_test, X), P_test, P)

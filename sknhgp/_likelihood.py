@@ -75,6 +75,7 @@ class ReducedFit:
     alpha: np.ndarray  # G^{-1} z, shape (M,)
     log_likelihood: float
     gradient: np.ndarray | None
+    inverse: np.ndarray | None = None  # G^-1 (of K + S when Kronecker), with the gradient
 
 
 def fit_reduced(basis, K, noise, z, off_energy, K_gradient=None, noise_gradient=None):
@@ -128,12 +129,13 @@ def fit_reduced(basis, K, noise, z, off_energy, K_gradient=None, noise_gradient=
         - 0.5 * basis.n_reduced * LOG_2PI
         - 0.5 * np.sum(energy / s2 + rank * (LOG_2PI + np.log(s2)))
     )
-    gradient = None
+    gradient = inverse = None
     if K_gradient is not None:
         # d lml = 1/2 tr((alpha alpha^T - G^{-1}) dG) + off-distribution term
-        W = alpha @ alpha.T - factor.n_copies * factor.inverse()
+        inverse = factor.inverse()
+        W = alpha @ alpha.T - factor.n_copies * inverse
         S = W if kron else basis.contract(W)
         gradient = 0.5 * np.einsum("ij,ijp->p", S, K_gradient)
         noise_weight = 0.5 * np.trace(W) + 0.5 * np.sum(energy / s2**2 - rank / s2)
         gradient += noise_weight * noise_gradient
-    return ReducedFit(factor, alpha.ravel(), float(lml), gradient)
+    return ReducedFit(factor, alpha.ravel(), float(lml), gradient, inverse)

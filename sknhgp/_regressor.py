@@ -1,6 +1,7 @@
 """NonholonomicGPRegressor: GP regression with the nonholonomic kernel."""
 
 import warnings
+from dataclasses import dataclass
 from numbers import Integral, Real
 
 import numpy as np
@@ -21,6 +22,12 @@ from sklearn.utils.validation import validate_data
 
 from ._basis import DistributionBasis
 from ._callables import _call, evaluate_constraint, evaluate_metric, evaluate_prior_mean
+from ._constants import (
+    constant_gradient,
+    fitted_copy,
+    free_constants,
+    geometry_derivatives,
+)
 from ._likelihood import fit_reduced
 from ._noise import _contains_white, signal_diag, signal_kernel, white_noise
 
@@ -37,6 +44,18 @@ _FACTOR_ERROR = (
 
 def _default_kernel():
     return C(1.0) * RBF(1.0)
+
+
+@dataclass
+class _Training:
+    """The training data in the frames of one constraint and metric (normalised units)."""
+
+    basis: DistributionBasis
+    targets: np.ndarray  # reduced targets z, (M,)
+    off_energy: np.ndarray  # ||(I - U U^T) r_i||^2, (N,)
+    residual: np.ndarray  # r = (y - f_p) / scale - P mean, ambient (N, n)
+    mean: np.ndarray  # (mu + y_mean) / scale, unprojected (N, n)
+    values: tuple  # A, b, M at the training points
 
 
 class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
@@ -200,6 +219,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         "random_state": ["random_state"],
     }
 
+    _learns_constants = True  # approximations whose bound has no constant gradient say False
+
     def __init__(
         self,
         kernel=None,
@@ -226,13 +247,22 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self.random_state = random_state
 
     # ------------------------------------------------------------------ geometry
+    def _geometry(self, X, n_outputs=None, constraint=None, metric=None):
+        """Frames of D_q at the rows of X (and the coupling of P_M), and A, b, M there.
+
+        ``constraint`` and ``metric`` default to the fitted ones, else the given ones.
+        """
+        if constraint is None and metric is None:
+            constraint = getattr(self, "constraint_", self.constraint)
+            metric = getattr(self, "metric_", self.metric)
+        if constraint is None:
+            return DistributionBasis.unconstrained(X.shape[0], n_outputs), (None, None, None)
+        A, b = evaluate_constraint(constraint, X, n_outputs)
+        M = None if metric is None else evaluate_metric(metric, X, A.shape[2])
+        return DistributionBasis.from_constraint(A, b, M), (A, b, M)
+
     def _distribution(self, X, n_outputs=None):
-        """Orthonormal frames of D_q at the rows of X (and the coupling of P_M)."""
-        if self.constraint is None:
-            return DistributionBasis.unconstrained(X.shape[0], n_outputs)
-        A, b = evaluate_constraint(self.constraint, X, n_outputs)
-        M = None if self.metric is None else evaluate_metric(self.metric, X, A.shape[2])
-        return DistributionBasis.from_constraint(A, b, M)
+        return self._geometry(X, n_outputs)[0]
 
     def _mean(self, X, n_outputs, one_dimensional):
         """The nominal model mu(X), unprojected (zeros without prior_mean)."""
@@ -275,29 +305,30 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         if not np.all(np.isfinite(alpha)) or np.any(alpha < 0):
             raise ValueError("alpha must be finite and non-negative")
 
-        basis = self._distribution(X, n_outputs)
-        # The model is f = f_p + P (mu + mean) + scale * P g, f_p = A^+ b. Only P mu
-        # enters it: the off-distribution part of mu must not shift or scale y.
-        Y = Y - basis.particular
-        mu = self._mean(X, n_outputs, one_dimensional)
-        residual = Y - basis.project(mu)
-        if self.normalize_y:
-            self._y_mean = residual.mean(axis=0)
-            residual = Y - basis.project(mu + self._y_mean)  # P_M ybar != ybar
-            rms = np.sqrt(np.mean(residual**2))
-            self._y_scale = rms if rms > 10 * np.finfo(float).eps else 1.0
-        else:
-            self._y_mean, self._y_scale = np.zeros(n_outputs), 1.0
-
         self.X_train_ = np.copy(X) if self.copy_X_train else X
         self.y_train_ = np.copy(y) if self.copy_X_train else y
         self.n_outputs_ = n_outputs
         self._one_dimensional = one_dimensional
-        self._train_basis = basis
-        self._reduced_targets = basis.reduce(residual / self._y_scale)
-        self._off_energy = basis.off_distribution_energy(Y / self._y_scale)
         self._noise_floor = np.broadcast_to(alpha, (n_samples,))
-        unexplained = (self._off_energy > 0) & (self._noise_floor <= 0)
+        self._Y, self._mu = Y, self._mean(X, n_outputs, one_dimensional)
+        self.constraint_, self.metric_ = fitted_copy(self.constraint), fitted_copy(self.metric)
+        self._constants = free_constants(self.constraint_, self.metric_)
+        if self._constants and not self._learns_constants:
+            raise ValueError(
+                f"{type(self).__name__} does not learn constants of the constraint or "
+                f"metric ({', '.join(name for _, name, _ in self._constants)}): set their "
+                "bounds to 'fixed', or learn them with NonholonomicGPRegressor on a subset."
+            )
+        self._y_mean, self._y_scale = np.zeros(n_outputs), 1.0
+        self._train = self._training()
+        if self.normalize_y:  # at the initial constants, then held fixed
+            residual = self._train.residual
+            self._y_mean = residual.mean(axis=0)
+            rms = np.sqrt(np.mean((residual - self._train.basis.project(
+                np.broadcast_to(self._y_mean, residual.shape))) ** 2))
+            self._y_scale = rms if rms > 10 * np.finfo(float).eps else 1.0
+            self._train = self._training()
+        unexplained = (self._train.off_energy > 0) & (self._noise_floor <= 0)
         if np.any(unexplained) and not _contains_white(self.kernel_):
             raise ValueError(
                 f"{np.count_nonzero(unexplained)} of {n_samples} samples have a part of y "
@@ -306,9 +337,16 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             )
 
         self._prepare_approximation(X)
-        if self.optimizer is not None and self.kernel_.n_dims > 0:
-            self.kernel_.theta = self._optimize_theta()
+        if self.optimizer is not None and (self.kernel_.n_dims > 0 or self._constants):
+            parameters = self._optimize_theta()
+            self.kernel_.theta = parameters[: self.kernel_.n_dims]
+            self._set_constants(parameters[self.kernel_.n_dims :], self.constraint_, self.metric_)
+            self._train = self._training()
             self.kernel_._check_bounds_params()  # warns of optima at a bound, as sklearn
+        self.constraint_params_ = {
+            f"{role}__{name}": float(getattr(getattr(self, f"{role}_"), name))
+            for role, name, _ in self._constants
+        }
         try:
             reduced = self._fit_reduced(self.kernel_)
         except np.linalg.LinAlgError as exc:
@@ -327,20 +365,72 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self.L_ = reduced.factor.L
         self.alpha_ = reduced.alpha
         # the posterior mean of the unprojected g: g(x) = k(x, support) @ weights
-        self._support, self._weights = self.X_train_, self._train_basis.pullback(self.alpha_)
+        self._support, self._weights = self.X_train_, self._train.basis.pullback(self.alpha_)
 
-    def _fit_reduced(self, kernel, eval_gradient=False):
+    def _training(self, constraint=None, metric=None):
+        """The training targets in the frames of constraint and metric (default: fitted).
+
+        The model is y = f_p + P (mu + y_mean) + scale * P g + noise, f_p the
+        particular solution of A f = b. Only P mu enters it: the
+        off-distribution part of mu must not shift or scale y.
+        """
+        X = self.X_train_
+        basis, values = self._geometry(X, self.n_outputs_, constraint, metric)
+        mean = (self._mu + self._y_mean) / self._y_scale
+        residual = (self._Y - basis.particular) / self._y_scale - basis.project(mean)
+        return _Training(
+            basis, basis.reduce(residual), basis.off_distribution_energy(residual),
+            residual, mean, values,
+        )
+
+    def _fit_reduced(self, kernel, eval_gradient=False, training=None):
         """Factor the reduced Gram matrix of the training data at kernel.theta."""
+        training = self._train if training is None else training
         noise_var, noise_grad = white_noise(kernel)
         K, K_gradient = signal_kernel(kernel, self.X_train_, eval_gradient)
         return fit_reduced(
-            self._train_basis,
+            training.basis,
             K,
             noise_var + self._noise_floor,
-            self._reduced_targets,
-            self._off_energy,
+            training.targets,
+            training.off_energy,
             K_gradient,
             noise_grad,
+        )
+
+    # -------------------------------------------------- hyperparameters and constants
+    def _parameters(self):
+        """Kernel log-hyperparameters followed by the learned constants."""
+        constants = [getattr(getattr(self, f"{role}_"), name) for role, name, _ in self._constants]
+        return np.concatenate([self.kernel_.theta, np.asarray(constants, dtype=float)])
+
+    def _bounds(self):
+        constants = np.array([bounds for _, _, bounds in self._constants]).reshape(-1, 2)
+        return np.vstack([self.kernel_.bounds, constants])
+
+    def _set_constants(self, values, constraint, metric):
+        """Set the learned constants, in the order of ``_constants``."""
+        owners = {"constraint": constraint, "metric": metric}
+        for (role, name, _), value in zip(self._constants, values):
+            owners[role].set_params(**{name: float(value)})
+
+    def _constant_gradient(self, kernel, reduced, training, constraint, metric):
+        """d log marginal likelihood / d constants (see _constants)."""
+        basis = training.basis
+        A, b, M = training.values
+        derivatives = [
+            (dP, df / self._y_scale)
+            for dP, df in geometry_derivatives(
+                self._constants, constraint, metric, self.X_train_, A, b, M, basis
+            )
+        ]
+        inverse = reduced.inverse
+        if basis.kronecker:  # G^-1 = (K + S)^-1 (x) I_m
+            inverse = np.kron(inverse, np.eye(basis.uniform_dim))
+        K = signal_kernel(kernel, self.X_train_)[0]
+        noise = white_noise(kernel)[0] + self._noise_floor
+        return constant_gradient(
+            basis, K, reduced.alpha, inverse, training.residual, training.mean, noise, derivatives
         )
 
     def _optimize_theta(self):
@@ -352,8 +442,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
                 return -lml, -grad
             return -self.log_marginal_likelihood(theta, clone_kernel=False)
 
-        bounds = self.kernel_.bounds
-        starts = [self.kernel_.theta]
+        bounds = self._bounds()
+        starts = [self._parameters()]
         if self.n_restarts_optimizer > 0:
             if not np.isfinite(bounds).all():
                 raise ValueError(
@@ -392,13 +482,16 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
 
         Parameters
         ----------
-        theta : array-like of shape (n_kernel_params,), default=None
-            Log-hyperparameters of the kernel. ``None`` returns
-            ``log_marginal_likelihood_value_``.
+        theta : array-like of shape (n_kernel_params,) or (n_kernel_params + n_constants,), default=None
+            Log-hyperparameters of the kernel, optionally followed by values of
+            the learned constants of the constraint and metric (in the order
+            of ``constraint_params_``; else they keep their fitted values).
+            ``None`` returns ``log_marginal_likelihood_value_``.
         eval_gradient : bool, default=False
             Also return the gradient with respect to theta (needs theta).
         clone_kernel : bool, default=True
-            Evaluate on a copy of ``kernel_``; False sets ``kernel_.theta``.
+            Evaluate on a copy of ``kernel_`` (and of ``constraint_`` and
+            ``metric_``); False sets ``kernel_.theta`` (and the constants).
 
         Returns
         -------
@@ -413,18 +506,37 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
                 raise ValueError("Gradient can only be evaluated for theta!=None")
             return self.log_marginal_likelihood_value_
         theta = np.asarray(theta, dtype=np.float64)
+        n_theta, n_constants = self.kernel_.n_dims, len(self._constants)
+        if theta.shape not in ((n_theta,), (n_theta + n_constants,)):
+            raise ValueError(
+                f"theta must have {n_theta} kernel hyperparameters"
+                + (f", optionally followed by {n_constants} constants" if n_constants else "")
+                + f"; got shape {theta.shape}"
+            )
+        with_constants = theta.shape[0] > n_theta
+        kernel, constraint, metric = self.kernel_, self.constraint_, self.metric_
         if clone_kernel:
-            kernel = self.kernel_.clone_with_theta(theta)
+            kernel = kernel.clone_with_theta(theta[:n_theta])
+            if with_constants:
+                constraint, metric = fitted_copy(constraint), fitted_copy(metric)
         else:
-            kernel = self.kernel_
-            kernel.theta = theta
+            kernel.theta = theta[:n_theta]
+        training = self._train
         try:
-            reduced = self._fit_reduced(kernel, eval_gradient)
+            if with_constants:
+                self._set_constants(theta[n_theta:], constraint, metric)
+                training = self._training(constraint, metric)
+            reduced = self._fit_reduced(kernel, eval_gradient, training)
         except np.linalg.LinAlgError:
             return (-np.inf, np.zeros_like(theta)) if eval_gradient else -np.inf
-        if eval_gradient:
-            return reduced.log_likelihood, reduced.gradient
-        return reduced.log_likelihood
+        if not eval_gradient:
+            return reduced.log_likelihood
+        gradient = reduced.gradient
+        if with_constants:
+            gradient = np.concatenate([
+                gradient, self._constant_gradient(kernel, reduced, training, constraint, metric)
+            ])
+        return reduced.log_likelihood, gradient
 
     # ------------------------------------------------------------------- predict
     def _model(self, X, validate=True):
@@ -462,7 +574,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """True when test and training points share one frame: K (x) P structure."""
         if not self._is_fitted():
             return basis.kronecker
-        train = self._train_basis
+        train = self._train.basis
         return (
             train.kronecker
             and basis.kronecker
@@ -479,7 +591,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         cross = kernel(X, self.X_train_)
         if kron:
             return self._factor.whiten(cross.T)
-        return self._factor.whiten(basis.gram(cross, self._train_basis).T)
+        return self._factor.whiten(basis.gram(cross, self._train.basis).T)
 
     def _latent_covariance(self, kernel, X, basis):
         """Posterior covariance of the reduced coordinates h = U(x)^T f(x).

@@ -238,6 +238,8 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
     True
     """
 
+    _learns_constants = False
+
     _parameter_constraints: dict = {
         **NonholonomicGPRegressor._parameter_constraints,
         "n_inducing": [Interval(Integral, 1, None, closed="left")],
@@ -279,11 +281,12 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
             Z = KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
         self.inducing_points_ = Z
 
-    def _fit_reduced(self, kernel, eval_gradient=False):
+    def _fit_reduced(self, kernel, eval_gradient=False, training=None):
+        training = self._train if training is None else training
         noise = white_noise(kernel)[0] + self._noise_floor
         return sparse_bound(
-            self._train_basis, kernel, self.X_train_, self.inducing_points_, noise,
-            self._reduced_targets, self._off_energy, eval_gradient,
+            training.basis, kernel, self.X_train_, self.inducing_points_, noise,
+            training.targets, training.off_energy, eval_gradient,
         )
 
     def _store_posterior(self, fit):

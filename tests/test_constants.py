@@ -1,0 +1,202 @@
+"""Learned constants of the constraint and the metric (a wheel radius, an inertia ratio)."""
+
+import pickle
+
+import numpy as np
+import pytest
+from _reference import (
+    MetricField,
+    SmoothConstraint,
+    rolling_disk_constraint,
+    rolling_disk_field,
+)
+from scipy.optimize import approx_fprime
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.model_selection import GridSearchCV
+
+from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+from sknhgp.constraints import Parametric
+
+
+class DiskRadius(Parametric):
+    """The rolling disk's constraint with its radius to learn (analytic derivative)."""
+
+    learnable = ("radius",)
+
+    def __init__(self, radius=1.0, radius_bounds=(0.3, 3.0)):
+        self.radius = radius
+        self.radius_bounds = radius_bounds
+
+    def __call__(self, X):
+        return rolling_disk_constraint(X, self.radius)
+
+    def derivative(self, X, name):
+        return rolling_disk_constraint(X, 1.0) - rolling_disk_constraint(X, 0.0)
+
+
+class ScaledField(Parametric):
+    """A random constraint field, skewed by a learned angle; affine with ``shift``.
+
+    No analytic derivative: the base class's central difference is used.
+    """
+
+    learnable = ("angle", "shift")
+
+    def __init__(self, angle=0.0, shift=0.5, angle_bounds=(-1.0, 1.0), shift_bounds="fixed",
+                 rank=2, affine=False):
+        self.angle = angle
+        self.shift = shift
+        self.angle_bounds = angle_bounds
+        self.shift_bounds = shift_bounds
+        self.rank = rank
+        self.affine = affine
+
+    def __call__(self, X):
+        A = SmoothConstraint(7, 2, 4, 2, self.rank)(X)
+        c, s = np.cos(self.angle), np.sin(self.angle)
+        rotation = np.eye(4)
+        rotation[:2, :2] = [[c, -s], [s, c]]
+        A = A @ rotation
+        if not self.affine:
+            return A
+        return A, self.shift * np.sin(X[:, :1] + np.arange(2)) * (1 + self.angle)
+
+
+class InertiaRatio(Parametric):
+    """A random metric with one diagonal entry scaled by a learned ratio."""
+
+    learnable = ("ratio",)
+
+    def __init__(self, ratio=1.0, ratio_bounds=(0.1, 10.0)):
+        self.ratio = ratio
+        self.ratio_bounds = ratio_bounds
+
+    def __call__(self, X):
+        M = MetricField(3, X.shape[1], 4)(X)
+        M[:, 3, 3] += self.ratio
+        return M
+
+    def derivative(self, X, name):
+        dM = np.zeros((X.shape[0], 4, 4))
+        dM[:, 3, 3] = 1.0
+        return dM
+
+
+def _smooth_data(n_samples=30, seed=0, d=2):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n_samples, d))
+    Y = np.sin(X @ rng.normal(size=(d, 4))) + 0.1 * rng.normal(size=(n_samples, 4))
+    return X, Y
+
+
+CASES = {
+    "disk radius": {"constraint": DiskRadius(1.2)},
+    "skew": {"constraint": ScaledField(0.3)},
+    "skew, rank-deficient": {"constraint": ScaledField(0.3, rank=1)},
+    "skew, affine": {"constraint": ScaledField(0.3, affine=True, shift_bounds=(0.0, 2.0))},
+    "skew with metric": {"constraint": ScaledField(0.3), "metric": MetricField(5, 2, 4)},
+    "skew, affine, metric": {"constraint": ScaledField(0.3, affine=True, shift_bounds=(0.0, 2.0)),
+                                 "metric": MetricField(5, 2, 4)},
+    "inertia ratio": {"constraint": ScaledField(0.3, angle_bounds="fixed"), "metric": InertiaRatio(2.0)},
+    "skew and inertia ratio": {"constraint": ScaledField(0.3, affine=True), "metric": InertiaRatio(2.0)},
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("normalize_y", [False, True])
+def test_gradient_matches_finite_differences(case, normalize_y):
+    X, Y = _smooth_data(d=4 if case == "disk radius" else 2)
+    kernel = C(1.0) * RBF(1.5) + WhiteKernel(0.05)
+    gp = NonholonomicGPRegressor(kernel, optimizer=None, normalize_y=normalize_y, prior_mean=None,
+                                 **CASES[case]).fit(X, Y)
+    n_constants = len(gp.constraint_params_)
+    assert n_constants >= 1
+    point = gp._parameters() + np.r_[0.1, -0.2, 0.3, np.full(n_constants, 0.05)]
+    value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
+    assert value == gp.log_marginal_likelihood(point)
+    numeric = approx_fprime(point, gp.log_marginal_likelihood, 1e-6)
+    np.testing.assert_allclose(gradient, numeric, rtol=2e-5, atol=2e-5 * (1 + np.abs(numeric).max()))
+
+
+def test_evaluating_the_likelihood_leaves_the_model_alone():
+    X, Y = _smooth_data()
+    gp = NonholonomicGPRegressor(C(1.0) * RBF(1.5) + WhiteKernel(0.05),
+                                 constraint=ScaledField(0.3), optimizer=None).fit(X, Y)
+    before = gp.predict(X[:4])
+    gp.log_marginal_likelihood(gp._parameters() + 0.3, eval_gradient=True)
+    assert gp.constraint_.angle == 0.3
+    np.testing.assert_array_equal(gp.predict(X[:4]), before)
+    with pytest.raises(ValueError, match="theta must have 3 kernel hyperparameters, optionally followed by 1"):
+        gp.log_marginal_likelihood(np.zeros(5))
+
+
+def _disk_data(radius, n_samples=120, noise=1e-4, seed=0):
+    """The paper's field with a wheel of another radius: x' = R cos(phi) theta'."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform([-2, -2, -np.pi, -np.pi], [2, 2, np.pi, np.pi], size=(n_samples, 4))
+    F = rolling_disk_field(X)
+    F[:, :2] *= radius
+    return X, F + noise * rng.normal(size=F.shape)
+
+
+def test_recovers_the_wheel_radius_from_noise_free_data():
+    X, y = _disk_data(radius=1.3)
+    kernel = C(1.0) * RBF([1.0] * 4, (1e-2, 1e3)) + WhiteKernel(1e-6, (1e-10, 1))
+    constraint = DiskRadius(radius=1.0, radius_bounds=(0.5, 2.0))
+    gp = NonholonomicGPRegressor(kernel, constraint=constraint).fit(X, y)
+    assert abs(gp.constraint_params_["constraint__radius"] / 1.3 - 1) < 0.01
+    assert constraint.radius == 1.0  # the user's object is not changed
+    assert gp.constraint_.radius == gp.constraint_params_["constraint__radius"]
+    # predictions satisfy the learned constraint, and the model survives pickling
+    X_test = X[:5] + 0.05
+    A = gp.constraint_(X_test)
+    assert np.abs(np.einsum("ikn,in->ik", A, gp.predict(X_test))).max() < 1e-12
+    restored = pickle.loads(pickle.dumps(gp))
+    np.testing.assert_array_equal(restored.predict(X_test), gp.predict(X_test))
+    assert clone(gp).constraint.radius == 1.0
+
+
+def test_recovers_an_inertia_ratio_from_noise_free_data():
+    """Data from Gauss' principle with a metric whose one entry is unknown."""
+    rng = np.random.default_rng(3)
+    constraint = ScaledField(0.0, angle_bounds="fixed", affine=True)
+    truth = InertiaRatio(ratio=3.0)
+    X = rng.normal(size=(150, 2))
+    free = np.stack([np.sin(X[:, 0]), np.cos(X[:, 1]), X[:, 0] * X[:, 1], np.sin(X.sum(1))], 1)
+    from sknhgp._basis import DistributionBasis
+
+    basis = DistributionBasis.from_constraint(*constraint(X), truth(X))
+    y = basis.particular + basis.project(free) + 1e-5 * rng.normal(size=free.shape)
+    kernel = C(1.0) * RBF([1.0, 1.0], (1e-2, 1e3)) + WhiteKernel(1e-6, (1e-12, 1))
+    gp = NonholonomicGPRegressor(kernel, constraint=constraint, metric=InertiaRatio(1.0),
+                                 n_restarts_optimizer=2, random_state=0).fit(X, y)
+    assert abs(gp.constraint_params_["metric__ratio"] / 3.0 - 1) < 0.01
+
+
+def test_grid_search_tunes_a_fixed_constant_as_a_nested_parameter():
+    X, y = _disk_data(radius=1.3, n_samples=80, noise=1e-3)
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-4)
+    gp = NonholonomicGPRegressor(kernel, constraint=DiskRadius(radius_bounds="fixed"))
+    assert "constraint__radius" in gp.get_params()
+    search = GridSearchCV(gp, {"constraint__radius": [0.9, 1.1, 1.3, 1.5]}, cv=3).fit(X, y)
+    assert search.best_params_ == {"constraint__radius": 1.3}
+    assert search.best_estimator_.constraint_params_ == {}
+
+
+def test_sparse_estimator_says_it_does_not_learn_constants():
+    X, y = _disk_data(radius=1.3, n_samples=30)
+    gp = SparseNonholonomicGPRegressor(constraint=DiskRadius(), n_inducing=10)
+    with pytest.raises(ValueError, match="does not learn constants.*radius.*'fixed'"):
+        gp.fit(X, y)
+    gp.set_params(constraint__radius_bounds="fixed").fit(X, y)
+
+
+@pytest.mark.parametrize("bounds, message", [
+    ((2.0, 1.0), "low < high"), ((0.0, np.inf), "finite"), ("free", "'fixed'"),
+])
+def test_bad_bounds_are_a_clear_error(bounds, message):
+    X, y = _disk_data(radius=1.3, n_samples=10)
+    with pytest.raises(ValueError, match=f"radius_bounds.*{message}"):
+        NonholonomicGPRegressor(constraint=DiskRadius(radius_bounds=bounds)).fit(X, y)

@@ -105,7 +105,10 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         the mean and every sample satisfy A f = b (least squares where b is not
         in the range of A). Use a module-level function, a
         :func:`functools.partial` or an instance of a callable class so that
-        the estimator survives ``clone``, ``pickle`` and ``joblib``.
+        the estimator survives ``clone``, ``pickle`` and ``joblib``. An
+        instance of a :class:`~sknhgp.constraints.Parametric` subclass has
+        constants (a wheel radius) that are learned with the kernel's
+        hyperparameters, on a fitted copy ``constraint_``.
     metric : callable, default=None
         ``metric(X) -> M`` of shape (n_samples, n_outputs, n_outputs),
         symmetric positive definite: a mass matrix, for Gauss' principle of
@@ -118,7 +121,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         particular solution of affine constraints becomes
         :math:`M^{-1} A^T (A M^{-1} A^T)^+ b`. Only the direction of M matters,
         not its scale. ``None`` is the Euclidean projector. Ignored without a
-        constraint.
+        constraint. A :class:`~sknhgp.constraints.Parametric` metric has its
+        constants (an inertia ratio) learned, as the constraint's.
     prior_mean : callable, default=None
         ``prior_mean(X) -> mu`` of shape (n_samples, n_outputs): a nominal model
         whose residual the GP learns. The prior mean of f is its projection
@@ -130,7 +134,9 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         keeps the Gram matrix positive definite.
     optimizer : "fmin_l_bfgs_b", callable or None, default="fmin_l_bfgs_b"
         Maximises the log marginal likelihood over the kernel's
-        log-hyperparameters with its analytic gradient. A callable is called
+        log-hyperparameters (and the learned constants of a
+        :class:`~sknhgp.constraints.Parametric` constraint or metric) with its
+        analytic gradient. A callable is called
         as ``optimizer(obj_func, initial_theta, bounds=bounds)`` and returns
         ``(theta_opt, func_min)``; ``obj_func(theta, eval_gradient=True)``
         returns the negative log marginal likelihood and its gradient.
@@ -154,8 +160,17 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
     kernel_ : Kernel
         The scalar kernel with the fitted hyperparameters.
     log_marginal_likelihood_value_ : float
-        Log marginal likelihood of ``kernel_.theta`` (of the normalised
-        targets when ``normalize_y=True``).
+        Log marginal likelihood of ``kernel_.theta`` and the learned
+        constants (of the normalised targets when ``normalize_y=True``).
+    constraint_, metric_ : callable or None
+        The constraint and metric of the fitted model: copies holding the
+        learned constants where they are
+        :class:`~sknhgp.constraints.Parametric`, else the given ones.
+    constraint_params_ : dict
+        The learned constants, keyed as nested parameters
+        (``{"constraint__radius": 1.02, "metric__ratio": 2.9}``); empty when
+        none is learned. With ``normalize_y`` the normalisation is computed
+        at their initial values and held fixed while they are learned.
     noise_variance_ : float
         :math:`\sigma^2` of the ``WhiteKernel`` terms of ``kernel_``, in the
         units of y (0 without a WhiteKernel; ``alpha`` comes on top).
@@ -550,7 +565,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         else:  # the prior: the output dimension comes from the constraint or prior mean
             kernel = _default_kernel() if self.kernel is None else self.kernel
             if self.constraint is not None:
-                basis = self._distribution(X)
+                basis = self._geometry(X, None, self.constraint, self.metric)[0]
                 n_outputs, one_dim = basis.n_outputs, False
             else:
                 shape = (X.shape[0],) if self.prior_mean is None else (

@@ -197,6 +197,9 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
     kernel, constraint, metric, prior_mean, alpha, optimizer
         As in :class:`NonholonomicGPRegressor`. ``optimizer`` maximises the
         bound over the kernel's hyperparameters with its analytic gradient.
+        Constants of a :class:`~sknhgp.constraints.Parametric` constraint or
+        metric are not learned here (fit raises unless their bounds are
+        ``"fixed"``): learn them with the exact estimator on a subset.
     n_inducing : int, default=256
         Number M_u of inducing inputs (all training points if fewer); ignored
         when ``inducing_points`` is an array.

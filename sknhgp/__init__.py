@@ -3,7 +3,7 @@
 from . import constraints, kernels, metrics, systems
 from ._adapted import AdaptedCoordinatesGPRegressor
 from ._regressor import NonholonomicGPRegressor
-from ._rollout import rollout
+from ._rollout import rollout, rollout_second_order
 from ._sparse import SparseNonholonomicGPRegressor
 
 __all__ = [
@@ -11,6 +11,7 @@ __all__ = [
     "AdaptedCoordinatesGPRegressor",
     "SparseNonholonomicGPRegressor",
     "rollout",
+    "rollout_second_order",
     "constraints",
     "kernels",
     "metrics",

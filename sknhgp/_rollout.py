@@ -4,7 +4,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 
-def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10):
+def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10, **options):
     """Trajectories of q' = field(q) from one or several initial conditions.
 
     All trajectories are integrated as one ODE, so every right-hand-side
@@ -21,8 +21,9 @@ def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10):
         Initial conditions.
     t_eval : array-like of shape (n_times,)
         Increasing times, starting at the initial time.
-    method, rtol, atol
-        Passed to :func:`scipy.integrate.solve_ivp`.
+    method, rtol, atol, **options
+        Passed to :func:`scipy.integrate.solve_ivp` (not ``t_eval`` nor
+        ``vectorized``, which ``rollout`` sets).
 
     Returns
     -------
@@ -54,9 +55,70 @@ def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10):
 
     solution = solve_ivp(
         rhs, (t_eval[0], t_eval[-1]), starts.ravel(), method=method, t_eval=t_eval,
-        rtol=rtol, atol=atol, vectorized=True,
+        rtol=rtol, atol=atol, vectorized=True, **options,
     )
     if not solution.success:
         raise RuntimeError(f"solve_ivp failed: {solution.message}")
     states = solution.y.reshape(n_traj, n, -1).transpose(0, 2, 1)
     return states[0] if q0.ndim == 1 else states
+
+
+class _SecondOrderField:
+    """The first-order field X = (q, v) -> (v, acceleration(X)), picklable."""
+
+    def __init__(self, acceleration):
+        self.acceleration = acceleration
+
+    def __call__(self, X):
+        n = X.shape[1] // 2
+        acceleration = np.asarray(self.acceleration(X), dtype=float).reshape(len(X), n)
+        return np.hstack([X[:, n:], acceleration])
+
+
+def rollout_second_order(acceleration, X0, t_eval, **solve_ivp_options):
+    """Trajectories of q'' = acceleration(q, q') from one or several states.
+
+    The first-order system q' = v, v' = acceleration(X) on the state
+    X = (q, v), integrated by :func:`rollout`: one vectorised call
+    ``acceleration(X)`` on the states of all trajectories per evaluation of
+    the right-hand side. The field is an instance of a module-level class, so
+    it pickles whenever ``acceleration`` does.
+
+    Parameters
+    ----------
+    acceleration : callable
+        ``acceleration(X) -> Y``, X of shape (n_points, 2n) and Y of shape
+        (n_points, n): a second-order system's ``acceleration`` or a fitted
+        estimator's ``predict`` (trained on states X and accelerations y).
+    X0 : array-like of shape (2n,) or (n_trajectories, 2n)
+        Initial states (q, v).
+    t_eval : array-like of shape (n_times,)
+        Increasing times, starting at the initial time.
+    **solve_ivp_options
+        ``method``, ``rtol``, ``atol`` (defaults "RK45", 1e-8, 1e-10) and
+        further options of :func:`scipy.integrate.solve_ivp`, through
+        :func:`rollout`.
+
+    Returns
+    -------
+    states : ndarray of shape (n_times, 2n) or (n_trajectories, n_times, 2n)
+        The states (q, v) at ``t_eval``.
+
+    Examples
+    --------
+    The harmonic oscillator q'' = -q:
+
+    >>> import numpy as np
+    >>> from sknhgp import rollout_second_order
+    >>> X = rollout_second_order(lambda X: -X[:, :1], [1.0, 0.0], np.linspace(0, np.pi, 3))
+    >>> np.round(X, 6) + 0.0
+    array([[ 1.,  0.],
+           [ 0., -1.],
+           [-1.,  0.]])
+    """
+    X0 = np.asarray(X0, dtype=float)
+    if X0.ndim not in (1, 2) or X0.shape[-1] % 2:
+        raise ValueError(
+            f"X0 must hold states (q, v) of even width 2n; got shape {X0.shape}"
+        )
+    return rollout(_SecondOrderField(acceleration), X0, t_eval, **solve_ivp_options)

@@ -15,11 +15,25 @@ angles), ``constraint(X)`` (A, batched), ``basis(X)`` (B, batched),
 ``true_field``, ``nominal_field``, ``training_data`` and ``test_trajectory``.
 Its bound methods pickle with it, so ``constraint=system.constraint`` survives
 ``clone``, ``pickle`` and ``joblib``.
+
+The second-order systems (:class:`SecondOrderSystem` and its subclasses) are
+mechanical instead: the state is X = (q, q'), the output the acceleration q'',
+and ``constraint(X)`` returns the pair (A, b) of the differentiated constraints
+A(q) q'' = b(q, q'), with ``mass_matrix(X)`` for Gauss' principle.
 """
 
 import numpy as np
 from sklearn.utils import check_random_state
 
+from ._mechanics import (
+    RollingDiskConstraint,
+    RollingDiskMassMatrix,
+    SecondOrderRollingDisk,
+    SecondOrderSystem,
+    SecondOrderUnicycle,
+    UnicycleConstraint,
+    UnicycleMassMatrix,
+)
 from ._rollout import rollout
 
 __all__ = [
@@ -29,6 +43,13 @@ __all__ = [
     "ChaplyginSleigh",
     "KinematicCar",
     "NonholonomicIntegrator",
+    "SecondOrderSystem",
+    "SecondOrderRollingDisk",
+    "SecondOrderUnicycle",
+    "RollingDiskConstraint",
+    "RollingDiskMassMatrix",
+    "UnicycleConstraint",
+    "UnicycleMassMatrix",
 ]
 
 

@@ -82,3 +82,64 @@ def test_other_examples_run(script, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", [script])
     runpy.run_path(str(EXAMPLES / script), run_name="__main__")
     assert "max |A f|" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def second_order_demo():
+    demo = load("plot_second_order")
+    results = demo.compare(list(range(3)), verbose=False)
+    means = {
+        system: {
+            model: {key: np.mean([run[key] for run in runs]) for key in runs[0]}
+            for model, runs in result["metrics"].items()
+        }
+        for system, result in results.items()
+    }
+    return demo, results, means
+
+
+def test_second_order_nh_gps_are_exactly_admissible_and_roll_out_better(second_order_demo):
+    _, _, means = second_order_demo
+    for system in ("rolling disk", "unicycle"):
+        standard = means[system]["standard GP"]
+        assert standard["max violation"] > 1e-2
+        for model in ("NH GP, Euclidean", "NH GP, Gauss"):
+            assert means[system][model]["max violation"] <= 1e-12
+            assert means[system][model]["final rollout error"] < standard["final rollout error"]
+    disk = means["rolling disk"]
+    for model in ("NH GP, Euclidean", "NH GP, Gauss"):
+        assert disk[model]["acceleration error"] < 0.8 * disk["standard GP"]["acceleration error"]
+        assert disk[model]["mean rollout error"] < 0.5 * disk["standard GP"]["mean rollout error"]
+
+
+def test_the_unicycles_gauss_projector_is_its_euclidean_one(second_order_demo):
+    """M = diag(m, m, J) and constraint forces without a heading part: P_M = P."""
+    _, _, means = second_order_demo
+    gauss, euclid = means["unicycle"]["NH GP, Gauss"], means["unicycle"]["NH GP, Euclidean"]
+    for key in gauss:
+        assert gauss[key] == pytest.approx(euclid[key], rel=1e-6, abs=1e-12)
+
+
+def test_learned_constants_recover_the_truth_and_guessed_ones_do_not(second_order_demo):
+    _, results, means = second_order_demo
+    radii = [c["constraint__radius"] for c in
+             results["rolling disk"]["constants"]["NH GP, Gauss, learned constants"]]
+    assert np.mean(radii) == pytest.approx(1.0, abs=0.03)  # from a guess of 0.8
+    skews = [c["constraint__skew"] for c in
+             results["unicycle"]["constants"]["NH GP, Gauss, learned constants"]]
+    assert abs(np.mean(skews)) < 0.05  # from a guess of 0.15
+    # a 20% wrong radius costs the disk 3x, a 0.15 rad skew the unicycle 1.5x
+    for system, factor in (("rolling disk", 2.0), ("unicycle", 1.3)):
+        guessed = means[system]["NH GP, Gauss, guessed constants"]
+        learned = means[system]["NH GP, Gauss, learned constants"]
+        assert guessed["acceleration error"] > factor * learned["acceleration error"]
+        assert guessed["max violation"] > 5 * learned["max violation"]
+
+
+def test_second_order_table_and_figure(second_order_demo, tmp_path):
+    pytest.importorskip("matplotlib")
+    demo, results, _ = second_order_demo
+    text = demo.table(results)
+    assert "| NH GP, Gauss, learned constants |" in text and "learned constraint__radius" in text
+    path = demo.plot(results, tmp_path)
+    assert path.name == "second_order_rollouts.png" and path.stat().st_size > 10_000

@@ -56,6 +56,15 @@ def _factor_inducing(K_uu, dK_uu):
     raise np.linalg.LinAlgError("K_uu is not positive definite: use fewer inducing points")
 
 
+def _active_pairs(weights):
+    """Rows of ``weights`` (one per pair a <= b of outputs) that are not all zero.
+
+    P(q) often has zero blocks (the rolling disk's couples phi to nothing), and
+    skipping them skips their share of the bound's dominant products.
+    """
+    return np.flatnonzero(np.any(weights != 0, axis=1))
+
+
 @dataclass
 class SparseFit:
     """What the bound at one theta leaves for prediction."""
@@ -94,25 +103,27 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     # Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
     # Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
     # well conditioned when K_uu is nearly singular or the noise is tiny.
-    sigma_w = np.zeros((n_u, n, n_u, n))
-    sigma_w[:, np.arange(n), :, np.arange(n)] = np.eye(n_u)
+    first, second = np.triu_indices(n)
+    terms = np.zeros((first.size, n_u, n_u))  # sum_i D_i a_i a_i^T P_i[a, b], pairs a <= b
     c_w = np.zeros((n_u, n))
     trace = 0.0
-    upper = np.triu_indices(n)
-    off = upper[0] != upper[1]
     blocks = list(gen_batches(X.shape[0], block))
     for rows in blocks:
         A = solve_triangular(L_uu, kernel(Z, X[rows]), lower=True, check_finite=False)
-        P = basis.coupling_gram(rows)
-        weighted = A * D[rows]
-        # sum_i D_i a_i a_i^T P_i[a, b] for the pairs a <= b, in one product
-        scaled = weighted[None] * P[:, upper[0], upper[1]].T[:, None, :]
-        terms = (scaled.reshape(-1, A.shape[1]) @ A.T).reshape(len(upper[0]), n_u, n_u)
-        sigma_w[:, upper[0], :, upper[1]] += terms
-        sigma_w[:, upper[1][off], :, upper[0][off]] += terms[off]
-        c_w += weighted @ V[rows]
+        A = np.ascontiguousarray(A)  # LAPACK returns Fortran order; the product wants C
+        weights = basis.coupling_gram(rows)[:, first, second].T * D[rows]  # (pairs, B)
+        # one product for all pairs; pairs where P is zero in the block cost nothing
+        active = _active_pairs(weights)
+        scaled = weights[active][:, None, :] * A[None]  # C-contiguous: no copy below
+        terms[active] += (scaled.reshape(-1, A.shape[1]) @ A.T).reshape(-1, n_u, n_u)
+        c_w += (A * D[rows]) @ V[rows]
         k_diag = kernel.diag(X[rows]) - noise_var
         trace += np.sum(D[rows] * traces[rows] * (k_diag - np.sum(A**2, axis=0)))
+    sigma_w = np.zeros((n_u, n, n_u, n))
+    sigma_w[:, np.arange(n), :, np.arange(n)] = np.eye(n_u)
+    off = first != second
+    sigma_w[:, first, :, second] += terms
+    sigma_w[:, second[off], :, first[off]] += terms[off]
     size = n_u * n
     L_w = cholesky(sigma_w.reshape(size, size), lower=True, check_finite=False)
     L_sigma = np.kron(L_uu, np.eye(n)) @ L_w
@@ -148,18 +159,23 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
     W = (-0.5 * (np.outer(beta.ravel(), beta.ravel()) + sigma_inv)).reshape(n_u, n, n_u, n)
     K_uu_inv = ReducedCholesky(L_uu, 1).inverse()
     adj_uu = np.einsum("paqa->pq", W) + 0.5 * n * K_uu_inv
-    W_rows = W.transpose(0, 1, 3, 2).reshape(n_u * n * n, n_u)  # rows (p, a, b)
+    # sum_{a,b} W[p,a,q,b] P_i[b,a] over the pairs a <= b of the symmetric P_i
+    first, second = np.triu_indices(n)
+    W_pairs = W[:, first, :, second] + np.where(
+        (first != second)[:, None, None], W[:, second, :, first], 0.0
+    )  # (pairs, p, q)
     grad = np.zeros(noise_grad.shape)
     noise_adjoint = 0.0
     for rows in blocks:
         K_uf, dK_uf = cross_kernel_gradient(kernel, Z, X[rows])
         k_diag, dk_diag = diag_kernel_gradient(kernel, X[rows])
         k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
-        P = basis.coupling_gram(rows)
+        P_pairs = basis.coupling_gram(rows)[:, first, second].T  # (pairs, B)
         Dr, mr, tr, Vr = D[rows], m[rows], traces[rows], V[rows]
         # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]
-        T = (W_rows @ K_uf).reshape(n_u, n, n, -1)  # sum_q W[p,a,q,b] k_i[q]
-        g = np.einsum("pabi,iba->pi", T, P)
+        active = _active_pairs(P_pairs)
+        T = (W_pairs[active].reshape(-1, n_u) @ K_uf).reshape(len(active), n_u, K_uf.shape[1])
+        g = np.einsum("kpi,ki->pi", T, P_pairs[active])
         solved = K_uu_inv @ K_uf  # K_uu^{-1} k_i
         q_diag = np.sum(K_uf * solved, axis=0)
         adj_uf = Dr * (beta @ Vr.T) + 2 * Dr * g + Dr * tr * solved

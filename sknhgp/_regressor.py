@@ -262,22 +262,18 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self.random_state = random_state
 
     # ------------------------------------------------------------------ geometry
-    def _geometry(self, X, n_outputs=None, constraint=None, metric=None):
-        """Frames of D_q at the rows of X (and the coupling of P_M), and A, b, M there.
-
-        ``constraint`` and ``metric`` default to the fitted ones, else the given ones.
-        """
-        if constraint is None and metric is None:
-            constraint = getattr(self, "constraint_", self.constraint)
-            metric = getattr(self, "metric_", self.metric)
+    @staticmethod
+    def _geometry(X, n_outputs, constraint, metric):
+        """Frames of D_q at the rows of X (and the coupling of P_M), and A, b, M there."""
         if constraint is None:
             return DistributionBasis.unconstrained(X.shape[0], n_outputs), (None, None, None)
         A, b = evaluate_constraint(constraint, X, n_outputs)
         M = None if metric is None else evaluate_metric(metric, X, A.shape[2])
         return DistributionBasis.from_constraint(A, b, M), (A, b, M)
 
-    def _distribution(self, X, n_outputs=None):
-        return self._geometry(X, n_outputs)[0]
+    def _distribution(self, X, n_outputs):
+        """The frames of the fitted model's constraint and metric at X."""
+        return self._geometry(X, n_outputs, self.constraint_, self.metric_)[0]
 
     def _mean(self, X, n_outputs, one_dimensional):
         """The nominal model mu(X), unprojected (zeros without prior_mean)."""
@@ -383,14 +379,15 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self._support, self._weights = self.X_train_, self._train.basis.pullback(self.alpha_)
 
     def _training(self, constraint=None, metric=None):
-        """The training targets in the frames of constraint and metric (default: fitted).
+        """The training targets in the frames of constraint and metric (default: the fitted).
 
         The model is y = f_p + P (mu + y_mean) + scale * P g + noise, f_p the
         particular solution of A f = b. Only P mu enters it: the
         off-distribution part of mu must not shift or scale y.
         """
-        X = self.X_train_
-        basis, values = self._geometry(X, self.n_outputs_, constraint, metric)
+        if constraint is None and metric is None:
+            constraint, metric = self.constraint_, self.metric_
+        basis, values = self._geometry(self.X_train_, self.n_outputs_, constraint, metric)
         mean = (self._mu + self._y_mean) / self._y_scale
         residual = (self._Y - basis.particular) / self._y_scale - basis.project(mean)
         return _Training(

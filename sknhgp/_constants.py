@@ -54,6 +54,15 @@ def _pinv(A):
     return np.einsum("ikn,ik,ijk->inj", vt, inverse, u)
 
 
+def _derivative(func, role, X, name):
+    try:
+        return func.derivative(X, name)
+    except Exception as exc:
+        raise ValueError(
+            f"{role}.derivative(X, {name!r}) raised {type(exc).__name__}: {exc}"
+        ) from exc
+
+
 def _checked(value, expected, what):
     value = np.asarray(value, dtype=np.float64)
     if value.shape != expected:
@@ -74,13 +83,14 @@ def geometry_derivatives(constants, constraint, metric, X, A, b, M, basis):
     for role, name, _ in constants:
         dA, db, dM = np.zeros_like(A), None, None
         if role == "constraint":
-            value = constraint.derivative(X, name)
+            value = _derivative(constraint, "constraint", X, name)
             dA, db = value if isinstance(value, tuple) else (value, None)
             dA = _checked(dA, A.shape, f"constraint.derivative(X, {name!r})")
             if db is not None:
                 db = _checked(db, A.shape[:2], f"constraint.derivative(X, {name!r})[1]")
         else:
-            dM = _checked(metric.derivative(X, name), (n_points, n, n), f"metric.derivative(X, {name!r})")
+            dM = _checked(_derivative(metric, "metric", X, name), (n_points, n, n),
+                          f"metric.derivative(X, {name!r})")
         half = A_pinv @ dA @ P_E
         dP_E = -half - half.transpose(0, 2, 1)
         if M is None:
@@ -128,7 +138,8 @@ def constant_gradient(basis, K, alpha, G_inverse, residual, mean, noise, derivat
     """
     lifted = basis.lift(alpha)
     off = residual - basis.lift(basis.reduce(residual))  # (I - U U^T) r
-    a = lifted + off / noise[:, None]
+    # s_i = 0 only where D_q = R^n, and there the off-distribution part is zero
+    a = lifted + np.divide(off, noise[:, None], out=np.zeros_like(off), where=noise[:, None] > 0)
     g = K @ basis.pullback(alpha) + mean
     # h_c = sum_j k(q_i(c), q_j) C_j^T (G^-1)_jc, in blocks of columns c
     h = np.empty((basis.n_outputs, basis.n_reduced))

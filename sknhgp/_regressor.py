@@ -167,9 +167,10 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         learned constants where they are
         :class:`~sknhgp.constraints.Parametric`, else the given ones.
     constraint_params_ : dict
-        The learned constants, keyed as nested parameters
-        (``{"constraint__radius": 1.02, "metric__ratio": 2.9}``); empty when
-        none is learned. With ``normalize_y`` the normalisation is computed
+        The constants with bounds (not ``"fixed"``), keyed as nested
+        parameters (``{"constraint__radius": 1.02, "metric__ratio": 2.9}``):
+        learned, or as given when ``optimizer=None``; empty when there are
+        none. With ``normalize_y`` the normalisation is computed
         at their initial values and held fixed while they are learned.
     noise_variance_ : float
         :math:`\sigma^2` of the ``WhiteKernel`` terms of ``kernel_``, in the
@@ -322,7 +323,10 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self._one_dimensional = one_dimensional
         self._noise_floor = np.broadcast_to(alpha, (n_samples,))
         self._Y, self._mu = Y, self._mean(X, n_outputs, one_dimensional)
-        self.constraint_, self.metric_ = fitted_copy(self.constraint), fitted_copy(self.metric)
+        if self.metric is not None and self.constraint is None:
+            warnings.warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
+        self.constraint_ = fitted_copy(self.constraint)
+        self.metric_ = None if self.constraint is None else fitted_copy(self.metric)
         self._constants = free_constants(self.constraint_, self.metric_)
         if self._constants and not self._learns_constants:
             raise ValueError(
@@ -354,6 +358,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             self._set_constants(parameters[self.kernel_.n_dims :], self.constraint_, self.metric_)
             self._train = self._training()
             self.kernel_._check_bounds_params()  # warns of optima at a bound, as sklearn
+            self._check_constant_bounds()
         self.constraint_params_ = {
             f"{role}__{name}": float(getattr(getattr(self, f"{role}_"), name))
             for role, name, _ in self._constants
@@ -418,7 +423,21 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
 
     def _bounds(self):
         constants = np.array([bounds for _, _, bounds in self._constants]).reshape(-1, 2)
-        return np.vstack([self.kernel_.bounds, constants])
+        return np.vstack([np.reshape(self.kernel_.bounds, (-1, 2)), constants])
+
+    def _check_constant_bounds(self):
+        """Warn of learned constants at a bound, as sklearn does for hyperparameters."""
+        for (role, name, (low, high)), value in zip(
+            self._constants, self._parameters()[self.kernel_.n_dims :]
+        ):
+            if min(value - low, high - value) <= 1e-5 * max(high - low, abs(value)):
+                warnings.warn(
+                    f"The learned value {value:.6g} of {role}__{name} is at a bound of "
+                    f"{name}_bounds = ({low:g}, {high:g}): widen them and fit again, or the "
+                    "likelihood does not determine it.",
+                    ConvergenceWarning,
+                    stacklevel=3,
+                )
 
     def _set_constants(self, values, constraint, metric):
         """Set the learned constants, in the order of ``_constants``."""
@@ -510,7 +529,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         log_likelihood : float
             The log marginal likelihood (``-inf`` where the Gram matrix cannot
             be factored).
-        log_likelihood_gradient : ndarray of shape (n_kernel_params,)
+        log_likelihood_gradient : ndarray of the shape of theta
             Its gradient; only returned when ``eval_gradient`` is True.
         """
         if theta is None:

@@ -80,19 +80,25 @@ class Parametric(BaseEstimator):
         return free
 
     def derivative(self, X, name):
-        """d value / d ``name`` at X, by a central difference.
+        """d value / d ``name`` at X, by a central difference (one-sided at a bound).
 
         Returns an array of the shape of ``self(X)``, or a pair of arrays when
         ``self(X)`` is the pair (A, b).
         """
         value = float(getattr(self, name))
         step = 1e-5 * max(1.0, abs(value))
-        plus = self.set_params(**{name: value + step})(X)
-        minus = self.set_params(**{name: value - step})(X)
-        self.set_params(**{name: value})
+        bounds = getattr(self, f"{name}_bounds")
+        low, high = (-np.inf, np.inf) if isinstance(bounds, str) else bounds
+        # stay inside the bounds, where the value may be undefined beyond them
+        upper, lower = min(value + step, high), max(value - step, low)
+        try:
+            plus = self.set_params(**{name: upper})(X)
+            minus = self.set_params(**{name: lower})(X)
+        finally:
+            self.set_params(**{name: value})
         if isinstance(plus, tuple):
-            return tuple((np.asarray(p) - np.asarray(m)) / (2 * step) for p, m in zip(plus, minus))
-        return (np.asarray(plus) - np.asarray(minus)) / (2 * step)
+            return tuple((np.asarray(p) - np.asarray(m)) / (upper - lower) for p, m in zip(plus, minus))
+        return (np.asarray(plus) - np.asarray(minus)) / (upper - lower)
 
 
 class FromBasis:

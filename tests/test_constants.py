@@ -12,6 +12,7 @@ from _reference import (
 )
 from scipy.optimize import approx_fprime
 from sklearn.base import clone
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV
@@ -200,3 +201,88 @@ def test_bad_bounds_are_a_clear_error(bounds, message):
     X, y = _disk_data(radius=1.3, n_samples=10)
     with pytest.raises(ValueError, match=f"radius_bounds.*{message}"):
         NonholonomicGPRegressor(constraint=DiskRadius(radius_bounds=bounds)).fit(X, y)
+
+
+def test_a_metric_without_a_constraint_is_ignored_with_a_warning():
+    X, Y = _smooth_data()
+    with pytest.warns(UserWarning, match="metric is ignored without a constraint"):
+        gp = NonholonomicGPRegressor(metric=InertiaRatio()).fit(X, Y)
+    assert gp.constraint_params_ == {} and gp.metric_ is None
+
+
+def test_constants_are_learned_with_a_fixed_kernel():
+    X, y = _disk_data(radius=1.3, n_samples=60)
+    kernel = C(1.0, "fixed") * RBF([1.0] * 4, "fixed") + WhiteKernel(1e-4, "fixed")
+    gp = NonholonomicGPRegressor(kernel, constraint=DiskRadius(radius_bounds=(0.5, 2.0))).fit(X, y)
+    assert gp.constraint_params_["constraint__radius"] == pytest.approx(1.3, rel=0.02)
+
+
+class HalfConstrained(Parametric):
+    """A = [1, c, 0, 0] where x_0 < 0 and A = 0 (D_q = R^n) elsewhere."""
+
+    learnable = ("c",)
+
+    def __init__(self, c=0.5, c_bounds=(-2.0, 2.0)):
+        self.c = c
+        self.c_bounds = c_bounds
+
+    def __call__(self, X):
+        A = np.zeros((len(X), 1, 4))
+        A[:, 0, 0] = X[:, 0] < 0
+        A[:, 0, 1] = self.c * (X[:, 0] < 0)
+        return A
+
+
+def test_gradient_where_unconstrained_points_have_no_noise():
+    X, Y = _smooth_data()
+    alpha = np.where(X[:, 0] < 0, 1e-2, 0.0)  # noise only where there is a residual to explain
+    gp = NonholonomicGPRegressor(C(1.0) * RBF(1.0), constraint=HalfConstrained(), alpha=alpha,
+                                 optimizer=None).fit(X, Y)
+    point = gp._parameters() + 0.05
+    gradient = gp.log_marginal_likelihood(point, eval_gradient=True)[1]
+    numeric = approx_fprime(point, gp.log_marginal_likelihood, 1e-6)
+    np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-5 * np.abs(numeric).max())
+
+
+def test_a_constant_at_its_bound_is_warned_of():
+    X, y = _disk_data(radius=1.3, n_samples=60)
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-4)
+    gp = NonholonomicGPRegressor(kernel, constraint=DiskRadius(1.0, radius_bounds=(0.5, 1.1)))
+    with pytest.warns(ConvergenceWarning, match=r"constraint__radius is at a bound"):
+        gp.fit(X, y)
+    assert gp.constraint_params_["constraint__radius"] == pytest.approx(1.1)
+
+
+class Broken(DiskRadius):
+    def derivative(self, X, name):
+        raise KeyError(name)
+
+
+def test_a_derivative_that_raises_is_a_clear_error():
+    X, y = _disk_data(radius=1.3, n_samples=20)
+    with pytest.raises(ValueError, match=r"constraint.derivative\(X, 'radius'\) raised KeyError"):
+        NonholonomicGPRegressor(constraint=Broken()).fit(X, y)
+
+
+class RootConstraint(Parametric):
+    """A = [1, c^1.5, 0]: undefined for c < 0, its lower bound."""
+
+    learnable = ("c",)
+
+    def __init__(self, c=0.0, c_bounds=(0.0, 4.0)):
+        self.c = c
+        self.c_bounds = c_bounds
+
+    def __call__(self, X):
+        A = np.zeros((len(X), 1, 3))
+        A[:, 0, 0] = 1.0
+        A[:, 0, 1] = self.c**1.5 if self.c >= 0 else np.nan
+        return A
+
+
+def test_the_finite_difference_stays_inside_the_bounds():
+    X = np.zeros((2, 1))
+    at_bound = RootConstraint(c=0.0).derivative(X, "c")
+    assert np.all(np.isfinite(at_bound)) and abs(at_bound[0, 0, 1]) < 1e-2
+    inside = RootConstraint(c=1.0).derivative(X, "c")
+    assert inside[0, 0, 1] == pytest.approx(1.5, rel=1e-8)

@@ -6,6 +6,11 @@ module computes it for the kernels a configuration-space model is built from
 (sums, products, ConstantKernel, RBF, WhiteKernel, ActiveDims) and falls back
 to the gradient of k([X; Y]), which costs (|X| + |Y|)^2 instead of |X| |Y|,
 for any other kernel.
+
+For optimising the inducing inputs it also gives the derivative of k(z, y)
+with respect to its first argument, analytic for the same kernels and by a
+central difference of the cross kernel (all rows of Z moved at once) for any
+other.
 """
 
 import numpy as np
@@ -73,3 +78,34 @@ def diag_kernel_gradient(kernel, X):
     K, G = kernel(X, eval_gradient=True)
     index = np.arange(X.shape[0])
     return K[index, index], G[index, index]
+
+
+def cross_kernel_input_gradient(kernel, X, Y):
+    """d k(x_p, y_i) / d x_p: shape (|X|, |Y|, n_features)."""
+    if isinstance(kernel, Sum):
+        return (cross_kernel_input_gradient(kernel.k1, X, Y)
+                + cross_kernel_input_gradient(kernel.k2, X, Y))
+    if isinstance(kernel, Product):
+        return (cross_kernel_input_gradient(kernel.k1, X, Y) * kernel.k2(X, Y)[:, :, None]
+                + kernel.k1(X, Y)[:, :, None] * cross_kernel_input_gradient(kernel.k2, X, Y))
+    if isinstance(kernel, ActiveDims):
+        gradient = np.zeros((X.shape[0], Y.shape[0], X.shape[1]))
+        columns = np.asarray(kernel.active_dims, dtype=int)
+        inner = cross_kernel_input_gradient(kernel.kernel, kernel._select(X), kernel._select(Y))
+        np.add.at(gradient, (slice(None), slice(None), columns), inner)  # a column may repeat
+        return gradient
+    if isinstance(kernel, (ConstantKernel, WhiteKernel)):  # constant in x away from y
+        return np.zeros((X.shape[0], Y.shape[0], X.shape[1]))
+    if type(kernel) is RBF:
+        scale = np.broadcast_to(np.asarray(kernel.length_scale, float), (X.shape[1],))
+        difference = X[:, None, :] - Y[None, :, :]
+        K = np.exp(-0.5 * np.sum((difference / scale) ** 2, axis=2))
+        return -K[:, :, None] * difference / scale**2
+    # any other kernel: row p of k(X + h e_d, Y) moves with x_p only
+    gradient = np.empty((X.shape[0], Y.shape[0], X.shape[1]))
+    for d in range(X.shape[1]):
+        step = 1e-6 * max(1.0, float(np.abs(X[:, d]).max(initial=0.0)))
+        shift = np.zeros(X.shape[1])
+        shift[d] = step
+        gradient[:, :, d] = (kernel(X + shift, Y) - kernel(X - shift, Y)) / (2 * step)
+    return gradient

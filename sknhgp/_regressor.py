@@ -352,10 +352,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
             )
 
         self._prepare_approximation(X)
-        if self.optimizer is not None and (self.kernel_.n_dims > 0 or self._constants):
-            parameters = self._optimize_theta()
-            self.kernel_.theta = parameters[: self.kernel_.n_dims]
-            self._set_constants(parameters[self.kernel_.n_dims :], self.constraint_, self.metric_)
+        if self.optimizer is not None and self._parameters().size > 0:
+            self._set_parameters(self._optimize_theta())
             self._train = self._training()
             self.kernel_._check_bounds_params()  # warns of optima at a bound, as sklearn
             self._check_constant_bounds()
@@ -439,6 +437,15 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
                     stacklevel=3,
                 )
 
+    def _set_parameters(self, parameters):
+        """Set what the optimiser found: kernel_.theta, then the learned constants."""
+        self.kernel_.theta = parameters[: self.kernel_.n_dims]
+        self._set_constants(parameters[self.kernel_.n_dims :], self.constraint_, self.metric_)
+
+    def _random_start(self, bounds):
+        """A restart of the optimiser: log-uniform hyperparameters, uniform constants."""
+        return self._rng.uniform(bounds[:, 0], bounds[:, 1])
+
     def _set_constants(self, values, constraint, metric):
         """Set the learned constants, in the order of ``_constants``."""
         owners = {"constraint": constraint, "metric": metric}
@@ -481,10 +488,7 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
                     "Multiple optimizer restarts (n_restarts_optimizer>0) "
                     "requires that all bounds are finite."
                 )
-            starts += [
-                self._rng.uniform(bounds[:, 0], bounds[:, 1])
-                for _ in range(self.n_restarts_optimizer)
-            ]
+            starts += [self._random_start(bounds) for _ in range(self.n_restarts_optimizer)]
         optima = [self._constrained_optimization(obj_func, t, bounds) for t in starts]
         theta, _ = min(optima, key=lambda optimum: optimum[1])
         return theta

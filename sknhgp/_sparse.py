@@ -31,7 +31,11 @@ from sklearn.cluster import KMeans
 from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
 
-from ._cross_gradient import cross_kernel_gradient, diag_kernel_gradient
+from ._cross_gradient import (
+    cross_kernel_gradient,
+    cross_kernel_input_gradient,
+    diag_kernel_gradient,
+)
 from ._likelihood import LOG_2PI, ReducedCholesky
 from ._noise import signal_diag, signal_kernel, white_noise
 from ._regressor import _BLOCK_BYTES, NonholonomicGPRegressor
@@ -41,7 +45,8 @@ _JITTERS = (1e-10, 1e-8, 1e-6)
 
 
 def _factor_inducing(K_uu, dK_uu):
-    """Cholesky of K_uu + jitter * max(diag K_uu) I, and the gradient of that matrix."""
+    """Cholesky of K_uu + jitter * max(diag K_uu) I, the gradient of that matrix,
+    and (jitter, index of the largest diagonal entry)."""
     largest = int(np.argmax(np.diag(K_uu)))
     scale = max(K_uu[largest, largest], 1e-300)
     for jitter in _JITTERS:
@@ -52,7 +57,7 @@ def _factor_inducing(K_uu, dK_uu):
             continue
         if dK_uu is not None:  # the jitter follows the prior variance
             dK_uu = dK_uu + jitter * np.eye(len(K_uu))[:, :, None] * dK_uu[largest, largest]
-        return L, dK_uu
+        return L, dK_uu, (jitter, largest)
     raise np.linalg.LinAlgError("K_uu is not positive definite: use fewer inducing points")
 
 
@@ -76,13 +81,15 @@ class SparseFit:
     gradient: np.ndarray | None
 
 
-def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False, block=1024):
+def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False, block=1024,
+                 inducing_gradient=False):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
     Parameters are those of :func:`sknhgp._likelihood.fit_reduced`, with the
     training inputs X, the inducing inputs Z and the kernel itself (its
     gradient with respect to the inducing-point blocks is evaluated here).
-    ``noise`` is s_i^2 per training point.
+    ``noise`` is s_i^2 per training point. With ``inducing_gradient`` the
+    gradient also has d bound / d Z (raveled) after the kernel's.
     """
     n = basis.n_outputs
     n_u = Z.shape[0]
@@ -98,7 +105,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     z_energy = np.bincount(basis.owner, z**2, minlength=basis.n_points)
 
     K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
-    L_uu, dK_uu = _factor_inducing(K_uu, dK_uu)
+    L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
 
     # Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
     # Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
@@ -143,17 +150,24 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     )
     gradient = None
     if eval_gradient:
-        gradient = _bound_gradient(
+        gradient, inducing = _bound_gradient(
             basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta, dK_uu,
-            noise_var, noise_grad, blocks,
+            noise_var, noise_grad, blocks, jitter if inducing_gradient else None,
         )
         gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
+        if inducing_gradient:
+            gradient = np.concatenate([gradient, inducing.ravel()])
     return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
 
 
 def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta,
-                    dK_uu, noise_var, noise_grad, blocks):
-    """Reverse-mode gradient of the bound (without the off-distribution term)."""
+                    dK_uu, noise_var, noise_grad, blocks, jitter=None):
+    """Reverse-mode gradient of the bound (without the off-distribution term).
+
+    Returns the gradient in the kernel's log-hyperparameters and, given the
+    ``jitter`` of K_uu, the one in the inducing inputs Z (else None): both
+    contract the adjoints of K_uf and K_uu with the kernel's derivatives.
+    """
     n_u, n = beta.shape
     sigma_inv = ReducedCholesky(L_sigma, 1).inverse()
     W = (-0.5 * (np.outer(beta.ravel(), beta.ravel()) + sigma_inv)).reshape(n_u, n, n_u, n)
@@ -165,6 +179,7 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
         (first != second)[:, None, None], W[:, second, :, first], 0.0
     )  # (pairs, p, q)
     grad = np.zeros(noise_grad.shape)
+    inducing = None if jitter is None else np.zeros(Z.shape)
     noise_adjoint = 0.0
     for rows in blocks:
         K_uf, dK_uf = cross_kernel_gradient(kernel, Z, X[rows])
@@ -182,6 +197,8 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
         adj_uu -= 0.5 * (solved * (Dr * tr)) @ solved.T
         adj_diag = -0.5 * Dr * tr
         grad += np.einsum("pi,pik->k", adj_uf, dK_uf) + adj_diag @ dk_diag
+        if jitter is not None:  # k(z_p, x_i) moves with z_p
+            inducing += np.einsum("pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, X[rows]))
         adj_D = (
             np.sum((K_uf.T @ beta) * Vr, axis=1)
             + np.sum(g * K_uf, axis=0)
@@ -191,7 +208,13 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
         )
         noise_adjoint -= np.sum(adj_D * Dr**2)  # dD/ds^2 = -D^2
     grad += np.einsum("pq,pqk->k", adj_uu, dK_uu)
-    return grad + noise_adjoint * noise_grad
+    if jitter is not None:
+        # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
+        first = cross_kernel_input_gradient(kernel, Z, Z)  # d k(z_p, z_q) / d z_p
+        inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, first)
+        factor, largest = jitter
+        inducing[largest] += factor * np.trace(adj_uu) * 2 * first[largest, largest]
+    return grad + noise_adjoint * noise_grad, inducing
 
 
 class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
@@ -223,9 +246,17 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         How to choose Z: k-means centres of the training inputs (of a random
         subset of 40 per centre on large data; seeded by ``random_state``), a
         random subset of them, or the given array of
-        shape (n_inducing, n_features). They are kept fixed during
-        optimisation: scikit-learn's kernels give no gradient with respect to
-        their inputs.
+        shape (n_inducing, n_features). This is where the optimisation of the
+        inducing inputs starts.
+    optimize_inducing : bool, default=False
+        Also move the inducing inputs to maximise the bound, with the kernel's
+        hyperparameters and the analytic gradient in Z (analytic kernel
+        derivatives for sums, products, ConstantKernel, RBF, WhiteKernel and
+        ActiveDims; a central difference of the cross kernel for others). They
+        stay within the range of the training inputs widened by its width on
+        each side. Each optimiser step then costs about 1.5 bound evaluations
+        and the problem has M_u n_features more parameters: worth it when few
+        inducing points must cover the data.
     n_restarts_optimizer, normalize_y, copy_X_train, random_state
         As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
         the choice of the inducing inputs.
@@ -263,12 +294,14 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         **NonholonomicGPRegressor._parameter_constraints,
         "n_inducing": [Interval(Integral, 1, None, closed="left")],
         "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
+        "optimize_inducing": ["boolean"],
     }
 
     def __init__(
         self, kernel=None, *, constraint=None, metric=None, prior_mean=None, n_inducing=256,
-        inducing_points="kmeans", alpha=1e-10, optimizer="fmin_l_bfgs_b",
-        n_restarts_optimizer=0, normalize_y=False, copy_X_train=True, random_state=None,
+        inducing_points="kmeans", optimize_inducing=False, alpha=1e-10,
+        optimizer="fmin_l_bfgs_b", n_restarts_optimizer=0, normalize_y=False,
+        copy_X_train=True, random_state=None,
     ):
         super().__init__(
             kernel, constraint=constraint, metric=metric, prior_mean=prior_mean, alpha=alpha,
@@ -277,6 +310,7 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         )
         self.n_inducing = n_inducing
         self.inducing_points = inducing_points
+        self.optimize_inducing = optimize_inducing
 
     def _prepare_approximation(self, X):
         if not isinstance(self.inducing_points, str):
@@ -300,13 +334,68 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
             Z = KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
         self.inducing_points_ = Z
 
-    def _fit_reduced(self, kernel, eval_gradient=False, training=None):
+    def _fit_reduced(self, kernel, eval_gradient=False, training=None, Z=None):
         training = self._train if training is None else training
         noise = white_noise(kernel)[0] + self._noise_floor
         return sparse_bound(
-            training.basis, kernel, self.X_train_, self.inducing_points_, noise,
-            training.targets, training.off_energy, eval_gradient,
+            training.basis, kernel, self.X_train_, self.inducing_points_ if Z is None else Z,
+            noise, training.targets, training.off_energy, eval_gradient,
+            inducing_gradient=Z is not None,
         )
+
+    # --------------------------------------- the inducing inputs as optimiser parameters
+    def _parameters(self):
+        theta = super()._parameters()
+        return np.concatenate([theta, self.inducing_points_.ravel()]) if self.optimize_inducing else theta
+
+    def _bounds(self):
+        bounds = super()._bounds()
+        if not self.optimize_inducing:
+            return bounds
+        low, high = self.X_train_.min(axis=0), self.X_train_.max(axis=0)
+        width = np.maximum(high - low, 1e-12)
+        box = np.stack([low - width, high + width], axis=1)  # per feature
+        return np.vstack([bounds, np.tile(box, (self.inducing_points_.shape[0], 1))])
+
+    def _set_parameters(self, parameters):
+        if self.optimize_inducing:
+            n_theta = self.kernel_.n_dims
+            self.inducing_points_ = parameters[n_theta:].reshape(self.inducing_points_.shape)
+            parameters = parameters[:n_theta]
+        super()._set_parameters(parameters)
+
+    def _random_start(self, bounds):
+        """Restarts draw the hyperparameters; the inducing inputs start where they are."""
+        start = super()._random_start(bounds)
+        start[self.kernel_.n_dims :] = self._parameters()[self.kernel_.n_dims :]
+        return start
+
+    def log_marginal_likelihood(self, theta=None, eval_gradient=False, clone_kernel=True):
+        """The bound at theta: the kernel's log-hyperparameters, optionally
+        followed by the inducing inputs, raveled (what the optimiser moves
+        with ``optimize_inducing=True``).
+
+        Parameters and returns are those of
+        :meth:`NonholonomicGPRegressor.log_marginal_likelihood`, with the
+        gradient in the inducing inputs after the kernel's.
+        """
+        if theta is None or not hasattr(self, "inducing_points_"):
+            return super().log_marginal_likelihood(theta, eval_gradient, clone_kernel)
+        n_theta = self.kernel_.n_dims
+        theta = np.asarray(theta, dtype=np.float64)
+        if theta.shape != (n_theta + self.inducing_points_.size,):
+            return super().log_marginal_likelihood(theta, eval_gradient, clone_kernel)
+        if clone_kernel:
+            kernel = self.kernel_.clone_with_theta(theta[:n_theta])
+        else:
+            kernel = self.kernel_
+            kernel.theta = theta[:n_theta]
+        Z = theta[n_theta:].reshape(self.inducing_points_.shape)
+        try:
+            fit = self._fit_reduced(kernel, eval_gradient, Z=Z)
+        except np.linalg.LinAlgError:
+            return (-np.inf, np.zeros_like(theta)) if eval_gradient else -np.inf
+        return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
 
     def _store_posterior(self, fit):
         self._sparse = fit

@@ -5,7 +5,11 @@ import pytest
 from sklearn.gaussian_process.kernels import RBF, ExpSineSquared, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp._cross_gradient import cross_kernel_gradient, diag_kernel_gradient
+from sknhgp._cross_gradient import (
+    cross_kernel_gradient,
+    cross_kernel_input_gradient,
+    diag_kernel_gradient,
+)
 from sknhgp.kernels import ActiveDims, torus_kernel
 
 KERNELS = [
@@ -30,3 +34,16 @@ def test_cross_and_diagonal_gradients(kernel):
     index = np.arange(5, 12)
     np.testing.assert_allclose(d, K_s[index, index], rtol=1e-12)
     np.testing.assert_allclose(g, G_s[index, index], rtol=1e-10, atol=1e-14)
+
+
+@pytest.mark.parametrize("kernel", KERNELS + [ActiveDims(RBF(0.8), [1, 1])], ids=repr)
+def test_input_gradient_matches_a_central_difference(kernel):
+    rng = np.random.default_rng(1)
+    X, Y = rng.normal(size=(4, 3)), rng.normal(size=(6, 3))
+    gradient = cross_kernel_input_gradient(kernel, X, Y)
+    h = 1e-6
+    for d in range(3):
+        shift = np.zeros(3)
+        shift[d] = h
+        numeric = (kernel(X + shift, Y) - kernel(X - shift, Y)) / (2 * h)
+        np.testing.assert_allclose(gradient[:, :, d], numeric, rtol=1e-6, atol=1e-8)

@@ -2,13 +2,22 @@
 
 import numpy as np
 import pytest
-from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from _reference import (
+    SmoothConstraint,
+    constant_constraint,
+    unicycle_constraint,
+    violation,
+)
+from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
-from sklearn.utils.estimator_checks import check_param_validation, parametrize_with_checks
+from sklearn.utils.estimator_checks import (
+    check_param_validation,
+    parametrize_with_checks,
+)
 
-from _reference import SmoothConstraint, constant_constraint, unicycle_constraint, violation
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._sparse import sparse_bound
+from sknhgp.kernels import ActiveDims
 
 CONSTRAINTS = {
     "varying rank": SmoothConstraint(1, 2, 4, 2, 2, drop=True),
@@ -136,3 +145,44 @@ def test_sklearn_estimator_checks(estimator, check):
 
 def test_param_validation():
     check_param_validation("SparseNonholonomicGPRegressor", SparseNonholonomicGPRegressor())
+
+
+@pytest.mark.parametrize("kernel", [
+    C(1.0) * RBF([1.0, 1.5]) + WhiteKernel(0.05),
+    C(1.0) * ActiveDims(RBF(1.2), [1]) + WhiteKernel(0.05),
+    C(1.0) * Matern(1.2, nu=2.5) + WhiteKernel(0.05),  # input gradient by central differences
+], ids=["RBF", "ActiveDims", "Matern"])
+@pytest.mark.parametrize("name", ["varying rank", "constant"])
+def test_bound_gradient_in_the_inducing_inputs_matches_finite_differences(kernel, name):
+    X, Y, _ = problem(N=40)
+    gp = SparseNonholonomicGPRegressor(kernel, constraint=CONSTRAINTS[name], n_inducing=8,
+                                       optimizer=None, random_state=0).fit(X, Y)
+    point = np.concatenate([gp.kernel_.theta + 0.1, (gp.inducing_points_ + 0.05).ravel()])
+    value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
+    assert value == gp.log_marginal_likelihood(point)
+    h = 1e-6
+    numeric = np.array([
+        (gp.log_marginal_likelihood(point + h * e) - gp.log_marginal_likelihood(point - h * e)) / (2 * h)
+        for e in np.eye(point.size)
+    ])
+    np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
+
+
+def test_optimising_the_inducing_inputs_raises_the_bound():
+    rng = np.random.default_rng(0)
+    X, X_test = rng.uniform(-3, 3, size=(300, 2)), rng.uniform(-3, 3, size=(10, 2))
+    Y = np.stack([np.sin(X[:, 0]), np.cos(X[:, 1]), X[:, 0] * 0.3, np.sin(X.sum(1))], 1)
+    Y += 0.05 * rng.normal(size=Y.shape)
+    # fixed hyperparameters, so that only the inducing inputs move
+    kernel = C(1.0, "fixed") * RBF([1.5, 1.5], "fixed") + WhiteKernel(0.0025, "fixed")
+    settings = {"constraint": CONSTRAINTS["varying rank"], "n_inducing": 6, "random_state": 0,
+                "inducing_points": "subset"}
+    fixed = SparseNonholonomicGPRegressor(kernel, **settings).fit(X, Y)
+    moved = SparseNonholonomicGPRegressor(kernel, optimize_inducing=True, **settings).fit(X, Y)
+    assert moved.log_marginal_likelihood_value_ > fixed.log_marginal_likelihood_value_ + 1.0
+    assert not np.allclose(moved.inducing_points_, fixed.inducing_points_)
+    span = X.max(axis=0) - X.min(axis=0)
+    assert np.all(moved.inducing_points_ >= X.min(axis=0) - span - 1e-9)
+    assert np.all(moved.inducing_points_ <= X.max(axis=0) + span + 1e-9)
+    A = CONSTRAINTS["varying rank"](X_test)
+    assert violation(A, moved.predict(X_test)) < 1e-10

@@ -38,6 +38,7 @@ __all__ = [
 # Velocity scale of the smoothed Coulomb friction c tanh(v / scale).
 _COULOMB_SCALE = 0.2
 
+
 def _matvec(A, x):
     """A x for stacks: A (N, r, c), x (N, c) -> (N, r)."""
     return np.einsum("irc,ic->ir", A, x)

@@ -210,10 +210,10 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
     grad += np.einsum("pq,pqk->k", adj_uu, dK_uu)
     if jitter is not None:
         # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
-        first = cross_kernel_input_gradient(kernel, Z, Z)  # d k(z_p, z_q) / d z_p
-        inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, first)
+        dK_zz = cross_kernel_input_gradient(kernel, Z, Z)  # d k(z_p, z_q) / d z_p
+        inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, dK_zz)
         factor, largest = jitter
-        inducing[largest] += factor * np.trace(adj_uu) * 2 * first[largest, largest]
+        inducing[largest] += factor * np.trace(adj_uu) * 2 * dK_zz[largest, largest]
     return grad + noise_adjoint * noise_grad, inducing
 
 
@@ -254,9 +254,9 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         derivatives for sums, products, ConstantKernel, RBF, WhiteKernel and
         ActiveDims; a central difference of the cross kernel for others). They
         stay within the range of the training inputs widened by its width on
-        each side. Each optimiser step then costs about 1.5 bound evaluations
-        and the problem has M_u n_features more parameters: worth it when few
-        inducing points must cover the data.
+        each side. An optimiser step then cost 1.2 to 1.8 times as much (N =
+        2e4, 128 inducing points) and the problem has M_u n_features more
+        parameters: worth it when few inducing points must cover the data.
     n_restarts_optimizer, normalize_y, copy_X_train, random_state
         As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
         the choice of the inducing inputs.

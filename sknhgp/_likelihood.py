@@ -64,7 +64,22 @@ class ReducedCholesky:
         inv, info = lapack.dpotri(self.L, lower=True)
         if info != 0:
             raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
-        return np.tril(inv) + np.tril(inv, -1).T
+        return _symmetric_from_lower(inv)
+
+
+def _symmetric_from_lower(a, block=512):
+    """Fill the upper triangle of ``a`` from its lower one, in place.
+
+    In panels of ``block`` rows: np.tril on the whole matrix would allocate
+    two more n x n arrays and an n x n mask, which costs more than the copy.
+    """
+    n = a.shape[0]
+    for start in range(0, n, block):
+        stop = min(start + block, n)
+        diagonal = a[start:stop, start:stop]
+        diagonal[...] = np.tril(diagonal) + np.tril(diagonal, -1).T
+        a[start:stop, stop:] = a[stop:, start:stop].T
+    return a
 
 
 @dataclass

@@ -206,3 +206,20 @@ def test_a_failed_refit_leaves_the_prior_not_a_broken_model():
         gp.fit(X_dup, Y)
     mean = gp.predict(X[:2])  # the prior, not an AttributeError
     np.testing.assert_array_equal(mean, 0)
+
+
+@pytest.mark.parametrize("n", [1, 7, 512, 513, 1100])
+def test_inverse_from_the_cholesky_factor_is_symmetric_and_exact(n):
+    """Blocked symmetrisation across panel edges; the upper triangle of L is never read."""
+    from scipy.linalg import cholesky
+
+    from sknhgp._likelihood import ReducedCholesky
+
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(n, n))
+    G = A @ A.T + n * np.eye(n)
+    L = cholesky(G, lower=True)
+    L[np.triu_indices(n, 1)] = rng.normal(size=n * (n - 1) // 2)  # garbage above the diagonal
+    inverse = ReducedCholesky(L, 1).inverse()
+    np.testing.assert_array_equal(inverse, inverse.T)
+    np.testing.assert_allclose(inverse @ G, np.eye(n), atol=1e-10)

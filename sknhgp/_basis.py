@@ -33,6 +33,18 @@ def rank_tolerance(singular_values, shape):
     return max(k, n) * np.finfo(float).eps * s_max
 
 
+def inverse_singular_values(s, shape):
+    """1 / s where s is above :func:`rank_tolerance`, 0 elsewhere: the SVD of A^+."""
+    kept = s > rank_tolerance(s, shape)[:, None]
+    return np.where(kept, 1.0 / np.where(kept, s, 1.0), 0.0)
+
+
+def pseudo_inverse(A):
+    """Batched A^+ of A (n_points, k, n), with the rank the frames use."""
+    u, s, vt = np.linalg.svd(A, full_matrices=False)
+    return np.einsum("ikn,ik,ijk->inj", vt, inverse_singular_values(s, A.shape[1:]), u)
+
+
 class DistributionBasis:
     """Orthonormal bases of D_q at a set of points, in sample-major order.
 
@@ -88,9 +100,7 @@ class DistributionBasis:
         rank = np.sum(s > rank_tolerance(s, (k, n))[:, None], axis=1)
         particular = None
         if b is not None:
-            kept = np.arange(s.shape[1])[None, :] < rank[:, None]
-            inverse = np.where(kept, 1.0 / np.where(kept, s, 1.0), 0.0)
-            coefficients = np.einsum("ikj,ik->ij", u[:, :, : s.shape[1]], b) * inverse
+            coefficients = np.einsum("ikj,ik->ij", u[:, :, : s.shape[1]], b) * inverse_singular_values(s, (k, n))
             particular = np.einsum("ij,ijn->in", coefficients, vt[:, : s.shape[1]])
         coupling = None
         if M is not None:

@@ -24,7 +24,7 @@ import numpy as np
 from sklearn.base import clone
 from sklearn.utils import gen_batches
 
-from ._basis import rank_tolerance
+from ._basis import pseudo_inverse
 from .constraints import Parametric
 
 # Working memory for the (N, n, block) pullback of G^-1 columns.
@@ -44,14 +44,6 @@ def free_constants(constraint, metric):
         if isinstance(func, Parametric)
         for name, bounds in func.free_parameters()
     ]
-
-
-def _pinv(A):
-    """Batched A^+ with the rank tolerance of the frames."""
-    u, s, vt = np.linalg.svd(A, full_matrices=False)
-    kept = s > rank_tolerance(s, A.shape[1:])[:, None]
-    inverse = np.where(kept, 1.0 / np.where(kept, s, 1.0), 0.0)
-    return np.einsum("ikn,ik,ijk->inj", vt, inverse, u)
 
 
 def _derivative(func, role, X, name):
@@ -74,7 +66,7 @@ def geometry_derivatives(constants, constraint, metric, X, A, b, M, basis):
     """(dP_i, df_p,i) for every learned constant: arrays (N, n, n) and (N, n)."""
     n_points, _, n = A.shape
     eye = np.eye(n)
-    A_pinv = _pinv(A)
+    A_pinv = pseudo_inverse(A)
     P_E = eye - A_pinv @ A
     P = basis.projector()
     Z = P if M is None else P @ np.linalg.inv(M)

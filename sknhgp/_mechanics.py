@@ -22,7 +22,7 @@ the acceleration closest to a_free in the M norm among those with A q'' = b.
 import numpy as np
 from sklearn.utils import check_random_state
 
-from ._rollout import rollout_second_order
+from ._rollout import rollout_second_order, time_grid
 from .constraints import Parametric
 
 __all__ = [
@@ -260,7 +260,7 @@ class SecondOrderSystem:
         return self.constrained_acceleration(X, self.nominal_free_acceleration(X))
 
     def time_grid(self, horizon):
-        return np.linspace(0.0, horizon, int(round(horizon / self.dt)) + 1)
+        return time_grid(horizon, self.dt)
 
     def _admissible(self, states, name):
         """``states`` as a float array of admissible states (q, v), or a ValueError."""

@@ -4,6 +4,11 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 
+def time_grid(horizon, dt):
+    """Times 0, dt, ..., horizon (dt rounded so that the grid ends at horizon)."""
+    return np.linspace(0.0, horizon, int(round(horizon / dt)) + 1)
+
+
 def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10, **options):
     """Trajectories of q' = field(q) from one or several initial conditions.
 

@@ -34,7 +34,7 @@ from ._mechanics import (
     UnicycleConstraint,
     UnicycleMassMatrix,
 )
-from ._rollout import rollout
+from ._rollout import rollout, time_grid
 
 __all__ = [
     "NonholonomicSystem",
@@ -161,7 +161,7 @@ class NonholonomicSystem:
         return np.einsum("inm,im->in", self.basis(X), nu)
 
     def time_grid(self, horizon):
-        return np.linspace(0.0, horizon, int(round(horizon / self.dt)) + 1)
+        return time_grid(horizon, self.dt)
 
     def training_data(self, random_state=None):
         """Noisy observations of f* at perturbed states along true trajectories.

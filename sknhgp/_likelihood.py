@@ -91,6 +91,7 @@ class ReducedFit:
     log_likelihood: float
     gradient: np.ndarray | None
     inverse: np.ndarray | None = None  # G^-1 (of K + S when Kronecker), with the gradient
+    kernel_matrix: np.ndarray | None = None  # the signal K it was computed from
 
 
 def fit_reduced(basis, K, noise, z, off_energy, K_gradient=None, noise_gradient=None):
@@ -153,4 +154,4 @@ def fit_reduced(basis, K, noise, z, off_energy, K_gradient=None, noise_gradient=
         gradient = 0.5 * np.einsum("ij,ijp->p", S, K_gradient)
         noise_weight = 0.5 * np.trace(W) + 0.5 * np.sum(energy / s2**2 - rank / s2)
         gradient += noise_weight * noise_gradient
-    return ReducedFit(factor, alpha.ravel(), float(lml), gradient, inverse)
+    return ReducedFit(factor, alpha.ravel(), float(lml), gradient, inverse, K)

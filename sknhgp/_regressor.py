@@ -465,10 +465,10 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         inverse = reduced.inverse
         if basis.kronecker:  # G^-1 = (K + S)^-1 (x) I_m
             inverse = np.kron(inverse, np.eye(basis.uniform_dim))
-        K = signal_kernel(kernel, self.X_train_)[0]
         noise = white_noise(kernel)[0] + self._noise_floor
         return constant_gradient(
-            basis, K, reduced.alpha, inverse, training.residual, training.mean, noise, derivatives
+            basis, reduced.kernel_matrix, reduced.alpha, inverse, training.residual,
+            training.mean, noise, derivatives,
         )
 
     def _optimize_theta(self):

@@ -15,8 +15,9 @@ computed through the (M_u n) x (M_u n) matrix
 
     Sigma = K_uu (x) I_n + sum_i s_i^-2 (k_i k_i^T) (x) C_i^T C_i,    k_i = k(Z, q_i),
 
-in blocks of training points: O(N n^2 M_u^2) time, O(M_u^2 n^2 + M_u B) memory
-(factored in whitened form, see sparse_bound).
+in blocks of training points: O(N r M_u^2) time, where r <= n (n + 1) / 2 is the
+number of independent functions among the entries of P(q) (see _pair_weights),
+and O(M_u^2 n^2 + r M_u B) memory (factored in whitened form, see sparse_bound).
 The posterior mean of g is k(x, Z) beta with beta = Sigma^{-1} c,
 c = sum_i s_i^-2 k_i (C_i^T z_i)^T, and predictions are projected at the query
 points, so they are admissible whatever the approximation.
@@ -27,6 +28,7 @@ from numbers import Integral
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
+from scipy.linalg.lapack import dtrtri
 from sklearn.cluster import KMeans
 from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
@@ -61,13 +63,32 @@ def _factor_inducing(K_uu, dK_uu):
     raise np.linalg.LinAlgError("K_uu is not positive definite: use fewer inducing points")
 
 
-def _active_pairs(weights):
-    """Rows of ``weights`` (one per pair a <= b of outputs) that are not all zero.
+def _pair_weights(basis, rtol=1e-13):
+    """The entries P_i[a, b] (C_i^T C_i with a metric), a <= b, as mix @ Y.
 
-    P(q) often has zero blocks (the rolling disk's couples phi to nothing), and
-    skipping them skips their share of the bound's dominant products.
+    Y has one row per independent function of i among the n (n + 1) / 2 pairs:
+    the rolling disk's P(q) has 7 nonzero pairs spanned by 5 functions of phi
+    (1, cos, sin, cos 2phi, sin 2phi). Each row costs one (M_u x N)(N x M_u)
+    product, the bound's dominant cost, so this is the fewest products that
+    give sum_i D_i (a_i a_i^T) P_i[a, b] for every pair; the dropped singular
+    values are below ``rtol`` of the largest.
     """
-    return np.flatnonzero(np.any(weights != 0, axis=1))
+    first, second = np.triu_indices(basis.n_outputs)
+    P_pairs = basis.coupling_gram()[:, first, second].T  # (pairs, N)
+    _, s, Vt = np.linalg.svd(np.linalg.qr(P_pairs.T, mode="r"))  # P_pairs = Vt^T diag(s) (..)
+    rank = int(np.sum(s > rtol * s[0])) if s[0] > 0 else 0
+    mix = Vt[:rank].T
+    return first, second, mix, mix.T @ P_pairs
+
+
+def _inverse_factor(L):
+    """L^{-1} for the lower triangular L: one product with it whitens a block
+    of the cross kernel far faster than a triangular solve with many right-hand
+    sides, at the same accuracy (both err by about eps * cond(L))."""
+    inverse, info = dtrtri(L, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("K_uu is singular: use fewer inducing points")
+    return inverse
 
 
 @dataclass
@@ -110,25 +131,26 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     # Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
     # Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
     # well conditioned when K_uu is nearly singular or the noise is tiny.
-    first, second = np.triu_indices(n)
-    terms = np.zeros((first.size, n_u, n_u))  # sum_i D_i a_i a_i^T P_i[a, b], pairs a <= b
+    pairs = _pair_weights(basis)
+    first, second, mix, functions = pairs
+    Y = functions * D
+    L_inv = _inverse_factor(L_uu)
+    parts = np.zeros((len(Y), n_u, n_u))  # sum_i D_i a_i a_i^T Y[r, i]
     c_w = np.zeros((n_u, n))
-    trace = 0.0
+    prior_trace = np.sum(D * traces * (kernel.diag(X) - noise_var))
     blocks = list(gen_batches(X.shape[0], block))
     for rows in blocks:
-        A = solve_triangular(L_uu, kernel(Z, X[rows]), lower=True, check_finite=False)
-        A = np.ascontiguousarray(A)  # LAPACK returns Fortran order; the product wants C
-        weights = basis.coupling_gram(rows)[:, first, second].T * D[rows]  # (pairs, B)
-        # one product for all pairs; pairs where P is zero in the block cost nothing
-        active = _active_pairs(weights)
-        scaled = weights[active][:, None, :] * A[None]  # C-contiguous: no copy below
-        terms[active] += (scaled.reshape(-1, A.shape[1]) @ A.T).reshape(-1, n_u, n_u)
+        A = L_inv @ kernel(Z, X[rows])
+        scaled = Y[:, None, rows] * A[None]  # one product for all rows of Y
+        parts += (scaled.reshape(-1, A.shape[1]) @ A.T).reshape(parts.shape)
         c_w += (A * D[rows]) @ V[rows]
-        k_diag = kernel.diag(X[rows]) - noise_var
-        trace += np.sum(D[rows] * traces[rows] * (k_diag - np.sum(A**2, axis=0)))
+    terms = np.einsum("kr,rpq->kpq", mix, parts)  # sum_i D_i a_i a_i^T P_i[a, b]
+    diagonal = first == second
+    # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
+    trace = prior_trace - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
     sigma_w = np.zeros((n_u, n, n_u, n))
     sigma_w[:, np.arange(n), :, np.arange(n)] = np.eye(n_u)
-    off = first != second
+    off = ~diagonal
     sigma_w[:, first, :, second] += terms
     sigma_w[:, second[off], :, first[off]] += terms[off]
     size = n_u * n
@@ -152,7 +174,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     if eval_gradient:
         gradient, inducing = _bound_gradient(
             basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta, dK_uu,
-            noise_var, noise_grad, blocks, jitter if inducing_gradient else None,
+            noise_var, noise_grad, blocks, pairs, jitter if inducing_gradient else None,
         )
         gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
         if inducing_gradient:
@@ -161,7 +183,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
 
 
 def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta,
-                    dK_uu, noise_var, noise_grad, blocks, jitter=None):
+                    dK_uu, noise_var, noise_grad, blocks, pairs, jitter=None):
     """Reverse-mode gradient of the bound (without the off-distribution term).
 
     Returns the gradient in the kernel's log-hyperparameters and, given the
@@ -173,11 +195,13 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
     W = (-0.5 * (np.outer(beta.ravel(), beta.ravel()) + sigma_inv)).reshape(n_u, n, n_u, n)
     K_uu_inv = ReducedCholesky(L_uu, 1).inverse()
     adj_uu = np.einsum("paqa->pq", W) + 0.5 * n * K_uu_inv
-    # sum_{a,b} W[p,a,q,b] P_i[b,a] over the pairs a <= b of the symmetric P_i
-    first, second = np.triu_indices(n)
+    # sum_{a,b} W[p,a,q,b] P_i[b,a] over the pairs a <= b of the symmetric P_i,
+    # then over the independent functions Y of the pairs (see _pair_weights)
+    first, second, mix, functions = pairs
     W_pairs = W[:, first, :, second] + np.where(
         (first != second)[:, None, None], W[:, second, :, first], 0.0
     )  # (pairs, p, q)
+    W_functions = np.einsum("kr,kpq->rpq", mix, W_pairs)
     grad = np.zeros(noise_grad.shape)
     inducing = None if jitter is None else np.zeros(Z.shape)
     noise_adjoint = 0.0
@@ -185,12 +209,10 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
         K_uf, dK_uf = cross_kernel_gradient(kernel, Z, X[rows])
         k_diag, dk_diag = diag_kernel_gradient(kernel, X[rows])
         k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
-        P_pairs = basis.coupling_gram(rows)[:, first, second].T  # (pairs, B)
         Dr, mr, tr, Vr = D[rows], m[rows], traces[rows], V[rows]
         # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]
-        active = _active_pairs(P_pairs)
-        T = (W_pairs[active].reshape(-1, n_u) @ K_uf).reshape(len(active), n_u, K_uf.shape[1])
-        g = np.einsum("kpi,ki->pi", T, P_pairs[active])
+        T = (W_functions.reshape(-1, n_u) @ K_uf).reshape(len(mix.T), n_u, K_uf.shape[1])
+        g = np.einsum("rpi,ri->pi", T, functions[:, rows])
         solved = K_uu_inv @ K_uf  # K_uu^{-1} k_i
         q_diag = np.sum(K_uf * solved, axis=0)
         adj_uf = Dr * (beta @ Vr.T) + 2 * Dr * g + Dr * tr * solved
@@ -224,8 +246,10 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
     prior mean, ambient noise, normalisation), with the exact marginal
     likelihood replaced by the collapsed variational bound of Titsias (2009)
     for inducing values u = g(Z) of the unprojected latent g at M_u inducing
-    inputs Z. Fitting costs O(N n^2 M_u^2) time and O(n^2 M_u^2 + M_u B) memory
-    (B training points per block), linear in N. Predictions are projected at
+    inputs Z. Fitting costs O(N r M_u^2) time and O(n^2 M_u^2 + r M_u B) memory
+    (B training points per block), linear in N; r <= n (n + 1) / 2 is the
+    number of independent functions among the entries of P(q) (5 for the
+    rolling disk). Predictions are projected at
     the query points, so the mean, the std and every sample are exactly
     admissible whatever the approximation. With Z = X the bound is the exact
     log marginal likelihood, up to a jitter on K_uu (1e-10 of its largest

@@ -16,8 +16,10 @@ from sklearn.utils.estimator_checks import (
 )
 
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
-from sknhgp._sparse import sparse_bound
+from sknhgp._basis import DistributionBasis
+from sknhgp._sparse import _pair_weights, sparse_bound
 from sknhgp.kernels import ActiveDims
+from sknhgp.systems import VerticalRollingDisk
 
 CONSTRAINTS = {
     "varying rank": SmoothConstraint(1, 2, 4, 2, 2, drop=True),
@@ -90,6 +92,33 @@ def test_blocks_do_not_change_the_bound():
     whole, blocked = sparse_bound(*args, block=1024), sparse_bound(*args, block=7)
     assert blocked.log_likelihood == pytest.approx(whole.log_likelihood, rel=1e-12)
     np.testing.assert_allclose(blocked.gradient, whole.gradient, rtol=1e-10)
+
+
+def test_pair_functions_span_the_projector_entries():
+    # the disk's P(phi) has 7 nonzero entries a <= b, spanned by 1, cos, sin, cos 2phi, sin 2phi
+    disk = VerticalRollingDisk()
+    X = np.random.default_rng(0).uniform(-3, 3, (200, 4))
+    for A, n_functions in ((disk.constraint(X), 5), (CONSTRAINTS["varying rank"](X[:, :2]), 10)):
+        basis = DistributionBasis.from_constraint(A)
+        first, second, mix, functions = _pair_weights(basis)
+        entries = basis.coupling_gram()[:, first, second].T
+        assert functions.shape == (n_functions, len(X))
+        np.testing.assert_allclose(mix @ functions, entries, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(mix.T @ mix, np.eye(n_functions), atol=1e-14)
+
+
+def test_on_the_rolling_disk_with_all_points_inducing_it_is_the_exact_gp():
+    disk = VerticalRollingDisk()
+    X = np.random.default_rng(1).uniform(-3, 3, (40, 4))
+    y = disk.true_field(X) + 0.05 * np.random.default_rng(2).normal(size=(40, 4))
+    params = dict(constraint=disk.constraint, optimizer=None, alpha=1e-3)
+    kernel = C(1.3) * RBF(0.7) + WhiteKernel(0.05)
+    exact = NonholonomicGPRegressor(kernel, **params).fit(X, y)
+    sparse = SparseNonholonomicGPRegressor(kernel, n_inducing=len(X), **params).fit(X, y)
+    assert sparse.log_marginal_likelihood_value_ == pytest.approx(
+        exact.log_marginal_likelihood_value_, rel=1e-8
+    )
+    np.testing.assert_allclose(sparse.predict(X[:5]), exact.predict(X[:5]), atol=1e-7)
 
 
 def test_predictions_are_admissible_and_consistent():

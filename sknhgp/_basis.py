@@ -19,6 +19,9 @@ without a metric), so the reduced Gram matrix has blocks k(q_i, q_j) C_i C_j^T.
 
 import numpy as np
 from scipy import sparse
+from sklearn.utils import gen_batches
+
+_PANEL = 128  # points per panel of rows in gram
 
 
 def rank_tolerance(singular_values, shape):
@@ -215,23 +218,43 @@ class DistributionBasis:
             inner = self.coupling[:m] @ other.coupling[:m_other].T
             gram = K[:, None, :, None] * inner[None, :, None, :]
             return gram.reshape(self.n_reduced, other.n_reduced)
-        inner = self.coupling @ other.coupling.T
-        if m is not None and m_other is not None:
-            blocks = inner.reshape(self.n_points, m, other.n_points, m_other)
-            blocks *= K[:, None, :, None]
-        else:
+        if m is None or m_other is None:
+            inner = self.coupling @ other.coupling.T
             inner *= K[np.ix_(self.owner, other.owner)]
-        return inner
+            return inner
+        gram = np.empty((self.n_reduced, other.n_reduced))
+        for rows, _, panel in self._coupling_panels(other, out=gram):
+            count = rows.stop - rows.start
+            panel.reshape(count, m, other.n_points, m_other)[...] *= K[rows, None, :, None]
+        return gram
+
+    def _coupling_panels(self, other, out=None):
+        """C C'^T in panels of rows (written into ``out`` if given), with the
+        points and reduced rows each covers, for uniform dimensions.
+
+        Each panel is used while it is in cache: in gram and contract this
+        halves the time of a pass for the product and another for its use.
+        """
+        m = self.uniform_dim
+        for rows in gen_batches(self.n_points, _PANEL):
+            reduced = slice(rows.start * m, rows.stop * m)
+            target = None if out is None else out[reduced]
+            yield rows, reduced, np.matmul(self.coupling[reduced], other.coupling.T, out=target)
 
     def contract(self, W):
         """Adjoint of :meth:`gram`: the N x N matrix S with sum(S * K) = sum(W * gram(K)).
 
         Used for the likelihood gradient, which is linear in the kernel matrix.
         """
-        weighted = W * (self.coupling @ self.coupling.T)
         m = self.uniform_dim
         if m is not None:
-            return weighted.reshape(self.n_points, m, self.n_points, m).sum(axis=(1, 3))
+            S = np.empty((self.n_points, self.n_points))
+            for rows, reduced, panel in self._coupling_panels(self):
+                panel *= W[reduced]
+                count = rows.stop - rows.start
+                S[rows] = panel.reshape(count, m, self.n_points, m).sum(axis=(1, 3))
+            return S
+        weighted = W * (self.coupling @ self.coupling.T)
         members = sparse.csr_array(
             (np.ones(self.n_reduced), (self.owner, np.arange(self.n_reduced))),
             shape=(self.n_points, self.n_reduced),

@@ -6,7 +6,7 @@ machines are noise:
 
 * constrained fit with fixed hyperparameters (vertical rolling disk, n = 4,
   k = 2, m = 2) against one Cholesky of its (N m) x (N m) reduced Gram matrix
-  (goal: within 3x), and against a competent naive formulation that factors the
+  (goal: within 2x at N = 4000), and against a competent naive formulation that factors the
   ambient (N n) x (N n) Gram matrix of K_NH (goal: at least 3x faster);
 * the unconstrained path (constraint=None) against scikit-learn's
   GaussianProcessRegressor on the same data and kernel (goal: within 1.2x),
@@ -108,7 +108,7 @@ def main():
     for name, value in t.items():
         print(f"  {name:28s} {value * 1e3:9.1f} ms")
     rows = [
-        ("NH fit / one Cholesky (N m)", t["NH GP fit"] / t["Cholesky of reduced Gram"], "<= 3"),
+        ("NH fit / one Cholesky (N m)", t["NH GP fit"] / t["Cholesky of reduced Gram"], "<= 2"),
         ("naive (N n) fit / NH fit",
          t.get("naive ambient fit", np.nan) / t["NH GP fit"], ">= 3 (N <= 2000 only)"),
         ("constraint=None / sklearn GPR", t["NH GP, constraint=None"] / t["sklearn GPR"], "<= 1.2"),

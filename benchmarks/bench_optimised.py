@@ -3,7 +3,7 @@
 The scaling issue's goal "N = 10^5 rolling-disk samples fit faster than the
 exact estimator at N = 4000" read with ``fit``'s default, maximising the
 marginal likelihood (or the bound) from the same initial kernel. Runs the two
-one after the other (about 15 minutes on 2 cores) and prints their times,
+one after the other (about 8 minutes on 2 cores) and prints their times,
 numbers of likelihood evaluations and ratio.
 
 Usage: python benchmarks/bench_optimised.py [--n-sparse 100000] [--n-exact 4000]

@@ -1,7 +1,7 @@
 """Prediction in blocks: time and peak memory against the number of query points.
 
-Fits the exact NH GP on the rolling disk (N training points), then predicts the
-mean at 10^4 ... 10^6 points, and mean and std at 10^4 ... --max-std-points
+Fits the exact NH GP and the sparse one (256 inducing points) on the rolling
+disk (N training points), then each predicts the mean at 10^4 ... 10^6 points, and mean and std at 10^4 ... --max-std-points
 (the std costs O(M^2) per point), and prints, for each size, the time, the
 time per point relative to the smallest size (goal: flat, i.e. linear time) and
 the peak memory that numpy allocated during the call beyond the returned
@@ -19,7 +19,7 @@ import numpy as np
 from sklearn.gaussian_process.kernels import RBF
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp import NonholonomicGPRegressor
+from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp.systems import VerticalRollingDisk
 
 
@@ -31,12 +31,20 @@ def main():
     args = parser.parse_args()
     disk = VerticalRollingDisk(n_train=args.n_train)
     X, y = disk.training_data(random_state=0)
-    gp = NonholonomicGPRegressor(
-        C(1.0) * RBF([1e3, 1e3, 1.0, 1.0]), constraint=disk.constraint, alpha=1e-3, optimizer=None
-    ).fit(X, y)
+    common = dict(constraint=disk.constraint, alpha=1e-3, optimizer=None)
+    kernel = C(1.0) * RBF([1e3, 1e3, 1.0, 1.0])
+    for gp in (
+        NonholonomicGPRegressor(kernel, **common),
+        SparseNonholonomicGPRegressor(kernel, n_inducing=256, random_state=0, **common),
+    ):
+        gp.fit(X, y)
+        print(f"\n{type(gp).__name__}, N_train = {args.n_train}, block of "
+              f"{gp._block_size()} points")
+        report(gp, args)
+
+
+def report(gp, args):
     rng = np.random.default_rng(0)
-    print(f"N_train = {args.n_train}, reduced size M = {gp.alpha_.size}, block of "
-          f"{gp._block_size()} points")
     print(f"{'predict':>14} {'points':>9} {'time s':>8} {'time/point vs first':>20} "
           f"{'peak MiB beyond output':>24}")
     for return_std, largest in ((False, args.max_points), (True, args.max_std_points)):

@@ -21,7 +21,7 @@ import numpy as np
 from scipy import sparse
 from sklearn.utils import gen_batches
 
-_PANEL = 128  # points per panel of rows in gram
+_PANEL = 128  # points per panel of rows in gram and contract
 
 
 def rank_tolerance(singular_values, shape):

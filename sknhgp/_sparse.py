@@ -64,9 +64,11 @@ def _factor_inducing(K_uu, dK_uu):
 
 
 def _pair_weights(basis, rtol=1e-13):
-    """The entries P_i[a, b] (C_i^T C_i with a metric), a <= b, as mix @ Y.
+    """The entries P_i[a, b] (C_i^T C_i with a metric), a <= b, as mix @ functions.
 
-    Y has one row per independent function of i among the n (n + 1) / 2 pairs:
+    Returns (first, second, mix, functions): the pairs (a, b) = (first, second),
+    an orthonormal (pairs, r) ``mix`` and ``functions`` of shape (r, N), one row
+    per independent function of i among the n (n + 1) / 2 pairs:
     the rolling disk's P(q) has 7 nonzero pairs spanned by 5 functions of phi
     (1, cos, sin, cos 2phi, sin 2phi). Each row costs one (M_u x N)(N x M_u)
     product, the bound's dominant cost, so this is the fewest products that
@@ -133,15 +135,15 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     # well conditioned when K_uu is nearly singular or the noise is tiny.
     pairs = _pair_weights(basis)
     first, second, mix, functions = pairs
-    Y = functions * D
+    weighted = functions * D
     L_inv = _inverse_factor(L_uu)
-    parts = np.zeros((len(Y), n_u, n_u))  # sum_i D_i a_i a_i^T Y[r, i]
+    parts = np.zeros((len(functions), n_u, n_u))  # sum_i D_i a_i a_i^T functions[r, i]
     c_w = np.zeros((n_u, n))
     prior_trace = np.sum(D * traces * (kernel.diag(X) - noise_var))
     blocks = list(gen_batches(X.shape[0], block))
     for rows in blocks:
         A = L_inv @ kernel(Z, X[rows])
-        scaled = Y[:, None, rows] * A[None]  # one product for all rows of Y
+        scaled = weighted[:, None, rows] * A[None]  # one product for all functions
         parts += (scaled.reshape(-1, A.shape[1]) @ A.T).reshape(parts.shape)
         c_w += (A * D[rows]) @ V[rows]
     terms = np.einsum("kr,rpq->kpq", mix, parts)  # sum_i D_i a_i a_i^T P_i[a, b]
@@ -196,7 +198,7 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
     K_uu_inv = ReducedCholesky(L_uu, 1).inverse()
     adj_uu = np.einsum("paqa->pq", W) + 0.5 * n * K_uu_inv
     # sum_{a,b} W[p,a,q,b] P_i[b,a] over the pairs a <= b of the symmetric P_i,
-    # then over the independent functions Y of the pairs (see _pair_weights)
+    # then over the independent functions of the pairs (see _pair_weights)
     first, second, mix, functions = pairs
     W_pairs = W[:, first, :, second] + np.where(
         (first != second)[:, None, None], W[:, second, :, first], 0.0
@@ -211,7 +213,7 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
         k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
         Dr, mr, tr, Vr = D[rows], m[rows], traces[rows], V[rows]
         # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]
-        T = (W_functions.reshape(-1, n_u) @ K_uf).reshape(len(mix.T), n_u, K_uf.shape[1])
+        T = (W_functions.reshape(-1, n_u) @ K_uf).reshape(len(functions), n_u, len(Dr))
         g = np.einsum("rpi,ri->pi", T, functions[:, rows])
         solved = K_uu_inv @ K_uf  # K_uu^{-1} k_i
         q_diag = np.sum(K_uf * solved, axis=0)

@@ -6,8 +6,9 @@ machines are noise:
 
 * constrained fit with fixed hyperparameters (vertical rolling disk, n = 4,
   k = 2, m = 2) against one Cholesky of its (N m) x (N m) reduced Gram matrix
-  (goal: within 2x at N = 4000), and against a competent naive formulation that factors the
-  ambient (N n) x (N n) Gram matrix of K_NH (goal: at least 3x faster);
+  (goal: within 2x at N = 4000), and against a competent naive formulation
+  that factors the ambient (N n) x (N n) Gram matrix of K_NH (goal: at least
+  3x faster);
 * the unconstrained path (constraint=None) against scikit-learn's
   GaussianProcessRegressor on the same data and kernel (goal: within 1.2x),
   with fixed hyperparameters and with hyperparameter optimisation.

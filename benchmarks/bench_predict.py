@@ -1,8 +1,9 @@
 """Prediction in blocks: time and peak memory against the number of query points.
 
 Fits the exact NH GP and the sparse one (256 inducing points) on the rolling
-disk (N training points), then each predicts the mean at 10^4 ... 10^6 points, and mean and std at 10^4 ... --max-std-points
-(the std costs O(M^2) per point), and prints, for each size, the time, the
+disk (N training points), then each predicts the mean at 10^4 ... 10^6 points,
+and mean and std at 10^4 ... --max-std-points (the std costs O(M^2) per
+point), and prints, for each size, the time, the
 time per point relative to the smallest size (goal: flat, i.e. linear time) and
 the peak memory that numpy allocated during the call beyond the returned
 arrays (tracemalloc; goal: independent of the number of points).

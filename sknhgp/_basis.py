@@ -173,6 +173,21 @@ class DistributionBasis:
         full[self.in_distribution] = H
         return np.einsum("ijk,ij...->ik...", self.rotation, full)
 
+    def lift_energy(self, H):
+        """sum_j lift(H)[:, :, j]**2 for H of shape (M, J), shape (n_points, n).
+
+        That is the diagonal of U_i (H_i H_i^T) U_i^T: with a uniform dimension
+        m it goes through the m x m matrices H_i H_i^T, m^2 instead of n^2
+        products per column of H (the disk's std: 16x less work).
+        """
+        m = self.uniform_dim
+        if m is None:
+            return np.sum(self.lift(H) ** 2, axis=2)
+        per_point = H.reshape(self.n_points, m, H.shape[1])
+        gram = np.matmul(per_point, per_point.transpose(0, 2, 1))
+        frames = self.rotation[self.in_distribution].reshape(self.n_points, m, self.n_outputs)
+        return np.einsum("iac,iab,ibc->ic", frames, gram, frames)
+
     def couple(self, G):
         """Reduced coordinates C(q_i) g_i of the projected P(q_i) g_i, shape (M,)."""
         return np.einsum("bk,bk->b", self.coupling, G[self.owner])

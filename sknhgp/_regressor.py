@@ -648,8 +648,8 @@ class NonholonomicGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
         diag_P = basis.projector_diagonal()
         if kron:
             return (k_diag - np.sum(V**2, axis=0))[:, None] * diag_P
-        explained = basis.lift(V.T)  # (n_test, n, M): rows of Cov(f(x), z) L^-T
-        return k_diag[:, None] * diag_P - np.sum(explained**2, axis=2)
+        # lift(V^T): the rows of Cov(f(x), z) L^-T
+        return k_diag[:, None] * diag_P - basis.lift_energy(V.T)
 
     def predict(self, X, return_std=False, return_cov=False):
         """Posterior (or, unfitted, prior) of the latent vector field f at X.

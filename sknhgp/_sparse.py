@@ -460,5 +460,4 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
             return super()._latent_variance(kernel, X, basis)
         R, E = self._posterior_factors(kernel, X, basis)
         k_diag = signal_diag(kernel, X) - np.sum(R**2, axis=0)
-        lifted = basis.lift(E.T)  # (n_test, n, M_u n)
-        return k_diag[:, None] * basis.projector_diagonal() + np.sum(lifted**2, axis=2)
+        return k_diag[:, None] * basis.projector_diagonal() + basis.lift_energy(E.T)

@@ -67,6 +67,20 @@ def test_reduced_gram_is_the_nh_gram_in_adapted_coordinates(A):
     assert np.isclose(np.sum(basis.contract(W) * K2), np.sum(W * basis.gram(K2)))
 
 
+@given(constraint_matrices())
+def test_lift_energy_is_the_squared_norm_of_the_lift(A):
+    basis = DistributionBasis.from_constraint(A)
+    H = np.random.default_rng(1).normal(size=(basis.n_reduced, 5))
+    lifted = np.einsum("iak,ial->ikl", basis.rotation, _padded(basis, H))  # U_i h_i, by hand
+    np.testing.assert_allclose(basis.lift_energy(H), np.sum(lifted**2, axis=2), atol=1e-12)
+
+
+def _padded(basis, H):
+    full = np.zeros((basis.n_points, basis.n_outputs, H.shape[1]))
+    full[basis.in_distribution] = H
+    return full
+
+
 def test_constant_constraint_is_detected_as_shared():
     X = np.zeros((5, 3))
     basis = DistributionBasis.from_constraint(constant_constraint(X))

@@ -159,8 +159,9 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     L_w = cholesky(sigma_w.reshape(size, size), lower=True, check_finite=False)
     L_sigma = np.kron(L_uu, np.eye(n)) @ L_w
     whitened = solve_triangular(L_w, c_w.ravel(), lower=True, check_finite=False)
-    beta = solve_triangular(L_sigma, whitened, lower=True, trans="T", check_finite=False)
-    beta = beta.reshape(n_u, n)
+    beta_w = solve_triangular(L_w, whitened, lower=True, trans="T", check_finite=False)
+    beta_w = beta_w.reshape(n_u, n)  # Sigma_w^{-1} c_w
+    beta = L_inv.T @ beta_w
 
     s2, rank, energy = noise[constrained], basis.rank[constrained], off_energy[constrained]
     bound = (
@@ -175,7 +176,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     gradient = None
     if eval_gradient:
         gradient, inducing = _bound_gradient(
-            basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta, dK_uu,
+            kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w, dK_uu,
             noise_var, noise_grad, blocks, pairs, jitter if inducing_gradient else None,
         )
         gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
@@ -184,19 +185,27 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
 
 
-def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigma, beta,
-                    dK_uu, noise_var, noise_grad, blocks, pairs, jitter=None):
-    """Reverse-mode gradient of the bound (without the off-distribution term).
+def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w, dK_uu,
+                    noise_var, noise_grad, blocks, pairs, jitter=None):
+    """Gradient of the bound (without the off-distribution term), in whitened form.
+
+    The bound depends on K_uf and K_uu only through A = L_uu^{-1} K_uf, and its
+    adjoint adj_A involves only Sigma_w^{-1} (Sigma_w >= I). A hyperparameter
+    moves A by dA = L^{-1} dK_uf - Phi(L^{-1} dK_uu L^-T) A, Phi taking the lower
+    triangle with half the diagonal (the derivative of a Cholesky factor), so
+    the gradient is sum((L^-T adj_A) * dK_uf) - sum(Phi(L^-1 dK_uu L^-T) * adj_A A^T).
+    Through K_uu^{-1} instead (the textbook adjoint of K_uu), the second term
+    loses its digits once K_uu is nearly singular: 10% error at cond 1e14.
 
     Returns the gradient in the kernel's log-hyperparameters and, given the
-    ``jitter`` of K_uu, the one in the inducing inputs Z (else None): both
-    contract the adjoints of K_uf and K_uu with the kernel's derivatives.
+    ``jitter`` of K_uu, the one in the inducing inputs Z (else None), which
+    needs the adjoint of K_uu itself, -L^-T Phi(adj_A A^T) L^-1 (symmetrised):
+    moving one z_p is a large step in whitened coordinates when K_uu is nearly
+    singular, and this part stays a difference of large terms.
     """
-    n_u, n = beta.shape
-    sigma_inv = ReducedCholesky(L_sigma, 1).inverse()
-    W = (-0.5 * (np.outer(beta.ravel(), beta.ravel()) + sigma_inv)).reshape(n_u, n, n_u, n)
-    K_uu_inv = ReducedCholesky(L_uu, 1).inverse()
-    adj_uu = np.einsum("paqa->pq", W) + 0.5 * n * K_uu_inv
+    n_u, n = beta_w.shape
+    sigma_w_inv = ReducedCholesky(L_w, 1).inverse()
+    W = (-0.5 * (np.outer(beta_w.ravel(), beta_w.ravel()) + sigma_w_inv)).reshape(n_u, n, n_u, n)
     # sum_{a,b} W[p,a,q,b] P_i[b,a] over the pairs a <= b of the symmetric P_i,
     # then over the independent functions of the pairs (see _pair_weights)
     first, second, mix, functions = pairs
@@ -205,6 +214,7 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
     )  # (pairs, p, q)
     W_functions = np.einsum("kr,kpq->rpq", mix, W_pairs)
     grad = np.zeros(noise_grad.shape)
+    H = np.zeros((n_u, n_u))  # sum_i adj_A[:, i] a_i^T
     inducing = None if jitter is None else np.zeros(Z.shape)
     noise_adjoint = 0.0
     for rows in blocks:
@@ -212,27 +222,31 @@ def _bound_gradient(basis, kernel, X, Z, D, m, traces, V, z_energy, L_uu, L_sigm
         k_diag, dk_diag = diag_kernel_gradient(kernel, X[rows])
         k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
         Dr, mr, tr, Vr = D[rows], m[rows], traces[rows], V[rows]
-        # g[p, i] = sum_{q,a,b} W[p,a,q,b] k_i[q] P_i[b,a]
-        T = (W_functions.reshape(-1, n_u) @ K_uf).reshape(len(functions), n_u, len(Dr))
+        A = L_inv @ K_uf
+        # g[p, i] = sum_{q,a,b} W[p,a,q,b] a_i[q] P_i[b,a]
+        T = (W_functions.reshape(-1, n_u) @ A).reshape(len(functions), n_u, len(Dr))
         g = np.einsum("rpi,ri->pi", T, functions[:, rows])
-        solved = K_uu_inv @ K_uf  # K_uu^{-1} k_i
-        q_diag = np.sum(K_uf * solved, axis=0)
-        adj_uf = Dr * (beta @ Vr.T) + 2 * Dr * g + Dr * tr * solved
-        adj_uu -= 0.5 * (solved * (Dr * tr)) @ solved.T
-        adj_diag = -0.5 * Dr * tr
-        grad += np.einsum("pi,pik->k", adj_uf, dK_uf) + adj_diag @ dk_diag
+        adj_A = Dr * (beta_w @ Vr.T + 2 * g + tr * A)
+        H += adj_A @ A.T
+        adj_uf = L_inv.T @ adj_A  # tr(adj_A^T L^-1 dK_uf) = sum(adj_uf * dK_uf)
+        grad += np.einsum("pi,pik->k", adj_uf, dK_uf) - 0.5 * (Dr * tr) @ dk_diag
         if jitter is not None:  # k(z_p, x_i) moves with z_p
             inducing += np.einsum("pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, X[rows]))
         adj_D = (
-            np.sum((K_uf.T @ beta) * Vr, axis=1)
-            + np.sum(g * K_uf, axis=0)
+            np.sum((A.T @ beta_w) * Vr, axis=1)
+            + np.sum(g * A, axis=0)
             - 0.5 * z_energy[rows]
             + 0.5 * mr / Dr
-            - 0.5 * tr * (k_diag - q_diag)
+            - 0.5 * tr * (k_diag - np.sum(A**2, axis=0))
         )
         noise_adjoint -= np.sum(adj_D * Dr**2)  # dD/ds^2 = -D^2
-    grad += np.einsum("pq,pqk->k", adj_uu, dK_uu)
+    # A moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
+    H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
+    for k in range(dK_uu.shape[2]):
+        grad[k] -= np.sum((L_inv @ dK_uu[:, :, k] @ L_inv.T) * H_lower)
     if jitter is not None:
+        adj_uu = -L_inv.T @ H_lower @ L_inv
+        adj_uu = 0.5 * (adj_uu + adj_uu.T)
         # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
         dK_zz = cross_kernel_input_gradient(kernel, Z, Z)  # d k(z_p, z_q) / d z_p
         inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, dK_zz)

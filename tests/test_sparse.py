@@ -121,6 +121,28 @@ def test_on_the_rolling_disk_with_all_points_inducing_it_is_the_exact_gp():
     np.testing.assert_allclose(sparse.predict(X[:5]), exact.predict(X[:5]), atol=1e-7)
 
 
+def test_bound_gradient_is_accurate_when_K_uu_is_nearly_singular():
+    # 60 inducing points on a length scale of 3 over [-3, 3]^2: cond(K_uu) ~ 1e14.
+    # Through K_uu^{-1} the gradient was 10% off here; in whitened form it is exact.
+    disk = VerticalRollingDisk()
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-3, 3, (300, 4))
+    y = disk.true_field(X) + 1e-3 * rng.normal(size=(300, 4))
+    kernel = C(1.0) * ActiveDims(RBF([3.0, 3.0]), [2, 3]) + WhiteKernel(1e-6)
+    gp = SparseNonholonomicGPRegressor(
+        kernel, constraint=disk.constraint, n_inducing=60, random_state=0, optimizer=None
+    ).fit(X, y)
+    theta = gp.kernel_.theta
+    _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
+    h = 1e-4
+    numeric = np.array([
+        (gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e))
+        / (2 * h)
+        for e in np.eye(len(theta))
+    ])
+    np.testing.assert_allclose(gradient, numeric, rtol=0, atol=1e-4 * np.abs(numeric).max())
+
+
 def test_predictions_are_admissible_and_consistent():
     rng = np.random.default_rng(0)
     X = rng.uniform(-2, 2, size=(200, 3))

@@ -9,23 +9,100 @@ def time_grid(horizon, dt):
     return np.linspace(0.0, horizon, int(round(horizon / dt)) + 1)
 
 
+def _check_starts(q0, name="q0"):
+    """Initial states as a finite float array of shape (n,) or (n_trajectories, n)."""
+    try:
+        q0 = np.asarray(q0, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"{name} must be a numeric array of shape (n,) or (n_trajectories, n); "
+            f"it could not be converted ({exc})"
+        ) from None
+    if q0.ndim not in (1, 2) or q0.size == 0:
+        raise ValueError(
+            f"{name} must have shape (n,) or (n_trajectories, n) with n >= 1 and at "
+            f"least one trajectory; got shape {q0.shape}"
+        )
+    if not np.isfinite(q0).all():
+        raise ValueError(f"{name} must be finite; it holds NaN or inf")
+    return q0
+
+
+def _check_t_eval(t_eval):
+    """t_eval as a finite, strictly increasing float array of at least two times."""
+    try:
+        t_eval = np.asarray(t_eval, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"t_eval must be a numeric 1-D array of times; it could not be converted ({exc})"
+        ) from None
+    if t_eval.ndim != 1 or t_eval.size < 2:
+        raise ValueError(
+            "t_eval must be a 1-D array of at least two times (the initial time "
+            f"and later ones); got shape {t_eval.shape}"
+        )
+    if not np.isfinite(t_eval).all():
+        raise ValueError("t_eval must be finite; it holds NaN or inf")
+    steps = np.diff(t_eval)
+    if np.any(steps <= 0):
+        i = int(np.flatnonzero(steps <= 0)[0])
+        raise ValueError(
+            "t_eval must be strictly increasing; t_eval[{0}] = {1:g} is followed by "
+            "t_eval[{2}] = {3:g}".format(i, t_eval[i], i + 1, t_eval[i + 1])
+        )
+    return t_eval
+
+
+def _check_velocity(value, name, X, n):
+    """``name``'s output at X as a float array of shape (n_points, n), or a clear error.
+
+    A 1-D single-output model predicts shape (n_points,): accepted when n == 1.
+    """
+    expected = (X.shape[0], n)
+    if np.iscomplexobj(value):
+        # casting would drop the imaginary part with only a warning
+        raise ValueError(
+            f"{name}(X) must return a real array of shape {expected}; got complex values"
+        )
+    try:
+        velocity = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"{name}(X) must return a numeric array of shape {expected}; got "
+            f"{type(value).__name__} ({exc})"
+        ) from None
+    if n == 1 and velocity.shape == expected[:1]:
+        velocity = velocity[:, None]
+    if velocity.shape != expected:
+        raise ValueError(
+            f"{name}(X) must return an array of shape (n_points, n) = {expected} "
+            f"for X of shape {X.shape}; got shape {velocity.shape}"
+            + ("" if isinstance(value, np.ndarray) else f" from a {type(value).__name__}")
+        )
+    return velocity
+
+
 def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10, **options):
     """Trajectories of q' = field(q) from one or several initial conditions.
 
     All trajectories are integrated as one ODE, so every right-hand-side
     evaluation is a single vectorised call ``field(Q)`` on the current states
     of all of them (and, for implicit methods, of all Jacobian columns): one
-    ``predict`` per step stage, no loop over points.
+    ``predict`` per step stage, no loop over points. ``Q`` is a fresh array at
+    every call, so a field that writes into its input cannot change the
+    integrator's state.
 
     Parameters
     ----------
     field : callable
         ``field(X) -> F``, X and F of shape (n_points, n): a system's
-        ``true_field`` or a fitted estimator's ``predict``.
+        ``true_field`` or a fitted estimator's ``predict`` (shape (n_points,)
+        is accepted when n == 1, as a 1-D single-output model predicts).
     q0 : array-like of shape (n,) or (n_trajectories, n)
-        Initial conditions.
+        Initial conditions, finite.
     t_eval : array-like of shape (n_times,)
-        Increasing times, starting at the initial time.
+        At least two finite, strictly increasing times, starting at the
+        initial time.
     method, rtol, atol, **options
         Passed to :func:`scipy.integrate.solve_ivp` (not ``t_eval`` nor
         ``vectorized``, which ``rollout`` sets).
@@ -34,6 +111,16 @@ def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10, **option
     -------
     states : ndarray of shape (n_times, n) or (n_trajectories, n_times, n)
         The states at ``t_eval``.
+
+    Raises
+    ------
+    ValueError
+        If ``q0`` or ``t_eval`` is malformed, if ``field`` returns an array of
+        the wrong shape or a non-numeric value, or if it returns NaN or inf
+        (the message gives the time and state; the integration stops there
+        rather than shrinking its step forever).
+    RuntimeError
+        If :func:`scipy.integrate.solve_ivp` fails otherwise.
 
     Examples
     --------
@@ -46,17 +133,44 @@ def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10, **option
            [ 0.,  1.],
            [-1.,  0.]])
     """
-    q0 = np.asarray(q0, dtype=float)
+    return _rollout(field, q0, t_eval, method=method, rtol=rtol, atol=atol, **options)
+
+
+def _rollout(
+    field, q0, t_eval, *, name="field", start_name="q0", method="RK45", rtol=1e-8,
+    atol=1e-10, **options,
+):
+    """:func:`rollout`, its errors naming the user's callable and initial states."""
+    if not callable(field):
+        raise TypeError(f"{name} must be callable, X -> F; got {type(field).__name__}")
+    for reserved in ("t_eval", "vectorized", "t_span", "y0"):
+        if reserved in options:
+            raise TypeError(f"rollout sets {reserved!r} itself; do not pass it as an option")
+    q0 = _check_starts(q0, start_name)
     starts = np.atleast_2d(q0)
     n_traj, n = starts.shape
-    t_eval = np.asarray(t_eval, dtype=float)
+    t_eval = _check_t_eval(t_eval)
 
-    def rhs(_, state):
+    def rhs(t, state):
         # state: (n_traj * n,) or, vectorised, (n_traj * n, k) columns
         columns = state.reshape(n_traj, n, -1)
-        points = columns.transpose(0, 2, 1).reshape(-1, n)
-        velocity = np.asarray(field(points)).reshape(n_traj, -1, n).transpose(0, 2, 1)
-        return velocity.reshape(state.shape)
+        # a fresh copy: the field cannot write into the integrator's state
+        points = np.array(columns.transpose(0, 2, 1).reshape(-1, n), copy=True)
+        velocity = _check_velocity(field(points), name, points, n)
+        finite = np.isfinite(velocity).all(axis=1)
+        if not finite.all():
+            # stop here: solve_ivp would shrink its step without end
+            row = int(np.flatnonzero(~finite)[0])
+            state_at = columns.transpose(0, 2, 1).reshape(-1, n)[row]
+            raise ValueError(
+                f"{name}(X) returned NaN or inf at t = {t:.6g}, at the state "
+                f"{np.array2string(state_at, precision=6)} of trajectory "
+                f"{row // columns.shape[2]}; check the {name} there (a model queried "
+                "far from its data, a singular configuration) or end t_eval earlier"
+            )
+        velocity = velocity.reshape(n_traj, -1, n).transpose(0, 2, 1)
+        # a copy: solve_ivp keeps it, and the field may reuse the array it returned
+        return velocity.reshape(state.shape).copy()
 
     solution = solve_ivp(
         rhs, (t_eval[0], t_eval[-1]), starts.ravel(), method=method, t_eval=t_eval,
@@ -76,8 +190,10 @@ class _SecondOrderField:
 
     def __call__(self, X):
         n = X.shape[1] // 2
-        acceleration = np.asarray(self.acceleration(X), dtype=float).reshape(len(X), n)
-        return np.hstack([X[:, n:], acceleration])
+        # the velocity is read before the acceleration can write into X
+        velocity = X[:, n:].copy()
+        acceleration = _check_velocity(self.acceleration(X), "acceleration", X, n)
+        return np.hstack([velocity, acceleration])
 
 
 def rollout_second_order(acceleration, X0, t_eval, **solve_ivp_options):
@@ -96,9 +212,10 @@ def rollout_second_order(acceleration, X0, t_eval, **solve_ivp_options):
         (n_points, n): a second-order system's ``acceleration`` or a fitted
         estimator's ``predict`` (trained on states X and accelerations y).
     X0 : array-like of shape (2n,) or (n_trajectories, 2n)
-        Initial states (q, v).
+        Initial states (q, v), finite.
     t_eval : array-like of shape (n_times,)
-        Increasing times, starting at the initial time.
+        At least two finite, strictly increasing times, starting at the
+        initial time.
     **solve_ivp_options
         ``method``, ``rtol``, ``atol`` (defaults "RK45", 1e-8, 1e-10) and
         further options of :func:`scipy.integrate.solve_ivp`, through
@@ -108,6 +225,12 @@ def rollout_second_order(acceleration, X0, t_eval, **solve_ivp_options):
     -------
     states : ndarray of shape (n_times, 2n) or (n_trajectories, n_times, 2n)
         The states (q, v) at ``t_eval``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`rollout`, naming ``X0`` and ``acceleration``; also if ``X0``
+        has an odd width.
 
     Examples
     --------
@@ -121,9 +244,16 @@ def rollout_second_order(acceleration, X0, t_eval, **solve_ivp_options):
            [ 0., -1.],
            [-1.,  0.]])
     """
-    X0 = np.asarray(X0, dtype=float)
-    if X0.ndim not in (1, 2) or X0.shape[-1] % 2:
+    X0 = _check_starts(X0, "X0")
+    if X0.shape[-1] % 2:
         raise ValueError(
             f"X0 must hold states (q, v) of even width 2n; got shape {X0.shape}"
         )
-    return rollout(_SecondOrderField(acceleration), X0, t_eval, **solve_ivp_options)
+    if not callable(acceleration):
+        raise TypeError(
+            f"acceleration must be callable, X -> Y; got {type(acceleration).__name__}"
+        )
+    return _rollout(
+        _SecondOrderField(acceleration), X0, t_eval, name="acceleration", start_name="X0",
+        **solve_ivp_options,
+    )

@@ -13,8 +13,47 @@ __all__ = [
 ]
 
 
+def _as_values(value, name, min_ndim=1):
+    """``value`` as a non-empty float array of at least ``min_ndim`` axes, or a clear error."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            f"{name} must be a numeric array; it could not be converted ({exc})"
+        ) from None
+    if array.ndim < min_ndim:
+        raise ValueError(f"{name} must have at least {min_ndim} axis(es); got shape {array.shape}")
+    if array.size == 0:
+        # a mean over nothing is NaN with a RuntimeWarning: say so instead
+        raise ValueError(f"{name} is empty (shape {array.shape}); it needs at least one value")
+    return array
+
+
+def _same_shape(a, b, name_a, name_b):
+    if a.shape != b.shape:
+        raise ValueError(
+            f"{name_a} and {name_b} must have the same shape; got {a.shape} and {b.shape}"
+        )
+
+
 def field_error(F_pred, F_true):
     """e_f(q) = ||f_hat(q) - f*(q)|| at every point, shape (n_points,).
+
+    Parameters
+    ----------
+    F_pred, F_true : array-like of shape (n_points, n)
+        Predicted and true field values at the same points.
+
+    Returns
+    -------
+    errors : ndarray of shape (n_points,)
+        The Euclidean norm of the difference over the last axis.
+
+    Raises
+    ------
+    ValueError
+        If an input is empty or not numeric, or if their shapes differ
+        (no broadcasting: (n_points,) against (n_points, 1) is an error).
 
     Examples
     --------
@@ -22,7 +61,9 @@ def field_error(F_pred, F_true):
     >>> field_error([[3.0, 4.0]], [[0.0, 0.0]])
     array([5.])
     """
-    return np.linalg.norm(np.asarray(F_pred) - np.asarray(F_true), axis=-1)
+    F_pred, F_true = _as_values(F_pred, "F_pred"), _as_values(F_true, "F_true")
+    _same_shape(F_pred, F_true, "F_pred", "F_true")
+    return np.linalg.norm(F_pred - F_true, axis=-1)
 
 
 def constraint_violation(A, F):
@@ -33,7 +74,19 @@ def constraint_violation(A, F):
     A : array-like of shape (n_points, k, n)
         Constraint matrices.
     F : array-like of shape (n_points, n)
-        Vector field values.
+        Vector field values; shape (n_points,) is accepted when n == 1 (a 1-D
+        single-output model's prediction).
+
+    Returns
+    -------
+    violations : ndarray of shape (n_points,)
+        The Euclidean norm of A(q_i) f_i at every point.
+
+    Raises
+    ------
+    ValueError
+        If an input is empty or not numeric, or if the shapes of A and F do
+        not match.
 
     Examples
     --------
@@ -41,7 +94,17 @@ def constraint_violation(A, F):
     >>> constraint_violation([[[1.0, 0.0]]], [[0.5, 2.0]])
     array([0.5])
     """
-    return np.linalg.norm(np.einsum("ikn,in->ik", np.asarray(A), np.asarray(F)), axis=-1)
+    A, F = _as_values(A, "A"), _as_values(F, "F")
+    if A.ndim != 3:
+        raise ValueError(f"A must have shape (n_points, k, n); got shape {A.shape}")
+    if F.ndim == 1 and A.shape[2] == 1:
+        F = F[:, None]
+    if F.shape != (A.shape[0], A.shape[2]):
+        raise ValueError(
+            f"F must have shape (n_points, n) = {(A.shape[0], A.shape[2])} to match A of "
+            f"shape {A.shape}; got shape {F.shape}"
+        )
+    return np.linalg.norm(np.einsum("ikn,in->ik", A, F), axis=-1)
 
 
 def planar_error(states_pred, states_true, dims=(0, 1)):
@@ -52,7 +115,20 @@ def planar_error(states_pred, states_true, dims=(0, 1)):
     states_pred, states_true : array-like of shape (n_times, n)
         Trajectories on the same time grid.
     dims : pair of int, default=(0, 1)
-        Columns of the planar position.
+        Columns of the planar position (negative ones count from the end).
+
+    Returns
+    -------
+    errors : ndarray of shape (n_times,)
+        The planar distance at every time.
+
+    Raises
+    ------
+    ValueError
+        If a trajectory is empty or not numeric, if their shapes differ, or if
+        ``dims`` is not a non-empty sequence of column indices in range.
+    TypeError
+        If ``dims`` holds something else than integers.
 
     Examples
     --------
@@ -60,9 +136,32 @@ def planar_error(states_pred, states_true, dims=(0, 1)):
     >>> planar_error([[0.0, 0.0, 9.0], [1.0, 1.0, 9.0]], [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     array([0.        , 1.41421356])
     """
-    dims = list(dims)
-    difference = np.asarray(states_pred)[..., dims] - np.asarray(states_true)[..., dims]
+    states_pred = _as_values(states_pred, "states_pred")
+    states_true = _as_values(states_true, "states_true")
+    _same_shape(states_pred, states_true, "states_pred", "states_true")
+    dims = _columns(dims, states_pred.shape[-1])
+    difference = states_pred[..., dims] - states_true[..., dims]
     return np.linalg.norm(difference, axis=-1)
+
+
+def _columns(dims, n):
+    """``dims`` as a list of column indices of a width-n array, or a clear error."""
+    values = np.asarray(dims, dtype=object)
+    if values.ndim != 1 or values.size == 0:
+        raise ValueError(
+            f"dims must be a non-empty sequence of column indices, e.g. (0, 1); got {dims!r}"
+        )
+    # bools would index as a mask, floats would be refused by numpy with less context
+    bad = [
+        d for d in values
+        if isinstance(d, (bool, np.bool_)) or not isinstance(d, (int, np.integer))
+    ]
+    if bad:
+        raise TypeError(f"dims must hold integers; got {bad[0]!r} in {dims!r}")
+    dims = [int(d) for d in values]
+    if any(not -n <= d < n for d in dims):
+        raise ValueError(f"dims must be column indices of states with {n} columns; got {dims}")
+    return dims
 
 
 def paper_metrics(field_errors=None, violations=None, planar_errors=None):
@@ -83,14 +182,32 @@ def paper_metrics(field_errors=None, violations=None, planar_errors=None):
         ``mean field error``, ``mean constraint violation``,
         ``max constraint violation``, ``mean planar error``, ``final planar error``.
 
+    Raises
+    ------
+    ValueError
+        If a given input is empty or not numeric, or if ``planar_errors`` is
+        not 1-D (its last value is the final time's).
+
     Examples
     --------
     >>> from sknhgp.metrics import paper_metrics
     >>> paper_metrics(planar_errors=[0.0, 1.0, 2.0])["final planar error"]
     2.0
     """
+    given = {"field_errors": field_errors, "violations": violations,
+             "planar_errors": planar_errors}
+    field_errors, violations, planar_errors = (
+        None if value is None else _as_values(value, name, min_ndim=0)
+        for name, value in given.items()
+    )
+    if planar_errors is not None and planar_errors.ndim != 1:
+        raise ValueError(
+            "planar_errors must be 1-D, Delta(t) of one trajectory over time; got "
+            f"shape {planar_errors.shape}"
+        )
+
     def stat(values, reduce):
-        return float("nan") if values is None else float(reduce(np.asarray(values)))
+        return float("nan") if values is None else float(reduce(values))
 
     return {
         "mean field error": stat(field_errors, np.mean),

@@ -1,18 +1,34 @@
-"""ActiveDims and the angle kernels: values, gradients, nesting, clone, pickle."""
+"""ActiveDims and the angle kernels: values, gradients, nesting, clone, pickle, errors.
+
+And nonholonomic_gram, the paper's K_NH as a plain matrix: PSD, admissible, the
+naive reference's and the estimator's prior covariance.
+"""
 
 import pickle
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from sklearn.base import clone
 from sklearn.gaussian_process.kernels import RBF, ExpSineSquared, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV
 
-from _reference import rolling_disk_constraint, rolling_disk_field
+from _reference import (
+    AffineConstraint,
+    MetricField,
+    constraint_fields,
+    nh_gram,
+    projectors,
+    rolling_disk_constraint,
+    rolling_disk_field,
+    unicycle_constraint,
+    violation,
+)
 from sknhgp import NonholonomicGPRegressor
 from sknhgp._noise import white_noise
-from sknhgp.kernels import ActiveDims, circle_kernel, torus_kernel
+from sknhgp.kernels import ActiveDims, circle_kernel, nonholonomic_gram, torus_kernel
 
 X = np.random.default_rng(0).uniform(-3, 3, size=(7, 4))
 
@@ -114,3 +130,244 @@ def test_grid_search_reaches_wrapped_parameters():
     search = GridSearchCV(gp, grid, cv=3).fit(X, Y)
     assert search.best_params_ == {"kernel__k2__kernel__length_scale": 2.0}
     assert search.best_estimator_.kernel_.k2.kernel.length_scale == 2.0
+
+
+# --- ActiveDims: active_dims is stored as given and checked when the kernel is called
+
+BAD_ACTIVE_DIMS = {
+    "float": (2.7, TypeError, "active_dims must be a 1-D sequence"),
+    "float entry": ([2.7], TypeError, r"integer column indices; got 2\.7"),
+    "integral float": ([2.0, 3.0], TypeError, "integer column indices"),
+    "float array": (np.array([2.0]), TypeError, "integer column indices"),
+    "bool": (True, TypeError, "1-D sequence of column indices; got the bool True"),
+    "bool entry": ([True, False], TypeError, "integer column indices; got True"),
+    "text": (["a"], TypeError, "integer column indices; got 'a'"),
+    "out of range": ([2, 4], ValueError, r"column 4, but X has 4 column\(s\)"),
+    "negative": ([-1], ValueError, "non-negative"),
+    "empty": ([], ValueError, "active_dims is empty"),
+    "2-D": ([[2, 3]], ValueError, r"1-D sequence of column indices; got shape \(1, 2\)"),
+    "scalar": (2, TypeError, r"1-D sequence of column indices, e\.g\. \[2\]; got the int 2"),
+    "ragged": ([[2], [3, 1]], TypeError, r"integer column indices; got \[2\]"),
+}
+
+
+@pytest.mark.parametrize("name", BAD_ACTIVE_DIMS)
+def test_bad_active_dims_are_refused_when_the_kernel_is_called(name):
+    dims, error, message = BAD_ACTIVE_DIMS[name]
+    kernel = ActiveDims(RBF(), dims)  # scikit-learn style: __init__ only stores
+    assert kernel.get_params()["active_dims"] is dims
+    copy = clone(kernel)
+    repr(kernel)
+    for call in (
+        lambda: kernel(X), lambda: kernel(X, X[:2]), lambda: kernel.diag(X),
+        lambda: kernel(X, eval_gradient=True), lambda: copy(X),
+        lambda: (C(2.0) * kernel + WhiteKernel())(X),
+    ):
+        with pytest.raises(error, match="active_dims"):
+            call()
+        with pytest.raises(error, match=message):
+            call()
+
+
+def test_active_dims_accepts_numpy_integers_and_repeats():
+    expected = RBF([0.7, 1.3])(X[:, [2, 3]])
+    for dims in ([2, 3], (2, 3), np.array([2, 3]), [np.int32(2), np.int64(3)], np.arange(2, 4)):
+        np.testing.assert_array_equal(ActiveDims(RBF([0.7, 1.3]), dims)(X), expected)
+    assert repr(ActiveDims(RBF(), np.array([2, 3]))).endswith("active_dims=[2, 3])")
+    repeated = ActiveDims(RBF(1.0), [1, 1])(X)  # allowed: the same column twice
+    np.testing.assert_allclose(repeated, RBF(1.0)(np.sqrt(2) * X[:, [1]]))
+
+
+def test_x_must_be_two_dimensional():
+    with pytest.raises(ValueError, match=r"n_samples, n_features.*shape \(4,\)"):
+        ActiveDims(RBF(), [0])(X[0])
+
+
+def test_estimator_reports_bad_active_dims():
+    Xd, Y = paper_like_data()
+    gp = NonholonomicGPRegressor(
+        ActiveDims(RBF(1.0), [2, 4]), constraint=rolling_disk_constraint, optimizer=None
+    )
+    with pytest.raises(ValueError, match="active_dims"):
+        gp.fit(Xd, Y)
+
+
+# --- nonholonomic_gram: the paper's K_NH = P(q) k(q, q') P(q') as an (N n) x (N' n) matrix
+
+SIGNAL = C(1.7) * RBF(0.8)
+
+
+@st.composite
+def gram_problems(draw):
+    constraint, d = draw(constraint_fields())
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    X = rng.normal(size=(draw(st.integers(1, 8)), d))
+    Y = rng.normal(size=(draw(st.integers(1, 5)), d))
+    kernel = C(draw(st.floats(0.3, 3.0))) * RBF(draw(st.floats(0.3, 3.0)))
+    return constraint, X, Y, kernel, draw(st.integers(0, 2**32 - 1))
+
+
+def blocks(G, N, n, N2=None):
+    """G of shape (N n, N' n) as G[i, a, j, b]."""
+    return G.reshape(N, n, N if N2 is None else N2, n)
+
+
+def _max(a):
+    return max(np.abs(a).max(), 1e-300)
+
+
+def condition(A):
+    """The largest condition number of the A(q_i), over their nonzero singular values."""
+    s = np.linalg.svd(A, compute_uv=False)
+    s_max = s.max(axis=1, keepdims=True)
+    kept = s > max(A.shape[1:]) * np.finfo(float).eps * s_max
+    smallest = np.where(kept, s, np.inf).min(axis=1, keepdims=True)
+    return float(np.max(np.where(np.isfinite(smallest), s_max / smallest, 1.0)))
+
+
+@given(gram_problems())
+def test_gram_is_symmetric_psd_admissible_and_the_naive_reference(problem):
+    constraint, X, _, kernel, _ = problem
+    A = constraint(X)
+    N, n = len(X), A.shape[2]
+    G = nonholonomic_gram(kernel, constraint, X)
+    assert G.shape == (N * n, N * n)
+    np.testing.assert_array_equal(G, G.T)
+    assert np.linalg.eigvalsh(G).min() >= -1e-10 * _max(G)
+    P = projectors(A)
+    assert np.abs(G - nh_gram(kernel(X), P, P)).max() <= 1e-12 * _max(G)
+    # A(x_i) annihilates block row i from the left (and block column j from the right)
+    assert violation(A, blocks(G, N, n)) < 1e-10
+    assert violation(A, blocks(G, N, n).transpose(2, 3, 0, 1)) < 1e-10
+
+
+@given(gram_problems())
+def test_cross_gram_is_the_off_diagonal_block_of_the_joint_one(problem):
+    constraint, X, Y, kernel, _ = problem
+    N, N2, n = len(X), len(Y), constraint(X).shape[2]
+    G = nonholonomic_gram(kernel, constraint, X, Y)
+    assert G.shape == (N * n, N2 * n)
+    joint = nonholonomic_gram(kernel, constraint, np.vstack([X, Y]))
+    assert np.abs(G - joint[: N * n, N * n :]).max() <= 1e-12 * _max(joint)
+    np.testing.assert_allclose(nonholonomic_gram(kernel, constraint, Y, X), G.T, atol=1e-14)
+    reference = nh_gram(kernel(X, Y), projectors(constraint(X)), projectors(constraint(Y)))
+    assert np.abs(G - reference).max() <= 1e-12 * _max(G)
+    assert violation(constraint(X), blocks(G, N, n, N2)) < 1e-10
+    assert violation(constraint(Y), blocks(G, N, n, N2).transpose(2, 3, 0, 1)) < 1e-10
+
+
+@given(gram_problems())
+def test_metric_gram_uses_the_m_orthogonal_projector(problem):
+    constraint, X, Y, kernel, seed = problem
+    A = constraint(X)
+    N, n = len(X), A.shape[2]
+    metric = MetricField(seed, X.shape[1], n)
+    G = nonholonomic_gram(kernel, constraint, X, metric=metric)
+    np.testing.assert_array_equal(G, G.T)
+    assert np.linalg.eigvalsh(G).min() >= -1e-10 * _max(G)
+    P_M = projectors(A, metric(X))
+    assert np.abs(G - nh_gram(kernel(X), P_M, P_M)).max() <= 1e-10 * _max(G)
+    # P_M is idempotent, so applying it again from either side changes nothing
+    again = np.einsum("iac,icjb->iajb", P_M, blocks(G, N, n))
+    assert np.abs(again - blocks(G, N, n)).max() <= 1e-10 * _max(G)
+    assert violation(A, blocks(G, N, n)) < 1e-10
+    # the cross Gram matrix has P_M(y_j)^T on the right
+    P_MY = projectors(constraint(Y), metric(Y))
+    cross = nonholonomic_gram(kernel, constraint, X, Y, metric=metric)
+    assert np.abs(cross - nh_gram(kernel(X, Y), P_M, P_MY)).max() <= 1e-10 * _max(cross)
+    # the Euclidean metric is no metric, up to rounding: (A A^T)^+ squares A's condition
+    identity = lambda Z: np.tile(np.eye(n), (len(Z), 1, 1))  # noqa: E731
+    euclidean = nonholonomic_gram(kernel, constraint, X, metric=identity)
+    tolerance = 1e-12 + 100 * np.finfo(float).eps * condition(A) ** 2
+    plain = nonholonomic_gram(kernel, constraint, X)
+    assert np.abs(euclidean - plain).max() <= tolerance * _max(G)
+
+
+@given(gram_problems(), st.sampled_from(["plain", "metric", "affine"]))
+def test_gram_is_the_prior_covariance_of_the_unfitted_estimator(problem, variant):
+    constraint, X, _, kernel, seed = problem
+    n = constraint(X).shape[2]
+    metric = MetricField(seed, X.shape[1], n) if variant == "metric" else None
+    if variant == "affine":
+        constraint = AffineConstraint(constraint, n, seed % 1000)
+    unfitted = NonholonomicGPRegressor(
+        kernel, constraint=constraint, metric=metric, optimizer=None
+    )
+    cov = unfitted.predict(X, return_cov=True)[1]
+    G = nonholonomic_gram(kernel, constraint, X, metric=metric)
+    assert np.abs(cov - G).max() <= 1e-10 * _max(G)
+
+
+def test_affine_constraints_enter_through_a_only():
+    X = np.random.default_rng(1).normal(size=(5, 3))
+    affine = AffineConstraint(unicycle_constraint, 3)
+    np.testing.assert_array_equal(
+        nonholonomic_gram(RBF(), affine, X), nonholonomic_gram(RBF(), unicycle_constraint, X)
+    )
+
+
+def test_no_constraint_is_k_times_the_identity_and_needs_n_outputs():
+    X = np.random.default_rng(2).normal(size=(4, 2))
+    G = nonholonomic_gram(SIGNAL, None, X, n_outputs=3)
+    np.testing.assert_allclose(G, np.kron(SIGNAL(X), np.eye(3)))
+    np.testing.assert_allclose(
+        nonholonomic_gram(SIGNAL, None, X, X[:2], n_outputs=3),
+        np.kron(SIGNAL(X, X[:2]), np.eye(3)),
+    )
+    with pytest.raises(ValueError, match="n_outputs is required when constraint is None"):
+        nonholonomic_gram(SIGNAL, None, X)
+    with pytest.warns(UserWarning, match="metric is ignored"):
+        nonholonomic_gram(SIGNAL, None, X, metric=lambda Z: None, n_outputs=3)
+    for bad, error in [(0, ValueError), (2.0, TypeError), (True, TypeError)]:
+        with pytest.raises(error, match="n_outputs must be a positive integer"):
+            nonholonomic_gram(SIGNAL, None, X, n_outputs=bad)
+
+
+def test_a_white_kernel_is_evaluated_as_is():
+    """Documented: pass the signal kernel; a WhiteKernel enters projected, P s^2 P^T."""
+    X = np.random.default_rng(3).normal(size=(4, 3))
+    with_noise = nonholonomic_gram(SIGNAL + WhiteKernel(0.25), unicycle_constraint, X)
+    P = projectors(unicycle_constraint(X))
+    noise = nh_gram(0.25 * np.eye(4), P, P)
+    without = nonholonomic_gram(SIGNAL, unicycle_constraint, X)
+    np.testing.assert_allclose(with_noise, without + noise)
+    # k(X, Y) of a WhiteKernel is zero off the training set: Y given, no noise
+    np.testing.assert_allclose(
+        nonholonomic_gram(SIGNAL + WhiteKernel(0.25), unicycle_constraint, X, X[:2]),
+        nonholonomic_gram(SIGNAL, unicycle_constraint, X, X[:2]),
+    )
+
+
+def unicycle_gram(X, Y=None, **kwargs):
+    kernel = kwargs.pop("kernel", RBF())
+    return nonholonomic_gram(kernel, kwargs.pop("constraint", unicycle_constraint), X, Y, **kwargs)
+
+
+def spd(value, n):
+    return lambda Z: value * np.ones((len(Z), n, n))
+
+
+@pytest.mark.parametrize(
+    "call, error, message",
+    [
+        (lambda X: unicycle_gram(X[:, :2]), ValueError, r"constraint\(X\) raised"),
+        (lambda X: unicycle_gram(X[0]), ValueError, "Expected 2D"),
+        (lambda X: unicycle_gram(np.where(X > 0, np.nan, X)), ValueError, "X contains NaN"),
+        (lambda X: unicycle_gram(X, X[:, :2]), ValueError, "same number of features"),
+        (lambda X: unicycle_gram(X, X + np.inf), ValueError, "Y contains infinity"),
+        (lambda X: unicycle_gram(X, kernel="rbf"), TypeError, "kernel must be"),
+        (lambda X: unicycle_gram(X, kernel=lambda A, B=None: np.ones((2, 2))), ValueError,
+         r"kernel\(X\) must return a matrix of shape \(5, 5\); got shape \(2, 2\)"),
+        (lambda X: unicycle_gram(X, constraint=lambda Z: np.ones((len(Z), 1, 2)), n_outputs=3),
+         ValueError, "n_outputs=3 disagrees"),
+        (lambda X: unicycle_gram(X, metric=spd(-1.0, 3)), ValueError, "positive definite"),
+        (lambda X: unicycle_gram(X, metric=spd(1.0, 2)), ValueError,
+         r"metric\(X\) must return M of shape"),
+    ],
+    ids=["constraint fails", "1-D X", "NaN X", "Y width", "inf Y", "kernel not callable",
+         "kernel shape", "n_outputs disagrees", "metric not SPD", "metric shape"],
+)
+def test_gram_errors_name_the_argument(call, error, message):
+    X = np.random.default_rng(4).normal(size=(5, 3))
+    with pytest.raises(error, match=message):
+        call(X)

@@ -1,9 +1,11 @@
-"""Rollouts against closed forms; metrics against hand-computed cases."""
+"""Rollouts against closed forms; metrics against hand-computed cases; clear errors."""
+
+import re
 
 import numpy as np
 import pytest
 
-from sknhgp import NonholonomicGPRegressor, rollout
+from sknhgp import NonholonomicGPRegressor, rollout, rollout_second_order
 from sknhgp.metrics import constraint_violation, field_error, paper_metrics, planar_error
 from sknhgp.systems import Unicycle, VerticalRollingDisk
 
@@ -85,3 +87,198 @@ def test_true_field_has_no_violation_and_no_error():
     assert constraint_violation(disk.constraint(q), F).max() < 1e-14
     assert field_error(F, F).max() == 0
     assert planar_error(q, q).max() == 0
+
+
+# --- rollout: a field that fails, malformed inputs, a field that writes into X
+
+
+def nan_beyond(angle, bad=np.nan):
+    """The rotation field, NaN (or inf) once the polar angle of q exceeds ``angle``."""
+
+    def field(X):
+        F = rotation(X)
+        F[np.arctan2(X[:, 1], X[:, 0]) > angle] = bad
+        return F
+
+    return field
+
+
+@pytest.mark.parametrize("method", ["RK45", "DOP853", "Radau", "LSODA"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_field_returning_nan_stops_the_rollout_at_a_named_time(method, bad):
+    # from (1, 0) the angle is t: the field breaks for t > 0.5, not at the start
+    with pytest.raises(ValueError, match=r"field\(X\) returned NaN or inf at t = ") as error:
+        rollout(nan_beyond(0.5, bad), [1.0, 0.0], np.linspace(0, 2, 21), method=method)
+    t = float(re.search(r"at t = ([0-9.e+-]+)", str(error.value)).group(1))
+    assert 0.3 < t < 0.7
+    assert "trajectory 0" in str(error.value)
+
+
+def test_the_error_names_the_trajectory_whose_field_failed():
+    field = nan_beyond(0.5)
+    starts = np.array([[1.0, 0.0], [np.cos(0.4), np.sin(0.4)]])  # the second breaks first
+    with pytest.raises(ValueError, match="of trajectory 1"):
+        rollout(field, starts, np.linspace(0, 2, 5))
+
+
+def test_an_acceleration_returning_nan_stops_the_second_order_rollout():
+    def acceleration(X):
+        a = -X[:, :1].copy()
+        a[X[:, 0] < 0.5] = np.nan  # q = cos t drops below 0.5 at t = pi / 3
+        return a
+
+    with pytest.raises(ValueError, match=r"acceleration\(X\) returned NaN or inf at t = 1"):
+        rollout_second_order(acceleration, [1.0, 0.0], np.linspace(0, 3, 7))
+
+
+@pytest.mark.parametrize(
+    "output, got",
+    [
+        (lambda X: np.hstack([X, X[:, :1]]), r"got shape \(1, 3\)$"),
+        (lambda X: X[:, 0], r"got shape \(1,\)$"),  # (n_points,) is for n == 1 only
+        (lambda X: X.T, r"got shape \(2, 1\)$"),
+        (lambda X: None, r"got shape \(\) from a NoneType$"),
+        (lambda X: "velocity", "got str"),
+        (lambda X: {"v": 1.0}, "got dict"),
+        (lambda X: X * 1j, "got complex values"),
+    ],
+    ids=["n + 1 columns", "1-D", "transposed", "None", "text", "dict", "complex"],
+)
+def test_a_field_of_the_wrong_shape_or_kind_is_named(output, got):
+    with pytest.raises(ValueError, match=r"^field\(X\) must return .*\(1, 2\).*" + got):
+        rollout(output, [1.0, 0.0], [0.0, 1.0])
+
+
+def test_a_single_output_field_may_return_shape_n_points():
+    t = np.linspace(0, 1, 5)
+    q = rollout(lambda X: -X[:, 0], [2.0], t)
+    np.testing.assert_allclose(q[:, 0], 2 * np.exp(-t), rtol=1e-7)
+    # a 1-D single-output model predicts shape (n_points,)
+    X = np.linspace(-2, 2, 15)[:, None]
+    gp = NonholonomicGPRegressor(alpha=1e-6).fit(X, -X[:, 0])
+    assert gp.predict(X[:3]).shape == (3,)
+    q = rollout(gp.predict, [[1.0], [-1.0]], t)
+    np.testing.assert_allclose(q[:, :, 0], np.exp(-t) * np.array([[1.0], [-1.0]]), atol=1e-3)
+
+
+def test_an_acceleration_of_the_wrong_shape_is_named():
+    with pytest.raises(ValueError, match=r"acceleration\(X\) must return .*\(1, 1\).*\(1, 2\)"):
+        rollout_second_order(lambda X: -X, [1.0, 0.0], [0.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    "t_eval",
+    [[], [0.0], [0.0, 1.0, 1.0], [1.0, 0.0], [0.0, np.nan], [0.0, np.inf],
+     [[0.0, 1.0], [2.0, 3.0]], 1.0, ["a", "b"]],
+    ids=["empty", "one time", "repeated", "decreasing", "nan", "inf", "2-D", "scalar", "text"],
+)
+def test_t_eval_must_be_finite_increasing_and_hold_two_times(t_eval):
+    with pytest.raises(ValueError, match="^t_eval must"):
+        rollout(rotation, [1.0, 0.0], t_eval)
+
+
+@pytest.mark.parametrize(
+    "q0",
+    [[np.nan, 0.0], [1.0, np.inf], [], [[]], [[[1.0, 0.0]]], "ab"],
+    ids=["nan", "inf", "empty", "no columns", "3-D", "text"],
+)
+def test_q0_must_be_finite_and_of_shape_n_or_trajectories_by_n(q0):
+    with pytest.raises(ValueError, match="^q0 must"):
+        rollout(rotation, q0, [0.0, 1.0])
+    with pytest.raises(ValueError, match="^X0 must"):
+        rollout_second_order(lambda X: -X[:, :1], q0, [0.0, 1.0])
+
+
+@pytest.mark.parametrize("starts", [[1.0, 0.0], [[1.0, 0.0], [0.0, 2.0]]], ids=["one", "two"])
+def test_a_field_writing_into_its_input_cannot_corrupt_the_state(starts):
+    def vandal(X):
+        F = rotation(X)
+        X[:] = 123.0  # a careless in-place normalisation, say
+        return F
+
+    t = np.linspace(0, 3, 31)
+    np.testing.assert_allclose(rollout(vandal, starts, t), rollout(rotation, starts, t))
+
+
+def test_an_acceleration_writing_into_its_input_cannot_corrupt_the_velocity():
+    def vandal(X):
+        a = -X[:, :1].copy()
+        X[:] = 0.0
+        return a
+
+    t = np.linspace(0, np.pi, 5)
+    X = rollout_second_order(vandal, [1.0, 0.0], t)
+    np.testing.assert_allclose(X, np.stack([np.cos(t), -np.sin(t)], axis=1), atol=1e-7)
+
+
+# --- metrics: empty and mismatched inputs
+
+
+@pytest.mark.parametrize(
+    "call, name",
+    [
+        (lambda: field_error(np.zeros((0, 2)), np.zeros((0, 2))), "F_pred"),
+        (lambda: field_error([[1.0, 2.0]], np.zeros((0, 2))), "F_true"),
+        (lambda: constraint_violation(np.zeros((0, 1, 2)), np.zeros((0, 2))), "A"),
+        (lambda: constraint_violation(np.ones((1, 1, 2)), np.zeros((0, 2))), "F"),
+        (lambda: planar_error(np.zeros((0, 3)), np.zeros((0, 3))), "states_pred"),
+        (lambda: paper_metrics(field_errors=[]), "field_errors"),
+        (lambda: paper_metrics(violations=[]), "violations"),
+        (lambda: paper_metrics(planar_errors=[]), "planar_errors"),
+        (lambda: paper_metrics([1.0], [0.0], np.array([])), "planar_errors"),
+    ],
+    ids=["F_pred", "F_true", "A", "F", "states", "field_errors", "violations",
+         "planar_errors", "planar_errors with the others"],
+)
+def test_empty_inputs_are_named_rather_than_giving_nan(call, name):
+    with pytest.raises(ValueError, match=rf"^{name} is empty"):
+        call()
+
+
+Z, O = np.zeros, np.ones
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: field_error(Z(3), Z((3, 1))), r"F_pred and F_true .*\(3,\) and \(3, 1\)"),
+        (lambda: field_error(Z((2, 3)), Z((3, 3))), "F_pred and F_true"),
+        (lambda: constraint_violation(O((2, 1, 3)), O((2, 2))), r"F must have shape .*\(2, 3\)"),
+        (lambda: constraint_violation(O((2, 1, 3)), O((3, 3))), r"F must have shape .*\(2, 3\)"),
+        (lambda: constraint_violation(O((2, 3)), O((2, 3))), r"A must have shape \(n_points, k"),
+        (lambda: planar_error(Z((4, 3)), Z((5, 3))), "states_pred and states_true"),
+        (lambda: planar_error(Z((4, 3)), Z((4, 3)), dims=(0, 3)), "dims .* 3 columns"),
+        (lambda: planar_error(Z((4, 3)), Z((4, 3)), dims=()), "dims must be a non-empty"),
+        (lambda: paper_metrics(planar_errors=Z((2, 3))), "planar_errors must be 1-D"),
+        (lambda: paper_metrics(field_errors=["a"]), "field_errors must be a numeric array"),
+        (lambda: field_error([[1.0], [2.0, 3.0]], [[0.0]]), "F_pred must be a numeric array"),
+    ],
+    ids=["field 1-D against 2-D", "field rows", "violation columns", "violation rows",
+         "violation A 2-D", "planar times", "planar dims range", "planar dims empty",
+         "summary planar 2-D", "summary text", "field ragged"],
+)
+def test_mismatched_or_malformed_inputs_are_named(call, message):
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
+@pytest.mark.parametrize(
+    "dims", [(True, False), (0.0, 1.0), ("x", "y")], ids=["bool", "float", "str"]
+)
+def test_planar_dims_must_be_integers(dims):
+    with pytest.raises(TypeError, match="dims must hold integers"):
+        planar_error(np.zeros((4, 3)), np.ones((4, 3)), dims=dims)
+
+
+def test_metrics_accept_their_documented_variants():
+    # a single-output model predicts shape (n_points,)
+    violations = constraint_violation(2 * np.ones((2, 1, 1)), [1.0, -3.0])
+    np.testing.assert_allclose(violations, [2.0, 6.0])
+    # negative columns, NumPy integers, several trajectories at once
+    states = np.arange(24.0).reshape(2, 4, 3)
+    np.testing.assert_allclose(
+        planar_error(states, 0 * states, dims=np.array([-1, 0])),
+        planar_error(states, 0 * states, dims=(2, 0)),
+    )
+    assert planar_error(states, 0 * states).shape == (2, 4)
+    assert paper_metrics(field_errors=0.5)["mean field error"] == 0.5

@@ -1,16 +1,85 @@
 """The paper's adapted-coordinates variant: independent GPs on nu = B(q)^+ y."""
 
+from dataclasses import dataclass
+
 import numpy as np
-from sklearn.base import BaseEstimator, MultiOutputMixin, RegressorMixin, _fit_context
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.utils import check_random_state
-from sklearn.utils.validation import validate_data
 
+from ._base import BaseNonholonomicGP, check_off_distribution, default_kernel
 from ._callables import evaluate_basis, evaluate_prior_mean
-from ._regressor import NonholonomicGPRegressor
+from ._noise import _contains_white, white_noise
 
 
-class AdaptedCoordinatesGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstimator):
+@dataclass
+class _AdaptedQuery:
+    X: np.ndarray
+    B: np.ndarray  # (N', n, m)
+    nu_prior: np.ndarray  # B^+ mu, (N', m)
+    one_dimensional: bool
+
+
+class _AdaptedCovariance:
+    """Cov(f) = sum_j B_j Cov(nu_j) B_j^T, the coordinates nu_j independent."""
+
+    def __init__(self, gps, query):
+        self.gps, self.query = gps, query
+
+    def dense(self):
+        X, B = self.query.X, self.query.B
+        spread = np.stack([gp.predict(X, return_cov=True)[1] for gp in self.gps])
+        N, n, _ = B.shape
+        return np.einsum("iam,mij,jbm->iajb", B, spread, B).reshape(N * n, N * n)
+
+    def sample(self, rng, n_samples):
+        X, B = self.query.X, self.query.B
+        draws = np.stack([
+            gp.sample_y(X, n_samples, random_state=rng).reshape(len(X), -1)
+            - gp.predict(X)[:, None]
+            for gp in self.gps
+        ], axis=1)
+        return np.einsum("inm,ims->ins", B, draws)
+
+
+@dataclass
+class _AdaptedPosterior:
+    """f = B(q) (B^+ mu + nu) with an independent GP (fitted, or the prior) per nu_j."""
+
+    gps: list  # one GaussianProcessRegressor per coordinate; None: the prior's, m from B
+    prior_gp: object
+    basis: object
+    prior_mean_func: object
+    n_outputs: int | None
+    one_dimensional: bool
+    scale = 1.0  # each coordinate's GP normalises its own targets
+
+    @property
+    def width(self):
+        return max(len(self.gps or ()) * self.gps[0].X_train_.shape[0], 1) if self.gps else 1
+
+    def at(self, X):
+        B = evaluate_basis(self.basis, X, self.n_outputs)
+        n = B.shape[1]
+        mu = (np.zeros((X.shape[0], n)) if self.prior_mean_func is None else
+              evaluate_prior_mean(self.prior_mean_func, X, n, self.one_dimensional))
+        return _AdaptedQuery(X, B, np.einsum("imn,in->im", np.linalg.pinv(B), mu), self.one_dimensional)
+
+    def _gps(self, q):
+        return self.gps if self.gps is not None else [self.prior_gp] * q.B.shape[2]
+
+    def mean(self, q):
+        nu = q.nu_prior + np.stack([gp.predict(q.X) for gp in self._gps(q)], axis=1)
+        return np.einsum("inm,im->in", q.B, nu)
+
+    def std(self, q):
+        spread = np.stack([gp.predict(q.X, return_std=True)[1] for gp in self._gps(q)])
+        return np.sqrt(np.einsum("inm,mi->in", q.B**2, spread**2))
+
+    def covariance(self, q):
+        return _AdaptedCovariance(self._gps(q), q)
+
+
+class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
     r"""Independent GPs in coordinates adapted to D_q, mapped back through B(q).
 
     With a basis B(q) of D_q (n x m), every admissible field is
@@ -68,11 +137,8 @@ class AdaptedCoordinatesGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstima
     True
     """
 
-    # The GP settings are NonholonomicGPRegressor's; a basis replaces the constraint
-    # (and its metric: the coordinates are those of the Euclidean B^+).
     _parameter_constraints: dict = {
-        **{k: v for k, v in NonholonomicGPRegressor._parameter_constraints.items()
-           if k not in ("constraint", "metric")},
+        **BaseNonholonomicGP._parameter_constraints,
         "basis": [callable],
     }
 
@@ -98,122 +164,45 @@ class AdaptedCoordinatesGPRegressor(MultiOutputMixin, RegressorMixin, BaseEstima
             copy_X_train=self.copy_X_train, random_state=random_state,
         )
 
-    @_fit_context(prefer_skip_nested_validation=True)
-    def fit(self, X, y):
-        """Fit one GP per adapted coordinate.
-
-        Parameters
-        ----------
-        X : array-like of shape (n_samples, n_features)
-            Configurations.
-        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
-            Observed vectors (1-D for a single output; predictions are then 1-D).
-
-        Returns
-        -------
-        self : AdaptedCoordinatesGPRegressor
-            The fitted estimator.
-        """
-        X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
-        Y = y.reshape(y.shape[0], -1)
-        self.n_outputs_ = Y.shape[1]
-        self._one_dimensional = y.ndim == 1
-        B = evaluate_basis(self.basis, X, self.n_outputs_)
-        nu = np.einsum("imn,in->im", np.linalg.pinv(B), Y - self._mean(X, self.n_outputs_))
+    def _build(self, data, one_dimensional):
+        """One GP per adapted coordinate nu_j = (B^+ (y - mu))_j."""
+        B = evaluate_basis(self.basis, data.X, data.n_outputs)
+        B_pinv = np.linalg.pinv(B)
+        nu = np.einsum("imn,in->im", B_pinv, data.Y - data.mu)
         rng = check_random_state(self.random_state)
-        self.estimators_ = [
-            self._coordinate_gp(rng.randint(np.iinfo(np.int32).max)).fit(X, nu[:, j])
+        estimators = [
+            self._coordinate_gp(rng.randint(np.iinfo(np.int32).max)).fit(data.X, nu[:, j])
             for j in range(nu.shape[1])
         ]
-        self.kernels_ = [gp.kernel_ for gp in self.estimators_]
-        self.log_marginal_likelihood_value_ = float(
-            sum(gp.log_marginal_likelihood_value_ for gp in self.estimators_)
+        lml = np.float64(sum(gp.log_marginal_likelihood_value_ for gp in estimators))
+        if not (np.isfinite(lml) and all(np.all(np.isfinite(gp.alpha_)) for gp in estimators)):
+            raise ValueError(
+                "A coordinate's GP has a non-finite log marginal likelihood or weights: "
+                "check the kernel, or raise 'alpha'."
+            )
+        self._check_off_distribution(data, B, B_pinv, nu, estimators)
+        posterior = _AdaptedPosterior(
+            estimators, None, self.basis, self.prior_mean, data.n_outputs, one_dimensional
         )
-        return self
+        return posterior, {
+            "estimators_": estimators,
+            "kernels_": [gp.kernel_ for gp in estimators],
+            "log_marginal_likelihood_value_": lml,
+        }
 
-    def _mean(self, X, n_outputs):
-        if self.prior_mean is None:
-            return np.zeros((X.shape[0], n_outputs))
-        return evaluate_prior_mean(self.prior_mean, X, n_outputs, self._predicts_1d())
+    def _check_off_distribution(self, data, B, B_pinv, nu, estimators):
+        """The guard rail of the projected estimators, with the coordinates' mean
+        noise variance (in the units of nu) as the ambient one."""
+        residual = data.Y - data.mu
+        off = residual - np.einsum("inm,im->in", B, np.einsum("imn,in->im", B_pinv, residual))
+        scales = np.std(nu, axis=0) if self.normalize_y else np.ones(nu.shape[1])
+        scales[scales == 0] = 1.0
+        noise = np.mean([
+            white_noise(gp.kernel_)[0] * scale**2 for gp, scale in zip(estimators, scales)
+        ]) + data.noise_floor
+        rank = data.n_outputs - np.linalg.matrix_rank(B)  # constrained directions per point
+        kernel = default_kernel() if self.kernel is None else self.kernel
+        check_off_distribution(rank, np.sum(off**2, axis=1), noise, _contains_white(kernel))
 
-    def _coordinates(self, X):
-        """Validated X, B(X), the GPs of nu (unfitted: priors) and the projected mean."""
-        X = validate_data(self, X, reset=False, dtype=np.float64)
-        fitted = hasattr(self, "estimators_")
-        B = evaluate_basis(self.basis, X, self.n_outputs_ if fitted else None)
-        gps = self.estimators_ if fitted else [self._coordinate_gp()] * B.shape[2]
-        nu_mean = np.einsum("imn,in->im", np.linalg.pinv(B), self._mean(X, B.shape[1]))
-        return X, B, gps, nu_mean
-
-    def predict(self, X, return_std=False, return_cov=False):
-        """Posterior (or prior) of f = B(q) nu(q) at X.
-
-        Parameters
-        ----------
-        X : array-like of shape (n_samples, n_features)
-            Query points.
-        return_std : bool, default=False
-            Also return the std of every output.
-        return_cov : bool, default=False
-            Also return the joint covariance, shape
-            (n_samples * n_outputs, n_samples * n_outputs), sample-major as in
-            :meth:`NonholonomicGPRegressor.predict`.
-
-        Returns
-        -------
-        y_mean : ndarray of shape (n_samples, n_outputs)
-            Posterior mean, admissible.
-        y_std or y_cov : ndarray
-            Only when asked for.
-        """
-        if return_std and return_cov:
-            raise RuntimeError("At most one of return_std or return_cov can be requested.")
-        X, B, gps, nu = self._coordinates(X)
-        outputs = [gp.predict(X, return_std=return_std, return_cov=return_cov) for gp in gps]
-        if return_std or return_cov:
-            nu = nu + np.stack([o[0] for o in outputs], axis=1)
-            spread = np.stack([o[1] for o in outputs])  # (m, N) std or (m, N, N) cov
-        else:
-            nu = nu + np.stack(outputs, axis=1)
-        mean = np.einsum("inm,im->in", B, nu)
-        squeeze = (lambda a: a[:, 0]) if self._predicts_1d() else (lambda a: a)
-        if return_std:
-            return squeeze(mean), squeeze(np.sqrt(np.einsum("inm,mi->in", B**2, spread**2)))
-        if return_cov:
-            N, n = mean.shape
-            cov = np.einsum("iam,mij,jbm->iajb", B, spread, B).reshape(N * n, N * n)
-            return squeeze(mean), cov
-        return squeeze(mean)
-
-    def _predicts_1d(self):
-        return getattr(self, "_one_dimensional", False)
-
-    def sample_y(self, X, n_samples=1, random_state=0):
-        """Draw admissible fields f = B nu, nu drawn from each coordinate's GP.
-
-        Parameters
-        ----------
-        X : array-like of shape (n_samples_X, n_features)
-            Query points.
-        n_samples : int, default=1
-            Number of draws.
-        random_state : int, RandomState instance or None, default=0
-            Seeds the draws.
-
-        Returns
-        -------
-        y_samples : ndarray of shape (n_samples_X, n_outputs, n_samples)
-            The draws.
-        """
-        rng = check_random_state(random_state)
-        X, B, gps, nu = self._coordinates(X)
-        draws = np.stack(
-            [gp.sample_y(X, n_samples, random_state=rng).reshape(len(X), -1) for gp in gps], axis=1
-        )
-        samples = np.einsum("inm,ims->ins", B, nu[:, :, None] + draws)
-        return samples[:, 0, :] if self._predicts_1d() else samples
-
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.requires_fit = False  # unfitted, it predicts with the prior
-        return tags
+    def _prior(self):
+        return _AdaptedPosterior(None, self._coordinate_gp(), self.basis, self.prior_mean, None, False)

@@ -21,6 +21,8 @@ import numpy as np
 from scipy import sparse
 from sklearn.utils import gen_batches
 
+from ._callables import evaluate_constraint, evaluate_metric
+
 _PANEL = 128  # points per panel of rows in gram and contract
 
 
@@ -290,3 +292,17 @@ def _coupling(rotation, rank, M):
     block = np.where(inside[:, :, None] & inside[:, None, :], rotated, 0.0)
     block += np.eye(n) * ~inside[:, :, None]
     return np.linalg.solve(block, rotated * inside[:, :, None]) @ rotation
+
+
+def frames(X, n_outputs, constraint, metric):
+    """The frames of D_q at the rows of X for ``constraint`` and ``metric``, and
+    the values (A, b, M) they were built from (Nones without a constraint).
+
+    ``n_outputs`` is checked against the constraint's; without a constraint it
+    must be given (D_q = R^n).
+    """
+    if constraint is None:
+        return DistributionBasis.unconstrained(X.shape[0], n_outputs), (None, None, None)
+    A, b = evaluate_constraint(constraint, X, n_outputs)
+    M = None if metric is None else evaluate_metric(metric, X, A.shape[2])
+    return DistributionBasis.from_constraint(A, b, M), (A, b, M)

@@ -4,8 +4,10 @@ import numpy as np
 
 
 def _call(func, name, X, as_array=True):
+    """func(X) on a copy of X, so that a callable writing into its argument
+    cannot corrupt the training inputs or the caller's array."""
     try:
-        value = func(X)
+        value = func(np.array(X, copy=True))
     except Exception as exc:
         raise ValueError(
             f"{name}(X) raised {type(exc).__name__} on X of shape {X.shape}: {exc}"
@@ -14,6 +16,11 @@ def _call(func, name, X, as_array=True):
 
 
 def _as_array(value, name):
+    if np.iscomplexobj(value):
+        raise TypeError(
+            f"{name}(X) must return a real array, got complex values "
+            f"(dtype {np.asarray(value).dtype}): return the real part if it is meant"
+        )
     try:
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -86,6 +93,11 @@ def evaluate_basis(basis, X, n_outputs=None):
             "basis(X) must return B of shape (n_samples, n_outputs, m) with "
             f"n_samples={X.shape[0]}" + (f", n_outputs={n_outputs}" if n_outputs else "")
             + f"; got shape {B.shape}"
+        )
+    if B.shape[2] == 0:
+        raise ValueError(
+            f"basis(X) returned B of shape {B.shape} with no columns: D_q must have at "
+            "least one direction (a system with none has no motion to learn)"
         )
     _check_finite(B, "basis")
     return B

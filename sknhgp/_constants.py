@@ -48,7 +48,7 @@ def free_constants(constraint, metric):
 
 def _derivative(func, role, X, name):
     try:
-        return func.derivative(X, name)
+        return func.derivative(np.array(X, copy=True), name)  # a copy: see _callables._call
     except Exception as exc:
         raise ValueError(
             f"{role}.derivative(X, {name!r}) raised {type(exc).__name__}: {exc}"

@@ -38,9 +38,11 @@ from ._cross_gradient import (
     cross_kernel_input_gradient,
     diag_kernel_gradient,
 )
-from ._likelihood import LOG_2PI, ReducedCholesky
-from ._noise import signal_diag, signal_kernel, white_noise
-from ._regressor import _BLOCK_BYTES, NonholonomicGPRegressor
+from ._base import BaseProjectedGP, Parameters
+from ._gram import DenseGram
+from ._likelihood import LOG_2PI, off_distribution_term
+from ._noise import signal_kernel, white_noise
+from ._posterior import SparsePosterior
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)
@@ -108,7 +110,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
                  inducing_gradient=False):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
-    Parameters are those of :func:`sknhgp._likelihood.fit_reduced`, with the
+    Parameters are those of :func:`sknhgp._likelihood.exact_likelihood`, with the
     training inputs X, the inducing inputs Z and the kernel itself (its
     gradient with respect to the inducing-point blocks is evaluated here).
     ``noise`` is s_i^2 per training point. With ``inducing_gradient`` the
@@ -117,7 +119,6 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     n = basis.n_outputs
     n_u = Z.shape[0]
     noise_var, noise_grad = white_noise(kernel)
-    constrained = basis.rank > 0
     if np.any(noise <= 0):
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
     D = 1.0 / noise
@@ -163,7 +164,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     beta_w = beta_w.reshape(n_u, n)  # Sigma_w^{-1} c_w
     beta = L_inv.T @ beta_w
 
-    s2, rank, energy = noise[constrained], basis.rank[constrained], off_energy[constrained]
+    off_value, off_weight = off_distribution_term(basis, noise, off_energy)
     bound = (
         -0.5 * np.sum(D * z_energy)
         + 0.5 * np.sum(whitened**2)
@@ -171,7 +172,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
         - 0.5 * np.sum(m * np.log(noise))
         - 0.5 * trace
         - 0.5 * basis.n_reduced * LOG_2PI
-        - 0.5 * np.sum(energy / s2 + rank * (LOG_2PI + np.log(s2)))
+        + off_value
     )
     gradient = None
     if eval_gradient:
@@ -179,7 +180,7 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
             kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w, dK_uu,
             noise_var, noise_grad, blocks, pairs, jitter if inducing_gradient else None,
         )
-        gradient += noise_grad * 0.5 * np.sum(energy / s2**2 - rank / s2)
+        gradient += noise_grad * off_weight
         if inducing_gradient:
             gradient = np.concatenate([gradient, inducing.ravel()])
     return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
@@ -204,7 +205,7 @@ def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w,
     singular, and this part stays a difference of large terms.
     """
     n_u, n = beta_w.shape
-    sigma_w_inv = ReducedCholesky(L_w, 1).inverse()
+    sigma_w_inv = DenseGram(L_w).factor_inverse()
     W = (-0.5 * (np.outer(beta_w.ravel(), beta_w.ravel()) + sigma_w_inv)).reshape(n_u, n, n_u, n)
     # sum_{a,b} W[p,a,q,b] P_i[b,a] over the pairs a <= b of the symmetric P_i,
     # then over the independent functions of the pairs (see _pair_weights)
@@ -255,7 +256,47 @@ def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w,
     return grad + noise_adjoint * noise_grad, inducing
 
 
-class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
+class SparseModel:
+    """Titsias' bound of ``data`` as a function of the packed parameter vector.
+
+    Parameters
+    ----------
+    data : TrainingData
+    parameters : Parameters
+        The packing: kernel theta, then (with ``optimize_inducing``) the
+        inducing inputs; no constants.
+    """
+
+    def __init__(self, data, parameters):
+        self.data, self.parameters = data, parameters
+        self.training = data.in_frames(parameters.constraint, parameters.metric)
+
+    def _bound(self, vector, eval_gradient):
+        point = self.parameters.unpack(vector)
+        noise = white_noise(point.kernel)[0] + self.data.noise_floor
+        training = self.training
+        fit = sparse_bound(
+            training.basis, point.kernel, self.data.X, point.inducing, noise,
+            training.targets, training.off_energy, eval_gradient,
+            inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
+        )
+        return point, fit
+
+    def objective(self, vector, eval_gradient=False):
+        """The bound at ``vector`` (and its gradient)."""
+        _, fit = self._bound(vector, eval_gradient)
+        return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
+
+    def infer(self, vector):
+        """The sparse posterior at ``vector``: (point, latent, bound, training, attributes)."""
+        point, fit = self._bound(vector, False)
+        if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
+            raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
+        latent = SparsePosterior(point.kernel, point.inducing, fit.L_uu, fit.L_sigma, fit.beta)
+        return point, latent, fit.log_likelihood, self.training, {"inducing_points_": point.inducing}
+
+
+class SparseNonholonomicGPRegressor(BaseProjectedGP):
     r"""Sparse nonholonomic GP regression with inducing points (Titsias' bound).
 
     The same model as :class:`NonholonomicGPRegressor` (constraint, kernel,
@@ -328,10 +369,8 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
     True
     """
 
-    _learns_constants = False
-
     _parameter_constraints: dict = {
-        **NonholonomicGPRegressor._parameter_constraints,
+        **BaseProjectedGP._parameter_constraints,
         "n_inducing": [Interval(Integral, 1, None, closed="left")],
         "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
         "optimize_inducing": ["boolean"],
@@ -352,7 +391,8 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
         self.inducing_points = inducing_points
         self.optimize_inducing = optimize_inducing
 
-    def _prepare_approximation(self, X):
+    def _inducing_inputs(self, X):
+        """Z: given, all of X, a random subset or k-means centres."""
         if not isinstance(self.inducing_points, str):
             Z = np.asarray(self.inducing_points, dtype=np.float64)
             if Z.ndim != 2 or Z.shape[1] != X.shape[1] or not np.all(np.isfinite(Z)):
@@ -360,118 +400,33 @@ class SparseNonholonomicGPRegressor(NonholonomicGPRegressor):
                     f"inducing_points must be a finite array of shape (n, {X.shape[1]}); "
                     f"got shape {Z.shape}"
                 )
-        elif self.n_inducing >= X.shape[0]:
-            Z = X.copy()
-        elif self.inducing_points == "subset":
-            rng = check_random_state(self.random_state)
-            Z = X[np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))]
-        else:  # k-means on at most 40 points per centre: the centres barely move beyond
-            rng = check_random_state(self.random_state)
-            sample = X if X.shape[0] <= 40 * self.n_inducing else X[
-                rng.choice(X.shape[0], 40 * self.n_inducing, replace=False)
-            ]
-            seed = rng.randint(np.iinfo(np.int32).max)
-            Z = KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
-        self.inducing_points_ = Z
+            return Z.copy()
+        if self.n_inducing >= X.shape[0]:
+            return X.copy()
+        rng = check_random_state(self.random_state)
+        if self.inducing_points == "subset":
+            return X[np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))]
+        # k-means on at most 40 points per centre: the centres barely move beyond
+        sample = X if X.shape[0] <= 40 * self.n_inducing else X[
+            rng.choice(X.shape[0], 40 * self.n_inducing, replace=False)
+        ]
+        seed = rng.randint(np.iinfo(np.int32).max)
+        return KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
 
-    def _fit_reduced(self, kernel, eval_gradient=False, training=None, Z=None):
-        training = self._train if training is None else training
-        noise = white_noise(kernel)[0] + self._noise_floor
-        return sparse_bound(
-            training.basis, kernel, self.X_train_, self.inducing_points_ if Z is None else Z,
-            noise, training.targets, training.off_energy, eval_gradient,
-            inducing_gradient=Z is not None,
-        )
+    def _make_parameters(self, data, kernel, constraint, metric):
+        parameters = Parameters(kernel, constraint, metric, self._inducing_inputs(data.X))
+        if parameters.constants:
+            raise ValueError(
+                f"{type(self).__name__} does not learn constants of the constraint or "
+                f"metric ({', '.join(name for _, name, _ in parameters.constants)}): set "
+                "their bounds to 'fixed', or learn them with NonholonomicGPRegressor on a "
+                "subset."
+            )
+        if self.optimize_inducing:  # within the data's range widened by its width
+            low, high = data.X.min(axis=0), data.X.max(axis=0)
+            width = np.maximum(high - low, 1e-12)
+            parameters.inducing_bounds = np.stack([low - width, high + width], axis=1)
+        return parameters
 
-    # --------------------------------------- the inducing inputs as optimiser parameters
-    def _parameters(self):
-        theta = super()._parameters()
-        return np.concatenate([theta, self.inducing_points_.ravel()]) if self.optimize_inducing else theta
-
-    def _bounds(self):
-        bounds = super()._bounds()
-        if not self.optimize_inducing:
-            return bounds
-        low, high = self.X_train_.min(axis=0), self.X_train_.max(axis=0)
-        width = np.maximum(high - low, 1e-12)
-        box = np.stack([low - width, high + width], axis=1)  # per feature
-        return np.vstack([bounds, np.tile(box, (self.inducing_points_.shape[0], 1))])
-
-    def _set_parameters(self, parameters):
-        if self.optimize_inducing:
-            n_theta = self.kernel_.n_dims
-            self.inducing_points_ = parameters[n_theta:].reshape(self.inducing_points_.shape)
-            parameters = parameters[:n_theta]
-        super()._set_parameters(parameters)
-
-    def _random_start(self, bounds):
-        """Restarts draw the hyperparameters; the inducing inputs start where they are."""
-        start = super()._random_start(bounds)
-        start[self.kernel_.n_dims :] = self._parameters()[self.kernel_.n_dims :]
-        return start
-
-    def log_marginal_likelihood(self, theta=None, eval_gradient=False, clone_kernel=True):
-        """The bound at theta: the kernel's log-hyperparameters, optionally
-        followed by the inducing inputs, raveled (what the optimiser moves
-        with ``optimize_inducing=True``).
-
-        Parameters and returns are those of
-        :meth:`NonholonomicGPRegressor.log_marginal_likelihood`, with the
-        gradient in the inducing inputs after the kernel's.
-        """
-        if theta is None or not hasattr(self, "inducing_points_"):
-            return super().log_marginal_likelihood(theta, eval_gradient, clone_kernel)
-        n_theta = self.kernel_.n_dims
-        theta = np.asarray(theta, dtype=np.float64)
-        if theta.shape != (n_theta + self.inducing_points_.size,):
-            return super().log_marginal_likelihood(theta, eval_gradient, clone_kernel)
-        if clone_kernel:
-            kernel = self.kernel_.clone_with_theta(theta[:n_theta])
-        else:
-            kernel = self.kernel_
-            kernel.theta = theta[:n_theta]
-        Z = theta[n_theta:].reshape(self.inducing_points_.shape)
-        try:
-            fit = self._fit_reduced(kernel, eval_gradient, Z=Z)
-        except np.linalg.LinAlgError:
-            return (-np.inf, np.zeros_like(theta)) if eval_gradient else -np.inf
-        return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
-
-    def _store_posterior(self, fit):
-        self._sparse = fit
-        self._support, self._weights = self.inducing_points_, fit.beta
-
-    def _block_size(self):
-        if not self._is_fitted():
-            return super()._block_size()
-        per_point = 8 * self.n_outputs_ * max(self.inducing_points_.shape[0] * self.n_outputs_, 1)
-        return max(1, _BLOCK_BYTES // (3 * per_point))
-
-    def _posterior_factors(self, kernel, X, basis):
-        """The two corrections to the prior of h = U(x)^T g(x), as whitened factors.
-
-        Cov(h) = gram(K - Q) + E^T E: R = L_uu^{-1} K_u* (Nystrom part) and
-        E = L_Sigma^{-1} [k(Z, x) C(x)^T] (the posterior of u).
-        """
-        fit = self._sparse
-        K_ux = kernel(self.inducing_points_, X)
-        R = solve_triangular(fit.L_uu, K_ux, lower=True, check_finite=False)
-        n_u, n = fit.beta.shape
-        # rows (p, a), columns: reduced coordinates b of the query points
-        H = K_ux[:, None, basis.owner] * basis.coupling.T[None, :, :]
-        E = solve_triangular(fit.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
-        return R, E
-
-    def _latent_covariance(self, kernel, X, basis):
-        if not self._is_fitted():
-            return super()._latent_covariance(kernel, X, basis)
-        R, E = self._posterior_factors(kernel, X, basis)
-        K = signal_kernel(kernel, X)[0]
-        return basis.gram(K - R.T @ R) + E.T @ E, None
-
-    def _latent_variance(self, kernel, X, basis):
-        if not self._is_fitted():
-            return super()._latent_variance(kernel, X, basis)
-        R, E = self._posterior_factors(kernel, X, basis)
-        k_diag = signal_diag(kernel, X) - np.sum(R**2, axis=0)
-        return k_diag[:, None] * basis.projector_diagonal() + basis.lift_energy(E.T)
+    def _make_model(self, data, parameters):
+        return SparseModel(data, parameters)

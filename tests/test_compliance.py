@@ -177,16 +177,18 @@ def test_grid_search_over_nested_kernel_parameters_serial_and_parallel(unicycle)
 
 
 def test_prediction_in_blocks_equals_prediction_at_once(unicycle, monkeypatch):
-    import sknhgp._regressor as regressor
+    import sknhgp._base as base
 
     X, Y, X_test = unicycle
     for constraint in (unicycle_constraint, None):
         gp = _model(constraint).fit(X, Y)
         mean, std = gp.predict(X_test, return_std=True)
-        monkeypatch.setattr(regressor, "_BLOCK_BYTES", 1)  # one point per block
+        monkeypatch.setattr(base, "BLOCK_BYTES", 1)  # one point per block
         assert gp._block_size() == 1
         block_mean, block_std = gp.predict(X_test, return_std=True)
         np.testing.assert_allclose(block_mean, mean, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(block_std, std, rtol=1e-12, atol=1e-15)
+        # var = k - |L^-1 k_*|^2 carries eps * k of rounding, whatever the block size
+        prior = gp.kernel_.diag(X_test).max()
+        np.testing.assert_allclose(block_std**2, std**2, rtol=0, atol=1e-14 * prior)
         np.testing.assert_allclose(gp.predict(X_test), mean, rtol=1e-12, atol=1e-15)
         monkeypatch.undo()

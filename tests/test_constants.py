@@ -114,7 +114,7 @@ def test_gradient_matches_finite_differences(case, normalize_y):
                                  **CASES[case]).fit(X, Y)
     n_constants = len(gp.constraint_params_)
     assert n_constants >= 1
-    point = gp._parameters() + np.r_[0.1, -0.2, 0.3, np.full(n_constants, 0.05)]
+    point = gp._packing.vector() + np.r_[0.1, -0.2, 0.3, np.full(n_constants, 0.05)]
     value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
     assert value == gp.log_marginal_likelihood(point)
     numeric = approx_fprime(point, gp.log_marginal_likelihood, 1e-6)
@@ -126,7 +126,7 @@ def test_evaluating_the_likelihood_leaves_the_model_alone():
     gp = NonholonomicGPRegressor(C(1.0) * RBF(1.5) + WhiteKernel(0.05),
                                  constraint=ScaledField(0.3), optimizer=None).fit(X, Y)
     before = gp.predict(X[:4])
-    gp.log_marginal_likelihood(gp._parameters() + 0.3, eval_gradient=True)
+    gp.log_marginal_likelihood(gp._packing.vector() + 0.3, eval_gradient=True)
     assert gp.constraint_.angle == 0.3
     np.testing.assert_array_equal(gp.predict(X[:4]), before)
     with pytest.raises(ValueError, match="theta must have 3 kernel hyperparameters, optionally followed by 1"):
@@ -238,7 +238,7 @@ def test_gradient_where_unconstrained_points_have_no_noise():
     alpha = np.where(X[:, 0] < 0, 1e-2, 0.0)  # noise only where there is a residual to explain
     gp = NonholonomicGPRegressor(C(1.0) * RBF(1.0), constraint=HalfConstrained(), alpha=alpha,
                                  optimizer=None).fit(X, Y)
-    point = gp._parameters() + 0.05
+    point = gp._packing.vector() + 0.05
     gradient = gp.log_marginal_likelihood(point, eval_gradient=True)[1]
     numeric = approx_fprime(point, gp.log_marginal_likelihood, 1e-6)
     np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-5 * np.abs(numeric).max())

@@ -173,7 +173,8 @@ def test_constant_metric_and_constraint():
     signal = C(1.0) * RBF(1.0)
     gp = NonholonomicGPRegressor(signal, constraint=constant_constraint, metric=metric,
                                  alpha=0.1, optimizer=None).fit(X, Y)
-    assert gp._train.basis.shared and not gp._train.basis.kronecker
+    basis = gp._model.training.basis
+    assert basis.shared and not basis.kronecker
     mean_ref, cov_ref, lml_ref = naive_posterior(signal, constant_constraint, X, Y, X_test, 0.1,
                                                  metric=metric)
     mean, cov = gp.predict(X_test, return_cov=True)

@@ -167,7 +167,7 @@ def test_normalisation_ignores_the_off_distribution_part_of_the_nominal_model():
         ).fit(X, Y)
         for nominal_model in (admissible_nominal, offset_nominal)
     ]
-    assert fits[0]._y_scale == pytest.approx(fits[1]._y_scale, rel=1e-12)
+    assert fits[0]._posterior.scale == pytest.approx(fits[1]._posterior.scale, rel=1e-12)
     assert fits[0].log_marginal_likelihood_value_ == pytest.approx(
         fits[1].log_marginal_likelihood_value_, rel=1e-10
     )
@@ -195,17 +195,18 @@ def test_no_admissible_direction_anywhere():
     assert gp.sample_y(X, 2).shape == (6, 2, 2)
 
 
-def test_a_failed_refit_leaves_the_prior_not_a_broken_model():
+def test_a_failed_refit_leaves_the_model_as_it_was():
     rng = np.random.default_rng(0)
     X, Y = rng.normal(size=(8, 3)), rng.normal(size=(8, 3))
     gp = NonholonomicGPRegressor(C(1.0) * RBF(1.0), alpha=1e-2, optimizer=None).fit(X, Y)
     X_dup = X.copy()
     X_dup[1] = X_dup[0]
     gp.set_params(alpha=0.0)
+    before = gp.predict(X[:2])
     with pytest.raises(np.linalg.LinAlgError):
         gp.fit(X_dup, Y)
-    mean = gp.predict(X[:2])  # the prior, not an AttributeError
-    np.testing.assert_array_equal(mean, 0)
+    np.testing.assert_array_equal(gp.predict(X[:2]), before)  # not the prior, not broken
+    assert np.abs(before).max() > 0
 
 
 @pytest.mark.parametrize("n", [1, 7, 512, 513, 1100])
@@ -213,13 +214,13 @@ def test_inverse_from_the_cholesky_factor_is_symmetric_and_exact(n):
     """Blocked symmetrisation across panel edges; the upper triangle of L is never read."""
     from scipy.linalg import cholesky
 
-    from sknhgp._likelihood import ReducedCholesky
+    from sknhgp._gram import DenseGram
 
     rng = np.random.default_rng(n)
     A = rng.normal(size=(n, n))
     G = A @ A.T + n * np.eye(n)
     L = cholesky(G, lower=True)
     L[np.triu_indices(n, 1)] = rng.normal(size=n * (n - 1) // 2)  # garbage above the diagonal
-    inverse = ReducedCholesky(L, 1).inverse()
+    inverse = DenseGram(L).factor_inverse()
     np.testing.assert_array_equal(inverse, inverse.T)
     np.testing.assert_allclose(inverse @ G, np.eye(n), atol=1e-10)

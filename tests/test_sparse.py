@@ -87,8 +87,9 @@ def test_blocks_do_not_change_the_bound():
         KERNEL, constraint=CONSTRAINTS["varying rank"], n_inducing=7, random_state=0,
         optimizer=None,
     ).fit(X, Y)
-    args = (gp._train.basis, gp.kernel_, X, gp.inducing_points_,
-            0.05 + gp._noise_floor, gp._train.targets, gp._train.off_energy, True)
+    training = gp._model.training
+    args = (training.basis, gp.kernel_, X, gp.inducing_points_,
+            0.05 + gp._model.data.noise_floor, training.targets, training.off_energy, True)
     whole, blocked = sparse_bound(*args, block=1024), sparse_bound(*args, block=7)
     assert blocked.log_likelihood == pytest.approx(whole.log_likelihood, rel=1e-12)
     np.testing.assert_allclose(blocked.gradient, whole.gradient, rtol=1e-10)

@@ -1,0 +1,635 @@
+"""The estimator shell shared by the exact, sparse and adapted nonholonomic GPs.
+
+What every estimator does the same way lives here: validation of X and y, the
+all-or-nothing fit, the packed parameter vector and the optimiser loop with
+restarts, the guard rails on the fitted model, and prediction and sampling
+through a :class:`~sknhgp._posterior.FieldPosterior` (the prior when unfitted).
+A subclass says only how it infers: ``_build(data)`` returns the fitted
+posterior and attributes (as GPflow's GPR and SGPR are siblings of one model
+class; scikit-learn's ``_gpr.py`` for the shell).
+"""
+
+import warnings
+from dataclasses import dataclass
+from numbers import Integral, Real
+
+import numpy as np
+import scipy.optimize
+from scipy.stats import chi2
+from sklearn.base import BaseEstimator, MultiOutputMixin, RegressorMixin, _fit_context, clone
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel
+from sklearn.utils import check_random_state, gen_batches
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import validate_data
+
+from ._callables import evaluate_prior_mean
+from ._constants import fitted_copy, free_constants
+from ._likelihood import unexplained
+from ._noise import _contains_white, white_noise
+from ._posterior import ExactPosterior, FieldPosterior
+from ._training import SCALE_RANGE, TrainingData
+from ._warn import warn
+
+# Working memory of one block of query points in predict (mean and std).
+BLOCK_BYTES = 64 * 2**20
+
+# Warn when the off-distribution residual is this unlikely under the fitted noise.
+_OFF_DISTRIBUTION_P_VALUE = 1e-6
+
+
+def default_kernel():
+    return ConstantKernel(1.0) * RBF(1.0)
+
+
+def factor_error(estimator, kernel):
+    return (
+        f"The reduced Gram matrix of kernel {kernel} is not positive definite, or an "
+        f"off-distribution residual has no noise to explain it. Raise the 'alpha' "
+        f"parameter of {type(estimator).__name__} or add a WhiteKernel to the kernel "
+        "(e.g. C * RBF + WhiteKernel) so that the observation noise is learned."
+    )
+
+
+@dataclass
+class Point:
+    """One value of the packed parameter vector, unpacked onto fresh objects."""
+
+    kernel: Kernel
+    constraint: object
+    metric: object
+    inducing: np.ndarray | None
+
+
+class Parameters:
+    """The vector the optimiser moves: kernel log-hyperparameters, then the learned
+    constants of the constraint and metric, then (optionally) the inducing inputs.
+
+    Unpacking never changes the objects it was built from: every point gets
+    its own kernel and constraint/metric copies.
+    """
+
+    def __init__(self, kernel, constraint, metric, inducing=None, inducing_bounds=None):
+        self.kernel, self.constraint, self.metric = kernel, constraint, metric
+        self.constants = free_constants(constraint, metric)
+        self.inducing, self.inducing_bounds = inducing, inducing_bounds
+
+    @property
+    def n_kernel(self):
+        return self.kernel.n_dims
+
+    def vector(self):
+        owners = {"constraint": self.constraint, "metric": self.metric}
+        constants = [getattr(owners[role], name) for role, name, _ in self.constants]
+        parts = [self.kernel.theta, np.asarray(constants, dtype=float)]
+        if self.inducing_bounds is not None:
+            parts.append(self.inducing.ravel())
+        return np.concatenate(parts)
+
+    def bounds(self):
+        parts = [
+            np.reshape(self.kernel.bounds, (-1, 2)),
+            np.array([b for _, _, b in self.constants], dtype=float).reshape(-1, 2),
+        ]
+        if self.inducing_bounds is not None:
+            parts.append(np.tile(self.inducing_bounds, (self.inducing.shape[0], 1)))
+        return np.vstack(parts)
+
+    @property
+    def n_fixed_size(self):
+        """Kernel hyperparameters and constants: the vector without inducing inputs."""
+        return self.n_kernel + len(self.constants)
+
+    def complete(self, theta):
+        """The vector from theta: the kernel's part alone (the rest at the
+        current values), with the constants, or with the inducing inputs too."""
+        theta = np.asarray(theta, dtype=np.float64)
+        sizes = [self.n_kernel, self.n_fixed_size]
+        if self.inducing is not None:
+            sizes.append(self.n_fixed_size + self.inducing.size)
+        if theta.ndim != 1 or theta.size not in sizes:
+            raise ValueError(
+                f"theta must have {self.n_kernel} kernel hyperparameters, optionally "
+                f"followed by {len(self.constants)} constants"
+                + (f" and {self.inducing.size} inducing inputs" if self.inducing is not None else "")
+                + f"; got shape {theta.shape}"
+            )
+        if theta.size >= self.n_fixed_size:
+            return theta
+        full = self.vector()[: self.n_fixed_size]
+        full[: theta.size] = theta
+        return full
+
+    def includes_inducing(self, vector):
+        return self.inducing is not None and vector.size == self.n_fixed_size + self.inducing.size
+
+    def unpack(self, vector):
+        n_theta, n_constants = self.n_kernel, len(self.constants)
+        kernel = clone(self.kernel)
+        if not np.array_equal(kernel.theta, vector[:n_theta]):  # exp(log(v)) may not be v
+            kernel.theta = vector[:n_theta]
+        constraint, metric = self.constraint, self.metric
+        if self.constants:
+            constraint, metric = fitted_copy(constraint), fitted_copy(metric)
+            owners = {"constraint": constraint, "metric": metric}
+            for (role, name, _), value in zip(self.constants, vector[n_theta : n_theta + n_constants]):
+                owners[role].set_params(**{name: float(value)})
+        inducing = self.inducing
+        if self.includes_inducing(vector):
+            inducing = vector[n_theta + n_constants :].reshape(self.inducing.shape)
+        return Point(kernel, constraint, metric, inducing)
+
+    def restart(self, rng):
+        """A random start: log-uniform hyperparameters and uniform constants
+        inside their bounds; the inducing inputs start where they are."""
+        bounds = self.bounds()
+        start = self.vector()
+        free = self.n_fixed_size
+        if not np.isfinite(bounds[:free]).all():
+            raise ValueError(
+                "Multiple optimizer restarts (n_restarts_optimizer>0) requires that all "
+                "bounds are finite."
+            )
+        start[:free] = rng.uniform(bounds[:free, 0], bounds[:free, 1])
+        return start
+
+
+def maximise(objective, parameters, optimizer, n_restarts, rng):
+    """The vector of the highest objective over the optimiser runs from the
+    current vector and ``n_restarts`` random starts.
+
+    ``objective(vector, eval_gradient)`` returns the value (and gradient) and
+    raises :class:`numpy.linalg.LinAlgError` where it is undefined, which the
+    optimiser sees as +inf.
+    """
+
+    def obj_func(vector, eval_gradient=True):
+        try:
+            value = objective(np.asarray(vector, dtype=np.float64), eval_gradient)
+        except np.linalg.LinAlgError:
+            return (np.inf, np.zeros_like(vector)) if eval_gradient else np.inf
+        if eval_gradient:
+            return -value[0], -value[1]
+        return -value
+
+    bounds = parameters.bounds()
+    starts = [parameters.vector()]
+    starts += [parameters.restart(rng) for _ in range(n_restarts)]
+    optima = []
+    for start in starts:
+        if callable(optimizer):
+            vector, value = optimizer(obj_func, start, bounds=bounds)
+        else:
+            result = scipy.optimize.minimize(obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds)
+            if not result.success:
+                warn(
+                    "L-BFGS-B did not converge while fitting the kernel hyperparameters: "
+                    f"{result.message}",
+                    ConvergenceWarning,
+                )
+            vector, value = result.x, result.fun
+        vector = np.asarray(vector, dtype=np.float64)
+        if vector.shape != start.shape or not np.all(np.isfinite(vector)):
+            raise ValueError(
+                f"The optimizer returned parameters {vector!r}; expected a finite array "
+                f"of shape {start.shape}: check the 'optimizer' callable."
+            )
+        optima.append((float(value), vector))
+    finite = [optimum for optimum in optima if np.isfinite(optimum[0])]
+    if not finite:
+        raise np.linalg.LinAlgError(
+            "the objective is undefined (Gram matrix not positive definite) at every optimum"
+        )
+    return min(finite, key=lambda optimum: optimum[0])[1]
+
+
+def check_bounds(kernel, parameters, vector):
+    """Warn of hyperparameters and learned constants at a bound (as scikit-learn)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        kernel._check_bounds_params()
+    for w in caught:  # re-issued so that they name the user's line
+        warn(str(w.message), w.category)
+    n_theta = parameters.n_kernel
+    for (role, name, (low, high)), value in zip(parameters.constants, vector[n_theta:]):
+        if min(value - low, high - value) <= 1e-5 * max(high - low, abs(value)):
+            warn(
+                f"The learned value {value:.6g} of {role}__{name} is at a bound of "
+                f"{name}_bounds = ({low:g}, {high:g}): widen them and fit again, or the "
+                "likelihood does not determine it.",
+                ConvergenceWarning,
+            )
+
+
+def check_off_distribution(rank, off_energy, noise, has_white):
+    """Warn when y has far more energy outside D_q than the noise explains.
+
+    Under the model the off-distribution residual is pure noise:
+    sum_i ||w_i||^2 / s_i^2 is chi-square with sum_i rank A(q_i) degrees of
+    freedom. Far above it, either the constraint does not hold for these data
+    (a scaler on X in a Pipeline, a transformed y, columns in another order)
+    or the noise is under-estimated (no WhiteKernel).
+    """
+    noisy = (rank > 0) & (noise > 0)
+    dof = int(rank[noisy].sum())
+    if dof == 0:
+        return
+    statistic = float(np.sum(off_energy[noisy] / noise[noisy]))
+    if chi2.sf(statistic, dof) >= _OFF_DISTRIBUTION_P_VALUE:
+        return
+    ratio = statistic / dof
+    if has_white:
+        cause = (
+            "Check that the constraint sees X as it expects (no scaler on X before the "
+            "estimator in a Pipeline, no transform of y, columns in the constraint's "
+            "order): the model explains the difference as noise."
+        )
+    else:
+        cause = (
+            "The kernel has no WhiteKernel, so the noise is 'alpha' alone and the model "
+            "interpolates the noise: add a WhiteKernel (e.g. C * RBF + WhiteKernel) or "
+            "raise 'alpha'; if y is noise-free, the constraint does not hold for it."
+        )
+    warn(
+        f"The part of y outside D_q has {ratio:.3g} times the energy that the noise "
+        f"variance explains (chi-square p < {_OFF_DISTRIBUTION_P_VALUE:g} over {dof} "
+        f"constrained directions). {cause}",
+        UserWarning,
+    )
+
+
+class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
+    """The shared shell; see the module docstring. Not for direct use."""
+
+    _parameter_constraints: dict = {
+        "kernel": [None, Kernel],
+        "prior_mean": [None, callable],
+        "alpha": [Interval(Real, 0, None, closed="left"), np.ndarray],
+        "optimizer": [StrOptions({"fmin_l_bfgs_b"}), callable, None],
+        "n_restarts_optimizer": [Interval(Integral, 0, None, closed="left")],
+        "normalize_y": ["boolean"],
+        "copy_X_train": ["boolean"],
+        "random_state": ["random_state"],
+    }
+
+    # ----------------------------------------------------------------------- fit
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X, y):
+        """Fit the model, optimising its hyperparameters.
+
+        The fit is all-or-nothing: if it raises (bad input, a factorisation
+        that fails, an exception from a callable, an interrupt in the
+        optimiser) the estimator is left exactly as it was before the call.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Configurations q_i (or any features the constraint understands).
+        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
+            Observed vectors y_i = f(q_i) + noise; 1-D for a single output.
+
+        Returns
+        -------
+        self : object
+            The fitted estimator.
+        """
+        previous = dict(self.__dict__)
+        try:
+            fitted = self._fit(X, y)
+        except BaseException:
+            self.__dict__.clear()
+            self.__dict__.update(previous)
+            raise
+        self.__dict__.update(fitted)  # commit: nothing of the new state is visible before
+        return self
+
+    def _fit(self, X, y):
+        """Everything a fit sets, as a dict of attributes; ``self`` is not changed
+        (but for validate_data's n_features_in_, restored by fit on failure)."""
+        if hasattr(y, "dtype") and y.dtype.kind in "OUS" or isinstance(y, (list, tuple)):
+            try:
+                np.asarray(y, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"y must be numeric (vectors of the field): {exc}") from exc
+        X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
+        if y.dtype.kind not in "fiub":
+            raise ValueError(f"y must be numeric; got an array of dtype {y.dtype}")
+        y = np.asarray(y, dtype=np.float64)
+        Y = np.array(y.reshape(y.shape[0], -1), dtype=np.float64, copy=True)
+        n_samples = Y.shape[0]
+        alpha = np.asarray(self.alpha, dtype=np.float64)
+        if alpha.ndim > 1 or (alpha.ndim == 1 and alpha.shape[0] not in (1, n_samples)):
+            raise ValueError(
+                "alpha must be a scalar or an array with one entry per sample "
+                f"({n_samples}); got shape {alpha.shape}"
+            )
+        if not np.all(np.isfinite(alpha)) or np.any(alpha < 0):
+            raise ValueError("alpha must be finite and non-negative")
+        peak = np.max(np.abs(Y), initial=0.0)
+        if peak > SCALE_RANGE[1] and not self._normalises_any_scale():
+            raise ValueError(
+                f"y has entries of magnitude {peak:.3g}, whose squares overflow float64: "
+                + ("set normalize_y=True or " if isinstance(self, BaseProjectedGP) else "")
+                + "rescale y."
+            )
+        X_train = np.copy(X) if self.copy_X_train else X
+        data = TrainingData(
+            X_train, Y, self._prior_mean_at(X_train, Y.shape[1], y.ndim == 1),
+            np.array(np.broadcast_to(alpha, (n_samples,))),
+        )
+        posterior, attributes = self._build(data, y.ndim == 1)
+        return {
+            "X_train_": X_train,
+            "y_train_": np.copy(y) if self.copy_X_train else y,
+            "n_outputs_": Y.shape[1],
+            "_posterior": posterior,
+            **attributes,
+        }
+
+    def _build(self, data, one_dimensional):
+        """Infer from ``data``: returns (posterior, dict of fitted attributes)."""
+        raise NotImplementedError
+
+    def _normalises_any_scale(self):
+        """Whether targets of any magnitude are brought to unit scale before use."""
+        return False
+
+    def _prior_mean_at(self, X, n_outputs, one_dimensional):
+        if self.prior_mean is None:
+            return np.zeros((X.shape[0], n_outputs))
+        return evaluate_prior_mean(self.prior_mean, X, n_outputs, one_dimensional)
+
+    # ------------------------------------------------------------------- predict
+    def _posterior_or_prior(self):
+        """The fitted posterior, else the prior (the posterior of no data)."""
+        return self.__dict__.get("_posterior") or self._prior()
+
+    def predict(self, X, return_std=False, return_cov=False):
+        """Posterior (or, unfitted, prior) of the latent vector field f at X.
+
+        The std, covariance and samples are those of the latent admissible
+        field f, without observation noise: only f satisfies A f = 0. The
+        predictive distribution of a new noisy observation adds
+        ``noise_variance_`` (and ``alpha``, in the units of the normalised
+        targets when ``normalize_y=True``, as in scikit-learn) to every
+        output's variance.
+
+        The mean and std are computed in blocks of query points, so their
+        working memory is bounded (about 64 MiB beyond the fitted model and
+        the returned arrays) whatever the number of query points. The joint
+        covariance is (n_samples * n_outputs)^2 numbers and is not blocked.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Query points.
+        return_std : bool, default=False
+            Also return the posterior std of every output.
+        return_cov : bool, default=False
+            Also return the joint posterior covariance over points and outputs.
+
+        Returns
+        -------
+        y_mean : ndarray of shape (n_samples, n_outputs) or (n_samples,)
+            Posterior mean, admissible: A(x) y_mean(x) = 0.
+        y_std : ndarray of the shape of y_mean
+            Only with ``return_std``.
+        y_cov : ndarray of shape (n_samples * n_outputs, n_samples * n_outputs)
+            Only with ``return_cov``. Sample-major: entry
+            ``[i * n_outputs + a, j * n_outputs + b]`` is
+            Cov(f_a(x_i), f_b(x_j)), so ``y_cov.reshape(n, d, n, d)`` indexes
+            (point, output, point, output). Shape (n_samples, n_samples) for
+            1-D targets. A(x_i) annihilates it from both sides.
+        """
+        if return_std and return_cov:
+            raise RuntimeError("At most one of return_std or return_cov can be requested.")
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        posterior = self._posterior_or_prior()
+        if return_cov:
+            query = posterior.at(X)
+            cov = posterior.covariance(query).dense() * posterior.scale**2
+            return _squeeze(posterior.mean(query), query), cov
+        outputs = None
+        for rows in gen_batches(X.shape[0], self._block_size()):
+            query = posterior.at(X[rows])
+            block = [posterior.mean(query)]
+            if return_std:
+                block.append(posterior.std(query))
+            if outputs is None:
+                outputs = [np.empty((X.shape[0],) + b.shape[1:]) for b in block]
+            for out, b in zip(outputs, block):
+                out[rows] = b
+        if outputs is None:  # no query points
+            query = posterior.at(X)
+            outputs = [posterior.mean(query)] * (2 if return_std else 1)
+        outputs = [_squeeze(out, query) for out in outputs]
+        return tuple(outputs) if return_std else outputs[0]
+
+    def _block_size(self):
+        """Test points per block, so that a block's temporaries stay near BLOCK_BYTES.
+
+        The largest is the (points, n, R) matrix of explained covariances of the
+        std; the kernel row k(x, support) and the frames are smaller.
+        """
+        posterior = self.__dict__.get("_posterior")
+        if posterior is None:
+            return 4096
+        per_point = 8 * posterior.n_outputs * max(posterior.width, 1)
+        return max(1, BLOCK_BYTES // (3 * per_point))
+
+    def sample_y(self, X, n_samples=1, random_state=0):
+        """Draw admissible vector fields from the posterior (or prior) at X.
+
+        Draws are made in the reduced coordinates h = C(x) g(x) and mapped
+        back with U(x), so each one satisfies A(x) f(x) = 0 to rounding.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples_X, n_features)
+            Query points.
+        n_samples : int, default=1
+            Number of draws, a positive integer.
+        random_state : int, RandomState instance or None, default=0
+            Seeds the draws.
+
+        Returns
+        -------
+        y_samples : ndarray of shape (n_samples_X, n_outputs, n_samples)
+            The draws; (n_samples_X, n_samples) for 1-D targets.
+        """
+        if isinstance(n_samples, bool) or not isinstance(n_samples, Integral) or n_samples < 1:
+            raise ValueError(f"n_samples must be a positive integer; got {n_samples!r}")
+        rng = check_random_state(random_state)
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        posterior = self._posterior_or_prior()
+        query = posterior.at(X)
+        draws = posterior.covariance(query).sample(rng, int(n_samples))
+        samples = posterior.mean(query)[:, :, None] + posterior.scale * draws
+        return samples[:, 0, :] if query.one_dimensional else samples
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.requires_fit = False  # unfitted, it predicts with the prior
+        return tags
+
+
+def _squeeze(values, query):
+    return values[:, 0] if query.one_dimensional else values
+
+
+
+class BaseProjectedGP(BaseNonholonomicGP):
+    """The exact and sparse estimators: f = f_p + P (mu + offset) + scale * P g,
+    g ~ GP(0, k I_n), ambient noise. A subclass gives ``_make_model(data, parameters)``,
+    an object with ``training`` (the targets in frames), ``objective(vector,
+    eval_gradient)`` (the log marginal likelihood or its bound, and gradient)
+    and ``infer(vector)`` (the unpacked point, the latent posterior, its
+    objective value, the training it used and attributes), and may extend
+    ``_make_parameters``.
+    """
+
+    _parameter_constraints: dict = {
+        **BaseNonholonomicGP._parameter_constraints,
+        "constraint": [None, callable],
+        "metric": [None, callable],
+    }
+
+    def __init__(
+        self,
+        kernel=None,
+        *,
+        constraint=None,
+        metric=None,
+        prior_mean=None,
+        alpha=1e-10,
+        optimizer="fmin_l_bfgs_b",
+        n_restarts_optimizer=0,
+        normalize_y=False,
+        copy_X_train=True,
+        random_state=None,
+    ):
+        self.kernel = kernel
+        self.constraint = constraint
+        self.metric = metric
+        self.prior_mean = prior_mean
+        self.alpha = alpha
+        self.optimizer = optimizer
+        self.n_restarts_optimizer = n_restarts_optimizer
+        self.normalize_y = normalize_y
+        self.copy_X_train = copy_X_train
+        self.random_state = random_state
+
+    def _make_parameters(self, data, kernel, constraint, metric):
+        return Parameters(kernel, constraint, metric)
+
+    def _normalises_any_scale(self):
+        return self.normalize_y
+
+    def _build(self, data, one_dimensional):
+        kernel = default_kernel() if self.kernel is None else clone(self.kernel)
+        if self.metric is not None and self.constraint is None:
+            warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
+        constraint = fitted_copy(self.constraint)
+        metric = None if self.constraint is None else fitted_copy(self.metric)
+        if self.normalize_y:  # at the initial constants, then held fixed
+            data = data.normalised(constraint, metric)
+        parameters = self._make_parameters(data, kernel, constraint, metric)
+        model = self._make_model(data, parameters)
+        training = model.training
+        if np.any(training.off_energy > 0) and not _contains_white(kernel):
+            bad = unexplained(training.basis, data.noise_floor, training.off_energy, training.energy)
+            if np.any(bad):
+                raise ValueError(
+                    f"{np.count_nonzero(bad)} of {bad.size} samples have a part of y outside "
+                    "D_q, which only noise can explain, but alpha=0 and the kernel has no "
+                    "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
+                )
+        vector = parameters.vector()
+        if self.optimizer is not None and vector.size > 0:
+            rng = check_random_state(self.random_state)
+            vector = maximise(model.objective, parameters, self.optimizer,
+                              self.n_restarts_optimizer, rng)
+        try:
+            point, latent, value, training, attributes = model.infer(vector)
+        except np.linalg.LinAlgError as exc:
+            raise np.linalg.LinAlgError(factor_error(self, parameters.unpack(vector).kernel)) from exc
+        if self.optimizer is not None and vector.size > 0:
+            check_bounds(point.kernel, parameters, vector)
+        noise = white_noise(point.kernel)[0] + data.noise_floor
+        check_off_distribution(training.basis.rank, training.off_energy, noise,
+                               _contains_white(point.kernel))
+        posterior = FieldPosterior(
+            latent, point.constraint, point.metric, self.prior_mean, data.n_outputs,
+            one_dimensional, data.offset, data.scale,
+        )
+        owners = {"constraint": point.constraint, "metric": point.metric}
+        return posterior, {
+            "kernel_": point.kernel,
+            "constraint_": point.constraint,
+            "metric_": point.metric,
+            "constraint_params_": {
+                f"{role}__{name}": float(getattr(owners[role], name))
+                for role, name, _ in parameters.constants
+            },
+            "noise_variance_": white_noise(point.kernel)[0] * data.scale**2,
+            "log_marginal_likelihood_value_": value,
+            "_model": model,
+            "_packing": Parameters(point.kernel, point.constraint, point.metric, point.inducing,
+                                   parameters.inducing_bounds),
+            **attributes,
+        }
+
+    def _prior(self):
+        kernel = default_kernel() if self.kernel is None else self.kernel
+        n_features = getattr(self, "n_features_in_", 0)
+        latent = ExactPosterior.prior(kernel, n_features)
+        return FieldPosterior(latent, self.constraint, self.metric, self.prior_mean, None, False)
+
+    def log_marginal_likelihood(self, theta=None, eval_gradient=False, clone_kernel=True):
+        """Log marginal likelihood (or its bound) of the training data at theta.
+
+        It is the likelihood of the ambient observations under
+        ``K_NH + sigma^2 I``: the reduced coordinates' Gaussian plus the
+        off-distribution residual, which is pure noise.
+
+        Parameters
+        ----------
+        theta : array-like of shape (n_kernel_params,) or (n_parameters,), default=None
+            Log-hyperparameters of the kernel, optionally followed by the
+            other parameters the fit optimises: the learned constants of the
+            constraint and metric (in the order of ``constraint_params_``) or,
+            for the sparse estimator with ``optimize_inducing``, the inducing
+            inputs, raveled; left out, they keep their fitted values. ``None``
+            returns ``log_marginal_likelihood_value_``.
+        eval_gradient : bool, default=False
+            Also return the gradient with respect to theta (needs theta).
+        clone_kernel : bool, default=True
+            False also sets ``kernel_.theta`` to theta's kernel part, as
+            scikit-learn does (the fitted posterior is not recomputed).
+
+        Returns
+        -------
+        log_likelihood : numpy.float64
+            The log marginal likelihood (``-inf`` where the Gram matrix cannot
+            be factored).
+        log_likelihood_gradient : ndarray of the shape of theta
+            Its gradient; only returned when ``eval_gradient`` is True.
+        """
+        if theta is None:
+            if eval_gradient:
+                raise ValueError("Gradient can only be evaluated for theta!=None")
+            return self.log_marginal_likelihood_value_
+        parameters = self._packing
+        full = parameters.complete(theta)
+        size = np.asarray(theta).size
+        if not clone_kernel:
+            self.kernel_.theta = full[: parameters.n_kernel]
+        try:
+            value = self._model.objective(full, eval_gradient)
+        except np.linalg.LinAlgError:
+            return (-np.inf, np.zeros(size)) if eval_gradient else -np.inf
+        if eval_gradient:
+            return np.float64(value[0]), value[1][:size]
+        return np.float64(value)
+
+

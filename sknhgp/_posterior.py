@@ -1,0 +1,268 @@
+"""Posteriors of the latent field, built by exact or sparse inference (or none: the prior).
+
+The model is f = f_p + P (mu + offset) + scale * P g with g ~ GP(0, k I_n):
+f_p the particular solution of affine constraints, mu the prior mean, offset and
+scale the target normalisation, P = U C the projector onto D_q (P_M with a
+metric). A :class:`LatentPosterior` is the (Gaussian) posterior of g in
+normalised units; a :class:`FieldPosterior` adds the frames, the prior mean and
+the units, and answers the mean, variance, covariance and samples of f at query
+points. The prior is the exact posterior of no data: prediction never asks
+whether the estimator was fitted (as GPflow's posteriors, GPyTorch's prediction
+strategies).
+
+At query points with frames U'(x) and coupling C'(x) the reduced coordinates
+h = C'(x) g(x) have Cov(h) = gram(K'') - V^T V, V = L^-1 Cov(z, h) what the
+data explain; f = U' h, so every mean, sample and covariance is admissible.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from ._basis import DistributionBasis, frames
+from ._callables import _call, evaluate_prior_mean
+from ._gram import KroneckerGram
+from ._noise import signal_diag, signal_kernel
+from ._warn import warn
+
+
+def _cross(kernel, X, Y):
+    """k(X, Y), (len(X), len(Y)), without calling the kernel on no points."""
+    if len(X) == 0 or len(Y) == 0:
+        return np.zeros((len(X), len(Y)))
+    return kernel(X, Y)
+
+
+def _root(cov):
+    """A square root R R^T = cov of a PSD matrix (negative rounding clipped)."""
+    eigenvalues, eigenvectors = np.linalg.eigh(cov)
+    return eigenvectors * np.sqrt(np.maximum(eigenvalues, 0))
+
+
+class ReducedCovariance:
+    """Cov(f) = U' Cov(h) U'^T for a dense covariance of the query's reduced coordinates."""
+
+    def __init__(self, cov, basis):
+        self.cov, self.basis = cov, basis
+
+    def dense(self):
+        """Sample-major (N' n, N' n) ambient covariance."""
+        size = self.basis.n_points * self.basis.n_outputs
+        rows = self.basis.lift(self.cov).reshape(size, self.basis.n_reduced)
+        return self.basis.lift(rows.T).reshape(size, size)
+
+    def sample(self, rng, n_samples):
+        """Draws of shape (N', n, n_samples)."""
+        noise = rng.standard_normal((self.cov.shape[0], n_samples))
+        return self.basis.lift(_root(self.cov) @ noise)
+
+
+class KroneckerCovariance:
+    """Cov(f) = sum_j C_j (x) w_j w_j^T: one scalar N' x N' covariance per direction w_j.
+
+    The form of the posterior when training and query points each share one
+    frame (see :meth:`KroneckerGram.scalar_cross`).
+    """
+
+    def __init__(self, scalars, directions):
+        self.scalars, self.directions = scalars, directions  # list of (N', N'), (m', n)
+
+    def dense(self):
+        return sum(np.kron(c, np.outer(w, w)) for c, w in zip(self.scalars, self.directions))
+
+    def sample(self, rng, n_samples):
+        n_points = self.scalars[0].shape[0] if self.scalars else 0
+        noise = rng.standard_normal((n_points, len(self.scalars) * n_samples))
+        draws = np.zeros((n_points, self.directions.shape[1], n_samples))
+        root = None
+        for j, (c, w) in enumerate(zip(self.scalars, self.directions)):
+            if root is None or c is not self.scalars[j - 1]:
+                root = _root(c)
+            draws += (root @ noise[:, j * n_samples : (j + 1) * n_samples])[:, None, :] * w[:, None]
+        return draws
+
+
+class LatentPosterior:
+    """Posterior of the unprojected latent g: mean k(x, support) weights, and the
+    covariance corrections that the subclasses know how to whiten."""
+
+    def __init__(self, kernel, support, weights):
+        self.kernel, self.support, self.weights = kernel, support, weights
+
+    def mean(self, X, basis):
+        """The projected posterior mean P(x) E[g(x)], (N', n), normalised units."""
+        if self.support.shape[0] == 0:  # the prior
+            return np.zeros((X.shape[0], basis.n_outputs))
+        return basis.project(_cross(self.kernel, X, self.support) @ self.weights)
+
+
+class ExactPosterior(LatentPosterior):
+    """Exact GP posterior of g from reduced targets z with factored Gram G.
+
+    Parameters
+    ----------
+    kernel : Kernel
+    X_train : ndarray of shape (N, d)
+    basis : DistributionBasis
+        The training frames.
+    gram : DenseGram or KroneckerGram
+        The factored G.
+    alpha : ndarray of shape (R,)
+        G^-1 z.
+    """
+
+    def __init__(self, kernel, X_train, basis, gram, alpha):
+        super().__init__(kernel, X_train, basis.pullback(alpha))
+        self.basis, self.gram = basis, gram
+
+    @classmethod
+    def prior(cls, kernel, n_features):
+        """The posterior of no data: the prior of g, of any output dimension.
+
+        Its Gram matrix is an empty Kronecker product whose frame is that of
+        every query (frame None): nothing is explained.
+        """
+        empty = DistributionBasis.unconstrained(0, 0)
+        return cls(kernel, np.zeros((0, n_features)), empty, KroneckerGram(np.zeros((0, 0)), 0, None),
+                   np.zeros(0))
+
+    def _explained(self, X, basis, T):
+        """V = L^-1 Cov(z, h(X)): scalar (N, N') when T is not None, else (R, R')."""
+        if self.support.shape[0] == 0:  # the prior
+            return np.zeros((0, X.shape[0] if T is not None else basis.n_reduced))
+        cross = _cross(self.kernel, X, self.support)
+        if T is not None:
+            return self.gram.whiten(cross.T)
+        return self.gram.whiten(basis.gram(cross, self.basis).T)
+
+    def _directions(self, basis, T):
+        """Directions w_j = U' q_j and the fractions lam_j of V^T V they lose."""
+        m = basis.uniform_dim
+        frame = basis.columns[:m]  # U'^T
+        TT = T @ T.T
+        if np.allclose(TT, np.eye(m), rtol=0, atol=1e-12):  # D' in D: every direction alike
+            return frame, np.ones(m)
+        lam, Q = np.linalg.eigh(TT)
+        return Q.T @ frame, lam
+
+    def variance(self, X, basis):
+        T = self.gram.scalar_cross(basis)
+        k_diag = signal_diag(self.kernel, X)
+        V = self._explained(X, basis, T)
+        if T is None:  # lift(V^T): the rows of Cov(f(x), z) L^-T
+            return k_diag[:, None] * basis.projector_diagonal() - basis.lift_energy(V.T)
+        directions, lam = self._directions(basis, T)
+        # sum_j (k'' - lam_j |v|^2) w_j^2: the difference first, as it cancels
+        remaining = k_diag[:, None] - np.sum(V**2, axis=0)[:, None] * lam[None, :]
+        return remaining @ directions**2
+
+    def covariance(self, X, basis):
+        T = self.gram.scalar_cross(basis)
+        K = signal_kernel(self.kernel, X)[0]
+        V = self._explained(X, basis, T)
+        if T is None:
+            return ReducedCovariance(basis.gram(K) - V.T @ V, basis)
+        directions, lam = self._directions(basis, T)
+        VtV = V.T @ V
+        scalars, by_value = [], {}
+        for value in lam:  # equal fractions share one matrix (and one root)
+            scalars.append(by_value.setdefault(value, K - value * VtV))
+        return KroneckerCovariance(scalars, directions)
+
+
+class SparsePosterior(LatentPosterior):
+    """Posterior of g from Titsias' bound: u = g(Z) ~ N(K_uu Sigma^-1 c, K_uu Sigma^-1 K_uu).
+
+    Cov(h) = gram(K'' - Q'') + E^T E with the Nystrom part R = L_uu^-1 K_u'
+    (Q'' = R^T R) and E = L_Sigma^-1 [k(Z, x) C(x)^T], the posterior of u.
+    """
+
+    def __init__(self, kernel, Z, L_uu, L_sigma, beta):
+        super().__init__(kernel, Z, beta)
+        self.L_uu, self.L_sigma = L_uu, L_sigma
+
+    def _factors(self, X, basis):
+        K_ux = _cross(self.kernel, self.support, X)
+        R = solve_triangular(self.L_uu, K_ux, lower=True, check_finite=False)
+        n_u, n = self.weights.shape
+        # rows (p, a), columns: reduced coordinates b of the query points
+        H = K_ux[:, None, basis.owner] * basis.coupling.T[None, :, :]
+        E = solve_triangular(self.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
+        return R, E
+
+    def variance(self, X, basis):
+        R, E = self._factors(X, basis)
+        k_diag = signal_diag(self.kernel, X) - np.sum(R**2, axis=0)
+        return k_diag[:, None] * basis.projector_diagonal() + basis.lift_energy(E.T)
+
+    def covariance(self, X, basis):
+        R, E = self._factors(X, basis)
+        K = signal_kernel(self.kernel, X)[0]
+        return ReducedCovariance(basis.gram(K - R.T @ R) + E.T @ E, basis)
+
+
+@dataclass
+class Query:
+    """What predicting at X needs once: X, the frames and the prior mean there."""
+
+    X: np.ndarray
+    basis: DistributionBasis
+    prior_mean: np.ndarray  # mu(X), unprojected, (N', n)
+    one_dimensional: bool  # y was 1-D: outputs are squeezed
+
+
+@dataclass
+class FieldPosterior:
+    """The posterior (or prior) of the admissible field f, in the units of y.
+
+    ``n_outputs`` is None for a prior whose dimension comes from the
+    constraint or prior mean at the query points.
+    """
+
+    latent: LatentPosterior
+    constraint: object
+    metric: object
+    prior_mean_func: object
+    n_outputs: int | None
+    one_dimensional: bool
+    offset: np.ndarray | float = 0.0  # y_mean, normalised targets' mean (joins the prior mean)
+    scale: float = 1.0
+
+    def at(self, X):
+        """Evaluate the frames and the prior mean at X (callables see a copy of X)."""
+        n_outputs, one_dimensional = self.n_outputs, self.one_dimensional
+        if n_outputs is None and self.constraint is None:  # a prior: as wide as its mean
+            width = 1 if self.prior_mean_func is None else _call(
+                self.prior_mean_func, "prior_mean", X).shape[1:]
+            n_outputs, one_dimensional = (1, True) if width in (1, ()) else (width[0], False)
+        basis = frames(X, n_outputs, self.constraint, self.metric)[0]
+        if self.prior_mean_func is None:
+            mu = np.zeros((X.shape[0], basis.n_outputs))
+        else:
+            mu = evaluate_prior_mean(self.prior_mean_func, X, basis.n_outputs, one_dimensional)
+        return Query(X, basis, mu, one_dimensional)
+
+    def mean(self, q):
+        basis = q.basis
+        fixed = basis.particular + basis.project(q.prior_mean + self.offset)
+        return fixed + self.scale * self.latent.mean(q.X, basis)
+
+    @property
+    def width(self):
+        """Columns of the cross-covariance a query point needs (for block sizes)."""
+        return max(self.latent.weights.size, self.latent.support.shape[0])
+
+    def variance(self, q):
+        return self.latent.variance(q.X, q.basis) * self.scale**2
+
+    def std(self, q):
+        var = self.variance(q)
+        prior = np.abs(self.latent.kernel.diag(q.X))
+        tolerance = 1e-8 * max(np.max(prior, initial=0), 1.0) * self.scale**2
+        if np.any(var < -tolerance):
+            warn("Predicted variances smaller than 0. Setting those variances to 0.")
+        return np.sqrt(np.maximum(var, 0))
+
+    def covariance(self, q):
+        return self.latent.covariance(q.X, q.basis)

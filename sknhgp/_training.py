@@ -1,0 +1,82 @@
+"""The training data of a nonholonomic GP, in the frames of a constraint and metric.
+
+The model of the observations is y = f_p + P (mu + offset) + scale * P g + noise,
+f_p the particular solution of A f = b, mu the prior mean and (offset, scale)
+the target normalisation. Only P mu enters it: the off-distribution part of mu
+must not shift or scale y.
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ._basis import DistributionBasis, frames
+
+# The normalised targets' scale must square to a normal float (noise variances).
+SCALE_RANGE = (np.sqrt(np.finfo(float).tiny) * 1e3, np.sqrt(np.finfo(float).max) * 1e-3)
+
+
+@dataclass
+class Training:
+    """The training targets in the frames of one constraint and metric (normalised units)."""
+
+    basis: DistributionBasis
+    targets: np.ndarray  # reduced targets z, (R,)
+    off_energy: np.ndarray  # ||(I - U U^T) r_i||^2, (N,)
+    energy: np.ndarray  # ||r_i||^2, (N,): the scale of rounding in off_energy
+    residual: np.ndarray  # r = (y - f_p) / scale - P mean, ambient (N, n)
+    mean: np.ndarray  # (mu + offset) / scale, unprojected (N, n)
+    values: tuple  # A, b, M at the training points
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """Validated training data: inputs, targets, prior mean, noise floor, normalisation."""
+
+    X: np.ndarray  # (N, d)
+    Y: np.ndarray  # (N, n), never the caller's array
+    mu: np.ndarray  # prior mean at X, unprojected (N, n)
+    noise_floor: np.ndarray  # alpha per sample, (N,)
+    offset: np.ndarray | float = 0.0
+    scale: float = 1.0
+
+    @property
+    def n_outputs(self):
+        return self.Y.shape[1]
+
+    def in_frames(self, constraint, metric):
+        """The targets in the frames of ``constraint`` and ``metric``."""
+        basis, values = frames(self.X, self.n_outputs, constraint, metric)
+        mean = (self.mu + self.offset) / self.scale
+        residual = (self.Y - basis.particular) / self.scale - basis.project(mean)
+        return Training(
+            basis, basis.reduce(residual), basis.off_distribution_energy(residual),
+            np.sum(residual**2, axis=1), residual, mean, values,
+        )
+
+    def normalised(self, constraint, metric):
+        """These data with a normalisation that commutes with the constraint.
+
+        The per-output mean of the residual y - f_p - P mu joins the prior mean
+        (and is projected with it); a single scale, the RMS of the centred
+        residual over all outputs, divides every output (a per-output scale
+        would rotate D_q). The RMS is taken relative to the largest entry so
+        that it neither overflows nor underflows.
+        """
+        with np.errstate(over="ignore"):  # the energies of huge targets are not used here
+            training = self.in_frames(constraint, metric)
+        residual = training.residual
+        offset = residual.mean(axis=0)
+        centred = residual - training.basis.project(np.broadcast_to(offset, residual.shape))
+        peak = np.max(np.abs(centred), initial=0.0)
+        if peak == 0:  # constant targets: nothing to scale
+            return replace(self, offset=offset)
+        scale = peak * np.sqrt(np.mean((centred / peak) ** 2))
+        low, high = SCALE_RANGE
+        if not low <= scale <= high:
+            raise ValueError(
+                f"normalize_y=True: the targets' RMS is {scale:.3g}, whose square (a noise "
+                f"variance) is not a normal float64; rescale y to within [{low:.1g}, "
+                f"{high:.1g}] first."
+            )
+        return replace(self, offset=offset, scale=float(scale))

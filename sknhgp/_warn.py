@@ -1,0 +1,25 @@
+"""Warnings that point at the user's code, however deep in sknhgp or scikit-learn they arise."""
+
+import os
+import sys
+import warnings
+
+import scipy
+import sklearn
+
+_INTERNAL = tuple(
+    os.path.dirname(module.__file__) + os.sep
+    for module in (sys.modules[__name__.rpartition(".")[0]], sklearn, scipy)
+)
+
+
+def warn(message, category=UserWarning):
+    """``warnings.warn`` with the stacklevel of the first frame outside sknhgp, scikit-learn and scipy.
+
+    A fixed stacklevel is wrong as soon as the call comes through a Pipeline,
+    GridSearchCV or a helper of ours: the warning must name the user's line.
+    """
+    frame, level = sys._getframe(1), 2  # 2: the caller of warn
+    while frame is not None and frame.f_code.co_filename.startswith(_INTERNAL):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=level)

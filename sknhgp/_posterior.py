@@ -115,6 +115,7 @@ class ExactPosterior(LatentPosterior):
     def __init__(self, kernel, X_train, basis, gram, alpha):
         super().__init__(kernel, X_train, basis.pullback(alpha))
         self.basis, self.gram = basis, gram
+        self.width = max(gram.size, X_train.shape[0])  # reduced targets, or kernel row
 
     @classmethod
     def prior(cls, kernel, n_features):
@@ -181,6 +182,7 @@ class SparsePosterior(LatentPosterior):
     def __init__(self, kernel, Z, L_uu, L_sigma, beta):
         super().__init__(kernel, Z, beta)
         self.L_uu, self.L_sigma = L_uu, L_sigma
+        self.width = beta.size  # M_u n rows of L_Sigma
 
     def _factors(self, X, basis):
         K_ux = _cross(self.kernel, self.support, X)
@@ -251,7 +253,7 @@ class FieldPosterior:
     @property
     def width(self):
         """Columns of the cross-covariance a query point needs (for block sizes)."""
-        return max(self.latent.weights.size, self.latent.support.shape[0])
+        return self.latent.width
 
     def variance(self, q):
         return self.latent.variance(q.X, q.basis) * self.scale**2

@@ -14,9 +14,9 @@ reduced coordinates (u_c the column of U(q_i(c)) it belongs to). Everything
 comes from the reduced factorisation: Sigma^-1 = U G^-1 U^T + s^-2 (I - U U^T).
 
 For a constant rank of A(q), with dP_E = -(A^+ dA P_E) - (A^+ dA P_E)^T the
-derivative of the Euclidean projector and Z = P_M M^-1,
+derivative of the Euclidean projector and P_Minv = P_M M^-1,
 
-    dP_M = (I - P_M) dP_E P_M + Z dP_E M (I - P_M) + Z dM (I - P_M),
+    dP_M = (I - P_M) dP_E P_M + P_Minv dP_E M (I - P_M) + P_Minv dM (I - P_M),
     df_p = -dP_M A^+ b + (I - P_M) (A^+ db - A^+ dA A^+ b + A^+ A^+T dA^T (I - A A^+) b).
 """
 
@@ -69,7 +69,7 @@ def geometry_derivatives(constants, constraint, metric, X, A, b, M, basis):
     A_pinv = pseudo_inverse(A)
     P_E = eye - A_pinv @ A
     P = basis.projector()
-    Z = P if M is None else P @ np.linalg.inv(M)
+    P_Minv = P if M is None else P @ np.linalg.inv(M)
     Q = eye - P
     derivatives = []
     for role, name, _ in constants:
@@ -88,9 +88,9 @@ def geometry_derivatives(constants, constraint, metric, X, A, b, M, basis):
         if M is None:
             dP = dP_E
         else:
-            dP = Q @ dP_E @ P + Z @ dP_E @ M @ Q
+            dP = Q @ dP_E @ P + P_Minv @ dP_E @ M @ Q
             if dM is not None:
-                dP += Z @ dM @ Q
+                dP += P_Minv @ dM @ Q
         df = np.zeros((n_points, n))
         if b is not None:
             x = np.einsum("ink,ik->in", A_pinv, b)  # A^+ b

@@ -143,10 +143,10 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     prior_trace = np.sum(D * traces * (kernel.diag(X) - noise_var))
     blocks = list(gen_batches(X.shape[0], block))
     for rows in blocks:
-        A = L_inv @ kernel(Z, X[rows])
-        scaled = weighted[:, None, rows] * A[None]  # one product for all functions
-        parts += (scaled.reshape(-1, A.shape[1]) @ A.T).reshape(parts.shape)
-        c_w += (A * D[rows]) @ V[rows]
+        Kw = L_inv @ kernel(Z, X[rows])
+        scaled = weighted[:, None, rows] * Kw[None]  # one product for all functions
+        parts += (scaled.reshape(-1, Kw.shape[1]) @ Kw.T).reshape(parts.shape)
+        c_w += (Kw * D[rows]) @ V[rows]
     terms = np.einsum("kr,rpq->kpq", mix, parts)  # sum_i D_i a_i a_i^T P_i[a, b]
     diagonal = first == second
     # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
@@ -190,17 +190,18 @@ def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w,
                     noise_var, noise_grad, blocks, pairs, jitter=None):
     """Gradient of the bound (without the off-distribution term), in whitened form.
 
-    The bound depends on K_uf and K_uu only through A = L_uu^{-1} K_uf, and its
-    adjoint adj_A involves only Sigma_w^{-1} (Sigma_w >= I). A hyperparameter
-    moves A by dA = L^{-1} dK_uf - Phi(L^{-1} dK_uu L^-T) A, Phi taking the lower
+    The bound depends on K_uf and K_uu only through the whitened cross kernel
+    Kw = L_uu^{-1} K_uf (columns a_i), and its
+    adjoint adj_Kw involves only Sigma_w^{-1} (Sigma_w >= I). A hyperparameter
+    moves Kw by dKw = L^{-1} dK_uf - Phi(L^{-1} dK_uu L^-T) Kw, Phi taking the lower
     triangle with half the diagonal (the derivative of a Cholesky factor), so
-    the gradient is sum((L^-T adj_A) * dK_uf) - sum(Phi(L^-1 dK_uu L^-T) * adj_A A^T).
+    the gradient is sum((L^-T adj_Kw) * dK_uf) - sum(Phi(L^-1 dK_uu L^-T) * adj_Kw Kw^T).
     Through K_uu^{-1} instead (the textbook adjoint of K_uu), the second term
     loses its digits once K_uu is nearly singular: 10% error at cond 1e14.
 
     Returns the gradient in the kernel's log-hyperparameters and, given the
     ``jitter`` of K_uu, the one in the inducing inputs Z (else None), which
-    needs the adjoint of K_uu itself, -L^-T Phi(adj_A A^T) L^-1 (symmetrised):
+    needs the adjoint of K_uu itself, -L^-T Phi(adj_Kw Kw^T) L^-1 (symmetrised):
     moving one z_p is a large step in whitened coordinates when K_uu is nearly
     singular, and this part stays a difference of large terms.
     """
@@ -215,7 +216,7 @@ def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w,
     )  # (pairs, p, q)
     W_functions = np.einsum("kr,kpq->rpq", mix, W_pairs)
     grad = np.zeros(noise_grad.shape)
-    H = np.zeros((n_u, n_u))  # sum_i adj_A[:, i] a_i^T
+    H = np.zeros((n_u, n_u))  # sum_i adj_Kw[:, i] a_i^T
     inducing = None if jitter is None else np.zeros(Z.shape)
     noise_adjoint = 0.0
     for rows in blocks:
@@ -223,25 +224,25 @@ def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w,
         k_diag, dk_diag = diag_kernel_gradient(kernel, X[rows])
         k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
         Dr, mr, tr, Vr = D[rows], m[rows], traces[rows], V[rows]
-        A = L_inv @ K_uf
+        Kw = L_inv @ K_uf
         # g[p, i] = sum_{q,a,b} W[p,a,q,b] a_i[q] P_i[b,a]
-        T = (W_functions.reshape(-1, n_u) @ A).reshape(len(functions), n_u, len(Dr))
+        T = (W_functions.reshape(-1, n_u) @ Kw).reshape(len(functions), n_u, len(Dr))
         g = np.einsum("rpi,ri->pi", T, functions[:, rows])
-        adj_A = Dr * (beta_w @ Vr.T + 2 * g + tr * A)
-        H += adj_A @ A.T
-        adj_uf = L_inv.T @ adj_A  # tr(adj_A^T L^-1 dK_uf) = sum(adj_uf * dK_uf)
+        adj_Kw = Dr * (beta_w @ Vr.T + 2 * g + tr * Kw)
+        H += adj_Kw @ Kw.T
+        adj_uf = L_inv.T @ adj_Kw  # tr(adj_Kw^T L^-1 dK_uf) = sum(adj_uf * dK_uf)
         grad += np.einsum("pi,pik->k", adj_uf, dK_uf) - 0.5 * (Dr * tr) @ dk_diag
         if jitter is not None:  # k(z_p, x_i) moves with z_p
             inducing += np.einsum("pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, X[rows]))
         adj_D = (
-            np.sum((A.T @ beta_w) * Vr, axis=1)
-            + np.sum(g * A, axis=0)
+            np.sum((Kw.T @ beta_w) * Vr, axis=1)
+            + np.sum(g * Kw, axis=0)
             - 0.5 * z_energy[rows]
             + 0.5 * mr / Dr
-            - 0.5 * tr * (k_diag - np.sum(A**2, axis=0))
+            - 0.5 * tr * (k_diag - np.sum(Kw**2, axis=0))
         )
         noise_adjoint -= np.sum(adj_D * Dr**2)  # dD/ds^2 = -D^2
-    # A moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
+    # Kw moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
     H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
     for k in range(dK_uu.shape[2]):
         grad[k] -= np.sum((L_inv @ dK_uu[:, :, k] @ L_inv.T) * H_lower)

@@ -12,13 +12,13 @@ kernels that see an angle as a point of the circle S^1, so that q and
 q + 2 pi give the same prediction.
 """
 
-import warnings
 
 import numpy as np
 from sklearn.gaussian_process.kernels import ExpSineSquared, Hyperparameter, Kernel
 from sklearn.utils import check_array
 
 from ._callables import evaluate_constraint, evaluate_metric
+from ._warn import warn
 
 __all__ = ["ActiveDims", "circle_kernel", "torus_kernel", "nonholonomic_gram"]
 
@@ -414,7 +414,7 @@ def nonholonomic_gram(kernel, constraint, X, Y=None, metric=None, *, n_outputs=N
     if constraint is None:
         n = _check_n_outputs(n_outputs)
         if metric is not None:
-            warnings.warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
+            warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
         P_X, P_Y = (np.broadcast_to(np.eye(n), (len(Z), n, n)) for Z in (X, points_Y))
     else:
         # b of affine constraints (A, b) shifts the mean only: the kernel needs A

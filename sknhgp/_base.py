@@ -545,11 +545,11 @@ class BaseProjectedGP(BaseNonholonomicGP):
                     "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
                 )
         vector = parameters.vector()
-        if self.optimizer is not None and vector.size > 0:
-            rng = check_random_state(self.random_state)
-            vector = maximise(model.objective, parameters, self.optimizer,
-                              self.n_restarts_optimizer, rng)
         try:
+            if self.optimizer is not None and vector.size > 0:
+                rng = check_random_state(self.random_state)
+                vector = maximise(model.objective, parameters, self.optimizer,
+                                  self.n_restarts_optimizer, rng)
             point, latent, value, training, attributes = model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(factor_error(self, parameters.unpack(vector).kernel)) from exc

@@ -15,18 +15,27 @@ def _call(func, name, X, as_array=True):
     return _as_array(value, name) if as_array else value
 
 
-def _as_array(value, name):
-    if np.iscomplexobj(value):
-        raise TypeError(
-            f"{name}(X) must return a real array, got complex values "
-            f"(dtype {np.asarray(value).dtype}): return the real part if it is meant"
-        )
+def real_array(value, requirement, error=TypeError, shape=None):
+    """``value`` as a float64 array, or ``error("<requirement> a numeric array ...")``.
+
+    Complex values are refused: casting them would drop the imaginary part with
+    only a warning. ``shape``, if given, is named in the message.
+    """
+    wanted = f"{requirement} a {{}} array" + ("" if shape is None else f" of shape {shape}")
     try:
-        return np.asarray(value, dtype=np.float64)
+        array = np.asarray(value)
+        if not np.iscomplexobj(array):
+            return array.astype(np.float64, copy=False)
     except (TypeError, ValueError) as exc:
-        raise TypeError(
-            f"{name}(X) must return a numeric array, got {type(value).__name__}"
-        ) from exc
+        raise error(f"{wanted.format('numeric')}, got {type(value).__name__} ({exc})") from None
+    raise error(
+        f"{wanted.format('real')}, got complex values (dtype {array.dtype}): "
+        "return the real part if it is meant"
+    )
+
+
+def _as_array(value, name):
+    return real_array(value, f"{name}(X) must return")
 
 
 def _check_finite(value, name):

@@ -3,6 +3,8 @@
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from ._callables import real_array
+
 
 def time_grid(horizon, dt):
     """Times 0, dt, ..., horizon (dt rounded so that the grid ends at horizon)."""
@@ -11,13 +13,7 @@ def time_grid(horizon, dt):
 
 def _check_starts(q0, name="q0"):
     """Initial states as a finite float array of shape (n,) or (n_trajectories, n)."""
-    try:
-        q0 = np.asarray(q0, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"{name} must be a numeric array of shape (n,) or (n_trajectories, n); "
-            f"it could not be converted ({exc})"
-        ) from None
+    q0 = real_array(q0, f"{name} must be", ValueError)
     if q0.ndim not in (1, 2) or q0.size == 0:
         raise ValueError(
             f"{name} must have shape (n,) or (n_trajectories, n) with n >= 1 and at "
@@ -30,12 +26,7 @@ def _check_starts(q0, name="q0"):
 
 def _check_t_eval(t_eval):
     """t_eval as a finite, strictly increasing float array of at least two times."""
-    try:
-        t_eval = np.asarray(t_eval, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"t_eval must be a numeric 1-D array of times; it could not be converted ({exc})"
-        ) from None
+    t_eval = real_array(t_eval, "t_eval must be", ValueError)
     if t_eval.ndim != 1 or t_eval.size < 2:
         raise ValueError(
             "t_eval must be a 1-D array of at least two times (the initial time "
@@ -59,18 +50,7 @@ def _check_velocity(value, name, X, n):
     A 1-D single-output model predicts shape (n_points,): accepted when n == 1.
     """
     expected = (X.shape[0], n)
-    if np.iscomplexobj(value):
-        # casting would drop the imaginary part with only a warning
-        raise ValueError(
-            f"{name}(X) must return a real array of shape {expected}; got complex values"
-        )
-    try:
-        velocity = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"{name}(X) must return a numeric array of shape {expected}; got "
-            f"{type(value).__name__} ({exc})"
-        ) from None
+    velocity = real_array(value, f"{name}(X) must return", ValueError, shape=expected)
     if n == 1 and velocity.shape == expected[:1]:
         velocity = velocity[:, None]
     if velocity.shape != expected:

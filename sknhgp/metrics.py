@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from ._callables import real_array
 from ._rollout import rollout
 
 __all__ = [
@@ -15,12 +16,7 @@ __all__ = [
 
 def _as_values(value, name, min_ndim=1):
     """``value`` as a non-empty float array of at least ``min_ndim`` axes, or a clear error."""
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"{name} must be a numeric array; it could not be converted ({exc})"
-        ) from None
+    array = real_array(value, f"{name} must be", ValueError)
     if array.ndim < min_ndim:
         raise ValueError(f"{name} must have at least {min_ndim} axis(es); got shape {array.shape}")
     if array.size == 0:

@@ -4,8 +4,8 @@ What every estimator does the same way lives here: validation of X and y, the
 all-or-nothing fit, the packed parameter vector and the optimiser loop with
 restarts, the guard rails on the fitted model, and prediction and sampling
 through a :class:`~sknhgp._posterior.FieldPosterior` (the prior when unfitted).
-A subclass says only how it infers: ``_build(data)`` returns the fitted
-posterior and attributes (as GPflow's GPR and SGPR are siblings of one model
+A subclass says only how it infers: ``_build(data, one_dimensional)``
+returns the fitted posterior and attributes (as GPflow's GPR and SGPR are siblings of one model
 class; scikit-learn's ``_gpr.py`` for the shell).
 """
 
@@ -23,7 +23,7 @@ from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import validate_data
 
-from ._callables import evaluate_prior_mean
+from ._callables import evaluate_prior_mean, real_array
 from ._constants import fitted_copy, free_constants
 from ._likelihood import unexplained
 from ._noise import _contains_white, white_noise
@@ -306,15 +306,9 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
     def _fit(self, X, y):
         """Everything a fit sets, as a dict of attributes; ``self`` is not changed
         (but for validate_data's n_features_in_, restored by fit on failure)."""
-        if hasattr(y, "dtype") and y.dtype.kind in "OUS" or isinstance(y, (list, tuple)):
-            try:
-                np.asarray(y, dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"y must be numeric (vectors of the field): {exc}") from exc
+        if y is not None:  # converted first, as validate_data's errors do not name y
+            y = real_array(y, "y must be", ValueError)
         X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
-        if y.dtype.kind not in "fiub":
-            raise ValueError(f"y must be numeric; got an array of dtype {y.dtype}")
-        y = np.asarray(y, dtype=np.float64)
         Y = np.array(y.reshape(y.shape[0], -1), dtype=np.float64, copy=True)
         n_samples = Y.shape[0]
         alpha = np.asarray(self.alpha, dtype=np.float64)
@@ -536,7 +530,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         parameters = self._make_parameters(data, kernel, constraint, metric)
         model = self._make_model(data, parameters)
         training = model.training
-        if np.any(training.off_energy > 0) and not _contains_white(kernel):
+        if not _contains_white(kernel):
             bad = unexplained(training.basis, data.noise_floor, training.off_energy, training.energy)
             if np.any(bad):
                 raise ValueError(

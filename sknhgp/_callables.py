@@ -29,8 +29,8 @@ def real_array(value, requirement, error=TypeError, shape=None):
     except (TypeError, ValueError) as exc:
         raise error(f"{wanted.format('numeric')}, got {type(value).__name__} ({exc})") from None
     raise error(
-        f"{wanted.format('real')}, got complex values (dtype {array.dtype}): "
-        "return the real part if it is meant"
+        f"{wanted.format('real')}, got complex values (dtype {array.dtype}). Complex "
+        "data not supported: return the real part if it is meant"
     )
 
 

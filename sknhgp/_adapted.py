@@ -55,13 +55,13 @@ class _AdaptedPosterior:
 
     @property
     def width(self):
-        return max(len(self.gps or ()) * self.gps[0].X_train_.shape[0], 1) if self.gps else 1
+        """Kernel columns a query point needs: N per coordinate (asked of fitted posteriors)."""
+        return sum(gp.X_train_.shape[0] for gp in self.gps)
 
     def at(self, X):
         B = evaluate_basis(self.basis, X, self.n_outputs)
         n = B.shape[1]
-        mu = (np.zeros((X.shape[0], n)) if self.prior_mean_func is None else
-              evaluate_prior_mean(self.prior_mean_func, X, n, self.one_dimensional))
+        mu = evaluate_prior_mean(self.prior_mean_func, X, n, self.one_dimensional)
         return _AdaptedQuery(X, B, np.einsum("imn,in->im", np.linalg.pinv(B), mu), self.one_dimensional)
 
     def _gps(self, q):

@@ -154,6 +154,15 @@ class Parameters:
         return start
 
 
+class Model:
+    """The objective of ``data`` as a function of the packed ``parameters``; the
+    targets' frames at the initial constants (all of them without constants)."""
+
+    def __init__(self, data, parameters):
+        self.data, self.parameters = data, parameters
+        self.training = data.in_frames(parameters.constraint, parameters.metric)
+
+
 def maximise(objective, parameters, optimizer, n_restarts, rng):
     """The vector of the highest objective over the optimiser runs from the
     current vector and ``n_restarts`` random starts.
@@ -328,7 +337,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
             )
         X_train = np.copy(X) if self.copy_X_train else X
         data = TrainingData(
-            X_train, Y, self._prior_mean_at(X_train, Y.shape[1], y.ndim == 1),
+            X_train, Y, evaluate_prior_mean(self.prior_mean, X_train, Y.shape[1], y.ndim == 1),
             np.array(np.broadcast_to(alpha, (n_samples,))),
         )
         posterior, attributes = self._build(data, y.ndim == 1)
@@ -347,11 +356,6 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
     def _normalises_any_scale(self):
         """Whether targets of any magnitude are brought to unit scale before use."""
         return False
-
-    def _prior_mean_at(self, X, n_outputs, one_dimensional):
-        if self.prior_mean is None:
-            return np.zeros((X.shape[0], n_outputs))
-        return evaluate_prior_mean(self.prior_mean, X, n_outputs, one_dimensional)
 
     # ------------------------------------------------------------------- predict
     def _posterior_or_prior(self):
@@ -566,7 +570,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                 for role, name, _ in parameters.constants
             },
             "noise_variance_": white_noise(point.kernel)[0] * data.scale**2,
-            "log_marginal_likelihood_value_": value,
+            "log_marginal_likelihood_value_": np.float64(value),
             "_model": model,
             "_packing": Parameters(point.kernel, point.constraint, point.metric, point.inducing,
                                    parameters.inducing_bounds),

@@ -54,10 +54,10 @@ class DenseGram:
         Lower Cholesky factor of G.
     """
 
+    copies = 1  # reduced outputs per row of L
+
     def __init__(self, L):
         self.L = L
-
-    copies = 1  # reduced outputs per row of L
 
     @property
     def size(self):

@@ -239,10 +239,7 @@ class FieldPosterior:
                 self.prior_mean_func, "prior_mean", X).shape[1:]
             n_outputs, one_dimensional = (1, True) if width in (1, ()) else (width[0], False)
         basis = frames(X, n_outputs, self.constraint, self.metric)[0]
-        if self.prior_mean_func is None:
-            mu = np.zeros((X.shape[0], basis.n_outputs))
-        else:
-            mu = evaluate_prior_mean(self.prior_mean_func, X, basis.n_outputs, one_dimensional)
+        mu = evaluate_prior_mean(self.prior_mean_func, X, basis.n_outputs, one_dimensional)
         return Query(X, basis, mu, one_dimensional)
 
     def mean(self, q):

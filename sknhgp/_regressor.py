@@ -8,14 +8,14 @@ metric (see _constants), and the exact posterior (see _posterior).
 
 import numpy as np
 
-from ._base import BaseProjectedGP
+from ._base import BaseProjectedGP, Model
 from ._constants import constant_gradient, geometry_derivatives
 from ._likelihood import exact_likelihood
 from ._noise import signal_kernel, white_noise
 from ._posterior import ExactPosterior
 
 
-class ExactModel:
+class ExactModel(Model):
     """The exact likelihood of ``data`` as a function of the packed parameter vector.
 
     Parameters
@@ -24,11 +24,6 @@ class ExactModel:
     parameters : Parameters
         The packing: kernel theta, then the learned constants.
     """
-
-    def __init__(self, data, parameters):
-        self.data, self.parameters = data, parameters
-        # The targets' frames at the initial constants (all of them without constants).
-        self.training = data.in_frames(parameters.constraint, parameters.metric)
 
     def _evaluate(self, vector, eval_gradient):
         point = self.parameters.unpack(vector)

@@ -38,7 +38,7 @@ from ._cross_gradient import (
     cross_kernel_input_gradient,
     diag_kernel_gradient,
 )
-from ._base import BaseProjectedGP, Parameters
+from ._base import BaseProjectedGP, Model, Parameters
 from ._gram import DenseGram
 from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
@@ -257,7 +257,7 @@ def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w,
     return grad + noise_adjoint * noise_grad, inducing
 
 
-class SparseModel:
+class SparseModel(Model):
     """Titsias' bound of ``data`` as a function of the packed parameter vector.
 
     Parameters
@@ -267,10 +267,6 @@ class SparseModel:
         The packing: kernel theta, then (with ``optimize_inducing``) the
         inducing inputs; no constants.
     """
-
-    def __init__(self, data, parameters):
-        self.data, self.parameters = data, parameters
-        self.training = data.in_frames(parameters.constraint, parameters.metric)
 
     def _bound(self, vector, eval_gradient):
         point = self.parameters.unpack(vector)

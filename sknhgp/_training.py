@@ -57,17 +57,26 @@ class TrainingData:
     def normalised(self, constraint, metric):
         """These data with a normalisation that commutes with the constraint.
 
-        The per-output mean of the residual y - f_p - P mu joins the prior mean
-        (and is projected with it); a single scale, the RMS of the centred
-        residual over all outputs, divides every output (a per-output scale
-        would rotate D_q). The RMS is taken relative to the largest entry so
-        that it neither overflows nor underflows.
+        The offset is the constant c whose projection best explains the
+        residual r = y - f_p - P mu in least squares,
+
+            c = argmin sum_i ||r_i - P_i c||^2,  (sum_i P_i^T P_i) c = sum_i P_i^T r_i,
+
+        (P_i = P(q_i), or P_M(q_i) with a metric; the minimum-norm solution
+        where D_q never spans a direction). It joins the prior mean, so the
+        prior mean of f is P(q) c. Where every point shares one frame this is
+        the per-output mean of r, scikit-learn's centring; where the frames turn
+        with q (the disk's P(q) turns with phi) the mean of r is not: for the
+        disk it halves the prior rolling rate. A single scale, the RMS of the
+        centred residual over all outputs, divides every output (a per-output
+        scale would rotate D_q). The RMS is taken relative to the largest entry
+        so that it neither overflows nor underflows.
         """
         with np.errstate(over="ignore"):  # the energies of huge targets are not used here
             training = self.in_frames(constraint, metric)
-        residual = training.residual
-        offset = residual.mean(axis=0)
-        centred = residual - training.basis.project(np.broadcast_to(offset, residual.shape))
+        residual, basis = training.residual, training.basis
+        offset = least_squares_offset(basis, residual)
+        centred = residual - basis.project(np.broadcast_to(offset, residual.shape))
         peak = np.max(np.abs(centred), initial=0.0)
         if peak == 0:  # constant targets: nothing to scale
             return replace(self, offset=offset)
@@ -80,3 +89,20 @@ class TrainingData:
                 f"{high:.1g}] first."
             )
         return replace(self, offset=offset, scale=float(scale))
+
+
+def least_squares_offset(basis, residual):
+    """The constant c minimising sum_i ||residual_i - P_i c||^2 (minimum norm).
+
+    With one frame at every point P_i = P, and the mean of the residual is a
+    solution (P c = P mean); it is returned as is, so that without a
+    constraint the centring is scikit-learn's to the last bit.
+    """
+    peak = np.max(np.abs(residual), initial=0.0)
+    if basis.shared or peak == 0 or not np.isfinite(peak):
+        return residual.mean(axis=0)
+    # Scaled by the peak so that the normal equations neither overflow nor underflow.
+    P = basis.projector()
+    normal = np.einsum("ikn,ikl->nl", P, P)
+    right = np.einsum("ikn,ik->n", P, residual / peak)
+    return peak * np.linalg.lstsq(normal, right, rcond=None)[0]

@@ -71,8 +71,8 @@ def _kernel(system):
 def make_models(system, guess):
     """The compared estimators, by name."""
     kernel = _kernel(system)
-    known = {"prior_mean": system.nominal_acceleration, "normalize_y": True}
-    guessed = {"prior_mean": guess.nominal_acceleration, "normalize_y": True}
+    known = {"prior_mean": system.nominal_acceleration, "normalize_y": False}
+    guessed = {"prior_mean": guess.nominal_acceleration, "normalize_y": False}
     fixed = {name + "_bounds": "fixed" for name in guess.parametric_constraint().learnable}
     # The inertia ratios stay at their guesses: the GP's free acceleration g absorbs
     # any change of P_M within D_q, so the likelihood is nearly flat in them.

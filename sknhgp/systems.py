@@ -213,13 +213,17 @@ class VerticalRollingDisk(NonholonomicSystem):
     delta = epsilon (0.60 sin(phi - theta) + 0.25 cos 2 theta,
     0.50 cos(phi + theta) - 0.20 sin 2 phi), as in the paper.
 
-    Choices where the paper is silent (parameters here): the training
-    trajectories are as long as the test one (``train_horizon=25``, so the
-    training states cover the angles the test trajectory visits); the 120
+    The protocol's defaults are the paper's where its numbers pin them down.
+    The test trajectory starts at the first training start (0, 0, 0.2, 0.1):
+    from there the nominal model's mean and final planar errors over T = 25
+    are Table 2's nominal row to six digits (0.449343, 1.302615). The
+    training trajectories are 10 s long (``train_horizon=10``): Table 1's
+    learned noise variances, in normalised units, give back sigma = 0.03 at
+    that horizon, and its x' and y' noise levels match it (a 25 s horizon
+    gives values outside Table 1's). Where the paper is silent: the 120
     training states are drawn at random without replacement from the
-    3 x 501 states of the three trajectories; y is observed at the perturbed
-    state (``observe_at_perturbed=True``); the test trajectory starts at
-    (0, 0, 0, 0).
+    3 x 201 states of the three trajectories, and y is observed at the
+    perturbed state (``observe_at_perturbed=True``).
 
     Parameters
     ----------
@@ -254,8 +258,8 @@ class VerticalRollingDisk(NonholonomicSystem):
     def __init__(
         self, radius=1.0, Omega=1.0, omega=0.35, epsilon=0.18, *,
         initial_conditions=((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5)),
-        dt=0.05, train_horizon=25.0, n_train=120, state_noise=0.05, noise=0.03,
-        observe_at_perturbed=True, test_initial_condition=(0, 0, 0, 0), test_horizon=25.0,
+        dt=0.05, train_horizon=10.0, n_train=120, state_noise=0.05, noise=0.03,
+        observe_at_perturbed=True, test_initial_condition=(0, 0, 0.2, 0.1), test_horizon=25.0,
     ):
         self.radius = radius
         self.Omega = Omega

@@ -1,6 +1,8 @@
 """The rolling-disk demonstration reproduces the paper's claims; examples run."""
 
+import contextlib
 import importlib.util
+import io
 import runpy
 import sys
 from pathlib import Path
@@ -19,60 +21,89 @@ def load(name):
 
 
 @pytest.fixture(scope="module")
-def disk_demo():
-    demo = load("plot_rolling_disk")
-    metrics, curves = demo.compare(list(range(5)), verbose=False)
-    means = {
-        model: {key: np.mean([run[key] for run in runs]) for key in runs[0]}
-        for model, runs in metrics.items()
-    }
-    return demo, means, curves
+def disk_demo(tmp_path_factory):
+    """The rolling-disk example as a user runs it, on 5 seeds: its results and output."""
+    pytest.importorskip("matplotlib")
+    output = tmp_path_factory.mktemp("figures")
+    argv, printed = sys.argv, io.StringIO()
+    sys.argv = ["plot_rolling_disk.py", "--seeds", "5", "--output-dir", str(output)]
+    try:
+        with contextlib.redirect_stdout(printed):
+            namespace = runpy.run_path(str(EXAMPLES / "plot_rolling_disk.py"), run_name="__main__")
+    finally:
+        sys.argv = argv
+    return namespace, printed.getvalue(), output
+
+
+def means(metrics):
+    return {model: {key: np.mean([run[key] for run in runs]) for key in runs[0]}
+            for model, runs in metrics.items()}
 
 
 NH_MODELS = ["NH GP", "NH GP, adapted coordinates"]
 STANDARD = "standard GP (per output)"
 
 
-def test_nh_gp_halves_the_field_error(disk_demo):
-    _, means, _ = disk_demo
+def test_the_nominal_row_is_the_papers(disk_demo):
+    nominal = disk_demo[0]["headline"]["nominal"][0]
+    assert nominal["mean planar error"] == pytest.approx(0.449343, abs=1e-3)
+    assert nominal["final planar error"] == pytest.approx(1.302615, abs=1e-3)
+
+
+@pytest.mark.parametrize("table", ["headline", "long"])
+def test_nh_gps_halve_the_field_error_and_are_exactly_admissible(disk_demo, table):
+    result = means(disk_demo[0][table])
     for model in NH_MODELS:
-        assert means[model]["mean field error"] <= 0.6 * means[STANDARD]["mean field error"]
+        assert result[model]["mean field error"] <= 0.6 * result[STANDARD]["mean field error"]
+        assert result[model]["max constraint violation"] <= 1e-12
+    assert result[STANDARD]["max constraint violation"] > 1e-2
 
 
-def test_nh_gp_is_exactly_admissible_and_the_standard_gp_is_not(disk_demo):
-    _, means, _ = disk_demo
+def test_headline_trajectory_errors(disk_demo):
+    result = means(disk_demo[0]["headline"])
+    assert result["NH GP"]["mean planar error"] < 0.85 * result[STANDARD]["mean planar error"]
     for model in NH_MODELS:
-        assert means[model]["max constraint violation"] <= 1e-12
-    assert means[STANDARD]["max constraint violation"] > 1e-2
+        assert result[model]["final planar error"] < result["nominal"]["final planar error"]
+        assert result[model]["final planar error"] < result[STANDARD]["final planar error"]
 
 
-def test_trajectory_errors(disk_demo):
-    _, means, _ = disk_demo
-    adapted = means["NH GP, adapted coordinates"]
-    assert adapted["mean planar error"] < means[STANDARD]["mean planar error"]
+def test_the_heading_rate_drives_the_planar_error(disk_demo):
+    """The constraint ties (x', y') to theta' and says nothing of phi': with the
+    true heading rate the NH GPs track the path 3x better than the standard GP,
+    with only the heading rate learned they keep their whole planar error."""
+    result = means(disk_demo[0]["headline"])
+    standard = result[STANDARD]
     for model in NH_MODELS:
-        assert means[model]["final planar error"] < means["nominal"]["final planar error"]
+        nh = result[model]
+        assert nh["planar-velocity error"] < 0.5 * standard["planar-velocity error"]
+        assert nh["planar error, true phi'"] < 0.5 * standard["planar error, true phi'"]
+        assert nh["planar error, only phi' learned"] > 0.8 * nh["mean planar error"]
 
 
-def test_why_the_planar_error_gains_less_than_the_field_error(disk_demo):
-    """The constraint ties (x', y') to theta' but says nothing of the heading rate
-    phi', which drives the planar drift: the NH GP cuts the planar-velocity error,
-    not the heading-rate error."""
-    _, means, _ = disk_demo
-    for model in NH_MODELS:
-        assert means[model]["mean planar-velocity error"] < 0.5 * means[STANDARD]["mean planar-velocity error"]
-        assert means[model]["mean heading-rate error"] > 0.8 * means[STANDARD]["mean heading-rate error"]
+def test_the_adapted_heading_model_is_the_standard_gps(disk_demo):
+    """nu_2 = phi' for the disk: the adapted GP of nu_2 is the standard GP of
+    output 3, so their heading-rate errors agree seed by seed, while their
+    rolling-rate models (and planar errors) differ."""
+    headline = disk_demo[0]["headline"]
+    for adapted, standard in zip(headline["NH GP, adapted coordinates"], headline[STANDARD]):
+        for key in ("heading-rate bias", "planar error, only phi' learned"):
+            assert adapted[key] == pytest.approx(standard[key], rel=1e-6, abs=1e-9)
+        assert adapted["mean planar error"] != pytest.approx(standard["mean planar error"],
+                                                             rel=1e-3)
 
 
-def test_figures_are_saved(disk_demo, tmp_path):
-    pytest.importorskip("matplotlib")
-    demo, _, curves = disk_demo
-    paths = demo.plot(curves, tmp_path)
-    assert [p.name for p in paths] == [
-        "rolling_disk_trajectories.png", "rolling_disk_planar_error.png",
-        "rolling_disk_constraint_violation.png", "rolling_disk_field_error.png",
-    ]
+def test_figures_are_saved_and_no_absolute_path_is_printed(disk_demo):
+    _, printed, output = disk_demo
+    names = ["trajectories", "planar_error", "constraint_violation", "field_error", "summary"]
+    paths = [output / f"rolling_disk_{name}.png" for name in names]
     assert all(p.stat().st_size > 10_000 for p in paths)
+    assert "Table 2" in printed and str(output.parent) not in printed
+
+
+def test_the_options_fall_back_to_the_defaults_in_a_notebook(disk_demo, monkeypatch):
+    """In Jupyter sys.argv is the kernel's: the example must not fail on it."""
+    monkeypatch.setattr(sys, "argv", ["ipykernel_launcher.py", "-f", "kernel-1.json"])
+    assert disk_demo[0]["options"]().seeds == 10
 
 
 @pytest.mark.parametrize("script", ["quickstart.py", "plot_kinematic_car.py"])
@@ -87,7 +118,7 @@ def test_other_examples_run(script, tmp_path, monkeypatch, capsys):
 @pytest.fixture(scope="module")
 def second_order_demo():
     demo = load("plot_second_order")
-    results = demo.compare(list(range(3)), verbose=False)
+    results = demo.compare(list(range(5)), verbose=False)  # the README table's seeds
     means = {
         system: {
             model: {key: np.mean([run[key] for run in runs]) for key in runs[0]}

@@ -27,7 +27,9 @@ towards its bound even on noise-free data). It stays at its guess here.
 Every model has the same kernel, a squared exponential on (angles,
 velocities) plus a WhiteKernel, and as prior mean the frictionless
 acceleration of its own nominal model (with the guessed constants for the last
-two). Metrics on the test trajectory: the RMS acceleration error, the largest
+two), and no data centring (``normalize_y=False``: the prior mean already
+centres the targets, and centring on a constant fitted to the data does worse
+here). Metrics on the test trajectory: the RMS acceleration error, the largest
 violation ``|A q'' - b|`` of the true constraint, and the position error of a
 second-order rollout of the learned model. Run
 ``python examples/plot_second_order.py --help`` for the options.

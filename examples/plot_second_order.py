@@ -47,6 +47,10 @@ from sknhgp import NonholonomicGPRegressor, rollout_second_order
 from sknhgp.kernels import ActiveDims
 from sknhgp.systems import SecondOrderRollingDisk, SecondOrderUnicycle
 
+# %%
+# The systems, and the constants a user would guess
+# -------------------------------------------------
+
 # The wrong constants a user starts from (the truth: R = 1, I / m = 0.5, skew 0).
 DISK_GUESS = {"radius": 0.8, "axle_inertia": 0.3}
 UNICYCLE_GUESS = {"skew": 0.15}
@@ -60,6 +64,13 @@ def systems(n_train=60):
         "rolling disk": (disk, SecondOrderRollingDisk(n_train=n_train, **DISK_GUESS)),
         "unicycle": (unicycle, SecondOrderUnicycle(n_train=n_train, **UNICYCLE_GUESS)),
     }
+
+
+# %%
+# The models
+# ----------
+# One kernel for all, on the angles and velocities; the prior mean is each
+# model's nominal acceleration.
 
 
 def _kernel(system):
@@ -91,6 +102,11 @@ def make_models(system, guess):
             kernel, constraint=guess.parametric_constraint(),
             metric=guess.parametric_metric(**fixed_metric), **guessed),
     }
+
+
+# %%
+# Metrics on the test trajectory
+# ------------------------------
 
 
 def true_constants(system):
@@ -183,19 +199,33 @@ def plot(results, directory="."):
     return path
 
 
-def main():
+# %%
+# Options: the number of seeds and of training samples (the defaults in a
+# notebook, where the command line is the kernel's).
+
+
+def options():
     parser = argparse.ArgumentParser(description="Second-order NH GPs: Gauss and learned constants.")
     parser.add_argument("--seeds", type=int, default=5, help="number of seeds (default 5)")
     parser.add_argument("--n-train", type=int, default=60, help="training samples (default 60)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    args = parser.parse_args()
-    results = compare(list(range(args.seeds)), args.n_train, verbose=not args.quiet)
-    print(table(results))
-    try:
-        print("saved", plot(results))
-    except ImportError:
-        print("matplotlib is not installed: no figure")
+    return parser.parse_known_args()[0]
 
 
-if __name__ == "__main__":
-    main()
+args = options()
+
+# %%
+# Fit every model on every system and seed
+# -----------------------------------------
+
+results = compare(list(range(args.seeds)), args.n_train, verbose=not args.quiet)
+print(table(results))
+
+# %%
+# The rollouts of the first seed
+# ------------------------------
+
+try:
+    print("saved", plot(results).name)
+except ImportError:
+    print("matplotlib is not installed: no figure")

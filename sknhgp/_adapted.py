@@ -191,14 +191,23 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         }
 
     def _check_off_distribution(self, data, B, B_pinv, nu, estimators):
-        """The guard rail of the projected estimators, with the coordinates' mean
-        noise variance (in the units of nu) as the ambient one."""
+        """The guard rail of the projected estimators, with the ambient noise
+        variance that the coordinates' noise implies.
+
+        Ambient noise sigma^2 I gives nu = B^+ y the noise covariance
+        sigma^2 (B^T B)^-1, so coordinate j's noise variance estimates sigma^2
+        times the mean of [(B^T B)^-1]_jj = ||row j of B^+||^2; the estimates
+        of the coordinates are averaged.
+        """
         residual = data.Y - data.mu
         off = residual - np.einsum("inm,im->in", B, np.einsum("imn,in->im", B_pinv, residual))
         scales = np.std(nu, axis=0) if self.normalize_y else np.ones(nu.shape[1])
         scales[scales == 0] = 1.0
+        gains = np.mean(np.sum(B_pinv**2, axis=2), axis=0)  # mean [(B^T B)^-1]_jj
+        gains[gains == 0] = 1.0
         noise = np.mean([
-            white_noise(gp.kernel_)[0] * scale**2 for gp, scale in zip(estimators, scales)
+            white_noise(gp.kernel_)[0] * scale**2 / gain
+            for gp, scale, gain in zip(estimators, scales, gains)
         ]) + data.noise_floor
         rank = data.n_outputs - np.linalg.matrix_rank(B)  # constrained directions per point
         kernel = default_kernel() if self.kernel is None else self.kernel

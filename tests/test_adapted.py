@@ -1,14 +1,17 @@
 """The adapted-coordinates variant: admissible, and the paper's model exactly."""
 
 import pickle
+import warnings
 
 import numpy as np
+import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import violation
 from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
+from sknhgp.kernels import ActiveDims
 from sknhgp.systems import VerticalRollingDisk
 
 DISK = VerticalRollingDisk()
@@ -100,3 +103,31 @@ def test_one_dimensional_targets_and_prior_mean():
     gp = AdaptedCoordinatesGPRegressor(basis=line, prior_mean=lambda Z: Z[:, 0]).fit(X, y[:, 0])
     assert gp.predict(X_test).shape == (len(X_test),)
     assert gp.sample_y(X_test, 3).shape == (len(X_test), 3)
+
+
+class ScaledBasis:
+    """The disk's basis with its columns scaled: the same D_q in other units of nu."""
+
+    def __init__(self, scales):
+        self.scales = np.asarray(scales, float)
+
+    def __call__(self, X):
+        return DISK.basis(X) * self.scales
+
+
+@pytest.mark.parametrize("scales", [(1.0, 1.0), (10.0, 0.1), (0.05, 3.0)])
+def test_guard_rail_uses_the_ambient_noise_the_coordinates_imply(scales):
+    """nu = B^+ y carries noise sigma^2 (B^T B)^-1, not sigma^2: on admissible
+    data with exactly the ambient noise, no basis scaling may raise the
+    off-distribution warning; data off D_q must."""
+    kernel = C(1.0) * ActiveDims(RBF([1.0, 1.0]), [2, 3]) + WhiteKernel(1e-2)
+    basis = ScaledBasis(scales)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        for seed in range(6):
+            X, y = VerticalRollingDisk(train_horizon=10.0).training_data(random_state=seed)
+            AdaptedCoordinatesGPRegressor(kernel, basis=basis, normalize_y=True).fit(X, y)
+    X, y = DISK.training_data(random_state=0)
+    sideways = DISK.constraint(X)[:, 0, :] * 0.2  # a slip the basis cannot hold
+    with pytest.warns(UserWarning, match="outside D_q"):
+        AdaptedCoordinatesGPRegressor(kernel, basis=basis, normalize_y=True).fit(X, y + sideways)

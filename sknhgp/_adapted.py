@@ -6,7 +6,12 @@ import numpy as np
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.utils import check_random_state
 
-from ._base import BaseNonholonomicGP, check_off_distribution, default_kernel
+from ._base import (
+    BaseNonholonomicGP,
+    check_off_distribution,
+    default_kernel,
+    kernel_hyperparameters,
+)
 from ._callables import evaluate_basis, evaluate_prior_mean
 from ._noise import _contains_white, white_noise
 
@@ -51,8 +56,6 @@ class _AdaptedPosterior:
     prior_mean_func: object
     n_outputs: int | None
     one_dimensional: bool
-    scale = 1.0  # each coordinate's GP normalises its own targets
-
     @property
     def width(self):
         """Kernel columns a query point needs: N per coordinate (asked of fitted posteriors)."""
@@ -75,8 +78,13 @@ class _AdaptedPosterior:
         spread = np.stack([gp.predict(q.X, return_std=True)[1] for gp in self._gps(q)])
         return np.sqrt(np.einsum("inm,mi->in", q.B**2, spread**2))
 
+    independent = False  # f = B nu couples the outputs
+
     def covariance(self, q):
-        return _AdaptedCovariance(self._gps(q), q)
+        return _AdaptedCovariance(self._gps(q), q).dense()
+
+    def draws(self, q, rng, n_samples):
+        return _AdaptedCovariance(self._gps(q), q).sample(rng, n_samples)
 
 
 class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
@@ -110,6 +118,11 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         coordinates B^+ mu are the GP's prior mean, so it is projected.
     alpha, optimizer, n_restarts_optimizer, normalize_y, copy_X_train, random_state
         Passed to each coordinate's GaussianProcessRegressor.
+    n_targets : int, default=None
+        The dimension n of the field, checked against y and the basis; the
+        unfitted prior takes it from the basis.
+    verbose : int, default=0
+        1 or more prints each coordinate's fit (its log marginal likelihood).
 
     Attributes
     ----------
@@ -121,6 +134,14 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         Sum of their log marginal likelihoods.
     n_outputs_ : int
         Dimension n of the field.
+    hyperparameters_ : dict
+        Each coordinate's free kernel hyperparameters in natural units, keyed
+        ``nu<j>__<name>`` (in the units of that coordinate's normalised
+        targets when ``normalize_y=True``), and ``noise_variance``.
+    noise_variance_ : float
+        The ambient noise variance sigma^2 that the coordinates' WhiteKernel
+        levels imply (nu = B^+ y carries sigma^2 (B^T B)^-1); used by
+        :meth:`predict_y` and the off-distribution guard rail.
     n_features_in_ : int
         Number of features seen during fit.
 
@@ -145,7 +166,7 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
     def __init__(
         self, kernel=None, *, basis, prior_mean=None, alpha=1e-10,
         optimizer="fmin_l_bfgs_b", n_restarts_optimizer=0, normalize_y=False,
-        copy_X_train=True, random_state=None,
+        copy_X_train=True, n_targets=None, random_state=None, verbose=0,
     ):
         self.kernel = kernel
         self.basis = basis
@@ -155,7 +176,9 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         self.n_restarts_optimizer = n_restarts_optimizer
         self.normalize_y = normalize_y
         self.copy_X_train = copy_X_train
+        self.n_targets = n_targets
         self.random_state = random_state
+        self.verbose = verbose
 
     def _coordinate_gp(self, random_state=None):
         return GaussianProcessRegressor(
@@ -170,48 +193,61 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         B_pinv = np.linalg.pinv(B)
         nu = np.einsum("imn,in->im", B_pinv, data.Y - data.mu)
         rng = check_random_state(self.random_state)
-        estimators = [
-            self._coordinate_gp(rng.randint(np.iinfo(np.int32).max)).fit(data.X, nu[:, j])
-            for j in range(nu.shape[1])
-        ]
+        estimators = []
+        for j in range(nu.shape[1]):
+            estimators.append(self._coordinate_gp(rng.randint(np.iinfo(np.int32).max)))
+            estimators[-1].fit(data.X, nu[:, j])
+            if self.verbose:
+                print(f"[{type(self).__name__}] coordinate {j + 1}/{nu.shape[1]}: log marginal "
+                      f"likelihood {estimators[-1].log_marginal_likelihood_value_:.6g}, "
+                      f"kernel {estimators[-1].kernel_}", flush=True)
         lml = np.float64(sum(gp.log_marginal_likelihood_value_ for gp in estimators))
         if not (np.isfinite(lml) and all(np.all(np.isfinite(gp.alpha_)) for gp in estimators)):
             raise ValueError(
                 "A coordinate's GP has a non-finite log marginal likelihood or weights: "
                 "check the kernel, or raise 'alpha'."
             )
-        self._check_off_distribution(data, B, B_pinv, nu, estimators)
+        noise = self._ambient_noise(B_pinv, estimators)
+        self._check_off_distribution(data, B, B_pinv, noise + data.noise_floor)
         posterior = _AdaptedPosterior(
             estimators, None, self.basis, self.prior_mean, data.n_outputs, one_dimensional
         )
         return posterior, {
             "estimators_": estimators,
             "kernels_": [gp.kernel_ for gp in estimators],
+            "noise_variance_": noise,
+            "hyperparameters_": {
+                **{f"nu{j + 1}__{name}": value for j, gp in enumerate(estimators)
+                   for name, value in kernel_hyperparameters(gp.kernel_).items()},
+                "noise_variance": noise,
+            },
             "log_marginal_likelihood_value_": lml,
         }
 
-    def _check_off_distribution(self, data, B, B_pinv, nu, estimators):
-        """The guard rail of the projected estimators, with the ambient noise
-        variance that the coordinates' noise implies.
+    @staticmethod
+    def _ambient_noise(B_pinv, estimators):
+        """The ambient noise variance sigma^2 that the coordinates' noise implies.
 
         Ambient noise sigma^2 I gives nu = B^+ y the noise covariance
-        sigma^2 (B^T B)^-1, so coordinate j's noise variance estimates sigma^2
-        times the mean of [(B^T B)^-1]_jj = ||row j of B^+||^2; the estimates
-        of the coordinates are averaged.
+        sigma^2 (B^T B)^-1, so coordinate j's noise variance (in the units of
+        nu) estimates sigma^2 times the mean of [(B^T B)^-1]_jj = ||row j of
+        B^+||^2; the estimates of the coordinates are averaged.
         """
+        gains = np.mean(np.sum(B_pinv**2, axis=2), axis=0)
+        gains[gains == 0] = 1.0
+        return float(np.mean([
+            white_noise(gp.kernel_)[0] * gp._y_train_std**2 / gain
+            for gp, gain in zip(estimators, gains)
+        ]))
+
+    def _check_off_distribution(self, data, B, B_pinv, noise):
+        """The guard rail of the projected estimators, with the implied ambient noise."""
         residual = data.Y - data.mu
         off = residual - np.einsum("inm,im->in", B, np.einsum("imn,in->im", B_pinv, residual))
-        scales = np.std(nu, axis=0) if self.normalize_y else np.ones(nu.shape[1])
-        scales[scales == 0] = 1.0
-        gains = np.mean(np.sum(B_pinv**2, axis=2), axis=0)  # mean [(B^T B)^-1]_jj
-        gains[gains == 0] = 1.0
-        noise = np.mean([
-            white_noise(gp.kernel_)[0] * scale**2 / gain
-            for gp, scale, gain in zip(estimators, scales, gains)
-        ]) + data.noise_floor
         rank = data.n_outputs - np.linalg.matrix_rank(B)  # constrained directions per point
         kernel = default_kernel() if self.kernel is None else self.kernel
         check_off_distribution(rank, np.sum(off**2, axis=1), noise, _contains_white(kernel))
 
     def _prior(self):
-        return _AdaptedPosterior(None, self._coordinate_gp(), self.basis, self.prior_mean, None, False)
+        return _AdaptedPosterior(None, self._coordinate_gp(), self.basis, self.prior_mean,
+                                 self.n_targets, self.n_targets == 1)

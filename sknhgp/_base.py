@@ -9,6 +9,7 @@ returns the fitted posterior and attributes (as GPflow's GPR and SGPR are siblin
 class; scikit-learn's ``_gpr.py`` for the shell).
 """
 
+import time
 import warnings
 from dataclasses import dataclass
 from numbers import Integral, Real
@@ -21,7 +22,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel
 from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
-from sklearn.utils.validation import validate_data
+from sklearn.utils.validation import _num_samples, validate_data
 
 from ._callables import evaluate_prior_mean, real_array
 from ._constants import fitted_copy, free_constants
@@ -163,19 +164,28 @@ class Model:
         self.training = data.in_frames(parameters.constraint, parameters.metric)
 
 
-def maximise(objective, parameters, optimizer, n_restarts, rng):
+def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name="fit"):
     """The vector of the highest objective over the optimiser runs from the
     current vector and ``n_restarts`` random starts.
 
     ``objective(vector, eval_gradient)`` returns the value (and gradient) and
     raises :class:`numpy.linalg.LinAlgError` where it is undefined, which the
-    optimiser sees as +inf.
+    optimiser sees as +inf. ``verbose`` 1 prints each run's result, 2 also
+    every evaluation.
     """
+    evaluations = [0]
 
     def obj_func(vector, eval_gradient=True):
+        evaluations[0] += 1
         try:
             value = objective(np.asarray(vector, dtype=np.float64), eval_gradient)
         except np.linalg.LinAlgError:
+            value = None
+        if verbose >= 2:
+            shown = "undefined" if value is None else f"{(value[0] if eval_gradient else value):.6g}"
+            print(f"[{name}]   evaluation {evaluations[0]}: log marginal likelihood {shown}",
+                  flush=True)
+        if value is None:
             return (np.inf, np.zeros_like(vector)) if eval_gradient else np.inf
         if eval_gradient:
             return -value[0], -value[1]
@@ -185,7 +195,9 @@ def maximise(objective, parameters, optimizer, n_restarts, rng):
     starts = [parameters.vector()]
     starts += [parameters.restart(rng) for _ in range(n_restarts)]
     optima = []
-    for start in starts:
+    for run, start in enumerate(starts, 1):
+        evaluations[0] = 0
+        started = time.perf_counter()
         if callable(optimizer):
             vector, value = optimizer(obj_func, start, bounds=bounds)
         else:
@@ -204,6 +216,11 @@ def maximise(objective, parameters, optimizer, n_restarts, rng):
                 f"of shape {start.shape}: check the 'optimizer' callable."
             )
         optima.append((float(value), vector))
+        if verbose:
+            print(f"[{name}] optimiser run {run}/{len(starts)}"
+                  + (" (from the initial hyperparameters)" if run == 1 else " (random start)")
+                  + f": log marginal likelihood {-float(value):.6g} after {evaluations[0]} "
+                  f"evaluations, {time.perf_counter() - started:.1f} s", flush=True)
     finite = [optimum for optimum in optima if np.isfinite(optimum[0])]
     if not finite:
         raise np.linalg.LinAlgError(
@@ -278,7 +295,9 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         "n_restarts_optimizer": [Interval(Integral, 0, None, closed="left")],
         "normalize_y": ["boolean"],
         "copy_X_train": ["boolean"],
+        "n_targets": [Interval(Integral, 1, None, closed="left"), None],
         "random_state": ["random_state"],
+        "verbose": ["verbose"],
     }
 
     # ----------------------------------------------------------------------- fit
@@ -317,9 +336,14 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         (but for validate_data's n_features_in_, restored by fit on failure)."""
         if y is not None:  # converted first, as validate_data's errors do not name y
             y = real_array(y, "y must be", ValueError)
-        X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
+        X, y = self._validate_X(X, y)
         Y = np.array(y.reshape(y.shape[0], -1), dtype=np.float64, copy=True)
         n_samples = Y.shape[0]
+        if self.n_targets is not None and Y.shape[1] != self.n_targets:
+            raise ValueError(
+                "The number of targets seen in `y` is different from the parameter "
+                f"`n_targets`. Got {Y.shape[1]} != {self.n_targets}."
+            )
         alpha = np.asarray(self.alpha, dtype=np.float64)
         if alpha.ndim > 1 or (alpha.ndim == 1 and alpha.shape[0] not in (1, n_samples)):
             raise ValueError(
@@ -352,6 +376,36 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
     def _build(self, data, one_dimensional):
         """Infer from ``data``: returns (posterior, dict of fitted attributes)."""
         raise NotImplementedError
+
+    def _reads_X_as_numbers(self):
+        """Whether a callable or the inference itself needs numeric X."""
+        return True
+
+    def _validate_X(self, X, y="no_validation"):
+        """X (and y, in fit) validated as scikit-learn does.
+
+        X is a float64 matrix, unless nothing but the kernel reads it and the
+        kernel works on non-vector inputs (strings, sequences: a kernel whose
+        ``requires_vector_input`` is False), which scikit-learn passes as given.
+        """
+        kernel = self.__dict__.get("kernel_") or self.kernel or default_kernel()
+        numeric = kernel.requires_vector_input or self._reads_X_as_numbers()
+        options = {"dtype": np.float64} if numeric else {"dtype": None, "ensure_2d": False}
+        fitting = not (isinstance(y, str) and y == "no_validation")
+        arguments = {"reset": fitting, **options}
+        if fitting:
+            arguments.update(y=y, multi_output=True, y_numeric=True)
+        try:
+            return validate_data(self, X, **arguments)
+        except (ValueError, TypeError) as exc:
+            if kernel.requires_vector_input or not str(exc).startswith("could not convert"):
+                raise
+            raise ValueError(
+                f"X must be numeric for {type(self).__name__} here: {exc}. A kernel on "
+                "non-vector inputs (strings, sequences) is supported by "
+                "NonholonomicGPRegressor with constraint=None only, since a constraint "
+                "(or a basis, or inducing points) reads X as numbers."
+            ) from exc
 
     def _normalises_any_scale(self):
         """Whether targets of any magnitude are brought to unit scale before use."""
@@ -401,27 +455,91 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """
         if return_std and return_cov:
             raise RuntimeError("At most one of return_std or return_cov can be requested.")
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        X = self._validate_X(X)
         posterior = self._posterior_or_prior()
         if return_cov:
             query = posterior.at(X)
-            cov = posterior.covariance(query).dense() * posterior.scale**2
-            return _squeeze(posterior.mean(query), query), cov
+            mean = posterior.mean(query)
+            return _single(mean), _covariance_layout(posterior, query, mean.shape[1])
         outputs = None
-        for rows in gen_batches(X.shape[0], self._block_size()):
+        for rows in gen_batches(_num_samples(X), self._block_size()):
             query = posterior.at(X[rows])
             block = [posterior.mean(query)]
             if return_std:
                 block.append(posterior.std(query))
             if outputs is None:
-                outputs = [np.empty((X.shape[0],) + b.shape[1:]) for b in block]
+                outputs = [np.empty((_num_samples(X),) + b.shape[1:]) for b in block]
             for out, b in zip(outputs, block):
                 out[rows] = b
         if outputs is None:  # no query points
             query = posterior.at(X)
             outputs = [posterior.mean(query)] * (2 if return_std else 1)
-        outputs = [_squeeze(out, query) for out in outputs]
+        outputs = [_single(out) for out in outputs]
         return tuple(outputs) if return_std else outputs[0]
+
+    def predict_y(self, X, return_std=False, return_cov=False):
+        """Predictive distribution of a new noisy observation y = f(x) + eta.
+
+        :meth:`predict` describes the latent admissible field f; a new
+        observation adds the ambient noise eta ~ N(0, ``noise_variance_`` I)
+        in every direction, including those outside D_q (GPflow's
+        ``predict_y`` beside ``predict_f``; scikit-learn's ``predict`` of a
+        kernel with a WhiteKernel). The mean is the same. ``alpha`` is the
+        noise of the training samples and is not added.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Query points.
+        return_std : bool, default=False
+            Also return the predictive std of every output.
+        return_cov : bool, default=False
+            Also return the joint predictive covariance (layout as :meth:`predict`).
+
+        Returns
+        -------
+        y_mean : ndarray of shape (n_samples, n_outputs) or (n_samples,)
+            Predictive mean, the posterior mean of f.
+        y_std : ndarray of the shape of y_mean
+            Only with ``return_std``.
+        y_cov : ndarray
+            Only with ``return_cov``; the layout of :meth:`predict`'s.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+        >>> from sknhgp import NonholonomicGPRegressor
+        >>> X = np.linspace(0, 1, 20)[:, None]
+        >>> gp = NonholonomicGPRegressor(RBF() + WhiteKernel(0.01)).fit(X, np.sin(4 * X[:, 0]))
+        >>> _, latent = gp.predict(X[:2], return_std=True)
+        >>> _, observed = gp.predict_y(X[:2], return_std=True)
+        >>> bool(np.allclose(observed**2, latent**2 + gp.noise_variance_))
+        True
+        """
+        result = self.predict(X, return_std=return_std, return_cov=return_cov)
+        if not (return_std or return_cov):
+            return result
+        mean, spread = result
+        noise = self._observation_noise(1 if mean.ndim == 1 else mean.shape[1])
+        if return_std:
+            return mean, np.sqrt(spread**2 + noise)
+        n_points = mean.shape[0]
+        if spread.ndim == 2:  # one output: (N, N)
+            return mean, spread + noise[0] * np.eye(n_points)
+        if spread.ndim == 3:  # independent outputs: (N, N, d)
+            return mean, spread + np.eye(n_points)[:, :, None] * noise
+        d = mean.shape[1]  # (N, d, N, d)
+        eye = np.einsum("ij,ab->iajb", np.eye(n_points), np.diag(noise))
+        return mean, spread + eye
+
+    def _observation_noise(self, n_outputs):
+        """The ambient noise variance of a new observation, one per output."""
+        if "noise_variance_" in self.__dict__:
+            noise = self.noise_variance_
+        else:  # the prior: the kernel's WhiteKernel
+            noise = white_noise(self.kernel if self.kernel is not None else default_kernel())[0]
+        return np.broadcast_to(np.asarray(noise, dtype=float), (n_outputs,))
 
     def _block_size(self):
         """Test points per block, so that a block's temporaries stay near BLOCK_BYTES.
@@ -458,12 +576,19 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         if isinstance(n_samples, bool) or not isinstance(n_samples, Integral) or n_samples < 1:
             raise ValueError(f"n_samples must be a positive integer; got {n_samples!r}")
         rng = check_random_state(random_state)
-        X = validate_data(self, X, reset=False, dtype=np.float64)
+        X = self._validate_X(X)
         posterior = self._posterior_or_prior()
         query = posterior.at(X)
-        draws = posterior.covariance(query).sample(rng, int(n_samples))
-        samples = posterior.mean(query)[:, :, None] + posterior.scale * draws
-        return samples[:, 0, :] if query.one_dimensional else samples
+        mean = posterior.mean(query)
+        if posterior.independent:  # scikit-learn's draws, target by target
+            blocks = posterior.covariance_per_output(query)
+            samples = np.stack([
+                rng.multivariate_normal(mean[:, t], blocks[:, :, t], int(n_samples)).T
+                for t in range(mean.shape[1])
+            ], axis=1)
+        else:
+            samples = mean[:, :, None] + posterior.draws(query, rng, int(n_samples))
+        return samples[:, 0, :] if samples.shape[1] == 1 else samples
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
@@ -471,8 +596,44 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         return tags
 
 
-def _squeeze(values, query):
-    return values[:, 0] if query.one_dimensional else values
+def kernel_hyperparameters(kernel):
+    """The free hyperparameters of a kernel by nested name, in natural units."""
+    params = kernel.get_params()
+    return {
+        h.name: (float(params[h.name]) if np.ndim(params[h.name]) == 0
+                 else np.asarray(params[h.name], dtype=float))
+        for h in kernel.hyperparameters if not h.fixed
+    }
+
+
+def _per_output(value):
+    """A float, or an array of one value per output where they differ."""
+    value = np.asarray(value, dtype=float)
+    return float(value.flat[0]) if value.size and np.all(value == value.flat[0]) else value
+
+
+def _normalisation_attributes(data, scalar):
+    """scikit-learn's ``_y_train_mean`` and ``_y_train_std``: the offset and the
+    scale of the normalisation, one per output (scalars for normalised 1-D y)."""
+    mean = np.array(np.broadcast_to(data.offset, (data.n_outputs,)), dtype=float)
+    std = np.array(np.broadcast_to(data.scale, (data.n_outputs,)), dtype=float)
+    return {"_y_train_mean": mean[0] if scalar else mean, "_y_train_std": std[0] if scalar else std}
+
+
+def _single(values):
+    """One output: shape (n_samples,), as scikit-learn for y of shape (n, 1) or (n,)."""
+    return values[:, 0] if values.shape[1] == 1 else values
+
+
+def _covariance_layout(posterior, query, n):
+    """The joint covariance of n outputs: (N, N) for one output; scikit-learn's
+    (N, N, n) for independent outputs; (N, n, N, n) otherwise."""
+    n_points = _num_samples(query.X)
+    if n == 1:
+        return posterior.covariance(query)
+    if posterior.independent:
+        return posterior.covariance_per_output(query)
+    return posterior.covariance(query).reshape(n_points, n, n_points, n)
 
 
 
@@ -504,7 +665,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
         n_restarts_optimizer=0,
         normalize_y=False,
         copy_X_train=True,
+        n_targets=None,
         random_state=None,
+        verbose=0,
     ):
         self.kernel = kernel
         self.constraint = constraint
@@ -515,7 +678,12 @@ class BaseProjectedGP(BaseNonholonomicGP):
         self.n_restarts_optimizer = n_restarts_optimizer
         self.normalize_y = normalize_y
         self.copy_X_train = copy_X_train
+        self.n_targets = n_targets
         self.random_state = random_state
+        self.verbose = verbose
+
+    def _reads_X_as_numbers(self):
+        return self.constraint is not None
 
     def _make_parameters(self, data, kernel, constraint, metric):
         return Parameters(kernel, constraint, metric)
@@ -547,12 +715,15 @@ class BaseProjectedGP(BaseNonholonomicGP):
             if self.optimizer is not None and vector.size > 0:
                 rng = check_random_state(self.random_state)
                 vector = maximise(model.objective, parameters, self.optimizer,
-                                  self.n_restarts_optimizer, rng)
+                                  self.n_restarts_optimizer, rng, self.verbose,
+                                  type(self).__name__)
             point, latent, value, training, attributes = model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(factor_error(self, parameters.unpack(vector).kernel)) from exc
         if self.optimizer is not None and vector.size > 0:
             check_bounds(point.kernel, parameters, vector)
+        if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
+            attributes["alpha_"] = attributes["alpha_"][:, 0]
         noise = white_noise(point.kernel)[0] + data.noise_floor
         check_off_distribution(training.basis.rank, training.off_energy, noise,
                                _contains_white(point.kernel))
@@ -561,15 +732,21 @@ class BaseProjectedGP(BaseNonholonomicGP):
             one_dimensional, data.offset, data.scale,
         )
         owners = {"constraint": point.constraint, "metric": point.metric}
+        constants = {f"{role}__{name}": float(getattr(owners[role], name))
+                     for role, name, _ in parameters.constants}
         return posterior, {
             "kernel_": point.kernel,
             "constraint_": point.constraint,
             "metric_": point.metric,
-            "constraint_params_": {
-                f"{role}__{name}": float(getattr(owners[role], name))
-                for role, name, _ in parameters.constants
+            "constraint_params_": constants,
+            "noise_variance_": _per_output(white_noise(point.kernel)[0] * data.scale**2),
+            **_normalisation_attributes(data, one_dimensional and self.normalize_y),
+            "hyperparameters_": {
+                **kernel_hyperparameters(point.kernel),
+                "noise_variance": _per_output(white_noise(point.kernel)[0] * data.scale**2),
+                "target_scale": _per_output(data.scale),
+                **constants,
             },
-            "noise_variance_": white_noise(point.kernel)[0] * data.scale**2,
             "log_marginal_likelihood_value_": np.float64(value),
             "_model": model,
             "_packing": Parameters(point.kernel, point.constraint, point.metric, point.inducing,
@@ -581,7 +758,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
         kernel = default_kernel() if self.kernel is None else self.kernel
         n_features = getattr(self, "n_features_in_", 0)
         latent = ExactPosterior.prior(kernel, n_features)
-        return FieldPosterior(latent, self.constraint, self.metric, self.prior_mean, None, False)
+        return FieldPosterior(latent, self.constraint, self.metric, self.prior_mean,
+                              self.n_targets, self.n_targets == 1)
 
     def log_marginal_likelihood(self, theta=None, eval_gradient=False, clone_kernel=True):
         """Log marginal likelihood (or its bound) of the training data at theta.

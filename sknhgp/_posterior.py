@@ -71,6 +71,14 @@ class KroneckerCovariance:
     def dense(self):
         return sum(np.kron(c, np.outer(w, w)) for c, w in zip(self.scalars, self.directions))
 
+    def per_output(self):
+        """The (N', N', n) covariance of each output with itself: sum_j C_j w_j[a]^2."""
+        n_points = self.scalars[0].shape[0] if self.scalars else 0
+        blocks = np.zeros((n_points, n_points, self.directions.shape[1]))
+        for c, w in zip(self.scalars, self.directions):
+            blocks += c[:, :, None] * w**2
+        return blocks
+
     def sample(self, rng, n_samples):
         n_points = self.scalars[0].shape[0] if self.scalars else 0
         noise = rng.standard_normal((n_points, len(self.scalars) * n_samples))
@@ -229,7 +237,12 @@ class FieldPosterior:
     n_outputs: int | None
     one_dimensional: bool
     offset: np.ndarray | float = 0.0  # y_mean, normalised targets' mean (joins the prior mean)
-    scale: float = 1.0
+    scale: np.ndarray | float = 1.0  # one per output without a constraint
+
+    @property
+    def independent(self):
+        """The outputs are independent GPs (no constraint): scikit-learn's layouts apply."""
+        return self.constraint is None
 
     def at(self, X):
         """Evaluate the frames and the prior mean at X (callables see a copy of X)."""
@@ -258,10 +271,28 @@ class FieldPosterior:
     def std(self, q):
         var = self.variance(q)
         prior = np.abs(self.latent.kernel.diag(q.X))
-        tolerance = 1e-8 * max(np.max(prior, initial=0), 1.0) * self.scale**2
+        tolerance = 1e-8 * max(np.max(prior, initial=0), 1.0) * np.max(self.scale) ** 2
         if np.any(var < -tolerance):
             warn("Predicted variances smaller than 0. Setting those variances to 0.")
         return np.sqrt(np.maximum(var, 0))
 
     def covariance(self, q):
-        return self.latent.covariance(q.X, q.basis)
+        """The joint covariance, sample-major (N' n, N' n), in the units of y."""
+        scales = np.tile(np.broadcast_to(self.scale, (q.basis.n_outputs,)), q.X.shape[0])
+        return self.latent.covariance(q.X, q.basis).dense() * np.outer(scales, scales)
+
+    def covariance_per_output(self, q):
+        """Each output's covariance with itself, (N', N', n), in the units of y."""
+        cov = self.latent.covariance(q.X, q.basis)
+        if isinstance(cov, KroneckerCovariance):
+            blocks = cov.per_output()
+        else:
+            n_points, n = q.X.shape[0], q.basis.n_outputs
+            dense = cov.dense().reshape(n_points, n, n_points, n)
+            blocks = np.stack([dense[:, a, :, a] for a in range(n)], axis=2)
+        return blocks * np.broadcast_to(self.scale, (q.basis.n_outputs,)) ** 2
+
+    def draws(self, q, rng, n_samples):
+        """Zero-mean draws of f, (N', n, n_samples), in the units of y."""
+        scale = np.reshape(self.scale, (-1, 1))
+        return scale * self.latent.covariance(q.X, q.basis).sample(rng, n_samples)

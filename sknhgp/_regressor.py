@@ -70,7 +70,10 @@ class ExactModel(Model):
         latent = ExactPosterior(point.kernel, self.data.X, training.basis, fit.gram, fit.alpha)
         if not np.all(np.isfinite(latent.weights)):
             raise np.linalg.LinAlgError("the posterior weights are not finite")
-        return point, latent, fit.log_likelihood, training, {"L_": fit.gram.L, "alpha_": fit.alpha}
+        alpha = fit.alpha
+        if point.constraint is None:  # scikit-learn's layout: one column per output
+            alpha = alpha.reshape(self.data.Y.shape)
+        return point, latent, fit.log_likelihood, training, {"L_": fit.gram.L, "alpha_": alpha}
 
 
 class NonholonomicGPRegressor(BaseProjectedGP):
@@ -160,15 +163,25 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         Further optimiser runs from log-uniform draws inside the bounds.
     normalize_y : bool, default=False
         Centre and scale the targets in a way that commutes with the
-        constraint: the per-output mean of the residual ``y - P mu`` joins the
-        prior mean (and is projected with it), and a single scale, the RMS of
-        the centred residual over all outputs, divides every output. A
-        per-output scale would rotate D_q and break A f = 0. For 1-D y this is
-        scikit-learn's normalisation.
+        constraint: the constant c whose projection best explains the
+        residual ``r = y - f_p - P mu`` in least squares,
+        ``(sum_i P_i^T P_i) c = sum_i P_i^T r_i``, joins the prior mean (which
+        is then ``P(q) c``), and a single scale, the RMS of the centred
+        residual over all outputs, divides every output. A per-output scale
+        would rotate D_q and break A f = 0. Without a constraint this is
+        scikit-learn's normalisation exactly: each output's mean and std.
     copy_X_train : bool, default=True
         Store a copy of the training data rather than a reference.
+    n_targets : int, default=None
+        The number of outputs, as in scikit-learn: the unfitted prior
+        predicts that many (with a constraint they must be its n), and
+        :meth:`fit` checks y against it. ``None``: one output for the prior
+        without a constraint, else the constraint's n.
     random_state : int, RandomState instance or None, default=None
         Draws the optimiser's restart points.
+    verbose : int, default=0
+        1 prints the result of each optimiser run (its log marginal
+        likelihood, evaluations and time); 2 also every evaluation.
 
     Attributes
     ----------
@@ -187,9 +200,16 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         learned, or as given when ``optimizer=None``; empty when there are
         none. With ``normalize_y`` the normalisation is computed
         at their initial values and held fixed while they are learned.
-    noise_variance_ : float
+    noise_variance_ : float or ndarray of shape (n_outputs,)
         :math:`\sigma^2` of the ``WhiteKernel`` terms of ``kernel_``, in the
-        units of y (0 without a WhiteKernel; ``alpha`` comes on top).
+        units of y (0 without a WhiteKernel; ``alpha`` comes on top). One per
+        output when ``normalize_y`` scales each output (no constraint).
+    hyperparameters_ : dict
+        The fitted hyperparameters, readable: each free hyperparameter of
+        ``kernel_`` by its nested name, in natural units (not logs; relative
+        to ``target_scale**2`` for variances when ``normalize_y=True``), the
+        ``noise_variance`` in the units of y, the ``target_scale`` and the
+        learned constants (as in ``constraint_params_``).
     X_train_ : ndarray of shape (n_samples, n_features)
         Training inputs.
     y_train_ : ndarray of shape (n_samples,) or (n_samples, n_outputs)
@@ -201,7 +221,9 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         or of the ``N x N`` matrix K + noise when the Gram matrix is
         ``K (x) I_m``.
     alpha_ : ndarray of shape (n_reduced,)
-        Dual weights G^-1 z of the reduced targets, sample-major.
+        Dual weights G^-1 z of the reduced targets, sample-major. Without a
+        constraint, scikit-learn's (n_samples, n_outputs), or (n_samples,)
+        for one output.
     n_features_in_ : int
         Number of features seen during fit.
     feature_names_in_ : ndarray of shape (`n_features_in_`,)

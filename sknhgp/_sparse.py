@@ -377,16 +377,20 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         self, kernel=None, *, constraint=None, metric=None, prior_mean=None, n_inducing=256,
         inducing_points="kmeans", optimize_inducing=False, alpha=1e-10,
         optimizer="fmin_l_bfgs_b", n_restarts_optimizer=0, normalize_y=False,
-        copy_X_train=True, random_state=None,
+        copy_X_train=True, n_targets=None, random_state=None, verbose=0,
     ):
         super().__init__(
             kernel, constraint=constraint, metric=metric, prior_mean=prior_mean, alpha=alpha,
             optimizer=optimizer, n_restarts_optimizer=n_restarts_optimizer,
-            normalize_y=normalize_y, copy_X_train=copy_X_train, random_state=random_state,
+            normalize_y=normalize_y, copy_X_train=copy_X_train, n_targets=n_targets,
+            random_state=random_state, verbose=verbose,
         )
         self.n_inducing = n_inducing
         self.inducing_points = inducing_points
         self.optimize_inducing = optimize_inducing
+
+    def _reads_X_as_numbers(self):
+        return True  # the inducing inputs live in the space of X
 
     def _inducing_inputs(self, X):
         """Z: given, all of X, a random subset or k-means centres."""

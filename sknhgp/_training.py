@@ -38,7 +38,7 @@ class TrainingData:
     mu: np.ndarray  # prior mean at X, unprojected (N, n)
     noise_floor: np.ndarray  # alpha per sample, (N,)
     offset: np.ndarray | float = 0.0
-    scale: float = 1.0
+    scale: np.ndarray | float = 1.0  # an array (n,): one per output, without a constraint
 
     @property
     def n_outputs(self):
@@ -69,26 +69,36 @@ class TrainingData:
         with q (the disk's P(q) turns with phi) the mean of r is not: for the
         disk it halves the prior rolling rate. A single scale, the RMS of the
         centred residual over all outputs, divides every output (a per-output
-        scale would rotate D_q). The RMS is taken relative to the largest entry
-        so that it neither overflows nor underflows.
+        scale would rotate D_q); without a constraint each output has its own,
+        its std, as in scikit-learn.
         """
         with np.errstate(over="ignore"):  # the energies of huge targets are not used here
             training = self.in_frames(constraint, metric)
         residual, basis = training.residual, training.basis
         offset = least_squares_offset(basis, residual)
         centred = residual - basis.project(np.broadcast_to(offset, residual.shape))
-        peak = np.max(np.abs(centred), initial=0.0)
-        if peak == 0:  # constant targets: nothing to scale
-            return replace(self, offset=offset)
-        scale = peak * np.sqrt(np.mean((centred / peak) ** 2))
-        low, high = SCALE_RANGE
-        if not low <= scale <= high:
-            raise ValueError(
-                f"normalize_y=True: the targets' RMS is {scale:.3g}, whose square (a noise "
-                f"variance) is not a normal float64; rescale y to within [{low:.1g}, "
-                f"{high:.1g}] first."
-            )
-        return replace(self, offset=offset, scale=float(scale))
+        if constraint is None:  # D_q = R^n: scikit-learn's scale per output
+            scale = np.array([_rms(column) for column in centred.T])
+            return replace(self, offset=offset, scale=np.where(scale == 0, 1.0, scale))
+        scale = _rms(centred)
+        return replace(self, offset=offset, scale=1.0 if scale == 0 else scale)
+
+
+def _rms(values):
+    """The RMS of values, taken relative to the largest entry so that it neither
+    overflows nor underflows; 0 for constant (zero) values."""
+    peak = np.max(np.abs(values), initial=0.0)
+    if peak == 0:
+        return 0.0
+    rms = float(peak * np.sqrt(np.mean((values / peak) ** 2)))
+    low, high = SCALE_RANGE
+    if not low <= rms <= high:
+        raise ValueError(
+            f"normalize_y=True: the targets' RMS is {rms:.3g}, whose square (a noise "
+            f"variance) is not a normal float64; rescale y to within [{low:.1g}, "
+            f"{high:.1g}] first."
+        )
+    return rms
 
 
 def least_squares_offset(basis, residual):

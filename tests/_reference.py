@@ -190,3 +190,18 @@ def violation(A, F):
     # the floor keeps subnormal values (far from all data) from counting as large
     size = max(np.abs(F).max(), 1e-300)
     return worst / (np.linalg.norm(A, axis=(1, 2)).max() * size)
+
+
+def sample_major(cov, mean):
+    """An estimator's joint covariance as the sample-major (N n, N n) matrix:
+    from (N, N) for one output, (N, N, n) for independent outputs (block
+    diagonal in the outputs) or (N, n, N, n); ``mean`` gives N and n."""
+    n_points, n = mean.shape[0], 1 if mean.ndim == 1 else mean.shape[1]
+    if cov.ndim == 2:
+        return cov
+    if cov.ndim == 3:
+        full = np.zeros((n_points, n, n_points, n))
+        for a in range(n):
+            full[:, a, :, a] = cov[:, :, a]
+        cov = full
+    return cov.reshape(n_points * n, n_points * n)

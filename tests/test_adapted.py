@@ -9,7 +9,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import violation
+from _reference import violation, sample_major
 from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
 from sknhgp.kernels import ActiveDims
 from sknhgp.systems import VerticalRollingDisk
@@ -45,6 +45,7 @@ def test_mean_std_cov_and_samples_are_consistent_and_admissible():
     A = DISK.constraint(X_test)
     mean, std = gp.predict(X_test, return_std=True)
     mean2, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean2)
     np.testing.assert_allclose(mean, mean2)
     np.testing.assert_allclose(std**2, np.diag(cov).reshape(std.shape), rtol=1e-6, atol=1e-12)
     assert violation(A, mean) < 1e-12

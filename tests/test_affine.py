@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import AffineConstraint, constraint_fields, naive_posterior
+from _reference import AffineConstraint, constraint_fields, naive_posterior, sample_major
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 
 
@@ -35,6 +35,7 @@ def test_mean_samples_and_covariance_satisfy_the_affine_constraint(problem):
     gp = NonholonomicGPRegressor(C(1.0) * RBF(1.0), constraint=constraint, alpha=0.05).fit(X, Y)
     A, b = constraint(X_test)
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     assert affine_violation(A, b, mean) < 1e-10
     assert affine_violation(A, b, gp.sample_y(X_test, 5, random_state=0)) < 1e-10
     N, n = mean.shape
@@ -52,6 +53,7 @@ def test_equals_the_naive_ambient_reference(problem):
     ).fit(X, Y)
     mean_ref, cov_ref, lml_ref = naive_posterior(signal, constraint, X, Y, X_test, 0.05)
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     scale = max(np.abs(mean_ref).max(), 1.0)
     assert np.abs(mean - mean_ref).max() < 1e-8 * scale
     assert np.abs(cov - cov_ref).max() < 1e-8 * max(np.abs(cov_ref).max(), 1e-12)
@@ -90,6 +92,7 @@ def test_constant_matrix_with_varying_offset_uses_one_small_cholesky():
     assert gp.L_.shape == (12, 12)
     mean_ref, cov_ref, lml_ref = naive_posterior(signal, ConstantAffine(), X, Y, X_test, 0.05)
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     np.testing.assert_allclose(mean, mean_ref, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-12)
     assert abs(gp.log_marginal_likelihood_value_ - lml_ref) < 1e-9 * abs(lml_ref)
@@ -111,6 +114,7 @@ def test_fully_determined_fields_have_no_posterior_spread():
         A, b = determined(X_test)
         expected = np.linalg.solve(A, b[:, :, None])[:, :, 0]
         mean, cov = gp.predict(X_test, return_cov=True)
+        cov = sample_major(cov, mean)
         np.testing.assert_allclose(mean, expected, atol=1e-12)
         np.testing.assert_array_equal(cov, 0)
         np.testing.assert_allclose(gp.sample_y(X_test, 2), np.repeat(expected[:, :, None], 2, 2),

@@ -15,6 +15,7 @@ from sklearn.gaussian_process.kernels import RBF
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import (
+    sample_major,
     AffineConstraint,
     MetricField,
     Nominal,
@@ -102,6 +103,7 @@ def test_centred_posterior_equals_the_naive_reference(problem):
         scale**2 * signal, constraint, X, Y, X_test, scale**2 * noise, centred_mean, metric
     )
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     size = max(1.0, np.abs(mean_ref).max())
     np.testing.assert_allclose(mean, mean_ref, atol=1e-8 * size)
     np.testing.assert_allclose(cov, cov_ref, atol=1e-8 * max(1.0, np.abs(cov_ref).max()))

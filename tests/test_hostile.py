@@ -412,6 +412,7 @@ def test_test_points_of_another_rank_match_the_naive_posterior(kind, train_rank,
     n = 3
     mean, std = gp.predict(X_star, return_std=True)
     mean_c, cov = gp.predict(X_star, return_cov=True)
+    cov = cov.reshape(len(X_star) * n, len(X_star) * n)  # from (N, n, N, n)
     samples = gp.sample_y(X_star, n_samples=4000, random_state=0)
 
     # admissible

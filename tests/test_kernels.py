@@ -16,6 +16,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV
 
 from _reference import (
+    sample_major,
     AffineConstraint,
     MetricField,
     constraint_fields,
@@ -293,7 +294,7 @@ def test_gram_is_the_prior_covariance_of_the_unfitted_estimator(problem, variant
     unfitted = NonholonomicGPRegressor(
         kernel, constraint=constraint, metric=metric, optimizer=None
     )
-    cov = unfitted.predict(X, return_cov=True)[1]
+    cov = sample_major(*unfitted.predict(X, return_cov=True)[::-1])
     G = nonholonomic_gram(kernel, constraint, X, metric=metric)
     assert np.abs(cov - G).max() <= 1e-10 * _max(G)
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from _reference import (
+    sample_major,
     AffineConstraint,
     MetricField,
     Nominal,
@@ -82,6 +83,7 @@ def test_equals_the_naive_ambient_reference(problem, with_mean):
         signal, constraint, X, Y, X_test, 0.05, prior_mean, metric
     )
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     scale = 1 + np.abs(mean_ref).max()
     np.testing.assert_allclose(mean, mean_ref, atol=1e-8 * scale)
     np.testing.assert_allclose(cov, cov_ref, atol=1e-8 * (1 + np.abs(cov_ref).max()))
@@ -97,6 +99,7 @@ def test_mean_samples_and_covariance_are_admissible(problem):
                                  alpha=0.05).fit(X, Y)
     A, b = constraint(X_test)
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     size = np.linalg.norm(A, axis=(1, 2)).max()
     assert np.abs(np.einsum("ikn,in->ik", A, mean) - b).max() <= 1e-10 * size * np.abs(mean).max()
     samples = gp.sample_y(X_test, 4, random_state=0)
@@ -178,6 +181,7 @@ def test_constant_metric_and_constraint():
     mean_ref, cov_ref, lml_ref = naive_posterior(signal, constant_constraint, X, Y, X_test, 0.1,
                                                  metric=metric)
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     np.testing.assert_allclose(mean, mean_ref, atol=1e-10)
     np.testing.assert_allclose(cov, cov_ref, atol=1e-10)
     np.testing.assert_allclose(gp.log_marginal_likelihood_value_, lml_ref, rtol=1e-10)

@@ -7,6 +7,7 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import (
+    sample_major,
     constant_constraint,
     naive_posterior,
     rolling_disk_constraint,
@@ -117,6 +118,7 @@ def test_kronecker_path_equals_the_naive_reference(constraint, per_sample_alpha)
     assert gp.L_.shape == (15, 15)  # one N x N Cholesky for all outputs
     mean_ref, cov_ref, lml_ref = naive_posterior(signal, constraint, X, Y, X_test, noise)
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     np.testing.assert_allclose(mean, mean_ref, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(cov, cov_ref, rtol=1e-9, atol=1e-12)
     _, std = gp.predict(X_test, return_std=True)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import Nominal, constraint_fields, naive_posterior, nh_gram, projectors, violation
+from _reference import Nominal, constraint_fields, naive_posterior, nh_gram, projectors, violation, sample_major
 from sknhgp import NonholonomicGPRegressor
 
 ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
@@ -48,6 +48,7 @@ def test_estimator_equals_naive_ambient_reference(problem, white):
         signal, constraint, X, Y, X_test, noise, prior_mean=nominal
     )
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     _, std = gp.predict(X_test, return_std=True)
     assert _relative(mean, mean_ref) < EQUAL
     assert _relative(cov, cov_ref) < EQUAL
@@ -62,6 +63,7 @@ def test_mean_samples_and_covariance_are_admissible(problem):
     gp = NonholonomicGPRegressor(signal, constraint=constraint, alpha=noise).fit(X, Y)
     A = constraint(X_test)
     mean, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(cov, mean)
     assert violation(A, mean) < ADMISSIBLE
     samples = gp.sample_y(X_test, n_samples=4, random_state=1)
     assert samples.shape == (X_test.shape[0], Y.shape[1], 4)
@@ -80,6 +82,7 @@ def test_prior_gram_matrix_is_the_psd_nonholonomic_kernel(problem):
     constraint, X, _, _, signal, _ = problem
     unfitted = NonholonomicGPRegressor(signal, constraint=constraint)
     mean, cov = unfitted.predict(X, return_cov=True)
+    cov = sample_major(cov, mean)
     P = projectors(constraint(X))
     reference = nh_gram(signal(X), P, P)
     assert np.abs(cov - reference).max() < 1e-12 * np.abs(reference).max()

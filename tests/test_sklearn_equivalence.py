@@ -3,10 +3,22 @@
 import numpy as np
 import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import (
+    RBF,
+    GenericKernelMixin,
+    Hyperparameter,
+    Kernel,
+    Matern,
+    WhiteKernel,
+)
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp import NonholonomicGPRegressor
+from sknhgp import (
+    AdaptedCoordinatesGPRegressor,
+    NonholonomicGPRegressor,
+    SparseNonholonomicGPRegressor,
+)
 
 
 @pytest.fixture
@@ -25,13 +37,11 @@ KERNELS = {
 
 
 @pytest.mark.parametrize("name", KERNELS)
-@pytest.mark.parametrize("targets", ["1d", "2d"])
+@pytest.mark.parametrize("targets", ["1d", "2d", "2d one column"])
 @pytest.mark.parametrize("normalize_y", [False, True])
 def test_matches_gaussian_process_regressor(data, name, targets, normalize_y):
     X, Y, X_test = data
-    y = Y[:, 0] if targets == "1d" else Y
-    if normalize_y and targets == "2d":
-        pytest.skip("per-output scaling differs by design: see test_isotropic_normalisation")
+    y = {"1d": Y[:, 0], "2d": Y, "2d one column": Y[:, :1]}[targets]
     params = dict(alpha=1e-2, n_restarts_optimizer=2, random_state=0, normalize_y=normalize_y)
     ours = NonholonomicGPRegressor(KERNELS[name], **params).fit(X, y)
     theirs = GaussianProcessRegressor(KERNELS[name], **params).fit(X, y)
@@ -44,25 +54,127 @@ def test_matches_gaussian_process_regressor(data, name, targets, normalize_y):
     lml, grad = ours.log_marginal_likelihood(theta, eval_gradient=True)
     lml_ref, grad_ref = theirs.log_marginal_likelihood(theta, eval_gradient=True)
     assert lml == pytest.approx(lml_ref, rel=1e-10)
+    assert type(lml) is type(lml_ref) is np.float64
     np.testing.assert_allclose(grad, grad_ref, rtol=1e-8, atol=1e-10)
 
-    mean, std = ours.predict(X_test, return_std=True)
-    mean_ref, std_ref = theirs.predict(X_test, return_std=True)
-    np.testing.assert_allclose(mean, mean_ref, rtol=1e-9, atol=1e-10)
-    np.testing.assert_allclose(std, std_ref, rtol=1e-7, atol=1e-9)
+    # at one theta (the optimisers agree to 1e-6 only), every output to rounding
+    fixed = dict(params, optimizer=None)
+    ours = NonholonomicGPRegressor(theirs.kernel_, **fixed).fit(X, y)
+    theirs = GaussianProcessRegressor(theirs.kernel_, **fixed).fit(X, y)
+    for option in ({}, {"return_std": True}, {"return_cov": True}):
+        got, expected = ours.predict(X_test, **option), theirs.predict(X_test, **option)
+        for a, b in zip(*(((g,) if not isinstance(g, tuple) else g) for g in (got, expected))):
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())
+    # the same draws from the same seed, target by target
+    draws, draws_ref = (gp.sample_y(X_test, 3, random_state=7) for gp in (ours, theirs))
+    assert draws.shape == draws_ref.shape
+    np.testing.assert_allclose(draws, draws_ref, rtol=1e-6, atol=1e-8)
+    # the attributes scikit-learn's own tests read
+    for attribute in ("alpha_", "L_", "_y_train_mean", "_y_train_std"):
+        a, b = getattr(ours, attribute), getattr(theirs, attribute)
+        assert np.shape(a) == np.shape(b), attribute
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=attribute)
 
-    _, cov = ours.predict(X_test, return_cov=True)
-    _, cov_ref = theirs.predict(X_test, return_cov=True)
-    if targets == "1d":
-        np.testing.assert_allclose(cov, cov_ref, rtol=1e-7, atol=1e-10)
-    else:  # ours carries the (zero) cross-output covariance too
-        n = Y.shape[1]
-        blocks = cov.reshape(len(X_test), n, len(X_test), n)
-        for a in range(n):
-            np.testing.assert_allclose(blocks[:, a, :, a], cov_ref[..., a], rtol=1e-7, atol=1e-10)
-        off = blocks.copy()
-        off[:, np.arange(n), :, np.arange(n)] = 0
-        assert np.abs(off).max() == 0
+
+def test_first_target_draws_what_the_one_target_fit_draws(data):
+    X, Y, X_test = data
+    kernel = C(1.0) * RBF([1.0, 1.0])
+    two = NonholonomicGPRegressor(kernel, alpha=1e-2, optimizer=None).fit(X, Y[:, :2])
+    one = NonholonomicGPRegressor(kernel, alpha=1e-2, optimizer=None).fit(X, Y[:, 0])
+    np.testing.assert_allclose(two.sample_y(X_test, 4, random_state=3)[:, 0],
+                               one.sample_y(X_test, 4, random_state=3), rtol=1e-10, atol=1e-12)
+
+
+def test_n_targets_prior_and_mismatch(data):
+    X, Y, X_test = data
+    kernel = C(2.0) * RBF(0.7)
+    for n_targets in (None, 1, 3):
+        ours, theirs = (E(kernel, n_targets=n_targets)
+                        for E in (NonholonomicGPRegressor, GaussianProcessRegressor))
+        for option in ({}, {"return_std": True}, {"return_cov": True}):
+            got, expected = ours.predict(X_test, **option), theirs.predict(X_test, **option)
+            for a, b in zip(*(((g,) if not isinstance(g, tuple) else g) for g in (got, expected))):
+                assert a.shape == b.shape
+                np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+        assert ours.sample_y(X_test, 2).shape == theirs.sample_y(X_test, 2).shape
+    message = "The number of targets seen in `y` is different from the parameter `n_targets`"
+    for estimator in (NonholonomicGPRegressor, GaussianProcessRegressor):
+        with pytest.raises(ValueError, match=message):
+            estimator(kernel, n_targets=2).fit(X, Y)
+
+
+def test_n_targets_must_agree_with_the_constraint():
+    def no_side_slip(X):
+        phi = X[:, 2]
+        return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], axis=1)[:, None, :]
+
+    X = np.random.default_rng(0).normal(size=(5, 3))
+    prior = NonholonomicGPRegressor(constraint=no_side_slip, n_targets=3)
+    assert prior.predict(X).shape == (5, 3)
+    assert prior.predict(X, return_cov=True)[1].shape == (5, 3, 5, 3)
+    with pytest.raises(ValueError, match="3"):
+        NonholonomicGPRegressor(constraint=no_side_slip, n_targets=2).predict(X)
+
+
+class SequenceKernel(GenericKernelMixin, Kernel):
+    """scikit-learn's example kernel on strings: similarity of their characters."""
+
+    def __init__(self, baseline_similarity=0.5, baseline_similarity_bounds=(1e-5, 1)):
+        self.baseline_similarity = baseline_similarity
+        self.baseline_similarity_bounds = baseline_similarity_bounds
+
+    @property
+    def hyperparameter_baseline_similarity(self):
+        return Hyperparameter("baseline_similarity", "numeric", self.baseline_similarity_bounds)
+
+    def _f(self, s1, s2):
+        return sum(1.0 if c1 == c2 else self.baseline_similarity for c1 in s1 for c2 in s2)
+
+    def _g(self, s1, s2):
+        return sum(0.0 if c1 == c2 else 1.0 for c1 in s1 for c2 in s2)
+
+    def __call__(self, X, Y=None, eval_gradient=False):
+        Y = X if Y is None else Y
+        K = np.array([[self._f(x, y) for y in Y] for x in X])
+        if eval_gradient:
+            return K, np.array([[[self._g(x, y)] for y in Y] for x in X])
+        return K
+
+    def diag(self, X):
+        return np.array([self._f(x, x) for x in X])
+
+    def is_stationary(self):
+        return False
+
+    def clone_with_theta(self, theta):
+        cloned = clone(self)
+        cloned.theta = theta
+        return cloned
+
+
+def test_non_vector_inputs_without_a_constraint():
+    X = np.array(["AGCT", "AGC", "AACT", "TAA", "AAA", "GAACA"])
+    y = np.array([1.0, 1.0, 2.0, 2.0, 3.0, 3.0])
+    queries = ["AGT", "AAA", "CC"]
+    ours = NonholonomicGPRegressor(SequenceKernel(), alpha=1e-2).fit(X, y)
+    theirs = GaussianProcessRegressor(SequenceKernel(), alpha=1e-2).fit(X, y)
+    for a, b in zip(ours.predict(queries, return_std=True), theirs.predict(queries, return_std=True)):
+        np.testing.assert_allclose(a, b, rtol=1e-8)
+    np.testing.assert_allclose(ours.sample_y(queries, 2, random_state=0),
+                               theirs.sample_y(queries, 2, random_state=0), rtol=1e-6)
+
+    def constraint(X):
+        return np.ones((len(X), 1, 2))
+
+    with pytest.raises(ValueError, match="constraint=None only"):
+        NonholonomicGPRegressor(SequenceKernel(), constraint=constraint).fit(X, np.c_[y, y])
+    for estimator in (
+        SparseNonholonomicGPRegressor(SequenceKernel(), n_inducing=3),
+        AdaptedCoordinatesGPRegressor(SequenceKernel(), basis=lambda X: np.ones((len(X), 2, 1))),
+    ):
+        with pytest.raises(ValueError, match="X must be numeric"):
+            estimator.fit(X, np.c_[y, y])
 
 
 def test_latent_std_excludes_white_noise(data):
@@ -99,15 +211,20 @@ def test_sample_y_shapes_and_statistics_match(data):
     np.testing.assert_allclose(draws.std(axis=2), std, rtol=0.1, atol=1e-3)
 
 
-def test_isotropic_normalisation(data):
-    """normalize_y on 2-D y: centre each output, one scale for all outputs."""
-    X, Y, X_test = data
-    mean, scale = Y.mean(axis=0), np.sqrt(np.mean((Y - Y.mean(axis=0)) ** 2))
-    kernel = C(1.0) * RBF([1.0, 1.0])
-    ours = NonholonomicGPRegressor(kernel, alpha=1e-2, normalize_y=True).fit(X, Y)
-    theirs = GaussianProcessRegressor(kernel, alpha=1e-2).fit(X, (Y - mean) / scale)
-    np.testing.assert_allclose(ours.kernel_.theta, theirs.kernel_.theta, rtol=1e-6)
-    pred, std = ours.predict(X_test, return_std=True)
-    pred_ref, std_ref = theirs.predict(X_test, return_std=True)
-    np.testing.assert_allclose(pred, pred_ref * scale + mean, rtol=1e-9, atol=1e-10)
-    np.testing.assert_allclose(std, std_ref * scale, rtol=1e-7)
+def test_normalisation_with_a_constraint_has_one_scale(data):
+    """With a constraint normalize_y divides every output by one scale (a scale
+    per output would rotate D_q); without, each output has its own, as in
+    scikit-learn."""
+    X, Y, _ = data
+
+    def constant(X):  # outputs 0 and 1 equal
+        return np.tile([[1.0, -1.0, 0.0]], (len(X), 1, 1))
+
+    Y = Y * [1.0, 1.0, 30.0]
+    free = NonholonomicGPRegressor(alpha=1e-2, normalize_y=True, optimizer=None).fit(X, Y)
+    np.testing.assert_allclose(free._y_train_std, Y.std(axis=0))
+    tied = NonholonomicGPRegressor(constraint=constant, alpha=1e-2, normalize_y=True,
+                                   optimizer=None).fit(X, Y)
+    assert np.ptp(tied._y_train_std) == 0
+    mean = tied.predict(X)
+    np.testing.assert_allclose(mean[:, 0], mean[:, 1], atol=1e-12)

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from _reference import (
+    sample_major,
     SmoothConstraint,
     constant_constraint,
     unicycle_constraint,
@@ -157,7 +158,7 @@ def test_predictions_are_admissible_and_consistent():
     X_test = rng.uniform(-2, 2, size=(15, 3))
     A = unicycle_constraint(X_test)
     mean, std = gp.predict(X_test, return_std=True)
-    _, cov = gp.predict(X_test, return_cov=True)
+    cov = sample_major(gp.predict(X_test, return_cov=True)[1], mean)
     np.testing.assert_allclose(std**2, np.diag(cov).reshape(std.shape), rtol=1e-8, atol=1e-14)
     assert violation(A, mean) < 1e-10
     assert violation(A, cov.reshape(15, 3, 15, 3)) < 1e-10

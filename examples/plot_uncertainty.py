@@ -34,8 +34,8 @@ samples = gp.sample_y(q, n_samples=5, random_state=0)
 A = disk.constraint(q)
 worst = max(constraint_violation(A, samples[:, :, s]).max() for s in range(samples.shape[2]))
 print(f"largest ||A f|| over 5 posterior samples: {worst:.1e}")
-_, cov = gp.predict(q[:20], return_cov=True)  # (20 * 4, 20 * 4), sample-major
-A_cov = np.einsum("ikn,injm->ikjm", A[:20], cov.reshape(20, 4, 20, 4))
+_, cov = gp.predict(q[:20], return_cov=True)  # (20, 4, 20, 4): point, output, point, output
+A_cov = np.einsum("ikn,injm->ikjm", A[:20], cov)
 print(f"largest |A Sigma| of the joint covariance (20 points): {np.abs(A_cov).max():.1e}")
 
 fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)

@@ -9,6 +9,7 @@ returns the fitted posterior and attributes (as GPflow's GPR and SGPR are siblin
 class; scikit-learn's ``_gpr.py`` for the shell).
 """
 
+import copy
 import time
 import warnings
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from sklearn.utils import check_random_state, gen_batches
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import _num_samples, validate_data
 
-from ._callables import evaluate_prior_mean, real_array
+from ._callables import evaluate_prior_mean, readable, real_array
 from ._constants import fitted_copy, free_constants
 from ._likelihood import unexplained
 from ._noise import _contains_white, white_noise
@@ -443,15 +444,17 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         Returns
         -------
         y_mean : ndarray of shape (n_samples, n_outputs) or (n_samples,)
-            Posterior mean, admissible: A(x) y_mean(x) = 0.
+            Posterior mean, admissible: A(x) y_mean(x) = 0; (n_samples,) for
+            one output (y of shape (n,) or (n, 1)), as in scikit-learn.
         y_std : ndarray of the shape of y_mean
             Only with ``return_std``.
-        y_cov : ndarray of shape (n_samples * n_outputs, n_samples * n_outputs)
-            Only with ``return_cov``. Sample-major: entry
-            ``[i * n_outputs + a, j * n_outputs + b]`` is
-            Cov(f_a(x_i), f_b(x_j)), so ``y_cov.reshape(n, d, n, d)`` indexes
-            (point, output, point, output). Shape (n_samples, n_samples) for
-            1-D targets. A(x_i) annihilates it from both sides.
+        y_cov : ndarray
+            Only with ``return_cov``. Shape (n_samples, n_outputs, n_samples,
+            n_outputs): entry ``[i, a, j, b]`` is Cov(f_a(x_i), f_b(x_j)), and
+            A(x_i) annihilates it from both sides. Without a constraint the
+            outputs are independent and the shape is scikit-learn's
+            (n_samples, n_samples, n_outputs); for one output it is
+            (n_samples, n_samples).
         """
         if return_std and return_cov:
             raise RuntimeError("At most one of return_std or return_cov can be requested.")
@@ -529,9 +532,8 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
             return mean, spread + noise[0] * np.eye(n_points)
         if spread.ndim == 3:  # independent outputs: (N, N, d)
             return mean, spread + np.eye(n_points)[:, :, None] * noise
-        d = mean.shape[1]  # (N, d, N, d)
-        eye = np.einsum("ij,ab->iajb", np.eye(n_points), np.diag(noise))
-        return mean, spread + eye
+        # (N, d, N, d): the noise is independent across points and outputs
+        return mean, spread + np.einsum("ij,ab->iajb", np.eye(n_points), np.diag(noise))
 
     def _observation_noise(self, n_outputs):
         """The ambient noise variance of a new observation, one per output."""
@@ -558,6 +560,9 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
 
         Draws are made in the reduced coordinates h = C(x) g(x) and mapped
         back with U(x), so each one satisfies A(x) f(x) = 0 to rounding.
+        Without a constraint they are scikit-learn's: target by target, with
+        ``rng.multivariate_normal``, so the same ``random_state`` gives the
+        same draws as :class:`~sklearn.gaussian_process.GaussianProcessRegressor`.
 
         Parameters
         ----------
@@ -571,7 +576,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         Returns
         -------
         y_samples : ndarray of shape (n_samples_X, n_outputs, n_samples)
-            The draws; (n_samples_X, n_samples) for 1-D targets.
+            The draws; (n_samples_X, n_samples) for one output.
         """
         if isinstance(n_samples, bool) or not isinstance(n_samples, Integral) or n_samples < 1:
             raise ValueError(f"n_samples must be a positive integer; got {n_samples!r}")
@@ -594,6 +599,19 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         tags = super().__sklearn_tags__()
         tags.requires_fit = False  # unfitted, it predicts with the prior
         return tags
+
+    def __repr__(self, N_CHAR_MAX=700):
+        """scikit-learn's repr, with callables shown by name (``constraint=Unicycle.constraint``)."""
+        shown = copy.copy(self)
+        for name, value in self.get_params(deep=False).items():
+            setattr(shown, name, readable(value))
+        return BaseEstimator.__repr__(shown, N_CHAR_MAX)
+
+    def _get_params_html(self, deep=True, doc_link=""):
+        params = super()._get_params_html(deep, doc_link)
+        for name, value in params.items():
+            params[name] = readable(value)
+        return params
 
 
 def kernel_hyperparameters(kernel):
@@ -807,5 +825,3 @@ class BaseProjectedGP(BaseNonholonomicGP):
         if eval_gradient:
             return np.float64(value[0]), value[1][:size]
         return np.float64(value)
-
-

@@ -1,6 +1,9 @@
 """Evaluate the user's constraint and prior-mean callables, with clear errors."""
 
+import functools
+
 import numpy as np
+from sklearn.base import BaseEstimator
 
 
 def _call(func, name, X, as_array=True):
@@ -139,3 +142,37 @@ def evaluate_metric(metric, X, n_outputs):
             f"{eigenvalues[bad[0], 0]:.3g})"
         ) from None
     return M
+
+
+class _Named:
+    """Shows a callable by its name in reprs."""
+
+    def __init__(self, text):
+        self.text = text
+
+    def __repr__(self):
+        return self.text
+
+
+def readable(value):
+    """A callable parameter as a readable name; anything else as it is.
+
+    Functions by qualified name, bound methods as ``Class.method``, partials
+    with their arguments, callable objects by their repr unless it is the
+    default one (which only says where the object lives).
+    """
+    if isinstance(value, (BaseEstimator, type)) or not callable(value):
+        return value
+    if isinstance(value, functools.partial):
+        arguments = [repr(readable(value.func))] + [repr(a) for a in value.args]
+        arguments += [f"{k}={v!r}" for k, v in value.keywords.items()]
+        return _Named(f"partial({', '.join(arguments)})")
+    owner = getattr(value, "__self__", None)
+    if owner is not None and hasattr(value, "__name__"):
+        return _Named(f"{type(owner).__name__}.{value.__name__}")
+    if hasattr(value, "__qualname__"):
+        return _Named(value.__qualname__)
+    text = repr(value)
+    if " at 0x" in text and text.startswith("<"):
+        return _Named(f"{type(value).__name__}()")
+    return value

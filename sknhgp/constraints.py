@@ -15,7 +15,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from ._basis import rank_tolerance
-from ._callables import evaluate_basis
+from ._callables import evaluate_basis, readable
 
 __all__ = ["FromBasis", "Parametric"]
 
@@ -153,4 +153,4 @@ class FromBasis:
         return type(self) is type(other) and self.basis == other.basis
 
     def __repr__(self):
-        return f"FromBasis({self.basis!r})"
+        return f"FromBasis({readable(self.basis)!r})"

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from ._callables import real_array
+from ._callables import readable, real_array
 from ._rollout import rollout
 
 __all__ = [
@@ -11,6 +11,8 @@ __all__ = [
     "planar_error",
     "paper_metrics",
     "evaluate_on_test_trajectory",
+    "field_error_scorer",
+    "ConstraintViolationScorer",
 ]
 
 
@@ -259,3 +261,87 @@ def evaluate_on_test_trajectory(system, field, dims=(0, 1)):
         "true_trajectory": q_true,
     }
     return paper_metrics(curves["e_f"], curves["e_nh"], curves["Delta"]), curves
+
+
+class FieldErrorScorer:
+    """Scorer of the mean field error: ``-mean_i ||f_hat(x_i) - y_i||``.
+
+    A callable ``scorer(estimator, X, y)``, as ``GridSearchCV(scoring=...)``
+    and ``cross_validate`` take it (greater is better, hence the sign). Unlike
+    R^2, which scores each output on its own scale and averages, it measures
+    the error of the vector, in the units of y: the paper's e_f.
+    Use the instance :data:`field_error_scorer`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp import NonholonomicGPRegressor
+    >>> from sknhgp.metrics import field_error_scorer
+    >>> X = np.linspace(0, 1, 10)[:, None]
+    >>> y = np.c_[X, -X]
+    >>> gp = NonholonomicGPRegressor(alpha=1e-6).fit(X, y)
+    >>> bool(-1e-3 < field_error_scorer(gp, X, y) <= 0)
+    True
+    """
+
+    def __call__(self, estimator, X, y):
+        F = np.asarray(estimator.predict(X))
+        y = real_array(y, "y must be", ValueError)
+        if F.ndim == 1:
+            F = F[:, None]
+        return -float(np.mean(field_error(F, y.reshape(F.shape[0], -1))))
+
+    def __repr__(self):
+        return "field_error_scorer"
+
+
+field_error_scorer = FieldErrorScorer()
+
+
+class ConstraintViolationScorer:
+    """Scorer of the mean constraint violation ``-mean_i ||A(x_i) f_hat(x_i) - b(x_i)||``.
+
+    ``constraint`` is any constraint the estimators take (A, or the pair
+    (A, b)); it is evaluated on the X the scorer is given, so in a Pipeline it
+    sees the raw inputs. An NH GP scores 0 up to rounding; a standard GP
+    pays for the constraint it does not know. Use it beside an accuracy
+    score in ``GridSearchCV(scoring={...}, refit=...)``.
+
+    Parameters
+    ----------
+    constraint : callable
+        ``constraint(X) -> A`` of shape (n_samples, k, n), or ``(A, b)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp import NonholonomicGPRegressor
+    >>> from sknhgp.metrics import ConstraintViolationScorer
+    >>> def equal_outputs(X):
+    ...     return np.tile([[[1.0, -1.0]]], (len(X), 1, 1))
+    >>> X = np.linspace(0, 1, 10)[:, None]
+    >>> y = np.c_[X, X + 0.1]
+    >>> scorer = ConstraintViolationScorer(equal_outputs)
+    >>> standard = NonholonomicGPRegressor(alpha=1e-4).fit(X, y)
+    >>> nh = NonholonomicGPRegressor(alpha=1e-4, constraint=equal_outputs).fit(X, y)
+    >>> bool(scorer(standard, X, y) < -0.05), bool(scorer(nh, X, y) > -1e-12)
+    (True, True)
+    """
+
+    def __init__(self, constraint):
+        self.constraint = constraint
+
+    def __call__(self, estimator, X, y=None):
+        F = np.asarray(estimator.predict(X))
+        value = self.constraint(np.array(X, dtype=float))
+        A, b = value if isinstance(value, tuple) else (value, None)
+        A = _as_values(A, "constraint(X)", 3)
+        if F.ndim == 1:
+            F = F[:, None]
+        residual = np.einsum("ikn,in->ik", A, F)
+        if b is not None:
+            residual = residual - _as_values(b, "b of constraint(X)").reshape(residual.shape)
+        return -float(np.mean(np.linalg.norm(residual, axis=-1)))
+
+    def __repr__(self):
+        return f"ConstraintViolationScorer({readable(self.constraint)!r})"

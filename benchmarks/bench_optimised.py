@@ -13,10 +13,10 @@ import argparse
 import time
 
 import scipy.optimize
+from bench_scaling import DISK, data
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from bench_scaling import DISK, data
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp.kernels import ActiveDims
 

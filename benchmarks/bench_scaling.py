@@ -19,11 +19,11 @@ import argparse
 import time
 
 import numpy as np
+from bench_fit import naive_fit
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from bench_fit import naive_fit
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp.kernels import ActiveDims
 from sknhgp.metrics import field_error
@@ -54,9 +54,9 @@ def models():
     }
 
 
-def timed(func):
+def timed(func, *args):
     start = time.perf_counter()
-    result = func()
+    result = func(*args)
     return time.perf_counter() - start, result
 
 
@@ -78,11 +78,11 @@ def main():
                 row.append(f"{'—':>22}")
                 continue
             if model is None:
-                t_fit, _ = timed(lambda: naive_fit(KERNEL.k1, X, y, 9e-4))
+                t_fit, _ = timed(naive_fit, KERNEL.k1, X, y, 9e-4)
                 t_pred = np.nan
             else:
-                t_fit, _ = timed(lambda: model.fit(X, y))
-                t_pred, mean = timed(lambda: model.predict(X_test))
+                t_fit, _ = timed(model.fit, X, y)
+                t_pred, mean = timed(model.predict, X_test)
                 errors[name, N] = field_error(mean, F_test).mean()
             fit_t[name, N], pred_t[name, N] = t_fit, t_pred
             row.append(f"{t_fit:>12.3f} / {t_pred:>7.3f}")

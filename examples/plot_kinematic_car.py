@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from sklearn.gaussian_process.kernels import WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.gaussian_process.kernels import WhiteKernel
 
 from sknhgp import NonholonomicGPRegressor
 from sknhgp.kernels import torus_kernel

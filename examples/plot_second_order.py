@@ -170,7 +170,7 @@ def table(results):
         for name, values in runs["metrics"].items():
             means = [np.mean([v[key] for v in values]) for key in keys]
             lines.append(f"| {name} | " + " | ".join(f"{m:.3g}" for m in means) + " |")
-        for name, values in runs["constants"].items():
+        for values in runs["constants"].values():
             for key, truth in runs["true constants"].items():
                 learned = [v[key] for v in values if key in v]
                 if learned:

@@ -18,18 +18,18 @@ from numbers import Integral, Real
 import numpy as np
 import scipy.optimize
 from scipy.stats import chi2
-from sklearn.base import BaseEstimator, MultiOutputMixin, RegressorMixin, _fit_context, clone
+from sklearn.base import BaseEstimator, MultiOutputMixin, RegressorMixin, clone
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel
 from sklearn.utils import check_random_state, gen_batches
-from sklearn.utils._param_validation import Interval, StrOptions
-from sklearn.utils.validation import _num_samples, validate_data
+from sklearn.utils.validation import validate_data
 
 from ._callables import evaluate_prior_mean, readable, real_array
 from ._constants import fitted_copy, free_constants
 from ._likelihood import unexplained
 from ._noise import _contains_white, white_noise
 from ._posterior import ExactPosterior, FieldPosterior
+from ._sklearn_compat import Interval, StrOptions, _fit_context, _num_samples, check_kernel_bounds
 from ._training import SCALE_RANGE, TrainingData
 from ._warn import warn
 
@@ -234,7 +234,7 @@ def check_bounds(kernel, parameters, vector):
     """Warn of hyperparameters and learned constants at a bound (as scikit-learn)."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        kernel._check_bounds_params()
+        check_kernel_bounds(kernel)
     for w in caught:  # re-issued so that they name the user's line
         warn(str(w.message), w.category)
     n_theta = parameters.n_kernel

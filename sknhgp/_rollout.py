@@ -38,8 +38,8 @@ def _check_t_eval(t_eval):
     if np.any(steps <= 0):
         i = int(np.flatnonzero(steps <= 0)[0])
         raise ValueError(
-            "t_eval must be strictly increasing; t_eval[{0}] = {1:g} is followed by "
-            "t_eval[{2}] = {3:g}".format(i, t_eval[i], i + 1, t_eval[i + 1])
+            f"t_eval must be strictly increasing; t_eval[{i}] = {t_eval[i]:g} is followed by "
+            f"t_eval[{i + 1}] = {t_eval[i + 1]:g}"
         )
     return t_eval
 

@@ -31,18 +31,18 @@ from scipy.linalg import cholesky, solve_triangular
 from scipy.linalg.lapack import dtrtri
 from sklearn.cluster import KMeans
 from sklearn.utils import check_random_state, gen_batches
-from sklearn.utils._param_validation import Interval, StrOptions
 
+from ._base import BaseProjectedGP, Model, Parameters
 from ._cross_gradient import (
     cross_kernel_gradient,
     cross_kernel_input_gradient,
     diag_kernel_gradient,
 )
-from ._base import BaseProjectedGP, Model, Parameters
 from ._gram import DenseGram
 from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
 from ._posterior import SparsePosterior
+from ._sklearn_compat import Interval, StrOptions
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)

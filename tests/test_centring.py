@@ -15,7 +15,6 @@ from sklearn.gaussian_process.kernels import RBF
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import (
-    sample_major,
     AffineConstraint,
     MetricField,
     Nominal,
@@ -24,6 +23,7 @@ from _reference import (
     particular_solutions,
     projectors,
     rolling_disk_constraint,
+    sample_major,
     split,
 )
 from sknhgp import (

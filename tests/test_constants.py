@@ -4,12 +4,6 @@ import pickle
 
 import numpy as np
 import pytest
-from _reference import (
-    MetricField,
-    SmoothConstraint,
-    rolling_disk_constraint,
-    rolling_disk_field,
-)
 from scipy.optimize import approx_fprime
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
@@ -17,6 +11,12 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV
 
+from _reference import (
+    MetricField,
+    SmoothConstraint,
+    rolling_disk_constraint,
+    rolling_disk_field,
+)
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp.constraints import Parametric
 

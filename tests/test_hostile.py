@@ -56,7 +56,7 @@ THIS_FILE = os.path.abspath(__file__)
 
 
 # --------------------------------------------------------------------------- helpers
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def cached_unicycle_data(n_train=30, noise=0.03, seed=0):
     system = Unicycle(n_train=n_train, noise=noise)
     X, y = system.training_data(random_state=seed)
@@ -71,7 +71,7 @@ def unicycle_data(n_train=30, noise=0.03, seed=0):
     return system, X.copy(), y.copy(), np.ascontiguousarray(X_test)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def cached_disk_data(n_train=40, seed=0):
     system = VerticalRollingDisk(n_train=n_train)
     X, y = system.training_data(random_state=seed)

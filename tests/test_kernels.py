@@ -16,7 +16,6 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV
 
 from _reference import (
-    sample_major,
     AffineConstraint,
     MetricField,
     constraint_fields,
@@ -24,6 +23,7 @@ from _reference import (
     projectors,
     rolling_disk_constraint,
     rolling_disk_field,
+    sample_major,
     unicycle_constraint,
     violation,
 )

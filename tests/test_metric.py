@@ -2,8 +2,13 @@
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from scipy.optimize import approx_fprime
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
 from _reference import (
-    sample_major,
     AffineConstraint,
     MetricField,
     Nominal,
@@ -13,13 +18,8 @@ from _reference import (
     naive_posterior,
     particular_solutions,
     projectors,
+    sample_major,
 )
-from hypothesis import given
-from hypothesis import strategies as st
-from scipy.optimize import approx_fprime
-from sklearn.gaussian_process.kernels import RBF, WhiteKernel
-from sklearn.gaussian_process.kernels import ConstantKernel as C
-
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._basis import DistributionBasis
 

@@ -7,11 +7,11 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import (
-    sample_major,
     constant_constraint,
     naive_posterior,
     rolling_disk_constraint,
     rolling_disk_field,
+    sample_major,
     unicycle_constraint,
     violation,
 )

@@ -11,7 +11,15 @@ from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import Nominal, constraint_fields, naive_posterior, nh_gram, projectors, violation, sample_major
+from _reference import (
+    Nominal,
+    constraint_fields,
+    naive_posterior,
+    nh_gram,
+    projectors,
+    sample_major,
+    violation,
+)
 from sknhgp import NonholonomicGPRegressor
 
 ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||

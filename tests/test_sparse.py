@@ -2,13 +2,6 @@
 
 import numpy as np
 import pytest
-from _reference import (
-    sample_major,
-    SmoothConstraint,
-    constant_constraint,
-    unicycle_constraint,
-    violation,
-)
 from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils.estimator_checks import (
@@ -16,6 +9,13 @@ from sklearn.utils.estimator_checks import (
     parametrize_with_checks,
 )
 
+from _reference import (
+    SmoothConstraint,
+    constant_constraint,
+    sample_major,
+    unicycle_constraint,
+    violation,
+)
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._basis import DistributionBasis
 from sknhgp._sparse import _pair_weights, sparse_bound

@@ -110,8 +110,11 @@ def main():
         print(f"  {name:28s} {value * 1e3:9.1f} ms")
     rows = [
         ("NH fit / one Cholesky (N m)", t["NH GP fit"] / t["Cholesky of reduced Gram"], "<= 2"),
-        ("naive (N n) fit / NH fit",
-         t.get("naive ambient fit", np.nan) / t["NH GP fit"], ">= 3 (N <= 2000 only)"),
+        (
+            "naive (N n) fit / NH fit",
+            t.get("naive ambient fit", np.nan) / t["NH GP fit"],
+            ">= 3 (N <= 2000 only)",
+        ),
         ("constraint=None / sklearn GPR", t["NH GP, constraint=None"] / t["sklearn GPR"], "<= 1.2"),
     ]
 

@@ -23,14 +23,17 @@ from sknhgp.kernels import ActiveDims
 
 def counting_lbfgs(counter):
     """scikit-learn's default optimiser, counting objective evaluations."""
+
     def optimizer(obj_func, initial_theta, bounds):
         def counted(theta):
             counter[0] += 1
             return obj_func(theta)
 
-        result = scipy.optimize.minimize(counted, initial_theta, method="L-BFGS-B",
-                                         jac=True, bounds=bounds)
+        result = scipy.optimize.minimize(
+            counted, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds
+        )
         return result.x, result.fun
+
     return optimizer
 
 
@@ -47,15 +50,26 @@ def main():
     ]:
         X, y = data(N)
         counter = [0]
-        extra = {"n_inducing": 256, "random_state": 0} if estimator is SparseNonholonomicGPRegressor else {}
-        gp = estimator(kernel, constraint=DISK.constraint, optimizer=counting_lbfgs(counter), **extra)
+        extra = (
+            {"n_inducing": 256, "random_state": 0}
+            if estimator is SparseNonholonomicGPRegressor
+            else {}
+        )
+        gp = estimator(
+            kernel, constraint=DISK.constraint, optimizer=counting_lbfgs(counter), **extra
+        )
         start = time.perf_counter()
         gp.fit(X, y)
         times[name] = time.perf_counter() - start
-        print(f"{name:13s} N = {N:6d}: {times[name]:7.1f} s, {counter[0]} evaluations, "
-              f"{times[name] / counter[0]:.2f} s each; {gp.kernel_}", flush=True)
-    print(f"\nsparse at N = {args.n_sparse} / exact at N = {args.n_exact}: "
-          f"{times['sparse (256)'] / times['exact']:.2f}   (goal < 1)")
+        print(
+            f"{name:13s} N = {N:6d}: {times[name]:7.1f} s, {counter[0]} evaluations, "
+            f"{times[name] / counter[0]:.2f} s each; {gp.kernel_}",
+            flush=True,
+        )
+    print(
+        f"\nsparse at N = {args.n_sparse} / exact at N = {args.n_exact}: "
+        f"{times['sparse (256)'] / times['exact']:.2f}   (goal < 1)"
+    )
 
 
 if __name__ == "__main__":

@@ -39,15 +39,18 @@ def main():
         SparseNonholonomicGPRegressor(kernel, n_inducing=256, random_state=0, **common),
     ):
         gp.fit(X, y)
-        print(f"\n{type(gp).__name__}, N_train = {args.n_train}, block of "
-              f"{gp._block_size()} points")
+        print(
+            f"\n{type(gp).__name__}, N_train = {args.n_train}, block of {gp._block_size()} points"
+        )
         report(gp, args)
 
 
 def report(gp, args):
     rng = np.random.default_rng(0)
-    print(f"{'predict':>14} {'points':>9} {'time s':>8} {'time/point vs first':>20} "
-          f"{'peak MiB beyond output':>24}")
+    print(
+        f"{'predict':>14} {'points':>9} {'time s':>8} {'time/point vs first':>20} "
+        f"{'peak MiB beyond output':>24}"
+    )
     for return_std, largest in ((False, args.max_points), (True, args.max_std_points)):
         first = None
         for size in [10**k for k in range(4, 7) if 10**k <= largest]:
@@ -61,8 +64,11 @@ def report(gp, args):
             output = sum(a.nbytes for a in (result if return_std else (result,)))
             per_point = elapsed / size
             first = first or per_point
-            print(f"{'mean and std' if return_std else 'mean':>14} {size:>9} {elapsed:>8.2f} "
-                  f"{per_point / first:>20.2f} {(peak - output) / 2**20:>24.1f}", flush=True)
+            print(
+                f"{'mean and std' if return_std else 'mean':>14} {size:>9} {elapsed:>8.2f} "
+                f"{per_point / first:>20.2f} {(peak - output) / 2**20:>24.1f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

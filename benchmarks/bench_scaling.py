@@ -31,7 +31,12 @@ from sknhgp.systems import VerticalRollingDisk
 
 DISK = VerticalRollingDisk()
 KERNEL = C(0.8) * ActiveDims(RBF([1.2, 1.4]), [2, 3]) + WhiteKernel(9e-4)
-LIMITS = {"exact NH GP": 4000, "sparse NH GP (256)": 10**6, "sklearn GPR": 4000, "naive (N n)": 2000}
+LIMITS = {
+    "exact NH GP": 4000,
+    "sparse NH GP (256)": 10**6,
+    "sklearn GPR": 4000,
+    "naive (N n)": 2000,
+}
 
 
 def data(N, seed=0):
@@ -91,20 +96,28 @@ def main():
     print("\ngoal                                                      measured   goal")
     exact, sparse = "exact NH GP", "sparse NH GP (256)"
     if ("naive (N n)", 2000) in fit_t:
-        print(f"  naive (N n) fit / exact NH fit, N = 2000              "
-              f"{fit_t['naive (N n)', 2000] / fit_t[exact, 2000]:8.2f}   >= 3")
+        print(
+            f"  naive (N n) fit / exact NH fit, N = 2000              "
+            f"{fit_t['naive (N n)', 2000] / fit_t[exact, 2000]:8.2f}   >= 3"
+        )
     if (sparse, 100_000) in fit_t and (sparse, 10_000) in fit_t:
         slope = np.log(fit_t[sparse, 100_000] / fit_t[sparse, 10_000]) / np.log(10)
         print(f"  sparse fit slope d log t / d log N, 1e4 -> 1e5         {slope:8.2f}   <= 1.1")
-        print(f"  sparse fit at N = 1e5 / exact fit at N = 4000          "
-              f"{fit_t[sparse, 100_000] / fit_t[exact, 4000]:8.2f}   < 1")
+        print(
+            f"  sparse fit at N = 1e5 / exact fit at N = 4000          "
+            f"{fit_t[sparse, 100_000] / fit_t[exact, 4000]:8.2f}   < 1"
+        )
     if (sparse, 4000) in errors:
-        print(f"  sparse / exact mean field error at N = 4000            "
-              f"{errors[sparse, 4000] / errors[exact, 4000]:8.3f}   <= 1.1")
+        print(
+            f"  sparse / exact mean field error at N = 4000            "
+            f"{errors[sparse, 4000] / errors[exact, 4000]:8.3f}   <= 1.1"
+        )
     for name in ("sklearn GPR",):
         if (name, 4000) in fit_t:
-            print(f"  exact NH fit / sklearn GPR fit, N = 4000               "
-                  f"{fit_t[exact, 4000] / fit_t[name, 4000]:8.2f}   (report)")
+            print(
+                f"  exact NH fit / sklearn GPR fit, N = 4000               "
+                f"{fit_t[exact, 4000] / fit_t[name, 4000]:8.2f}   (report)"
+            )
 
     try:
         import matplotlib

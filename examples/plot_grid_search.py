@@ -33,8 +33,14 @@ X, y = unicycle.training_data(random_state=0)
 # %%
 # A kernel on all three coordinates, plus the ambient noise.
 kernel = C(1.0) * ActiveDims(RBF(1.0), [0, 1, 2]) + WhiteKernel(1e-3)
-gp = NonholonomicGPRegressor(kernel, constraint=unicycle.constraint, normalize_y=True,
-                             n_restarts_optimizer=2, random_state=0, verbose=1)
+gp = NonholonomicGPRegressor(
+    kernel,
+    constraint=unicycle.constraint,
+    normalize_y=True,
+    n_restarts_optimizer=2,
+    random_state=0,
+    verbose=1,
+)
 print(gp)
 gp.fit(X, y)
 print("marginal likelihood optimum:", gp.kernel_)
@@ -56,15 +62,25 @@ print("observed std:", np.round(observed[0], 4), f"(noise variance {gp.noise_var
 grid = {"kernel__k1__k2__kernel__length_scale": np.geomspace(0.1, 30, 12)}
 fixed = NonholonomicGPRegressor(
     kernel.set_params(k2__noise_level=gp.kernel_.k2.noise_level),
-    constraint=unicycle.constraint, normalize_y=True, optimizer=None,
+    constraint=unicycle.constraint,
+    normalize_y=True,
+    optimizer=None,
 )
 scoring = {"R2": "r2", "field error": field_error_scorer}
-search = GridSearchCV(fixed, grid, scoring=scoring, refit="field error",
-                      cv=KFold(5, shuffle=True, random_state=0), n_jobs=-1)
+search = GridSearchCV(
+    fixed,
+    grid,
+    scoring=scoring,
+    refit="field error",
+    cv=KFold(5, shuffle=True, random_state=0),
+    n_jobs=-1,
+)
 search.fit(X, y)
 scales = grid["kernel__k1__k2__kernel__length_scale"]
-print("cross-validation optimum of the field error: length_scale =",
-      search.best_params_["kernel__k1__k2__kernel__length_scale"])
+print(
+    "cross-validation optimum of the field error: length_scale =",
+    search.best_params_["kernel__k1__k2__kernel__length_scale"],
+)
 
 fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
 for ax, name in zip(axes, scoring):
@@ -86,7 +102,10 @@ fig.tight_layout()
 violation = ConstraintViolationScorer(unicycle.constraint)
 for name, constraint in (("standard GP", None), ("NH GP", unicycle.constraint)):
     model = NonholonomicGPRegressor(kernel, constraint=constraint, normalize_y=True)
-    result = cross_validate(model, X, y, cv=5,
-                            scoring={"field error": field_error_scorer, "violation": violation})
-    print(f"{name:12s} field error {-result['test_field error'].mean():.4f}, "
-          f"constraint violation {-result['test_violation'].mean():.2e}")
+    result = cross_validate(
+        model, X, y, cv=5, scoring={"field error": field_error_scorer, "violation": violation}
+    )
+    print(
+        f"{name:12s} field error {-result['test_field error'].mean():.4f}, "
+        f"constraint violation {-result['test_violation'].mean():.2e}"
+    )

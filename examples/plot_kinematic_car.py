@@ -50,10 +50,12 @@ for seed in range(3):
 # Mean over the seeds:
 for name, runs in results.items():
     mean = {key: np.mean([run[key] for run in runs]) for key in runs[0]}
-    print(f"{name:12s} mean field error {mean['mean field error']:.4f}   "
-          f"max |A f| {mean['max constraint violation']:.1e}   "
-          f"mean planar error {mean['mean planar error']:.3f}   "
-          f"final planar error {mean['final planar error']:.3f}")
+    print(
+        f"{name:12s} mean field error {mean['mean field error']:.4f}   "
+        f"max |A f| {mean['max constraint violation']:.1e}   "
+        f"mean planar error {mean['mean planar error']:.3f}   "
+        f"final planar error {mean['final planar error']:.3f}"
+    )
 
 # %%
 # The trajectories of the first seed in the plane, and the planar error.

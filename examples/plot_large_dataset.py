@@ -31,8 +31,9 @@ rng = np.random.default_rng(0)
 
 def log(N):
     """N noisy samples of the disk's field over the angles its trajectories visit."""
-    X = np.column_stack([rng.uniform(-5, 5, (N, 2)), rng.uniform(-1, 9, (N, 1)),
-                         rng.uniform(0, 25, (N, 1))])
+    X = np.column_stack(
+        [rng.uniform(-5, 5, (N, 2)), rng.uniform(-1, 9, (N, 1)), rng.uniform(0, 25, (N, 1))]
+    )
     return X, disk.true_field(X) + 0.03 * rng.normal(size=(N, 4))
 
 
@@ -58,13 +59,16 @@ print(f"exact GP on 2 000 samples: mean field error {exact_error:.4f}")
 sizes, errors, times = [16, 32, 64, 128, 256], [], []
 for n_inducing in sizes:
     start = time.perf_counter()
-    gp = SparseNonholonomicGPRegressor(tuned.kernel_, n_inducing=n_inducing, random_state=0,
-                                       **fixed).fit(X, y)
+    gp = SparseNonholonomicGPRegressor(
+        tuned.kernel_, n_inducing=n_inducing, random_state=0, **fixed
+    ).fit(X, y)
     times.append(time.perf_counter() - start)
     mean = gp.predict(X_test)
     errors.append(field_error(mean, F_test).mean())
-    print(f"sparse, M_u = {n_inducing:3d}: fit {times[-1]:5.1f} s, mean field error "
-          f"{errors[-1]:.4f}, max |A f| {constraint_violation(A_test, mean).max():.1e}")
+    print(
+        f"sparse, M_u = {n_inducing:3d}: fit {times[-1]:5.1f} s, mean field error "
+        f"{errors[-1]:.4f}, max |A f| {constraint_violation(A_test, mean).max():.1e}"
+    )
 
 fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
 left.semilogx(sizes, errors, "o-", base=2, label="sparse, N = 20 000")
@@ -72,5 +76,7 @@ left.axhline(exact_error, color="k", ls="--", label="exact, N = 2 000")
 left.set(xlabel="inducing points $M_u$", ylabel="mean field error", title="Accuracy")
 left.legend()
 right.loglog(sizes, times, "o-", base=2)
-right.set(xlabel="inducing points $M_u$", ylabel="fit time, s", title="Cost (fixed hyperparameters)")
+right.set(
+    xlabel="inducing points $M_u$", ylabel="fit time, s", title="Cost (fixed hyperparameters)"
+)
 fig.tight_layout()

@@ -36,12 +36,12 @@ def nh_gp():
     return NonholonomicGPRegressor(kernel, constraint=unicycle.constraint, normalize_y=True)
 
 
-positions_only = ColumnTransformer(
-    [("scale", StandardScaler(), [0, 1])], remainder="passthrough"
-)
+positions_only = ColumnTransformer([("scale", StandardScaler(), [0, 1])], remainder="passthrough")
 pipelines = {
     "no transformer": nh_gp(),
-    "StandardScaler on all columns\n(wrong: rescales phi)": make_pipeline(StandardScaler(), nh_gp()),
+    "StandardScaler on all columns\n(wrong: rescales phi)": make_pipeline(
+        StandardScaler(), nh_gp()
+    ),
     "scaler on (x, y) only": make_pipeline(positions_only, nh_gp()),
 }
 
@@ -52,7 +52,9 @@ for name, model in pipelines.items():
     F = model.fit(X, y).predict(X_test)
     violations.append(constraint_violation(unicycle.constraint(X_test), F).max())
     errors.append(field_error(F, unicycle.true_field(X_test)).mean())
-    print(f"{name.splitlines()[0]:32s} max |A f| {violations[-1]:.1e}  mean field error {errors[-1]:.4f}")
+    print(
+        f"{name.splitlines()[0]:32s} max |A f| {violations[-1]:.1e}  mean field error {errors[-1]:.4f}"
+    )
 
 fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
 labels = list(pipelines)

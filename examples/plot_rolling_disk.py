@@ -69,9 +69,11 @@ from sknhgp.systems import VerticalRollingDisk
 
 disk = VerticalRollingDisk()
 nominal, _ = evaluate_on_test_trajectory(disk, disk.nominal_field)
-print(f"nominal model from {disk.test_initial_condition}: mean planar error "
-      f"{nominal['mean planar error']:.6f}, final {nominal['final planar error']:.6f} "
-      "(paper: 0.449343, 1.302615)")
+print(
+    f"nominal model from {disk.test_initial_condition}: mean planar error "
+    f"{nominal['mean planar error']:.6f}, final {nominal['final planar error']:.6f} "
+    "(paper: 0.449343, 1.302615)"
+)
 
 # %%
 # The models
@@ -84,8 +86,13 @@ PAPER = {  # Table 2 of the paper: field err., mean / max violation, mean / fina
     "standard GP (per output)": [0.067409, 5.873109e-2, 2.722539e-1, 0.373659, 0.868002],
     "NH GP, adapted coordinates": [0.035205, 0, 0, 0.148855, 0.194430],
 }
-TABLE = ["mean field error", "mean constraint violation", "max constraint violation",
-         "mean planar error", "final planar error"]
+TABLE = [
+    "mean field error",
+    "mean constraint violation",
+    "max constraint violation",
+    "mean planar error",
+    "final planar error",
+]
 COLOURS = {
     "nominal": "tab:gray",
     "standard GP (per output)": "tab:orange",
@@ -110,11 +117,13 @@ def make_models(disk, kernel):
     return {
         "nominal": None,
         "standard GP (per output)": MultiOutputRegressor(
-            GaussianProcessRegressor(kernel, normalize_y=True)),
+            GaussianProcessRegressor(kernel, normalize_y=True)
+        ),
         "standard GP (shared)": NonholonomicGPRegressor(kernel, normalize_y=True),
         "NH GP": NonholonomicGPRegressor(kernel, constraint=disk.constraint, normalize_y=True),
         "NH GP, adapted coordinates": AdaptedCoordinatesGPRegressor(
-            kernel, basis=disk.basis, normalize_y=True),
+            kernel, basis=disk.basis, normalize_y=True
+        ),
     }
 
 
@@ -134,10 +143,12 @@ def make_models(disk, kernel):
 
 def with_heading(base, heading):
     """The field ``base`` with the heading rate phi' of the field ``heading``."""
+
     def hybrid(Q):
         F = np.array(base(Q))
         F[:, 2] = heading(Q)[:, 2]
         return F
+
     return hybrid
 
 
@@ -150,9 +161,10 @@ def evaluate(disk, field, hybrids=True):
     metrics["heading-rate bias"] = float(abs(np.mean(F[:, 2] - F_true[:, 2])))
     metrics["planar-velocity error"] = float(np.mean(field_error(F[:, :2], F_true[:, :2])))
     if hybrids:
-        for name, hybrid in (("planar error, true phi'", with_heading(field, disk.true_field)),
-                             ("planar error, only phi' learned",
-                              with_heading(disk.true_field, field))):
+        for name, hybrid in (
+            ("planar error, true phi'", with_heading(field, disk.true_field)),
+            ("planar error, only phi' learned", with_heading(disk.true_field, field)),
+        ):
             metrics[name] = float(np.mean(planar_error(rollout(hybrid, q_true[0], t), q_true)))
     return metrics, curves
 
@@ -170,18 +182,24 @@ def compare(disk, kernel, seeds, hybrids=True, verbose=True):
             metrics.setdefault(name, []).append(values)
             curves.setdefault(name, []).append(dict(seed_curves, X=X))
             if verbose:
-                print(f"  seed {seed}  {name:28s} field error {values['mean field error']:.4f}"
-                      f"  max violation {values['max constraint violation']:.1e}"
-                      f"  planar error {values['mean planar error']:.3f}"
-                      f"  ({time.perf_counter() - start:.1f} s)", flush=True)
+                print(
+                    f"  seed {seed}  {name:28s} field error {values['mean field error']:.4f}"
+                    f"  max violation {values['max constraint violation']:.1e}"
+                    f"  planar error {values['mean planar error']:.3f}"
+                    f"  ({time.perf_counter() - start:.1f} s)",
+                    flush=True,
+                )
     return metrics, curves
 
 
 def summary(metrics, names):
     """Mean and std over seeds: model -> {metric: (mean, std)}."""
     return {
-        model: {n: (np.mean([r[n] for r in runs]), np.std([r[n] for r in runs]))
-                for n in names if n in runs[0]}
+        model: {
+            n: (np.mean([r[n] for r in runs]), np.std([r[n] for r in runs]))
+            for n in names
+            if n in runs[0]
+        }
         for model, runs in metrics.items()
     }
 
@@ -190,8 +208,7 @@ def table(metrics, names=TABLE, paper=True):
     """A markdown table: mean ± std over seeds, and the paper's single run."""
     lines = ["| model | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for model, values in summary(metrics, names).items():
-        cells = [f"{values[n][0]:.3g} ± {values[n][1]:.2g}" if n in values else "—"
-                 for n in names]
+        cells = [f"{values[n][0]:.3g} ± {values[n][1]:.2g}" if n in values else "—" for n in names]
         lines.append(f"| {model} | " + " | ".join(cells) + " |")
     for model, values in PAPER.items() if paper else ():
         cells = ["—" if np.isnan(v) else f"{v:.3g}" for v in values]
@@ -218,9 +235,15 @@ TABLE_1_NOISE = [0.00198, 0.00409, 0.0939, 0.0583]
 
 def learned_noise(disk, seeds):
     """Median over seeds of each output's learned WhiteKernel level (normalised)."""
-    levels = [[GaussianProcessRegressor(chart_kernel(), normalize_y=True)
-               .fit(X, y[:, j]).kernel_.k2.noise_level for j in range(y.shape[1])]
-              for X, y in (disk.training_data(random_state=seed) for seed in seeds)]
+    levels = [
+        [
+            GaussianProcessRegressor(chart_kernel(), normalize_y=True)
+            .fit(X, y[:, j])
+            .kernel_.k2.noise_level
+            for j in range(y.shape[1])
+        ]
+        for X, y in (disk.training_data(random_state=seed) for seed in seeds)
+    ]
     return np.median(levels, axis=0)
 
 
@@ -238,8 +261,9 @@ for horizon in (10.0, 25.0):
 def options():
     parser = argparse.ArgumentParser(description="The paper's rolling-disk experiment.")
     parser.add_argument("--seeds", type=int, default=10, help="number of data seeds")
-    parser.add_argument("--output-dir", type=Path, default=Path("figures"),
-                        help="where the figures are saved")
+    parser.add_argument(
+        "--output-dir", type=Path, default=Path("figures"), help="where the figures are saved"
+    )
     parser.add_argument("--no-plots", action="store_true", help="save no figures")
     return parser.parse_known_args()[0]
 
@@ -252,9 +276,11 @@ clock = time.perf_counter()
 # The headline table: the paper's protocol
 # ----------------------------------------
 
-print(f"Paper protocol: {disk.train_horizon:g} s training horizon, test from "
-      f"{disk.test_initial_condition} for T = {disk.test_horizon:g}, periodic kernel, "
-      f"{len(seeds)} seeds")
+print(
+    f"Paper protocol: {disk.train_horizon:g} s training horizon, test from "
+    f"{disk.test_initial_condition} for T = {disk.test_horizon:g}, periodic kernel, "
+    f"{len(seeds)} seeds"
+)
 headline, headline_curves = compare(disk, periodic_kernel(), seeds)
 print("\nTable 2 (mean ± std over seeds; the paper's single run below):\n")
 print(table(headline))
@@ -272,15 +298,22 @@ print(table(headline))
 # Table 1 lists the same hyperparameters for both). Its planar gain can only
 # come from the rolling speed.
 
-DIAGNOSTIC = ["heading-rate bias", "planar-velocity error", "mean planar error",
-              "planar error, true phi'", "planar error, only phi' learned"]
+DIAGNOSTIC = [
+    "heading-rate bias",
+    "planar-velocity error",
+    "mean planar error",
+    "planar error, true phi'",
+    "planar error, only phi' learned",
+]
 learned = {name: runs for name, runs in headline.items() if name != "nominal"}
 print("\nWhat drives the planar error (heading-rate bias: |mean phi' error| on the test)\n")
 print(table(learned, DIAGNOSTIC, paper=False))
 for model, runs in learned.items():
     planar, bias = ([run[key] for run in runs] for key in ("mean planar error", DIAGNOSTIC[0]))
-    print(f"{model}: correlation over seeds of the planar error with |heading-rate bias| "
-          f"{np.corrcoef(planar, bias)[0, 1]:.2f}")
+    print(
+        f"{model}: correlation over seeds of the planar error with |heading-rate bias| "
+        f"{np.corrcoef(planar, bias)[0, 1]:.2f}"
+    )
 
 # %%
 # A 25 s training horizon
@@ -323,8 +356,14 @@ def plot(metrics, curves, disk, output_dir):
 
     def training_end(ax):
         ax.axvline(end, color="k", ls=":", lw=1)
-        ax.annotate("training data end", (end, 1), xycoords=("data", "axes fraction"),
-                    xytext=(3, -12), textcoords="offset points", fontsize=7)
+        ax.annotate(
+            "training data end",
+            (end, 1),
+            xycoords=("data", "axes fraction"),
+            xytext=(3, -12),
+            textcoords="offset points",
+            fontsize=7,
+        )
 
     fig, ax = plt.subplots(figsize=(8, 5.5))
     X = reference["X"]
@@ -334,8 +373,12 @@ def plot(metrics, curves, disk, output_dir):
     for name in metrics:
         q = curves[name][seed]["trajectory"]
         ax.plot(q[:, 0], q[:, 1], color=COLOURS[name], label=name)
-    ax.set(xlabel="x", ylabel="y", aspect="equal",
-           title=f"Trajectories in the plane (seed {seed}, the median NH GP)")
+    ax.set(
+        xlabel="x",
+        ylabel="y",
+        aspect="equal",
+        title=f"Trajectories in the plane (seed {seed}, the median NH GP)",
+    )
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1))
     save(fig, "trajectories")
 
@@ -343,21 +386,33 @@ def plot(metrics, curves, disk, output_dir):
     for name in metrics:
         runs = np.array([c["Delta"] for c in curves[name]])
         ax.plot(t, runs.mean(axis=0), color=COLOURS[name], label=name)
-        ax.fill_between(t, np.percentile(runs, 25, axis=0), np.percentile(runs, 75, axis=0),
-                        color=COLOURS[name], alpha=0.15)
+        ax.fill_between(
+            t,
+            np.percentile(runs, 25, axis=0),
+            np.percentile(runs, 75, axis=0),
+            color=COLOURS[name],
+            alpha=0.15,
+        )
     training_end(ax)
-    ax.set(xlabel="t", ylabel=r"$\Delta(t)$",
-           title=f"Planar error: mean and interquartile band over {len(runs)} seeds")
+    ax.set(
+        xlabel="t",
+        ylabel=r"$\Delta(t)$",
+        title=f"Planar error: mean and interquartile band over {len(runs)} seeds",
+    )
     ax.legend(fontsize=7)
     save(fig, "planar_error")
 
     fig, ax = plt.subplots(figsize=(6.5, 3.5))
     for name in learned:  # exact zeros cannot be drawn on a log axis
-        ax.semilogy(t, np.maximum(curves[name][seed]["e_nh"], 1e-18), color=COLOURS[name],
-                    label=name)
+        ax.semilogy(
+            t, np.maximum(curves[name][seed]["e_nh"], 1e-18), color=COLOURS[name], label=name
+        )
     training_end(ax)
-    ax.set(xlabel="t (along the test trajectory)", ylabel=r"$\|A(q)\hat f(q)\|$",
-           title=f"Constraint violation (seed {seed}; below 1e-18 drawn at 1e-18)")
+    ax.set(
+        xlabel="t (along the test trajectory)",
+        ylabel=r"$\|A(q)\hat f(q)\|$",
+        title=f"Constraint violation (seed {seed}; below 1e-18 drawn at 1e-18)",
+    )
     ax.legend(fontsize=7)
     save(fig, "constraint_violation")
 
@@ -365,13 +420,20 @@ def plot(metrics, curves, disk, output_dir):
     for name in learned:
         ax.plot(t, curves[name][seed]["e_f"], color=COLOURS[name], label=name)
     training_end(ax)
-    ax.set(xlabel="t (along the test trajectory)", ylabel=r"$\|\hat f(q) - f^\star(q)\|$",
-           title=f"Field error (seed {seed})")
+    ax.set(
+        xlabel="t (along the test trajectory)",
+        ylabel=r"$\|\hat f(q) - f^\star(q)\|$",
+        title=f"Field error (seed {seed})",
+    )
     ax.legend(fontsize=7)
     save(fig, "field_error")
 
-    shown = ["mean field error", "max constraint violation", "mean planar error",
-             "final planar error"]
+    shown = [
+        "mean field error",
+        "max constraint violation",
+        "mean planar error",
+        "final planar error",
+    ]
     stats = summary(metrics, shown)
     fig, axes = plt.subplots(1, len(shown), figsize=(11, 3.8))
     names = list(metrics)
@@ -386,8 +448,10 @@ def plot(metrics, curves, disk, output_dir):
         ax.set_title(metric, fontsize=9)
     handles, labels = axes[-1].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7)
-    fig.suptitle(f"Table 2: mean ± std over {len(curves['nominal'])} seeds, "
-                 "beside the paper's single run", fontsize=9)
+    fig.suptitle(
+        f"Table 2: mean ± std over {len(curves['nominal'])} seeds, beside the paper's single run",
+        fontsize=9,
+    )
     save(fig, "summary", rect=(0, 0.08, 1, 1))
     return paths
 

@@ -77,8 +77,9 @@ def _kernel(system):
     """RBF on everything but the positions (the dynamics are translation invariant)."""
     n = system.n_coordinates
     dims = list(range(2, 2 * n))
-    return (C(1.0) * ActiveDims(RBF([1.0] * len(dims), (1e-2, 1e3)), dims)
-            + WhiteKernel(1e-2, (1e-8, 1.0)))
+    return C(1.0) * ActiveDims(RBF([1.0] * len(dims), (1e-2, 1e3)), dims) + WhiteKernel(
+        1e-2, (1e-8, 1.0)
+    )
 
 
 def make_models(system, guess):
@@ -94,13 +95,20 @@ def make_models(system, guess):
         "standard GP": NonholonomicGPRegressor(kernel, **known),
         "NH GP, Euclidean": NonholonomicGPRegressor(kernel, constraint=system.constraint, **known),
         "NH GP, Gauss": NonholonomicGPRegressor(
-            kernel, constraint=system.constraint, metric=system.mass_matrix, **known),
+            kernel, constraint=system.constraint, metric=system.mass_matrix, **known
+        ),
         "NH GP, Gauss, guessed constants": NonholonomicGPRegressor(
-            kernel, constraint=guess.parametric_constraint(**fixed),
-            metric=guess.parametric_metric(**fixed_metric), **guessed),
+            kernel,
+            constraint=guess.parametric_constraint(**fixed),
+            metric=guess.parametric_metric(**fixed_metric),
+            **guessed,
+        ),
         "NH GP, Gauss, learned constants": NonholonomicGPRegressor(
-            kernel, constraint=guess.parametric_constraint(),
-            metric=guess.parametric_metric(**fixed_metric), **guessed),
+            kernel,
+            constraint=guess.parametric_constraint(),
+            metric=guess.parametric_metric(**fixed_metric),
+            **guessed,
+        ),
     }
 
 
@@ -140,8 +148,13 @@ def compare(seeds, n_train=60, horizon=10.0, verbose=True):
     for system_name, (system, guess) in systems(n_train).items():
         system.test_horizon = horizon
         t, truth = system.test_trajectory()
-        runs = results[system_name] = {"truth": truth, "metrics": {}, "constants": {},
-                                       "paths": {}, "true constants": true_constants(system)}
+        runs = results[system_name] = {
+            "truth": truth,
+            "metrics": {},
+            "constants": {},
+            "paths": {},
+            "true constants": true_constants(system),
+        }
         for seed in seeds:
             X, y = system.training_data(random_state=seed)
             for name, model in make_models(system, guess).items():
@@ -153,10 +166,12 @@ def compare(seeds, n_train=60, horizon=10.0, verbose=True):
                 if model.constraint_params_ and "learned" in name:
                     runs["constants"].setdefault(name, []).append(model.constraint_params_)
                 if verbose:
-                    print(f"{system_name}, seed {seed}, {name}: error "
-                          f"{metrics['acceleration error']:.4f}, violation "
-                          f"{metrics['max violation']:.1e} ({time.perf_counter() - start:.1f} s)",
-                          flush=True)
+                    print(
+                        f"{system_name}, seed {seed}, {name}: error "
+                        f"{metrics['acceleration error']:.4f}, violation "
+                        f"{metrics['max violation']:.1e} ({time.perf_counter() - start:.1f} s)",
+                        flush=True,
+                    )
     return results
 
 
@@ -165,8 +180,12 @@ def table(results):
     lines = []
     for system_name, runs in results.items():
         keys = list(next(iter(runs["metrics"].values()))[0])
-        lines += [f"**{system_name}** (mean over {len(next(iter(runs['metrics'].values())))} seeds)",
-                  "", "| model | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+        lines += [
+            f"**{system_name}** (mean over {len(next(iter(runs['metrics'].values())))} seeds)",
+            "",
+            "| model | " + " | ".join(keys) + " |",
+            "|---" * (len(keys) + 1) + "|",
+        ]
         for name, values in runs["metrics"].items():
             means = [np.mean([v[key] for v in values]) for key in keys]
             lines.append(f"| {name} | " + " | ".join(f"{m:.3g}" for m in means) + " |")
@@ -175,8 +194,10 @@ def table(results):
                 learned = [v[key] for v in values if key in v]
                 if learned:
                     lines.append("")
-                    lines.append(f"learned {key}: {np.mean(learned):.4f} +- {np.std(learned):.4f} "
-                                 f"(true {truth:.4f}, guessed start in the table's 4th row)")
+                    lines.append(
+                        f"learned {key}: {np.mean(learned):.4f} +- {np.std(learned):.4f} "
+                        f"(true {truth:.4f}, guessed start in the table's 4th row)"
+                    )
         lines.append("")
     return "\n".join(lines)
 
@@ -190,8 +211,12 @@ def plot(results, directory="."):
         ax.plot(runs["truth"][:, 0], runs["truth"][:, 1], "k", lw=2.5, label="truth")
         for name, path in runs["paths"].items():
             ax.plot(path[:, 0], path[:, 1], lw=1.2, label=name)
-        ax.set(title=f"{system_name}: rollouts from the test start", xlabel="x", ylabel="y",
-               aspect="equal")
+        ax.set(
+            title=f"{system_name}: rollouts from the test start",
+            xlabel="x",
+            ylabel="y",
+            aspect="equal",
+        )
     np.atleast_1d(axes)[0].legend(fontsize=7)
     fig.tight_layout()
     path = Path(directory) / "second_order_rollouts.png"
@@ -205,7 +230,9 @@ def plot(results, directory="."):
 
 
 def options():
-    parser = argparse.ArgumentParser(description="Second-order NH GPs: Gauss and learned constants.")
+    parser = argparse.ArgumentParser(
+        description="Second-order NH GPs: Gauss and learned constants."
+    )
     parser.add_argument("--seeds", type=int, default=5, help="number of seeds (default 5)")
     parser.add_argument("--n-train", type=int, default=60, help="training samples (default 60)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -41,8 +41,9 @@ print(f"largest |A Sigma| of the joint covariance (20 points): {np.abs(A_cov).ma
 fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
 truth = disk.true_field(q)
 for a, (ax, name) in enumerate(zip(axes.ravel(), ["x'", "y'", "phi'", "theta'"])):
-    ax.fill_between(t, mean[:, a] - 2 * std[:, a], mean[:, a] + 2 * std[:, a],
-                    alpha=0.3, label="mean ± 2 std")
+    ax.fill_between(
+        t, mean[:, a] - 2 * std[:, a], mean[:, a] + 2 * std[:, a], alpha=0.3, label="mean ± 2 std"
+    )
     ax.plot(t, samples[:, a, :], lw=0.7, color="C1", alpha=0.7)
     ax.plot(t, truth[:, a], "k", lw=1.5, label="true")
     ax.plot(t, mean[:, a], "C0", label="posterior mean")

@@ -33,5 +33,7 @@ for name, constraint in [("standard GP", None), ("nonholonomic GP", no_side_slip
     mean = gp.predict(X_test)
     field_error = np.linalg.norm(mean - true_field(X_test), axis=1).mean()
     violation = np.abs(np.einsum("ikj,ij->ik", no_side_slip(X_test), mean)).max()
-    print(f"{name:16s} mean field error {field_error:.4f}   max |A f| {violation:.2e}"
-          f"   noise variance {gp.noise_variance_:.2e} (true 2.5e-03)")
+    print(
+        f"{name:16s} mean field error {field_error:.4f}   max |A f| {violation:.2e}"
+        f"   noise variance {gp.noise_variance_:.2e} (true 2.5e-03)"
+    )

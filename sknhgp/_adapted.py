@@ -38,11 +38,14 @@ class _AdaptedCovariance:
 
     def sample(self, rng, n_samples):
         X, B = self.query.X, self.query.B
-        draws = np.stack([
-            gp.sample_y(X, n_samples, random_state=rng).reshape(len(X), -1)
-            - gp.predict(X)[:, None]
-            for gp in self.gps
-        ], axis=1)
+        draws = np.stack(
+            [
+                gp.sample_y(X, n_samples, random_state=rng).reshape(len(X), -1)
+                - gp.predict(X)[:, None]
+                for gp in self.gps
+            ],
+            axis=1,
+        )
         return np.einsum("inm,ims->ins", B, draws)
 
 
@@ -56,6 +59,7 @@ class _AdaptedPosterior:
     prior_mean_func: object
     n_outputs: int | None
     one_dimensional: bool
+
     @property
     def width(self):
         """Kernel columns a query point needs: N per coordinate (asked of fitted posteriors)."""
@@ -65,7 +69,9 @@ class _AdaptedPosterior:
         B = evaluate_basis(self.basis, X, self.n_outputs)
         n = B.shape[1]
         mu = evaluate_prior_mean(self.prior_mean_func, X, n, self.one_dimensional)
-        return _AdaptedQuery(X, B, np.einsum("imn,in->im", np.linalg.pinv(B), mu), self.one_dimensional)
+        return _AdaptedQuery(
+            X, B, np.einsum("imn,in->im", np.linalg.pinv(B), mu), self.one_dimensional
+        )
 
     def _gps(self, q):
         return self.gps if self.gps is not None else [self.prior_gp] * q.B.shape[2]
@@ -164,9 +170,19 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
     }
 
     def __init__(
-        self, kernel=None, *, basis, prior_mean=None, alpha=1e-10,
-        optimizer="fmin_l_bfgs_b", n_restarts_optimizer=0, normalize_y=False,
-        copy_X_train=True, n_targets=None, random_state=None, verbose=0,
+        self,
+        kernel=None,
+        *,
+        basis,
+        prior_mean=None,
+        alpha=1e-10,
+        optimizer="fmin_l_bfgs_b",
+        n_restarts_optimizer=0,
+        normalize_y=False,
+        copy_X_train=True,
+        n_targets=None,
+        random_state=None,
+        verbose=0,
     ):
         self.kernel = kernel
         self.basis = basis
@@ -182,9 +198,13 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
 
     def _coordinate_gp(self, random_state=None):
         return GaussianProcessRegressor(
-            self.kernel, alpha=self.alpha, optimizer=self.optimizer,
-            n_restarts_optimizer=self.n_restarts_optimizer, normalize_y=self.normalize_y,
-            copy_X_train=self.copy_X_train, random_state=random_state,
+            self.kernel,
+            alpha=self.alpha,
+            optimizer=self.optimizer,
+            n_restarts_optimizer=self.n_restarts_optimizer,
+            normalize_y=self.normalize_y,
+            copy_X_train=self.copy_X_train,
+            random_state=random_state,
         )
 
     def _build(self, data, one_dimensional):
@@ -198,9 +218,12 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
             estimators.append(self._coordinate_gp(rng.randint(np.iinfo(np.int32).max)))
             estimators[-1].fit(data.X, nu[:, j])
             if self.verbose:
-                print(f"[{type(self).__name__}] coordinate {j + 1}/{nu.shape[1]}: log marginal "
-                      f"likelihood {estimators[-1].log_marginal_likelihood_value_:.6g}, "
-                      f"kernel {estimators[-1].kernel_}", flush=True)
+                print(
+                    f"[{type(self).__name__}] coordinate {j + 1}/{nu.shape[1]}: log marginal "
+                    f"likelihood {estimators[-1].log_marginal_likelihood_value_:.6g}, "
+                    f"kernel {estimators[-1].kernel_}",
+                    flush=True,
+                )
         lml = np.float64(sum(gp.log_marginal_likelihood_value_ for gp in estimators))
         if not (np.isfinite(lml) and all(np.all(np.isfinite(gp.alpha_)) for gp in estimators)):
             raise ValueError(
@@ -217,8 +240,11 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
             "kernels_": [gp.kernel_ for gp in estimators],
             "noise_variance_": noise,
             "hyperparameters_": {
-                **{f"nu{j + 1}__{name}": value for j, gp in enumerate(estimators)
-                   for name, value in kernel_hyperparameters(gp.kernel_).items()},
+                **{
+                    f"nu{j + 1}__{name}": value
+                    for j, gp in enumerate(estimators)
+                    for name, value in kernel_hyperparameters(gp.kernel_).items()
+                },
                 "noise_variance": noise,
             },
             "log_marginal_likelihood_value_": lml,
@@ -235,10 +261,14 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         """
         gains = np.mean(np.sum(B_pinv**2, axis=2), axis=0)
         gains[gains == 0] = 1.0
-        return float(np.mean([
-            white_noise(gp.kernel_)[0] * gp._y_train_std**2 / gain
-            for gp, gain in zip(estimators, gains)
-        ]))
+        return float(
+            np.mean(
+                [
+                    white_noise(gp.kernel_)[0] * gp._y_train_std**2 / gain
+                    for gp, gain in zip(estimators, gains)
+                ]
+            )
+        )
 
     def _check_off_distribution(self, data, B, B_pinv, noise):
         """The guard rail of the projected estimators, with the implied ambient noise."""
@@ -249,5 +279,11 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         check_off_distribution(rank, np.sum(off**2, axis=1), noise, _contains_white(kernel))
 
     def _prior(self):
-        return _AdaptedPosterior(None, self._coordinate_gp(), self.basis, self.prior_mean,
-                                 self.n_targets, self.n_targets == 1)
+        return _AdaptedPosterior(
+            None,
+            self._coordinate_gp(),
+            self.basis,
+            self.prior_mean,
+            self.n_targets,
+            self.n_targets == 1,
+        )

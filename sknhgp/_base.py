@@ -113,7 +113,11 @@ class Parameters:
             raise ValueError(
                 f"theta must have {self.n_kernel} kernel hyperparameters, optionally "
                 f"followed by {len(self.constants)} constants"
-                + (f" and {self.inducing.size} inducing inputs" if self.inducing is not None else "")
+                + (
+                    f" and {self.inducing.size} inducing inputs"
+                    if self.inducing is not None
+                    else ""
+                )
                 + f"; got shape {theta.shape}"
             )
         if theta.size >= self.n_fixed_size:
@@ -134,7 +138,9 @@ class Parameters:
         if self.constants:
             constraint, metric = fitted_copy(constraint), fitted_copy(metric)
             owners = {"constraint": constraint, "metric": metric}
-            for (role, name, _), value in zip(self.constants, vector[n_theta : n_theta + n_constants]):
+            for (role, name, _), value in zip(
+                self.constants, vector[n_theta : n_theta + n_constants]
+            ):
                 owners[role].set_params(**{name: float(value)})
         inducing = self.inducing
         if self.includes_inducing(vector):
@@ -183,9 +189,13 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
         except np.linalg.LinAlgError:
             value = None
         if verbose >= 2:
-            shown = "undefined" if value is None else f"{(value[0] if eval_gradient else value):.6g}"
-            print(f"[{name}]   evaluation {evaluations[0]}: log marginal likelihood {shown}",
-                  flush=True)
+            shown = (
+                "undefined" if value is None else f"{(value[0] if eval_gradient else value):.6g}"
+            )
+            print(
+                f"[{name}]   evaluation {evaluations[0]}: log marginal likelihood {shown}",
+                flush=True,
+            )
         if value is None:
             return (np.inf, np.zeros_like(vector)) if eval_gradient else np.inf
         if eval_gradient:
@@ -202,7 +212,9 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
         if callable(optimizer):
             vector, value = optimizer(obj_func, start, bounds=bounds)
         else:
-            result = scipy.optimize.minimize(obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds)
+            result = scipy.optimize.minimize(
+                obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds
+            )
             if not result.success:
                 warn(
                     "L-BFGS-B did not converge while fitting the kernel hyperparameters: "
@@ -218,10 +230,13 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
             )
         optima.append((float(value), vector))
         if verbose:
-            print(f"[{name}] optimiser run {run}/{len(starts)}"
-                  + (" (from the initial hyperparameters)" if run == 1 else " (random start)")
-                  + f": log marginal likelihood {-float(value):.6g} after {evaluations[0]} "
-                  f"evaluations, {time.perf_counter() - started:.1f} s", flush=True)
+            print(
+                f"[{name}] optimiser run {run}/{len(starts)}"
+                + (" (from the initial hyperparameters)" if run == 1 else " (random start)")
+                + f": log marginal likelihood {-float(value):.6g} after {evaluations[0]} "
+                f"evaluations, {time.perf_counter() - started:.1f} s",
+                flush=True,
+            )
     finite = [optimum for optimum in optima if np.isfinite(optimum[0])]
     if not finite:
         raise np.linalg.LinAlgError(
@@ -362,7 +377,9 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
             )
         X_train = np.copy(X) if self.copy_X_train else X
         data = TrainingData(
-            X_train, Y, evaluate_prior_mean(self.prior_mean, X_train, Y.shape[1], y.ndim == 1),
+            X_train,
+            Y,
+            evaluate_prior_mean(self.prior_mean, X_train, Y.shape[1], y.ndim == 1),
             np.array(np.broadcast_to(alpha, (n_samples,))),
         )
         posterior, attributes = self._build(data, y.ndim == 1)
@@ -587,10 +604,13 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         mean = posterior.mean(query)
         if posterior.independent:  # scikit-learn's draws, target by target
             blocks = posterior.covariance_per_output(query)
-            samples = np.stack([
-                rng.multivariate_normal(mean[:, t], blocks[:, :, t], int(n_samples)).T
-                for t in range(mean.shape[1])
-            ], axis=1)
+            samples = np.stack(
+                [
+                    rng.multivariate_normal(mean[:, t], blocks[:, :, t], int(n_samples)).T
+                    for t in range(mean.shape[1])
+                ],
+                axis=1,
+            )
         else:
             samples = mean[:, :, None] + posterior.draws(query, rng, int(n_samples))
         return samples[:, 0, :] if samples.shape[1] == 1 else samples
@@ -618,9 +638,13 @@ def kernel_hyperparameters(kernel):
     """The free hyperparameters of a kernel by nested name, in natural units."""
     params = kernel.get_params()
     return {
-        h.name: (float(params[h.name]) if np.ndim(params[h.name]) == 0
-                 else np.asarray(params[h.name], dtype=float))
-        for h in kernel.hyperparameters if not h.fixed
+        h.name: (
+            float(params[h.name])
+            if np.ndim(params[h.name]) == 0
+            else np.asarray(params[h.name], dtype=float)
+        )
+        for h in kernel.hyperparameters
+        if not h.fixed
     }
 
 
@@ -652,7 +676,6 @@ def _covariance_layout(posterior, query, n):
     if posterior.independent:
         return posterior.covariance_per_output(query)
     return posterior.covariance(query).reshape(n_points, n, n_points, n)
-
 
 
 class BaseProjectedGP(BaseNonholonomicGP):
@@ -721,7 +744,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
         model = self._make_model(data, parameters)
         training = model.training
         if not _contains_white(kernel):
-            bad = unexplained(training.basis, data.noise_floor, training.off_energy, training.energy)
+            bad = unexplained(
+                training.basis, data.noise_floor, training.off_energy, training.energy
+            )
             if np.any(bad):
                 raise ValueError(
                     f"{np.count_nonzero(bad)} of {bad.size} samples have a part of y outside "
@@ -732,26 +757,43 @@ class BaseProjectedGP(BaseNonholonomicGP):
         try:
             if self.optimizer is not None and vector.size > 0:
                 rng = check_random_state(self.random_state)
-                vector = maximise(model.objective, parameters, self.optimizer,
-                                  self.n_restarts_optimizer, rng, self.verbose,
-                                  type(self).__name__)
+                vector = maximise(
+                    model.objective,
+                    parameters,
+                    self.optimizer,
+                    self.n_restarts_optimizer,
+                    rng,
+                    self.verbose,
+                    type(self).__name__,
+                )
             point, latent, value, training, attributes = model.infer(vector)
         except np.linalg.LinAlgError as exc:
-            raise np.linalg.LinAlgError(factor_error(self, parameters.unpack(vector).kernel)) from exc
+            raise np.linalg.LinAlgError(
+                factor_error(self, parameters.unpack(vector).kernel)
+            ) from exc
         if self.optimizer is not None and vector.size > 0:
             check_bounds(point.kernel, parameters, vector)
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
             attributes["alpha_"] = attributes["alpha_"][:, 0]
         noise = white_noise(point.kernel)[0] + data.noise_floor
-        check_off_distribution(training.basis.rank, training.off_energy, noise,
-                               _contains_white(point.kernel))
+        check_off_distribution(
+            training.basis.rank, training.off_energy, noise, _contains_white(point.kernel)
+        )
         posterior = FieldPosterior(
-            latent, point.constraint, point.metric, self.prior_mean, data.n_outputs,
-            one_dimensional, data.offset, data.scale,
+            latent,
+            point.constraint,
+            point.metric,
+            self.prior_mean,
+            data.n_outputs,
+            one_dimensional,
+            data.offset,
+            data.scale,
         )
         owners = {"constraint": point.constraint, "metric": point.metric}
-        constants = {f"{role}__{name}": float(getattr(owners[role], name))
-                     for role, name, _ in parameters.constants}
+        constants = {
+            f"{role}__{name}": float(getattr(owners[role], name))
+            for role, name, _ in parameters.constants
+        }
         return posterior, {
             "kernel_": point.kernel,
             "constraint_": point.constraint,
@@ -767,8 +809,13 @@ class BaseProjectedGP(BaseNonholonomicGP):
             },
             "log_marginal_likelihood_value_": np.float64(value),
             "_model": model,
-            "_packing": Parameters(point.kernel, point.constraint, point.metric, point.inducing,
-                                   parameters.inducing_bounds),
+            "_packing": Parameters(
+                point.kernel,
+                point.constraint,
+                point.metric,
+                point.inducing,
+                parameters.inducing_bounds,
+            ),
             **attributes,
         }
 
@@ -776,8 +823,14 @@ class BaseProjectedGP(BaseNonholonomicGP):
         kernel = default_kernel() if self.kernel is None else self.kernel
         n_features = getattr(self, "n_features_in_", 0)
         latent = ExactPosterior.prior(kernel, n_features)
-        return FieldPosterior(latent, self.constraint, self.metric, self.prior_mean,
-                              self.n_targets, self.n_targets == 1)
+        return FieldPosterior(
+            latent,
+            self.constraint,
+            self.metric,
+            self.prior_mean,
+            self.n_targets,
+            self.n_targets == 1,
+        )
 
     def log_marginal_likelihood(self, theta=None, eval_gradient=False, clone_kernel=True):
         """Log marginal likelihood (or its bound) of the training data at theta.

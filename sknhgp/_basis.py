@@ -73,9 +73,7 @@ class DistributionBasis:
         self.rotation = rotation
         self.rank = rank
         self.shared = shared
-        self.particular = (
-            np.zeros(rotation.shape[:2]) if particular is None else particular
-        )
+        self.particular = np.zeros(rotation.shape[:2]) if particular is None else particular
         n = rotation.shape[1]
         # in_distribution[i, j]: coordinate j of the rotated frame at q_i lies in D_q.
         self.in_distribution = np.arange(n)[None, :] >= rank[:, None]
@@ -105,13 +103,17 @@ class DistributionBasis:
         rank = np.sum(s > rank_tolerance(s, (k, n))[:, None], axis=1)
         particular = None
         if b is not None:
-            coefficients = np.einsum("ikj,ik->ij", u[:, :, : s.shape[1]], b) * inverse_singular_values(s, (k, n))
+            coefficients = np.einsum(
+                "ikj,ik->ij", u[:, :, : s.shape[1]], b
+            ) * inverse_singular_values(s, (k, n))
             particular = np.einsum("ij,ijn->in", coefficients, vt[:, : s.shape[1]])
         coupling = None
         if M is not None:
             coupling = _coupling(vt, rank, M[:1] if shared else M)
             if particular is not None:  # minus P_M A^+ b = U C A^+ b
-                projected = np.einsum("ijk,ij->ik", vt, np.einsum("ijk,ik->ij", coupling, particular))
+                projected = np.einsum(
+                    "ijk,ij->ik", vt, np.einsum("ijk,ik->ij", coupling, particular)
+                )
                 particular = particular - projected
         if shared:
             vt, coupling, particular = (

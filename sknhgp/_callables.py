@@ -92,8 +92,7 @@ def evaluate_prior_mean(prior_mean, X, n_outputs, one_dimensional):
         mean = mean[:, None]
     if mean.shape != expected:
         raise ValueError(
-            f"prior_mean(X) must return an array of shape {expected}; "
-            f"got shape {mean.shape}"
+            f"prior_mean(X) must return an array of shape {expected}; got shape {mean.shape}"
         )
     _check_finite(mean, "prior_mean")
     return mean
@@ -105,7 +104,8 @@ def evaluate_basis(basis, X, n_outputs=None):
     if B.ndim != 3 or B.shape[0] != X.shape[0] or (n_outputs and B.shape[1] != n_outputs):
         raise ValueError(
             "basis(X) must return B of shape (n_samples, n_outputs, m) with "
-            f"n_samples={X.shape[0]}" + (f", n_outputs={n_outputs}" if n_outputs else "")
+            f"n_samples={X.shape[0]}"
+            + (f", n_outputs={n_outputs}" if n_outputs else "")
             + f"; got shape {B.shape}"
         )
     if B.shape[2] == 0:

@@ -81,8 +81,11 @@ def geometry_derivatives(constants, constraint, metric, X, A, b, M, basis):
             if db is not None:
                 db = _checked(db, A.shape[:2], f"constraint.derivative(X, {name!r})[1]")
         else:
-            dM = _checked(_derivative(metric, "metric", X, name), (n_points, n, n),
-                          f"metric.derivative(X, {name!r})")
+            dM = _checked(
+                _derivative(metric, "metric", X, name),
+                (n_points, n, n),
+                f"metric.derivative(X, {name!r})",
+            )
         half = A_pinv @ dA @ P_E
         dP_E = -half - half.transpose(0, 2, 1)
         if M is None:

@@ -54,7 +54,7 @@ def cross_kernel_gradient(kernel, X, Y):
         return K, K[:, :, None] * scaled**2  # d K / d log l_d = K (x_d - y_d)^2 / l_d^2
     # any other kernel: the off-diagonal block of the stacked kernel's gradient
     K, G = kernel(np.vstack([X, Y]), eval_gradient=True)
-    return K[: X.shape[0], X.shape[0]:], G[: X.shape[0], X.shape[0]:]
+    return K[: X.shape[0], X.shape[0] :], G[: X.shape[0], X.shape[0] :]
 
 
 def diag_kernel_gradient(kernel, X):
@@ -83,11 +83,13 @@ def diag_kernel_gradient(kernel, X):
 def cross_kernel_input_gradient(kernel, X, Y):
     """d k(x_p, y_i) / d x_p: shape (|X|, |Y|, n_features)."""
     if isinstance(kernel, Sum):
-        return (cross_kernel_input_gradient(kernel.k1, X, Y)
-                + cross_kernel_input_gradient(kernel.k2, X, Y))
+        return cross_kernel_input_gradient(kernel.k1, X, Y) + cross_kernel_input_gradient(
+            kernel.k2, X, Y
+        )
     if isinstance(kernel, Product):
-        return (cross_kernel_input_gradient(kernel.k1, X, Y) * kernel.k2(X, Y)[:, :, None]
-                + kernel.k1(X, Y)[:, :, None] * cross_kernel_input_gradient(kernel.k2, X, Y))
+        return cross_kernel_input_gradient(kernel.k1, X, Y) * kernel.k2(X, Y)[
+            :, :, None
+        ] + kernel.k1(X, Y)[:, :, None] * cross_kernel_input_gradient(kernel.k2, X, Y)
     if isinstance(kernel, ActiveDims):
         gradient = np.zeros((X.shape[0], Y.shape[0], X.shape[1]))
         columns = np.asarray(kernel.active_dims, dtype=int)

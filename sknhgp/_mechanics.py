@@ -168,8 +168,16 @@ class SecondOrderSystem:
     perturbed = ()
 
     def __init__(
-        self, initial_conditions, dt, train_horizon, n_train, state_noise, velocity_noise,
-        noise, test_initial_condition, test_horizon,
+        self,
+        initial_conditions,
+        dt,
+        train_horizon,
+        n_train,
+        state_noise,
+        velocity_noise,
+        noise,
+        test_initial_condition,
+        test_horizon,
     ):
         self.initial_conditions = initial_conditions
         self.dt = dt
@@ -414,15 +422,31 @@ class SecondOrderRollingDisk(SecondOrderSystem):
     perturbed = (2, 3)
 
     def __init__(
-        self, radius=1.0, mass=1.0, vertical_inertia=0.25, axle_inertia=0.5, drag=0.2,
-        turn_damping=0.1, rolling_resistance=0.1, Omega=1.0, omega=0.35, gain=1.0, *,
+        self,
+        radius=1.0,
+        mass=1.0,
+        vertical_inertia=0.25,
+        axle_inertia=0.5,
+        drag=0.2,
+        turn_damping=0.1,
+        rolling_resistance=0.1,
+        Omega=1.0,
+        omega=0.35,
+        gain=1.0,
+        *,
         initial_conditions=(
             (0, 0, 0.2, 0.1, 0, 0, 0.3, 0),
             (1, 0, -0.6, 0.4, 0, 0, -0.2, 0),
             (0, 1, 0.8, -0.5, 0, 0, 0.5, 0),
         ),
-        dt=0.05, train_horizon=20.0, n_train=120, state_noise=0.05, velocity_noise=0.05,
-        noise=0.03, test_initial_condition=(0, 0, 0, 0, 0, 0, 0.35, 0), test_horizon=20.0,
+        dt=0.05,
+        train_horizon=20.0,
+        n_train=120,
+        state_noise=0.05,
+        velocity_noise=0.05,
+        noise=0.03,
+        test_initial_condition=(0, 0, 0, 0, 0, 0, 0.35, 0),
+        test_horizon=20.0,
     ):
         self.radius = radius
         self.mass = mass
@@ -435,8 +459,15 @@ class SecondOrderRollingDisk(SecondOrderSystem):
         self.omega = omega
         self.gain = gain
         super().__init__(
-            initial_conditions, dt, train_horizon, n_train, state_noise, velocity_noise,
-            noise, test_initial_condition, test_horizon,
+            initial_conditions,
+            dt,
+            train_horizon,
+            n_train,
+            state_noise,
+            velocity_noise,
+            noise,
+            test_initial_condition,
+            test_horizon,
         )
 
     def constraint(self, X):
@@ -460,12 +491,15 @@ class SecondOrderRollingDisk(SecondOrderSystem):
         return np.stack([zero, zero, steer, drive], axis=1)
 
     def friction(self, X):
-        return -np.stack([
-            self.drag * X[:, 4],
-            self.drag * X[:, 5],
-            self.turn_damping * X[:, 6],
-            self.rolling_resistance * np.tanh(X[:, 7] / _COULOMB_SCALE),
-        ], axis=1)
+        return -np.stack(
+            [
+                self.drag * X[:, 4],
+                self.drag * X[:, 5],
+                self.turn_damping * X[:, 6],
+                self.rolling_resistance * np.tanh(X[:, 7] / _COULOMB_SCALE),
+            ],
+            axis=1,
+        )
 
     def parametric_constraint(self, **params):
         """:class:`RollingDiskConstraint` at this radius (``params`` override)."""
@@ -555,12 +589,29 @@ class SecondOrderUnicycle(SecondOrderSystem):
     perturbed = (0, 1, 2)
 
     def __init__(
-        self, mass=1.0, inertia=0.25, skew=0.0, drag=0.2, turn_damping=0.1, speed=1.0,
-        omega=0.5, gain=1.0, *,
-        initial_conditions=((0, 0, 0, 0, 0, 0.5), (0.5, -0.5, 1.5, 0, 0, -0.3),
-                            (-0.5, 0.5, -1.5, 0, 0, 0.2)),
-        dt=0.05, train_horizon=20.0, n_train=120, state_noise=0.05, velocity_noise=0.05,
-        noise=0.03, test_initial_condition=(0, 0, 0.7, 0, 0, 0.5), test_horizon=20.0,
+        self,
+        mass=1.0,
+        inertia=0.25,
+        skew=0.0,
+        drag=0.2,
+        turn_damping=0.1,
+        speed=1.0,
+        omega=0.5,
+        gain=1.0,
+        *,
+        initial_conditions=(
+            (0, 0, 0, 0, 0, 0.5),
+            (0.5, -0.5, 1.5, 0, 0, -0.3),
+            (-0.5, 0.5, -1.5, 0, 0, 0.2),
+        ),
+        dt=0.05,
+        train_horizon=20.0,
+        n_train=120,
+        state_noise=0.05,
+        velocity_noise=0.05,
+        noise=0.03,
+        test_initial_condition=(0, 0, 0.7, 0, 0, 0.5),
+        test_horizon=20.0,
     ):
         self.mass = mass
         self.inertia = inertia
@@ -571,8 +622,15 @@ class SecondOrderUnicycle(SecondOrderSystem):
         self.omega = omega
         self.gain = gain
         super().__init__(
-            initial_conditions, dt, train_horizon, n_train, state_noise, velocity_noise,
-            noise, test_initial_condition, test_horizon,
+            initial_conditions,
+            dt,
+            train_horizon,
+            n_train,
+            state_noise,
+            velocity_noise,
+            noise,
+            test_initial_condition,
+            test_horizon,
         )
 
     def constraint(self, X):
@@ -743,7 +801,10 @@ class RollingDiskMassMatrix(_DiagonalMassMatrix):
     learnable = ("vertical_ratio", "axle_ratio")
 
     def __init__(
-        self, vertical_ratio=0.25, axle_ratio=0.5, vertical_ratio_bounds=(1e-3, 1e2),
+        self,
+        vertical_ratio=0.25,
+        axle_ratio=0.5,
+        vertical_ratio_bounds=(1e-3, 1e2),
         axle_ratio_bounds=(1e-3, 1e2),
     ):
         self.vertical_ratio = vertical_ratio

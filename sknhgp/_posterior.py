@@ -133,8 +133,13 @@ class ExactPosterior(LatentPosterior):
         every query (frame None): nothing is explained.
         """
         empty = DistributionBasis.unconstrained(0, 0)
-        return cls(kernel, np.zeros((0, n_features)), empty, KroneckerGram(np.zeros((0, 0)), 0, None),
-                   np.zeros(0))
+        return cls(
+            kernel,
+            np.zeros((0, n_features)),
+            empty,
+            KroneckerGram(np.zeros((0, 0)), 0, None),
+            np.zeros(0),
+        )
 
     def _explained(self, X, basis, T):
         """V = L^-1 Cov(z, h(X)): scalar (N, N') when T is not None, else (R, R')."""
@@ -248,8 +253,11 @@ class FieldPosterior:
         """Evaluate the frames and the prior mean at X (callables see a copy of X)."""
         n_outputs, one_dimensional = self.n_outputs, self.one_dimensional
         if n_outputs is None and self.constraint is None:  # a prior: as wide as its mean
-            width = 1 if self.prior_mean_func is None else _call(
-                self.prior_mean_func, "prior_mean", X).shape[1:]
+            width = (
+                1
+                if self.prior_mean_func is None
+                else _call(self.prior_mean_func, "prior_mean", X).shape[1:]
+            )
             n_outputs, one_dimensional = (1, True) if width in (1, ()) else (width[0], False)
         basis = frames(X, n_outputs, self.constraint, self.metric)[0]
         mu = evaluate_prior_mean(self.prior_mean_func, X, basis.n_outputs, one_dimensional)

@@ -33,8 +33,13 @@ class ExactModel(Model):
         noise_var, noise_grad = white_noise(point.kernel)
         K, K_gradient = signal_kernel(point.kernel, self.data.X, eval_gradient)
         fit = exact_likelihood(
-            training.basis, K, noise_var + self.data.noise_floor, training.targets,
-            training.off_energy, K_gradient, noise_grad,
+            training.basis,
+            K,
+            noise_var + self.data.noise_floor,
+            training.targets,
+            training.off_energy,
+            K_gradient,
+            noise_grad,
         )
         return point, training, fit
 
@@ -54,14 +59,26 @@ class ExactModel(Model):
         derivatives = [
             (dP, df / self.data.scale)
             for dP, df in geometry_derivatives(
-                self.parameters.constants, point.constraint, point.metric, self.data.X,
-                A, b, M, training.basis,
+                self.parameters.constants,
+                point.constraint,
+                point.metric,
+                self.data.X,
+                A,
+                b,
+                M,
+                training.basis,
             )
         ]
         noise = white_noise(point.kernel)[0] + self.data.noise_floor
         return constant_gradient(
-            training.basis, fit.kernel_matrix, fit.alpha, fit.gram.expand(fit.inverse),
-            training.residual, training.mean, noise, derivatives,
+            training.basis,
+            fit.kernel_matrix,
+            fit.alpha,
+            fit.gram.expand(fit.inverse),
+            training.residual,
+            training.mean,
+            noise,
+            derivatives,
         )
 
     def infer(self, vector):

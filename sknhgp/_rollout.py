@@ -117,8 +117,16 @@ def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10, **option
 
 
 def _rollout(
-    field, q0, t_eval, *, name="field", start_name="q0", method="RK45", rtol=1e-8,
-    atol=1e-10, **options,
+    field,
+    q0,
+    t_eval,
+    *,
+    name="field",
+    start_name="q0",
+    method="RK45",
+    rtol=1e-8,
+    atol=1e-10,
+    **options,
 ):
     """:func:`rollout`, its errors naming the user's callable and initial states."""
     if not callable(field):
@@ -153,8 +161,15 @@ def _rollout(
         return velocity.reshape(state.shape).copy()
 
     solution = solve_ivp(
-        rhs, (t_eval[0], t_eval[-1]), starts.ravel(), method=method, t_eval=t_eval,
-        rtol=rtol, atol=atol, vectorized=True, **options,
+        rhs,
+        (t_eval[0], t_eval[-1]),
+        starts.ravel(),
+        method=method,
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+        vectorized=True,
+        **options,
     )
     if not solution.success:
         raise RuntimeError(f"solve_ivp failed: {solution.message}")
@@ -226,14 +241,14 @@ def rollout_second_order(acceleration, X0, t_eval, **solve_ivp_options):
     """
     X0 = _check_starts(X0, "X0")
     if X0.shape[-1] % 2:
-        raise ValueError(
-            f"X0 must hold states (q, v) of even width 2n; got shape {X0.shape}"
-        )
+        raise ValueError(f"X0 must hold states (q, v) of even width 2n; got shape {X0.shape}")
     if not callable(acceleration):
-        raise TypeError(
-            f"acceleration must be callable, X -> Y; got {type(acceleration).__name__}"
-        )
+        raise TypeError(f"acceleration must be callable, X -> Y; got {type(acceleration).__name__}")
     return _rollout(
-        _SecondOrderField(acceleration), X0, t_eval, name="acceleration", start_name="X0",
+        _SecondOrderField(acceleration),
+        X0,
+        t_eval,
+        name="acceleration",
+        start_name="X0",
         **solve_ivp_options,
     )

@@ -55,8 +55,7 @@ def _factor_inducing(K_uu, dK_uu):
     scale = max(K_uu[largest, largest], 1e-300)
     for jitter in _JITTERS:
         try:
-            L = cholesky(K_uu + jitter * scale * np.eye(len(K_uu)), lower=True,
-                         check_finite=False)
+            L = cholesky(K_uu + jitter * scale * np.eye(len(K_uu)), lower=True, check_finite=False)
         except np.linalg.LinAlgError:
             continue
         if dK_uu is not None:  # the jitter follows the prior variance
@@ -106,8 +105,18 @@ class SparseFit:
     gradient: np.ndarray | None
 
 
-def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False, block=1024,
-                 inducing_gradient=False):
+def sparse_bound(
+    basis,
+    kernel,
+    X,
+    Z,
+    noise,
+    z,
+    off_energy,
+    eval_gradient=False,
+    block=1024,
+    inducing_gradient=False,
+):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
     Parameters are those of :func:`sknhgp._likelihood.exact_likelihood`, with the
@@ -177,8 +186,23 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     gradient = None
     if eval_gradient:
         gradient, inducing = _bound_gradient(
-            kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w, dK_uu,
-            noise_var, noise_grad, blocks, pairs, jitter if inducing_gradient else None,
+            kernel,
+            X,
+            Z,
+            D,
+            m,
+            traces,
+            V,
+            z_energy,
+            L_inv,
+            L_w,
+            beta_w,
+            dK_uu,
+            noise_var,
+            noise_grad,
+            blocks,
+            pairs,
+            jitter if inducing_gradient else None,
         )
         gradient += noise_grad * off_weight
         if inducing_gradient:
@@ -186,8 +210,25 @@ def sparse_bound(basis, kernel, X, Z, noise, z, off_energy, eval_gradient=False,
     return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
 
 
-def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w, dK_uu,
-                    noise_var, noise_grad, blocks, pairs, jitter=None):
+def _bound_gradient(
+    kernel,
+    X,
+    Z,
+    D,
+    m,
+    traces,
+    V,
+    z_energy,
+    L_inv,
+    L_w,
+    beta_w,
+    dK_uu,
+    noise_var,
+    noise_grad,
+    blocks,
+    pairs,
+    jitter=None,
+):
     """Gradient of the bound (without the off-distribution term), in whitened form.
 
     The bound depends on K_uf and K_uu only through the whitened cross kernel
@@ -233,7 +274,9 @@ def _bound_gradient(kernel, X, Z, D, m, traces, V, z_energy, L_inv, L_w, beta_w,
         adj_uf = L_inv.T @ adj_Kw  # tr(adj_Kw^T L^-1 dK_uf) = sum(adj_uf * dK_uf)
         grad += np.einsum("pi,pik->k", adj_uf, dK_uf) - 0.5 * (Dr * tr) @ dk_diag
         if jitter is not None:  # k(z_p, x_i) moves with z_p
-            inducing += np.einsum("pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, X[rows]))
+            inducing += np.einsum(
+                "pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, X[rows])
+            )
         adj_D = (
             np.sum((Kw.T @ beta_w) * Vr, axis=1)
             + np.sum(g * Kw, axis=0)
@@ -273,8 +316,14 @@ class SparseModel(Model):
         noise = white_noise(point.kernel)[0] + self.data.noise_floor
         training = self.training
         fit = sparse_bound(
-            training.basis, point.kernel, self.data.X, point.inducing, noise,
-            training.targets, training.off_energy, eval_gradient,
+            training.basis,
+            point.kernel,
+            self.data.X,
+            point.inducing,
+            noise,
+            training.targets,
+            training.off_energy,
+            eval_gradient,
             inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
         )
         return point, fit
@@ -290,7 +339,13 @@ class SparseModel(Model):
         if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
         latent = SparsePosterior(point.kernel, point.inducing, fit.L_uu, fit.L_sigma, fit.beta)
-        return point, latent, fit.log_likelihood, self.training, {"inducing_points_": point.inducing}
+        return (
+            point,
+            latent,
+            fit.log_likelihood,
+            self.training,
+            {"inducing_points_": point.inducing},
+        )
 
 
 class SparseNonholonomicGPRegressor(BaseProjectedGP):
@@ -374,16 +429,37 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     }
 
     def __init__(
-        self, kernel=None, *, constraint=None, metric=None, prior_mean=None, n_inducing=256,
-        inducing_points="kmeans", optimize_inducing=False, alpha=1e-10,
-        optimizer="fmin_l_bfgs_b", n_restarts_optimizer=0, normalize_y=False,
-        copy_X_train=True, n_targets=None, random_state=None, verbose=0,
+        self,
+        kernel=None,
+        *,
+        constraint=None,
+        metric=None,
+        prior_mean=None,
+        n_inducing=256,
+        inducing_points="kmeans",
+        optimize_inducing=False,
+        alpha=1e-10,
+        optimizer="fmin_l_bfgs_b",
+        n_restarts_optimizer=0,
+        normalize_y=False,
+        copy_X_train=True,
+        n_targets=None,
+        random_state=None,
+        verbose=0,
     ):
         super().__init__(
-            kernel, constraint=constraint, metric=metric, prior_mean=prior_mean, alpha=alpha,
-            optimizer=optimizer, n_restarts_optimizer=n_restarts_optimizer,
-            normalize_y=normalize_y, copy_X_train=copy_X_train, n_targets=n_targets,
-            random_state=random_state, verbose=verbose,
+            kernel,
+            constraint=constraint,
+            metric=metric,
+            prior_mean=prior_mean,
+            alpha=alpha,
+            optimizer=optimizer,
+            n_restarts_optimizer=n_restarts_optimizer,
+            normalize_y=normalize_y,
+            copy_X_train=copy_X_train,
+            n_targets=n_targets,
+            random_state=random_state,
+            verbose=verbose,
         )
         self.n_inducing = n_inducing
         self.inducing_points = inducing_points
@@ -408,9 +484,11 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         if self.inducing_points == "subset":
             return X[np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))]
         # k-means on at most 40 points per centre: the centres barely move beyond
-        sample = X if X.shape[0] <= 40 * self.n_inducing else X[
-            rng.choice(X.shape[0], 40 * self.n_inducing, replace=False)
-        ]
+        sample = (
+            X
+            if X.shape[0] <= 40 * self.n_inducing
+            else X[rng.choice(X.shape[0], 40 * self.n_inducing, replace=False)]
+        )
         seed = rng.randint(np.iinfo(np.int32).max)
         return KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
 

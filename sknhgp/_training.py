@@ -50,8 +50,13 @@ class TrainingData:
         mean = (self.mu + self.offset) / self.scale
         residual = (self.Y - basis.particular) / self.scale - basis.project(mean)
         return Training(
-            basis, basis.reduce(residual), basis.off_distribution_energy(residual),
-            np.sum(residual**2, axis=1), residual, mean, values,
+            basis,
+            basis.reduce(residual),
+            basis.off_distribution_energy(residual),
+            np.sum(residual**2, axis=1),
+            residual,
+            mean,
+            values,
         )
 
     def normalised(self, constraint, metric):

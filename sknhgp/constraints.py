@@ -69,13 +69,13 @@ class Parametric(BaseEstimator):
             bounds = getattr(self, f"{name}_bounds")
             if isinstance(bounds, str):
                 if bounds != "fixed":
-                    raise ValueError(f"{name}_bounds must be (low, high) or 'fixed'; got {bounds!r}")
+                    raise ValueError(
+                        f"{name}_bounds must be (low, high) or 'fixed'; got {bounds!r}"
+                    )
                 continue
             low, high = (float(b) for b in bounds)
             if not (np.isfinite(low) and np.isfinite(high) and low < high):
-                raise ValueError(
-                    f"{name}_bounds must be finite with low < high; got {bounds!r}"
-                )
+                raise ValueError(f"{name}_bounds must be finite with low < high; got {bounds!r}")
             free.append((name, (low, high)))
         return free
 
@@ -97,7 +97,9 @@ class Parametric(BaseEstimator):
         finally:
             self.set_params(**{name: value})
         if isinstance(plus, tuple):
-            return tuple((np.asarray(p) - np.asarray(m)) / (upper - lower) for p, m in zip(plus, minus))
+            return tuple(
+                (np.asarray(p) - np.asarray(m)) / (upper - lower) for p, m in zip(plus, minus)
+            )
         return (np.asarray(plus) - np.asarray(minus)) / (upper - lower)
 
 

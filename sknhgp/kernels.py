@@ -12,7 +12,6 @@ kernels that see an angle as a point of the circle S^1, so that q and
 q + 2 pi give the same prediction.
 """
 
-
 import numpy as np
 from sklearn.gaussian_process.kernels import ExpSineSquared, Hyperparameter, Kernel
 from sklearn.utils import check_array
@@ -208,7 +207,9 @@ def circle_kernel(dim, length_scale=1.0, length_scale_bounds=(1e-2, 1e3)):
     True
     """
     periodic = ExpSineSquared(
-        length_scale, 2 * np.pi, length_scale_bounds=length_scale_bounds,
+        length_scale,
+        2 * np.pi,
+        length_scale_bounds=length_scale_bounds,
         periodicity_bounds="fixed",
     )
     return ActiveDims(periodic, [dim])

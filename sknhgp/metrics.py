@@ -151,8 +151,7 @@ def _columns(dims, n):
         )
     # bools would index as a mask, floats would be refused by numpy with less context
     bad = [
-        d for d in values
-        if isinstance(d, (bool, np.bool_)) or not isinstance(d, (int, np.integer))
+        d for d in values if isinstance(d, (bool, np.bool_)) or not isinstance(d, (int, np.integer))
     ]
     if bad:
         raise TypeError(f"dims must hold integers; got {bad[0]!r} in {dims!r}")
@@ -192,8 +191,7 @@ def paper_metrics(field_errors=None, violations=None, planar_errors=None):
     >>> paper_metrics(planar_errors=[0.0, 1.0, 2.0])["final planar error"]
     2.0
     """
-    given = {"field_errors": field_errors, "violations": violations,
-             "planar_errors": planar_errors}
+    given = {"field_errors": field_errors, "violations": violations, "planar_errors": planar_errors}
     field_errors, violations, planar_errors = (
         None if value is None else _as_values(value, name, min_ndim=0)
         for name, value in given.items()

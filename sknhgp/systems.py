@@ -114,8 +114,16 @@ class NonholonomicSystem:
     perturbed = ()
 
     def __init__(
-        self, initial_conditions, dt, train_horizon, n_train, state_noise, noise,
-        observe_at_perturbed, test_initial_condition, test_horizon,
+        self,
+        initial_conditions,
+        dt,
+        train_horizon,
+        n_train,
+        state_noise,
+        noise,
+        observe_at_perturbed,
+        test_initial_condition,
+        test_horizon,
     ):
         self.initial_conditions = initial_conditions
         self.dt = dt
@@ -256,18 +264,36 @@ class VerticalRollingDisk(NonholonomicSystem):
     perturbed = (2, 3)
 
     def __init__(
-        self, radius=1.0, Omega=1.0, omega=0.35, epsilon=0.18, *,
+        self,
+        radius=1.0,
+        Omega=1.0,
+        omega=0.35,
+        epsilon=0.18,
+        *,
         initial_conditions=((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5)),
-        dt=0.05, train_horizon=10.0, n_train=120, state_noise=0.05, noise=0.03,
-        observe_at_perturbed=True, test_initial_condition=(0, 0, 0.2, 0.1), test_horizon=25.0,
+        dt=0.05,
+        train_horizon=10.0,
+        n_train=120,
+        state_noise=0.05,
+        noise=0.03,
+        observe_at_perturbed=True,
+        test_initial_condition=(0, 0, 0.2, 0.1),
+        test_horizon=25.0,
     ):
         self.radius = radius
         self.Omega = Omega
         self.omega = omega
         self.epsilon = epsilon
         super().__init__(
-            initial_conditions, dt, train_horizon, n_train, state_noise, noise,
-            observe_at_perturbed, test_initial_condition, test_horizon,
+            initial_conditions,
+            dt,
+            train_horizon,
+            n_train,
+            state_noise,
+            noise,
+            observe_at_perturbed,
+            test_initial_condition,
+            test_horizon,
         )
 
     def constraint(self, X):
@@ -286,17 +312,23 @@ class VerticalRollingDisk(NonholonomicSystem):
 
     def nominal_velocity(self, X):
         phi, theta = X[:, 2], X[:, 3]
-        return np.stack([
-            self.Omega + 0.10 * np.sin(phi) + 0.06 * np.cos(theta),
-            self.omega + 0.08 * np.cos(phi) - 0.05 * np.sin(theta),
-        ], axis=1)
+        return np.stack(
+            [
+                self.Omega + 0.10 * np.sin(phi) + 0.06 * np.cos(theta),
+                self.omega + 0.08 * np.cos(phi) - 0.05 * np.sin(theta),
+            ],
+            axis=1,
+        )
 
     def disturbance(self, X):
         phi, theta = X[:, 2], X[:, 3]
-        return self.epsilon * np.stack([
-            0.60 * np.sin(phi - theta) + 0.25 * np.cos(2 * theta),
-            0.50 * np.cos(phi + theta) - 0.20 * np.sin(2 * phi),
-        ], axis=1)
+        return self.epsilon * np.stack(
+            [
+                0.60 * np.sin(phi - theta) + 0.25 * np.cos(2 * theta),
+                0.50 * np.cos(phi + theta) - 0.20 * np.sin(2 * phi),
+            ],
+            axis=1,
+        )
 
 
 class _Planar(NonholonomicSystem):
@@ -304,13 +336,19 @@ class _Planar(NonholonomicSystem):
 
     def __init__(self, initial_conditions, test_initial_condition, **protocol):
         defaults = dict(
-            dt=0.05, train_horizon=20.0, n_train=120, state_noise=0.05, noise=0.03,
-            observe_at_perturbed=True, test_horizon=20.0,
+            dt=0.05,
+            train_horizon=20.0,
+            n_train=120,
+            state_noise=0.05,
+            noise=0.03,
+            observe_at_perturbed=True,
+            test_horizon=20.0,
         )
         defaults.update(protocol)
         super().__init__(
             initial_conditions=initial_conditions,
-            test_initial_condition=test_initial_condition, **defaults,
+            test_initial_condition=test_initial_condition,
+            **defaults,
         )
 
 
@@ -333,9 +371,12 @@ class Unicycle(_Planar):
     perturbed = (0, 1, 2)
 
     def __init__(
-        self, epsilon=0.2, *,
+        self,
+        epsilon=0.2,
+        *,
         initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
-        test_initial_condition=(0, 0, 0.7), **protocol,
+        test_initial_condition=(0, 0, 0.7),
+        **protocol,
     ):
         self.epsilon = epsilon
         super().__init__(initial_conditions, test_initial_condition, **protocol)
@@ -384,9 +425,13 @@ class ChaplyginSleigh(_Planar):
     perturbed = (0, 1, 2)
 
     def __init__(
-        self, a=0.5, epsilon=0.2, *,
+        self,
+        a=0.5,
+        epsilon=0.2,
+        *,
         initial_conditions=((0, 0, 0), (1, 0, 2), (0, 1, -2)),
-        test_initial_condition=(0.5, 0.5, 0.5), **protocol,
+        test_initial_condition=(0.5, 0.5, 0.5),
+        **protocol,
     ):
         self.a = a
         self.epsilon = epsilon
@@ -394,7 +439,9 @@ class ChaplyginSleigh(_Planar):
 
     def constraint(self, X):
         theta = X[:, 2]
-        return np.stack([-np.sin(theta), np.cos(theta), np.full_like(theta, -self.a)], 1)[:, None, :]
+        return np.stack([-np.sin(theta), np.cos(theta), np.full_like(theta, -self.a)], 1)[
+            :, None, :
+        ]
 
     def basis(self, X):
         theta, zero = X[:, 2], np.zeros(len(X))
@@ -409,9 +456,7 @@ class ChaplyginSleigh(_Planar):
 
     def disturbance(self, X):
         x, y, theta = X.T
-        return self.epsilon * np.stack(
-            [np.cos(0.5 * x + theta), 0.5 * np.sin(0.7 * y - theta)], 1
-        )
+        return self.epsilon * np.stack([np.cos(0.5 * x + theta), 0.5 * np.sin(0.7 * y - theta)], 1)
 
 
 class KinematicCar(_Planar):
@@ -439,9 +484,13 @@ class KinematicCar(_Planar):
     perturbed = (2, 3)
 
     def __init__(
-        self, length=1.0, epsilon=0.2, *,
+        self,
+        length=1.0,
+        epsilon=0.2,
+        *,
         initial_conditions=((0, 0, 0, 0), (0, 0, 1, 0.3), (0, 0, -1, -0.3)),
-        test_initial_condition=(0, 0, 0.5, 0.1), **protocol,
+        test_initial_condition=(0, 0, 0.5, 0.1),
+        **protocol,
     ):
         self.length = length
         self.epsilon = epsilon
@@ -458,8 +507,9 @@ class KinematicCar(_Planar):
     def basis(self, X):
         theta, psi, zero = X[:, 2], X[:, 3], np.zeros(len(X))
         L = self.length
-        drive = np.stack([L * np.cos(psi) * np.cos(theta), L * np.cos(psi) * np.sin(theta),
-                          np.sin(psi), zero], 1)
+        drive = np.stack(
+            [L * np.cos(psi) * np.cos(theta), L * np.cos(psi) * np.sin(theta), np.sin(psi), zero], 1
+        )
         return _columns(drive, np.stack([zero, zero, zero, zero + 1], 1))
 
     def nominal_velocity(self, X):
@@ -493,9 +543,12 @@ class NonholonomicIntegrator(_Planar):
     perturbed = (0, 1)
 
     def __init__(
-        self, epsilon=0.2, *,
+        self,
+        epsilon=0.2,
+        *,
         initial_conditions=((1, 0, 0), (0, 1, 0), (-1, -1, 0)),
-        test_initial_condition=(0.5, 0.5, 0), **protocol,
+        test_initial_condition=(0.5, 0.5, 0),
+        **protocol,
     ):
         self.epsilon = epsilon
         protocol.setdefault("train_horizon", 10.0)

@@ -169,7 +169,9 @@ def naive_posterior(kernel, constraint, X, Y, X_test, noise, prior_mean=None, me
     mu_test = np.zeros((X_test.shape[0], n)) if prior_mean is None else prior_mean(X_test)
     # the mean of f: the particular solution plus the projected nominal model
     mu = np.einsum("iab,ib->ia", P, mu) + particular_solutions(A, b, M)
-    mu_test = np.einsum("iab,ib->ia", P_test, mu_test) + particular_solutions(A_test, b_test, M_test)
+    mu_test = np.einsum("iab,ib->ia", P_test, mu_test) + particular_solutions(
+        A_test, b_test, M_test
+    )
 
     K_yy = nh_gram(kernel(X), P, P) + np.diag(np.repeat(np.broadcast_to(noise, len(X)), n))
     K_sy = nh_gram(kernel(X_test, X), P_test, P)

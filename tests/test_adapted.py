@@ -30,7 +30,9 @@ def test_is_independent_gps_on_adapted_coordinates():
     B_test = DISK.basis(X_test)
     expected = np.zeros((len(X_test), 4))
     for j, fitted in enumerate(gp.estimators_):
-        reference = GaussianProcessRegressor(kernel, random_state=fitted.random_state).fit(X, nu[:, j])
+        reference = GaussianProcessRegressor(kernel, random_state=fitted.random_state).fit(
+            X, nu[:, j]
+        )
         np.testing.assert_allclose(fitted.kernel_.theta, reference.kernel_.theta)
         expected += B_test[:, :, j] * reference.predict(X_test)[:, None]
     np.testing.assert_allclose(gp.predict(X_test), expected, rtol=1e-10, atol=1e-12)
@@ -73,8 +75,9 @@ def test_orthonormal_basis_and_shared_hyperparameters_match_the_nh_gp_mean():
     # so they agree where U is the same at every point: a constant heading
     X, X_test = X.copy(), X_test.copy()
     X[:, 2], X_test[:, 2] = 0.3, 0.3
-    np.testing.assert_allclose(adapted.fit(X, y).predict(X_test), nh.fit(X, y).predict(X_test),
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        adapted.fit(X, y).predict(X_test), nh.fit(X, y).predict(X_test), rtol=1e-9, atol=1e-12
+    )
 
 
 def test_unfitted_prior():
@@ -92,9 +95,13 @@ def line(X):
 def test_sklearn_estimator_checks_and_param_validation():
     from sklearn.utils.estimator_checks import check_estimator, check_param_validation
 
-    check_param_validation("AdaptedCoordinatesGPRegressor", AdaptedCoordinatesGPRegressor(basis=line))
+    check_param_validation(
+        "AdaptedCoordinatesGPRegressor", AdaptedCoordinatesGPRegressor(basis=line)
+    )
     results = check_estimator(AdaptedCoordinatesGPRegressor(basis=line), on_fail=None)
-    failures = [(r["check_name"], str(r["exception"])[:300]) for r in results if r["status"] == "failed"]
+    failures = [
+        (r["check_name"], str(r["exception"])[:300]) for r in results if r["status"] == "failed"
+    ]
     # the only failure: that check fits y with 5 outputs, and this basis has one
     assert [name for name, _ in failures] == ["check_regressor_multioutput"]
 

@@ -49,7 +49,10 @@ def test_equals_the_naive_ambient_reference(problem):
     constraint, X, Y, X_test = problem
     signal = C(1.3) * RBF(0.9)
     gp = NonholonomicGPRegressor(
-        signal + WhiteKernel(0.05, "fixed"), constraint=constraint, alpha=0.0, optimizer=None,
+        signal + WhiteKernel(0.05, "fixed"),
+        constraint=constraint,
+        alpha=0.0,
+        optimizer=None,
     ).fit(X, Y)
     mean_ref, cov_ref, lml_ref = naive_posterior(signal, constraint, X, Y, X_test, 0.05)
     mean, cov = gp.predict(X_test, return_cov=True)
@@ -102,6 +105,7 @@ def test_constant_matrix_with_varying_offset_uses_one_small_cholesky():
 
 def test_fully_determined_fields_have_no_posterior_spread():
     """A(x) of full rank fixes f = A^{-1} b: zero std, zero covariance, exact samples."""
+
     def determined(X):
         c, s = np.cos(X[:, 0]), np.sin(X[:, 0])
         A = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)
@@ -117,5 +121,6 @@ def test_fully_determined_fields_have_no_posterior_spread():
         cov = sample_major(cov, mean)
         np.testing.assert_allclose(mean, expected, atol=1e-12)
         np.testing.assert_array_equal(cov, 0)
-        np.testing.assert_allclose(gp.sample_y(X_test, 2), np.repeat(expected[:, :, None], 2, 2),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            gp.sample_y(X_test, 2), np.repeat(expected[:, :, None], 2, 2), atol=1e-12
+        )

@@ -38,9 +38,7 @@ def test_rotation_splits_vectors_exactly(A):
     np.testing.assert_allclose(basis.project(Y), projected, atol=1e-12)
     off = np.sum((Y - projected) ** 2, axis=1)
     np.testing.assert_allclose(basis.off_distribution_energy(Y), off, atol=1e-12)
-    np.testing.assert_allclose(
-        basis.projector_diagonal(), np.einsum("iaa->ia", P), atol=1e-12
-    )
+    np.testing.assert_allclose(basis.projector_diagonal(), np.einsum("iaa->ia", P), atol=1e-12)
     # lift is the adjoint of reduce: <U^T y, h> = <y, U h>
     h = np.random.default_rng(1).normal(size=basis.n_reduced)
     assert np.isclose(basis.reduce(Y) @ h, np.sum(Y * basis.lift(h)))

@@ -75,9 +75,16 @@ def test_offset_and_scale_are_the_least_squares_ones(problem):
 
     for estimator in (NonholonomicGPRegressor, SparseNonholonomicGPRegressor):
         extra = {"n_inducing": len(X)} if estimator is SparseNonholonomicGPRegressor else {}
-        gp = estimator(C(1.0) * RBF(1.0), constraint=constraint, metric=metric,
-                       prior_mean=prior_mean, alpha=0.1, normalize_y=True, optimizer=None,
-                       **extra).fit(X, Y)
+        gp = estimator(
+            C(1.0) * RBF(1.0),
+            constraint=constraint,
+            metric=metric,
+            prior_mean=prior_mean,
+            alpha=0.1,
+            normalize_y=True,
+            optimizer=None,
+            **extra,
+        ).fit(X, Y)
         offset, scale = gp._posterior.offset, gp._posterior.scale
         # c is unique only up to the directions no P_i sees, and ill-conditioned
         # near them: compare what it is chosen for, the misfit, and the scale.
@@ -89,9 +96,15 @@ def test_offset_and_scale_are_the_least_squares_ones(problem):
 def test_centred_posterior_equals_the_naive_reference(problem):
     constraint, metric, prior_mean, X, Y, X_test = problem
     signal, noise = C(1.3) * RBF(0.9), 0.05
-    gp = NonholonomicGPRegressor(signal, constraint=constraint, metric=metric,
-                                 prior_mean=prior_mean, alpha=noise, normalize_y=True,
-                                 optimizer=None).fit(X, Y)
+    gp = NonholonomicGPRegressor(
+        signal,
+        constraint=constraint,
+        metric=metric,
+        prior_mean=prior_mean,
+        alpha=noise,
+        normalize_y=True,
+        optimizer=None,
+    ).fit(X, Y)
     # the centre itself is checked above; here, the model built on it
     c_ref, scale = gp._posterior.offset, gp._posterior.scale
 
@@ -125,13 +138,16 @@ def test_the_disk_prior_rolls_at_the_data_rate():
     P(q) mean(y) halves the disk's rolling rate, P(q) c keeps it."""
     disk = VerticalRollingDisk()
     X, y = disk.training_data(random_state=0)
-    gp = NonholonomicGPRegressor(constraint=disk.constraint, alpha=1e-2,
-                                 normalize_y=True, optimizer=None).fit(X, y)
+    gp = NonholonomicGPRegressor(
+        constraint=disk.constraint, alpha=1e-2, normalize_y=True, optimizer=None
+    ).fit(X, y)
     far = np.array([[0.0, 0.0, phi, 0.0] for phi in np.linspace(-np.pi, np.pi, 7)]) + [0, 0, 0, 50]
     P = projectors(rolling_disk_constraint(far))
     prior_rolling = np.einsum("iab,b->ia", P, gp._posterior.offset)[:, 3]
     data_rolling = y[:, 3].mean()
-    np.testing.assert_allclose(prior_rolling, data_rolling, rtol=0.15)  # c is one vector for all phi
+    np.testing.assert_allclose(
+        prior_rolling, data_rolling, rtol=0.15
+    )  # c is one vector for all phi
     naive = np.einsum("iab,b->ia", P, y.mean(axis=0))[:, 3]
     assert naive.mean() < 0.6 * data_rolling  # what centring on mean(y) gives
     # and the least-squares centre explains the data better than the mean does
@@ -148,9 +164,11 @@ def test_adapted_coordinates_centre_each_coordinate_on_its_mean():
     constant in its own coordinates, so far from data f = B(q) mean(nu)."""
     disk = VerticalRollingDisk()
     X, y = disk.training_data(random_state=0)
-    gp = AdaptedCoordinatesGPRegressor(C(1.0) * RBF(0.2), basis=disk.basis, alpha=1e-2,
-                                       normalize_y=True, optimizer=None).fit(X, y)
+    gp = AdaptedCoordinatesGPRegressor(
+        C(1.0) * RBF(0.2), basis=disk.basis, alpha=1e-2, normalize_y=True, optimizer=None
+    ).fit(X, y)
     far = np.array([[0.0, 0.0, 0.7, 0.0], [1.0, 2.0, -2.0, 0.0]]) + [0, 0, 0, 50]
     nu = np.einsum("imn,in->im", np.linalg.pinv(disk.basis(X)), y).mean(axis=0)
-    np.testing.assert_allclose(gp.predict(far), np.einsum("inm,m->in", disk.basis(far), nu),
-                               atol=1e-10)
+    np.testing.assert_allclose(
+        gp.predict(far), np.einsum("inm,m->in", disk.basis(far), nu), atol=1e-10
+    )

@@ -34,18 +34,33 @@ _NEEDS_TWO_OUTPUTS = "fits y with one (or five) outputs; the constraint has two"
 CONSTRAINED_EXPECTED_FAILURES = {
     name: _NEEDS_TWO_OUTPUTS
     for name in [
-        "check_dict_unchanged", "check_dont_overwrite_parameters", "check_dtype_object",
-        "check_estimators_dtypes", "check_estimators_fit_returns_self",
-        "check_estimators_nan_inf", "check_estimators_overwrite_params",
-        "check_estimators_pickle", "check_f_contiguous_array_estimator",
-        "check_fit2d_1feature", "check_fit2d_1sample", "check_fit2d_predict1d",
-        "check_fit_check_is_fitted", "check_fit_idempotent", "check_fit_score_takes_y",
-        "check_methods_sample_order_invariance", "check_methods_subset_invariance",
-        "check_n_features_in", "check_n_features_in_after_fitting",
-        "check_pipeline_consistency", "check_positive_only_tag_during_fit",
-        "check_readonly_memmap_input", "check_regressor_data_not_an_array",
-        "check_regressor_multioutput", "check_regressors_int",
-        "check_regressors_no_decision_function", "check_regressors_train",
+        "check_dict_unchanged",
+        "check_dont_overwrite_parameters",
+        "check_dtype_object",
+        "check_estimators_dtypes",
+        "check_estimators_fit_returns_self",
+        "check_estimators_nan_inf",
+        "check_estimators_overwrite_params",
+        "check_estimators_pickle",
+        "check_f_contiguous_array_estimator",
+        "check_fit2d_1feature",
+        "check_fit2d_1sample",
+        "check_fit2d_predict1d",
+        "check_fit_check_is_fitted",
+        "check_fit_idempotent",
+        "check_fit_score_takes_y",
+        "check_methods_sample_order_invariance",
+        "check_methods_subset_invariance",
+        "check_n_features_in",
+        "check_n_features_in_after_fitting",
+        "check_pipeline_consistency",
+        "check_positive_only_tag_during_fit",
+        "check_readonly_memmap_input",
+        "check_regressor_data_not_an_array",
+        "check_regressor_multioutput",
+        "check_regressors_int",
+        "check_regressors_no_decision_function",
+        "check_regressors_train",
         "check_supervised_y_2d",
     ]
 }
@@ -127,7 +142,9 @@ def test_dtypes_memmap_and_dataframes(unicycle, tmp_path):
     mean = gp.predict(X_test)
     np.testing.assert_allclose(
         _model(unicycle_constraint).fit(X.astype(np.float32), Y).predict(X_test),
-        mean, rtol=1e-4, atol=1e-5,
+        mean,
+        rtol=1e-4,
+        atol=1e-5,
     )
     path = tmp_path / "X.npy"
     np.save(path, X)

@@ -45,8 +45,15 @@ class ScaledField(Parametric):
 
     learnable = ("angle", "shift")
 
-    def __init__(self, angle=0.0, shift=0.5, angle_bounds=(-1.0, 1.0), shift_bounds="fixed",
-                 rank=2, affine=False):
+    def __init__(
+        self,
+        angle=0.0,
+        shift=0.5,
+        angle_bounds=(-1.0, 1.0),
+        shift_bounds="fixed",
+        rank=2,
+        affine=False,
+    ):
         self.angle = angle
         self.shift = shift
         self.angle_bounds = angle_bounds
@@ -98,10 +105,18 @@ CASES = {
     "skew, rank-deficient": {"constraint": ScaledField(0.3, rank=1)},
     "skew, affine": {"constraint": ScaledField(0.3, affine=True, shift_bounds=(0.0, 2.0))},
     "skew with metric": {"constraint": ScaledField(0.3), "metric": MetricField(5, 2, 4)},
-    "skew, affine, metric": {"constraint": ScaledField(0.3, affine=True, shift_bounds=(0.0, 2.0)),
-                                 "metric": MetricField(5, 2, 4)},
-    "inertia ratio": {"constraint": ScaledField(0.3, angle_bounds="fixed"), "metric": InertiaRatio(2.0)},
-    "skew and inertia ratio": {"constraint": ScaledField(0.3, affine=True), "metric": InertiaRatio(2.0)},
+    "skew, affine, metric": {
+        "constraint": ScaledField(0.3, affine=True, shift_bounds=(0.0, 2.0)),
+        "metric": MetricField(5, 2, 4),
+    },
+    "inertia ratio": {
+        "constraint": ScaledField(0.3, angle_bounds="fixed"),
+        "metric": InertiaRatio(2.0),
+    },
+    "skew and inertia ratio": {
+        "constraint": ScaledField(0.3, affine=True),
+        "metric": InertiaRatio(2.0),
+    },
 }
 
 
@@ -110,26 +125,32 @@ CASES = {
 def test_gradient_matches_finite_differences(case, normalize_y):
     X, Y = _smooth_data(d=4 if case == "disk radius" else 2)
     kernel = C(1.0) * RBF(1.5) + WhiteKernel(0.05)
-    gp = NonholonomicGPRegressor(kernel, optimizer=None, normalize_y=normalize_y, prior_mean=None,
-                                 **CASES[case]).fit(X, Y)
+    gp = NonholonomicGPRegressor(
+        kernel, optimizer=None, normalize_y=normalize_y, prior_mean=None, **CASES[case]
+    ).fit(X, Y)
     n_constants = len(gp.constraint_params_)
     assert n_constants >= 1
     point = gp._packing.vector() + np.r_[0.1, -0.2, 0.3, np.full(n_constants, 0.05)]
     value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
     assert value == gp.log_marginal_likelihood(point)
     numeric = approx_fprime(point, gp.log_marginal_likelihood, 1e-6)
-    np.testing.assert_allclose(gradient, numeric, rtol=2e-5, atol=2e-5 * (1 + np.abs(numeric).max()))
+    np.testing.assert_allclose(
+        gradient, numeric, rtol=2e-5, atol=2e-5 * (1 + np.abs(numeric).max())
+    )
 
 
 def test_evaluating_the_likelihood_leaves_the_model_alone():
     X, Y = _smooth_data()
-    gp = NonholonomicGPRegressor(C(1.0) * RBF(1.5) + WhiteKernel(0.05),
-                                 constraint=ScaledField(0.3), optimizer=None).fit(X, Y)
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.5) + WhiteKernel(0.05), constraint=ScaledField(0.3), optimizer=None
+    ).fit(X, Y)
     before = gp.predict(X[:4])
     gp.log_marginal_likelihood(gp._packing.vector() + 0.3, eval_gradient=True)
     assert gp.constraint_.angle == 0.3
     np.testing.assert_array_equal(gp.predict(X[:4]), before)
-    with pytest.raises(ValueError, match="theta must have 3 kernel hyperparameters, optionally followed by 1"):
+    with pytest.raises(
+        ValueError, match="theta must have 3 kernel hyperparameters, optionally followed by 1"
+    ):
         gp.log_marginal_likelihood(np.zeros(5))
 
 
@@ -171,8 +192,13 @@ def test_recovers_an_inertia_ratio_from_noise_free_data():
     basis = DistributionBasis.from_constraint(*constraint(X), truth(X))
     y = basis.particular + basis.project(free) + 1e-5 * rng.normal(size=free.shape)
     kernel = C(1.0) * RBF([1.0, 1.0], (1e-2, 1e3)) + WhiteKernel(1e-6, (1e-12, 1))
-    gp = NonholonomicGPRegressor(kernel, constraint=constraint, metric=InertiaRatio(1.0),
-                                 n_restarts_optimizer=2, random_state=0).fit(X, y)
+    gp = NonholonomicGPRegressor(
+        kernel,
+        constraint=constraint,
+        metric=InertiaRatio(1.0),
+        n_restarts_optimizer=2,
+        random_state=0,
+    ).fit(X, y)
     assert abs(gp.constraint_params_["metric__ratio"] / 3.0 - 1) < 0.01
 
 
@@ -194,9 +220,14 @@ def test_sparse_estimator_says_it_does_not_learn_constants():
     gp.set_params(constraint__radius_bounds="fixed").fit(X, y)
 
 
-@pytest.mark.parametrize("bounds, message", [
-    ((2.0, 1.0), "low < high"), ((0.0, np.inf), "finite"), ("free", "'fixed'"),
-])
+@pytest.mark.parametrize(
+    "bounds, message",
+    [
+        ((2.0, 1.0), "low < high"),
+        ((0.0, np.inf), "finite"),
+        ("free", "'fixed'"),
+    ],
+)
 def test_bad_bounds_are_a_clear_error(bounds, message):
     X, y = _disk_data(radius=1.3, n_samples=10)
     with pytest.raises(ValueError, match=f"radius_bounds.*{message}"):
@@ -236,8 +267,9 @@ class HalfConstrained(Parametric):
 def test_gradient_where_unconstrained_points_have_no_noise():
     X, Y = _smooth_data()
     alpha = np.where(X[:, 0] < 0, 1e-2, 0.0)  # noise only where there is a residual to explain
-    gp = NonholonomicGPRegressor(C(1.0) * RBF(1.0), constraint=HalfConstrained(), alpha=alpha,
-                                 optimizer=None).fit(X, Y)
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.0), constraint=HalfConstrained(), alpha=alpha, optimizer=None
+    ).fit(X, Y)
     point = gp._packing.vector() + 0.05
     gradient = gp.log_marginal_likelihood(point, eval_gradient=True)[1]
     numeric = approx_fprime(point, gp.log_marginal_likelihood, 1e-6)

@@ -33,8 +33,9 @@ def data():
 def estimators():
     return {
         "exact": NonholonomicGPRegressor(KERNEL, constraint=UNICYCLE.constraint, normalize_y=True),
-        "sparse": SparseNonholonomicGPRegressor(KERNEL, constraint=UNICYCLE.constraint,
-                                                n_inducing=30, random_state=0),
+        "sparse": SparseNonholonomicGPRegressor(
+            KERNEL, constraint=UNICYCLE.constraint, n_inducing=30, random_state=0
+        ),
         "adapted": AdaptedCoordinatesGPRegressor(KERNEL, basis=UNICYCLE.basis, normalize_y=True),
         "standard": NonholonomicGPRegressor(KERNEL, normalize_y=True),
     }
@@ -86,16 +87,19 @@ def test_predict_y_of_the_prior_adds_the_kernels_noise():
 
 def test_verbose_reports_every_optimiser_run(data, capsys):
     X, y, _ = data
-    NonholonomicGPRegressor(KERNEL, constraint=UNICYCLE.constraint, n_restarts_optimizer=2,
-                            random_state=0).fit(X, y)
+    NonholonomicGPRegressor(
+        KERNEL, constraint=UNICYCLE.constraint, n_restarts_optimizer=2, random_state=0
+    ).fit(X, y)
     assert capsys.readouterr().out == ""
-    NonholonomicGPRegressor(KERNEL, constraint=UNICYCLE.constraint, n_restarts_optimizer=2,
-                            random_state=0, verbose=1).fit(X, y)
+    NonholonomicGPRegressor(
+        KERNEL, constraint=UNICYCLE.constraint, n_restarts_optimizer=2, random_state=0, verbose=1
+    ).fit(X, y)
     out = capsys.readouterr().out
     assert [f"optimiser run {i}/3" in out for i in (1, 2, 3)] == [True] * 3
     assert "log marginal likelihood" in out and "evaluation 1:" not in out
-    SparseNonholonomicGPRegressor(KERNEL, constraint=UNICYCLE.constraint, n_inducing=20,
-                                  verbose=2).fit(X, y)
+    SparseNonholonomicGPRegressor(
+        KERNEL, constraint=UNICYCLE.constraint, n_inducing=20, verbose=2
+    ).fit(X, y)
     out = capsys.readouterr().out
     assert "evaluation 1:" in out and "optimiser run 1/1" in out
     AdaptedCoordinatesGPRegressor(KERNEL, basis=UNICYCLE.basis, verbose=1).fit(X, y)
@@ -115,7 +119,8 @@ def test_hyperparameters_are_the_fitted_ones_in_natural_units(data):
     assert summary["noise_variance"] == pytest.approx(0.03**2, rel=0.4)  # the data's sigma
     adapted = AdaptedCoordinatesGPRegressor(KERNEL, basis=UNICYCLE.basis).fit(X, y)
     assert adapted.hyperparameters_["nu2__k2__noise_level"] == pytest.approx(
-        adapted.kernels_[1].k2.noise_level)
+        adapted.kernels_[1].k2.noise_level
+    )
 
 
 def test_scorers_measure_the_field_and_the_constraint(data):
@@ -125,7 +130,8 @@ def test_scorers_measure_the_field_and_the_constraint(data):
     truth = UNICYCLE.true_field(X_test)
     for gp in (nh, standard):
         assert field_error_scorer(gp, X_test, truth) == pytest.approx(
-            -field_error(gp.predict(X_test), truth).mean())
+            -field_error(gp.predict(X_test), truth).mean()
+        )
     scorer = ConstraintViolationScorer(UNICYCLE.constraint)
     assert scorer(nh, X_test) > -1e-12
     assert scorer(standard, X_test) < -1e-3
@@ -140,9 +146,14 @@ def test_scorers_work_in_a_parallel_grid_search(data):
     X, y, _ = data
     grid = GridSearchCV(
         NonholonomicGPRegressor(KERNEL, constraint=UNICYCLE.constraint, optimizer=None),
-        {"kernel__k1__k2__length_scale": [0.5, 3.0]}, cv=3, n_jobs=2, refit="field",
-        scoring={"field": field_error_scorer,
-                 "violation": ConstraintViolationScorer(UNICYCLE.constraint)},
+        {"kernel__k1__k2__length_scale": [0.5, 3.0]},
+        cv=3,
+        n_jobs=2,
+        refit="field",
+        scoring={
+            "field": field_error_scorer,
+            "violation": ConstraintViolationScorer(UNICYCLE.constraint),
+        },
     ).fit(X, y)
     assert np.all(grid.cv_results_["mean_test_violation"] > -1e-12)
     assert np.all(grid.cv_results_["mean_test_field"] < 0)
@@ -158,7 +169,8 @@ def test_reprs_name_the_callables():
     assert "Unicycle.constraint" in html and "bound method" not in html
     assert "basis=Unicycle.basis" in repr(AdaptedCoordinatesGPRegressor(basis=UNICYCLE.basis))
     assert repr(ConstraintViolationScorer(unicycle_constraint)) == (
-        "ConstraintViolationScorer(unicycle_constraint)")
+        "ConstraintViolationScorer(unicycle_constraint)"
+    )
     # only the display changes: the parameter is the callable itself
     assert clone(gp).constraint.__func__ is type(UNICYCLE).constraint
     assert gp.get_params()["constraint"] == UNICYCLE.constraint

@@ -20,7 +20,9 @@ def public_names():
             yield name, obj
 
 
-@pytest.mark.parametrize("name, obj", list(public_names()), ids=lambda v: v if isinstance(v, str) else "")
+@pytest.mark.parametrize(
+    "name, obj", list(public_names()), ids=lambda v: v if isinstance(v, str) else ""
+)
 def test_public_name_has_examples_and_an_api_entry(name, obj):
     doc = inspect.getdoc(obj) or ""
     assert "Examples\n--------" in doc and ">>> " in doc, f"{name} has no Examples section"

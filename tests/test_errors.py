@@ -55,7 +55,9 @@ def test_constraint_returning_non_numbers(data):
 
 def test_constraint_is_checked_at_prediction_too(data):
     X, Y = data
-    flaky = lambda Z: unicycle_constraint(Z) if len(Z) == len(X) else np.nan * unicycle_constraint(Z)  # noqa: E731
+    flaky = lambda Z: (
+        unicycle_constraint(Z) if len(Z) == len(X) else np.nan * unicycle_constraint(Z)
+    )  # noqa: E731
     gp = NonholonomicGPRegressor(constraint=flaky).fit(X, Y)
     with pytest.raises(ValueError, match="NaN or inf"):
         gp.predict(X[:3])
@@ -71,7 +73,10 @@ def test_non_callables(data, param):
 @pytest.mark.parametrize(
     "prior_mean, message",
     [
-        (lambda X: np.zeros((len(X), 2)), r"prior_mean\(X\) must return an array of shape \(10, 3\)"),
+        (
+            lambda X: np.zeros((len(X), 2)),
+            r"prior_mean\(X\) must return an array of shape \(10, 3\)",
+        ),
         (lambda X: np.full((len(X), 3), np.inf), r"prior_mean\(X\) returned NaN or inf"),
     ],
 )

@@ -33,14 +33,17 @@ def disk_demo(tmp_path_factory):
     """The rolling-disk example as a user runs it, on 5 seeds: its results and output."""
     pytest.importorskip("matplotlib")
     output = tmp_path_factory.mktemp("figures")
-    namespace, printed = run_example("plot_rolling_disk", "--seeds", "5", "--output-dir",
-                                     str(output), directory=output)
+    namespace, printed = run_example(
+        "plot_rolling_disk", "--seeds", "5", "--output-dir", str(output), directory=output
+    )
     return namespace, printed, output
 
 
 def means(metrics):
-    return {model: {key: np.mean([run[key] for run in runs]) for key in runs[0]}
-            for model, runs in metrics.items()}
+    return {
+        model: {key: np.mean([run[key] for run in runs]) for key in runs[0]}
+        for model, runs in metrics.items()
+    }
 
 
 NH_MODELS = ["NH GP", "NH GP, adapted coordinates"]
@@ -91,8 +94,9 @@ def test_the_adapted_heading_model_is_the_standard_gps(disk_demo):
     for adapted, standard in zip(headline["NH GP, adapted coordinates"], headline[STANDARD]):
         for key in ("heading-rate bias", "planar error, only phi' learned"):
             assert adapted[key] == pytest.approx(standard[key], rel=1e-6, abs=1e-9)
-        assert adapted["mean planar error"] != pytest.approx(standard["mean planar error"],
-                                                             rel=1e-3)
+        assert adapted["mean planar error"] != pytest.approx(
+            standard["mean planar error"], rel=1e-3
+        )
 
 
 def test_figures_are_saved_and_no_absolute_path_is_printed(disk_demo):
@@ -119,8 +123,13 @@ def test_other_examples_run(name, tmp_path):
 def second_order_demo(tmp_path_factory):
     pytest.importorskip("matplotlib")
     # the README table's 5 seeds
-    demo, _ = run_example("plot_second_order", "--seeds", "5", "--quiet",
-                          directory=tmp_path_factory.mktemp("second_order"))
+    demo, _ = run_example(
+        "plot_second_order",
+        "--seeds",
+        "5",
+        "--quiet",
+        directory=tmp_path_factory.mktemp("second_order"),
+    )
     results = demo["results"]
     means = {
         system: {
@@ -156,11 +165,15 @@ def test_the_unicycles_gauss_projector_is_its_euclidean_one(second_order_demo):
 
 def test_learned_constants_recover_the_truth_and_guessed_ones_do_not(second_order_demo):
     _, results, means = second_order_demo
-    radii = [c["constraint__radius"] for c in
-             results["rolling disk"]["constants"]["NH GP, Gauss, learned constants"]]
+    radii = [
+        c["constraint__radius"]
+        for c in results["rolling disk"]["constants"]["NH GP, Gauss, learned constants"]
+    ]
     assert np.mean(radii) == pytest.approx(1.0, abs=0.03)  # from a guess of 0.8
-    skews = [c["constraint__skew"] for c in
-             results["unicycle"]["constants"]["NH GP, Gauss, learned constants"]]
+    skews = [
+        c["constraint__skew"]
+        for c in results["unicycle"]["constants"]["NH GP, Gauss, learned constants"]
+    ]
     assert abs(np.mean(skews)) < 0.05  # from a guess of 0.15
     # a 20% wrong radius costs the disk 3x, a 0.15 rad skew the unicycle 1.5x
     for system, factor in (("rolling disk", 2.0), ("unicycle", 1.3)):

@@ -301,9 +301,14 @@ def test_failed_fit_leaves_unfitted_estimator_unfitted(kind, mode):
     assert_unfitted_like(gp, fresh, X_test, names)
 
 
-@settings(max_examples=15, deadline=None, database=None, report_multiple_bugs=False,
-          phases=[Phase.explicit, Phase.generate],  # no shrinking: keeps a failing run short
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=15,
+    deadline=None,
+    database=None,
+    report_multiple_bugs=False,
+    phases=[Phase.explicit, Phase.generate],  # no shrinking: keeps a failing run short
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(
     kind=st.sampled_from(KINDS),
     start_fitted=st.booleans(),
@@ -377,8 +382,12 @@ def naive_posterior(k, X, Y, X_star, constraint, noise):
 
 
 RANK_CASES = [
-    ("exact", 1, "white"), ("exact", 2, "white"), ("exact", 1, "alpha"), ("exact", 2, "alpha"),
-    ("sparse", 1, "white"), ("sparse", 2, "white"),
+    ("exact", 1, "white"),
+    ("exact", 2, "white"),
+    ("exact", 1, "alpha"),
+    ("exact", 2, "alpha"),
+    ("sparse", 1, "white"),
+    ("sparse", 2, "white"),
     # The adapted estimator takes B = [e2, e3] on the training side and [0, e3] at the
     # test points (train rank 1 only: with a zero column in the training basis it
     # reads B^+ y = 0 as data, another model). Its noise is given by alpha, because
@@ -398,15 +407,20 @@ def test_test_points_of_another_rank_match_the_naive_posterior(kind, train_rank,
     level, alpha = (0.01, 1e-10) if noise == "white" else (0.0, 0.01)
     kernel = RBF(1.0) + WhiteKernel(level) if noise == "white" else RBF(1.0)
     gp = make(
-        kind, constraint=rank_switching_constraint, basis=rank_switching_basis,
-        kernel=kernel, optimizer=None, alpha=alpha,
+        kind,
+        constraint=rank_switching_constraint,
+        basis=rank_switching_basis,
+        kernel=kernel,
+        optimizer=None,
+        alpha=alpha,
         n_inducing=256,  # sparse only: Z = X, so its bound is the exact likelihood
     )
     # the sparse bound is exact up to its jitter on K_uu (1e-10 of its largest entry)
     rtol, atol = (1e-6, 1e-8) if kind != "sparse" else (1e-4, 1e-5)
     gp.fit(X, Y)
-    ref_mean, ref_cov = naive_posterior(RBF(1.0), X, Y, X_star, rank_switching_constraint,
-                                        level + alpha)
+    ref_mean, ref_cov = naive_posterior(
+        RBF(1.0), X, Y, X_star, rank_switching_constraint, level + alpha
+    )
     test_rank = 3 - train_rank  # the constrained outputs at X_star are the first test_rank
     A_star = rank_switching_constraint(X_star)
     n = 3
@@ -420,15 +434,16 @@ def test_test_points_of_another_rank_match_the_naive_posterior(kind, train_rank,
     assert np.all(std[:, :test_rank] <= 1e-8), f"std of constrained outputs: {std[:, :test_rank]}"
     A_big = np.zeros((len(X_star) * 2, len(X_star) * n))
     for i, a in enumerate(A_star):
-        A_big[2 * i:2 * i + 2, n * i:n * i + n] = a
+        A_big[2 * i : 2 * i + 2, n * i : n * i + n] = a
     np.testing.assert_allclose(A_big @ cov, 0, atol=1e-10)
     np.testing.assert_allclose(np.einsum("ikn,ins->iks", A_star, samples), 0, atol=1e-10)
     # and the naive posterior
     np.testing.assert_allclose(mean, ref_mean, rtol=rtol, atol=atol)
     np.testing.assert_allclose(mean_c, ref_mean, rtol=rtol, atol=atol)
     np.testing.assert_allclose(cov, ref_cov, rtol=rtol, atol=atol)
-    np.testing.assert_allclose(std, np.sqrt(np.clip(np.diag(ref_cov), 0, None)).reshape(-1, n),
-                               rtol=rtol, atol=10 * atol)
+    np.testing.assert_allclose(
+        std, np.sqrt(np.clip(np.diag(ref_cov), 0, None)).reshape(-1, n), rtol=rtol, atol=10 * atol
+    )
     draws = samples.reshape(len(X_star) * n, -1)
     np.testing.assert_allclose(draws.mean(axis=1), ref_mean.ravel(), atol=0.05)
     np.testing.assert_allclose(np.cov(draws), ref_cov, atol=0.05 * np.abs(ref_cov).max())
@@ -466,8 +481,13 @@ def fit_must_raise_or_predict_finite(gp, X, y, X_test, pattern):
 @pytest.mark.parametrize("kind", KINDS)
 def test_nan_kernel_raises_clear_error(kind):
     system, X, y, X_test = unicycle_data()
-    gp = make(kind, constraint=system.constraint, basis=system.basis,
-              kernel=NaNKernel(1.0) + WhiteKernel(1e-2), optimizer=None)
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=NaNKernel(1.0) + WhiteKernel(1e-2),
+        optimizer=None,
+    )
     with pytest.raises((ValueError, ArithmeticError), match=r"(?i)kernel|nan|finite"):
         gp.fit(X, y)
 
@@ -475,8 +495,13 @@ def test_nan_kernel_raises_clear_error(kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_optimizer_returning_nan_theta_raises_clear_error(kind):
     system, X, y, X_test = unicycle_data()
-    gp = make(kind, constraint=system.constraint, basis=system.basis,
-              kernel=unicycle_kernel(), optimizer=nan_optimizer)
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=unicycle_kernel(),
+        optimizer=nan_optimizer,
+    )
     with pytest.raises((ValueError, ArithmeticError), match=r"(?i)optimi[sz]er|theta|nan|finite"):
         gp.fit(X, y)
 
@@ -489,10 +514,18 @@ def test_normalize_y_overflow_raises_or_is_exact(kind):
     overflowing and predicts 1e300 times the O(1) model is accepted as well.
     """
     system, X, y, X_test = unicycle_data()
-    kw = dict(constraint=system.constraint, basis=system.basis, kernel=unicycle_kernel(),
-              optimizer=None, normalize_y=True)
+    kw = dict(
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=unicycle_kernel(),
+        optimizer=None,
+        normalize_y=True,
+    )
     result = fit_must_raise_or_predict_finite(
-        make(kind, **kw), X, y * 1e300, X_test,
+        make(kind, **kw),
+        X,
+        y * 1e300,
+        X_test,
         r"(?i)normali[sz]e_y|scale|overflow|large|magnitude|finite|range",
     )
     if result is not None:
@@ -504,8 +537,13 @@ def test_normalize_y_overflow_raises_or_is_exact(kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_normalize_y_does_not_switch_off_for_tiny_targets(kind):
     system, X, y, X_test = unicycle_data()
-    kw = dict(constraint=system.constraint, basis=system.basis, kernel=unicycle_kernel(),
-              optimizer=None, normalize_y=True)
+    kw = dict(
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=unicycle_kernel(),
+        optimizer=None,
+        normalize_y=True,
+    )
     mean, std = make(kind, **kw).fit(X, y).predict(X_test, return_std=True)
     tiny_mean, tiny_std = make(kind, **kw).fit(X, y * 1e-150).predict(X_test, return_std=True)
     assert np.all(np.isfinite(tiny_mean)) and np.all(np.isfinite(tiny_std))
@@ -518,8 +556,14 @@ def test_normalize_y_does_not_switch_off_for_tiny_targets(kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_copy_X_train_survives_mutation_of_the_callers_arrays(kind, mutate):
     system, X, y, X_test = unicycle_data()
-    gp = make(kind, constraint=system.constraint, basis=system.basis,
-              kernel=unicycle_kernel(), optimizer=None, copy_X_train=True).fit(X, y)
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=unicycle_kernel(),
+        optimizer=None,
+        copy_X_train=True,
+    ).fit(X, y)
     before = snapshot(gp, X_test, system.true_field(X_test))
     if hasattr(gp, "log_marginal_likelihood"):
         lml = gp.log_marginal_likelihood(gp.kernel_.theta)
@@ -551,8 +595,9 @@ class SkewedWheel(Parametric):
 def test_copy_X_train_survives_mutation_with_learned_constants(mutate):
     """The likelihood at other constants re-reads the training data: from the copy."""
     system, X, y, X_test = unicycle_data()
-    gp = NonholonomicGPRegressor(unicycle_kernel(), constraint=SkewedWheel(0.05),
-                                 optimizer=None, copy_X_train=True).fit(X, y)
+    gp = NonholonomicGPRegressor(
+        unicycle_kernel(), constraint=SkewedWheel(0.05), optimizer=None, copy_X_train=True
+    ).fit(X, y)
     theta = np.r_[gp.kernel_.theta, gp.constraint_params_["constraint__delta"]]
     other = np.r_[gp.kernel_.theta, 0.2]
     lml, lml_other = gp.log_marginal_likelihood(theta), gp.log_marginal_likelihood(other)
@@ -657,8 +702,11 @@ class Stopped(Exception):
 
 @pytest.mark.parametrize(
     "method, q0",
-    [("RK45", [0.0, 0.0, 0.0]), ("RK45", [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]),
-     ("LSODA", [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])],
+    [
+        ("RK45", [0.0, 0.0, 0.0]),
+        ("RK45", [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]),
+        ("LSODA", [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]),
+    ],
     ids=["RK45-one", "RK45-two", "LSODA-two"],
 )
 def test_rollout_of_nan_field_raises_and_does_not_hang(method, q0):
@@ -696,8 +744,13 @@ def test_non_numeric_y_is_a_clear_error(kind, dtype):
 @pytest.mark.parametrize("kind", KINDS)
 def test_sample_y_rejects_bad_n_samples(kind, fitted, n_samples):
     system, X, y, X_test = unicycle_data()
-    gp = make(kind, constraint=system.constraint, basis=system.basis,
-              kernel=unicycle_kernel(), optimizer=None)
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=unicycle_kernel(),
+        optimizer=None,
+    )
     if fitted:
         gp.fit(X, y)
     with pytest.raises((ValueError, TypeError), match="n_samples"):
@@ -707,8 +760,7 @@ def test_sample_y_rejects_bad_n_samples(kind, fitted, n_samples):
 @pytest.mark.parametrize("fitted", [True, False], ids=["fit", "unfitted-predict"])
 def test_adapted_basis_with_zero_columns_is_a_clear_error(fitted):
     system, X, y, X_test = unicycle_data()
-    gp = AdaptedCoordinatesGPRegressor(basis=lambda X: np.zeros((X.shape[0], 3, 0)),
-                                       optimizer=None)
+    gp = AdaptedCoordinatesGPRegressor(basis=lambda X: np.zeros((X.shape[0], 3, 0)), optimizer=None)
     with pytest.raises(ValueError, match="basis"):
         if fitted:
             gp.fit(X, y)
@@ -720,17 +772,24 @@ def test_adapted_basis_with_zero_columns_is_a_clear_error(fitted):
 def test_sparse_factorisation_error_names_the_sparse_estimator(trigger):
     system, X, y, _ = unicycle_data()
     if trigger == "alpha0_no_noise":
-        gp = SparseNonholonomicGPRegressor(RBF(1.0), alpha=0.0, optimizer=None, n_inducing=10,
-                                           random_state=0)
+        gp = SparseNonholonomicGPRegressor(
+            RBF(1.0), alpha=0.0, optimizer=None, n_inducing=10, random_state=0
+        )
     else:
-        gp = SparseNonholonomicGPRegressor(not_pd_kernel(), constraint=system.constraint,
-                                           optimizer=None, n_inducing=10, random_state=0)
+        gp = SparseNonholonomicGPRegressor(
+            not_pd_kernel(),
+            constraint=system.constraint,
+            optimizer=None,
+            n_inducing=10,
+            random_state=0,
+        )
     with pytest.raises(ValueError) as info:  # LinAlgError is a ValueError
         gp.fit(X, y)
     message = str(info.value)
     assert not re.search(r"(?<!Sparse)NonholonomicGPRegressor", message), message
-    assert re.search(r"SparseNonholonomicGPRegressor|n_inducing|inducing|alpha|WhiteKernel",
-                     message), message
+    assert re.search(
+        r"SparseNonholonomicGPRegressor|n_inducing|inducing|alpha|WhiteKernel", message
+    ), message
 
 
 @pytest.mark.parametrize(
@@ -757,8 +816,9 @@ def test_paper_metrics_rejects_empty_arrays(argument):
             paper_metrics(**{argument: np.array([])})
 
 
-@pytest.mark.parametrize("active_dims", [[7], [2.7], [0, 4]], ids=["out-of-range", "non-integer",
-                                                                 "one-out-of-range"])
+@pytest.mark.parametrize(
+    "active_dims", [[7], [2.7], [0, 4]], ids=["out-of-range", "non-integer", "one-out-of-range"]
+)
 def test_active_dims_rejects_bad_dims(active_dims):
     X = np.random.default_rng(0).normal(size=(5, 4))
     with pytest.raises((ValueError, TypeError), match="active_dims"):
@@ -769,8 +829,11 @@ def test_active_dims_rejects_bad_dims(active_dims):
 def test_complex_constraint_is_a_clear_error(kind):
     system, X, y, _ = unicycle_data()
     gp = make(
-        kind, constraint=lambda Z: system.constraint(Z) + 1e-3j,
-        basis=lambda Z: system.basis(Z) + 1e-3j, kernel=unicycle_kernel(), optimizer=None,
+        kind,
+        constraint=lambda Z: system.constraint(Z) + 1e-3j,
+        basis=lambda Z: system.basis(Z) + 1e-3j,
+        kernel=unicycle_kernel(),
+        optimizer=None,
     )
     name = "basis" if kind == "adapted" else "constraint"
     with pytest.raises((TypeError, ValueError), match=name):
@@ -794,8 +857,14 @@ def test_alpha0_fits_y_admissible_to_rounding(kind):
     normal = system.constraint(X)[:, 0, :]
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     y = y + 1e-16 * np.linalg.norm(y, axis=1, keepdims=True) * normal
-    gp = make(kind, constraint=system.constraint, basis=system.basis, kernel=RBF(0.5),
-              alpha=0.0, optimizer=None)
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=RBF(0.5),
+        alpha=0.0,
+        optimizer=None,
+    )
     gp.fit(X, y)
     mean, std = gp.predict(X, return_std=True)
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(std))
@@ -807,8 +876,7 @@ def test_alpha0_still_rejects_off_distribution_y():
     X = spread_unicycle_states()
     normal = system.constraint(X)[:, 0, :]
     y = system.true_field(X) + 0.1 * normal
-    gp = NonholonomicGPRegressor(RBF(0.5), constraint=system.constraint, alpha=0.0,
-                                 optimizer=None)
+    gp = NonholonomicGPRegressor(RBF(0.5), constraint=system.constraint, alpha=0.0, optimizer=None)
     with pytest.raises(ValueError, match=r"alpha|WhiteKernel"):
         gp.fit(X, y)
 
@@ -839,9 +907,14 @@ def check_attribution(record, pattern):
 @pytest.mark.parametrize("kind", KINDS)
 def test_warns_once_when_y_is_far_outside_the_distribution(kind, scenario):
     system, X, y = disk_data()
-    gp = make(kind, constraint=system.constraint, basis=system.basis,
-              kernel=1.0 * RBF([1.0] * 4) + WhiteKernel(1e-3), optimizer=None,
-              n_inducing=256)  # sparse only: Z = X
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=1.0 * RBF([1.0] * 4) + WhiteKernel(1e-3),
+        optimizer=None,
+        n_inducing=256,
+    )  # sparse only: Z = X
     if scenario == "permuted-y-columns":
         model, y = gp, y[:, ::-1].copy()
     else:
@@ -855,21 +928,28 @@ def test_warns_once_when_y_is_far_outside_the_distribution(kind, scenario):
 @pytest.mark.parametrize("kind", KINDS)
 def test_no_guard_rail_warning_on_clean_data(kind):
     system, X, y = disk_data()
-    gp = make(kind, constraint=system.constraint, basis=system.basis,
-              kernel=1.0 * RBF([1.0] * 4) + WhiteKernel(9e-4), optimizer=None)
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=1.0 * RBF([1.0] * 4) + WhiteKernel(9e-4),
+        optimizer=None,
+    )
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         gp.fit(X, y)
         gp.predict(X[:5], return_std=True)
-    assert not [w for w in record if re.search(OFF_DISTRIBUTION + "|" + INTERPOLATES,
-                                               str(w.message))], [str(w.message) for w in record]
+    assert not [
+        w for w in record if re.search(OFF_DISTRIBUTION + "|" + INTERPOLATES, str(w.message))
+    ], [str(w.message) for w in record]
 
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_warns_that_noisy_y_is_interpolated(kind):
     system, X, y, _ = unicycle_data(n_train=40, noise=0.1)
-    gp = make(kind, constraint=system.constraint, basis=system.basis,
-              n_inducing=256)  # all defaults (sparse: Z = X)
+    gp = make(
+        kind, constraint=system.constraint, basis=system.basis, n_inducing=256
+    )  # all defaults (sparse: Z = X)
     with pytest.warns(Warning, match=INTERPOLATES) as record:
         gp.fit(X, y)
     check_attribution(record.list, INTERPOLATES)
@@ -892,6 +972,6 @@ def no_warning_is_attributed_to_the_package():
         yield
     inside = package_warnings(record)
     assert not inside, "warnings attributed to sknhgp instead of the caller: " + "; ".join(
-        f"{os.path.relpath(w.filename, PACKAGE_DIR)}:{w.lineno}: {w.category.__name__}: "
-        f"{w.message}" for w in inside
+        f"{os.path.relpath(w.filename, PACKAGE_DIR)}:{w.lineno}: {w.category.__name__}: {w.message}"
+        for w in inside
     )

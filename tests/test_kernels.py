@@ -116,16 +116,21 @@ def test_estimator_optimises_wrapped_hyperparameters():
     gp = NonholonomicGPRegressor(kernel, constraint=rolling_disk_constraint).fit(X, Y)
     learned = gp.kernel_.k1.k2.kernel.length_scale
     assert not np.allclose(learned, 5.0)  # moved: the optimiser saw them
-    assert gp.log_marginal_likelihood_value_ > NonholonomicGPRegressor(
-        kernel, constraint=rolling_disk_constraint, optimizer=None
-    ).fit(X, Y).log_marginal_likelihood_value_
+    assert (
+        gp.log_marginal_likelihood_value_
+        > NonholonomicGPRegressor(kernel, constraint=rolling_disk_constraint, optimizer=None)
+        .fit(X, Y)
+        .log_marginal_likelihood_value_
+    )
 
 
 def test_grid_search_reaches_wrapped_parameters():
     X, Y = paper_like_data()
     gp = NonholonomicGPRegressor(
-        C(1.0) * ActiveDims(RBF(1.0), [2, 3]), constraint=rolling_disk_constraint,
-        alpha=1e-3, optimizer=None,
+        C(1.0) * ActiveDims(RBF(1.0), [2, 3]),
+        constraint=rolling_disk_constraint,
+        alpha=1e-3,
+        optimizer=None,
     )
     grid = {"kernel__k2__kernel__length_scale": [0.05, 2.0]}
     search = GridSearchCV(gp, grid, cv=3).fit(X, Y)
@@ -160,8 +165,11 @@ def test_bad_active_dims_are_refused_when_the_kernel_is_called(name):
     copy = clone(kernel)
     repr(kernel)
     for call in (
-        lambda: kernel(X), lambda: kernel(X, X[:2]), lambda: kernel.diag(X),
-        lambda: kernel(X, eval_gradient=True), lambda: copy(X),
+        lambda: kernel(X),
+        lambda: kernel(X, X[:2]),
+        lambda: kernel.diag(X),
+        lambda: kernel(X, eval_gradient=True),
+        lambda: copy(X),
         lambda: (C(2.0) * kernel + WhiteKernel())(X),
     ):
         with pytest.raises(error, match="active_dims"):
@@ -291,9 +299,7 @@ def test_gram_is_the_prior_covariance_of_the_unfitted_estimator(problem, variant
     metric = MetricField(seed, X.shape[1], n) if variant == "metric" else None
     if variant == "affine":
         constraint = AffineConstraint(constraint, n, seed % 1000)
-    unfitted = NonholonomicGPRegressor(
-        kernel, constraint=constraint, metric=metric, optimizer=None
-    )
+    unfitted = NonholonomicGPRegressor(kernel, constraint=constraint, metric=metric, optimizer=None)
     cov = sample_major(*unfitted.predict(X, return_cov=True)[::-1])
     G = nonholonomic_gram(kernel, constraint, X, metric=metric)
     assert np.abs(cov - G).max() <= 1e-10 * _max(G)
@@ -357,16 +363,35 @@ def spd(value, n):
         (lambda X: unicycle_gram(X, X[:, :2]), ValueError, "same number of features"),
         (lambda X: unicycle_gram(X, X + np.inf), ValueError, "Y contains infinity"),
         (lambda X: unicycle_gram(X, kernel="rbf"), TypeError, "kernel must be"),
-        (lambda X: unicycle_gram(X, kernel=lambda A, B=None: np.ones((2, 2))), ValueError,
-         r"kernel\(X\) must return a matrix of shape \(5, 5\); got shape \(2, 2\)"),
-        (lambda X: unicycle_gram(X, constraint=lambda Z: np.ones((len(Z), 1, 2)), n_outputs=3),
-         ValueError, "n_outputs=3 disagrees"),
+        (
+            lambda X: unicycle_gram(X, kernel=lambda A, B=None: np.ones((2, 2))),
+            ValueError,
+            r"kernel\(X\) must return a matrix of shape \(5, 5\); got shape \(2, 2\)",
+        ),
+        (
+            lambda X: unicycle_gram(X, constraint=lambda Z: np.ones((len(Z), 1, 2)), n_outputs=3),
+            ValueError,
+            "n_outputs=3 disagrees",
+        ),
         (lambda X: unicycle_gram(X, metric=spd(-1.0, 3)), ValueError, "positive definite"),
-        (lambda X: unicycle_gram(X, metric=spd(1.0, 2)), ValueError,
-         r"metric\(X\) must return M of shape"),
+        (
+            lambda X: unicycle_gram(X, metric=spd(1.0, 2)),
+            ValueError,
+            r"metric\(X\) must return M of shape",
+        ),
     ],
-    ids=["constraint fails", "1-D X", "NaN X", "Y width", "inf Y", "kernel not callable",
-         "kernel shape", "n_outputs disagrees", "metric not SPD", "metric shape"],
+    ids=[
+        "constraint fails",
+        "1-D X",
+        "NaN X",
+        "Y width",
+        "inf Y",
+        "kernel not callable",
+        "kernel shape",
+        "n_outputs disagrees",
+        "metric not SPD",
+        "metric shape",
+    ],
 )
 def test_gram_errors_name_the_argument(call, error, message):
     X = np.random.default_rng(4).normal(size=(5, 3))

@@ -29,11 +29,19 @@ def metric_problems(draw, affine=False):
     """A random constraint field (affine or not), metric field and data."""
     homogeneous, d = draw(constraint_fields())
     n = homogeneous.coefficients.shape[2]
-    constraint = AffineConstraint(homogeneous, n, seed=draw(st.integers(0, 99))) if affine else homogeneous
+    constraint = (
+        AffineConstraint(homogeneous, n, seed=draw(st.integers(0, 99))) if affine else homogeneous
+    )
     metric = MetricField(draw(st.integers(0, 2**32 - 1)), d, n)
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     N = draw(st.integers(2, 10))
-    return constraint, metric, rng.normal(size=(N, d)), rng.normal(size=(N, n)), rng.normal(size=(4, d))
+    return (
+        constraint,
+        metric,
+        rng.normal(size=(N, d)),
+        rng.normal(size=(N, n)),
+        rng.normal(size=(4, d)),
+    )
 
 
 @given(metric_problems(affine=True))
@@ -76,8 +84,12 @@ def test_equals_the_naive_ambient_reference(problem, with_mean):
     prior_mean = Nominal(n) if with_mean else None
     signal = C(1.3) * RBF(0.9)
     gp = NonholonomicGPRegressor(
-        signal, constraint=constraint, metric=metric, prior_mean=prior_mean,
-        alpha=0.05, optimizer=None,
+        signal,
+        constraint=constraint,
+        metric=metric,
+        prior_mean=prior_mean,
+        alpha=0.05,
+        optimizer=None,
     ).fit(X, Y)
     mean_ref, cov_ref, lml_ref = naive_posterior(
         signal, constraint, X, Y, X_test, 0.05, prior_mean, metric
@@ -88,15 +100,18 @@ def test_equals_the_naive_ambient_reference(problem, with_mean):
     np.testing.assert_allclose(mean, mean_ref, atol=1e-8 * scale)
     np.testing.assert_allclose(cov, cov_ref, atol=1e-8 * (1 + np.abs(cov_ref).max()))
     std = gp.predict(X_test, return_std=True)[1]
-    np.testing.assert_allclose(std**2, np.diag(cov_ref).reshape(-1, n), atol=1e-8 * (1 + np.abs(cov_ref).max()))
+    np.testing.assert_allclose(
+        std**2, np.diag(cov_ref).reshape(-1, n), atol=1e-8 * (1 + np.abs(cov_ref).max())
+    )
     np.testing.assert_allclose(gp.log_marginal_likelihood_value_, lml_ref, rtol=1e-8, atol=1e-8)
 
 
 @given(metric_problems(affine=True))
 def test_mean_samples_and_covariance_are_admissible(problem):
     constraint, metric, X, Y, X_test = problem
-    gp = NonholonomicGPRegressor(C(1.0) * RBF(1.0), constraint=constraint, metric=metric,
-                                 alpha=0.05).fit(X, Y)
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.0), constraint=constraint, metric=metric, alpha=0.05
+    ).fit(X, Y)
     A, b = constraint(X_test)
     mean, cov = gp.predict(X_test, return_cov=True)
     cov = sample_major(cov, mean)
@@ -126,8 +141,14 @@ def test_likelihood_gradient_matches_finite_differences(estimator):
     if estimator == "exact":
         gp = NonholonomicGPRegressor(kernel, constraint=constraint, metric=metric, optimizer=None)
     else:
-        gp = SparseNonholonomicGPRegressor(kernel, constraint=constraint, metric=metric,
-                                           n_inducing=15, optimizer=None, random_state=0)
+        gp = SparseNonholonomicGPRegressor(
+            kernel,
+            constraint=constraint,
+            metric=metric,
+            n_inducing=15,
+            optimizer=None,
+            random_state=0,
+        )
     gp.fit(X, Y)
     theta = gp.kernel_.theta + 0.1
     _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
@@ -141,12 +162,16 @@ def test_sparse_with_all_points_inducing_is_exact():
     settings = {"constraint": constraint, "metric": metric, "optimizer": None}
     exact = NonholonomicGPRegressor(kernel, **settings).fit(X, Y)
     sparse = SparseNonholonomicGPRegressor(kernel, inducing_points=X, **settings).fit(X, Y)
-    np.testing.assert_allclose(sparse.log_marginal_likelihood_value_,
-                               exact.log_marginal_likelihood_value_, rtol=1e-6)
+    np.testing.assert_allclose(
+        sparse.log_marginal_likelihood_value_, exact.log_marginal_likelihood_value_, rtol=1e-6
+    )
     X_test = X[:5] + 0.1
     np.testing.assert_allclose(sparse.predict(X_test), exact.predict(X_test), atol=1e-6)
-    np.testing.assert_allclose(sparse.predict(X_test, return_std=True)[1],
-                               exact.predict(X_test, return_std=True)[1], atol=1e-5)
+    np.testing.assert_allclose(
+        sparse.predict(X_test, return_std=True)[1],
+        exact.predict(X_test, return_std=True)[1],
+        atol=1e-5,
+    )
 
 
 def test_only_the_direction_of_the_metric_matters():
@@ -160,7 +185,9 @@ def test_only_the_direction_of_the_metric_matters():
     # the identity metric is the Euclidean projector
     euclid = NonholonomicGPRegressor(kernel, constraint=constraint, optimizer=None).fit(X, Y)
     identity = NonholonomicGPRegressor(
-        kernel, constraint=constraint, optimizer=None,
+        kernel,
+        constraint=constraint,
+        optimizer=None,
         metric=lambda X: np.broadcast_to(2 * np.eye(4), (len(X), 4, 4)),
     ).fit(X, Y)
     np.testing.assert_allclose(identity.predict(X), euclid.predict(X), atol=1e-10)
@@ -174,12 +201,14 @@ def test_constant_metric_and_constraint():
     metric = lambda X: np.broadcast_to(M, (len(X), 4, 4))
     X, Y, X_test = rng.normal(size=(12, 2)), rng.normal(size=(12, 4)), rng.normal(size=(3, 2))
     signal = C(1.0) * RBF(1.0)
-    gp = NonholonomicGPRegressor(signal, constraint=constant_constraint, metric=metric,
-                                 alpha=0.1, optimizer=None).fit(X, Y)
+    gp = NonholonomicGPRegressor(
+        signal, constraint=constant_constraint, metric=metric, alpha=0.1, optimizer=None
+    ).fit(X, Y)
     basis = gp._model.training.basis
     assert basis.shared and not basis.kronecker
-    mean_ref, cov_ref, lml_ref = naive_posterior(signal, constant_constraint, X, Y, X_test, 0.1,
-                                                 metric=metric)
+    mean_ref, cov_ref, lml_ref = naive_posterior(
+        signal, constant_constraint, X, Y, X_test, 0.1, metric=metric
+    )
     mean, cov = gp.predict(X_test, return_cov=True)
     cov = sample_major(cov, mean)
     np.testing.assert_allclose(mean, mean_ref, atol=1e-10)

@@ -24,8 +24,14 @@ def paper_rolling_disk_data(seed):
     t = np.arange(0, 10, 0.05)
     states = []
     for q0 in ([0, 0, 0.2, 0.1], [0, 0, -0.6, 0.4], [0, 0, 0.8, -0.5]):
-        sol = solve_ivp(lambda _, q: rolling_disk_field(q[None])[0], (0, t[-1]), q0,
-                        t_eval=t, rtol=1e-9, atol=1e-9)
+        sol = solve_ivp(
+            lambda _, q: rolling_disk_field(q[None])[0],
+            (0, t[-1]),
+            q0,
+            t_eval=t,
+            rtol=1e-9,
+            atol=1e-9,
+        )
         states.append(sol.y.T)
     states = np.concatenate(states)
     X = states[rng.choice(len(states), 120, replace=False)]
@@ -68,8 +74,11 @@ def test_prior_mean_is_projected_far_from_the_data():
     X = rng.uniform(-1, 1, size=(20, 3))
     Y = rng.normal(size=(20, 3))
     gp = NonholonomicGPRegressor(
-        C(1.0) * RBF(0.3), constraint=unicycle_constraint, prior_mean=nominal,
-        alpha=1e-2, optimizer=None,
+        C(1.0) * RBF(0.3),
+        constraint=unicycle_constraint,
+        prior_mean=nominal,
+        alpha=1e-2,
+        optimizer=None,
     ).fit(X, Y)
     far = rng.uniform(50, 60, size=(5, 3))
     A = unicycle_constraint(far)
@@ -82,7 +91,9 @@ def test_prior_mean_is_projected_far_from_the_data():
 def test_normalize_y_is_scale_equivariant_and_admissible(constraint):
     rng = np.random.default_rng(0)
     X = rng.uniform(-2, 2, size=(30, 3))
-    Y = np.column_stack([np.cos(X[:, 2]), np.sin(X[:, 2]), X[:, 0]]) + 0.01 * rng.normal(size=(30, 3))
+    Y = np.column_stack([np.cos(X[:, 2]), np.sin(X[:, 2]), X[:, 0]]) + 0.01 * rng.normal(
+        size=(30, 3)
+    )
     X_test = rng.uniform(-2, 2, size=(8, 3))
     gp = NonholonomicGPRegressor(
         C(1.0) * RBF(1.0), constraint=constraint, normalize_y=True, alpha=1e-3, optimizer=None
@@ -138,8 +149,11 @@ def test_user_optimizer_and_restarts_are_used():
         return initial_theta, value
 
     gp = NonholonomicGPRegressor(
-        constraint=unicycle_constraint, optimizer=optimizer, n_restarts_optimizer=2,
-        random_state=0, alpha=1e-2,
+        constraint=unicycle_constraint,
+        optimizer=optimizer,
+        n_restarts_optimizer=2,
+        random_state=0,
+        alpha=1e-2,
     ).fit(X, Y)
     assert len(calls) == 3 and all(shape == (2,) for _, shape in calls)
     best = min(calls, key=lambda c: -gp.log_marginal_likelihood(c[0]))[0]
@@ -164,8 +178,11 @@ def test_normalisation_ignores_the_off_distribution_part_of_the_nominal_model():
     assert np.abs(offset_nominal(X) - admissible_nominal(X) - 50 * sideways).max() < 1e-12
     fits = [
         NonholonomicGPRegressor(
-            C(1.0) * RBF(1.0) + WhiteKernel(1e-3), constraint=unicycle_constraint,
-            prior_mean=nominal_model, normalize_y=True, optimizer=None,
+            C(1.0) * RBF(1.0) + WhiteKernel(1e-3),
+            constraint=unicycle_constraint,
+            prior_mean=nominal_model,
+            normalize_y=True,
+            optimizer=None,
         ).fit(X, Y)
         for nominal_model in (admissible_nominal, offset_nominal)
     ]

@@ -22,8 +22,10 @@ def search(estimator, n_jobs):
 def estimators():
     kernel = C(1.0) * RBF(1.0)
     common = dict(constraint=UNICYCLE.constraint, optimizer=None)
-    return [NonholonomicGPRegressor(kernel, **common),
-            SparseNonholonomicGPRegressor(kernel, n_inducing=20, random_state=0, **common)]
+    return [
+        NonholonomicGPRegressor(kernel, **common),
+        SparseNonholonomicGPRegressor(kernel, n_inducing=20, random_state=0, **common),
+    ]
 
 
 @pytest.mark.parametrize("estimator", estimators(), ids=["exact", "sparse"])
@@ -38,8 +40,9 @@ def test_all_cores_give_the_serial_result(estimator):
 def test_dask_cluster_gives_the_serial_result():
     distributed = pytest.importorskip("distributed")
     serial = search(estimators()[0], n_jobs=1)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
         with distributed.Client(cluster):
             with joblib.parallel_backend("dask"):
                 clustered = search(estimators()[0], n_jobs=-1)

@@ -49,8 +49,11 @@ def test_estimator_equals_naive_ambient_reference(problem, white):
     # the noise enters once through alpha and once as a WhiteKernel: same model
     kernel = signal + WhiteKernel(noise, "fixed") if white else signal
     gp = NonholonomicGPRegressor(
-        kernel, constraint=constraint, prior_mean=nominal,
-        alpha=0.0 if white else noise, optimizer=None,
+        kernel,
+        constraint=constraint,
+        prior_mean=nominal,
+        alpha=0.0 if white else noise,
+        optimizer=None,
     ).fit(X, Y)
     mean_ref, cov_ref, lml_ref = naive_posterior(
         signal, constraint, X, Y, X_test, noise, prior_mean=nominal
@@ -102,14 +105,16 @@ def test_prior_gram_matrix_is_the_psd_nonholonomic_kernel(problem):
 def test_log_marginal_likelihood_gradient_matches_finite_differences(problem, white):
     constraint, X, Y, _, signal, noise = problem
     kernel = signal + WhiteKernel(noise) if white else signal
-    gp = NonholonomicGPRegressor(
-        kernel, constraint=constraint, alpha=1e-2, optimizer=None
-    ).fit(X, Y)
+    gp = NonholonomicGPRegressor(kernel, constraint=constraint, alpha=1e-2, optimizer=None).fit(
+        X, Y
+    )
     theta = gp.kernel_.theta
     _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
     step = 1e-6
     for p in range(theta.size):
         e = np.zeros_like(theta)
         e[p] = step
-        fd = (gp.log_marginal_likelihood(theta + e) - gp.log_marginal_likelihood(theta - e)) / (2 * step)
+        fd = (gp.log_marginal_likelihood(theta + e) - gp.log_marginal_likelihood(theta - e)) / (
+            2 * step
+        )
         assert abs(gradient[p] - fd) <= 1e-5 * max(abs(fd), 1.0)

@@ -68,7 +68,9 @@ def test_metrics_by_hand():
     pred = np.array([[0.0, 0.0, 5.0], [3.0, 4.0, 5.0], [6.0, 8.0, 5.0]])
     true = np.zeros((3, 3))
     np.testing.assert_allclose(planar_error(pred, true), [0.0, 5.0, 10.0])
-    np.testing.assert_allclose(planar_error(pred, true, dims=(2, 0)), [5.0, np.hypot(5, 3), np.hypot(5, 6)])
+    np.testing.assert_allclose(
+        planar_error(pred, true, dims=(2, 0)), [5.0, np.hypot(5, 3), np.hypot(5, 6)]
+    )
     summary = paper_metrics([1.0, 3.0], [0.0, 0.5, 0.1], [0.0, 5.0, 10.0])
     assert summary == {
         "mean field error": 2.0,
@@ -168,8 +170,17 @@ def test_an_acceleration_of_the_wrong_shape_is_named():
 
 @pytest.mark.parametrize(
     "t_eval",
-    [[], [0.0], [0.0, 1.0, 1.0], [1.0, 0.0], [0.0, np.nan], [0.0, np.inf],
-     [[0.0, 1.0], [2.0, 3.0]], 1.0, ["a", "b"]],
+    [
+        [],
+        [0.0],
+        [0.0, 1.0, 1.0],
+        [1.0, 0.0],
+        [0.0, np.nan],
+        [0.0, np.inf],
+        [[0.0, 1.0], [2.0, 3.0]],
+        1.0,
+        ["a", "b"],
+    ],
     ids=["empty", "one time", "repeated", "decreasing", "nan", "inf", "2-D", "scalar", "text"],
 )
 def test_t_eval_must_be_finite_increasing_and_hold_two_times(t_eval):
@@ -227,8 +238,17 @@ def test_an_acceleration_writing_into_its_input_cannot_corrupt_the_velocity():
         (lambda: paper_metrics(planar_errors=[]), "planar_errors"),
         (lambda: paper_metrics([1.0], [0.0], np.array([])), "planar_errors"),
     ],
-    ids=["F_pred", "F_true", "A", "F", "states", "field_errors", "violations",
-         "planar_errors", "planar_errors with the others"],
+    ids=[
+        "F_pred",
+        "F_true",
+        "A",
+        "F",
+        "states",
+        "field_errors",
+        "violations",
+        "planar_errors",
+        "planar_errors with the others",
+    ],
 )
 def test_empty_inputs_are_named_rather_than_giving_nan(call, name):
     with pytest.raises(ValueError, match=rf"^{name} is empty"):
@@ -253,9 +273,19 @@ Z, O = np.zeros, np.ones
         (lambda: paper_metrics(field_errors=["a"]), "field_errors must be a numeric array"),
         (lambda: field_error([[1.0], [2.0, 3.0]], [[0.0]]), "F_pred must be a numeric array"),
     ],
-    ids=["field 1-D against 2-D", "field rows", "violation columns", "violation rows",
-         "violation A 2-D", "planar times", "planar dims range", "planar dims empty",
-         "summary planar 2-D", "summary text", "field ragged"],
+    ids=[
+        "field 1-D against 2-D",
+        "field rows",
+        "violation columns",
+        "violation rows",
+        "violation A 2-D",
+        "planar times",
+        "planar dims range",
+        "planar dims empty",
+        "summary planar 2-D",
+        "summary text",
+        "field ragged",
+    ],
 )
 def test_mismatched_or_malformed_inputs_are_named(call, message):
     with pytest.raises(ValueError, match=message):

@@ -124,21 +124,36 @@ def test_rolling_disk_reduced_equations():
     c, s = np.cos(phi), np.sin(phi)
     force = disk.actuation(X) + disk.friction(X)
     theta_dd = (force[:, 3] + R * (c * force[:, 0] + s * force[:, 1])) / (m * R**2 + I_axle)
-    expected = np.stack([
-        R * (c * theta_dd - s * phi_dot * theta_dot),
-        R * (s * theta_dd + c * phi_dot * theta_dot),
-        force[:, 2] / J,
-        theta_dd,
-    ], axis=1)
+    expected = np.stack(
+        [
+            R * (c * theta_dd - s * phi_dot * theta_dot),
+            R * (s * theta_dd + c * phi_dot * theta_dot),
+            force[:, 2] / J,
+            theta_dd,
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(disk.acceleration(X), expected, rtol=1e-10, atol=1e-12)
     # the forces of the docstring
     x0 = np.array([[0.0, 0.0, 0.3, 0.7, 0.1, -0.2, 0.4, 0.9]])
-    np.testing.assert_allclose(disk.actuation(x0)[0], [
-        0, 0, disk.omega * (1 + 0.5 * np.sin(0.7)) - 0.4, disk.Omega - 0.9,
-    ])
-    np.testing.assert_allclose(disk.friction(x0)[0], [
-        -0.5 * 0.1, 0.5 * 0.2, -0.1 * 0.4, -0.1 * np.tanh(0.9 / 0.2),
-    ])
+    np.testing.assert_allclose(
+        disk.actuation(x0)[0],
+        [
+            0,
+            0,
+            disk.omega * (1 + 0.5 * np.sin(0.7)) - 0.4,
+            disk.Omega - 0.9,
+        ],
+    )
+    np.testing.assert_allclose(
+        disk.friction(x0)[0],
+        [
+            -0.5 * 0.1,
+            0.5 * 0.2,
+            -0.1 * 0.4,
+            -0.1 * np.tanh(0.9 / 0.2),
+        ],
+    )
     np.testing.assert_allclose(disk.mass_matrix(x0)[0], np.diag([m, m, J, I_axle]))
 
 
@@ -153,17 +168,20 @@ def test_unicycle_reduced_equations(name):
     speed = c * v[:, 0] + s * v[:, 1]
     force = unicycle.actuation(X) + unicycle.friction(X)
     speed_dot = (c * force[:, 0] + s * force[:, 1]) / m
-    expected = np.stack([
-        c * speed_dot - s * speed * v[:, 2], s * speed_dot + c * speed * v[:, 2], force[:, 2] / J,
-    ], axis=1)
+    expected = np.stack(
+        [
+            c * speed_dot - s * speed * v[:, 2],
+            s * speed_dot + c * speed * v[:, 2],
+            force[:, 2] / J,
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(unicycle.acceleration(X), expected, rtol=1e-10, atol=1e-12)
     x0 = np.array([[0.0, 0.0, 0.3, 0.5, 0.2, 0.4]])
     phi, fwd = 0.3, np.cos(0.3 + unicycle.skew) * 0.5 + np.sin(0.3 + unicycle.skew) * 0.2
     u1 = unicycle.speed * (1 + 0.2 * np.cos(2 * phi)) - fwd
     u2 = unicycle.omega * (1 + 0.4 * np.cos(2 * phi)) - 0.4
-    np.testing.assert_allclose(
-        unicycle.actuation(x0)[0], [u1 * np.cos(phi), u1 * np.sin(phi), u2]
-    )
+    np.testing.assert_allclose(unicycle.actuation(x0)[0], [u1 * np.cos(phi), u1 * np.sin(phi), u2])
     np.testing.assert_allclose(unicycle.friction(x0)[0], [-0.2 * 0.5, -0.2 * 0.2, -0.1 * 0.4])
 
 
@@ -188,7 +206,10 @@ PARAMETRIC = {
     "unicycle metric": UnicycleMassMatrix(inertia_ratio=0.4),
 }
 STATE_WIDTH = {
-    "disk constraint": 8, "unicycle constraint": 6, "disk metric": 8, "unicycle metric": 6,
+    "disk constraint": 8,
+    "unicycle constraint": 6,
+    "disk metric": 8,
+    "unicycle metric": 6,
 }
 
 
@@ -228,10 +249,11 @@ def test_parametric_forms_pickle_clone_and_list_their_constants(name):
 def independent_solution(system, start, t):
     def rhs(_, state):
         X = state[None, :]
-        return np.concatenate([state[system.n_coordinates:], system.acceleration(X)[0]])
+        return np.concatenate([state[system.n_coordinates :], system.acceleration(X)[0]])
 
-    solution = solve_ivp(rhs, (t[0], t[-1]), start, t_eval=t, method="DOP853", rtol=1e-11,
-                         atol=1e-12)
+    solution = solve_ivp(
+        rhs, (t[0], t[-1]), start, t_eval=t, method="DOP853", rtol=1e-11, atol=1e-12
+    )
     return solution.y.T
 
 
@@ -328,8 +350,11 @@ def test_estimator_learns_from_a_second_order_system():
     X, y = disk.training_data(random_state=0)
     kernel = C(1.0) * RBF(np.ones(8) * 2.0) + WhiteKernel(disk.noise**2, "fixed")
     model = NonholonomicGPRegressor(
-        kernel, constraint=disk.constraint, metric=disk.mass_matrix,
-        prior_mean=disk.nominal_acceleration, optimizer=None,
+        kernel,
+        constraint=disk.constraint,
+        metric=disk.mass_matrix,
+        prior_mean=disk.nominal_acceleration,
+        optimizer=None,
     ).fit(X, y)
     t, states = disk.test_trajectory()
     prediction = model.predict(states)
@@ -338,17 +363,22 @@ def test_estimator_learns_from_a_second_order_system():
     assert velocity_violation(disk, rolled) < 1e-6
 
 
-
-@pytest.mark.parametrize("system, start, learned", [
-    (SecondOrderRollingDisk(n_train=40), {"radius": 1.3}, ("constraint__radius", 1.0)),
-    (SecondOrderUnicycle(skew=0.3, n_train=40), {"skew": 0.0}, ("constraint__skew", 0.3)),
-], ids=["disk", "unicycle"])
+@pytest.mark.parametrize(
+    "system, start, learned",
+    [
+        (SecondOrderRollingDisk(n_train=40), {"radius": 1.3}, ("constraint__radius", 1.0)),
+        (SecondOrderUnicycle(skew=0.3, n_train=40), {"skew": 0.0}, ("constraint__skew", 0.3)),
+    ],
+    ids=["disk", "unicycle"],
+)
 def test_estimator_learns_the_constant_of_the_parametric_constraint(system, start, learned):
     X, y = system.training_data(random_state=0)
     n = system.n_coordinates
     kernel = C(0.1) * RBF(np.ones(2 * n) * 2.0, "fixed") + WhiteKernel(system.noise**2, "fixed")
     model = NonholonomicGPRegressor(
-        kernel, constraint=system.parametric_constraint(**start), metric=system.mass_matrix,
+        kernel,
+        constraint=system.parametric_constraint(**start),
+        metric=system.mass_matrix,
         prior_mean=system.nominal_acceleration,
     ).fit(X, y)
     key, true_value = learned

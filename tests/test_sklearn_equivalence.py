@@ -82,16 +82,22 @@ def test_first_target_draws_what_the_one_target_fit_draws(data):
     kernel = C(1.0) * RBF([1.0, 1.0])
     two = NonholonomicGPRegressor(kernel, alpha=1e-2, optimizer=None).fit(X, Y[:, :2])
     one = NonholonomicGPRegressor(kernel, alpha=1e-2, optimizer=None).fit(X, Y[:, 0])
-    np.testing.assert_allclose(two.sample_y(X_test, 4, random_state=3)[:, 0],
-                               one.sample_y(X_test, 4, random_state=3), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        two.sample_y(X_test, 4, random_state=3)[:, 0],
+        one.sample_y(X_test, 4, random_state=3),
+        rtol=1e-10,
+        atol=1e-12,
+    )
 
 
 def test_n_targets_prior_and_mismatch(data):
     X, Y, X_test = data
     kernel = C(2.0) * RBF(0.7)
     for n_targets in (None, 1, 3):
-        ours, theirs = (E(kernel, n_targets=n_targets)
-                        for E in (NonholonomicGPRegressor, GaussianProcessRegressor))
+        ours, theirs = (
+            E(kernel, n_targets=n_targets)
+            for E in (NonholonomicGPRegressor, GaussianProcessRegressor)
+        )
         for option in ({}, {"return_std": True}, {"return_cov": True}):
             got, expected = ours.predict(X_test, **option), theirs.predict(X_test, **option)
             for a, b in zip(*(((g,) if not isinstance(g, tuple) else g) for g in (got, expected))):
@@ -159,10 +165,15 @@ def test_non_vector_inputs_without_a_constraint():
     queries = ["AGT", "AAA", "CC"]
     ours = NonholonomicGPRegressor(SequenceKernel(), alpha=1e-2).fit(X, y)
     theirs = GaussianProcessRegressor(SequenceKernel(), alpha=1e-2).fit(X, y)
-    for a, b in zip(ours.predict(queries, return_std=True), theirs.predict(queries, return_std=True)):
+    for a, b in zip(
+        ours.predict(queries, return_std=True), theirs.predict(queries, return_std=True)
+    ):
         np.testing.assert_allclose(a, b, rtol=1e-8)
-    np.testing.assert_allclose(ours.sample_y(queries, 2, random_state=0),
-                               theirs.sample_y(queries, 2, random_state=0), rtol=1e-6)
+    np.testing.assert_allclose(
+        ours.sample_y(queries, 2, random_state=0),
+        theirs.sample_y(queries, 2, random_state=0),
+        rtol=1e-6,
+    )
 
     def constraint(X):
         return np.ones((len(X), 1, 2))
@@ -223,8 +234,9 @@ def test_normalisation_with_a_constraint_has_one_scale(data):
     Y = Y * [1.0, 1.0, 30.0]
     free = NonholonomicGPRegressor(alpha=1e-2, normalize_y=True, optimizer=None).fit(X, Y)
     np.testing.assert_allclose(free._y_train_std, Y.std(axis=0))
-    tied = NonholonomicGPRegressor(constraint=constant, alpha=1e-2, normalize_y=True,
-                                   optimizer=None).fit(X, Y)
+    tied = NonholonomicGPRegressor(
+        constraint=constant, alpha=1e-2, normalize_y=True, optimizer=None
+    ).fit(X, Y)
     assert np.ptp(tied._y_train_std) == 0
     mean = tied.predict(X)
     np.testing.assert_allclose(mean[:, 0], mean[:, 1], atol=1e-12)

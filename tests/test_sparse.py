@@ -55,7 +55,8 @@ def test_with_all_points_inducing_it_is_the_exact_gp(name):
     np.testing.assert_allclose(sparse_mean, mean, atol=1e-7)
     np.testing.assert_allclose(sparse_std, std, atol=1e-7)
     np.testing.assert_allclose(
-        sparse.predict(X_test, return_cov=True)[1], exact.predict(X_test, return_cov=True)[1],
+        sparse.predict(X_test, return_cov=True)[1],
+        exact.predict(X_test, return_cov=True)[1],
         atol=1e-7,
     )
 
@@ -77,20 +78,32 @@ def test_is_a_lower_bound_with_the_right_gradient(name, n_inducing):
     for p in range(theta.size):
         e = np.zeros_like(theta)
         e[p] = step
-        fd = (sparse.log_marginal_likelihood(theta + e)
-              - sparse.log_marginal_likelihood(theta - e)) / (2 * step)
+        fd = (
+            sparse.log_marginal_likelihood(theta + e) - sparse.log_marginal_likelihood(theta - e)
+        ) / (2 * step)
         assert gradient[p] == pytest.approx(fd, rel=1e-6, abs=1e-6)
 
 
 def test_blocks_do_not_change_the_bound():
     X, Y, _ = problem(2, N=50)
     gp = SparseNonholonomicGPRegressor(
-        KERNEL, constraint=CONSTRAINTS["varying rank"], n_inducing=7, random_state=0,
+        KERNEL,
+        constraint=CONSTRAINTS["varying rank"],
+        n_inducing=7,
+        random_state=0,
         optimizer=None,
     ).fit(X, Y)
     training = gp._model.training
-    args = (training.basis, gp.kernel_, X, gp.inducing_points_,
-            0.05 + gp._model.data.noise_floor, training.targets, training.off_energy, True)
+    args = (
+        training.basis,
+        gp.kernel_,
+        X,
+        gp.inducing_points_,
+        0.05 + gp._model.data.noise_floor,
+        training.targets,
+        training.off_energy,
+        True,
+    )
     whole, blocked = sparse_bound(*args, block=1024), sparse_bound(*args, block=7)
     assert blocked.log_likelihood == pytest.approx(whole.log_likelihood, rel=1e-12)
     np.testing.assert_allclose(blocked.gradient, whole.gradient, rtol=1e-10)
@@ -137,11 +150,13 @@ def test_bound_gradient_is_accurate_when_K_uu_is_nearly_singular():
     theta = gp.kernel_.theta
     _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
     h = 1e-4
-    numeric = np.array([
-        (gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e))
-        / (2 * h)
-        for e in np.eye(len(theta))
-    ])
+    numeric = np.array(
+        [
+            (gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e))
+            / (2 * h)
+            for e in np.eye(len(theta))
+        ]
+    )
     np.testing.assert_allclose(gradient, numeric, rtol=0, atol=1e-4 * np.abs(numeric).max())
 
 
@@ -151,8 +166,10 @@ def test_predictions_are_admissible_and_consistent():
     Y = np.column_stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]])
     Y += 0.03 * rng.normal(size=Y.shape)
     gp = SparseNonholonomicGPRegressor(
-        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), constraint=unicycle_constraint,
-        n_inducing=60, random_state=0,
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2),
+        constraint=unicycle_constraint,
+        n_inducing=60,
+        random_state=0,
     ).fit(X, Y)
     assert gp.noise_variance_ == pytest.approx(0.03**2, rel=0.3)
     X_test = rng.uniform(-2, 2, size=(15, 3))
@@ -165,8 +182,16 @@ def test_predictions_are_admissible_and_consistent():
     samples = gp.sample_y(X_test, 2000, random_state=0)
     assert violation(A, samples) < 1e-10
     np.testing.assert_allclose(np.cov(samples.reshape(45, -1)), cov, atol=0.1 * np.abs(cov).max())
-    assert np.mean(np.linalg.norm(mean - np.column_stack(
-        [np.cos(X_test[:, 2]), np.sin(X_test[:, 2]), 0.3 * X_test[:, 0]]), axis=1)) < 0.05
+    assert (
+        np.mean(
+            np.linalg.norm(
+                mean
+                - np.column_stack([np.cos(X_test[:, 2]), np.sin(X_test[:, 2]), 0.3 * X_test[:, 0]]),
+                axis=1,
+            )
+        )
+        < 0.05
+    )
 
 
 def test_inducing_point_choices():
@@ -200,24 +225,32 @@ def test_param_validation():
     check_param_validation("SparseNonholonomicGPRegressor", SparseNonholonomicGPRegressor())
 
 
-@pytest.mark.parametrize("kernel", [
-    C(1.0) * RBF([1.0, 1.5]) + WhiteKernel(0.05),
-    C(1.0) * ActiveDims(RBF(1.2), [1]) + WhiteKernel(0.05),
-    C(1.0) * Matern(1.2, nu=2.5) + WhiteKernel(0.05),  # input gradient by central differences
-], ids=["RBF", "ActiveDims", "Matern"])
+@pytest.mark.parametrize(
+    "kernel",
+    [
+        C(1.0) * RBF([1.0, 1.5]) + WhiteKernel(0.05),
+        C(1.0) * ActiveDims(RBF(1.2), [1]) + WhiteKernel(0.05),
+        C(1.0) * Matern(1.2, nu=2.5) + WhiteKernel(0.05),  # input gradient by central differences
+    ],
+    ids=["RBF", "ActiveDims", "Matern"],
+)
 @pytest.mark.parametrize("name", ["varying rank", "constant"])
 def test_bound_gradient_in_the_inducing_inputs_matches_finite_differences(kernel, name):
     X, Y, _ = problem(N=40)
-    gp = SparseNonholonomicGPRegressor(kernel, constraint=CONSTRAINTS[name], n_inducing=8,
-                                       optimizer=None, random_state=0).fit(X, Y)
+    gp = SparseNonholonomicGPRegressor(
+        kernel, constraint=CONSTRAINTS[name], n_inducing=8, optimizer=None, random_state=0
+    ).fit(X, Y)
     point = np.concatenate([gp.kernel_.theta + 0.1, (gp.inducing_points_ + 0.05).ravel()])
     value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
     assert value == gp.log_marginal_likelihood(point)
     h = 1e-6
-    numeric = np.array([
-        (gp.log_marginal_likelihood(point + h * e) - gp.log_marginal_likelihood(point - h * e)) / (2 * h)
-        for e in np.eye(point.size)
-    ])
+    numeric = np.array(
+        [
+            (gp.log_marginal_likelihood(point + h * e) - gp.log_marginal_likelihood(point - h * e))
+            / (2 * h)
+            for e in np.eye(point.size)
+        ]
+    )
     np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
 
 
@@ -228,8 +261,12 @@ def test_optimising_the_inducing_inputs_raises_the_bound():
     Y += 0.05 * rng.normal(size=Y.shape)
     # fixed hyperparameters, so that only the inducing inputs move
     kernel = C(1.0, "fixed") * RBF([1.5, 1.5], "fixed") + WhiteKernel(0.0025, "fixed")
-    settings = {"constraint": CONSTRAINTS["varying rank"], "n_inducing": 6, "random_state": 0,
-                "inducing_points": "subset"}
+    settings = {
+        "constraint": CONSTRAINTS["varying rank"],
+        "n_inducing": 6,
+        "random_state": 0,
+        "inducing_points": "subset",
+    }
     fixed = SparseNonholonomicGPRegressor(kernel, **settings).fit(X, Y)
     moved = SparseNonholonomicGPRegressor(kernel, optimize_inducing=True, **settings).fit(X, Y)
     assert moved.log_marginal_likelihood_value_ > fixed.log_marginal_likelihood_value_ + 1.0

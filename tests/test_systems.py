@@ -57,7 +57,9 @@ def test_textbook_constraints():
     )
     np.testing.assert_allclose(NonholonomicIntegrator().constraint(q[:, :3])[0], [[-0.2, -0.3, 1]])
     car = KinematicCar(length=2.0).constraint(q)[0]
-    np.testing.assert_allclose(car[1], [np.sin(theta + psi), -np.cos(theta + psi), -2 * np.cos(psi), 0])
+    np.testing.assert_allclose(
+        car[1], [np.sin(theta + psi), -np.cos(theta + psi), -2 * np.cos(psi), 0]
+    )
 
 
 def test_rolling_disk_is_the_papers():
@@ -68,11 +70,19 @@ def test_rolling_disk_is_the_papers():
     nu1 += 0.18 * (0.60 * np.sin(phi - theta) + 0.25 * np.cos(2 * theta))
     nu2 = 0.35 + 0.08 * np.cos(phi) - 0.05 * np.sin(theta)
     nu2 += 0.18 * (0.50 * np.cos(phi + theta) - 0.20 * np.sin(2 * phi))
-    np.testing.assert_allclose(disk.true_field(q)[0], [np.cos(phi) * nu1, np.sin(phi) * nu1, nu2, nu1])
+    np.testing.assert_allclose(
+        disk.true_field(q)[0], [np.cos(phi) * nu1, np.sin(phi) * nu1, nu2, nu1]
+    )
     # the paper's explicit projector for R = 1 (section V)
     c, s = np.cos(phi), np.sin(phi)
-    P = np.array([[c * c / 2, s * c / 2, 0, c / 2], [s * c / 2, s * s / 2, 0, s / 2],
-                  [0, 0, 1, 0], [c / 2, s / 2, 0, 0.5]])
+    P = np.array(
+        [
+            [c * c / 2, s * c / 2, 0, c / 2],
+            [s * c / 2, s * s / 2, 0, s / 2],
+            [0, 0, 1, 0],
+            [c / 2, s / 2, 0, 0.5],
+        ]
+    )
     B = disk.basis(q)[0]
     np.testing.assert_allclose(B @ np.linalg.solve(B.T @ B, B.T), P, atol=1e-15)
 

@@ -1,6 +1,6 @@
 """Sphinx configuration of the sknhgp documentation."""
 
-from pathlib import Path
+import tempfile
 
 import sknhgp
 
@@ -32,11 +32,16 @@ html_title = "sknhgp"
 html_theme_options = {"navigation_with_keys": False, "show_toc_level": 2}
 
 
+# The examples save their figures (the gallery keeps its own copies): out of the tree.
+_FIGURES = tempfile.mkdtemp(prefix="sknhgp-gallery-figures-")
+
+
 def _gallery_arguments(sphinx_gallery_conf, script_vars):
-    """Keep the build short: the rolling-disk reproduction runs 5 seeds here."""
+    """Figures out of the source tree; the rolling-disk reproduction runs 5 seeds."""
+    arguments = ["--output-dir", _FIGURES]
     if script_vars["src_file"].endswith("plot_rolling_disk.py"):
-        return ["--seeds", "5", "--output-dir", str(Path(__file__).parent / "_build" / "figures")]
-    return []
+        arguments += ["--seeds", "5"]
+    return arguments
 
 
 sphinx_gallery_conf = {

@@ -15,6 +15,7 @@ The kernel acts on the angles (theta, psi) only, as a torus kernel: the field
 is 2 pi periodic in both, and so is the prediction.
 """
 
+import argparse
 import time
 from pathlib import Path
 
@@ -77,7 +78,9 @@ if plt is not None:
     right.set(xlabel="t", ylabel=r"$\Delta(t)$", title="Planar tracking error")
     left.legend(fontsize=8)
     fig.tight_layout()
-    path = Path("figures") / "kinematic_car.png"
-    path.parent.mkdir(exist_ok=True)
-    fig.savefig(path, dpi=110)
-    print(f"saved {path}")
+    parser = argparse.ArgumentParser(description="The kinematic car.")
+    parser.add_argument("--output-dir", type=Path, default=Path("figures"))
+    output_dir = parser.parse_known_args()[0].output_dir  # the defaults in a notebook
+    output_dir.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output_dir / "kinematic_car.png", dpi=110)
+    print(f"saved kinematic_car.png in {output_dir.name}/")

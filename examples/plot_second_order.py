@@ -202,7 +202,7 @@ def table(results):
     return "\n".join(lines)
 
 
-def plot(results, directory="."):
+def plot(results, directory="figures"):
     """The rollouts of the first seed against the truth, one panel per system."""
     import matplotlib.pyplot as plt
 
@@ -236,6 +236,8 @@ def options():
     parser.add_argument("--seeds", type=int, default=5, help="number of seeds (default 5)")
     parser.add_argument("--n-train", type=int, default=60, help="training samples (default 60)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--output-dir", type=Path, default=Path("figures"),
+                        help="where the figure is saved")
     return parser.parse_known_args()[0]
 
 
@@ -253,6 +255,7 @@ print(table(results))
 # ------------------------------
 
 try:
-    print("saved", plot(results).name)
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    print(f"saved {plot(results, args.output_dir).name} in {args.output_dir.name}/")
 except ImportError:
     print("matplotlib is not installed: no figure")

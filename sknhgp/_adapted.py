@@ -4,6 +4,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
 from ._base import (
@@ -14,6 +15,7 @@ from ._base import (
 )
 from ._callables import evaluate_basis, evaluate_prior_mean
 from ._noise import _contains_white, white_noise
+from ._typing import ArrayLike, Field, Optimizer, RandomState
 
 
 @dataclass
@@ -171,19 +173,19 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
 
     def __init__(
         self,
-        kernel=None,
+        kernel: Kernel | None = None,
         *,
-        basis,
-        prior_mean=None,
-        alpha=1e-10,
-        optimizer="fmin_l_bfgs_b",
-        n_restarts_optimizer=0,
-        normalize_y=False,
-        copy_X_train=True,
-        n_targets=None,
-        random_state=None,
-        verbose=0,
-    ):
+        basis: Field,
+        prior_mean: Field | None = None,
+        alpha: float | ArrayLike = 1e-10,
+        optimizer: Optimizer = "fmin_l_bfgs_b",
+        n_restarts_optimizer: int = 0,
+        normalize_y: bool = False,
+        copy_X_train: bool = True,
+        n_targets: int | None = None,
+        random_state: RandomState = None,
+        verbose: int = 0,
+    ) -> None:
         self.kernel = kernel
         self.basis = basis
         self.prior_mean = prior_mean

@@ -14,6 +14,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from numbers import Integral, Real
+from typing import Any, TypeVar
 
 import numpy as np
 import scipy.optimize
@@ -31,7 +32,10 @@ from ._noise import _contains_white, white_noise
 from ._posterior import ExactPosterior, FieldPosterior
 from ._sklearn_compat import Interval, StrOptions, _fit_context, _num_samples, check_kernel_bounds
 from ._training import SCALE_RANGE, TrainingData
+from ._typing import Array, ArrayLike, Constraint, Field, Optimizer, RandomState
 from ._warn import warn
+
+_Estimator = TypeVar("_Estimator", bound="BaseNonholonomicGP")
 
 # Working memory of one block of query points in predict (mean and std).
 BLOCK_BYTES = 64 * 2**20
@@ -318,7 +322,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
 
     # ----------------------------------------------------------------------- fit
     @_fit_context(prefer_skip_nested_validation=True)
-    def fit(self, X, y):
+    def fit(self: _Estimator, X: ArrayLike, y: ArrayLike) -> _Estimator:
         """Fit the model, optimising its hyperparameters.
 
         The fit is all-or-nothing: if it raises (bad input, a factorisation
@@ -399,7 +403,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """Whether a callable or the inference itself needs numeric X."""
         return True
 
-    def _validate_X(self, X, y="no_validation"):
+    def _validate_X(self, X, y="no_validation") -> Any:
         """X (and y, in fit) validated as scikit-learn does.
 
         X is a float64 matrix, unless nothing but the kernel reads it and the
@@ -434,7 +438,9 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """The fitted posterior, else the prior (the posterior of no data)."""
         return self.__dict__.get("_posterior") or self._prior()
 
-    def predict(self, X, return_std=False, return_cov=False):
+    def predict(
+        self, X: ArrayLike, return_std: bool = False, return_cov: bool = False
+    ) -> Array | tuple[Array, Array]:
         """Posterior (or, unfitted, prior) of the latent vector field f at X.
 
         The std, covariance and samples are those of the latent admissible
@@ -475,29 +481,31 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """
         if return_std and return_cov:
             raise RuntimeError("At most one of return_std or return_cov can be requested.")
-        X = self._validate_X(X)
+        points = self._validate_X(X)
         posterior = self._posterior_or_prior()
         if return_cov:
-            query = posterior.at(X)
+            query = posterior.at(points)
             mean = posterior.mean(query)
             return _single(mean), _covariance_layout(posterior, query, mean.shape[1])
         outputs = None
-        for rows in gen_batches(_num_samples(X), self._block_size()):
-            query = posterior.at(X[rows])
+        for rows in gen_batches(_num_samples(points), self._block_size()):
+            query = posterior.at(points[rows])
             block = [posterior.mean(query)]
             if return_std:
                 block.append(posterior.std(query))
             if outputs is None:
-                outputs = [np.empty((_num_samples(X),) + b.shape[1:]) for b in block]
+                outputs = [np.empty((_num_samples(points),) + b.shape[1:]) for b in block]
             for out, b in zip(outputs, block):
                 out[rows] = b
         if outputs is None:  # no query points
-            query = posterior.at(X)
+            query = posterior.at(points)
             outputs = [posterior.mean(query)] * (2 if return_std else 1)
         outputs = [_single(out) for out in outputs]
-        return tuple(outputs) if return_std else outputs[0]
+        return (outputs[0], outputs[1]) if return_std else outputs[0]
 
-    def predict_y(self, X, return_std=False, return_cov=False):
+    def predict_y(
+        self, X: ArrayLike, return_std: bool = False, return_cov: bool = False
+    ) -> Array | tuple[Array, Array]:
         """Predictive distribution of a new noisy observation y = f(x) + eta.
 
         :meth:`predict` describes the latent admissible field f; a new
@@ -572,7 +580,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         per_point = 8 * posterior.n_outputs * max(posterior.width, 1)
         return max(1, BLOCK_BYTES // (3 * per_point))
 
-    def sample_y(self, X, n_samples=1, random_state=0):
+    def sample_y(self, X: ArrayLike, n_samples: int = 1, random_state: RandomState = 0) -> Array:
         """Draw admissible vector fields from the posterior (or prior) at X.
 
         Draws are made in the reduced coordinates h = C(x) g(x) and mapped
@@ -696,20 +704,20 @@ class BaseProjectedGP(BaseNonholonomicGP):
 
     def __init__(
         self,
-        kernel=None,
+        kernel: Kernel | None = None,
         *,
-        constraint=None,
-        metric=None,
-        prior_mean=None,
-        alpha=1e-10,
-        optimizer="fmin_l_bfgs_b",
-        n_restarts_optimizer=0,
-        normalize_y=False,
-        copy_X_train=True,
-        n_targets=None,
-        random_state=None,
-        verbose=0,
-    ):
+        constraint: Constraint | None = None,
+        metric: Field | None = None,
+        prior_mean: Field | None = None,
+        alpha: float | ArrayLike = 1e-10,
+        optimizer: Optimizer = "fmin_l_bfgs_b",
+        n_restarts_optimizer: int = 0,
+        normalize_y: bool = False,
+        copy_X_train: bool = True,
+        n_targets: int | None = None,
+        random_state: RandomState = None,
+        verbose: int = 0,
+    ) -> None:
         self.kernel = kernel
         self.constraint = constraint
         self.metric = metric
@@ -832,7 +840,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
             self.n_targets == 1,
         )
 
-    def log_marginal_likelihood(self, theta=None, eval_gradient=False, clone_kernel=True):
+    def log_marginal_likelihood(
+        self, theta: ArrayLike | None = None, eval_gradient: bool = False, clone_kernel: bool = True
+    ) -> np.float64 | tuple[np.float64, Array]:
         """Log marginal likelihood (or its bound) of the training data at theta.
 
         It is the likelihood of the ambient observations under
@@ -874,7 +884,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
         try:
             value = self._model.objective(full, eval_gradient)
         except np.linalg.LinAlgError:
-            return (-np.inf, np.zeros(size)) if eval_gradient else -np.inf
+            undefined = np.float64(-np.inf)
+            return (undefined, np.zeros(size)) if eval_gradient else undefined
         if eval_gradient:
             return np.float64(value[0]), value[1][:size]
         return np.float64(value)

@@ -1,6 +1,7 @@
 """Evaluate the user's constraint and prior-mean callables, with clear errors."""
 
 import functools
+from typing import Any
 
 import numpy as np
 from sklearn.base import BaseEstimator
@@ -18,7 +19,7 @@ def _call(func, name, X, as_array=True):
     return _as_array(value, name) if as_array else value
 
 
-def real_array(value, requirement, error=TypeError, shape=None):
+def real_array(value: Any, requirement: str, error: type = TypeError, shape: Any = None) -> Any:
     """``value`` as a float64 array, or ``error("<requirement> a numeric array ...")``.
 
     Complex values are refused: casting them would drop the imaginary part with

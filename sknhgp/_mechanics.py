@@ -163,9 +163,9 @@ class SecondOrderSystem:
     True
     """
 
-    coordinates = ()
-    angles = ()
-    perturbed = ()
+    coordinates: tuple[str, ...] = ()
+    angles: tuple[int, ...] = ()
+    perturbed: tuple[int, ...] = ()
 
     def __init__(
         self,

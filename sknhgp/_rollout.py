@@ -1,17 +1,20 @@
 """Integrate a (learned or true) vector field with scipy.integrate.solve_ivp."""
 
+from typing import Any
+
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from ._callables import real_array
+from ._typing import Array, ArrayLike, Field
 
 
-def time_grid(horizon, dt):
+def time_grid(horizon: float, dt: float) -> Array:
     """Times 0, dt, ..., horizon (dt rounded so that the grid ends at horizon)."""
     return np.linspace(0.0, horizon, int(round(horizon / dt)) + 1)
 
 
-def _check_starts(q0, name="q0"):
+def _check_starts(q0: Any, name: str = "q0") -> Array:
     """Initial states as a finite float array of shape (n,) or (n_trajectories, n)."""
     q0 = real_array(q0, f"{name} must be", ValueError)
     if q0.ndim not in (1, 2) or q0.size == 0:
@@ -24,7 +27,7 @@ def _check_starts(q0, name="q0"):
     return q0
 
 
-def _check_t_eval(t_eval):
+def _check_t_eval(t_eval: Any) -> Array:
     """t_eval as a finite, strictly increasing float array of at least two times."""
     t_eval = real_array(t_eval, "t_eval must be", ValueError)
     if t_eval.ndim != 1 or t_eval.size < 2:
@@ -62,7 +65,16 @@ def _check_velocity(value, name, X, n):
     return velocity
 
 
-def rollout(field, q0, t_eval, *, method="RK45", rtol=1e-8, atol=1e-10, **options):
+def rollout(
+    field: Field,
+    q0: ArrayLike,
+    t_eval: ArrayLike,
+    *,
+    method: str = "RK45",
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    **options: Any,
+) -> Array:
     """Trajectories of q' = field(q) from one or several initial conditions.
 
     All trajectories are integrated as one ODE, so every right-hand-side
@@ -191,7 +203,9 @@ class _SecondOrderField:
         return np.hstack([velocity, acceleration])
 
 
-def rollout_second_order(acceleration, X0, t_eval, **solve_ivp_options):
+def rollout_second_order(
+    acceleration: Field, X0: ArrayLike, t_eval: ArrayLike, **solve_ivp_options: Any
+) -> Array:
     """Trajectories of q'' = acceleration(q, q') from one or several states.
 
     The first-order system q' = v, v' = acceleration(X) on the state

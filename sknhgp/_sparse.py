@@ -30,6 +30,7 @@ import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 from scipy.linalg.lapack import dtrtri
 from sklearn.cluster import KMeans
+from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state, gen_batches
 
 from ._base import BaseProjectedGP, Model, Parameters
@@ -43,6 +44,7 @@ from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
 from ._posterior import SparsePosterior
 from ._sklearn_compat import Interval, StrOptions
+from ._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)
@@ -430,23 +432,23 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
 
     def __init__(
         self,
-        kernel=None,
+        kernel: Kernel | None = None,
         *,
-        constraint=None,
-        metric=None,
-        prior_mean=None,
-        n_inducing=256,
-        inducing_points="kmeans",
-        optimize_inducing=False,
-        alpha=1e-10,
-        optimizer="fmin_l_bfgs_b",
-        n_restarts_optimizer=0,
-        normalize_y=False,
-        copy_X_train=True,
-        n_targets=None,
-        random_state=None,
-        verbose=0,
-    ):
+        constraint: Constraint | None = None,
+        metric: Field | None = None,
+        prior_mean: Field | None = None,
+        n_inducing: int = 256,
+        inducing_points: str | ArrayLike = "kmeans",
+        optimize_inducing: bool = False,
+        alpha: float | ArrayLike = 1e-10,
+        optimizer: Optimizer = "fmin_l_bfgs_b",
+        n_restarts_optimizer: int = 0,
+        normalize_y: bool = False,
+        copy_X_train: bool = True,
+        n_targets: int | None = None,
+        random_state: RandomState = None,
+        verbose: int = 0,
+    ) -> None:
         super().__init__(
             kernel,
             constraint=constraint,

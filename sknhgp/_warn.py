@@ -8,7 +8,7 @@ import scipy
 import sklearn
 
 _INTERNAL = tuple(
-    os.path.dirname(module.__file__) + os.sep
+    os.path.dirname(str(module.__file__)) + os.sep
     for module in (sys.modules[__name__.rpartition(".")[0]], sklearn, scipy)
 )
 

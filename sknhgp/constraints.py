@@ -11,11 +11,14 @@ those constants by the marginal likelihood with the kernel hyperparameters,
 and GridSearchCV can tune them as nested parameters (``constraint__radius``).
 """
 
+from typing import Any
+
 import numpy as np
 from sklearn.base import BaseEstimator
 
 from ._basis import rank_tolerance
 from ._callables import evaluate_basis, readable
+from ._typing import Array, ArrayLike, Field
 
 __all__ = ["FromBasis", "Parametric"]
 
@@ -60,9 +63,9 @@ class Parametric(BaseEstimator):
     True
     """
 
-    learnable = ()
+    learnable: tuple[str, ...] = ()
 
-    def free_parameters(self):
+    def free_parameters(self) -> list[tuple[str, tuple[float, float]]]:
         """The constants to learn, as (name, (low, high)) pairs, in ``learnable`` order."""
         free = []
         for name in self.learnable:
@@ -79,7 +82,7 @@ class Parametric(BaseEstimator):
             free.append((name, (low, high)))
         return free
 
-    def derivative(self, X, name):
+    def derivative(self, X: ArrayLike, name: str) -> Any:
         """d value / d ``name`` at X, by a central difference (one-sided at a bound).
 
         Returns an array of the shape of ``self(X)``, or a pair of arrays when
@@ -136,10 +139,10 @@ class FromBasis:
     True
     """
 
-    def __init__(self, basis):
+    def __init__(self, basis: Field) -> None:
         self.basis = basis
 
-    def __call__(self, X):
+    def __call__(self, X: ArrayLike) -> Array:
         B = evaluate_basis(self.basis, X)
         u, s, _ = np.linalg.svd(B, full_matrices=True)
         rank = np.sum(s > rank_tolerance(s, B.shape[1:])[:, None], axis=1)

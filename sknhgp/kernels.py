@@ -12,11 +12,14 @@ kernels that see an angle as a point of the circle S^1, so that q and
 q + 2 pi give the same prediction.
 """
 
+from collections.abc import Sequence
+
 import numpy as np
 from sklearn.gaussian_process.kernels import ExpSineSquared, Hyperparameter, Kernel
 from sklearn.utils import check_array
 
 from ._callables import evaluate_constraint, evaluate_metric
+from ._typing import Array, ArrayLike, Constraint, Field
 from ._warn import warn
 
 __all__ = ["ActiveDims", "circle_kernel", "torus_kernel", "nonholonomic_gram"]
@@ -69,7 +72,7 @@ class ActiveDims(Kernel):
     (2,)
     """
 
-    def __init__(self, kernel, active_dims):
+    def __init__(self, kernel: Kernel, active_dims: Sequence[int]) -> None:
         self.kernel = kernel
         self.active_dims = active_dims
 
@@ -175,7 +178,11 @@ class ActiveDims(Kernel):
         return f"ActiveDims({self.kernel!r}, active_dims={shown!r})"
 
 
-def circle_kernel(dim, length_scale=1.0, length_scale_bounds=(1e-2, 1e3)):
+def circle_kernel(
+    dim: int,
+    length_scale: float = 1.0,
+    length_scale_bounds: tuple[float, float] | str = (1e-2, 1e3),
+) -> Kernel:
     """Kernel on the angle in column ``dim``, a point of S^1.
 
     scikit-learn's ``ExpSineSquared`` with its period fixed to 2 pi:
@@ -215,7 +222,11 @@ def circle_kernel(dim, length_scale=1.0, length_scale_bounds=(1e-2, 1e3)):
     return ActiveDims(periodic, [dim])
 
 
-def torus_kernel(dims, length_scales=1.0, length_scale_bounds=(1e-2, 1e3)):
+def torus_kernel(
+    dims: Sequence[int],
+    length_scales: float | Sequence[float] = 1.0,
+    length_scale_bounds: tuple[float, float] | str = (1e-2, 1e3),
+) -> Kernel:
     """Kernel on the torus S^1 x ... x S^1 of the angles in columns ``dims``.
 
     The product of :func:`circle_kernel` over the angles, each with its own
@@ -285,7 +296,15 @@ def _check_n_outputs(n_outputs):
     return int(n_outputs)
 
 
-def nonholonomic_gram(kernel, constraint, X, Y=None, metric=None, *, n_outputs=None):
+def nonholonomic_gram(
+    kernel: Kernel,
+    constraint: Constraint | None,
+    X: ArrayLike,
+    Y: ArrayLike | None = None,
+    metric: Field | None = None,
+    *,
+    n_outputs: int | None = None,
+) -> Array:
     """The ambient Gram matrix of the nonholonomic kernel K_NH (paper, section III).
 
     The paper's nonholonomic kernel, eq. (NHK), is
@@ -396,9 +415,9 @@ def nonholonomic_gram(kernel, constraint, X, Y=None, metric=None, *, n_outputs=N
             "kernel must be a scikit-learn kernel (a callable k(X, Y)); got "
             f"{type(kernel).__name__}"
         )
-    X = check_array(X, input_name="X")
+    X = np.asarray(check_array(X, input_name="X"))
     if Y is not None:
-        Y = check_array(Y, input_name="Y")
+        Y = np.asarray(check_array(Y, input_name="Y"))
         if Y.shape[1] != X.shape[1]:
             raise ValueError(
                 f"X and Y must have the same number of features; got X of shape "

@@ -1,9 +1,12 @@
 """The paper's metrics of a learned vector field (section V, Table 2)."""
 
+from typing import Any
+
 import numpy as np
 
 from ._callables import readable, real_array
 from ._rollout import rollout
+from ._typing import Array, ArrayLike, Constraint, Field
 
 __all__ = [
     "field_error",
@@ -16,7 +19,7 @@ __all__ = [
 ]
 
 
-def _as_values(value, name, min_ndim=1):
+def _as_values(value: Any, name: str, min_ndim: int = 1) -> Array:
     """``value`` as a non-empty float array of at least ``min_ndim`` axes, or a clear error."""
     array = real_array(value, f"{name} must be", ValueError)
     if array.ndim < min_ndim:
@@ -34,7 +37,7 @@ def _same_shape(a, b, name_a, name_b):
         )
 
 
-def field_error(F_pred, F_true):
+def field_error(F_pred: ArrayLike, F_true: ArrayLike) -> Array:
     """e_f(q) = ||f_hat(q) - f*(q)|| at every point, shape (n_points,).
 
     Parameters
@@ -64,7 +67,7 @@ def field_error(F_pred, F_true):
     return np.linalg.norm(F_pred - F_true, axis=-1)
 
 
-def constraint_violation(A, F):
+def constraint_violation(A: ArrayLike, F: ArrayLike) -> Array:
     """e_nh(q) = ||A(q) f_hat(q)|| at every point, shape (n_points,).
 
     Parameters
@@ -105,7 +108,9 @@ def constraint_violation(A, F):
     return np.linalg.norm(np.einsum("ikn,in->ik", A, F), axis=-1)
 
 
-def planar_error(states_pred, states_true, dims=(0, 1)):
+def planar_error(
+    states_pred: ArrayLike, states_true: ArrayLike, dims: tuple[int, int] = (0, 1)
+) -> Array:
     """Delta(t) = ||(x, y)_hat(t) - (x, y)*(t)||, shape (n_times,).
 
     Parameters
@@ -142,7 +147,7 @@ def planar_error(states_pred, states_true, dims=(0, 1)):
     return np.linalg.norm(difference, axis=-1)
 
 
-def _columns(dims, n):
+def _columns(dims: Any, n: int) -> Any:
     """``dims`` as a list of column indices of a width-n array, or a clear error."""
     values = np.asarray(dims, dtype=object)
     if values.ndim != 1 or values.size == 0:
@@ -161,7 +166,11 @@ def _columns(dims, n):
     return dims
 
 
-def paper_metrics(field_errors=None, violations=None, planar_errors=None):
+def paper_metrics(
+    field_errors: ArrayLike | None = None,
+    violations: ArrayLike | None = None,
+    planar_errors: ArrayLike | None = None,
+) -> dict[str, float]:
     """The summaries of the paper's Table 2, as a dict (missing inputs give NaN).
 
     Parameters
@@ -214,7 +223,9 @@ def paper_metrics(field_errors=None, violations=None, planar_errors=None):
     }
 
 
-def evaluate_on_test_trajectory(system, field, dims=(0, 1)):
+def evaluate_on_test_trajectory(
+    system: Any, field: Field, dims: tuple[int, int] = (0, 1)
+) -> tuple[dict[str, float], dict[str, Array]]:
     """Table 2's metrics of ``field`` on a system's test trajectory, and the curves.
 
     The test set is the true trajectory from ``system.test_initial_condition``
@@ -282,12 +293,12 @@ class FieldErrorScorer:
     True
     """
 
-    def __call__(self, estimator, X, y):
+    def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike) -> float:
         F = np.asarray(estimator.predict(X))
-        y = real_array(y, "y must be", ValueError)
+        targets = np.asarray(real_array(y, "y must be", ValueError))
         if F.ndim == 1:
             F = F[:, None]
-        return -float(np.mean(field_error(F, y.reshape(F.shape[0], -1))))
+        return -float(np.mean(field_error(F, targets.reshape(F.shape[0], -1))))
 
     def __repr__(self):
         return "field_error_scorer"
@@ -326,10 +337,10 @@ class ConstraintViolationScorer:
     (True, True)
     """
 
-    def __init__(self, constraint):
+    def __init__(self, constraint: Constraint) -> None:
         self.constraint = constraint
 
-    def __call__(self, estimator, X, y=None):
+    def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
         F = np.asarray(estimator.predict(X))
         value = self.constraint(np.array(X, dtype=float))
         A, b = value if isinstance(value, tuple) else (value, None)

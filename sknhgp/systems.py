@@ -35,6 +35,7 @@ from ._mechanics import (
     UnicycleMassMatrix,
 )
 from ._rollout import rollout, time_grid
+from ._typing import Array, ArrayLike, RandomState
 
 __all__ = [
     "NonholonomicSystem",
@@ -109,9 +110,9 @@ class NonholonomicSystem:
     (20, 3)
     """
 
-    coordinates = ()
-    angles = ()
-    perturbed = ()
+    coordinates: tuple[str, ...] = ()
+    angles: tuple[int, ...] = ()
+    perturbed: tuple[int, ...] = ()
 
     def __init__(
         self,
@@ -136,11 +137,11 @@ class NonholonomicSystem:
         self.test_horizon = test_horizon
 
     # -- to be provided by each system
-    def constraint(self, X):
+    def constraint(self, X: Array) -> Array:
         """A(q) of shape (n_samples, k, n)."""
         raise NotImplementedError
 
-    def basis(self, X):
+    def basis(self, X: Array) -> Array:
         """B(q) of shape (n_samples, n, m), columns spanning D_q."""
         raise NotImplementedError
 
@@ -157,21 +158,21 @@ class NonholonomicSystem:
     def n_coordinates(self):
         return len(self.coordinates)
 
-    def nominal_field(self, X):
+    def nominal_field(self, X: ArrayLike) -> Array:
         """f_nom(q) = B(q) nu_nom(q), shape (n_samples, n)."""
         X = np.atleast_2d(X)
         return np.einsum("inm,im->in", self.basis(X), self.nominal_velocity(X))
 
-    def true_field(self, X):
+    def true_field(self, X: ArrayLike) -> Array:
         """f*(q) = B(q) (nu_nom(q) + delta(q)), shape (n_samples, n)."""
         X = np.atleast_2d(X)
         nu = self.nominal_velocity(X) + self.disturbance(X)
         return np.einsum("inm,im->in", self.basis(X), nu)
 
-    def time_grid(self, horizon):
+    def time_grid(self, horizon: float) -> Array:
         return time_grid(horizon, self.dt)
 
-    def training_data(self, random_state=None):
+    def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:
         """Noisy observations of f* at perturbed states along true trajectories.
 
         Parameters
@@ -198,7 +199,7 @@ class NonholonomicSystem:
         y = self.true_field(at) + self.noise * rng.standard_normal(at.shape)
         return perturbed, y
 
-    def test_trajectory(self):
+    def test_trajectory(self) -> tuple[Array, Array]:
         """The true trajectory from ``test_initial_condition``: (t, states)."""
         t = self.time_grid(self.test_horizon)
         return t, rollout(self.true_field, np.asarray(self.test_initial_condition, float), t)

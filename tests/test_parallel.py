@@ -10,6 +10,8 @@ from sklearn.model_selection import GridSearchCV
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp.systems import Unicycle
 
+pytestmark = pytest.mark.slow  # demonstrations and clusters: minutes
+
 UNICYCLE = Unicycle(n_train=60)
 GRID = {"kernel__k2__length_scale": [0.3, 1.0, 3.0], "alpha": [1e-3, 1e-2]}
 

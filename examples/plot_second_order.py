@@ -236,8 +236,9 @@ def options():
     parser.add_argument("--seeds", type=int, default=5, help="number of seeds (default 5)")
     parser.add_argument("--n-train", type=int, default=60, help="training samples (default 60)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    parser.add_argument("--output-dir", type=Path, default=Path("figures"),
-                        help="where the figure is saved")
+    parser.add_argument(
+        "--output-dir", type=Path, default=Path("figures"), help="where the figure is saved"
+    )
     return parser.parse_known_args()[0]
 
 

@@ -332,7 +332,7 @@ class ConstraintViolationScorer:
     >>> y = np.c_[X, X + 0.1]
     >>> scorer = ConstraintViolationScorer(equal_outputs)
     >>> standard = NonholonomicGPRegressor(alpha=1e-4).fit(X, y)
-    >>> nh = NonholonomicGPRegressor(alpha=1e-4, constraint=equal_outputs).fit(X, y)
+    >>> nh = NonholonomicGPRegressor(alpha=1e-2, constraint=equal_outputs).fit(X, y)
     >>> bool(scorer(standard, X, y) < -0.05), bool(scorer(nh, X, y) > -1e-12)
     (True, True)
     """

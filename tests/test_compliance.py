@@ -203,9 +203,11 @@ def test_prediction_in_blocks_equals_prediction_at_once(unicycle, monkeypatch):
         monkeypatch.setattr(base, "BLOCK_BYTES", 1)  # one point per block
         assert gp._block_size() == 1
         block_mean, block_std = gp.predict(X_test, return_std=True)
-        np.testing.assert_allclose(block_mean, mean, rtol=1e-12, atol=1e-15)
+        # each entry sums O(max |mean|) terms: rounding is relative to the largest
+        atol = 1e-13 * np.abs(mean).max()
+        np.testing.assert_allclose(block_mean, mean, rtol=1e-12, atol=atol)
         # var = k - |L^-1 k_*|^2 carries eps * k of rounding, whatever the block size
         prior = gp.kernel_.diag(X_test).max()
         np.testing.assert_allclose(block_std**2, std**2, rtol=0, atol=1e-14 * prior)
-        np.testing.assert_allclose(gp.predict(X_test), mean, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(gp.predict(X_test), mean, rtol=1e-12, atol=atol)
         monkeypatch.undo()

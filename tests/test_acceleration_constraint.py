@@ -1,0 +1,74 @@
+"""AccelerationConstraint derives A q'' = -A' q' from a velocity constraint."""
+
+import pickle
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+
+from sknhgp import NonholonomicGPRegressor
+from sknhgp.constraints import AccelerationConstraint
+from sknhgp.systems import (
+    SecondOrderRollingDisk,
+    SecondOrderUnicycle,
+    Unicycle,
+    VerticalRollingDisk,
+)
+
+PAIRS = {
+    "rolling disk": (VerticalRollingDisk(), SecondOrderRollingDisk()),
+    "unicycle": (Unicycle(), SecondOrderUnicycle()),
+}
+
+
+@pytest.mark.parametrize("name", PAIRS)
+def test_equals_the_hand_derived_constraint(name):
+    first, second = PAIRS[name]
+    X, _ = second.training_data(random_state=0)
+    A, b = second.constraint(X)
+    A_derived, b_derived = AccelerationConstraint(first.constraint)(X)
+    np.testing.assert_array_equal(A_derived, A)
+    np.testing.assert_allclose(b_derived, b, rtol=0, atol=1e-8 * np.abs(b).max())
+
+
+def test_an_exact_derivative_is_used_as_given():
+    def no_side_slip(q):
+        phi = q[:, 2]
+        return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], 1)[:, None, :]
+
+    def along(q, v):  # dA/dt = phi' (cos phi, sin phi, 0)
+        phi, w = q[:, 2], v[:, 2]
+        return (w[:, None] * np.stack([np.cos(phi), np.sin(phi), 0 * phi], 1))[:, None, :]
+
+    X = np.random.default_rng(0).normal(size=(20, 6))
+    A, b = AccelerationConstraint(no_side_slip, along)(X)
+    phi, (vx, vy, w) = X[:, 2], X[:, 3:].T
+    np.testing.assert_allclose(b[:, 0], -w * (np.cos(phi) * vx + np.sin(phi) * vy), rtol=1e-14)
+    at_rest = np.hstack([X[:, :3], np.zeros((20, 3))])
+    assert np.all(AccelerationConstraint(no_side_slip)(at_rest)[1] == 0)
+
+
+def test_fits_as_the_hand_derived_one_and_survives_clone_and_pickle():
+    first, second = PAIRS["rolling disk"]
+    X, y = second.training_data(random_state=1)
+    derived = AccelerationConstraint(first.constraint)
+    kernel = 1.0 * RBF([1.0] * 8) + WhiteKernel(1e-3)
+    ours = NonholonomicGPRegressor(kernel, constraint=derived, optimizer=None).fit(X, y)
+    hand = NonholonomicGPRegressor(kernel, constraint=second.constraint, optimizer=None).fit(X, y)
+    np.testing.assert_allclose(ours.predict(X[:10]), hand.predict(X[:10]), atol=1e-7)
+    again = pickle.loads(pickle.dumps(clone(ours).fit(X, y)))
+    np.testing.assert_allclose(again.predict(X[:10]), ours.predict(X[:10]), atol=1e-12)
+    assert "AccelerationConstraint(VerticalRollingDisk.constraint)" in repr(ours)
+
+
+def test_bad_states_and_constraints_are_named():
+    derived = AccelerationConstraint(Unicycle().constraint)
+    with pytest.raises(ValueError, match="even width"):
+        derived(np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="velocity_constraint"):
+        AccelerationConstraint(lambda q: np.zeros((len(q), 1, 2)))(np.zeros((3, 6)))
+    with pytest.raises(ValueError, match="derivative"):
+        AccelerationConstraint(Unicycle().constraint, lambda q, v: np.zeros((1, 1, 3)))(
+            np.zeros((3, 6))
+        )

@@ -184,10 +184,11 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
     optimiser sees as +inf. ``verbose`` 1 prints each run's result, 2 also
     every evaluation.
     """
-    evaluations = [0]
+    evaluations = 0
 
     def obj_func(vector, eval_gradient=True):
-        evaluations[0] += 1
+        nonlocal evaluations
+        evaluations += 1
         try:
             value = objective(np.asarray(vector, dtype=np.float64), eval_gradient)
         except np.linalg.LinAlgError:
@@ -197,7 +198,7 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
                 "undefined" if value is None else f"{(value[0] if eval_gradient else value):.6g}"
             )
             print(
-                f"[{name}]   evaluation {evaluations[0]}: log marginal likelihood {shown}",
+                f"[{name}]   evaluation {evaluations}: log marginal likelihood {shown}",
                 flush=True,
             )
         if value is None:
@@ -211,7 +212,7 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
     starts += [parameters.restart(rng) for _ in range(n_restarts)]
     optima = []
     for run, start in enumerate(starts, 1):
-        evaluations[0] = 0
+        evaluations = 0
         started = time.perf_counter()
         if callable(optimizer):
             vector, value = optimizer(obj_func, start, bounds=bounds)
@@ -237,7 +238,7 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
             print(
                 f"[{name}] optimiser run {run}/{len(starts)}"
                 + (" (from the initial hyperparameters)" if run == 1 else " (random start)")
-                + f": log marginal likelihood {-float(value):.6g} after {evaluations[0]} "
+                + f": log marginal likelihood {-float(value):.6g} after {evaluations} "
                 f"evaluations, {time.perf_counter() - started:.1f} s",
                 flush=True,
             )
@@ -622,6 +623,31 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         else:
             samples = mean[:, :, None] + posterior.draws(query, rng, int(n_samples))
         return samples[:, 0, :] if samples.shape[1] == 1 else samples
+
+    def score(self, X: ArrayLike, y: ArrayLike, sample_weight: ArrayLike | None = None) -> float:
+        """R^2 of ``predict(X)`` against y, averaged over the outputs (scikit-learn's).
+
+        Each output is scored on its own scale. For the error of the vector
+        field and for its constraint violation, use the scorers of
+        :mod:`sknhgp.metrics` (``field_error_scorer``,
+        ``ConstraintViolationScorer``).
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Query points.
+        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
+            True values.
+        sample_weight : array-like of shape (n_samples,), default=None
+            Weights of the samples.
+
+        Returns
+        -------
+        score : float
+            :func:`sklearn.metrics.r2_score` of the prediction, uniform
+            average over the outputs.
+        """
+        return super().score(X, y, sample_weight=sample_weight)
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()

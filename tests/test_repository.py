@@ -15,6 +15,6 @@ def readme_command(heading):
     return block.group(1).strip()
 
 
-@pytest.mark.parametrize("heading", ["Run the tests:", "Build the documentation"])
+@pytest.mark.parametrize("heading", ["Run the tests", "Build the documentation"])
 def test_ci_runs_exactly_the_readme_commands(heading):
     assert readme_command(heading) in (ROOT / ".ci" / "run").read_text().splitlines()

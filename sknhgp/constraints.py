@@ -209,14 +209,16 @@ class AccelerationConstraint:
         self.derivative = derivative
 
     def __call__(self, X: ArrayLike) -> tuple[Array, Array]:
-        X = np.asarray(X, dtype=float)
-        if X.ndim != 2 or X.shape[1] % 2:
+        states = np.asarray(real_array(X, "X must be", ValueError))
+        if states.ndim != 2 or states.shape[1] % 2:
             raise ValueError(
                 f"AccelerationConstraint needs states X = (q, q') of even width 2n; got "
-                f"shape {X.shape}"
+                f"shape {states.shape}"
             )
-        n = X.shape[1] // 2
-        q, v = X[:, :n], X[:, n:]
+        if not np.all(np.isfinite(states)):
+            raise ValueError("AccelerationConstraint needs finite states X; X holds NaN or inf")
+        n = states.shape[1] // 2
+        q, v = states[:, :n], states[:, n:]
         A = self._matrix(q)
         if self.derivative is not None:
             dA = real_array(

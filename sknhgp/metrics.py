@@ -342,14 +342,21 @@ class ConstraintViolationScorer:
 
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
         F = np.asarray(estimator.predict(X))
-        value = self.constraint(np.array(X, dtype=float))
-        A, b = value if isinstance(value, tuple) else (value, None)
-        A = _as_values(A, "constraint(X)", 3)
         if F.ndim == 1:
             F = F[:, None]
-        residual = np.einsum("ikn,in->ik", A, F)
-        if b is not None:
-            residual = residual - _as_values(b, "b of constraint(X)").reshape(residual.shape)
+        value = self.constraint(np.array(X, dtype=float))
+        A = _as_values(value[0] if isinstance(value, tuple) else value, "constraint(X)", 3)
+        b = _as_values(value[1], "b of constraint(X)") if isinstance(value, tuple) else None
+        b = np.zeros(A.shape[:2]) if b is None else b
+        if A.shape[0::2] != F.shape or b.shape != A.shape[:2]:
+            raise ValueError(
+                f"constraint(X) must return A of shape {(F.shape[0], 'k', F.shape[1])} (and b "
+                f"of shape (n_samples, k)) for predictions of shape {F.shape}; got A of "
+                f"shape {A.shape} and b of shape {b.shape}"
+            )
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise ValueError("constraint(X) returned NaN or inf: the violation is undefined")
+        residual = np.einsum("ikn,in->ik", A, F) - b
         return -float(np.mean(np.linalg.norm(residual, axis=-1)))
 
     def __repr__(self):

@@ -66,6 +66,8 @@ def test_bad_states_and_constraints_are_named():
     derived = AccelerationConstraint(Unicycle().constraint)
     with pytest.raises(ValueError, match="even width"):
         derived(np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="finite"):
+        derived(np.full((3, 6), np.nan))
     with pytest.raises(ValueError, match="velocity_constraint"):
         AccelerationConstraint(lambda q: np.zeros((len(q), 1, 2)))(np.zeros((3, 6)))
     with pytest.raises(ValueError, match="derivative"):

@@ -187,3 +187,19 @@ def test_n_targets_for_every_estimator(data, name):
         clone(prior).set_params(n_targets=2).fit(X, y)
     with pytest.raises(ValueError):  # the constraint's n is 3
         clone(prior).set_params(n_targets=2).predict(X_test)
+
+
+def test_the_violation_scorer_refuses_what_it_cannot_score(data):
+    X, y, X_test = data
+    gp = NonholonomicGPRegressor(KERNEL).fit(X, y)
+
+    def nan_constraint(Z):
+        return np.full((len(Z), 1, 3), np.nan)
+
+    def narrow(Z):
+        return np.ones((len(Z), 1, 2))
+
+    with pytest.raises(ValueError, match="NaN"):
+        ConstraintViolationScorer(nan_constraint)(gp, X_test)
+    with pytest.raises(ValueError, match="must return A of shape"):
+        ConstraintViolationScorer(narrow)(gp, X_test)

@@ -70,12 +70,14 @@ def rollout(
     q0: ArrayLike,
     t_eval: ArrayLike,
     *,
+    control: Any = None,
     method: str = "RK45",
     rtol: float = 1e-8,
     atol: float = 1e-10,
     **options: Any,
 ) -> Array:
-    """Trajectories of q' = field(q) from one or several initial conditions.
+    """Trajectories of q' = field(q), or q' = field(q, u) with inputs, from one
+    or several initial conditions.
 
     All trajectories are integrated as one ODE, so every right-hand-side
     evaluation is a single vectorised call ``field(Q)`` on the current states
@@ -95,6 +97,14 @@ def rollout(
     t_eval : array-like of shape (n_times,)
         At least two finite, strictly increasing times, starting at the
         initial time.
+    control : callable or array-like, default=None
+        The inputs u of a controlled system, appended to the state: ``field``
+        is then called on X = [q, u], the layout a model of q' = f(q, u) was
+        fitted on. A callable ``control(t, Q) -> U`` of shape (n_points, p) is
+        a feedback policy, called with the current states Q of all
+        trajectories; an array of shape (n_times, p) (the same for every
+        trajectory) or (n_trajectories, n_times, p) is an input sequence on
+        ``t_eval``, linear in between.
     method, rtol, atol, **options
         Passed to :func:`scipy.integrate.solve_ivp` (not ``t_eval`` nor
         ``vectorized``, which ``rollout`` sets).
@@ -124,8 +134,18 @@ def rollout(
     array([[ 1.,  0.],
            [ 0.,  1.],
            [-1.,  0.]])
+
+    With inputs: an integrator q' = u driven by u(t) = (cos t, sin t).
+
+    >>> drive = lambda X: X[:, 2:]  # X = [q, u]
+    >>> t = np.linspace(0, np.pi, 3)
+    >>> q = rollout(drive, [0.0, 0.0], t, control=lambda t, Q: np.tile([np.cos(t), np.sin(t)], (len(Q), 1)))
+    >>> np.round(q[-1], 6) + 0.0  # (sin t, 1 - cos t) at t = pi
+    array([0., 2.])
     """
-    return _rollout(field, q0, t_eval, method=method, rtol=rtol, atol=atol, **options)
+    return _rollout(
+        field, q0, t_eval, control=control, method=method, rtol=rtol, atol=atol, **options
+    )
 
 
 def _rollout(
@@ -135,6 +155,7 @@ def _rollout(
     *,
     name="field",
     start_name="q0",
+    control=None,
     method="RK45",
     rtol=1e-8,
     atol=1e-10,
@@ -150,13 +171,14 @@ def _rollout(
     starts = np.atleast_2d(q0)
     n_traj, n = starts.shape
     t_eval = _check_t_eval(t_eval)
+    inputs = _Inputs(control, t_eval, n_traj)
 
     def rhs(t, state):
         # state: (n_traj * n,) or, vectorised, (n_traj * n, k) columns
         columns = state.reshape(n_traj, n, -1)
         # a fresh copy: the field cannot write into the integrator's state
         points = np.array(columns.transpose(0, 2, 1).reshape(-1, n), copy=True)
-        velocity = _check_velocity(field(points), name, points, n)
+        velocity = _check_velocity(field(inputs.append(t, points)), name, points, n)
         finite = np.isfinite(velocity).all(axis=1)
         if not finite.all():
             # stop here: solve_ivp would shrink its step without end
@@ -187,6 +209,49 @@ def _rollout(
         raise RuntimeError(f"solve_ivp failed: {solution.message}")
     states = solution.y.reshape(n_traj, n, -1).transpose(0, 2, 1)
     return states[0] if q0.ndim == 1 else states
+
+
+class _Inputs:
+    """The inputs u appended to the states: none, a policy u = control(t, Q), or
+    a sequence on t_eval for all trajectories (or each), linear in between."""
+
+    def __init__(self, control, t_eval, n_traj):
+        self.control, self.t_eval, self.sequence = control, t_eval, None
+        if control is None or callable(control):
+            return
+        sequence = real_array(control, "control must be callable or", ValueError)
+        if sequence.ndim == 2:
+            sequence = np.broadcast_to(sequence, (n_traj,) + sequence.shape)
+        if sequence.ndim != 3 or sequence.shape[:2] != (n_traj, len(t_eval)):
+            raise ValueError(
+                "control must be callable, or an input sequence of shape (n_times, p) = "
+                f"({len(t_eval)}, p) or (n_trajectories, n_times, p) = ({n_traj}, "
+                f"{len(t_eval)}, p); got shape {np.shape(control)}"
+            )
+        if not np.all(np.isfinite(sequence)):
+            raise ValueError("control holds NaN or inf")
+        self.sequence = sequence
+
+    def append(self, t, points):
+        """X = [points, u(t)] for points (n_traj * k, n) in trajectory-major order."""
+        if self.control is None:
+            return points
+        if self.sequence is None:
+            u = real_array(self.control(t, points.copy()), "control(t, Q) must return", ValueError)
+            if u.ndim != 2 or u.shape[0] != points.shape[0] or not np.all(np.isfinite(u)):
+                raise ValueError(
+                    f"control(t, Q) must return finite inputs of shape (n_points, p) = "
+                    f"({points.shape[0]}, p); got shape {u.shape} at t = {t:.6g}"
+                    + ("" if np.all(np.isfinite(u)) else " with NaN or inf")
+                )
+        else:
+            i = int(
+                np.clip(np.searchsorted(self.t_eval, t, side="right") - 1, 0, len(self.t_eval) - 2)
+            )
+            weight = (t - self.t_eval[i]) / (self.t_eval[i + 1] - self.t_eval[i])
+            at_t = (1 - weight) * self.sequence[:, i] + weight * self.sequence[:, i + 1]
+            u = np.repeat(at_t, points.shape[0] // self.sequence.shape[0], axis=0)
+        return np.hstack([points, u])
 
 
 class _SecondOrderField:

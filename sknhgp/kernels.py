@@ -15,14 +15,21 @@ q + 2 pi give the same prediction.
 from collections.abc import Sequence
 
 import numpy as np
-from sklearn.gaussian_process.kernels import ExpSineSquared, Hyperparameter, Kernel
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import DotProduct, ExpSineSquared, Hyperparameter, Kernel
 from sklearn.utils import check_array
 
 from ._callables import evaluate_constraint, evaluate_metric
 from ._typing import Array, ArrayLike, Constraint, Field
 from ._warn import warn
 
-__all__ = ["ActiveDims", "circle_kernel", "torus_kernel", "nonholonomic_gram"]
+__all__ = [
+    "ActiveDims",
+    "circle_kernel",
+    "torus_kernel",
+    "control_affine_kernel",
+    "nonholonomic_gram",
+]
 
 
 class ActiveDims(Kernel):
@@ -263,6 +270,55 @@ def torus_kernel(
     for dim, scale in zip(dims[1:], scales[1:]):
         kernel = kernel * circle_kernel(dim, scale, length_scale_bounds)
     return kernel
+
+
+def control_affine_kernel(kernel: Kernel, input_dims: Sequence[int]) -> Kernel:
+    r"""A kernel on X = [q, u] whose GP is control-affine: f(q, u) = g_0(q) + sum_j u_j g_j(q).
+
+    .. math::
+        k((q, u), (q', u')) = k_0(q, q') + \sum_j u_j u'_j \, k_j(q, q'),
+
+    with k_0, k_1, ... independent copies of ``kernel`` (each with its own
+    hyperparameters, learned by the marginal likelihood), so the drift g_0
+    and every input vector field g_j are GPs of their own. Under a constraint
+    that reads q only, the NH GP's field is admissible for every input u,
+    and so is each g_j. Use it for a system driven by commands that enter
+    linearly (a unicycle's speed and turn rate, a car's speed, torques at the
+    acceleration level); a general kernel on [q, u] is for inputs that enter
+    otherwise (a steering angle inside a sine).
+
+    Parameters
+    ----------
+    kernel : Kernel
+        The kernel of each g_j on the state columns of X (wrap it in
+        :class:`ActiveDims` so that it does not read the inputs).
+    input_dims : sequence of int
+        The columns of X holding the inputs u_1, u_2, ...
+
+    Returns
+    -------
+    kernel : Kernel
+        ``k_0 + sum_j ActiveDims(DotProduct(0), [u_j]) * k_j``, a scikit-learn
+        kernel (its ``DotProduct`` terms are u_j u'_j, with no free parameter).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.gaussian_process.kernels import RBF
+    >>> from sknhgp.kernels import ActiveDims, control_affine_kernel
+    >>> k = control_affine_kernel(ActiveDims(RBF(1.0), [0, 1, 2]), input_dims=[3, 4])
+    >>> X = np.array([[0.0, 0.0, 0.1, 1.0, 0.2]])  # q = (x, y, phi), u = (v, w)
+    >>> float(k(X)[0, 0])  # 1 + v^2 + w^2
+    2.04
+    """
+    input_dims = [int(d) for d in input_dims]
+    if not input_dims:
+        raise ValueError("input_dims must name at least one column of X")
+    total = clone(kernel)
+    for dim in input_dims:
+        gain = ActiveDims(DotProduct(sigma_0=0.0, sigma_0_bounds="fixed"), [dim])
+        total = total + gain * clone(kernel)
+    return total
 
 
 def _pinv(A):

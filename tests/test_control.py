@@ -1,0 +1,98 @@
+"""Control inputs: a control-affine kernel on X = [q, u], and rollouts driven by inputs."""
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from _reference import violation
+from sknhgp import NonholonomicGPRegressor, rollout
+from sknhgp.kernels import ActiveDims, control_affine_kernel
+from sknhgp.systems import Unicycle
+
+UNICYCLE = Unicycle()
+GAINS = np.array([0.8, 1.3])  # the actuators' unknown gains
+
+
+def on_states(X):
+    """The unicycle's constraint, reading the state columns of X = [q, u]."""
+    return UNICYCLE.constraint(X[:, :3])
+
+
+def commanded_field(X):
+    """q' = B(q) (gains * u + drift(q)): speed and turn-rate commands, and a drift."""
+    q, u = X[:, :3], X[:, 3:]
+    drift = 0.1 * np.stack([np.cos(q[:, 2]), np.sin(q[:, 0])], axis=1)
+    return np.einsum("inm,im->in", UNICYCLE.basis(q), GAINS * u + drift)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(0)
+    X = np.hstack([rng.uniform(-2, 2, (150, 2)), rng.uniform(-np.pi, np.pi, (150, 1)),
+                   rng.uniform(-1, 1, (150, 2))])
+    y = commanded_field(X) + 0.01 * rng.normal(size=(150, 3))
+    kernel = control_affine_kernel(C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2]), [3, 4])
+    gp = NonholonomicGPRegressor(kernel + WhiteKernel(1e-3), constraint=on_states,
+                                 normalize_y=True).fit(X, y)
+    return gp, rng
+
+
+def test_the_model_is_control_affine_and_admissible_for_every_input(fitted):
+    gp, rng = fitted
+    q = np.hstack([rng.uniform(-2, 2, (20, 2)), rng.uniform(-np.pi, np.pi, (20, 1))])
+    u1, u2 = rng.uniform(-3, 3, (20, 2)), rng.uniform(-3, 3, (20, 2))  # beyond the data too
+
+    def f(u):
+        return gp.predict(np.hstack([q, u]))
+
+    np.testing.assert_allclose(f(u1) + f(u2) - f(0 * u1), f(u1 + u2), atol=1e-9)
+    for u in (u1, u2, 10 * u1):
+        assert violation(UNICYCLE.constraint(q), f(u)) < 1e-10
+    # the learned input fields are the true ones: f(q, e_j) - f(q, 0) = B(q) gain_j e_j
+    for j in range(2):
+        e = np.zeros_like(u1)
+        e[:, j] = 1.0
+        truth = commanded_field(np.hstack([q, e])) - commanded_field(np.hstack([q, 0 * e]))
+        assert np.abs(f(e) - f(0 * e) - truth).max() < 0.1 * GAINS[j]
+
+
+def test_rollout_with_an_input_sequence_and_with_a_policy():
+    def integrator(X):  # q' = u
+        return X[:, 2:]
+
+    t = np.linspace(0, 2.0, 41)
+    sequence = np.stack([np.cos(t), np.sin(t)], axis=1)
+    q = rollout(integrator, [0.0, 0.0], t, control=sequence)
+    exact = np.stack([np.sin(t), 1 - np.cos(t)], axis=1)
+    assert np.abs(q - exact).max() < 5e-4  # linear between the 41 samples of u
+    policy = rollout(integrator, [[1.0, 0.0], [0.0, 2.0]], t, control=lambda t, Q: -Q)
+    np.testing.assert_allclose(policy[:, -1], [[np.exp(-2.0), 0], [0, 2 * np.exp(-2.0)]],
+                               rtol=1e-6, atol=1e-9)
+    per_trajectory = rollout(integrator, [[0.0, 0.0], [0.0, 0.0]], t,
+                             control=np.stack([sequence, -sequence]))
+    np.testing.assert_allclose(per_trajectory[1], -per_trajectory[0], atol=1e-12)
+
+
+def test_learned_model_rolls_out_with_commands(fitted):
+    gp, _ = fitted
+    t = np.linspace(0, 4.0, 81)
+    commands = np.stack([0.8 + 0.2 * np.sin(t), 0.5 * np.cos(t)], axis=1)
+    truth = rollout(commanded_field, [0.0, 0.0, 0.3], t, control=commands)
+    model = rollout(gp.predict, [0.0, 0.0, 0.3], t, control=commands)
+    assert np.linalg.norm(model[:, :2] - truth[:, :2], axis=1).max() < 0.1
+
+
+def test_bad_controls_are_named():
+    def integrator(X):
+        return X[:, 2:]
+
+    t = np.linspace(0, 1.0, 11)
+    with pytest.raises(ValueError, match="input sequence of shape"):
+        rollout(integrator, [0.0, 0.0], t, control=np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="NaN"):
+        rollout(integrator, [0.0, 0.0], t, control=np.full((11, 2), np.nan))
+    with pytest.raises(ValueError, match="control"):
+        rollout(integrator, [0.0, 0.0], t, control=lambda t, Q: np.zeros(3))
+    with pytest.raises(ValueError, match="input_dims"):
+        control_affine_kernel(RBF(), [])

@@ -29,12 +29,18 @@ def commanded_field(X):
 @pytest.fixture(scope="module")
 def fitted():
     rng = np.random.default_rng(0)
-    X = np.hstack([rng.uniform(-2, 2, (150, 2)), rng.uniform(-np.pi, np.pi, (150, 1)),
-                   rng.uniform(-1, 1, (150, 2))])
+    X = np.hstack(
+        [
+            rng.uniform(-2, 2, (150, 2)),
+            rng.uniform(-np.pi, np.pi, (150, 1)),
+            rng.uniform(-1, 1, (150, 2)),
+        ]
+    )
     y = commanded_field(X) + 0.01 * rng.normal(size=(150, 3))
     kernel = control_affine_kernel(C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2]), [3, 4])
-    gp = NonholonomicGPRegressor(kernel + WhiteKernel(1e-3), constraint=on_states,
-                                 normalize_y=True).fit(X, y)
+    gp = NonholonomicGPRegressor(
+        kernel + WhiteKernel(1e-3), constraint=on_states, normalize_y=True
+    ).fit(X, y)
     return gp, rng
 
 
@@ -67,10 +73,12 @@ def test_rollout_with_an_input_sequence_and_with_a_policy():
     exact = np.stack([np.sin(t), 1 - np.cos(t)], axis=1)
     assert np.abs(q - exact).max() < 5e-4  # linear between the 41 samples of u
     policy = rollout(integrator, [[1.0, 0.0], [0.0, 2.0]], t, control=lambda t, Q: -Q)
-    np.testing.assert_allclose(policy[:, -1], [[np.exp(-2.0), 0], [0, 2 * np.exp(-2.0)]],
-                               rtol=1e-6, atol=1e-9)
-    per_trajectory = rollout(integrator, [[0.0, 0.0], [0.0, 0.0]], t,
-                             control=np.stack([sequence, -sequence]))
+    np.testing.assert_allclose(
+        policy[:, -1], [[np.exp(-2.0), 0], [0, 2 * np.exp(-2.0)]], rtol=1e-6, atol=1e-9
+    )
+    per_trajectory = rollout(
+        integrator, [[0.0, 0.0], [0.0, 0.0]], t, control=np.stack([sequence, -sequence])
+    )
     np.testing.assert_allclose(per_trajectory[1], -per_trajectory[0], atol=1e-12)
 
 

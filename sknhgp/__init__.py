@@ -1,6 +1,6 @@
 """Structure-preserving Gaussian-process learning of nonholonomic dynamics."""
 
-from . import constraints, kernels, metrics, systems
+from . import constraints, data, kernels, metrics, systems
 from ._adapted import AdaptedCoordinatesGPRegressor
 from ._regressor import NonholonomicGPRegressor
 from ._rollout import rollout, rollout_second_order
@@ -13,6 +13,7 @@ __all__ = [
     "rollout",
     "rollout_second_order",
     "constraints",
+    "data",
     "kernels",
     "metrics",
     "systems",

@@ -1,0 +1,110 @@
+"""From a robot's log to training pairs: velocities from sampled, noisy positions.
+
+A log holds time stamps t_k (not necessarily regular) and measured
+configurations q_k (motion capture, odometry), with angles wrapped to
+(-pi, pi]; velocities are rarely measured. :func:`velocities_from_positions`
+unwraps the angles, fits one smoothing spline per coordinate with
+:func:`scipy.interpolate.make_smoothing_spline` (the penalised cubic spline
+whose smoothing weight is chosen by generalised cross-validation, so no
+tuning; irregular time stamps are native to it) and returns the smoothed
+configurations and their derivative: the pairs (q, q') a nonholonomic GP is
+fitted on.
+
+Why a smoothing spline: a Savitzky-Golay filter (``scipy.signal.savgol_filter``)
+needs regular samples and a window chosen by hand, and finite differences
+amplify the noise by 1/dt. The spline's errors are not white: they are
+correlated along the trajectory and largest in the first and last few
+samples, where the spline has data on one side only (``trim`` drops them).
+The GP's WhiteKernel then learns an effective noise level. Because the
+errors are correlated, the GP explains part of them as signal inside D_q, and
+the estimator's off-distribution check may report that the part of y outside
+D_q exceeds the learned noise: on a unicycle log with sigma = 0.01 on the
+positions (``tests/test_data.py``) by 2.3 times. It says the velocities are
+not white-noise observations. The field is still learned (field error 0.0098
+there, against 0.00015 from the true velocities).
+"""
+
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import make_smoothing_spline
+
+from ._callables import real_array
+from ._typing import Array, ArrayLike
+
+__all__ = ["velocities_from_positions"]
+
+
+def velocities_from_positions(
+    t: ArrayLike, Q: ArrayLike, *, angles: Any = (), trim: int = 0
+) -> tuple[Array, Array, Array]:
+    """Smoothed configurations, velocities and the position noise of one log.
+
+    Parameters
+    ----------
+    t : array-like of shape (n_times,)
+        Strictly increasing time stamps, at least 5, not necessarily regular.
+    Q : array-like of shape (n_times, n)
+        Measured configurations.
+    angles : sequence of int, default=()
+        Columns of Q that are angles, wrapped (to (-pi, pi] or any interval
+        of length 2 pi); they are unwrapped before smoothing and returned
+        unwrapped (continuous).
+    trim : int, default=0
+        Samples dropped at each end, where the spline's derivative is least
+        accurate.
+
+    Returns
+    -------
+    q : ndarray of shape (n_times - 2 trim, n)
+        The smoothed configurations.
+    velocity : ndarray of shape (n_times - 2 trim, n)
+        Their time derivative.
+    noise : ndarray of shape (n,)
+        The RMS residual Q - q of each coordinate over the whole log: an
+        estimate of the position noise (slightly low, since the spline fits
+        part of it).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.data import velocities_from_positions
+    >>> rng = np.random.default_rng(0)
+    >>> t = np.sort(rng.uniform(0, 10, 200))  # irregular time stamps
+    >>> heading = np.angle(np.exp(1j * 0.8 * t))  # wrapped to (-pi, pi]
+    >>> Q = np.c_[np.sin(t), heading] + 0.01 * rng.normal(size=(200, 2))
+    >>> q, v, noise = velocities_from_positions(t, Q, angles=[1], trim=5)
+    >>> bool(np.abs(v[:, 1] - 0.8).max() < 0.05), bool(np.abs(v[:, 0] - np.cos(t[5:-5])).max() < 0.1)
+    (True, True)
+    >>> bool(0.005 < noise[1] < 0.015)
+    True
+    """
+    times = np.asarray(real_array(t, "t must be", ValueError))
+    values = np.array(real_array(Q, "Q must be", ValueError), dtype=float)
+    if times.ndim != 1 or times.size < 5:
+        raise ValueError(f"t must be 1-D with at least 5 time stamps; got shape {times.shape}")
+    if values.ndim != 2 or values.shape[0] != times.size:
+        raise ValueError(
+            f"Q must have shape (n_times, n) = ({times.size}, n); got shape {values.shape}"
+        )
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(values))):
+        raise ValueError("t and Q must be finite; drop or interpolate the missing samples first")
+    if np.any(np.diff(times) <= 0):
+        raise ValueError("t must be strictly increasing (sort the log, drop repeated stamps)")
+    if (
+        isinstance(trim, bool)
+        or not isinstance(trim, (int, np.integer))
+        or not (0 <= trim and 2 * trim < times.size - 1)
+    ):
+        raise ValueError(f"trim must be an integer in [0, {(times.size - 2) // 2}]; got {trim!r}")
+    columns = list(angles)
+    if any(not 0 <= c < values.shape[1] for c in columns):
+        raise ValueError(f"angles must be columns of Q (0 to {values.shape[1] - 1}); got {angles}")
+    values[:, columns] = np.unwrap(values[:, columns], axis=0)
+    smoothed, velocity = np.empty_like(values), np.empty_like(values)
+    for j in range(values.shape[1]):
+        spline = make_smoothing_spline(times, values[:, j])
+        smoothed[:, j], velocity[:, j] = spline(times), spline.derivative()(times)
+    noise = np.sqrt(np.mean((values - smoothed) ** 2, axis=0))
+    kept = slice(trim, times.size - trim)
+    return smoothed[kept], velocity[kept], noise

@@ -1,0 +1,79 @@
+"""From logs to training pairs: velocities of sampled, noisy, wrapped positions."""
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from sknhgp import NonholonomicGPRegressor, rollout
+from sknhgp.data import velocities_from_positions
+from sknhgp.kernels import ActiveDims
+from sknhgp.metrics import field_error
+from sknhgp.systems import Unicycle
+
+UNICYCLE = Unicycle()
+
+
+def log(seed, start, sigma=0.01, n=250, horizon=20.0):
+    """A unicycle's log: irregular time stamps, noisy positions, wrapped heading."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(np.r_[0.0, rng.uniform(0, horizon, n - 2), horizon])
+    q = rollout(UNICYCLE.true_field, start, t)
+    measured = q + sigma * rng.normal(size=q.shape)
+    measured[:, 2] = np.angle(np.exp(1j * measured[:, 2]))
+    return t, q, measured
+
+
+def test_velocities_of_a_noisy_wrapped_irregular_log():
+    t, q, measured = log(0, (0.0, 0.0, 0.0))
+    assert np.ptp(q[:, 2]) > 2 * np.pi  # the heading wraps around
+    smooth, velocity, noise = velocities_from_positions(t, measured, angles=[2], trim=10)
+    truth = UNICYCLE.true_field(q[10:-10])
+    assert np.sqrt(np.mean((velocity - truth) ** 2)) < 0.02  # sigma 0.01 on positions
+    np.testing.assert_allclose(smooth[:, 2], q[10:-10, 2], atol=0.02)  # unwrapped
+    np.testing.assert_allclose(noise, 0.01, rtol=0.3)
+    # the smoothing keeps the constraint nearly: A(q) q' ~ 0
+    A = UNICYCLE.constraint(smooth)
+    assert np.abs(np.einsum("ikn,in->ik", A, velocity)).mean() < 0.02
+
+
+def test_a_gp_learned_from_positions_only_is_close_to_one_from_true_velocities():
+    starts = [(0.0, 0.0, 0.0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)]
+    logs = [log(seed, start) for seed, start in enumerate(starts)]
+    pairs = [velocities_from_positions(t, Q, angles=[2], trim=10) for t, _, Q in logs]
+    X = np.vstack([p[0] for p in pairs])
+    y = np.vstack([p[1] for p in pairs])
+    X_true = np.vstack([q[10:-10] for _, q, _ in logs])
+    y_true = UNICYCLE.true_field(X_true)
+    kernel = C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2]) + WhiteKernel(1e-3)
+    rng = np.random.default_rng(1)
+    test = X_true[rng.choice(len(X_true), 200, replace=False)]
+    errors = {}
+    for name, (inputs, targets) in {
+        "positions": (X, y),
+        "true velocities": (X_true, y_true),
+    }.items():
+        gp = NonholonomicGPRegressor(kernel, constraint=UNICYCLE.constraint, normalize_y=True)
+        if name == "positions":  # smoothing errors are correlated, not white: reported
+            with pytest.warns(UserWarning, match="outside D_q"):
+                gp.fit(inputs, targets)
+        else:
+            gp.fit(inputs, targets)
+        errors[name] = field_error(gp.predict(test), UNICYCLE.true_field(test)).mean()
+    assert errors["positions"] < 0.05
+    assert errors["positions"] < 10 * errors["true velocities"] + 0.02
+
+
+def test_bad_logs_are_named():
+    t = np.linspace(0, 1, 10)
+    Q = np.zeros((10, 3))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        velocities_from_positions(t[::-1], Q)
+    with pytest.raises(ValueError, match="shape"):
+        velocities_from_positions(t, Q[:5])
+    with pytest.raises(ValueError, match="finite"):
+        velocities_from_positions(t, np.full((10, 3), np.nan))
+    with pytest.raises(ValueError, match="angles"):
+        velocities_from_positions(t, Q, angles=[3])
+    with pytest.raises(ValueError, match="trim"):
+        velocities_from_positions(t, Q, trim=5)

@@ -44,6 +44,7 @@ __all__ = [
     "ChaplyginSleigh",
     "KinematicCar",
     "NonholonomicIntegrator",
+    "CommandedUnicycle",
     "SecondOrderSystem",
     "SecondOrderRollingDisk",
     "SecondOrderUnicycle",
@@ -571,3 +572,143 @@ class NonholonomicIntegrator(_Planar):
     def disturbance(self, X):
         x, y = X[:, 0], X[:, 1]
         return self.epsilon * np.stack([np.sin(y) - 0.3 * x, np.cos(x) * 0.5 - 0.3 * y], 1)
+
+
+class CommandedUnicycle:
+    r"""A unicycle driven by speed and turn-rate commands: q' = f(q, u).
+
+    The state is q = (x, y, phi), the input u = (v, w), and the model of a
+    real robot is X = [q, u] -> q', with actuators of unknown gains and a
+    drift:
+
+    .. math::
+        f(q, u) = B(q) \big(\mathrm{gains} \odot u + \varepsilon\,
+        (\cos\varphi, \sin x)\big), \quad
+        B(q) = \begin{bmatrix} \cos\varphi & 0 \\ \sin\varphi & 0 \\
+        0 & 1 \end{bmatrix}.
+
+    The nominal model has unit gains and no drift. ``constraint(X)`` and
+    ``basis(X)`` read the state columns, so they apply to X = [q, u] (or to
+    q alone). Training data come from trajectories driven by smooth random
+    commands (a sum of sinusoids per input), sampled at random.
+
+    Parameters
+    ----------
+    gains : pair of float, default=(0.8, 1.3)
+        Gains of the speed and turn-rate actuators.
+    epsilon : float, default=0.1
+        Size of the drift.
+    initial_conditions : array-like of shape (n_trajectories, 3)
+        Starts of the training trajectories.
+    dt, train_horizon, n_train, noise
+        Time step, length of each training trajectory, number of training
+        samples (drawn without replacement from all sampled states), std of
+        the observation noise on q'.
+    test_initial_condition, test_horizon
+        Start and length of the test trajectory.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.systems import CommandedUnicycle
+    >>> robot = CommandedUnicycle()
+    >>> X, y = robot.training_data(random_state=0)
+    >>> X.shape, y.shape  # X = [x, y, phi, v, w]
+    ((120, 5), (120, 3))
+    >>> bool(np.abs(np.einsum("ikn,in->ik", robot.constraint(X), robot.field(X))).max() < 1e-12)
+    True
+    """
+
+    coordinates = ("x", "y", "phi")
+    inputs = ("v", "w")
+    angles = (2,)
+
+    def __init__(
+        self,
+        gains=(0.8, 1.3),
+        epsilon=0.1,
+        *,
+        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        dt=0.05,
+        train_horizon=10.0,
+        n_train=120,
+        noise=0.03,
+        test_initial_condition=(0, 0, 0.3),
+        test_horizon=10.0,
+    ):
+        self.gains = gains
+        self.epsilon = epsilon
+        self.initial_conditions = initial_conditions
+        self.dt = dt
+        self.train_horizon = train_horizon
+        self.n_train = n_train
+        self.noise = noise
+        self.test_initial_condition = test_initial_condition
+        self.test_horizon = test_horizon
+
+    def constraint(self, X: ArrayLike) -> Array:
+        """A(q) = [sin phi, -cos phi, 0] of shape (n_samples, 1, 3), from the state columns."""
+        phi = np.asarray(X, dtype=float)[:, 2]
+        return np.stack([np.sin(phi), -np.cos(phi), np.zeros_like(phi)], 1)[:, None, :]
+
+    def basis(self, X: ArrayLike) -> Array:
+        """B(q) of shape (n_samples, 3, 2): drive along the heading, turn in place."""
+        phi = np.asarray(X, dtype=float)[:, 2]
+        zero = np.zeros_like(phi)
+        return _columns(
+            np.stack([np.cos(phi), np.sin(phi), zero], 1), np.stack([zero, zero, zero + 1], 1)
+        )
+
+    def _velocity(self, X, gains, epsilon):
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        q, u = X[:, :3], X[:, 3:5]
+        drift = epsilon * np.stack([np.cos(q[:, 2]), np.sin(q[:, 0])], axis=1)
+        return np.einsum("inm,im->in", self.basis(q), np.asarray(gains) * u + drift)
+
+    def field(self, X: ArrayLike) -> Array:
+        """The true f(q, u) at X = [q, u], shape (n_samples, 3)."""
+        return self._velocity(X, self.gains, self.epsilon)
+
+    def nominal_field(self, X: ArrayLike) -> Array:
+        """The nominal model: unit gains, no drift."""
+        return self._velocity(X, (1.0, 1.0), 0.0)
+
+    def time_grid(self, horizon: float) -> Array:
+        return time_grid(horizon, self.dt)
+
+    def commands(self, t: ArrayLike, random_state: RandomState = None) -> Array:
+        """Smooth random commands on the times t: speed in (0.2, 1.2), turn rate in (-1, 1)."""
+        rng = check_random_state(random_state)
+        t = np.asarray(t, dtype=float)[:, None]
+        frequencies = rng.uniform(0.2, 1.5, (3, 2))
+        phases = rng.uniform(0, 2 * np.pi, (3, 2))
+        waves = np.sin(t[:, :, None] * frequencies.T[None] + phases.T[None]).mean(axis=2)
+        return np.stack([0.7 + 0.5 * waves[:, 0], waves[:, 1]], axis=1)
+
+    def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:
+        """Noisy observations of f at states and commands along driven trajectories.
+
+        Returns
+        -------
+        X : ndarray of shape (n_train, 5)
+            States and the commands applied there, [x, y, phi, v, w].
+        y : ndarray of shape (n_train, 3)
+            Observed velocities f(q, u) + noise.
+        """
+        rng = check_random_state(random_state)
+        t = self.time_grid(self.train_horizon)
+        samples = []
+        for start in np.asarray(self.initial_conditions, dtype=float):
+            u = self.commands(t, rng)
+            q = rollout(self.field, start, t, control=u)
+            samples.append(np.hstack([q, u]))
+        pool = np.vstack(samples)
+        X = pool[rng.choice(len(pool), self.n_train, replace=False)]
+        return X, self.field(X) + self.noise * rng.standard_normal((len(X), 3))
+
+    def test_trajectory(self) -> tuple[Array, Array, Array]:
+        """The true trajectory under fixed test commands: (t, commands, states)."""
+        t = self.time_grid(self.test_horizon)
+        u = self.commands(t, random_state=12345)
+        q = rollout(self.field, np.asarray(self.test_initial_condition, float), t, control=u)
+        return t, u, q

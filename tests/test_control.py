@@ -8,7 +8,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from _reference import violation
 from sknhgp import NonholonomicGPRegressor, rollout
 from sknhgp.kernels import ActiveDims, control_affine_kernel
-from sknhgp.systems import Unicycle
+from sknhgp.systems import CommandedUnicycle, Unicycle
 
 UNICYCLE = Unicycle()
 GAINS = np.array([0.8, 1.3])  # the actuators' unknown gains
@@ -89,6 +89,27 @@ def test_learned_model_rolls_out_with_commands(fitted):
     truth = rollout(commanded_field, [0.0, 0.0, 0.3], t, control=commands)
     model = rollout(gp.predict, [0.0, 0.0, 0.3], t, control=commands)
     assert np.linalg.norm(model[:, :2] - truth[:, :2], axis=1).max() < 0.1
+
+
+def test_a_commanded_unicycle_learned_from_its_log_tracks_the_test_commands():
+    robot = CommandedUnicycle()
+    X, y = robot.training_data(random_state=0)
+    assert X.shape == (120, 5) and y.shape == (120, 3)
+    assert violation(robot.constraint(X), robot.field(X)) < 1e-12
+    kernel = control_affine_kernel(C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2]), [3, 4])
+    gp = NonholonomicGPRegressor(
+        kernel + WhiteKernel(1e-3), constraint=robot.constraint, normalize_y=True
+    ).fit(X, y)
+    t, u, truth = robot.test_trajectory()
+    q0 = truth[0]
+    learned = rollout(gp.predict, q0, t, control=u)
+    nominal = rollout(robot.nominal_field, q0, t, control=u)
+
+    def planar(q):
+        return np.linalg.norm(q[:, :2] - truth[:, :2], axis=1).mean()
+
+    assert planar(learned) < 0.5 * planar(nominal)
+    assert violation(robot.constraint(learned), gp.predict(np.hstack([learned, u]))) < 1e-10
 
 
 def test_bad_controls_are_named():

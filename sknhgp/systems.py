@@ -60,6 +60,19 @@ def _columns(*columns):
     return np.stack(columns, axis=2)
 
 
+def _no_side_slip(phi):
+    """A(q) = [sin phi, -cos phi, 0] of a unicycle, shape (n_samples, 1, 3)."""
+    return np.stack([np.sin(phi), -np.cos(phi), np.zeros_like(phi)], 1)[:, None, :]
+
+
+def _drive_and_turn(phi):
+    """B(q) of a unicycle, shape (n_samples, 3, 2): along the heading, and turning in place."""
+    zero = np.zeros_like(phi)
+    return _columns(
+        np.stack([np.cos(phi), np.sin(phi), zero], 1), np.stack([zero, zero, zero + 1], 1)
+    )
+
+
 class NonholonomicSystem:
     """Base class: a kinematic system q' = B(q) nu(q) under A(q) q' = 0.
 
@@ -384,14 +397,10 @@ class Unicycle(_Planar):
         super().__init__(initial_conditions, test_initial_condition, **protocol)
 
     def constraint(self, X):
-        phi = X[:, 2]
-        return np.stack([np.sin(phi), -np.cos(phi), np.zeros_like(phi)], 1)[:, None, :]
+        return _no_side_slip(X[:, 2])
 
     def basis(self, X):
-        phi, zero = X[:, 2], np.zeros(len(X))
-        return _columns(
-            np.stack([np.cos(phi), np.sin(phi), zero], 1), np.stack([zero, zero, zero + 1], 1)
-        )
+        return _drive_and_turn(X[:, 2])
 
     def nominal_velocity(self, X):
         phi = X[:, 2]
@@ -648,16 +657,11 @@ class CommandedUnicycle:
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) = [sin phi, -cos phi, 0] of shape (n_samples, 1, 3), from the state columns."""
-        phi = np.asarray(X, dtype=float)[:, 2]
-        return np.stack([np.sin(phi), -np.cos(phi), np.zeros_like(phi)], 1)[:, None, :]
+        return _no_side_slip(np.asarray(X, dtype=float)[:, 2])
 
     def basis(self, X: ArrayLike) -> Array:
         """B(q) of shape (n_samples, 3, 2): drive along the heading, turn in place."""
-        phi = np.asarray(X, dtype=float)[:, 2]
-        zero = np.zeros_like(phi)
-        return _columns(
-            np.stack([np.cos(phi), np.sin(phi), zero], 1), np.stack([zero, zero, zero + 1], 1)
-        )
+        return _drive_and_turn(np.asarray(X, dtype=float)[:, 2])
 
     def _velocity(self, X, gains, epsilon):
         X = np.atleast_2d(np.asarray(X, dtype=float))

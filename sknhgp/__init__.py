@@ -2,6 +2,7 @@
 
 from . import constraints, data, kernels, metrics, systems
 from ._adapted import AdaptedCoordinatesGPRegressor
+from ._paths import PosteriorSample, rollout_samples
 from ._regressor import NonholonomicGPRegressor
 from ._rollout import rollout, rollout_second_order
 from ._sparse import SparseNonholonomicGPRegressor
@@ -12,6 +13,8 @@ __all__ = [
     "SparseNonholonomicGPRegressor",
     "rollout",
     "rollout_second_order",
+    "rollout_samples",
+    "PosteriorSample",
     "constraints",
     "data",
     "kernels",

@@ -3,8 +3,10 @@
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import Kernel
+from sklearn.gaussian_process.kernels import RBF, Kernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils import check_random_state
 
 from ._base import (
@@ -15,6 +17,7 @@ from ._base import (
 )
 from ._callables import evaluate_basis, evaluate_prior_mean
 from ._noise import _contains_white, white_noise
+from ._posterior import PathTerms, _root
 from ._typing import ArrayLike, Field, Optimizer, RandomState
 
 
@@ -26,6 +29,24 @@ class _AdaptedQuery:
     one_dimensional: bool
 
 
+def _coordinate_kernel(gp):
+    """The kernel a coordinate's GP predicts with (scikit-learn's default when unfitted)."""
+    if hasattr(gp, "kernel_"):
+        return gp.kernel_
+    return gp.kernel if gp.kernel is not None else C(1.0, "fixed") * RBF(1.0, "fixed")
+
+
+def _noise_of(gp):
+    """The WhiteKernel variance scikit-learn adds to a coordinate's predicted
+    covariance at the query points, in the units of nu: the field is latent."""
+    return white_noise(_coordinate_kernel(gp))[0] * getattr(gp, "_y_train_std", 1.0) ** 2
+
+
+def _latent_covariance(gp, X):
+    cov = gp.predict(X, return_cov=True)[1]
+    return cov - _noise_of(gp) * np.eye(len(X))
+
+
 class _AdaptedCovariance:
     """Cov(f) = sum_j B_j Cov(nu_j) B_j^T, the coordinates nu_j independent."""
 
@@ -34,7 +55,7 @@ class _AdaptedCovariance:
 
     def dense(self):
         X, B = self.query.X, self.query.B
-        spread = np.stack([gp.predict(X, return_cov=True)[1] for gp in self.gps])
+        spread = np.stack([_latent_covariance(gp, X) for gp in self.gps])
         N, n, _ = B.shape
         return np.einsum("iam,mij,jbm->iajb", B, spread, B).reshape(N * n, N * n)
 
@@ -42,8 +63,7 @@ class _AdaptedCovariance:
         X, B = self.query.X, self.query.B
         draws = np.stack(
             [
-                gp.sample_y(X, n_samples, random_state=rng).reshape(len(X), -1)
-                - gp.predict(X)[:, None]
+                _root(_latent_covariance(gp, X)) @ rng.standard_normal((len(X), n_samples))
                 for gp in self.gps
             ],
             axis=1,
@@ -83,8 +103,11 @@ class _AdaptedPosterior:
         return np.einsum("inm,im->in", q.B, nu)
 
     def std(self, q):
-        spread = np.stack([gp.predict(q.X, return_std=True)[1] for gp in self._gps(q)])
-        return np.sqrt(np.einsum("inm,mi->in", q.B**2, spread**2))
+        variances = []
+        for gp in self._gps(q):
+            var = gp.predict(q.X, return_std=True)[1] ** 2 - _noise_of(gp)
+            variances.append(np.maximum(var, 0))
+        return np.sqrt(np.einsum("inm,mi->in", q.B**2, np.stack(variances)))
 
     independent = False  # f = B nu couples the outputs
 
@@ -93,6 +116,32 @@ class _AdaptedPosterior:
 
     def draws(self, q, rng, n_samples):
         return _AdaptedCovariance(self._gps(q), q).sample(rng, n_samples)
+
+    def path_terms(self, q):
+        """The :class:`PathTerms` of the query points: h = nu, sample-major,
+        normalised; f - mean = B diag(std_j) h."""
+        gps, (N, n, m) = self._gps(q), q.B.shape
+        scales = np.array([getattr(gp, "_y_train_std", 1.0) for gp in gps]).reshape(-1)
+        lift = np.zeros((N, n, N, m))
+        lift[np.arange(N), :, np.arange(N), :] = q.B * scales
+        factor = np.zeros((0, N * m))
+        if self.gps is not None:  # L_j^-1 k_j(X_train, X) in the columns of nu_j
+            n_train = gps[0].X_train_.shape[0]
+            factor = np.zeros((m, n_train, N, m))
+            for j, gp in enumerate(gps):
+                cross = _coordinate_kernel(gp)(gp.X_train_, q.X)
+                factor[j, :, :, j] = solve_triangular(gp.L_, cross, lower=True)
+            factor = factor.reshape(m * n_train, N * m)
+        mean = self.mean(q)
+        return PathTerms(q.X, None, (None, factor), mean, lift.reshape(N * n, N * m))
+
+    def path_cross(self, a, b):
+        m = len(self.gps) if self.gps is not None else a.factors[1].shape[1] // len(a.X)
+        gps = self.gps if self.gps is not None else [self.prior_gp] * m
+        prior = np.zeros((len(a.X), m, len(b.X), m))
+        for j, gp in enumerate(gps):  # k(X, Y) with Y given: no WhiteKernel part
+            prior[:, j, :, j] = _coordinate_kernel(gp)(a.X, b.X)
+        return prior.reshape(len(a.X) * m, -1) - a.factors[1].T @ b.factors[1]
 
 
 class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):

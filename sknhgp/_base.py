@@ -29,6 +29,7 @@ from ._callables import evaluate_prior_mean, readable, real_array
 from ._constants import fitted_copy, free_constants
 from ._likelihood import unexplained
 from ._noise import _contains_white, white_noise
+from ._paths import PosteriorSample
 from ._posterior import ExactPosterior, FieldPosterior
 from ._sklearn_compat import Interval, StrOptions, _fit_context, _num_samples, check_kernel_bounds
 from ._training import SCALE_RANGE, TrainingData
@@ -623,6 +624,39 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         else:
             samples = mean[:, :, None] + posterior.draws(query, rng, int(n_samples))
         return samples[:, 0, :] if samples.shape[1] == 1 else samples
+
+    def sample_path(self, random_state: RandomState = None) -> PosteriorSample:
+        """One draw of the posterior (or prior) field as a function X -> f(X).
+
+        :meth:`sample_y` draws at points given at once; a path is revealed
+        call by call, each call conditioned on the values returned before, so
+        that an integrator can query it along a trajectory it does not know
+        in advance (see :func:`~sknhgp.rollout_samples`). Every value is
+        admissible, A(x) f(x) = 0, to rounding.
+
+        Parameters
+        ----------
+        random_state : int, RandomState instance or None, default=None
+            Seeds the draw.
+
+        Returns
+        -------
+        path : PosteriorSample
+            ``path(X)`` has the shape of ``predict(X)``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+        >>> from sknhgp import NonholonomicGPRegressor
+        >>> X = np.linspace(0, 1, 10)[:, None]
+        >>> gp = NonholonomicGPRegressor(RBF() + WhiteKernel(1e-2)).fit(X, np.sin(X[:, 0]))
+        >>> path = gp.sample_path(random_state=0)
+        >>> first = path(X[:3])
+        >>> bool(np.allclose(path(X[:3]), first, atol=1e-6))  # one function: the same values
+        True
+        """
+        return PosteriorSample(self, random_state)
 
     def score(self, X: ArrayLike, y: ArrayLike, sample_weight: ArrayLike | None = None) -> float:
         """R^2 of ``predict(X)`` against y, averaged over the outputs (scikit-learn's).

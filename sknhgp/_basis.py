@@ -281,6 +281,22 @@ class DistributionBasis:
         return members @ (members @ weighted).T
 
 
+def concatenate_bases(first, second):
+    """The frames of the points of ``first`` followed by those of ``second``."""
+    coupling = None
+    if first.weighted or second.weighted:
+        coupling = np.concatenate([first.coupling_frames, second.coupling_frames])
+    return DistributionBasis(
+        *(
+            np.concatenate([a, b])
+            for a, b in ((first.rotation, second.rotation), (first.rank, second.rank))
+        ),
+        shared=False,
+        particular=np.concatenate([first.particular, second.particular]),
+        coupling=coupling,
+    )
+
+
 def _coupling(rotation, rank, M):
     """C = (U^T M U)^-1 U^T M in the D_q rows of each rotated frame, zeros elsewhere.
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from ._basis import DistributionBasis, frames
+from ._basis import DistributionBasis, concatenate_bases, frames
 from ._callables import _call, evaluate_prior_mean
 from ._gram import KroneckerGram
 from ._noise import signal_diag, signal_kernel
@@ -91,12 +91,54 @@ class KroneckerCovariance:
         return draws
 
 
+@dataclass
+class PathTerms:
+    """What a sample path keeps of the points it has revealed (see :mod:`._paths`).
+
+    The reduced coordinates h of those points have the covariance
+    ``posterior.path_cross(a, b)`` with those of another set, computed from
+    the ``factors`` that whiten what the data explain; the field there is
+    ``mean + lift @ h``.
+    """
+
+    X: np.ndarray
+    basis: object  # DistributionBasis of the points (None for the adapted GPs)
+    factors: tuple  # (scalar factor or None, reduced factor): see path_factors
+    mean: np.ndarray  # (N', n), the units of y
+    lift: np.ndarray  # (N' n, M'): f - mean = lift @ h, the units of y
+
+    def concat(self, other):
+        """The terms of both sets of points, ``self``'s first."""
+        join = [
+            None if a is None else np.concatenate([a, b], axis=1)
+            for a, b in zip(self.factors, other.factors)
+        ]
+        return PathTerms(
+            np.concatenate([self.X, other.X]),
+            None if self.basis is None else concatenate_bases(self.basis, other.basis),
+            tuple(join),
+            None,  # only the newest points are lifted
+            None,
+        )
+
+
 class LatentPosterior:
     """Posterior of the unprojected latent g: mean k(x, support) weights, and the
     covariance corrections that the subclasses know how to whiten."""
 
+    explained_sign = -1.0  # the data's part of Cov(h): subtracted (exact) or added (sparse)
+
     def __init__(self, kernel, support, weights):
         self.kernel, self.support, self.weights = kernel, support, weights
+
+    def path_cross(self, a, b):
+        """Cov(h(X_a), h(X_b)) of the reduced coordinates of two sets of points,
+        from their :meth:`path_factors`: gram(k - S_a^T S_b) -/+ F_a^T F_b."""
+        K = _cross(self.kernel, a.X, b.X)  # k(X, Y) with Y given: no WhiteKernel part
+        (scalar_a, reduced_a), (scalar_b, reduced_b) = a.factors, b.factors
+        if scalar_a is not None:
+            K = K - scalar_a.T @ scalar_b
+        return a.basis.gram(K, b.basis) + self.explained_sign * (reduced_a.T @ reduced_b)
 
     def mean(self, X, basis):
         """The projected posterior mean P(x) E[g(x)], (N', n), normalised units."""
@@ -160,6 +202,13 @@ class ExactPosterior(LatentPosterior):
         lam, Q = np.linalg.eigh(TT)
         return Q.T @ frame, lam
 
+    def path_factors(self, X, basis):
+        """(None, V), V = L^-1 Cov(z, h(X)) in reduced form: Cov(h, h') = gram(k) - V^T V'."""
+        if self.support.shape[0] == 0:  # the prior
+            return None, np.zeros((0, basis.n_reduced))
+        cross = _cross(self.kernel, X, self.support)
+        return None, self.gram.whiten(basis.gram(cross, self.basis).T)
+
     def variance(self, X, basis):
         T = self.gram.scalar_cross(basis)
         k_diag = signal_diag(self.kernel, X)
@@ -196,6 +245,12 @@ class SparsePosterior(LatentPosterior):
         super().__init__(kernel, Z, beta)
         self.L_uu, self.L_sigma = L_uu, L_sigma
         self.width = beta.size  # M_u n rows of L_Sigma
+
+    explained_sign = 1.0
+
+    def path_factors(self, X, basis):
+        """(R, E): Cov(h, h') = gram(k - R^T R') + E^T E'."""
+        return self._factors(X, basis)
 
     def _factors(self, X, basis):
         K_ux = _cross(self.kernel, self.support, X)
@@ -299,6 +354,16 @@ class FieldPosterior:
             dense = cov.dense().reshape(n_points, n, n_points, n)
             blocks = np.stack([dense[:, a, :, a] for a in range(n)], axis=2)
         return blocks * np.broadcast_to(self.scale, (q.basis.n_outputs,)) ** 2
+
+    def path_terms(self, q):
+        """The :class:`PathTerms` of the query points, for a sample path."""
+        basis = q.basis
+        lift = basis.lift(np.eye(basis.n_reduced)) * np.reshape(self.scale, (1, -1, 1))
+        factors = self.latent.path_factors(q.X, basis)
+        return PathTerms(q.X, basis, factors, self.mean(q), lift.reshape(-1, basis.n_reduced))
+
+    def path_cross(self, a, b):
+        return self.latent.path_cross(a, b)
 
     def draws(self, q, rng, n_samples):
         """Zero-mean draws of f, (N', n, n_samples), in the units of y."""

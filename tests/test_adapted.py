@@ -39,6 +39,24 @@ def test_is_independent_gps_on_adapted_coordinates():
     assert gp.kernels_[0] != gp.kernels_[1]  # own hyperparameters per coordinate
 
 
+@pytest.mark.parametrize("normalize_y", [False, True])
+def test_std_is_the_latent_fields_without_the_coordinates_white_noise(normalize_y):
+    """scikit-learn's std of each coordinate includes its WhiteKernel; the field's does not."""
+    X, y, X_test = data()
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-2)
+    gp = AdaptedCoordinatesGPRegressor(
+        kernel, basis=DISK.basis, normalize_y=normalize_y, random_state=0
+    ).fit(X, y)
+    B = DISK.basis(X_test)
+    expected = np.zeros((len(X_test), 4))
+    for j, fitted in enumerate(gp.estimators_):
+        noisy = fitted.predict(X_test, return_std=True)[1] ** 2
+        white = fitted.kernel_.k2.noise_level * fitted._y_train_std**2
+        assert white > 1e-3 * noisy.min()  # the noise is a visible part of the std
+        expected += B[:, :, j] ** 2 * (noisy - white)[:, None]
+    np.testing.assert_allclose(gp.predict(X_test, return_std=True)[1], np.sqrt(expected))
+
+
 def test_mean_std_cov_and_samples_are_consistent_and_admissible():
     X, y, X_test = data()
     gp = AdaptedCoordinatesGPRegressor(

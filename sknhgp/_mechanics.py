@@ -59,6 +59,19 @@ def _learnable_index(estimator, name):
     return estimator.learnable.index(name)
 
 
+def smooth_commands(t, centre, amplitude, random_state=None):
+    """Smooth random inputs on the times t, shape (n_times, p): each input the
+    mean of three sinusoids of random frequency in (0.2, 1.5) and phase, about
+    ``centre`` and within ``amplitude``."""
+    rng = check_random_state(random_state)
+    t = np.asarray(t, dtype=float)[:, None]
+    p = len(centre)
+    frequencies = rng.uniform(0.2, 1.5, (3, p))
+    phases = rng.uniform(0, 2 * np.pi, (3, p))
+    waves = np.sin(t[:, :, None] * frequencies.T[None] + phases.T[None]).mean(axis=2)
+    return np.asarray(centre) + np.asarray(amplitude) * waves
+
+
 def _rolling_disk_constraint(X, radius):
     """(A, b) of the rolling disk at states X = (x, y, phi, theta, x', y', phi', theta')."""
     phi, phi_dot, theta_dot = X[:, 2], X[:, 6], X[:, 7]
@@ -512,6 +525,132 @@ class SecondOrderRollingDisk(SecondOrderSystem):
             "axle_ratio": self.axle_inertia / self.mass,
         }
         return RollingDiskMassMatrix(**{**ratios, **params})
+
+
+class TorqueDrivenRollingDisk(SecondOrderRollingDisk):
+    r"""The vertical rolling disk driven by steering and drive torques it is commanded.
+
+    The inputs are the commanded torques u = (tau_phi, tau_theta), applied
+    through actuators of unknown gains, and the model of the disk is
+    X = [q, v, u] -> q'' (width 10):
+
+    .. math::
+        \tau = (0,\ 0,\ g_\varphi u_\varphi,\ g_\theta u_\theta),
+
+    with the friction F of :class:`SecondOrderRollingDisk`, which the nominal
+    model (unit gains, no friction) lacks. The acceleration is affine in u
+    for fixed (q, v): q'' = a_0(q, v) + sum_j u_j a_j(q), each a_j = P_M M^-1
+    g_j e_j admissible for the acceleration constraint A q'' = 0 (the part b
+    of the constraint lies in a_0). ``constraint``, ``mass_matrix`` and
+    ``basis`` read the state columns, so they apply to X = [q, v, u].
+    Training and test trajectories are driven by smooth random torques.
+
+    Parameters
+    ----------
+    gains : pair of float, default=(0.8, 1.2)
+        Gains of the steering and drive actuators.
+    radius, mass, vertical_inertia, axle_inertia, drag, turn_damping, rolling_resistance
+        As :class:`SecondOrderRollingDisk`.
+    **protocol
+        Keyword only, as :class:`SecondOrderRollingDisk` (state and velocity
+        perturbations are not used: the states are those the commands drove);
+        the defaults sample three 20 s trajectories at rest starts.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.systems import TorqueDrivenRollingDisk
+    >>> disk = TorqueDrivenRollingDisk()
+    >>> X, y = disk.training_data(random_state=0)
+    >>> X.shape, y.shape  # X = [q, v, tau_phi, tau_theta]
+    ((120, 10), (120, 4))
+    >>> A, b = disk.constraint(X)
+    >>> bool(np.allclose(np.einsum("ikn,in->ik", A, disk.acceleration(X)), b))
+    True
+    """
+
+    inputs = ("tau_phi", "tau_theta")
+    command_centre = (0.0, 0.3)
+    command_amplitude = (0.1, 0.3)
+
+    def __init__(
+        self,
+        gains=(0.8, 1.2),
+        radius=1.0,
+        mass=1.0,
+        vertical_inertia=0.25,
+        axle_inertia=0.5,
+        drag=0.2,
+        turn_damping=0.1,
+        rolling_resistance=0.1,
+        **protocol,
+    ):
+        self.gains = gains
+        protocol.setdefault(
+            "initial_conditions",
+            (
+                (0, 0, 0.2, 0.1, 0, 0, 0, 0),
+                (1, 0, -0.6, 0.4, 0, 0, 0, 0),
+                (0, 1, 0.8, -0.5, 0, 0, 0, 0),
+            ),
+        )
+        protocol.setdefault("test_initial_condition", (0, 0, 0, 0, 0, 0, 0, 0))
+        super().__init__(
+            radius,
+            mass,
+            vertical_inertia,
+            axle_inertia,
+            drag,
+            turn_damping,
+            rolling_resistance,
+            **protocol,
+        )
+
+    def _torques(self, X, gains):
+        u = np.asarray(X, dtype=float)[:, 2 * self.n_coordinates :]
+        zero = np.zeros(len(u))
+        return np.stack([zero, zero, gains[0] * u[:, 0], gains[1] * u[:, 1]], axis=1)
+
+    def actuation(self, X):
+        return self._torques(X, self.gains)
+
+    def nominal_free_acceleration(self, X):
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        return np.linalg.solve(self.mass_matrix(X), self._torques(X, (1.0, 1.0))[..., None])[..., 0]
+
+    def commands(self, t, random_state=None):
+        """Smooth random torques on the times t, shape (n_times, 2): steering about
+        0 within 0.1, drive about 0.3 within 0.3 (see :func:`smooth_commands`)."""
+        return smooth_commands(t, self.command_centre, self.command_amplitude, random_state)
+
+    def _driven(self, start, t, rng):
+        u = self.commands(t, rng)
+        return rollout_second_order(self.acceleration, start, t, control=u), u
+
+    def training_data(self, random_state=None):
+        """Noisy q'' at states and torques along trajectories driven by random torques.
+
+        Returns
+        -------
+        X : ndarray of shape (n_train, 2n + 2)
+            States and the torques commanded there, [q, v, u].
+        y : ndarray of shape (n_train, n)
+            Observed accelerations q''(X) + noise.
+        """
+        rng = check_random_state(random_state)
+        starts = self._admissible(np.atleast_2d(self.initial_conditions), "initial_conditions")
+        t = self.time_grid(self.train_horizon)
+        pool = np.concatenate([np.hstack(self._driven(start, t, rng)) for start in starts])
+        X = pool[rng.choice(len(pool), self.n_train, replace=False)]
+        noise = self.noise * rng.standard_normal((self.n_train, self.n_coordinates))
+        return X, self.acceleration(X) + noise
+
+    def test_trajectory(self):
+        """The true trajectory under fixed test torques: (t, torques, states (n_times, 2n))."""
+        start = self._admissible(self.test_initial_condition, "test_initial_condition")
+        t = self.time_grid(self.test_horizon)
+        states, u = self._driven(start, t, check_random_state(12345))
+        return t, u, states
 
 
 class SecondOrderUnicycle(SecondOrderSystem):

@@ -255,23 +255,29 @@ class _Inputs:
 
 
 class _SecondOrderField:
-    """The first-order field X = (q, v) -> (v, acceleration(X)), picklable."""
+    """The first-order field X = (q, v[, u]) -> (v, acceleration(X)), picklable."""
 
-    def __init__(self, acceleration):
-        self.acceleration = acceleration
+    def __init__(self, acceleration, n):
+        self.acceleration, self.n = acceleration, n
 
     def __call__(self, X):
-        n = X.shape[1] // 2
+        n = self.n
         # the velocity is read before the acceleration can write into X
-        velocity = X[:, n:].copy()
+        velocity = X[:, n : 2 * n].copy()
         acceleration = _check_velocity(self.acceleration(X), "acceleration", X, n)
         return np.hstack([velocity, acceleration])
 
 
 def rollout_second_order(
-    acceleration: Field, X0: ArrayLike, t_eval: ArrayLike, **solve_ivp_options: Any
+    acceleration: Field,
+    X0: ArrayLike,
+    t_eval: ArrayLike,
+    *,
+    control: Any = None,
+    **solve_ivp_options: Any,
 ) -> Array:
-    """Trajectories of q'' = acceleration(q, q') from one or several states.
+    """Trajectories of q'' = acceleration(q, q'), or q'' = acceleration(q, q', u)
+    with inputs, from one or several states.
 
     The first-order system q' = v, v' = acceleration(X) on the state
     X = (q, v), integrated by :func:`rollout`: one vectorised call
@@ -290,6 +296,10 @@ def rollout_second_order(
     t_eval : array-like of shape (n_times,)
         At least two finite, strictly increasing times, starting at the
         initial time.
+    control : callable or array-like, default=None
+        Inputs u (torques, forces) appended to the state: ``acceleration`` is
+        then called on X = [q, v, u]. A policy ``control(t, X) -> U`` of the
+        states (q, v), or a sequence on ``t_eval``, as in :func:`rollout`.
     **solve_ivp_options
         ``method``, ``rtol``, ``atol`` (defaults "RK45", 1e-8, 1e-10) and
         further options of :func:`scipy.integrate.solve_ivp`, through
@@ -324,10 +334,11 @@ def rollout_second_order(
     if not callable(acceleration):
         raise TypeError(f"acceleration must be callable, X -> Y; got {type(acceleration).__name__}")
     return _rollout(
-        _SecondOrderField(acceleration),
+        _SecondOrderField(acceleration, X0.shape[-1] // 2),
         X0,
         t_eval,
         name="acceleration",
         start_name="X0",
+        control=control,
         **solve_ivp_options,
     )

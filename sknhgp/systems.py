@@ -31,8 +31,10 @@ from ._mechanics import (
     SecondOrderRollingDisk,
     SecondOrderSystem,
     SecondOrderUnicycle,
+    TorqueDrivenRollingDisk,
     UnicycleConstraint,
     UnicycleMassMatrix,
+    smooth_commands,
 )
 from ._rollout import rollout, time_grid
 from ._typing import Array, ArrayLike, RandomState
@@ -44,9 +46,12 @@ __all__ = [
     "ChaplyginSleigh",
     "KinematicCar",
     "NonholonomicIntegrator",
+    "CommandedSystem",
     "CommandedUnicycle",
+    "CommandedCar",
     "SecondOrderSystem",
     "SecondOrderRollingDisk",
+    "TorqueDrivenRollingDisk",
     "SecondOrderUnicycle",
     "RollingDiskConstraint",
     "RollingDiskMassMatrix",
@@ -583,31 +588,33 @@ class NonholonomicIntegrator(_Planar):
         return self.epsilon * np.stack([np.sin(y) - 0.3 * x, np.cos(x) * 0.5 - 0.3 * y], 1)
 
 
-class CommandedUnicycle:
-    r"""A unicycle driven by speed and turn-rate commands: q' = f(q, u).
+class CommandedSystem:
+    r"""Base class: a kinematic system driven by commands, q' = f(q, u).
 
-    The state is q = (x, y, phi), the input u = (v, w), and the model of a
-    real robot is X = [q, u] -> q', with actuators of unknown gains and a
-    drift:
+    The model of a real robot is X = [q, u] -> q', with actuators of unknown
+    gains and a drift the nominal model lacks:
 
     .. math::
-        f(q, u) = B(q) \big(\mathrm{gains} \odot u + \varepsilon\,
-        (\cos\varphi, \sin x)\big), \quad
-        B(q) = \begin{bmatrix} \cos\varphi & 0 \\ \sin\varphi & 0 \\
-        0 & 1 \end{bmatrix}.
+        f(q, u) = B(q) \big(\mathrm{gains} \odot u + \varepsilon\, d(q)\big),
 
-    The nominal model has unit gains and no drift. ``constraint(X)`` and
-    ``basis(X)`` read the state columns, so they apply to X = [q, u] (or to
-    q alone). Training data come from trajectories driven by smooth random
-    commands (a sum of sinusoids per input), sampled at random.
+    admissible for every u since B(q) spans D_q. The nominal model has unit
+    gains and no drift. ``constraint(X)`` and ``basis(X)`` read the state
+    columns, so they apply to X = [q, u] (or to q alone). Training data come
+    from trajectories driven by smooth random commands (a sum of sinusoids
+    per input about ``command_centre``, within ``command_amplitude``),
+    sampled at random.
+
+    A subclass gives ``coordinates``, ``inputs``, ``angles``,
+    ``command_centre``, ``command_amplitude`` and the methods ``constraint``,
+    ``basis`` and ``drift``, each reading the state columns of X.
 
     Parameters
     ----------
-    gains : pair of float, default=(0.8, 1.3)
-        Gains of the speed and turn-rate actuators.
-    epsilon : float, default=0.1
+    gains : sequence of float
+        Gains of the actuators, one per input.
+    epsilon : float
         Size of the drift.
-    initial_conditions : array-like of shape (n_trajectories, 3)
+    initial_conditions : array-like of shape (n_trajectories, n)
         Starts of the training trajectories.
     dt, train_horizon, n_train, noise
         Time step, length of each training trajectory, number of training
@@ -615,6 +622,145 @@ class CommandedUnicycle:
         the observation noise on q'.
     test_initial_condition, test_horizon
         Start and length of the test trajectory.
+    """
+
+    coordinates: tuple[str, ...] = ()
+    inputs: tuple[str, ...] = ()
+    angles: tuple[int, ...] = ()
+    command_centre: tuple[float, ...] = ()
+    command_amplitude: tuple[float, ...] = ()
+
+    def __init__(
+        self,
+        gains,
+        epsilon,
+        initial_conditions,
+        dt,
+        train_horizon,
+        n_train,
+        noise,
+        test_initial_condition,
+        test_horizon,
+    ):
+        self.gains = gains
+        self.epsilon = epsilon
+        self.initial_conditions = initial_conditions
+        self.dt = dt
+        self.train_horizon = train_horizon
+        self.n_train = n_train
+        self.noise = noise
+        self.test_initial_condition = test_initial_condition
+        self.test_horizon = test_horizon
+
+    @property
+    def n_coordinates(self) -> int:
+        return len(self.coordinates)
+
+    def _states(self, X):
+        return np.atleast_2d(np.asarray(X, dtype=float))[:, : self.n_coordinates]
+
+    def constraint(self, X: ArrayLike) -> Array:
+        """A(q) of shape (n_samples, k, n), from the state columns of X."""
+        raise NotImplementedError
+
+    def basis(self, X: ArrayLike) -> Array:
+        """B(q) of shape (n_samples, n, m), from the state columns of X."""
+        raise NotImplementedError
+
+    def drift(self, q: Array) -> Array:
+        """d(q) of shape (n_samples, m), the drift in the coordinates of B."""
+        raise NotImplementedError
+
+    def _velocity(self, X, gains, epsilon):
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        n = self.n_coordinates
+        q, u = X[:, :n], X[:, n : n + len(self.inputs)]
+        nu = np.asarray(gains, dtype=float) * u + epsilon * self.drift(q)
+        return np.einsum("inm,im->in", self.basis(q), nu)
+
+    def field(self, X: ArrayLike) -> Array:
+        """The true f(q, u) at X = [q, u], shape (n_samples, n)."""
+        return self._velocity(X, self.gains, self.epsilon)
+
+    def nominal_field(self, X: ArrayLike) -> Array:
+        """The nominal model: unit gains, no drift."""
+        return self._velocity(X, np.ones(len(self.inputs)), 0.0)
+
+    def time_grid(self, horizon: float) -> Array:
+        return time_grid(horizon, self.dt)
+
+    def commands(self, t: ArrayLike, random_state: RandomState = None) -> Array:
+        """Smooth random commands on the times t, shape (n_times, p): each input a
+        mean of three sinusoids about ``command_centre``, within ``command_amplitude``."""
+        return smooth_commands(t, self.command_centre, self.command_amplitude, random_state)
+
+    def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:
+        """Noisy observations of f at states and commands along driven trajectories.
+
+        Returns
+        -------
+        X : ndarray of shape (n_train, n + p)
+            States and the commands applied there, [q, u].
+        y : ndarray of shape (n_train, n)
+            Observed velocities f(q, u) + noise.
+        """
+        rng = check_random_state(random_state)
+        _, trajectories = self.logs(random_state=rng)
+        pool = np.concatenate([np.hstack([q, u]) for q, u in trajectories])
+        X = pool[rng.choice(len(pool), self.n_train, replace=False)]
+        return X, self.field(X) + self.noise * rng.standard_normal((len(X), self.n_coordinates))
+
+    def logs(self, random_state: RandomState = None) -> tuple[Array, list]:
+        """The true training trajectories under random commands, as a robot logs them.
+
+        Returns
+        -------
+        t : ndarray of shape (n_times,)
+            The time grid of every trajectory.
+        trajectories : list of (q, u)
+            For each start, the states q (n_times, n) and the commands u
+            (n_times, p) applied.
+        """
+        rng = check_random_state(random_state)
+        t = self.time_grid(self.train_horizon)
+        trajectories = []
+        for start in np.atleast_2d(np.asarray(self.initial_conditions, dtype=float)):
+            u = self.commands(t, rng)
+            trajectories.append((rollout(self.field, start, t, control=u), u))
+        return t, trajectories
+
+    def test_trajectory(self) -> tuple[Array, Array, Array]:
+        """The true trajectory under fixed test commands: (t, commands, states)."""
+        t = self.time_grid(self.test_horizon)
+        u = self.commands(t, random_state=12345)
+        q = rollout(self.field, np.asarray(self.test_initial_condition, float), t, control=u)
+        return t, u, q
+
+
+class CommandedUnicycle(CommandedSystem):
+    r"""A unicycle driven by speed and turn-rate commands: q' = f(q, u).
+
+    The state is q = (x, y, phi), the input u = (v, w):
+
+    .. math::
+        f(q, u) = B(q) \big(\mathrm{gains} \odot u + \varepsilon\,
+        (\cos\varphi, \sin x)\big), \quad
+        B(q) = \begin{bmatrix} \cos\varphi & 0 \\ \sin\varphi & 0 \\
+        0 & 1 \end{bmatrix}.
+
+    Commands: speed in (0.2, 1.2), turn rate in (-1, 1). See
+    :class:`CommandedSystem`.
+
+    Parameters
+    ----------
+    gains : pair of float, default=(0.8, 1.3)
+        Gains of the speed and turn-rate actuators.
+    epsilon : float, default=0.1
+        Size of the drift.
+    initial_conditions, dt, train_horizon, n_train, noise, test_initial_condition, test_horizon
+        Keyword only: three 10 s training trajectories at dt = 0.05, 120
+        samples with noise 0.03, and a 10 s test from (0, 0, 0.3). See
+        :class:`CommandedSystem`.
 
     Examples
     --------
@@ -631,6 +777,8 @@ class CommandedUnicycle:
     coordinates = ("x", "y", "phi")
     inputs = ("v", "w")
     angles = (2,)
+    command_centre = (0.7, 0.0)
+    command_amplitude = (0.5, 1.0)
 
     def __init__(
         self,
@@ -645,74 +793,118 @@ class CommandedUnicycle:
         test_initial_condition=(0, 0, 0.3),
         test_horizon=10.0,
     ):
-        self.gains = gains
-        self.epsilon = epsilon
-        self.initial_conditions = initial_conditions
-        self.dt = dt
-        self.train_horizon = train_horizon
-        self.n_train = n_train
-        self.noise = noise
-        self.test_initial_condition = test_initial_condition
-        self.test_horizon = test_horizon
+        super().__init__(
+            gains,
+            epsilon,
+            initial_conditions,
+            dt,
+            train_horizon,
+            n_train,
+            noise,
+            test_initial_condition,
+            test_horizon,
+        )
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) = [sin phi, -cos phi, 0] of shape (n_samples, 1, 3), from the state columns."""
-        return _no_side_slip(np.asarray(X, dtype=float)[:, 2])
+        return _no_side_slip(self._states(X)[:, 2])
 
     def basis(self, X: ArrayLike) -> Array:
         """B(q) of shape (n_samples, 3, 2): drive along the heading, turn in place."""
-        return _drive_and_turn(np.asarray(X, dtype=float)[:, 2])
+        return _drive_and_turn(self._states(X)[:, 2])
 
-    def _velocity(self, X, gains, epsilon):
-        X = np.atleast_2d(np.asarray(X, dtype=float))
-        q, u = X[:, :3], X[:, 3:5]
-        drift = epsilon * np.stack([np.cos(q[:, 2]), np.sin(q[:, 0])], axis=1)
-        return np.einsum("inm,im->in", self.basis(q), np.asarray(gains) * u + drift)
+    def drift(self, q: Array) -> Array:
+        return np.stack([np.cos(q[:, 2]), np.sin(q[:, 0])], axis=1)
 
-    def field(self, X: ArrayLike) -> Array:
-        """The true f(q, u) at X = [q, u], shape (n_samples, 3)."""
-        return self._velocity(X, self.gains, self.epsilon)
 
-    def nominal_field(self, X: ArrayLike) -> Array:
-        """The nominal model: unit gains, no drift."""
-        return self._velocity(X, (1.0, 1.0), 0.0)
+class CommandedCar(CommandedSystem):
+    r"""A front-wheel-drive kinematic car driven by speed and steering-rate commands.
 
-    def time_grid(self, horizon: float) -> Array:
-        return time_grid(horizon, self.dt)
+    The state is q = (x, y, theta, psi) (rear axle, heading, steering angle)
+    of :class:`KinematicCar`, the input u = (v, w): v the front wheel's speed,
+    w the steering rate. Neither wheel slips sideways (k = 2), and
 
-    def commands(self, t: ArrayLike, random_state: RandomState = None) -> Array:
-        """Smooth random commands on the times t: speed in (0.2, 1.2), turn rate in (-1, 1)."""
-        rng = check_random_state(random_state)
-        t = np.asarray(t, dtype=float)[:, None]
-        frequencies = rng.uniform(0.2, 1.5, (3, 2))
-        phases = rng.uniform(0, 2 * np.pi, (3, 2))
-        waves = np.sin(t[:, :, None] * frequencies.T[None] + phases.T[None]).mean(axis=2)
-        return np.stack([0.7 + 0.5 * waves[:, 0], waves[:, 1]], axis=1)
+    .. math::
+        f(q, u) = B(q) \big(\mathrm{gains} \odot u + \varepsilon\,
+        (\cos\theta, -\psi)\big), \quad
+        B(q) = \begin{bmatrix} L\cos\psi\cos\theta & 0 \\
+        L\cos\psi\sin\theta & 0 \\ \sin\psi & 0 \\ 0 & 1 \end{bmatrix}
+        \Big/ L\ \text{(drive column)},
 
-    def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:
-        """Noisy observations of f at states and commands along driven trajectories.
+    the drive column being the motion of a unit front-wheel speed. The drift
+    is a speed bias along the heading and a self-centring steering. Commands:
+    speed in (0.2, 1.2), steering rate in (-0.6, 0.6).
 
-        Returns
-        -------
-        X : ndarray of shape (n_train, 5)
-            States and the commands applied there, [x, y, phi, v, w].
-        y : ndarray of shape (n_train, 3)
-            Observed velocities f(q, u) + noise.
-        """
-        rng = check_random_state(random_state)
-        t = self.time_grid(self.train_horizon)
-        samples = []
-        for start in np.asarray(self.initial_conditions, dtype=float):
-            u = self.commands(t, rng)
-            q = rollout(self.field, start, t, control=u)
-            samples.append(np.hstack([q, u]))
-        pool = np.vstack(samples)
-        X = pool[rng.choice(len(pool), self.n_train, replace=False)]
-        return X, self.field(X) + self.noise * rng.standard_normal((len(X), 3))
+    Parameters
+    ----------
+    gains : pair of float, default=(0.85, 1.25)
+        Gains of the speed and steering actuators.
+    epsilon : float, default=0.15
+        Size of the drift.
+    length : float, default=1.0
+        Wheelbase L.
+    initial_conditions, dt, train_horizon, n_train, noise, test_initial_condition, test_horizon
+        Keyword only: three 10 s training trajectories at dt = 0.05, 150
+        samples with noise 0.03, and a 10 s test from (0, 0, 0.3, 0). See
+        :class:`CommandedSystem`.
 
-    def test_trajectory(self) -> tuple[Array, Array, Array]:
-        """The true trajectory under fixed test commands: (t, commands, states)."""
-        t = self.time_grid(self.test_horizon)
-        u = self.commands(t, random_state=12345)
-        q = rollout(self.field, np.asarray(self.test_initial_condition, float), t, control=u)
-        return t, u, q
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.systems import CommandedCar
+    >>> car = CommandedCar()
+    >>> X, y = car.training_data(random_state=0)
+    >>> X.shape, y.shape  # X = [x, y, theta, psi, v, w]
+    ((150, 6), (150, 4))
+    >>> bool(np.abs(np.einsum("ikn,in->ik", car.constraint(X), car.field(X))).max() < 1e-12)
+    True
+    """
+
+    coordinates = ("x", "y", "theta", "psi")
+    inputs = ("v", "w")
+    angles = (2, 3)
+    command_centre = (0.7, 0.0)
+    command_amplitude = (0.5, 0.6)
+
+    def __init__(
+        self,
+        gains=(0.85, 1.25),
+        epsilon=0.15,
+        length=1.0,
+        *,
+        initial_conditions=((0, 0, 0, 0), (0.5, -0.5, 1.5, 0.2), (-0.5, 0.5, -1.5, -0.2)),
+        dt=0.05,
+        train_horizon=10.0,
+        n_train=150,
+        noise=0.03,
+        test_initial_condition=(0, 0, 0.3, 0),
+        test_horizon=10.0,
+    ):
+        self.length = length
+        super().__init__(
+            gains,
+            epsilon,
+            initial_conditions,
+            dt,
+            train_horizon,
+            n_train,
+            noise,
+            test_initial_condition,
+            test_horizon,
+        )
+
+    def _car(self):
+        return KinematicCar(length=self.length)
+
+    def constraint(self, X: ArrayLike) -> Array:
+        """A(q) of :class:`KinematicCar`, shape (n_samples, 2, 4), from the state columns."""
+        return self._car().constraint(self._states(X))
+
+    def basis(self, X: ArrayLike) -> Array:
+        """B(q) of shape (n_samples, 4, 2): a unit front-wheel speed, and steering."""
+        B = self._car().basis(self._states(X))
+        B[:, :, 0] /= self.length
+        return B
+
+    def drift(self, q: Array) -> Array:
+        return np.stack([np.cos(q[:, 2]), -q[:, 3]], axis=1)

@@ -6,9 +6,9 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import violation
-from sknhgp import NonholonomicGPRegressor, rollout
+from sknhgp import NonholonomicGPRegressor, rollout, rollout_second_order
 from sknhgp.kernels import ActiveDims, control_affine_kernel
-from sknhgp.systems import CommandedUnicycle, Unicycle
+from sknhgp.systems import CommandedCar, CommandedUnicycle, TorqueDrivenRollingDisk, Unicycle
 
 UNICYCLE = Unicycle()
 GAINS = np.array([0.8, 1.3])  # the actuators' unknown gains
@@ -125,3 +125,79 @@ def test_bad_controls_are_named():
         rollout(integrator, [0.0, 0.0], t, control=lambda t, Q: np.zeros(3))
     with pytest.raises(ValueError, match="input_dims"):
         control_affine_kernel(RBF(), [])
+
+
+def affine_and_admissible(predict, states, inputs_a, inputs_b, constraint):
+    """The model is affine in u at fixed states, and A f = b for every u."""
+
+    def f(u):
+        return predict(np.hstack([states, u]))
+
+    np.testing.assert_allclose(
+        f(inputs_a) + f(inputs_b) - f(0 * inputs_a), f(inputs_a + inputs_b), atol=1e-9
+    )
+    for u in (inputs_a, inputs_b, 10 * inputs_a):
+        value = constraint(np.hstack([states, u]))
+        A, b = value if isinstance(value, tuple) else (value, 0.0)
+        residual = np.einsum("ikn,in->ik", A, f(u)) - b
+        assert np.abs(residual).max() < 1e-9 * (1 + np.abs(f(u)).max())
+
+
+def test_a_commanded_car_learned_from_its_log_tracks_the_test_commands():
+    car = CommandedCar()
+    X, y = car.training_data(random_state=0)
+    assert X.shape == (150, 6) and y.shape == (150, 4)
+    assert violation(car.constraint(X), car.field(X)) < 1e-12
+    kernel = control_affine_kernel(C(1.0) * ActiveDims(RBF([1.0] * 4), [0, 1, 2, 3]), [4, 5])
+    gp = NonholonomicGPRegressor(
+        kernel + WhiteKernel(1e-3), constraint=car.constraint, normalize_y=True
+    ).fit(X, y)
+    rng = np.random.default_rng(1)
+    affine_and_admissible(
+        gp.predict, X[:20, :4], rng.normal(size=(20, 2)), rng.normal(size=(20, 2)), car.constraint
+    )
+    t, u, truth = car.test_trajectory()
+    learned = rollout(gp.predict, truth[0], t, control=u)
+    nominal = rollout(car.nominal_field, truth[0], t, control=u)
+
+    def planar(q):
+        return np.linalg.norm(q[:, :2] - truth[:, :2], axis=1).mean()
+
+    assert planar(learned) < 0.5 * planar(nominal)  # measured 0.165 against 0.503
+
+
+def test_a_torque_driven_disk_is_learned_at_the_acceleration_level():
+    disk = TorqueDrivenRollingDisk()
+    X, y = disk.training_data(random_state=0)
+    assert X.shape == (120, 10) and y.shape == (120, 4)
+    A, b = disk.constraint(X)
+    np.testing.assert_allclose(np.einsum("ikn,in->ik", A, disk.acceleration(X)), b, atol=1e-12)
+    # q'' = a_0(q, v) + sum_j u_j a_j(q): the drift reads phi and v, the inputs' fields phi
+    kernel = control_affine_kernel(C(1.0) * ActiveDims(RBF([1.0] * 5), [2, 4, 5, 6, 7]), [8, 9])
+    gp = NonholonomicGPRegressor(
+        kernel + WhiteKernel(1e-3),
+        constraint=disk.constraint,
+        metric=disk.mass_matrix,
+        prior_mean=disk.nominal_acceleration,
+    ).fit(X, y)
+    rng = np.random.default_rng(1)
+    affine_and_admissible(
+        gp.predict, X[:20, :8], rng.normal(size=(20, 2)), rng.normal(size=(20, 2)), disk.constraint
+    )
+    t, u, truth = disk.test_trajectory()
+    learned = rollout_second_order(gp.predict, truth[0], t, control=u)
+    nominal = rollout_second_order(disk.nominal_acceleration, truth[0], t, control=u)
+
+    def planar(X):
+        return np.linalg.norm(X[:, :2] - truth[:, :2], axis=1).mean()
+
+    assert planar(learned) < 0.5 * planar(nominal)  # measured 0.62 against 4.35
+
+
+def test_rollout_second_order_with_a_force_policy():
+    # a unit mass pushed by u = -q - v (a damped oscillator): q'' = u
+    push = lambda X: X[:, 2:]  # noqa: E731  X = [q, v, u]
+    t = np.linspace(0, 5, 51)
+    X = rollout_second_order(push, [1.0, 0.0], t, control=lambda t, X: -X[:, :1] - X[:, 1:])
+    reference = rollout_second_order(lambda X: -X[:, :1] - X[:, 1:], [1.0, 0.0], t)
+    np.testing.assert_allclose(X, reference, atol=1e-8)

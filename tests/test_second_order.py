@@ -278,7 +278,7 @@ def test_rollout_keeps_the_constraint_and_matches_solve_ivp(name):
 
 def test_rollout_field_pickles():
     system = SYSTEMS["unicycle"]
-    field = _SecondOrderField(system.acceleration)
+    field = _SecondOrderField(system.acceleration, 3)
     X = admissible_states(system, n=5)
     copy = pickle.loads(pickle.dumps(field))
     np.testing.assert_array_equal(copy(X), field(X))

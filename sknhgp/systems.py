@@ -622,6 +622,29 @@ class CommandedSystem:
         the observation noise on q'.
     test_initial_condition, test_horizon
         Start and length of the test trajectory.
+
+    Examples
+    --------
+    Brockett's integrator driven by two velocity commands, with a drift:
+
+    >>> import numpy as np
+    >>> from sknhgp.systems import CommandedSystem
+    >>> class Brockett(CommandedSystem):
+    ...     coordinates, inputs, angles = ("x", "y", "z"), ("u1", "u2"), ()
+    ...     command_centre, command_amplitude = (0.0, 0.0), (1.0, 1.0)
+    ...     def constraint(self, X):
+    ...         x, y = self._states(X)[:, 0], self._states(X)[:, 1]
+    ...         return np.stack([y, -x, np.ones_like(x)], 1)[:, None, :]
+    ...     def basis(self, X):
+    ...         x, y = self._states(X)[:, 0], self._states(X)[:, 1]
+    ...         one, zero = np.ones_like(x), np.zeros_like(x)
+    ...         return np.stack([np.stack([one, zero, -y], 1), np.stack([zero, one, x], 1)], 2)
+    ...     def drift(self, q):
+    ...         return 0.2 * np.stack([np.cos(q[:, 2]), np.sin(q[:, 2])], 1)
+    >>> robot = Brockett((1.1, 0.9), 0.1, [(0, 0, 0)], 0.05, 5.0, 50, 0.01, (0, 0, 0), 5.0)
+    >>> X, y = robot.training_data(random_state=0)
+    >>> X.shape, y.shape
+    ((50, 5), (50, 3))
     """
 
     coordinates: tuple[str, ...] = ()

@@ -135,6 +135,14 @@ class _AdaptedPosterior:
         mean = self.mean(q)
         return PathTerms(q.X, None, (None, factor), mean, lift.reshape(N * n, N * m))
 
+    def prior_variance(self, q):
+        """The largest prior variance of a coordinate (normalised units) at the query points."""
+        return max(
+            float(np.max(_coordinate_kernel(gp).diag(q.X), initial=0.0))
+            - white_noise(_coordinate_kernel(gp))[0]
+            for gp in self._gps(q)
+        )
+
     def path_cross(self, a, b):
         m = len(self.gps) if self.gps is not None else a.factors[1].shape[1] // len(a.X)
         gps = self.gps if self.gps is not None else [self.prior_gp] * m

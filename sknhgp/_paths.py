@@ -103,6 +103,7 @@ class PosteriorSample:
         self._revealed = None  # PathTerms of the points revealed so far
         self._L = np.zeros((0, 0))  # Cholesky factor of Cov(h) over them
         self._noise = np.zeros(0)  # the whitened draws: h = L @ noise
+        self._scale = 1e-300  # the largest prior variance of h seen: the nugget's unit
         self.n_revealed_ = 0
 
     def _conditional(self, query):
@@ -110,7 +111,9 @@ class PosteriorSample:
         reduced coordinates h given the revealed values, and W = L^-1 Cov(h_old, h)."""
         terms = self._posterior.path_terms(query)
         cov = self._posterior.path_cross(terms, terms)
-        self._scale = max(float(np.max(np.abs(np.diag(cov)), initial=0.0)), 1e-300)
+        # the posterior covariance is the prior's minus what the data explain:
+        # its rounding, which the nugget must exceed, is relative to the prior's
+        self._scale = max(self._scale, self._posterior.prior_variance(query))
         if self._revealed is None:
             W = np.zeros((0, cov.shape[0]))
         else:

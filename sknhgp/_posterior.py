@@ -365,6 +365,10 @@ class FieldPosterior:
     def path_cross(self, a, b):
         return self.latent.path_cross(a, b)
 
+    def prior_variance(self, q):
+        """The largest prior variance of g (normalised units) at the query points."""
+        return float(np.max(signal_diag(self.latent.kernel, q.X), initial=0.0))
+
     def draws(self, q, rng, n_samples):
         """Zero-mean draws of f, (N', n, n_samples), in the units of y."""
         scale = np.reshape(self.scale, (-1, 1))

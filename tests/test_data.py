@@ -1,7 +1,10 @@
 """From logs to training pairs: velocities of sampled, noisy, wrapped positions."""
 
+import warnings
+
 import numpy as np
 import pytest
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
@@ -62,6 +65,27 @@ def test_a_gp_learned_from_positions_only_is_close_to_one_from_true_velocities()
         errors[name] = field_error(gp.predict(test), UNICYCLE.true_field(test)).mean()
     assert errors["positions"] < 0.05
     assert errors["positions"] < 10 * errors["true velocities"] + 0.02
+
+
+def test_noise_free_positions_recover_the_field():
+    """On exact positions (irregular stamps, wrapped heading) the path from a log is
+    as good as the true velocities: velocities to 1e-4, the NH GP's field to 1e-3."""
+    starts = [(0.0, 0.0, 0.0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)]
+    logs = [log(seed, start, sigma=0.0) for seed, start in enumerate(starts)]
+    pairs = [velocities_from_positions(t, Q, angles=[2], trim=10) for t, _, Q in logs]
+    X, y = (np.vstack([p[i] for p in pairs]) for i in (0, 1))
+    X_true = np.vstack([q[10:-10] for _, q, _ in logs])
+    assert np.sqrt(np.mean((y - UNICYCLE.true_field(X_true)) ** 2)) < 1e-4  # measured 1.2e-5
+    assert np.abs(X - X_true).max() < 1e-5
+    assert max(p[2].max() for p in pairs) < 1e-5  # the noise estimate: none
+    kernel = C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2]) + WhiteKernel(1e-3)
+    gp = NonholonomicGPRegressor(kernel, constraint=UNICYCLE.constraint, normalize_y=True)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "The optimal value found", ConvergenceWarning)
+        gp.fit(X, y)  # the noise level goes to its lower bound: there is none
+    test = X_true[np.random.default_rng(1).choice(len(X_true), 200, replace=False)]
+    error = field_error(gp.predict(test), UNICYCLE.true_field(test)).mean()
+    assert error < 1e-3  # measured 1.5e-4
 
 
 def test_bad_logs_are_named():

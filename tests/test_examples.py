@@ -192,3 +192,20 @@ def test_second_order_table_and_figure(second_order_demo, tmp_path):
     assert "| NH GP, Gauss, learned constants |" in text and "learned constraint__radius" in text
     path = demo["plot"](results, tmp_path)
     assert path.name == "second_order_rollouts.png" and path.stat().st_size > 10_000
+
+
+def test_the_log_to_controller_example_closes_the_loop(tmp_path):
+    """One seed of the gallery's control example, as a user runs it: the NH GP
+    learned from positions alone tracks better than the standard GP and the
+    nominal model, and the loop it predicts is admissible."""
+    pytest.importorskip("matplotlib")
+    namespace, printed = run_example(
+        "plot_log_to_controller", "--seeds", "1", "--output-dir", str(tmp_path), directory=tmp_path
+    )
+    rows = {name: np.array(values)[0] for name, values in namespace["rows"].items()}
+    nh, standard = rows["NH GP, from positions"], rows["standard GP, from positions"]
+    # field error, rollout error, tracking error, mean |A f| along the predicted loop
+    assert np.all(nh[:3] < standard[:3]) and np.all(nh[:3] < rows["nominal"][:3])
+    assert nh[3] < 1e-12 and standard[3] > 1e-4
+    assert (tmp_path / "log_to_controller.png").exists()
+    assert "tracking error" in printed

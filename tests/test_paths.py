@@ -204,3 +204,18 @@ def test_bad_arguments_are_named(kwargs, match):
         rollout_samples(gp, **arguments)
     with pytest.raises(TypeError, match="sample_path"):
         rollout_samples(lambda X: X, np.zeros(3), [0.0, 1.0])
+
+
+def test_a_path_is_stable_where_the_posterior_variance_is_far_below_the_priors():
+    """The nugget is relative to the prior variance: the rounding of the posterior
+    covariance (the prior's minus what the data explain) is."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (200, 1))
+    gp = NonholonomicGPRegressor(
+        C(100.0, "fixed") * RBF(1.0, "fixed") + WhiteKernel(1e-8, "fixed")
+    ).fit(x, np.sin(3 * x[:, 0]))
+    points = np.linspace(-0.5, 0.5, 41)[:, None]
+    assert gp.predict(points, return_std=True)[1].max() < 1e-3 * 10  # 1e-3 of the prior std
+    path = gp.sample_path(0)
+    values = [path(p[None]) for p in points]  # one by one, as an integrator asks
+    assert np.abs(np.ravel(values) - gp.predict(points)).max() < 1e-2

@@ -201,3 +201,15 @@ def test_rollout_second_order_with_a_force_policy():
     X = rollout_second_order(push, [1.0, 0.0], t, control=lambda t, X: -X[:, :1] - X[:, 1:])
     reference = rollout_second_order(lambda X: -X[:, :1] - X[:, 1:], [1.0, 0.0], t)
     np.testing.assert_allclose(X, reference, atol=1e-8)
+
+
+def test_posterior_draws_are_admissible_for_every_input(fitted):
+    gp, rng = fitted
+    q = np.hstack([rng.uniform(-2, 2, (10, 2)), rng.uniform(-np.pi, np.pi, (10, 1))])
+    A = UNICYCLE.constraint(q)
+    path = gp.sample_path(0)
+    for u in (rng.uniform(-1, 1, (10, 2)), rng.uniform(-5, 5, (10, 2))):
+        X = np.hstack([q, u])
+        assert violation(A, path(X)) < 1e-12
+        draws = gp.sample_y(X, n_samples=4, random_state=0)
+        assert max(violation(A, draws[:, :, s]) for s in range(4)) < 1e-12

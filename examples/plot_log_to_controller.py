@@ -1,6 +1,6 @@
 """
 From a robot's log to a controller: learn a commanded unicycle, then track a path
-================================================================================
+=================================================================================
 
 A unicycle robot is driven by speed and turn-rate commands u = (v, w) through
 actuators whose gains it does not know (0.8 and 1.3), and it drifts. Its log
@@ -22,8 +22,9 @@ For every model we measure
 * the field error on the test commands, and the planar error of the open-loop
   rollout under them;
 * the tracking error of its controller on the true robot;
-* the constraint violation |A(q) f(q, u)| along the closed loop the model
-  itself predicts: zero to rounding for the NH GP, whatever its errors.
+* the constraint violation, the norm of A(q) f(q, u), along the closed loop
+  the model itself predicts: zero to rounding for the NH GP, whatever its
+  errors.
 
 Run ``python examples/plot_log_to_controller.py --seeds 5`` (the default) to
 print the table; ``--output-dir`` says where the figure goes.

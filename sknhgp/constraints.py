@@ -18,9 +18,17 @@ from sklearn.base import BaseEstimator
 
 from ._basis import rank_tolerance
 from ._callables import evaluate_basis, readable, real_array
+from ._discovery import ConstraintDiscovery, DiscoveredConstraint, TrigonometricLibrary
 from ._typing import Array, ArrayLike, Field
 
-__all__ = ["AccelerationConstraint", "FromBasis", "Parametric"]
+__all__ = [
+    "AccelerationConstraint",
+    "ConstraintDiscovery",
+    "DiscoveredConstraint",
+    "FromBasis",
+    "Parametric",
+    "TrigonometricLibrary",
+]
 
 
 class Parametric(BaseEstimator):

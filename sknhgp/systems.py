@@ -46,6 +46,7 @@ __all__ = [
     "ChaplyginSleigh",
     "KinematicCar",
     "NonholonomicIntegrator",
+    "OmnidirectionalRobot",
     "CommandedSystem",
     "CommandedUnicycle",
     "CommandedCar",
@@ -586,6 +587,64 @@ class NonholonomicIntegrator(_Planar):
     def disturbance(self, X):
         x, y = X[:, 0], X[:, 1]
         return self.epsilon * np.stack([np.sin(y) - 0.3 * x, np.cos(x) * 0.5 - 0.3 * y], 1)
+
+
+class OmnidirectionalRobot(_Planar):
+    r"""A robot on mecanum (omni) wheels: q = (x, y, phi) and no constraint (k = 0).
+
+    It moves in every direction: D_q = R^3, the standard GP's model. Its
+    velocity in the body frame, nu = (forward, sideways, turn), is rotated by
+    the heading: B(q) = [[cos phi, -sin phi, 0], [sin phi, cos phi, 0],
+    [0, 0, 1]]. nu_nom = (0.8 + 0.1 cos phi, 0.3 sin phi, 0.4), and a
+    disturbance of size ``epsilon``. ``constraint`` returns one zero row:
+    nothing is excluded. It is the free system against which constraint
+    discovery must find k = 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.systems import OmnidirectionalRobot
+    >>> robot = OmnidirectionalRobot()
+    >>> robot.constraint(np.zeros((2, 3)))
+    array([[[0., 0., 0.]],
+    <BLANKLINE>
+           [[0., 0., 0.]]])
+    """
+
+    coordinates = ("x", "y", "phi")
+    angles = (2,)
+    perturbed = (0, 1, 2)
+
+    def __init__(
+        self,
+        epsilon=0.2,
+        *,
+        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        test_initial_condition=(0, 0, 0.7),
+        **protocol,
+    ):
+        self.epsilon = epsilon
+        super().__init__(initial_conditions, test_initial_condition, **protocol)
+
+    def constraint(self, X):
+        return np.zeros((len(X), 1, 3))
+
+    def basis(self, X):
+        c, s = np.cos(X[:, 2]), np.sin(X[:, 2])
+        zero, one = np.zeros_like(c), np.ones_like(c)
+        return _columns(
+            np.stack([c, s, zero], 1), np.stack([-s, c, zero], 1), np.stack([zero, zero, one], 1)
+        )
+
+    def nominal_velocity(self, X):
+        phi = X[:, 2]
+        return np.stack([0.8 + 0.1 * np.cos(phi), 0.3 * np.sin(phi), 0.4 + 0 * phi], 1)
+
+    def disturbance(self, X):
+        x, y, phi = X.T
+        return self.epsilon * np.stack(
+            [0.5 * np.sin(0.7 * y), 0.4 * np.cos(0.5 * x + phi), 0.3 * np.sin(x - 0.5 * y)], 1
+        )
 
 
 class CommandedSystem:

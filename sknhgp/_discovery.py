@@ -1,0 +1,607 @@
+"""Constraint discovery: rows a(q) = Xi theta(q) that annihilate the observed velocities.
+
+A linear velocity constraint a(q) . q' = 0 whose row lies in the span of a
+library of functions theta_l(q) is a vector Xi (n x L) with
+sum_{j,l} Xi_jl theta_l(q_i) y_ij = eta-noise for every sample: the data matrix
+D with rows kron(y_i, theta(q_i)) annihilates vec(Xi) up to the noise. The
+noise gives each candidate row a floor: E ||D vec(Xi)||^2 = sigma^2
+sum_i ||a(q_i)||^2, so the generalised eigenvalues lambda of
+(D^T D, sigma^2 I (x) Theta^T Theta) are the energies of the velocity along
+the rows, in units of the noise; pure noise spreads them over the
+Marchenko-Pastur band, up to (1 + sqrt(p / N))^2 for p = n L unknowns.
+
+Relations under the band's edge are found one per pivot term by sequential
+thresholding (implicit SINDy / SINDy-PI). Not every relation the data obey is a
+constraint: products of a constraint with library functions are relations
+too, and data from one vector field obey relations of that field (at each q
+every covector orthogonal to f(q) annihilates it). The number of constraints
+k and the rows are therefore chosen by the marginal likelihood of the NH GP
+on the data: among sets of candidate rows of pointwise rank k, and among k.
+"""
+
+import warnings
+from itertools import combinations, combinations_with_replacement, islice
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+from scipy.linalg import eigh, qr
+from sklearn.base import BaseEstimator
+from sklearn.exceptions import NotFittedError
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.utils.validation import validate_data
+
+from ._callables import real_array
+from ._sklearn_compat import Interval
+from ._typing import Array, ArrayLike
+
+
+class TrigonometricLibrary:
+    """Candidate functions theta(q) for the rows of a constraint.
+
+    The constant, the coordinates ``polynomial`` (positions), cos and sin of
+    the coordinates ``angles``, and the products of up to ``degree`` of
+    these. A user library is any callable ``library(X) -> Theta`` of shape
+    (n_samples, L), with a ``names(coordinates)`` method for readable
+    equations.
+
+    Parameters
+    ----------
+    angles : sequence of int, default=()
+        Columns of X that are angles.
+    polynomial : sequence of int, default=()
+        Columns of X that enter as themselves (positions).
+    degree : int, default=1
+        Largest number of factors in a product (1: no products).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.constraints import TrigonometricLibrary
+    >>> library = TrigonometricLibrary(angles=[2])
+    >>> library.names(["x", "y", "phi"])
+    ['1', 'cos(phi)', 'sin(phi)']
+    >>> library(np.array([[0.0, 0.0, 0.0]]))
+    array([[1., 1., 0.]])
+    """
+
+    def __init__(self, angles: Any = (), polynomial: Any = (), degree: int = 1) -> None:
+        self.angles = angles
+        self.polynomial = polynomial
+        self.degree = degree
+
+    def _factors(self, X):
+        columns, names = [], []
+        for p in self.polynomial:
+            columns.append(lambda X, p=p: X[:, p])
+            names.append(lambda c, p=p: c[p])
+        for a in self.angles:
+            columns += [lambda X, a=a: np.cos(X[:, a]), lambda X, a=a: np.sin(X[:, a])]
+            names += [lambda c, a=a: f"cos({c[a]})", lambda c, a=a: f"sin({c[a]})"]
+        return columns, names
+
+    def _products(self):
+        count = len(self.polynomial) + 2 * len(self.angles)
+        terms = [()]
+        for d in range(1, int(self.degree) + 1):
+            terms += list(combinations_with_replacement(range(count), d))
+        return terms
+
+    def __call__(self, X: ArrayLike) -> Array:
+        X = np.asarray(X, dtype=float)
+        factors, _ = self._factors(X)
+        values = [f(X) for f in factors]
+        return np.stack(
+            [
+                np.prod([values[i] for i in term], axis=0) * np.ones(len(X))
+                for term in self._products()
+            ],
+            axis=1,
+        )
+
+    def degrees(self) -> list[int]:
+        """The number of factors of every function (0 for the constant)."""
+        return [len(term) for term in self._products()]
+
+    def names(self, coordinates: Any) -> list[str]:
+        """The name of every function, from the coordinates' names."""
+        _, names = self._factors(None)
+        return ["*".join(names[i](coordinates) for i in term) or "1" for term in self._products()]
+
+    def __repr__(self) -> str:
+        return (
+            f"TrigonometricLibrary(angles={tuple(self.angles)}, "
+            f"polynomial={tuple(self.polynomial)}, degree={self.degree})"
+        )
+
+
+def _degrees(library, L):
+    if hasattr(library, "degrees"):
+        return np.asarray(library.degrees(), dtype=int)
+    return np.zeros(L, dtype=int)
+
+
+def _names(library, coordinates, L):
+    if hasattr(library, "names"):
+        return list(library.names(coordinates))
+    return [f"theta_{i}" for i in range(L)]
+
+
+class DiscoveredConstraint:
+    """The constraint A(q) whose rows are coefficients @ library(q).
+
+    Made by :class:`ConstraintDiscovery` (its ``constraint_``): a plain,
+    picklable and cloneable callable that keeps what was discovered, so it can
+    be given to estimators that are cloned (GridSearchCV, Pipeline).
+
+    Parameters
+    ----------
+    coefficients : array-like of shape (k, n, L')
+        Row r is a_r(q)_j = sum_l coefficients[r, j, l] theta_l(q).
+    library : callable
+        theta(X) of shape (n_samples, L).
+    columns : array-like of int of shape (L',)
+        The library functions the rows use (the others were dropped as
+        dependent on the data).
+    equations : list of str, default=()
+        The rows as readable equations.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.constraints import DiscoveredConstraint, TrigonometricLibrary
+    >>> rows = np.array([[[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [0.0, 0.0, 0.0]]])
+    >>> unicycle = DiscoveredConstraint(rows, TrigonometricLibrary(angles=[2]), [0, 1, 2])
+    >>> unicycle(np.array([[0.0, 0.0, 0.5]])).round(3)  # (sin phi, -cos phi, 0)
+    array([[[ 0.479, -0.878,  0.   ]]])
+    """
+
+    def __init__(self, coefficients: ArrayLike, library: Any, columns: Any, equations: Any = ()):
+        self.coefficients = coefficients
+        self.library = library
+        self.columns = columns
+        self.equations = equations
+
+    def __call__(self, X: ArrayLike) -> Array:
+        coefficients = np.asarray(self.coefficients, dtype=float)
+        theta = np.asarray(self.library(X), dtype=float)[:, np.asarray(self.columns, dtype=int)]
+        k, n, _ = coefficients.shape
+        if k == 0:  # no constraint: one zero row, D_q = R^n
+            return np.zeros((theta.shape[0], 1, n))
+        return np.einsum("rjl,il->irj", coefficients, theta)
+
+    def __repr__(self) -> str:
+        return f"DiscoveredConstraint({list(self.equations)})"
+
+
+def _format(row, velocity_names, term_names, digits=3):
+    """'x' - 1.002 cos(phi)*theta' = 0' from a row of coefficients (n, L)."""
+    parts = []
+    scale = np.abs(row).max()
+    for j, i in zip(*np.nonzero(np.abs(row) > 1e-12 * scale)):
+        c = row[j, i]
+        term = velocity_names[j] if term_names[i] == "1" else f"{term_names[i]}*{velocity_names[j]}"
+        magnitude = abs(c)
+        coefficient = (
+            ""
+            if np.isclose(magnitude, 1.0, rtol=0, atol=5 * 10**-digits)
+            else f"{magnitude:.{digits}g} "
+        )
+        parts.append(("- " if c < 0 else "+ ") + coefficient + term)
+    text = " ".join(parts) if parts else "0"
+    return (text[2:] if text.startswith("+ ") else "-" + text[2:]) + " = 0"
+
+
+def _smallest_energies(gram, metric, supports):
+    """For each support (M, s): the least energy v^T G v / v^T F v of a vector on
+    it and that vector (M, s), batched: the smallest generalised eigenpair of
+    the s x s blocks."""
+    G = gram[supports[:, :, None], supports[:, None, :]]
+    F = metric[supports[:, :, None], supports[:, None, :]]
+    root = np.linalg.cholesky(F)
+    # F = R R^T: the eigenvalues of R^-1 G R^-T
+    half = np.linalg.solve(root, G)
+    whitened = np.linalg.solve(root, half.transpose(0, 2, 1))
+    values, vectors = np.linalg.eigh((whitened + whitened.transpose(0, 2, 1)) / 2)
+    coefficients = np.linalg.solve(root.transpose(0, 2, 1), vectors[:, :, :1])[:, :, 0]
+    return values[:, 0], coefficients
+
+
+def _batches(columns, size, batch=1 << 15):
+    """All supports of ``size`` of the columns, as int arrays of at most ``batch`` rows."""
+    supports = combinations(columns, size)
+    while chunk := list(islice(supports, batch)):
+        yield np.array(chunk, dtype=int).reshape(-1, size)
+
+
+def _pointwise_rank(rows, theta, tolerance=0.1):
+    """The median over samples of the rank of the rows a_r(q_i), each normalised."""
+    if not rows:
+        return 0
+    A = np.einsum("rjl,il->irj", np.array(rows), theta)
+    A /= np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    s = np.linalg.svd(A, compute_uv=False)
+    return int(np.median(np.sum(s > tolerance, axis=1)))
+
+
+class ConstraintDiscovery(BaseEstimator):
+    r"""Discover linear velocity constraints A(q) q' = 0 from states and velocities.
+
+    Candidate rows are a(q) = Xi theta(q) over a ``library`` of functions of
+    q. Relations that the data obey up to the noise are found by sequential
+    thresholding, one per pivot term, and are sparse and readable. The
+    number of constraints k and the rows are chosen by the marginal
+    likelihood of the nonholonomic GP on the same data, among sets of
+    candidate rows of pointwise rank k and among k = 0 ... n - 1: a product of
+    a constraint with a library function is a relation too, and data from one
+    vector field obey relations of that field. The relations are judged
+    against the noise: the generalised eigenvalues of
+    (D^T D, sigma^2 I (x) Theta^T Theta) (``spectrum_``) are the energies of
+    the velocities along candidate rows in units of the noise, and pure noise
+    puts them in the Marchenko-Pastur band below ``noise_floor_``.
+
+    After ``fit`` the estimator is the discovered constraint: ``discovery(X)``
+    returns A(X), and ``constraint_`` is the same callable frozen, to give to
+    estimators that are cloned.
+
+    Parameters
+    ----------
+    library : callable, default=None
+        ``library(X) -> Theta`` of shape (n_samples, L), for instance a
+        :class:`TrigonometricLibrary`; None is the constant alone. Functions
+        that are linearly dependent on the data (cos^2 + sin^2 = 1) are
+        dropped and reported.
+    noise : float, default=None
+        Std sigma of the velocity noise. None estimates it by a standard GP
+        (``kernel``) on the data.
+    n_constraints : int, default=None
+        Impose k instead of choosing it by the marginal likelihood.
+    max_terms : int, default=4
+        The most terms theta_l(q) q'_j a candidate row may have. Every support
+        of up to ``max_terms`` terms is tried (sum_s C(n L, s) small
+        eigenproblems), and the relations kept are those with the fewest terms
+        the data allow.
+    max_candidates : int, default=12
+        The candidate relations kept for the search (lowest energy first).
+    kernel : Kernel, default=None
+        Kernel of the GPs that estimate the noise and judge the candidate
+        sets; None is ``C * RBF(ARD) + WhiteKernel``.
+    coordinates : sequence of str, default=None
+        Names of the coordinates for the equations; None is q0, q1, ...
+
+    Attributes
+    ----------
+    constraint_ : DiscoveredConstraint
+        The discovered constraint, frozen.
+    n_constraints_ : int
+        k.
+    equations_ : list of str
+        The k rows as equations, e.g. ``"sin(phi)*x' - cos(phi)*y' = 0"``.
+    coefficients_ : ndarray of shape (k, n, L')
+        The rows' coefficients over the kept library functions.
+    library_names_ : list of str
+        The kept library functions.
+    spectrum_ : ndarray of shape (n L',)
+        Generalised eigenvalues, in units of the noise floor (ascending).
+    noise_floor_ : float
+        The upper edge (1 + sqrt(p / N))^2 of the pure-noise band.
+    noise_ : float
+        sigma, given or estimated.
+    candidates_ : list of (str, float)
+        The relations under the floor and their energies.
+    log_marginal_likelihoods_ : dict
+        The NH GP's log marginal likelihood of the best set of each size k.
+    identifiability_ : list of str
+        What the data cannot decide: dropped library functions, velocity
+        components within the noise, other sets of rows nearly as likely,
+        and a library that cannot represent a constraint.
+    n_features_in_ : int
+        Number of features seen during fit.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.constraints import ConstraintDiscovery, TrigonometricLibrary
+    >>> from sknhgp.systems import Unicycle
+    >>> X, y = Unicycle().training_data(random_state=0)
+    >>> discovery = ConstraintDiscovery(
+    ...     TrigonometricLibrary(angles=[2]), coordinates=["x", "y", "phi"]
+    ... ).fit(X, y)
+    >>> discovery.n_constraints_
+    1
+    >>> discovery.equations_  # doctest: +SKIP
+    ["sin(phi)*x' - 0.977 cos(phi)*y' = 0"]
+    """
+
+    _parameter_constraints: dict = {
+        "library": [callable, None],
+        "noise": [Interval(Real, 0, None, closed="neither"), None],
+        "n_constraints": [Interval(Integral, 0, None, closed="left"), None],
+        "max_terms": [Interval(Integral, 1, None, closed="left")],
+        "max_candidates": [Interval(Integral, 1, None, closed="left")],
+        "kernel": "no_validation",
+        "coordinates": "no_validation",
+    }
+
+    def __init__(
+        self,
+        library: Any = None,
+        *,
+        noise: float | None = None,
+        n_constraints: int | None = None,
+        max_terms: int = 4,
+        max_candidates: int = 12,
+        kernel: Any = None,
+        coordinates: Any = None,
+    ) -> None:
+        self.library = library
+        self.noise = noise
+        self.n_constraints = n_constraints
+        self.max_terms = max_terms
+        self.max_candidates = max_candidates
+        self.kernel = kernel
+        self.coordinates = coordinates
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.target_tags.required = True
+        tags.target_tags.multi_output = True
+        return tags
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, X: ArrayLike, y: ArrayLike) -> "ConstraintDiscovery":
+        """Discover the constraints that states X and velocities y obey.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            States (or states and inputs; the library reads the columns it needs).
+        y : array-like of shape (n_samples, n)
+            Velocities, n >= 2.
+
+        Returns
+        -------
+        self : ConstraintDiscovery
+        """
+        return self._fit(X, y)
+
+    def _fit(self, X, y):
+        self._validate_params()
+        X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
+        if y.ndim != 2 or y.shape[1] < 2:
+            raise ValueError(
+                f"y must hold velocities of shape (n_samples, n) with n >= 2; got shape {y.shape}"
+            )
+        N, n = y.shape
+        library = self._library()
+        theta = real_array(library(X.copy()), "library(X) must return", ValueError)
+        if theta.ndim != 2 or theta.shape[0] != N:
+            raise ValueError(
+                f"library(X) must return an array of shape (n_samples, L) = ({N}, L); "
+                f"got shape {theta.shape}"
+            )
+        if not np.all(np.isfinite(theta)):
+            raise ValueError("library(X) returned NaN or inf")
+        names = _names(library, self._coordinates(X.shape[1]), theta.shape[1])
+        names_all = names
+        notes = []
+        columns = self._independent(theta)
+        dropped = [names[i] for i in range(theta.shape[1]) if i not in set(columns)]
+        if dropped:
+            notes.append(
+                "library functions that are linear combinations of the others on these data "
+                f"were dropped: {', '.join(dropped)}"
+            )
+        theta, names = theta[:, columns], [names[i] for i in columns]
+        L = theta.shape[1]
+        if N < 2 * n * L:
+            raise ValueError(
+                f"too few samples for the library: {N} samples for n L = {n} x {L} = {n * L} "
+                f"unknown coefficients; at least 2 n L = {2 * n * L} are needed. Use a smaller "
+                "library (fewer angles, a lower degree) or more data."
+            )
+        base = self._base_gp(X, y)
+        sigma = float(self.noise) if self.noise is not None else np.sqrt(base.noise_variance_)
+        if not sigma > 0:
+            raise ValueError(
+                "the estimated noise is 0: the velocities are interpolated exactly; give the "
+                "noise level with noise="
+            )
+        velocity_names = [f"{c}'" for c in self._coordinates(n)]
+        for j in np.flatnonzero(np.sqrt(np.mean(y**2, axis=0)) < 2 * sigma):
+            notes.append(
+                f"{velocity_names[j]} stays within the noise (RMS below 2 sigma): relations "
+                "involving it cannot be told from its not being excited"
+            )
+
+        D = (y[:, :, None] * theta[:, None, :]).reshape(N, n * L)
+        floor = sigma**2 * np.kron(np.eye(n), theta.T @ theta)
+        spectrum = eigh(D.T @ D, floor, eigvals_only=True)
+        edge = (1 + np.sqrt(n * L / N)) ** 2
+        degree = np.tile(_degrees(library, len(names_all))[columns], n)
+        candidates = self._candidates(D, floor, edge, degree)
+        if not candidates:
+            notes.append(
+                f"no relation reaches the noise floor: the smallest energy along a row is "
+                f"{spectrum[0]:.3g} times the noise's (pure noise stays below {edge:.3g}); if a "
+                "constraint is expected, the library cannot represent it"
+            )
+
+        def constraint(rows):
+            return DiscoveredConstraint(np.array(rows).reshape(-1, n, L), library, columns)
+
+        rows, lml = self._select(
+            X, y, base, candidates, theta, constraint, notes, velocity_names, names
+        )
+        self.coefficients_ = np.array(rows).reshape(len(rows), n, L)  # (k, n, L')
+        self.equations_ = [_format(r, velocity_names, names) for r in self.coefficients_]
+        self.constraint_ = DiscoveredConstraint(
+            self.coefficients_, library, np.asarray(columns), list(self.equations_)
+        )
+        self.n_constraints_ = len(rows)
+        self.library_names_ = names
+        self.spectrum_ = spectrum
+        self.noise_floor_ = edge
+        self.noise_ = sigma
+        self.candidates_ = [
+            (_format(v.reshape(n, L), velocity_names, names), float(energy))
+            for v, energy in candidates
+        ]
+        self.log_marginal_likelihoods_ = lml
+        self.identifiability_ = notes
+        return self
+
+    def _library(self):
+        return self.library if self.library is not None else TrigonometricLibrary()
+
+    def _coordinates(self, count):
+        if self.coordinates is not None:
+            return list(self.coordinates)
+        return [f"q{i}" for i in range(count)]
+
+    @staticmethod
+    def _independent(theta):
+        """Columns of theta that are linearly independent on the data (pivoted QR)."""
+        norms = np.linalg.norm(theta, axis=0)
+        usable = np.flatnonzero(norms > 0)
+        _, R, pivots = qr(theta[:, usable] / norms[usable], mode="economic", pivoting=True)
+        diagonal = np.abs(np.diag(R))
+        rank = int(np.sum(diagonal > 1e-8 * diagonal[0])) if diagonal.size else 0
+        return np.sort(usable[pivots[:rank]])
+
+    def _kernel(self, d):
+        if self.kernel is not None:
+            return self.kernel
+        return C(1.0) * RBF(np.ones(d), (1e-2, 1e3)) + WhiteKernel(1e-3, (1e-8, 1e1))
+
+    def _gp(self, kernel, constraint, optimizer="fmin_l_bfgs_b"):
+        from ._regressor import NonholonomicGPRegressor
+
+        # no centring nor scaling: likelihoods under different constraints compare
+        return NonholonomicGPRegressor(
+            kernel, constraint=constraint, normalize_y=False, optimizer=optimizer
+        )
+
+    def _base_gp(self, X, y):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return self._gp(self._kernel(X.shape[1]), None).fit(X, y)
+
+    def _candidates(self, D, floor, edge, degree):
+        """The sparsest relations v (largest coefficient 1) with energy below the edge.
+
+        Every support of up to ``max_terms`` terms is tried, smallest first (a
+        batched s x s eigenproblem each), and a support is kept when its least
+        energy is under the edge and none of its subsets was kept: each
+        relation with as few terms as the data allow.
+        """
+        gram = D.T @ D
+        p = gram.shape[0]
+        active = np.flatnonzero(np.diag(gram) > 0)
+        found, kept = [], []
+        for size in range(1, min(self.max_terms, len(active)) + 1):
+            new = []
+            for supports in _batches(active, size):
+                members = np.zeros((len(supports), p), dtype=bool)
+                np.put_along_axis(members, supports, True, axis=1)
+                minimal = np.ones(len(supports), dtype=bool)
+                for support in kept:  # no superset of a relation already found
+                    minimal &= ~members[:, support].all(axis=1)
+                supports = supports[minimal]
+                if len(supports) == 0:
+                    continue
+                energies, coefficients = _smallest_energies(gram, floor, supports)
+                for i in np.flatnonzero(energies < edge):
+                    v = np.zeros(p)
+                    v[supports[i]] = coefficients[i]
+                    v /= v[np.argmax(np.abs(v))]
+                    found.append((v, float(energies[i])))
+                    new.append(supports[i])
+            kept += new
+        # fewest terms, then the lowest degrees (a constraint rather than its
+        # product with a library function, which vanishes where that does)
+        found.sort(key=lambda f: (np.count_nonzero(f[0]), degree[f[0] != 0].sum(), f[1]))
+        return found[: self.max_candidates]
+
+    def _select(self, X, y, base, candidates, theta, constraint, notes, velocity_names, names):
+        """The set of candidate rows (and k) of largest NH GP marginal likelihood.
+
+        Every set of pointwise rank k is scored at the base GP's hyperparameters
+        (one Cholesky each); the best of each size is refitted with its own.
+        """
+        n = y.shape[1]
+        fixed = base.kernel_
+        vectors = [v.reshape(n, -1) for v, _ in candidates]
+        sizes = (
+            [self.n_constraints]
+            if self.n_constraints is not None
+            else range(0, min(n - 1, len(vectors)) + 1)
+        )
+        best_sets, lml = {}, {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for k in sizes:
+                if k > len(vectors):
+                    raise ValueError(
+                        f"n_constraints={k}, but only {len(vectors)} candidate relations reach "
+                        "the noise floor"
+                    )
+                scored = []
+                for subset in combinations(range(len(vectors)), k):
+                    rows = [vectors[i] for i in subset]
+                    if _pointwise_rank(rows, theta) != k:
+                        continue
+                    gp = self._gp(fixed, constraint(rows), optimizer=None).fit(X, y)
+                    scored.append((gp.log_marginal_likelihood_value_, subset))
+                if not scored:
+                    continue
+                scored.sort(reverse=True)
+                best_sets[k] = scored
+                rows = [vectors[i] for i in scored[0][1]]
+                if k == 0:
+                    lml[k] = float(base.log_marginal_likelihood_value_)
+                else:
+                    gp = self._gp(fixed, constraint(rows)).fit(X, y)
+                    lml[k] = float(gp.log_marginal_likelihood_value_)
+        if not lml:
+            raise ValueError(
+                f"no set of {self.n_constraints} candidate relations has pointwise rank "
+                f"{self.n_constraints}"
+            )
+        k = max(lml, key=lml.get)
+        scored = best_sets[k]
+        close = [s for value, s in scored[1:] if value > scored[0][0] - 2.0]
+        for subset in close[:3]:
+            rows = [_format(vectors[i], velocity_names, names) for i in subset]
+            notes.append(
+                "another set of rows is nearly as likely (log marginal likelihood within 2 "
+                f"at the base hyperparameters): {rows}"
+            )
+        return [vectors[i] for i in scored[0][1]], lml
+
+    # ------------------------------------------------------- the constraint
+    def __call__(self, X: ArrayLike) -> Array:
+        """A(X) of the discovered constraint, shape (n_samples, k, n)."""
+        if "constraint_" not in self.__dict__:
+            raise NotFittedError(
+                "This ConstraintDiscovery is not fitted yet: call fit(X, y) first. An "
+                "estimator that clones its constraint (GridSearchCV, clone) needs the "
+                "fitted constraint_ instead."
+            )
+        return self.constraint_(X)
+
+    def report(self) -> str:
+        """The discovered equations, the spectrum against the floor, and what is undecided."""
+        lines = [f"{self.n_constraints_} constraint(s), noise sigma = {self.noise_:.3g}:"]
+        lines += [f"  {e}" for e in self.equations_] or ["  (none)"]
+        lines.append(
+            f"energies along candidate rows, in units of the noise (pure noise < "
+            f"{self.noise_floor_:.3g}): " + " ".join(f"{s:.3g}" for s in self.spectrum_[:8])
+        )
+        lines.append(
+            "log marginal likelihood by k: "
+            + ", ".join(f"{k}: {v:.1f}" for k, v in sorted(self.log_marginal_likelihoods_.items()))
+        )
+        lines += [f"note: {note}" for note in self.identifiability_]
+        return "\n".join(lines)

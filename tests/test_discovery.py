@@ -1,0 +1,142 @@
+"""Constraint discovery: A(q) learned from states and noisy velocities."""
+
+import pickle
+
+import numpy as np
+import pytest
+from scipy.linalg import null_space, subspace_angles
+from sklearn.base import clone
+from sklearn.exceptions import NotFittedError
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.utils._param_validation import InvalidParameterError
+
+from _reference import violation
+from sknhgp import NonholonomicGPRegressor
+from sknhgp.constraints import ConstraintDiscovery, DiscoveredConstraint, TrigonometricLibrary
+from sknhgp.systems import OmnidirectionalRobot, Unicycle, VerticalRollingDisk
+
+UNICYCLE, DISK, OMNI = Unicycle(), VerticalRollingDisk(), OmnidirectionalRobot()
+
+
+def largest_angle(discovered, true, states):
+    return max(
+        subspace_angles(null_space(a), null_space(b)).max()
+        for a, b in zip(discovered(states), true(states))
+    )
+
+
+def discover(system, seed, **kwargs):
+    library = kwargs.pop("library", TrigonometricLibrary(angles=list(system.angles)))
+    X, y = system.training_data(random_state=seed)
+    return ConstraintDiscovery(library, coordinates=system.coordinates, **kwargs).fit(X, y), X, y
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_unicycle_and_the_disk_at_the_papers_noise(seed):
+    for system, k in ((UNICYCLE, 1), (DISK, 2)):
+        discovery, _, _ = discover(system, seed)
+        assert discovery.n_constraints_ == k
+        states = system.test_trajectory()[1][::20]
+        assert largest_angle(discovery, system.constraint, states) < 0.05
+        assert len(discovery.equations_) == k and all(" = 0" in e for e in discovery.equations_)
+        assert discovery.log_marginal_likelihoods_[k] == max(discovery.log_marginal_likelihoods_.values())
+
+
+def test_noise_free_data_give_the_constraint_to_rounding():
+    X = np.random.default_rng(0).uniform(-3, 3, (80, 3))
+    y = UNICYCLE.true_field(X)
+    discovery = ConstraintDiscovery(
+        TrigonometricLibrary(angles=[2]), noise=1e-6, coordinates=UNICYCLE.coordinates
+    ).fit(X, y)
+    assert discovery.n_constraints_ == 1
+    assert largest_angle(discovery, UNICYCLE.constraint, X) < 1e-8
+    assert discovery.equations_ == ["sin(phi)*x' - cos(phi)*y' = 0"]
+
+
+def test_a_free_system_has_no_constraint_and_gives_the_standard_gp():
+    discovery, X, y = discover(OMNI, 0)
+    assert discovery.n_constraints_ == 0 and discovery.equations_ == []
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    free = NonholonomicGPRegressor(kernel).fit(X, y)
+    found = NonholonomicGPRegressor(kernel, constraint=discovery.constraint_).fit(X, y)
+    np.testing.assert_allclose(found.predict(X[:10]), free.predict(X[:10]), atol=1e-10)
+    assert found.log_marginal_likelihood_value_ == pytest.approx(
+        free.log_marginal_likelihood_value_, rel=1e-10
+    )
+
+
+def test_the_discovered_constraint_is_a_constraint_for_any_estimator():
+    discovery, X, y = discover(UNICYCLE, 0)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    for constraint in (discovery, discovery.constraint_):
+        gp = NonholonomicGPRegressor(kernel, constraint=constraint).fit(X, y)
+        assert violation(discovery(X[:20]), gp.predict(X[:20])) < 1e-12
+    # frozen: it survives clone (GridSearchCV) and pickle; the discovery itself refits
+    gp = clone(NonholonomicGPRegressor(kernel, constraint=discovery.constraint_)).fit(X, y)
+    assert violation(discovery(X[:20]), gp.predict(X[:20])) < 1e-12
+    copy = pickle.loads(pickle.dumps(discovery.constraint_))
+    np.testing.assert_array_equal(copy(X), discovery(X))
+    assert "sin(phi)*x'" in repr(discovery.constraint_)
+    with pytest.raises(NotFittedError, match="constraint_"):
+        clone(discovery)(X)
+
+
+def test_a_library_that_cannot_represent_the_constraint_says_so():
+    discovery, _, _ = discover(UNICYCLE, 0, library=TrigonometricLibrary())  # constants only
+    assert discovery.n_constraints_ == 0
+    assert any("library cannot represent it" in note for note in discovery.identifiability_)
+    assert "library cannot represent it" in discovery.report()
+
+
+def test_what_the_data_cannot_decide_is_reported():
+    X, y = UNICYCLE.training_data(random_state=0)
+    y = y.copy()
+    y[:, 2] = 0.01 * np.random.default_rng(0).normal(size=len(y))  # phi' never excited
+    library = TrigonometricLibrary(angles=[2], degree=2)  # cos^2 + sin^2 = 1: dependent
+    discovery = ConstraintDiscovery(library, coordinates=UNICYCLE.coordinates).fit(X, y)
+    notes = " ".join(discovery.identifiability_)
+    assert "phi' stays within the noise" in notes
+    assert "were dropped" in notes  # one of 1, cos^2, sin^2
+    assert len(discovery.library_names_) == len(library.names(UNICYCLE.coordinates)) - 1
+
+
+def test_an_imposed_number_of_constraints():
+    discovery, _, _ = discover(DISK, 0, n_constraints=1)
+    assert discovery.n_constraints_ == 1 and list(discovery.log_marginal_likelihoods_) == [1]
+
+
+def test_bad_input_is_named():
+    X, y = UNICYCLE.training_data(random_state=0)
+    library = TrigonometricLibrary(angles=[2])
+    bad = X.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        ConstraintDiscovery(library).fit(bad, y)
+    with pytest.raises(ValueError, match="too few samples for the library"):
+        ConstraintDiscovery(TrigonometricLibrary(angles=[2], degree=3)).fit(X[:30], y[:30])
+    with pytest.raises(ValueError, match="n >= 2"):
+        ConstraintDiscovery(library).fit(X, y[:, 0])
+    with pytest.raises(ValueError, match=r"library\(X\) must return an array of shape"):
+        ConstraintDiscovery(lambda X: np.ones(len(X))).fit(X, y)
+    with pytest.raises(ValueError, match=r"library\(X\) returned NaN"):
+        ConstraintDiscovery(lambda X: np.full((len(X), 2), np.nan)).fit(X, y)
+    with pytest.raises(InvalidParameterError):
+        ConstraintDiscovery(library, noise=-1.0).fit(X, y)
+    with pytest.raises(ValueError, match="only 0 candidate relations"):
+        ConstraintDiscovery(TrigonometricLibrary(), n_constraints=1).fit(X, y)
+
+
+def test_the_library():
+    library = TrigonometricLibrary(angles=[1], polynomial=[0], degree=2)
+    assert library.names(["x", "a"]) == [
+        "1", "x", "cos(a)", "sin(a)", "x*x", "x*cos(a)", "x*sin(a)",
+        "cos(a)*cos(a)", "cos(a)*sin(a)", "sin(a)*sin(a)",
+    ]  # fmt: skip
+    assert library.degrees() == [0, 1, 1, 1, 2, 2, 2, 2, 2, 2]
+    X = np.array([[2.0, 0.5]])
+    expected = [1, 2, np.cos(0.5), np.sin(0.5), 4, 2 * np.cos(0.5), 2 * np.sin(0.5)]
+    np.testing.assert_allclose(library(X)[0, :7], expected)
+    assert isinstance(clone(ConstraintDiscovery(library)).library, TrigonometricLibrary)
+    rows = np.zeros((0, 2, 10))
+    assert DiscoveredConstraint(rows, library, np.arange(10))(X).shape == (1, 1, 2)

@@ -33,6 +33,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils.validation import validate_data
 
 from ._callables import real_array
+from ._parametric import Parametric
 from ._sklearn_compat import Interval
 from ._typing import Array, ArrayLike
 
@@ -128,12 +129,15 @@ def _names(library, coordinates, L):
     return [f"theta_{i}" for i in range(L)]
 
 
-class DiscoveredConstraint:
+class DiscoveredConstraint(Parametric):
     """The constraint A(q) whose rows are coefficients @ library(q).
 
-    Made by :class:`ConstraintDiscovery` (its ``constraint_``): a plain,
-    picklable and cloneable callable that keeps what was discovered, so it can
-    be given to estimators that are cloned (GridSearchCV, Pipeline).
+    Made by :class:`ConstraintDiscovery` (its ``constraint_``): a picklable and
+    cloneable callable that keeps what was discovered, so it can be given to
+    estimators that are cloned (GridSearchCV, Pipeline). Its coefficients can
+    be refined with the kernel by the marginal likelihood, as any
+    :class:`Parametric` constant: :meth:`with_free_coefficients` names them
+    ``c1, c2, ...`` (each row's largest coefficient, 1, stays fixed).
 
     Parameters
     ----------
@@ -146,6 +150,10 @@ class DiscoveredConstraint:
         dependent on the data).
     equations : list of str, default=()
         The rows as readable equations.
+    **constants
+        ``c<i>`` and ``c<i>_bounds``: coefficients to learn (see
+        :meth:`with_free_coefficients`), in the order of the nonzero entries
+        of ``coefficients`` that are not a row's largest.
 
     Examples
     --------
@@ -155,24 +163,82 @@ class DiscoveredConstraint:
     >>> unicycle = DiscoveredConstraint(rows, TrigonometricLibrary(angles=[2]), [0, 1, 2])
     >>> unicycle(np.array([[0.0, 0.0, 0.5]])).round(3)  # (sin phi, -cos phi, 0)
     array([[[ 0.479, -0.878,  0.   ]]])
+    >>> unicycle.with_free_coefficients().free_parameters()
+    [('c1', (-2.0, -0.5))]
     """
 
-    def __init__(self, coefficients: ArrayLike, library: Any, columns: Any, equations: Any = ()):
+    def __init__(
+        self,
+        coefficients: ArrayLike,
+        library: Any,
+        columns: Any,
+        equations: Any = (),
+        **constants: Any,
+    ) -> None:
         self.coefficients = coefficients
         self.library = library
         self.columns = columns
         self.equations = equations
+        for name, value in constants.items():
+            setattr(self, name, value)
+        self._constants = list(constants)
+
+    @property
+    def learnable(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(name for name in self._constants if not name.endswith("_bounds"))
+
+    def get_params(self, deep: bool = True) -> dict:
+        params = super().get_params(deep)
+        params.update({name: getattr(self, name) for name in self._constants})
+        return params
+
+    def _free_entries(self):
+        """The (row, output, function) entries the constants c1, c2, ... stand for."""
+        coefficients = np.asarray(self.coefficients, dtype=float)
+        entries = []
+        for r, row in enumerate(coefficients):
+            largest = np.unravel_index(np.argmax(np.abs(row)), row.shape)
+            entries += [(r, *e) for e in zip(*np.nonzero(row)) if tuple(e) != largest]
+        return entries
+
+    def _values(self):
+        coefficients = np.array(self.coefficients, dtype=float)
+        for name, entry in zip(self.learnable, self._free_entries()):
+            coefficients[entry] = float(getattr(self, name))
+        return coefficients
+
+    def with_free_coefficients(self, spread: float = 2.0) -> "DiscoveredConstraint":
+        """A copy whose coefficients (all but each row's largest) are constants to
+        learn, within a factor ``spread`` of their discovered values."""
+        constants: dict[str, Any] = {}
+        for i, entry in enumerate(self._free_entries(), start=1):
+            value = float(np.asarray(self.coefficients, dtype=float)[entry])
+            low, high = sorted((value / spread, value * spread))
+            constants[f"c{i}"], constants[f"c{i}_bounds"] = value, (low, high)
+        return DiscoveredConstraint(
+            self.coefficients, self.library, self.columns, self.equations, **constants
+        )
+
+    def _theta(self, X):
+        return np.asarray(self.library(X), dtype=float)[:, np.asarray(self.columns, dtype=int)]
 
     def __call__(self, X: ArrayLike) -> Array:
-        coefficients = np.asarray(self.coefficients, dtype=float)
-        theta = np.asarray(self.library(X), dtype=float)[:, np.asarray(self.columns, dtype=int)]
+        coefficients = self._values()
+        theta = self._theta(X)
         k, n, _ = coefficients.shape
         if k == 0:  # no constraint: one zero row, D_q = R^n
             return np.zeros((theta.shape[0], 1, n))
         return np.einsum("rjl,il->irj", coefficients, theta)
 
-    def __repr__(self) -> str:
-        return f"DiscoveredConstraint({list(self.equations)})"
+    def derivative(self, X: ArrayLike, name: str) -> Array:
+        """dA / d``name``: the library function of that coefficient, in its place."""
+        pattern = np.zeros(np.shape(self.coefficients))
+        pattern[self._free_entries()[self.learnable.index(name)]] = 1.0
+        return np.einsum("rjl,il->irj", pattern, self._theta(X))
+
+    def __repr__(self, N_CHAR_MAX: int = 700) -> str:
+        free = f", free={list(self.learnable)}" if self.learnable else ""
+        return f"DiscoveredConstraint({list(self.equations)}{free})"
 
 
 def _format(row, velocity_names, term_names, digits=3):

@@ -1,12 +1,13 @@
 """Constraint discovery: A(q) learned from states and noisy velocities."""
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
 from scipy.linalg import null_space, subspace_angles
 from sklearn.base import clone
-from sklearn.exceptions import NotFittedError
+from sklearn.exceptions import ConvergenceWarning, NotFittedError
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils._param_validation import InvalidParameterError
@@ -40,7 +41,9 @@ def test_the_unicycle_and_the_disk_at_the_papers_noise(seed):
         states = system.test_trajectory()[1][::20]
         assert largest_angle(discovery, system.constraint, states) < 0.05
         assert len(discovery.equations_) == k and all(" = 0" in e for e in discovery.equations_)
-        assert discovery.log_marginal_likelihoods_[k] == max(discovery.log_marginal_likelihoods_.values())
+        assert discovery.log_marginal_likelihoods_[k] == max(
+            discovery.log_marginal_likelihoods_.values()
+        )
 
 
 def test_noise_free_data_give_the_constraint_to_rounding():
@@ -140,3 +143,24 @@ def test_the_library():
     assert isinstance(clone(ConstraintDiscovery(library)).library, TrigonometricLibrary)
     rows = np.zeros((0, 2, 10))
     assert DiscoveredConstraint(rows, library, np.arange(10))(X).shape == (1, 1, 2)
+
+
+def test_discovered_coefficients_are_refined_by_the_marginal_likelihood():
+    """A wheel radius left in the rows (here 1 / R = 0.769) is learned back from a
+    20% error by the exact estimator's learned-constants path."""
+    disk = VerticalRollingDisk(radius=1.3, noise=0.003)
+    discovery, X, y = discover(disk, 0)
+    free = discovery.constraint_.with_free_coefficients()
+    assert len(free.learnable) == 3 and free.free_parameters()[0][1][0] < 0
+    np.testing.assert_allclose(
+        [getattr(free, name) for name in free.learnable], -1 / 1.3, rtol=0.01
+    )  # the discovery itself
+    wrong = clone(free).set_params(**{name: 0.8 * getattr(free, name) for name in free.learnable})
+    assert largest_angle(wrong, disk.constraint, X[:20]) > 0.05
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        gp = NonholonomicGPRegressor(kernel, constraint=wrong).fit(X, y)
+    learned = np.array(list(gp.constraint_params_.values()))
+    np.testing.assert_allclose(learned, -1 / 1.3, rtol=0.01)  # measured within 0.4%
+    assert "free=['c1', 'c2', 'c3']" in repr(wrong)

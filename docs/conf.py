@@ -38,11 +38,13 @@ _FIGURES = tempfile.mkdtemp(prefix="sknhgp-gallery-figures-")
 
 def _gallery_arguments(sphinx_gallery_conf, script_vars):
     """Figures out of the source tree; the rolling-disk reproduction runs 5 seeds,
-    the log-to-controller example 2."""
+    the log-to-controller and discovery examples 2."""
     arguments = ["--output-dir", _FIGURES]
     if script_vars["src_file"].endswith("plot_rolling_disk.py"):
         arguments += ["--seeds", "5"]
-    if script_vars["src_file"].endswith("plot_log_to_controller.py"):
+    if script_vars["src_file"].endswith(
+        ("plot_log_to_controller.py", "plot_constraint_discovery.py")
+    ):
         arguments += ["--seeds", "2"]
     return arguments
 

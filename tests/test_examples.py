@@ -209,3 +209,24 @@ def test_the_log_to_controller_example_closes_the_loop(tmp_path):
     assert nh[3] < 1e-12 and standard[3] > 1e-4
     assert (tmp_path / "log_to_controller.png").exists()
     assert "tracking error" in printed
+
+
+def test_the_discovery_example_finds_every_constraint(tmp_path):
+    """One seed of the gallery's discovery example: the true k and D_q on every
+    system, and the NH GP on the discovered constraint close to the true one's."""
+    pytest.importorskip("matplotlib")
+    namespace, printed = run_example(
+        "plot_constraint_discovery",
+        "--seeds",
+        "1",
+        "--output-dir",
+        str(tmp_path),
+        directory=tmp_path,
+    )
+    for name, rows in namespace["results"].items():
+        # found, angle, then field and rollout errors: standard, discovered, true
+        found, angle, _, _, discovered, _, true, _ = rows[0]
+        assert found == 1 and angle < 0.05, name
+        assert discovered < 1.5 * true + 1e-3, name  # field error
+    assert (tmp_path / "constraint_discovery.png").exists()
+    assert "true k found" in printed

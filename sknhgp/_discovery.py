@@ -21,6 +21,7 @@ on the data: among sets of candidate rows of pointwise rank k, and among k.
 
 import warnings
 from itertools import combinations, combinations_with_replacement, islice
+from math import comb
 from numbers import Integral, Real
 from typing import Any
 
@@ -274,6 +275,9 @@ def _smallest_energies(gram, metric, supports):
     return values[:, 0], coefficients
 
 
+_MAX_SUPPORTS = 5_000_000  # about a minute of small eigenproblems
+
+
 def _batches(columns, size, batch=1 << 15):
     """All supports of ``size`` of the columns, as int arrays of at most ``batch`` rows."""
     supports = combinations(columns, size)
@@ -430,7 +434,13 @@ class ConstraintDiscovery(BaseEstimator):
         -------
         self : ConstraintDiscovery
         """
-        return self._fit(X, y)
+        state = dict(self.__dict__)
+        try:
+            return self._fit(X, y)
+        except BaseException:  # a failed fit leaves the estimator as it was
+            self.__dict__.clear()
+            self.__dict__.update(state)
+            raise
 
     def _fit(self, X, y):
         self._validate_params()
@@ -440,6 +450,11 @@ class ConstraintDiscovery(BaseEstimator):
                 f"y must hold velocities of shape (n_samples, n) with n >= 2; got shape {y.shape}"
             )
         N, n = y.shape
+        if self.coordinates is not None and len(self.coordinates) < X.shape[1]:
+            raise ValueError(
+                f"coordinates must name every column of X ({X.shape[1]}); got "
+                f"{len(self.coordinates)} names"
+            )
         library = self._library()
         theta = real_array(library(X.copy()), "library(X) must return", ValueError)
         if theta.ndim != 2 or theta.shape[0] != N:
@@ -466,6 +481,12 @@ class ConstraintDiscovery(BaseEstimator):
                 f"too few samples for the library: {N} samples for n L = {n} x {L} = {n * L} "
                 f"unknown coefficients; at least 2 n L = {2 * n * L} are needed. Use a smaller "
                 "library (fewer angles, a lower degree) or more data."
+            )
+        count = sum(comb(n * L, s) for s in range(1, self.max_terms + 1))
+        if count > _MAX_SUPPORTS:
+            raise ValueError(
+                f"max_terms={self.max_terms} over n L = {n * L} terms is {count:.3g} supports "
+                f"to try (at most {_MAX_SUPPORTS:.0e}); lower max_terms or use a smaller library"
             )
         base = self._base_gp(X, y)
         sigma = float(self.noise) if self.noise is not None else np.sqrt(base.noise_variance_)
@@ -565,6 +586,7 @@ class ConstraintDiscovery(BaseEstimator):
         gram = D.T @ D
         p = gram.shape[0]
         active = np.flatnonzero(np.diag(gram) > 0)
+
         found, kept = [], []
         for size in range(1, min(self.max_terms, len(active)) + 1):
             new = []

@@ -128,6 +128,21 @@ def test_bad_input_is_named():
         ConstraintDiscovery(library, noise=-1.0).fit(X, y)
     with pytest.raises(ValueError, match="only 0 candidate relations"):
         ConstraintDiscovery(TrigonometricLibrary(), n_constraints=1).fit(X, y)
+    with pytest.raises(ValueError, match="coordinates must name every column"):
+        ConstraintDiscovery(library, coordinates=["x", "y"]).fit(X, y)
+    ConstraintDiscovery(library, max_terms=9).fit(X, y)  # 9 terms: 511 supports, allowed
+    big = TrigonometricLibrary(angles=[0, 1, 2], degree=2)  # 28 functions, 84 terms
+    with pytest.raises(ValueError, match="supports to try"):
+        ConstraintDiscovery(big, max_terms=5).fit(np.tile(X, (2, 1)), np.tile(y, (2, 1)))
+
+
+def test_a_failed_refit_leaves_the_discovery_as_it_was():
+    discovery, X, y = discover(UNICYCLE, 0)
+    before = {k: v for k, v in discovery.__dict__.items()}
+    with pytest.raises(ValueError):
+        discovery.fit(X[:, :2], np.full_like(y, np.nan))
+    assert discovery.__dict__.keys() == before.keys()
+    assert all(discovery.__dict__[k] is v for k, v in before.items())
 
 
 def test_the_library():

@@ -10,13 +10,15 @@ sum_i ||a(q_i)||^2, so the generalised eigenvalues lambda of
 the rows, in units of the noise; pure noise spreads them over the
 Marchenko-Pastur band, up to (1 + sqrt(p / N))^2 for p = n L unknowns.
 
-Relations under the band's edge are found one per pivot term by sequential
-thresholding (implicit SINDy / SINDy-PI). Not every relation the data obey is a
+Relations under the band's edge are found with the fewest terms the data
+allow, by trying every small support (best-subset selection, as in implicit
+SINDy, but exhaustive rather than thresholded). Not every relation the data obey is a
 constraint: products of a constraint with library functions are relations
 too, and data from one vector field obey relations of that field (at each q
 every covector orthogonal to f(q) annihilates it). The number of constraints
 k and the rows are therefore chosen by the marginal likelihood of the NH GP
-on the data: among sets of candidate rows of pointwise rank k, and among k.
+on the data: among sets of candidate rows of pointwise rank k (a beam search),
+and among k.
 """
 
 import warnings
@@ -33,7 +35,10 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils.validation import validate_data
 
+from ._basis import frames
 from ._callables import real_array
+from ._likelihood import exact_likelihood
+from ._noise import signal_kernel, white_noise
 from ._parametric import Parametric
 from ._sklearn_compat import Interval
 from ._typing import Array, ArrayLike
@@ -276,6 +281,7 @@ def _smallest_energies(gram, metric, supports):
 
 
 _MAX_SUPPORTS = 5_000_000  # about a minute of small eigenproblems
+_BEAM = 5  # sets of each size extended to the next
 
 
 def _batches(columns, size, batch=1 << 15):
@@ -299,11 +305,12 @@ class ConstraintDiscovery(BaseEstimator):
     r"""Discover linear velocity constraints A(q) q' = 0 from states and velocities.
 
     Candidate rows are a(q) = Xi theta(q) over a ``library`` of functions of
-    q. Relations that the data obey up to the noise are found by sequential
-    thresholding, one per pivot term, and are sparse and readable. The
+    q. Relations that the data obey up to the noise are found with the
+    fewest terms the data allow, so they are sparse and readable. The
     number of constraints k and the rows are chosen by the marginal
     likelihood of the nonholonomic GP on the same data, among sets of
-    candidate rows of pointwise rank k and among k = 0 ... n - 1: a product of
+    candidate rows of pointwise rank k (a beam search) and among
+    k = 0 ... n - 1: a product of
     a constraint with a library function is a relation too, and data from one
     vector field obey relations of that field. The relations are judged
     against the noise: the generalised eigenvalues of
@@ -332,7 +339,7 @@ class ConstraintDiscovery(BaseEstimator):
         of up to ``max_terms`` terms is tried (sum_s C(n L, s) small
         eigenproblems), and the relations kept are those with the fewest terms
         the data allow.
-    max_candidates : int, default=12
+    max_candidates : int, default=30
         The candidate relations kept for the search (lowest energy first).
     kernel : Kernel, default=None
         Kernel of the GPs that estimate the noise and judge the candidate
@@ -401,7 +408,7 @@ class ConstraintDiscovery(BaseEstimator):
         noise: float | None = None,
         n_constraints: int | None = None,
         max_terms: int = 4,
-        max_candidates: int = 12,
+        max_candidates: int = 30,
         kernel: Any = None,
         coordinates: Any = None,
     ) -> None:
@@ -615,50 +622,69 @@ class ConstraintDiscovery(BaseEstimator):
     def _select(self, X, y, base, candidates, theta, constraint, notes, velocity_names, names):
         """The set of candidate rows (and k) of largest NH GP marginal likelihood.
 
-        Every set of pointwise rank k is scored at the base GP's hyperparameters
-        (one Cholesky each); the best of each size is refitted with its own.
+        Sets are grown by a beam search: the best sets of k - 1 rows, each
+        extended by every candidate, keeping those of pointwise rank k. Each is
+        scored at the base GP's hyperparameters (one Cholesky); the best of each
+        size is refitted with its own, and k is the size of largest likelihood.
         """
-        n = y.shape[1]
+        N, n = y.shape
         fixed = base.kernel_
         vectors = [v.reshape(n, -1) for v, _ in candidates]
-        sizes = (
-            [self.n_constraints]
-            if self.n_constraints is not None
-            else range(0, min(n - 1, len(vectors)) + 1)
-        )
-        best_sets, lml = {}, {}
+        # the likelihood at the base hyperparameters, as the estimator's fit computes
+        # it (no centring, alpha = 1e-10), from one kernel matrix for every set
+        K = signal_kernel(fixed, X)[0]
+        noise = np.full(N, white_noise(fixed)[0] + base.alpha)
+
+        def score(rows):
+            basis = frames(X, n, constraint(rows), None)[0]
+            energy = basis.off_distribution_energy(y)
+            try:
+                return exact_likelihood(basis, K, noise, basis.reduce(y), energy).log_likelihood
+            except np.linalg.LinAlgError:
+                return -np.inf
+
+        largest = min(n - 1, len(vectors)) if self.n_constraints is None else self.n_constraints
+        if largest > len(vectors):
+            raise ValueError(
+                f"n_constraints={largest}, but only {len(vectors)} candidate relations reach "
+                "the noise floor"
+            )
+        beam, best, lml = [()], {}, {}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            for k in sizes:
-                if k > len(vectors):
-                    raise ValueError(
-                        f"n_constraints={k}, but only {len(vectors)} candidate relations reach "
-                        "the noise floor"
-                    )
-                scored = []
-                for subset in combinations(range(len(vectors)), k):
-                    rows = [vectors[i] for i in subset]
-                    if _pointwise_rank(rows, theta) != k:
-                        continue
-                    gp = self._gp(fixed, constraint(rows), optimizer=None).fit(X, y)
-                    scored.append((gp.log_marginal_likelihood_value_, subset))
+            for k in range(1, largest + 1):
+                scored, seen = [], set()
+                for previous in beam:
+                    for i in range(len(vectors)):
+                        subset = tuple(sorted({*previous, i}))
+                        if len(subset) != k or subset in seen:
+                            continue
+                        seen.add(subset)
+                        rows = [vectors[j] for j in subset]
+                        if _pointwise_rank(rows, theta) != k:
+                            continue
+                        scored.append((score(rows), subset))
                 if not scored:
-                    continue
+                    break
                 scored.sort(reverse=True)
-                best_sets[k] = scored
-                rows = [vectors[i] for i in scored[0][1]]
-                if k == 0:
-                    lml[k] = float(base.log_marginal_likelihood_value_)
-                else:
-                    gp = self._gp(fixed, constraint(rows)).fit(X, y)
-                    lml[k] = float(gp.log_marginal_likelihood_value_)
+                beam, best[k] = [s for _, s in scored[:_BEAM]], scored
+                rows = [vectors[j] for j in scored[0][1]]
+                lml[k] = float(
+                    self._gp(fixed, constraint(rows)).fit(X, y).log_marginal_likelihood_value_
+                )
+        if self.n_constraints is None:
+            best[0], lml[0] = [(0.0, ())], float(base.log_marginal_likelihood_value_)
+        elif self.n_constraints == 0:
+            best[0], lml = [(0.0, ())], {0: float(base.log_marginal_likelihood_value_)}
+        else:
+            lml = {k: v for k, v in lml.items() if k == self.n_constraints}
         if not lml:
             raise ValueError(
                 f"no set of {self.n_constraints} candidate relations has pointwise rank "
                 f"{self.n_constraints}"
             )
         k = max(lml, key=lml.get)
-        scored = best_sets[k]
+        scored = best[k]
         close = [s for value, s in scored[1:] if value > scored[0][0] - 2.0]
         for subset in close[:3]:
             rows = [_format(vectors[i], velocity_names, names) for i in subset]

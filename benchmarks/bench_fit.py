@@ -9,11 +9,15 @@ machines are noise:
   (goal: within 2x at N = 4000), and against a competent naive formulation
   that factors the ambient (N n) x (N n) Gram matrix of K_NH (goal: at least
   3x faster);
+* one evaluation of the log marginal likelihood and its gradient against the
+  same Cholesky (goal: at most 3.5x at N = 1000 and N = 4000; its floor is
+  about 3x: the Cholesky, the inverse from it, an O(N^2 p) contraction);
 * the unconstrained path (constraint=None) against scikit-learn's
   GaussianProcessRegressor on the same data and kernel (goal: within 1.2x),
   with fixed hyperparameters and with hyperparameter optimisation.
 
 Usage: python benchmarks/bench_fit.py [--n-samples 2000] [--repeats 5]
+(the likelihood goal: --n-samples 1000 and --n-samples 4000)
 """
 
 import argparse
@@ -93,8 +97,10 @@ def main():
     std = NonholonomicGPRegressor(kernel, alpha=noise, optimizer=None)
     skl = GaussianProcessRegressor(kernel, alpha=noise, optimizer=None)
 
+    theta = nh.fit(X, Y).kernel_.theta
     candidates = {
         "NH GP fit": lambda: nh.fit(X, Y),
+        "LML and gradient": lambda: nh.log_marginal_likelihood(theta, eval_gradient=True),
         # one LAPACK potrf call (Fortran order, so scipy copies nothing but the input)
         "Cholesky of reduced Gram": lambda: cholesky(reduced.T, lower=True, check_finite=False),
         "naive ambient fit": lambda: naive_fit(kernel, X, Y, noise),
@@ -110,6 +116,11 @@ def main():
         print(f"  {name:28s} {value * 1e3:9.1f} ms")
     rows = [
         ("NH fit / one Cholesky (N m)", t["NH GP fit"] / t["Cholesky of reduced Gram"], "<= 2"),
+        (
+            "LML and gradient / one Cholesky (N m)",
+            t["LML and gradient"] / t["Cholesky of reduced Gram"],
+            "<= 3.5",
+        ),
         (
             "naive (N n) fit / NH fit",
             t.get("naive ambient fit", np.nan) / t["NH GP fit"],

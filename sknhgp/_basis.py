@@ -22,6 +22,7 @@ from scipy import sparse
 from sklearn.utils import gen_batches
 
 from ._callables import evaluate_constraint, evaluate_metric
+from ._gram import _symmetric_from_lower
 
 _PANEL = 128  # points per panel of rows in gram and contract
 
@@ -264,15 +265,26 @@ class DistributionBasis:
         """Adjoint of :meth:`gram`: the N x N matrix S with sum(S * K) = sum(W * gram(K)).
 
         Used for the likelihood gradient, which is linear in the kernel matrix.
+        W is symmetric there, and so is S: with a uniform dimension only the
+        point blocks of W on and below the diagonal are read, half the work.
         """
         m = self.uniform_dim
         if m is not None:
-            S = np.empty((self.n_points, self.n_points))
-            for rows, reduced, panel in self._coupling_panels(self):
-                panel *= W[reduced]
-                count = rows.stop - rows.start
-                S[rows] = panel.reshape(count, m, self.n_points, m).sum(axis=(1, 3))
-            return S
+            N = self.n_points
+            S = np.empty((N, N))
+            for rows in gen_batches(N, _PANEL):
+                reduced = slice(rows.start * m, rows.stop * m)
+                width = rows.stop * m  # the columns of points 0 .. rows.stop - 1
+                panel = self.coupling[reduced] @ self.coupling[:width].T
+                panel *= W[reduced, :width]
+                blocks = panel.reshape(rows.stop - rows.start, m, rows.stop, m)
+                # sums of strided slices: far faster than a reduction over axes (1, 3)
+                total = S[rows, : rows.stop]
+                total[...] = 0.0
+                for a in range(m):
+                    for b in range(m):
+                        total += blocks[:, a, :, b]
+            return _symmetric_from_lower(S)
         weighted = W * (self.coupling @ self.coupling.T)
         members = sparse.csr_array(
             (np.ones(self.n_reduced), (self.owner, np.arange(self.n_reduced))),

@@ -104,11 +104,17 @@ class DenseGram:
         of the signal kernel matrix and ds^2 of every noise variance.
 
         With W = alpha alpha^T - G^-1 (``inverse`` = :meth:`factor_inverse`),
-        S is the adjoint of the Gram map applied to W and t = tr W.
+        S is the adjoint of the Gram map applied to W and t = tr W. The map is
+        linear and alpha alpha^T has rank one: its part is g g^T with the
+        pullback g_i = C_i^T alpha_i, so no second R x R matrix is formed.
         """
-        W = np.outer(alpha, alpha)
-        W -= inverse
-        return basis.contract(W), np.trace(W)
+        g = basis.pullback(alpha)
+        # the inverse is symmetric: its transpose is the C-ordered view of
+        # LAPACK's Fortran output, whose rows the contraction reads
+        S = basis.contract(inverse.T)
+        S *= -1.0
+        S += g @ g.T
+        return S, alpha @ alpha - np.trace(inverse)
 
     def scalar_cross(self, basis):
         """None: with differing training frames the cross-covariance has no scalar form."""

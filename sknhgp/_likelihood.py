@@ -55,7 +55,7 @@ class ExactFit:
     kernel_matrix: np.ndarray | None = None  # the signal K it was computed from
 
 
-def exact_likelihood(basis, K, noise, z, off_energy, K_gradient=None, noise_gradient=None):
+def exact_likelihood(basis, K, noise, z, off_energy, kernel_terms=None, noise_gradient=None):
     """Factor the reduced Gram matrix and evaluate the log marginal likelihood.
 
     Parameters
@@ -70,9 +70,11 @@ def exact_likelihood(basis, K, noise, z, off_energy, K_gradient=None, noise_grad
         Reduced targets U_i^T (y_i - mean_i).
     off_energy : ndarray of shape (N,)
         ||W_i^T y_i||^2, the off-distribution residual.
-    K_gradient : ndarray of shape (N, N, p), optional
-        d K / d theta; with ``noise_gradient`` (shape (p,), d s_i^2 / d theta,
-        the same for every i) the gradient of the likelihood is returned too.
+    kernel_terms : callable, optional
+        ``kernel_terms(S) -> sum_ij S_ij dK_ij / dtheta``, shape (p,) (see
+        :mod:`._kernel_gradient`); with ``noise_gradient`` (shape (p,),
+        d s_i^2 / d theta, the same for every i) the gradient of the
+        likelihood is returned too.
 
     Raises
     ------
@@ -86,11 +88,11 @@ def exact_likelihood(basis, K, noise, z, off_energy, K_gradient=None, noise_grad
     off_value, off_weight = off_distribution_term(basis, noise, off_energy)
     lml = -0.5 * z @ alpha - 0.5 * gram.logdet() - 0.5 * basis.n_reduced * LOG_2PI + off_value
     gradient = inverse = None
-    if K_gradient is not None:
+    if kernel_terms is not None:
         # d lml = 1/2 tr((alpha alpha^T - G^{-1}) dG) + the off-distribution term
         inverse = gram.factor_inverse()
         S, trace = gram.gradient_weights(alpha, basis, inverse)
-        gradient = 0.5 * np.einsum("ij,ijp->p", S, K_gradient)
+        gradient = 0.5 * kernel_terms(S)
         gradient += (0.5 * trace + off_weight) * noise_gradient
     if not np.isfinite(lml):
         raise np.linalg.LinAlgError("the log marginal likelihood is not finite")

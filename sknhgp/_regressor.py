@@ -10,6 +10,7 @@ import numpy as np
 
 from ._base import BaseProjectedGP, Model
 from ._constants import constant_gradient, geometry_derivatives
+from ._kernel_gradient import contract
 from ._likelihood import exact_likelihood
 from ._noise import signal_kernel, white_noise
 from ._posterior import ExactPosterior
@@ -31,14 +32,15 @@ class ExactModel(Model):
         if self.parameters.constants:
             training = self.data.in_frames(point.constraint, point.metric)
         noise_var, noise_grad = white_noise(point.kernel)
-        K, K_gradient = signal_kernel(point.kernel, self.data.X, eval_gradient)
+        X = self.data.X
+        K = signal_kernel(point.kernel, X)[0]
         fit = exact_likelihood(
             training.basis,
             K,
             noise_var + self.data.noise_floor,
             training.targets,
             training.off_energy,
-            K_gradient,
+            (lambda S: contract(point.kernel, X, S, K)) if eval_gradient else None,
             noise_grad,
         )
         return point, training, fit

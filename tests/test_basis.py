@@ -100,3 +100,18 @@ def test_no_and_full_rank_constraints(k):
     A = np.zeros((4, k, 3)) if k == 0 else np.tile(np.eye(3), (4, 1, 1))
     basis = DistributionBasis.from_constraint(A)
     assert basis.n_reduced == 4 * (3 - k)
+
+
+def test_contract_over_several_panels_is_the_formula():
+    """S_ij = sum_ab (C_i C_j^T)_ab W_(ia),(jb) for a symmetric W, across panels of rows
+    (only the lower point blocks are read, so a wrong mirror would show)."""
+    rng = np.random.default_rng(0)
+    phi = rng.uniform(-3, 3, 300)  # 300 points: three panels of 128
+    A = np.stack([np.sin(phi), -np.cos(phi), 0 * phi], 1)[:, None, :]
+    basis = DistributionBasis.from_constraint(A)
+    m = basis.uniform_dim
+    W = rng.normal(size=(300 * m, 300 * m))
+    W = W + W.T
+    C = basis.coupling.reshape(300, m, 3)
+    expected = np.einsum("iak,jbk,iajb->ij", C, C, W.reshape(300, m, 300, m))
+    np.testing.assert_allclose(basis.contract(W), expected, rtol=1e-12, atol=1e-10)

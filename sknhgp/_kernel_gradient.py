@@ -69,6 +69,11 @@ def contract(kernel, X, S, K=None):
     if isinstance(kernel, WhiteKernel):
         return np.zeros(kernel.theta.size)
     if isinstance(kernel, Sum):
+        # C * RBF + WhiteKernel: the signal part's matrix is K itself
+        if _is_noise(kernel.k2):
+            return np.concatenate([contract(kernel.k1, X, S, K), np.zeros(kernel.k2.theta.size)])
+        if _is_noise(kernel.k1):
+            return np.concatenate([np.zeros(kernel.k1.theta.size), contract(kernel.k2, X, S, K)])
         return np.concatenate([contract(kernel.k1, X, S), contract(kernel.k2, X, S)])
     if isinstance(kernel, Product):
         scaled = _scaled(kernel, X, S, K)
@@ -82,13 +87,27 @@ def contract(kernel, X, S, K=None):
         return contract(kernel.kernel, kernel._select(X), S, K)
     if isinstance(kernel, ConstantKernel):
         K = signal_matrix(kernel, X) if K is None else K
-        return np.array([np.sum(S * K)])
+        return np.array([np.einsum("ij,ij->", S, K)])
     if type(kernel) is RBF:
         K = signal_matrix(kernel, X) if K is None else K
         return _rbf_terms(kernel, X, S * K)
     # any other kernel: its own gradient tensor, contracted
     _, gradient = kernel(X, eval_gradient=True)
     return np.einsum("ij,ijp->p", S, gradient)
+
+
+def _is_noise(kernel):
+    """The kernel is white noise alone (WhiteKernel, sums of them, scaled): no signal."""
+    if isinstance(kernel, WhiteKernel):
+        return True
+    if isinstance(kernel, Sum):
+        return _is_noise(kernel.k1) and _is_noise(kernel.k2)
+    if isinstance(kernel, Product):
+        return any(
+            isinstance(a, ConstantKernel) and _is_noise(b)
+            for a, b in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1))
+        )
+    return False
 
 
 def _rbf_terms(kernel, X, M):

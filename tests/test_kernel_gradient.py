@@ -61,6 +61,10 @@ def test_the_contraction_is_scikit_learns_gradient_contracted(data, seed, noisy)
     )
     K, _ = signal_kernel(kernel, X)
     np.testing.assert_allclose(signal_matrix(kernel, X), K, rtol=1e-12, atol=1e-14)
+    # with the signal matrix given, as the likelihood passes it
+    np.testing.assert_allclose(
+        contract(kernel, X, S, K), expected, rtol=1e-9, atol=1e-9 * np.abs(S).sum()
+    )
 
 
 def test_the_package_kernels():
@@ -73,4 +77,7 @@ def test_the_package_kernels():
         control_affine_kernel(C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2]), [3, 4]),
         C(2.0) * (WhiteKernel(0.3) + C(1.0) * RBF(1.0)),
     ):
-        np.testing.assert_allclose(contract(kernel, X, S), reference(kernel, X, S), rtol=1e-10)
+        expected = reference(kernel, X, S)
+        np.testing.assert_allclose(contract(kernel, X, S), expected, rtol=1e-10)
+        K, _ = signal_kernel(kernel, X)
+        np.testing.assert_allclose(contract(kernel, X, S, K), expected, rtol=1e-10)

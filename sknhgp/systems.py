@@ -373,19 +373,9 @@ class _Planar(NonholonomicSystem):
         )
 
 
-class Unicycle(_Planar):
-    r"""The unicycle (knife edge): q = (x, y, phi), no sideways slip (k = 1).
-
-    A(q) = [sin phi, -cos phi, 0]; B(q) = [(cos phi, sin phi, 0), (0, 0, 1)]
-    (drive and turn). nu_nom = (1 + 0.1 cos phi, 0.4 + 0.1 sin phi), and a
-    disturbance of size ``epsilon`` that depends on the position too.
-
-    Examples
-    --------
-    >>> from sknhgp.systems import Unicycle
-    >>> Unicycle().constraint(np.zeros((2, 3))).shape
-    (2, 1, 3)
-    """
+class _PlanarRobot(_Planar):
+    """A planar robot q = (x, y, phi) with the unicycle's protocol: three starts,
+    a disturbance of size ``epsilon``, a test from (0, 0, 0.7)."""
 
     coordinates = ("x", "y", "phi")
     angles = (2,)
@@ -401,6 +391,21 @@ class Unicycle(_Planar):
     ):
         self.epsilon = epsilon
         super().__init__(initial_conditions, test_initial_condition, **protocol)
+
+
+class Unicycle(_PlanarRobot):
+    r"""The unicycle (knife edge): q = (x, y, phi), no sideways slip (k = 1).
+
+    A(q) = [sin phi, -cos phi, 0]; B(q) = [(cos phi, sin phi, 0), (0, 0, 1)]
+    (drive and turn). nu_nom = (1 + 0.1 cos phi, 0.4 + 0.1 sin phi), and a
+    disturbance of size ``epsilon`` that depends on the position too.
+
+    Examples
+    --------
+    >>> from sknhgp.systems import Unicycle
+    >>> Unicycle().constraint(np.zeros((2, 3))).shape
+    (2, 1, 3)
+    """
 
     def constraint(self, X):
         return _no_side_slip(X[:, 2])
@@ -589,7 +594,7 @@ class NonholonomicIntegrator(_Planar):
         return self.epsilon * np.stack([np.sin(y) - 0.3 * x, np.cos(x) * 0.5 - 0.3 * y], 1)
 
 
-class OmnidirectionalRobot(_Planar):
+class OmnidirectionalRobot(_PlanarRobot):
     r"""A robot on mecanum (omni) wheels: q = (x, y, phi) and no constraint (k = 0).
 
     It moves in every direction: D_q = R^3, the standard GP's model. Its
@@ -610,21 +615,6 @@ class OmnidirectionalRobot(_Planar):
     <BLANKLINE>
            [[0., 0., 0.]]])
     """
-
-    coordinates = ("x", "y", "phi")
-    angles = (2,)
-    perturbed = (0, 1, 2)
-
-    def __init__(
-        self,
-        epsilon=0.2,
-        *,
-        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
-        test_initial_condition=(0, 0, 0.7),
-        **protocol,
-    ):
-        self.epsilon = epsilon
-        super().__init__(initial_conditions, test_initial_condition, **protocol)
 
     def constraint(self, X):
         return np.zeros((len(X), 1, 3))

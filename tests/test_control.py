@@ -104,11 +104,7 @@ def test_a_commanded_unicycle_learned_from_its_log_tracks_the_test_commands():
     q0 = truth[0]
     learned = rollout(gp.predict, q0, t, control=u)
     nominal = rollout(robot.nominal_field, q0, t, control=u)
-
-    def planar(q):
-        return np.linalg.norm(q[:, :2] - truth[:, :2], axis=1).mean()
-
-    assert planar(learned) < 0.5 * planar(nominal)
+    assert planar_error(learned, truth) < 0.5 * planar_error(nominal, truth)
     assert violation(robot.constraint(learned), gp.predict(np.hstack([learned, u]))) < 1e-10
 
 
@@ -127,8 +123,15 @@ def test_bad_controls_are_named():
         control_affine_kernel(RBF(), [])
 
 
-def affine_and_admissible(predict, states, inputs_a, inputs_b, constraint):
+def planar_error(q, truth):
+    """Mean distance of the planar positions (the first two columns) to the truth."""
+    return np.linalg.norm(q[:, :2] - truth[:, :2], axis=1).mean()
+
+
+def affine_and_admissible(predict, states, constraint, n_inputs=2, seed=1):
     """The model is affine in u at fixed states, and A f = b for every u."""
+    rng = np.random.default_rng(seed)
+    inputs_a, inputs_b = (rng.normal(size=(len(states), n_inputs)) for _ in range(2))
 
     def f(u):
         return predict(np.hstack([states, u]))
@@ -152,18 +155,12 @@ def test_a_commanded_car_learned_from_its_log_tracks_the_test_commands():
     gp = NonholonomicGPRegressor(
         kernel + WhiteKernel(1e-3), constraint=car.constraint, normalize_y=True
     ).fit(X, y)
-    rng = np.random.default_rng(1)
-    affine_and_admissible(
-        gp.predict, X[:20, :4], rng.normal(size=(20, 2)), rng.normal(size=(20, 2)), car.constraint
-    )
+    affine_and_admissible(gp.predict, X[:20, :4], car.constraint)
     t, u, truth = car.test_trajectory()
     learned = rollout(gp.predict, truth[0], t, control=u)
     nominal = rollout(car.nominal_field, truth[0], t, control=u)
-
-    def planar(q):
-        return np.linalg.norm(q[:, :2] - truth[:, :2], axis=1).mean()
-
-    assert planar(learned) < 0.5 * planar(nominal)  # measured 0.165 against 0.503
+    # measured 0.165 against 0.503
+    assert planar_error(learned, truth) < 0.5 * planar_error(nominal, truth)
 
 
 def test_a_torque_driven_disk_is_learned_at_the_acceleration_level():
@@ -180,18 +177,12 @@ def test_a_torque_driven_disk_is_learned_at_the_acceleration_level():
         metric=disk.mass_matrix,
         prior_mean=disk.nominal_acceleration,
     ).fit(X, y)
-    rng = np.random.default_rng(1)
-    affine_and_admissible(
-        gp.predict, X[:20, :8], rng.normal(size=(20, 2)), rng.normal(size=(20, 2)), disk.constraint
-    )
+    affine_and_admissible(gp.predict, X[:20, :8], disk.constraint)
     t, u, truth = disk.test_trajectory()
     learned = rollout_second_order(gp.predict, truth[0], t, control=u)
     nominal = rollout_second_order(disk.nominal_acceleration, truth[0], t, control=u)
-
-    def planar(X):
-        return np.linalg.norm(X[:, :2] - truth[:, :2], axis=1).mean()
-
-    assert planar(learned) < 0.5 * planar(nominal)  # measured 0.62 against 4.35
+    # measured 0.62 against 4.35
+    assert planar_error(learned, truth) < 0.5 * planar_error(nominal, truth)
 
 
 def test_rollout_second_order_with_a_force_policy():

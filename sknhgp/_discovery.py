@@ -36,7 +36,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils.validation import validate_data
 
 from ._basis import frames
-from ._callables import real_array
+from ._callables import _call
 from ._likelihood import exact_likelihood
 from ._noise import signal_kernel, white_noise
 from ._parametric import Parametric
@@ -463,7 +463,7 @@ class ConstraintDiscovery(BaseEstimator):
                 f"{len(self.coordinates)} names"
             )
         library = self._library()
-        theta = real_array(library(X.copy()), "library(X) must return", ValueError)
+        theta = _call(library, "library", X)  # a copy of X; its errors named
         if theta.ndim != 2 or theta.shape[0] != N:
             raise ValueError(
                 f"library(X) must return an array of shape (n_samples, L) = ({N}, L); "

@@ -122,6 +122,8 @@ def test_bad_input_is_named():
         ConstraintDiscovery(library).fit(X, y[:, 0])
     with pytest.raises(ValueError, match=r"library\(X\) must return an array of shape"):
         ConstraintDiscovery(lambda X: np.ones(len(X))).fit(X, y)
+    with pytest.raises(ValueError, match=r"library\(X\) raised ZeroDivisionError"):
+        ConstraintDiscovery(lambda X: 1 / 0).fit(X, y)
     with pytest.raises(ValueError, match=r"library\(X\) returned NaN"):
         ConstraintDiscovery(lambda X: np.full((len(X), 2), np.nan)).fit(X, y)
     with pytest.raises(InvalidParameterError):

@@ -23,29 +23,13 @@ the order of ``kernel.theta``.
 import numpy as np
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Product, Sum, WhiteKernel
 
-from ._noise import _contains_white
+from ._noise import signal_kernel
 from .kernels import ActiveDims
 
 
 def _free(kernel, name):
     """Whether the hyperparameter ``name`` of ``kernel`` is in its theta."""
     return not any(h.fixed for h in kernel.hyperparameters if h.name == name)
-
-
-def signal_matrix(kernel, X):
-    """k(X) without its WhiteKernel part (the WhiteKernel terms are zero)."""
-    if isinstance(kernel, WhiteKernel):
-        return np.zeros((X.shape[0], X.shape[0]))
-    if not _contains_white(kernel):
-        return kernel(X)
-    if isinstance(kernel, Sum):
-        return signal_matrix(kernel.k1, X) + signal_matrix(kernel.k2, X)
-    if isinstance(kernel, Product):
-        return signal_matrix(kernel.k1, X) * signal_matrix(kernel.k2, X)
-    if isinstance(kernel, ActiveDims):
-        return signal_matrix(kernel.kernel, kernel._select(X))
-    # white noise elsewhere is refused by _noise.white_noise before we get here
-    raise ValueError(f"a WhiteKernel inside {type(kernel).__name__} is not supported")
 
 
 def contract(kernel, X, S, K=None):
@@ -58,7 +42,7 @@ def contract(kernel, X, S, K=None):
     S : ndarray of shape (N, N)
         The weights.
     K : ndarray of shape (N, N), optional
-        ``signal_matrix(kernel, X)`` if already at hand.
+        ``signal_kernel(kernel, X)[0]`` (without the WhiteKernel part), if at hand.
 
     Returns
     -------
@@ -79,17 +63,17 @@ def contract(kernel, X, S, K=None):
         scaled = _scaled(kernel, X, S, K)
         if scaled is not None:
             return scaled
-        K1, K2 = signal_matrix(kernel.k1, X), signal_matrix(kernel.k2, X)
+        K1, K2 = signal_kernel(kernel.k1, X)[0], signal_kernel(kernel.k2, X)[0]
         return np.concatenate(
             [contract(kernel.k1, X, S * K2, K1), contract(kernel.k2, X, S * K1, K2)]
         )
     if isinstance(kernel, ActiveDims):
         return contract(kernel.kernel, kernel._select(X), S, K)
     if isinstance(kernel, ConstantKernel):
-        K = signal_matrix(kernel, X) if K is None else K
+        K = signal_kernel(kernel, X)[0] if K is None else K
         return np.array([np.einsum("ij,ij->", S, K)])
     if type(kernel) is RBF:
-        K = signal_matrix(kernel, X) if K is None else K
+        K = signal_kernel(kernel, X)[0] if K is None else K
         return _rbf_terms(kernel, X, S * K)
     # any other kernel: its own gradient tensor, contracted
     _, gradient = kernel(X, eval_gradient=True)

@@ -12,7 +12,7 @@ from sklearn.gaussian_process.kernels import (
 )
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp._kernel_gradient import contract, signal_matrix
+from sknhgp._kernel_gradient import contract
 from sknhgp._noise import signal_kernel
 from sknhgp.kernels import ActiveDims, control_affine_kernel, torus_kernel
 
@@ -60,7 +60,6 @@ def test_the_contraction_is_scikit_learns_gradient_contracted(data, seed, noisy)
         contract(kernel, X, S), expected, rtol=1e-9, atol=1e-9 * np.abs(S).sum()
     )
     K, _ = signal_kernel(kernel, X)
-    np.testing.assert_allclose(signal_matrix(kernel, X), K, rtol=1e-12, atol=1e-14)
     # with the signal matrix given, as the likelihood passes it
     np.testing.assert_allclose(
         contract(kernel, X, S, K), expected, rtol=1e-9, atol=1e-9 * np.abs(S).sum()

@@ -30,15 +30,15 @@ def unexplained(basis, noise, off_energy, energy):
     return (basis.rank > 0) & (noise <= 0) & (off_energy > OFF_TOLERANCE * energy)
 
 
-def off_distribution_term(basis, noise, off_energy):
+def off_distribution_term(rank, noise, off_energy):
     """log N(w | 0, s^2 I) of the off-distribution residuals, and d / d s^2 (same s^2 shift).
 
     Where s_i^2 = 0 the residual is zero to rounding (checked at fit, see
     :func:`unexplained`) and the directions are known exactly: they add
     nothing, the likelihood being that of the other coordinates.
     """
-    noisy = (basis.rank > 0) & (noise > 0)
-    rank, s2, energy = basis.rank[noisy], noise[noisy], off_energy[noisy]
+    noisy = (rank > 0) & (noise > 0)
+    rank, s2, energy = rank[noisy], noise[noisy], off_energy[noisy]
     value = -0.5 * np.sum(energy / s2 + rank * (LOG_2PI + np.log(s2)))
     return value, 0.5 * np.sum(energy / s2**2 - rank / s2)
 
@@ -85,7 +85,7 @@ def exact_likelihood(basis, K, noise, z, off_energy, kernel_terms=None, noise_gr
         raise np.linalg.LinAlgError("the kernel matrix has NaN or inf entries")
     gram = factor_gram(basis, K, noise)
     alpha = gram.solve(z)
-    off_value, off_weight = off_distribution_term(basis, noise, off_energy)
+    off_value, off_weight = off_distribution_term(basis.rank, noise, off_energy)
     lml = -0.5 * z @ alpha - 0.5 * gram.logdet() - 0.5 * basis.n_reduced * LOG_2PI + off_value
     gradient = inverse = None
     if kernel_terms is not None:

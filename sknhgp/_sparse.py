@@ -23,7 +23,8 @@ c = sum_i s_i^-2 k_i (C_i^T z_i)^T, and predictions are projected at the query
 points, so they are admissible whatever the approximation.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from functools import partial, reduce
 from numbers import Integral
 
 import numpy as np
@@ -66,24 +67,36 @@ def _factor_inducing(K_uu, dK_uu):
     raise np.linalg.LinAlgError("K_uu is not positive definite: use fewer inducing points")
 
 
-def _pair_weights(basis, rtol=1e-13):
-    """The entries P_i[a, b] (C_i^T C_i with a metric), a <= b, as mix @ functions.
+def pair_entries(basis):
+    """The entries P_i[a, b] (C_i^T C_i with a metric), a <= b, shape (pairs, N)."""
+    first, second = np.triu_indices(basis.n_outputs)
+    return basis.coupling_gram()[:, first, second].T
 
-    Returns (first, second, mix, functions): the pairs (a, b) = (first, second),
-    an orthonormal (pairs, r) ``mix`` and ``functions`` of shape (r, N), one row
-    per independent function of i among the n (n + 1) / 2 pairs:
-    the rolling disk's P(q) has 7 nonzero pairs spanned by 5 functions of phi
-    (1, cos, sin, cos 2phi, sin 2phi). Each row costs one (M_u x N)(N x M_u)
-    product, the bound's dominant cost, so this is the fewest products that
-    give sum_i D_i (a_i a_i^T) P_i[a, b] for every pair; the dropped singular
-    values are below ``rtol`` of the largest.
+
+def pair_mix(R, rtol=1e-13):
+    """An orthonormal (pairs, r) basis of the row space of the pairs' entries,
+    from the R factor of any QR of ``pair_entries(basis).T`` (of all points, or
+    stacked from blocks: a tall-skinny QR); the dropped singular values are
+    below ``rtol`` of the largest."""
+    _, s, Vt = np.linalg.svd(R)
+    rank = int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
+    return Vt[:rank].T
+
+
+def _pair_weights(basis):
+    """The entries of P_i as mix @ functions: (first, second, mix, functions).
+
+    ``functions`` has one row per independent function of i among the
+    n (n + 1) / 2 pairs (a, b) = (first, second), a <= b, and ``mix`` is
+    orthonormal: the rolling disk's P(q) has 7 nonzero pairs spanned by 5
+    functions of phi (1, cos, sin, cos 2phi, sin 2phi). Each row costs one
+    (M_u x N)(N x M_u) product, the bound's dominant cost, so this is the
+    fewest products that give sum_i D_i (a_i a_i^T) P_i[a, b] for every pair.
     """
     first, second = np.triu_indices(basis.n_outputs)
-    P_pairs = basis.coupling_gram()[:, first, second].T  # (pairs, N)
-    _, s, Vt = np.linalg.svd(np.linalg.qr(P_pairs.T, mode="r"))  # P_pairs = Vt^T diag(s) (..)
-    rank = int(np.sum(s > rtol * s[0])) if s[0] > 0 else 0
-    mix = Vt[:rank].T
-    return first, second, mix, mix.T @ P_pairs
+    entries = pair_entries(basis)
+    mix = pair_mix(np.linalg.qr(entries.T, mode="r"))
+    return first, second, mix, mix.T @ entries
 
 
 def _inverse_factor(L):
@@ -107,61 +120,183 @@ class SparseFit:
     gradient: np.ndarray | None
 
 
-def sparse_bound(
-    basis,
-    kernel,
-    X,
-    Z,
-    noise,
-    z,
-    off_energy,
-    eval_gradient=False,
-    block=1024,
-    inducing_gradient=False,
-):
+@dataclass
+class BoundRows:
+    """Training points as the bound reads them, per point, in normalised units.
+
+    The bound and its gradient are sums over training points of terms in
+    these arrays and in the kernel between the points and Z, so each block of
+    rows, in this process or on a dask worker, contributes on its own.
+    """
+
+    X: np.ndarray  # (B, d)
+    noise_floor: np.ndarray  # alpha_i, (B,)
+    m: np.ndarray  # dim D_q, (B,)
+    rank: np.ndarray  # rank A(q_i), (B,)
+    traces: np.ndarray  # tr C_i C_i^T: the reduced prior variance per unit of k, (B,)
+    V: np.ndarray  # C_i^T z_i, ambient (B, n)
+    z_energy: np.ndarray  # |z_i|^2, (B,)
+    off_energy: np.ndarray  # |(I - P_i) r_i|^2, (B,)
+    functions: np.ndarray  # the independent functions of the entries of P_i, (r, B)
+
+    @classmethod
+    def of(cls, X, training, noise_floor, mix):
+        """The rows of X and its :class:`~sknhgp._training.Training`, for the
+        ``mix`` of the pairs' functions (see :func:`_pair_weights`)."""
+        basis, z = training.basis, training.targets
+        return cls(
+            X,
+            noise_floor,
+            basis.n_outputs - basis.rank,
+            basis.rank,
+            np.sum(basis.coupling_frames**2, axis=(1, 2)),
+            basis.pullback(z),
+            np.bincount(basis.owner, z**2, minlength=basis.n_points),
+            training.off_energy,
+            mix.T @ pair_entries(basis),
+        )
+
+    def __getitem__(self, rows):
+        return BoundRows(
+            *(getattr(self, f.name)[rows] for f in fields(self) if f.name != "functions"),
+            self.functions[:, rows],
+        )
+
+
+def add(first, second):
+    """The sum of two dicts of statistics, key by key."""
+    return {key: first[key] + second[key] for key in first}
+
+
+class InMemoryRows:
+    """The training rows of this process, summed over in blocks of ``block`` rows;
+    ``pairs`` is (first, second, mix) of :func:`_pair_weights`."""
+
+    def __init__(self, rows, pairs, block=1024):
+        self.rows, self.pairs, self.block = rows, pairs, block
+
+    @classmethod
+    def of(cls, X, training, noise_floor, block=1024):
+        first, second, mix, _ = _pair_weights(training.basis)
+        return cls(BoundRows.of(X, training, noise_floor, mix), (first, second, mix), block)
+
+    @property
+    def min_noise_floor(self):
+        return float(np.min(self.rows.noise_floor, initial=np.inf))
+
+    def total(self, statistics):
+        """sum over blocks of rows of ``statistics(rows)`` (a dict of arrays)."""
+        blocks = gen_batches(len(self.rows.X), self.block)
+        return reduce(add, (statistics(self.rows[rows]) for rows in blocks))
+
+
+@dataclass(frozen=True)
+class Whitening:
+    """What every block needs at one theta: the kernel, Z, L_uu^{-1} and the noise."""
+
+    kernel: Kernel
+    Z: np.ndarray
+    L_inv: np.ndarray
+    noise_var: float
+    noise_grad: np.ndarray
+
+
+def bound_statistics(rows, at):
+    """One block's sums of the bound: the whitened Sigma's parts, c_w and the scalars."""
+    noise = at.noise_var + rows.noise_floor
+    D = 1.0 / noise
+    Kw = at.L_inv @ at.kernel(at.Z, rows.X)
+    scaled = (rows.functions * D)[:, None, :] * Kw[None]  # one product for all functions
+    parts = (scaled.reshape(-1, Kw.shape[1]) @ Kw.T).reshape(len(rows.functions), len(Kw), len(Kw))
+    off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
+    return {
+        "parts": parts,  # sum_i D_i a_i a_i^T functions[r, i]
+        "c_w": (Kw * D) @ rows.V,
+        "prior_trace": np.sum(D * rows.traces * (at.kernel.diag(rows.X) - at.noise_var)),
+        "data": np.sum(D * rows.z_energy),
+        "log_noise": np.sum(rows.m * np.log(noise)),
+        "n_reduced": np.sum(rows.m),
+        "off_value": off_value,
+        "off_weight": off_weight,
+    }
+
+
+@dataclass(frozen=True)
+class Adjoint:
+    """What every block needs for the gradient: the bound's adjoint of the whitened Sigma."""
+
+    at: Whitening
+    W_functions: np.ndarray  # (r, M_u, M_u)
+    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
+    inducing: bool  # also d bound / d Z
+
+
+def gradient_statistics(rows, adjoint):
+    """One block's sums of the gradient (see :func:`_bound_gradient`)."""
+    at, W_functions, beta_w = adjoint.at, adjoint.W_functions, adjoint.beta_w
+    kernel, Z, L_inv = at.kernel, at.Z, at.L_inv
+    n_u = len(Z)
+    K_uf, dK_uf = cross_kernel_gradient(kernel, Z, rows.X)
+    k_diag, dk_diag = diag_kernel_gradient(kernel, rows.X)
+    k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
+    D = 1.0 / (at.noise_var + rows.noise_floor)
+    Kw = L_inv @ K_uf
+    # g[p, i] = sum_{q,a,b} W[p,a,q,b] a_i[q] P_i[b,a]
+    T = (W_functions.reshape(-1, n_u) @ Kw).reshape(len(W_functions), n_u, len(D))
+    g = np.einsum("rpi,ri->pi", T, rows.functions)
+    adj_Kw = D * (beta_w @ rows.V.T + 2 * g + rows.traces * Kw)
+    adj_uf = L_inv.T @ adj_Kw  # tr(adj_Kw^T L^-1 dK_uf) = sum(adj_uf * dK_uf)
+    adj_D = (
+        np.sum((Kw.T @ beta_w) * rows.V, axis=1)
+        + np.sum(g * Kw, axis=0)
+        - 0.5 * rows.z_energy
+        + 0.5 * rows.m / D
+        - 0.5 * rows.traces * (k_diag - np.sum(Kw**2, axis=0))
+    )
+    sums = {
+        "H": adj_Kw @ Kw.T,  # sum_i adj_Kw[:, i] a_i^T
+        "kernel": np.einsum("pi,pik->k", adj_uf, dK_uf) - 0.5 * (D * rows.traces) @ dk_diag,
+        "noise": -np.sum(adj_D * D**2),  # dD/ds^2 = -D^2
+    }
+    if adjoint.inducing:  # k(z_p, x_i) moves with z_p
+        sums["Z"] = np.einsum("pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, rows.X))
+    return sums
+
+
+def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
-    Parameters are those of :func:`sknhgp._likelihood.exact_likelihood`, with the
-    training inputs X, the inducing inputs Z and the kernel itself (its
-    gradient with respect to the inducing-point blocks is evaluated here).
-    ``noise`` is s_i^2 per training point. With ``inducing_gradient`` the
-    gradient also has d bound / d Z (raveled) after the kernel's.
+    Parameters
+    ----------
+    rows : InMemoryRows or a distributed equivalent
+        The training points: ``rows.total(statistics)`` sums a function of
+        :class:`BoundRows` over all of them, and ``rows.min_noise_floor`` is
+        the smallest alpha.
+    kernel : Kernel
+        The scalar kernel, with its WhiteKernel noise.
+    Z : ndarray of shape (M_u, d)
+        The inducing inputs.
+    eval_gradient : bool
+        Also the gradient in the kernel's log-hyperparameters and, with
+        ``inducing_gradient``, in Z (raveled) after them.
     """
-    n = basis.n_outputs
-    n_u = Z.shape[0]
     noise_var, noise_grad = white_noise(kernel)
-    if np.any(noise <= 0):
+    if noise_var + rows.min_noise_floor <= 0:
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
-    D = 1.0 / noise
-    m = n - basis.rank
-    # tr C_i C_i^T: the reduced prior variance per unit of k (m_i without a metric)
-    traces = np.sum(basis.coupling_frames**2, axis=(1, 2))
-    V = basis.pullback(z)  # C_i^T z_i, ambient
-    z_energy = np.bincount(basis.owner, z**2, minlength=basis.n_points)
-
     K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
     L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
+    at = Whitening(kernel, Z, _inverse_factor(L_uu), noise_var, noise_grad)
+    sums = rows.total(partial(bound_statistics, at=at))
 
     # Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
     # Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
     # well conditioned when K_uu is nearly singular or the noise is tiny.
-    pairs = _pair_weights(basis)
-    first, second, mix, functions = pairs
-    weighted = functions * D
-    L_inv = _inverse_factor(L_uu)
-    parts = np.zeros((len(functions), n_u, n_u))  # sum_i D_i a_i a_i^T functions[r, i]
-    c_w = np.zeros((n_u, n))
-    prior_trace = np.sum(D * traces * (kernel.diag(X) - noise_var))
-    blocks = list(gen_batches(X.shape[0], block))
-    for rows in blocks:
-        Kw = L_inv @ kernel(Z, X[rows])
-        scaled = weighted[:, None, rows] * Kw[None]  # one product for all functions
-        parts += (scaled.reshape(-1, Kw.shape[1]) @ Kw.T).reshape(parts.shape)
-        c_w += (Kw * D[rows]) @ V[rows]
-    terms = np.einsum("kr,rpq->kpq", mix, parts)  # sum_i D_i a_i a_i^T P_i[a, b]
+    first, second, mix = rows.pairs
+    n_u, n = sums["c_w"].shape
+    terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]
     diagonal = first == second
     # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
-    trace = prior_trace - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
+    trace = sums["prior_trace"] - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
     sigma_w = np.zeros((n_u, n, n_u, n))
     sigma_w[:, np.arange(n), :, np.arange(n)] = np.eye(n_u)
     off = ~diagonal
@@ -170,67 +305,48 @@ def sparse_bound(
     size = n_u * n
     L_w = cholesky(sigma_w.reshape(size, size), lower=True, check_finite=False)
     L_sigma = np.kron(L_uu, np.eye(n)) @ L_w
-    whitened = solve_triangular(L_w, c_w.ravel(), lower=True, check_finite=False)
+    whitened = solve_triangular(L_w, sums["c_w"].ravel(), lower=True, check_finite=False)
     beta_w = solve_triangular(L_w, whitened, lower=True, trans="T", check_finite=False)
     beta_w = beta_w.reshape(n_u, n)  # Sigma_w^{-1} c_w
-    beta = L_inv.T @ beta_w
-
-    off_value, off_weight = off_distribution_term(basis, noise, off_energy)
     bound = (
-        -0.5 * np.sum(D * z_energy)
+        -0.5 * sums["data"]
         + 0.5 * np.sum(whitened**2)
         - np.log(np.diag(L_w)).sum()
-        - 0.5 * np.sum(m * np.log(noise))
+        - 0.5 * sums["log_noise"]
         - 0.5 * trace
-        - 0.5 * basis.n_reduced * LOG_2PI
-        + off_value
+        - 0.5 * sums["n_reduced"] * LOG_2PI
+        + sums["off_value"]
     )
     gradient = None
     if eval_gradient:
-        gradient, inducing = _bound_gradient(
-            kernel,
-            X,
-            Z,
-            D,
-            m,
-            traces,
-            V,
-            z_energy,
-            L_inv,
-            L_w,
-            beta_w,
+        adjoint = Adjoint(
+            at, _functions_adjoint(L_w, beta_w, rows.pairs), beta_w, inducing_gradient
+        )
+        gradient = _bound_gradient(
+            rows.total(partial(gradient_statistics, adjoint=adjoint)),
+            adjoint,
             dK_uu,
-            noise_var,
-            noise_grad,
-            blocks,
-            pairs,
             jitter if inducing_gradient else None,
         )
-        gradient += noise_grad * off_weight
-        if inducing_gradient:
-            gradient = np.concatenate([gradient, inducing.ravel()])
-    return SparseFit(L_uu, L_sigma, beta, float(bound), gradient)
+        gradient[: len(noise_grad)] += noise_grad * sums["off_weight"]
+    return SparseFit(L_uu, L_sigma, at.L_inv.T @ beta_w, float(bound), gradient)
 
 
-def _bound_gradient(
-    kernel,
-    X,
-    Z,
-    D,
-    m,
-    traces,
-    V,
-    z_energy,
-    L_inv,
-    L_w,
-    beta_w,
-    dK_uu,
-    noise_var,
-    noise_grad,
-    blocks,
-    pairs,
-    jitter=None,
-):
+def _functions_adjoint(L_w, beta_w, pairs):
+    """W = -1/2 (beta_w beta_w^T + Sigma_w^{-1}), the bound's adjoint of Sigma_w,
+    contracted with the pairs (a, b) of P_i, then with their functions:
+    W_functions[r] = sum_{a <= b} mix[(a, b), r] (W[:, a, :, b] + W[:, b, :, a] off the diagonal)."""
+    n_u, n = beta_w.shape
+    sigma_w_inv = DenseGram(L_w).factor_inverse()
+    W = (-0.5 * (np.outer(beta_w.ravel(), beta_w.ravel()) + sigma_w_inv)).reshape(n_u, n, n_u, n)
+    first, second, mix = pairs
+    W_pairs = W[:, first, :, second] + np.where(
+        (first != second)[:, None, None], W[:, second, :, first], 0.0
+    )  # (pairs, p, q)
+    return np.einsum("kr,kpq->rpq", mix, W_pairs)
+
+
+def _bound_gradient(sums, adjoint, dK_uu, jitter=None):
     """Gradient of the bound (without the off-distribution term), in whitened form.
 
     The bound depends on K_uf and K_uu only through the whitened cross kernel
@@ -241,65 +357,32 @@ def _bound_gradient(
     the gradient is sum((L^-T adj_Kw) * dK_uf) - sum(Phi(L^-1 dK_uu L^-T) * adj_Kw Kw^T).
     Through K_uu^{-1} instead (the textbook adjoint of K_uu), the second term
     loses its digits once K_uu is nearly singular: 10% error at cond 1e14.
+    ``sums`` are the blocks' :func:`gradient_statistics`.
 
-    Returns the gradient in the kernel's log-hyperparameters and, given the
-    ``jitter`` of K_uu, the one in the inducing inputs Z (else None), which
+    Returns the gradient in the kernel's log-hyperparameters, followed, given
+    the ``jitter`` of K_uu, by the one in the inducing inputs Z, which
     needs the adjoint of K_uu itself, -L^-T Phi(adj_Kw Kw^T) L^-1 (symmetrised):
     moving one z_p is a large step in whitened coordinates when K_uu is nearly
     singular, and this part stays a difference of large terms.
     """
-    n_u, n = beta_w.shape
-    sigma_w_inv = DenseGram(L_w).factor_inverse()
-    W = (-0.5 * (np.outer(beta_w.ravel(), beta_w.ravel()) + sigma_w_inv)).reshape(n_u, n, n_u, n)
-    # sum_{a,b} W[p,a,q,b] P_i[b,a] over the pairs a <= b of the symmetric P_i,
-    # then over the independent functions of the pairs (see _pair_weights)
-    first, second, mix, functions = pairs
-    W_pairs = W[:, first, :, second] + np.where(
-        (first != second)[:, None, None], W[:, second, :, first], 0.0
-    )  # (pairs, p, q)
-    W_functions = np.einsum("kr,kpq->rpq", mix, W_pairs)
-    grad = np.zeros(noise_grad.shape)
-    H = np.zeros((n_u, n_u))  # sum_i adj_Kw[:, i] a_i^T
-    inducing = None if jitter is None else np.zeros(Z.shape)
-    noise_adjoint = 0.0
-    for rows in blocks:
-        K_uf, dK_uf = cross_kernel_gradient(kernel, Z, X[rows])
-        k_diag, dk_diag = diag_kernel_gradient(kernel, X[rows])
-        k_diag, dk_diag = k_diag - noise_var, dk_diag - noise_grad
-        Dr, mr, tr, Vr = D[rows], m[rows], traces[rows], V[rows]
-        Kw = L_inv @ K_uf
-        # g[p, i] = sum_{q,a,b} W[p,a,q,b] a_i[q] P_i[b,a]
-        T = (W_functions.reshape(-1, n_u) @ Kw).reshape(len(functions), n_u, len(Dr))
-        g = np.einsum("rpi,ri->pi", T, functions[:, rows])
-        adj_Kw = Dr * (beta_w @ Vr.T + 2 * g + tr * Kw)
-        H += adj_Kw @ Kw.T
-        adj_uf = L_inv.T @ adj_Kw  # tr(adj_Kw^T L^-1 dK_uf) = sum(adj_uf * dK_uf)
-        grad += np.einsum("pi,pik->k", adj_uf, dK_uf) - 0.5 * (Dr * tr) @ dk_diag
-        if jitter is not None:  # k(z_p, x_i) moves with z_p
-            inducing += np.einsum(
-                "pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, X[rows])
-            )
-        adj_D = (
-            np.sum((Kw.T @ beta_w) * Vr, axis=1)
-            + np.sum(g * Kw, axis=0)
-            - 0.5 * z_energy[rows]
-            + 0.5 * mr / Dr
-            - 0.5 * tr * (k_diag - np.sum(Kw**2, axis=0))
-        )
-        noise_adjoint -= np.sum(adj_D * Dr**2)  # dD/ds^2 = -D^2
+    at = adjoint.at
+    L_inv, H = at.L_inv, sums["H"]
+    grad = sums["kernel"] + sums["noise"] * at.noise_grad
     # Kw moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
     H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
     for k in range(dK_uu.shape[2]):
         grad[k] -= np.sum((L_inv @ dK_uu[:, :, k] @ L_inv.T) * H_lower)
-    if jitter is not None:
-        adj_uu = -L_inv.T @ H_lower @ L_inv
-        adj_uu = 0.5 * (adj_uu + adj_uu.T)
-        # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
-        dK_zz = cross_kernel_input_gradient(kernel, Z, Z)  # d k(z_p, z_q) / d z_p
-        inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, dK_zz)
-        factor, largest = jitter
-        inducing[largest] += factor * np.trace(adj_uu) * 2 * dK_zz[largest, largest]
-    return grad + noise_adjoint * noise_grad, inducing
+    if jitter is None:
+        return grad
+    inducing = sums["Z"]
+    adj_uu = -L_inv.T @ H_lower @ L_inv
+    adj_uu = 0.5 * (adj_uu + adj_uu.T)
+    # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
+    dK_zz = cross_kernel_input_gradient(at.kernel, at.Z, at.Z)  # d k(z_p, z_q) / d z_p
+    inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, dK_zz)
+    factor, largest = jitter
+    inducing[largest] += factor * np.trace(adj_uu) * 2 * dK_zz[largest, largest]
+    return np.concatenate([grad, inducing.ravel()])
 
 
 class SparseModel(Model):
@@ -313,18 +396,16 @@ class SparseModel(Model):
         inducing inputs; no constants.
     """
 
+    def __init__(self, data, parameters):
+        super().__init__(data, parameters)
+        self.rows = InMemoryRows.of(data.X, self.training, data.noise_floor)
+
     def _bound(self, vector, eval_gradient):
         point = self.parameters.unpack(vector)
-        noise = white_noise(point.kernel)[0] + self.data.noise_floor
-        training = self.training
         fit = sparse_bound(
-            training.basis,
+            self.rows,
             point.kernel,
-            self.data.X,
             point.inducing,
-            noise,
-            training.targets,
-            training.off_energy,
             eval_gradient,
             inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
         )

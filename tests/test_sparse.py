@@ -18,7 +18,7 @@ from _reference import (
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._basis import DistributionBasis
-from sknhgp._sparse import _pair_weights, sparse_bound
+from sknhgp._sparse import InMemoryRows, _pair_weights, sparse_bound
 from sknhgp.kernels import ActiveDims
 from sknhgp.systems import VerticalRollingDisk
 
@@ -93,18 +93,16 @@ def test_blocks_do_not_change_the_bound():
         random_state=0,
         optimizer=None,
     ).fit(X, Y)
-    training = gp._model.training
-    args = (
-        training.basis,
-        gp.kernel_,
-        X,
-        gp.inducing_points_,
-        0.05 + gp._model.data.noise_floor,
-        training.targets,
-        training.off_energy,
-        True,
+    model = gp._model
+    whole, blocked = (
+        sparse_bound(
+            InMemoryRows.of(X, model.training, model.data.noise_floor, block=size),
+            gp.kernel_,
+            gp.inducing_points_,
+            True,
+        )
+        for size in (1024, 7)
     )
-    whole, blocked = sparse_bound(*args, block=1024), sparse_bound(*args, block=7)
     assert blocked.log_likelihood == pytest.approx(whole.log_likelihood, rel=1e-12)
     np.testing.assert_allclose(blocked.gradient, whole.gradient, rtol=1e-10)
 

@@ -14,6 +14,7 @@ from ._base import (
     check_off_distribution,
     default_kernel,
     kernel_hyperparameters,
+    off_distribution_statistic,
 )
 from ._callables import evaluate_basis, evaluate_prior_mean
 from ._noise import _contains_white, white_noise
@@ -335,7 +336,8 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         off = residual - np.einsum("inm,im->in", B, np.einsum("imn,in->im", B_pinv, residual))
         rank = data.n_outputs - np.linalg.matrix_rank(B)  # constrained directions per point
         kernel = default_kernel() if self.kernel is None else self.kernel
-        check_off_distribution(rank, np.sum(off**2, axis=1), noise, _contains_white(kernel))
+        statistic = off_distribution_statistic(rank, np.sum(off**2, axis=1), noise)
+        check_off_distribution(*statistic, _contains_white(kernel))
 
     def _prior(self):
         return _AdaptedPosterior(

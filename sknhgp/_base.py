@@ -175,6 +175,20 @@ class Model:
         self.data, self.parameters = data, parameters
         self.training = data.in_frames(parameters.constraint, parameters.metric)
 
+    def n_unexplained(self):
+        """(How many samples have a part of y outside D_q that only noise explains,
+        with no noise (alpha = 0 there), of how many); asked without a WhiteKernel."""
+        training = self.training
+        bad = unexplained(
+            training.basis, self.data.noise_floor, training.off_energy, training.energy
+        )
+        return np.count_nonzero(bad), bad.size
+
+    def off_distribution(self, training, kernel):
+        """:func:`off_distribution_statistic` of ``training`` under the noise of ``kernel``."""
+        noise = white_noise(kernel)[0] + self.data.noise_floor
+        return off_distribution_statistic(training.basis.rank, training.off_energy, noise)
+
 
 def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name="fit"):
     """The vector of the highest objective over the optimiser runs from the
@@ -269,21 +283,25 @@ def check_bounds(kernel, parameters, vector):
             )
 
 
-def check_off_distribution(rank, off_energy, noise, has_white):
+def off_distribution_statistic(rank, off_energy, noise):
+    """(sum_i ||w_i||^2 / s_i^2, sum_i rank A(q_i)) over the points with noise:
+    under the model a chi-square statistic and its degrees of freedom."""
+    noisy = (rank > 0) & (noise > 0)
+    return float(np.sum(off_energy[noisy] / noise[noisy])), int(rank[noisy].sum())
+
+
+def check_off_distribution(statistic, dof, has_white):
     """Warn when y has far more energy outside D_q than the noise explains.
 
     Under the model the off-distribution residual is pure noise:
-    sum_i ||w_i||^2 / s_i^2 is chi-square with sum_i rank A(q_i) degrees of
-    freedom. Far above it, either the constraint does not hold for these data
-    (a scaler on X in a Pipeline, a transformed y, columns in another order)
-    or the noise is under-estimated (no WhiteKernel).
+    ``statistic`` = sum_i ||w_i||^2 / s_i^2 is chi-square with ``dof`` =
+    sum_i rank A(q_i) degrees of freedom (see
+    :func:`off_distribution_statistic`). Far above it, either the constraint
+    does not hold for these data (a scaler on X in a Pipeline, a transformed
+    y, columns in another order) or the noise is under-estimated (no
+    WhiteKernel).
     """
-    noisy = (rank > 0) & (noise > 0)
-    dof = int(rank[noisy].sum())
-    if dof == 0:
-        return
-    statistic = float(np.sum(off_energy[noisy] / noise[noisy]))
-    if chi2.sf(statistic, dof) >= _OFF_DISTRIBUTION_P_VALUE:
+    if dof == 0 or chi2.sf(statistic, dof) >= _OFF_DISTRIBUTION_P_VALUE:
         return
     ratio = statistic / dof
     if has_white:
@@ -810,14 +828,19 @@ class BaseProjectedGP(BaseNonholonomicGP):
             data = data.normalised(constraint, metric)
         parameters = self._make_parameters(data, kernel, constraint, metric)
         model = self._make_model(data, parameters)
-        training = model.training
-        if not _contains_white(kernel):
-            bad = unexplained(
-                training.basis, data.noise_floor, training.off_energy, training.energy
-            )
-            if np.any(bad):
+        return self._infer(model, data, parameters, one_dimensional)
+
+    def _infer(self, model, data, parameters, one_dimensional):
+        """Optimise ``model`` and describe the result: (posterior, attributes).
+
+        ``data`` gives the outputs' number and normalisation (``n_outputs``,
+        ``offset``, ``scale``); the samples are the model's.
+        """
+        if not _contains_white(parameters.kernel):
+            bad, total = model.n_unexplained()
+            if bad:
                 raise ValueError(
-                    f"{np.count_nonzero(bad)} of {bad.size} samples have a part of y outside "
+                    f"{bad} of {total} samples have a part of y outside "
                     "D_q, which only noise can explain, but alpha=0 and the kernel has no "
                     "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
                 )
@@ -834,7 +857,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                     self.verbose,
                     type(self).__name__,
                 )
-            point, latent, value, training, attributes = model.infer(vector)
+            point, latent, value, off_distribution, attributes = model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(
                 factor_error(self, parameters.unpack(vector).kernel)
@@ -843,10 +866,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
             check_bounds(point.kernel, parameters, vector)
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
             attributes["alpha_"] = attributes["alpha_"][:, 0]
-        noise = white_noise(point.kernel)[0] + data.noise_floor
-        check_off_distribution(
-            training.basis.rank, training.off_energy, noise, _contains_white(point.kernel)
-        )
+        check_off_distribution(*off_distribution, _contains_white(point.kernel))
         posterior = FieldPosterior(
             latent,
             point.constraint,

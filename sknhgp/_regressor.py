@@ -84,7 +84,8 @@ class ExactModel(Model):
         )
 
     def infer(self, vector):
-        """The exact posterior at ``vector``: (point, latent, lml, training, attributes)."""
+        """The exact posterior at ``vector``: (point, latent, lml, off-distribution
+        statistic, attributes)."""
         point, training, fit = self._evaluate(vector, False)
         latent = ExactPosterior(point.kernel, self.data.X, training.basis, fit.gram, fit.alpha)
         if not np.all(np.isfinite(latent.weights)):
@@ -92,7 +93,13 @@ class ExactModel(Model):
         alpha = fit.alpha
         if point.constraint is None:  # scikit-learn's layout: one column per output
             alpha = alpha.reshape(self.data.Y.shape)
-        return point, latent, fit.log_likelihood, training, {"L_": fit.gram.L, "alpha_": alpha}
+        return (
+            point,
+            latent,
+            fit.log_likelihood,
+            self.off_distribution(training, point.kernel),
+            {"L_": fit.gram.L, "alpha_": alpha},
+        )
 
 
 class NonholonomicGPRegressor(BaseProjectedGP):

@@ -417,7 +417,8 @@ class SparseModel(Model):
         return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
 
     def infer(self, vector):
-        """The sparse posterior at ``vector``: (point, latent, bound, training, attributes)."""
+        """The sparse posterior at ``vector``: (point, latent, bound, off-distribution
+        statistic, attributes)."""
         point, fit = self._bound(vector, False)
         if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
@@ -426,7 +427,7 @@ class SparseModel(Model):
             point,
             latent,
             fit.log_likelihood,
-            self.training,
+            self.off_distribution(self.training, point.kernel),
             {"inducing_points_": point.inducing},
         )
 

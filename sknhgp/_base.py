@@ -13,6 +13,7 @@ import copy
 import time
 import warnings
 from dataclasses import dataclass
+from functools import partial
 from numbers import Integral, Real
 from typing import Any, TypeVar
 
@@ -27,6 +28,7 @@ from sklearn.utils.validation import validate_data
 
 from ._callables import evaluate_prior_mean, readable, real_array
 from ._constants import fitted_copy, free_constants
+from ._dask import is_dask_array, predict_distributed
 from ._likelihood import unexplained
 from ._noise import _contains_white, white_noise
 from ._paths import PosteriorSample
@@ -501,26 +503,21 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """
         if return_std and return_cov:
             raise RuntimeError("At most one of return_std or return_cov can be requested.")
-        points = self._validate_X(X)
         posterior = self._posterior_or_prior()
+        if is_dask_array(X):
+            if return_cov:
+                raise ValueError(
+                    "return_cov=True is not available for a dask array X: the joint "
+                    "covariance has (n_samples * n_outputs)^2 entries. Use return_std, "
+                    "or a NumPy array of few query points."
+                )
+            return predict_distributed(self, X, return_std, partial(predict_in_blocks, posterior))
+        points = self._validate_X(X)
         if return_cov:
             query = posterior.at(points)
             mean = posterior.mean(query)
             return _single(mean), _covariance_layout(posterior, query, mean.shape[1])
-        outputs = None
-        for rows in gen_batches(_num_samples(points), self._block_size()):
-            query = posterior.at(points[rows])
-            block = [posterior.mean(query)]
-            if return_std:
-                block.append(posterior.std(query))
-            if outputs is None:
-                outputs = [np.empty((_num_samples(points),) + b.shape[1:]) for b in block]
-            for out, b in zip(outputs, block):
-                out[rows] = b
-        if outputs is None:  # no query points
-            query = posterior.at(points)
-            outputs = [posterior.mean(query)] * (2 if return_std else 1)
-        outputs = [_single(out) for out in outputs]
+        outputs = predict_in_blocks(posterior, points, return_std, self._block_size())
         return (outputs[0], outputs[1]) if return_std else outputs[0]
 
     def predict_y(
@@ -748,6 +745,24 @@ def _normalisation_attributes(data, scalar):
     return {"_y_train_mean": mean[0] if scalar else mean, "_y_train_std": std[0] if scalar else std}
 
 
+def predict_in_blocks(posterior, points, return_std, block_size):
+    """[mean] or [mean, std] of the posterior at ``points``, ``block_size`` rows at a time."""
+    outputs = None
+    for rows in gen_batches(_num_samples(points), block_size):
+        query = posterior.at(points[rows])
+        block = [posterior.mean(query)]
+        if return_std:
+            block.append(posterior.std(query))
+        if outputs is None:
+            outputs = [np.empty((_num_samples(points),) + b.shape[1:]) for b in block]
+        for out, b in zip(outputs, block):
+            out[rows] = b
+    if outputs is None:  # no query points
+        query = posterior.at(points)
+        outputs = [posterior.mean(query)] * (2 if return_std else 1)
+    return [_single(out) for out in outputs]
+
+
 def _single(values):
     """One output: shape (n_samples,), as scikit-learn for y of shape (n, 1) or (n,)."""
     return values[:, 0] if values.shape[1] == 1 else values
@@ -818,12 +833,17 @@ class BaseProjectedGP(BaseNonholonomicGP):
     def _normalises_any_scale(self):
         return self.normalize_y
 
-    def _build(self, data, one_dimensional):
+    def _initial_objects(self):
+        """Fresh copies of the kernel, constraint and metric to fit."""
         kernel = default_kernel() if self.kernel is None else clone(self.kernel)
         if self.metric is not None and self.constraint is None:
             warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
         constraint = fitted_copy(self.constraint)
         metric = None if self.constraint is None else fitted_copy(self.metric)
+        return kernel, constraint, metric
+
+    def _build(self, data, one_dimensional):
+        kernel, constraint, metric = self._initial_objects()
         if self.normalize_y:  # at the initial constants, then held fixed
             data = data.normalised(constraint, metric)
         parameters = self._make_parameters(data, kernel, constraint, metric)

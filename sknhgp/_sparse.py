@@ -34,12 +34,13 @@ from sklearn.cluster import KMeans
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state, gen_batches
 
-from ._base import BaseProjectedGP, Model, Parameters
+from ._base import BaseProjectedGP, Model, Parameters, off_distribution_statistic
 from ._cross_gradient import (
     cross_kernel_gradient,
     cross_kernel_input_gradient,
     diag_kernel_gradient,
 )
+from ._dask import is_dask_array
 from ._gram import DenseGram
 from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
@@ -118,6 +119,7 @@ class SparseFit:
     beta: np.ndarray  # Sigma^{-1} c, shape (M_u, n)
     log_likelihood: float
     gradient: np.ndarray | None
+    off_distribution: tuple  # (statistic, dof) of check_off_distribution
 
 
 @dataclass
@@ -218,6 +220,7 @@ def bound_statistics(rows, at):
         "n_reduced": np.sum(rows.m),
         "off_value": off_value,
         "off_weight": off_weight,
+        "off_distribution": np.array(off_distribution_statistic(rows.rank, rows.off_energy, noise)),
     }
 
 
@@ -329,7 +332,10 @@ def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
             jitter if inducing_gradient else None,
         )
         gradient[: len(noise_grad)] += noise_grad * sums["off_weight"]
-    return SparseFit(L_uu, L_sigma, at.L_inv.T @ beta_w, float(bound), gradient)
+    statistic, dof = sums["off_distribution"]
+    return SparseFit(
+        L_uu, L_sigma, at.L_inv.T @ beta_w, float(bound), gradient, (float(statistic), int(dof))
+    )
 
 
 def _functions_adjoint(L_w, beta_w, pairs):
@@ -427,7 +433,7 @@ class SparseModel(Model):
             point,
             latent,
             fit.log_likelihood,
-            self.off_distribution(self.training, point.kernel),
+            fit.off_distribution,
             {"inducing_points_": point.inducing},
         )
 
@@ -552,6 +558,27 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     def _reads_X_as_numbers(self):
         return True  # the inducing inputs live in the space of X
 
+    def _fit(self, X, y):
+        """In process, or on dask arrays of rows (see :mod:`._distributed`)."""
+        from ._distributed import DistributedSparseModel, prepare  # it builds on this module
+
+        if not (is_dask_array(X) or is_dask_array(y)):
+            return super()._fit(X, y)
+        kernel, constraint, metric = self._initial_objects()
+        data = prepare(self, X, y, constraint, metric)
+        parameters = self._make_parameters(data, kernel, constraint, metric)
+        model = DistributedSparseModel(data, parameters)
+        posterior, attributes = self._infer(model, data, parameters, data.spec.one_dimensional)
+        self.__dict__.pop("feature_names_in_", None)  # as validate_data for unnamed columns
+        return {
+            "X_train_": data.X,
+            "y_train_": data.Y[:, 0] if data.spec.one_dimensional else data.Y,
+            "n_outputs_": data.n_outputs,
+            "n_features_in_": data.X.shape[1],
+            "_posterior": posterior,
+            **attributes,
+        }
+
     def _inducing_inputs(self, X):
         """Z: given, all of X, a random subset or k-means centres."""
         if not isinstance(self.inducing_points, str):
@@ -562,17 +589,20 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
                     f"got shape {Z.shape}"
                 )
             return Z.copy()
+        # np.asarray: X may be a dask array, of which only these rows are computed
         if self.n_inducing >= X.shape[0]:
-            return X.copy()
+            return np.array(X, dtype=np.float64)
         rng = check_random_state(self.random_state)
         if self.inducing_points == "subset":
-            return X[np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))]
+            chosen = np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))
+            return np.asarray(X[chosen], dtype=np.float64)
         # k-means on at most 40 points per centre: the centres barely move beyond
         sample = (
             X
             if X.shape[0] <= 40 * self.n_inducing
             else X[rng.choice(X.shape[0], 40 * self.n_inducing, replace=False)]
         )
+        sample = np.asarray(sample, dtype=np.float64)
         seed = rng.randint(np.iinfo(np.int32).max)
         return KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
 
@@ -586,7 +616,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
                 "subset."
             )
         if self.optimize_inducing:  # within the data's range widened by its width
-            low, high = data.X.min(axis=0), data.X.max(axis=0)
+            low, high = (np.asarray(v) for v in (data.X.min(axis=0), data.X.max(axis=0)))
             width = np.maximum(high - low, 1e-12)
             parameters.inducing_bounds = np.stack([low - width, high + width], axis=1)
         return parameters

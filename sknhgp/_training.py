@@ -95,7 +95,11 @@ def _rms(values):
     peak = np.max(np.abs(values), initial=0.0)
     if peak == 0:
         return 0.0
-    rms = float(peak * np.sqrt(np.mean((values / peak) ** 2)))
+    return checked_rms(float(peak * np.sqrt(np.mean((values / peak) ** 2))))
+
+
+def checked_rms(rms):
+    """``rms``, or a ValueError when its square is not a normal float."""
     low, high = SCALE_RANGE
     if not low <= rms <= high:
         raise ValueError(

@@ -45,6 +45,22 @@ def _tree(tasks, combine):
     return tasks[0]
 
 
+def _broadcast(value):
+    """``value`` sent once to every worker of the default distributed client (a
+    future), rather than inside each chunk's task; itself without a client."""
+    try:
+        from distributed import default_client
+
+        client = default_client()
+    except (ImportError, ValueError):  # no distributed, or no client: threads share it
+        return value
+    return client.scatter(value, broadcast=True, hash=False)
+
+
+def _call(function, *arguments):
+    return function(*arguments)
+
+
 def _fold(combine, *values):
     return reduce(combine, values)
 
@@ -101,8 +117,8 @@ class DistributedRows:
     def total(self, statistics):
         """sum over all chunks of ``statistics(rows)``: one distributed reduction."""
         dask, _ = dask_modules()
-        shared = dask.delayed(partial(_chunk_total, statistics, self.spec, self.pairs[2]))
-        tasks = [shared(self.block, x, y, a) for x, y, a in self.chunks]
+        shared = _broadcast(partial(_chunk_total, statistics, self.spec, self.pairs[2], self.block))
+        tasks = [dask.delayed(_call)(shared, x, y, a) for x, y, a in self.chunks]
         return _tree(tasks, add).compute()
 
 
@@ -162,12 +178,11 @@ def _offset_chunk(spec, peak, x, y, alpha):
 
 
 def _scale_chunk(spec, peak, x, y, alpha):
-    """The squares of the centred residual per output, in units of ``peak``."""
+    """The squares of the residual per output (centred by ``spec``'s offset), in
+    units of ``peak``."""
     X, Y, floor = spec.arrays(x, y, alpha)
-    training = spec.training(X, Y, floor)
-    offset = np.broadcast_to(spec.offset, training.residual.shape)
-    centred = training.residual - training.basis.project(offset)
-    return {"squares": np.sum((centred / peak) ** 2, axis=0)}
+    residual = spec.training(X, Y, floor).residual
+    return {"squares": np.sum((residual / peak) ** 2, axis=0)}
 
 
 def _reduce_chunks(chunks, function):
@@ -270,7 +285,8 @@ def prepare(estimator, X, y, constraint, metric):
     X, Y, _, chunks, one_dimensional = distributed_data(estimator, X, y)
     spec = ChunkSpec(constraint, metric, estimator.prior_mean, Y.shape[1], one_dimensional)
     survey = _tree(
-        [dask_modules()[0].delayed(partial(_survey_chunk, spec))(*c) for c in chunks], _combine_surveys
+        [dask_modules()[0].delayed(partial(_survey_chunk, spec))(*c) for c in chunks],
+        _combine_surveys,
     ).compute()
     if survey["peak"] > SCALE_RANGE[1] and not estimator.normalize_y:
         raise ValueError(

@@ -1,0 +1,246 @@
+"""The sparse GP on dask arrays: the in-process fit, summed chunk by chunk elsewhere."""
+
+import pickle
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from _reference import (
+    AffineConstraint,
+    MetricField,
+    Nominal,
+    SmoothConstraint,
+    constant_constraint,
+    rolling_disk_constraint,
+    rolling_disk_field,
+    violation,
+)
+from sknhgp import (
+    AdaptedCoordinatesGPRegressor,
+    NonholonomicGPRegressor,
+    SparseNonholonomicGPRegressor,
+)
+from sknhgp.kernels import ActiveDims
+
+# the test data are not admissible: their off-distribution part is signal, not noise
+pytestmark = pytest.mark.filterwarnings("ignore:The part of y outside D_q")
+
+da = pytest.importorskip("dask.array")
+dask = pytest.importorskip("dask")
+
+KERNEL = C(1.3) * RBF(1.5) + WhiteKernel(0.05)
+# The disk's field depends on its angles only: no flat direction, a well-posed optimum.
+DISK_KERNEL = C(1.0) * ActiveDims(RBF([1.0, 1.0]), [2, 3]) + WhiteKernel(1e-2)
+
+CASES = {
+    "varying rank": dict(constraint=SmoothConstraint(1, 2, 4, 2, 2, drop=True)),
+    "constant": dict(constraint=constant_constraint),
+    "none": dict(constraint=None),
+    "affine, metric, prior mean, normalised": dict(
+        constraint=AffineConstraint(SmoothConstraint(2, 2, 4, 2, 2), 4),
+        metric=MetricField(0, 2, 4),
+        prior_mean=Nominal(4),
+        normalize_y=True,
+    ),
+    "normalised, one frame": dict(constraint=constant_constraint, normalize_y=True),
+    "normalised, no constraint": dict(constraint=None, normalize_y=True),
+}
+
+
+@pytest.fixture(autouse=True)
+def synchronous():
+    """The quick tests run the graph in this process (the cluster tests are slow)."""
+    with dask.config.set(scheduler="synchronous"):
+        yield
+
+
+def problem(seed=0, N=300):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(N, 2))
+    Y = np.column_stack([np.sin(X[:, 0]), np.cos(X[:, 1]), X[:, 0] * X[:, 1], X[:, 1]])
+    return X, 3.0 * Y + 0.1 * rng.normal(size=Y.shape) + 2.0
+
+
+def chunked(*arrays, rows=70):  # uneven chunks: 70, 70, ..., the rest
+    return [da.from_array(a, chunks=(rows,) + a.shape[1:]) for a in arrays]
+
+
+def disk_problem(N, seed=0):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-3, 3, (N, 4))
+    return X, rolling_disk_field(X) + 0.03 * rng.normal(size=(N, 4))
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_the_bound_and_its_gradient_are_the_in_process_ones(name):
+    X, Y = problem()
+    params = dict(n_inducing=12, random_state=0, optimizer=None, alpha=1e-3, **CASES[name])
+    local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(*chunked(X, Y))
+    np.testing.assert_array_equal(spread.inducing_points_, local.inducing_points_)
+    for attribute in ("_y_train_mean", "_y_train_std"):
+        np.testing.assert_allclose(
+            getattr(spread, attribute), getattr(local, attribute), rtol=1e-12, atol=1e-14
+        )
+    theta = local.kernel_.theta + 0.3
+    value, gradient = local.log_marginal_likelihood(theta, eval_gradient=True)
+    spread_value, spread_gradient = spread.log_marginal_likelihood(theta, eval_gradient=True)
+    assert spread_value == pytest.approx(value, rel=1e-12)
+    np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
+
+
+def test_the_gradient_in_the_inducing_inputs_is_the_in_process_one():
+    X, Y = problem(1)
+    params = dict(n_inducing=8, random_state=0, optimizer=None, optimize_inducing=True)
+    params["constraint"] = CASES["varying rank"]["constraint"]
+    local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(*chunked(X, Y))
+    point = np.concatenate([local.kernel_.theta, local.inducing_points_.ravel() + 0.05])
+    value, gradient = local.log_marginal_likelihood(point, eval_gradient=True)
+    spread_value, spread_gradient = spread.log_marginal_likelihood(point, eval_gradient=True)
+    assert spread_value == pytest.approx(value, rel=1e-12)
+    np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
+
+
+@pytest.mark.parametrize("choice", ["kmeans", "subset"])
+def test_a_fit_on_dask_arrays_is_the_in_process_fit(choice):
+    X, Y = disk_problem(2000)
+    params = dict(
+        constraint=rolling_disk_constraint,
+        n_inducing=25,
+        inducing_points=choice,
+        random_state=3,
+    )
+    local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(*chunked(X, Y, rows=300))
+    # the same optimiser on the same bound to rounding: the same optimum (theta is log)
+    np.testing.assert_array_equal(spread.inducing_points_, local.inducing_points_)
+    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, rtol=0, atol=1e-6)
+    X_test = np.random.default_rng(1).uniform(-3, 3, (50, 4))
+    mean, std = spread.predict(X_test, return_std=True)
+    local_mean, local_std = local.predict(X_test, return_std=True)
+    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-8)
+    assert violation(rolling_disk_constraint(X_test), mean) < 1e-12
+    # the fitted estimator keeps the dask arrays, not a copy of the rows
+    assert isinstance(spread.X_train_, da.Array) and spread.n_features_in_ == 4
+    again = pickle.loads(pickle.dumps(spread))
+    np.testing.assert_array_equal(again.predict(X_test), spread.predict(X_test))
+
+
+def test_one_dimensional_y_and_per_sample_alpha():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, (400, 1))
+    y = np.sin(2 * X[:, 0]) + 0.1 * rng.normal(size=400)
+    alpha = rng.uniform(1e-3, 1e-2, 400)
+    params = dict(n_inducing=10, random_state=0, alpha=alpha)
+    local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, y)
+    spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(*chunked(X, y, rows=90))
+    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, atol=1e-6)
+    assert spread.predict(X[:5]).shape == (5,)
+    np.testing.assert_allclose(spread.predict(X[:5]), local.predict(X[:5]), atol=1e-8)
+
+
+def fitted_estimators():
+    X, Y = disk_problem(120)
+    common = dict(optimizer=None)
+    return [
+        NonholonomicGPRegressor(KERNEL, constraint=rolling_disk_constraint, **common).fit(X, Y),
+        SparseNonholonomicGPRegressor(
+            KERNEL, constraint=rolling_disk_constraint, n_inducing=30, random_state=0, **common
+        ).fit(X, Y),
+        AdaptedCoordinatesGPRegressor(KERNEL, basis=_disk_basis, **common).fit(X, Y),
+        NonholonomicGPRegressor(KERNEL, constraint=rolling_disk_constraint),  # the prior
+    ]
+
+
+def _disk_basis(X):
+    phi = X[:, 2]
+    B = np.zeros((X.shape[0], 4, 2))
+    B[:, 0, 0], B[:, 1, 0], B[:, 3, 0], B[:, 2, 1] = np.cos(phi), np.sin(phi), 1.0, 1.0
+    return B
+
+
+@pytest.mark.parametrize(
+    "estimator", fitted_estimators(), ids=["exact", "sparse", "adapted", "prior"]
+)
+def test_predicting_a_dask_array_gives_dask_arrays_of_the_same_values(estimator):
+    X_test = np.random.default_rng(2).uniform(-3, 3, (257, 4))
+    (lazy,) = chunked(X_test, rows=64)
+    mean, std = estimator.predict(lazy, return_std=True)
+    assert isinstance(mean, da.Array) and isinstance(std, da.Array)
+    assert mean.chunks[0] == lazy.chunks[0]
+    expected_mean, expected_std = estimator.predict(X_test, return_std=True)
+    np.testing.assert_allclose(mean.compute(), expected_mean, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(std.compute(), expected_std, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(estimator.predict(lazy).compute(), expected_mean, atol=1e-15)
+    observed = estimator.predict_y(lazy, return_std=True)[1]
+    np.testing.assert_allclose(
+        observed.compute(), estimator.predict_y(X_test, return_std=True)[1], atol=1e-15
+    )
+
+
+def test_bad_dask_input_gets_clear_errors_and_the_estimator_is_unchanged():
+    X, Y = problem()
+    gp = SparseNonholonomicGPRegressor(KERNEL, n_inducing=5, random_state=0, optimizer=None)
+    gp.fit(X, Y)
+    before = pickle.dumps(gp)
+    bad_X = X.copy()
+    bad_X[250, 1] = np.nan
+    lazy_X, lazy_Y = chunked(X, Y)
+    cases = [
+        ((chunked(bad_X)[0], lazy_Y), "Input X contains NaN"),
+        ((lazy_X, lazy_Y[:-1]), r"y must have shape .* n_samples = 300"),
+        ((lazy_X[lazy_X[:, 0] > 0], lazy_Y), "unknown chunk sizes"),
+        ((lazy_X, lazy_Y.astype(complex)), "real numeric array"),
+    ]
+    for (X_fit, Y_fit), message in cases:
+        with pytest.raises(ValueError, match=message):
+            gp.fit(X_fit, Y_fit)
+        assert pickle.dumps(gp) == before
+    with pytest.raises(ValueError, match="constraint"):
+        clone(gp).set_params(constraint=_raising).fit(lazy_X, lazy_Y)
+    with pytest.raises(ValueError, match="The number of targets"):
+        clone(gp).set_params(n_targets=3).fit(lazy_X, lazy_Y)
+    no_noise = clone(gp).set_params(kernel=C(1.0) * RBF(1.0), alpha=0.0)
+    with pytest.raises(ValueError, match="alpha=0 and the kernel has no WhiteKernel"):
+        no_noise.set_params(constraint=constant_constraint).fit(lazy_X, lazy_Y)
+    with pytest.raises(ValueError, match="return_cov=True is not available for a dask array"):
+        gp.predict(lazy_X, return_cov=True)
+    with pytest.raises(ValueError, match="X has 3 features"):
+        gp.predict(da.zeros((10, 3), chunks=5))
+    nan_query = gp.predict(chunked(bad_X)[0])  # lazy: the error comes with the values
+    with pytest.raises(ValueError, match="Input X contains NaN"):
+        nan_query.compute()
+
+
+def _raising(X):
+    raise RuntimeError("no contact model here")
+
+
+@pytest.mark.slow
+def test_a_local_cluster_gives_the_in_process_fit():
+    distributed = pytest.importorskip("distributed")
+    X, Y = disk_problem(20000)
+    # 32 inducing points: K_uu's condition number (2e9 here) bounds how well the
+    # gradient, hence where the optimiser stops, is known (48 points: 1e11, 6e-6)
+    params = dict(constraint=rolling_disk_constraint, n_inducing=32, random_state=0)
+    local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
+    X_test = np.random.default_rng(1).uniform(-3, 3, (3000, 4))
+    with (
+        dask.config.set(scheduler=None),
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster),
+    ):
+        spread = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(*chunked(X, Y, rows=2500))
+        mean, std = spread.predict(chunked(X_test, rows=1000)[0], return_std=True)
+        mean, std = mean.compute(), std.compute()
+    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, rtol=0, atol=1e-6)
+    local_mean, local_std = local.predict(X_test, return_std=True)
+    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-8)

@@ -9,6 +9,7 @@ returns the fitted posterior and attributes (as GPflow's GPR and SGPR are siblin
 class; scikit-learn's ``_gpr.py`` for the shell).
 """
 
+import contextlib
 import copy
 import time
 import warnings
@@ -185,6 +186,11 @@ class Model:
             training.basis, self.data.noise_floor, training.off_energy, training.energy
         )
         return np.count_nonzero(bad), bad.size
+
+    def optimising(self):
+        """A context for the optimiser's many evaluations (a distributed model
+        keeps its rows in memory meanwhile)."""
+        return contextlib.nullcontext()
 
     def off_distribution(self, training, kernel):
         """:func:`off_distribution_statistic` of ``training`` under the noise of ``kernel``."""
@@ -868,15 +874,16 @@ class BaseProjectedGP(BaseNonholonomicGP):
         try:
             if self.optimizer is not None and vector.size > 0:
                 rng = check_random_state(self.random_state)
-                vector = maximise(
-                    model.objective,
-                    parameters,
-                    self.optimizer,
-                    self.n_restarts_optimizer,
-                    rng,
-                    self.verbose,
-                    type(self).__name__,
-                )
+                with model.optimising():
+                    vector = maximise(
+                        model.objective,
+                        parameters,
+                        self.optimizer,
+                        self.n_restarts_optimizer,
+                        rng,
+                        self.verbose,
+                        type(self).__name__,
+                    )
             point, latent, value, off_distribution, attributes = model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(

@@ -5,10 +5,11 @@ of rows gives the M_u-sized sums of :func:`~._sparse.bound_statistics` and
 :func:`~._sparse.gradient_statistics` where it lives, dask adds them up in a
 tree, and the client finishes the bound from them, as the in-process fit does
 from its blocks. Only matrices of the inducing points' size travel. Each chunk
-builds its frames (the constraint, metric and prior mean run on the worker) and
-forgets them; what stays in memory across evaluations is what the user
-persisted (``X.persist()``), else the chunks are recomputed from their graph
-(read again from disk, say) at every evaluation.
+builds its rows (frames, reduced targets: the constraint, metric and prior
+mean run on the worker). While the optimiser runs they are kept on the
+workers (:meth:`DistributedRows.kept`); otherwise, with fixed
+hyperparameters, each pass rebuilds them from the chunks, and no worker holds
+more than the chunks it works on.
 
 An evaluation of the bound and its gradient takes two reductions: the gradient
 of every chunk needs the adjoint of Sigma, which needs the sum of all chunks'
@@ -19,6 +20,7 @@ products on the workers.
 dask is imported only when a dask array is given (the ``cluster`` extra).
 """
 
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import partial, reduce
 
@@ -101,25 +103,51 @@ def _rows_of_chunk(spec, mix, x, y, alpha):
     return BoundRows.of(X, spec.training(X, Y, floor), floor, mix)
 
 
-def _chunk_total(statistics, spec, mix, block, x, y, alpha):
+def _chunk_total(statistics, block, rows):
     """One chunk's sum of ``statistics`` over its blocks of rows."""
-    rows = _rows_of_chunk(spec, mix, x, y, alpha)
     return InMemoryRows(rows, None, block).total(statistics)
 
 
+def _streamed_total(statistics, spec, mix, block, x, y, alpha):
+    return _chunk_total(statistics, block, _rows_of_chunk(spec, mix, x, y, alpha))
+
+
 class DistributedRows:
-    """The training rows as dask chunks: the row source of :func:`~._sparse.sparse_bound`."""
+    """The training rows as dask chunks: the row source of :func:`~._sparse.sparse_bound`.
+
+    Each reduction rebuilds every chunk's rows from (x, y, alpha), so that no
+    worker holds more than the chunks it works on; inside :meth:`kept` they
+    are built once and kept on the workers (about 150 bytes per row for the
+    disk; dask spills them to disk beyond a worker's memory limit).
+    """
 
     def __init__(self, chunks, spec, pairs, min_noise_floor, block=1024):
         self.chunks, self.spec, self.pairs = chunks, spec, pairs
         self.min_noise_floor, self.block = min_noise_floor, block
+        self._kept = None  # persisted BoundRows per chunk, inside kept()
 
     def total(self, statistics):
         """sum over all chunks of ``statistics(rows)``: one distributed reduction."""
         dask, _ = dask_modules()
-        shared = _broadcast(partial(_chunk_total, statistics, self.spec, self.pairs[2], self.block))
-        tasks = [dask.delayed(_call)(shared, x, y, a) for x, y, a in self.chunks]
+        if self._kept is not None:
+            shared = _broadcast(partial(_chunk_total, statistics, self.block))
+            tasks = [dask.delayed(_call)(shared, rows) for rows in self._kept]
+        else:
+            mix = self.pairs[2]
+            shared = _broadcast(partial(_streamed_total, statistics, self.spec, mix, self.block))
+            tasks = [dask.delayed(_call)(shared, x, y, a) for x, y, a in self.chunks]
         return _tree(tasks, add).compute()
+
+    @contextmanager
+    def kept(self):
+        """The rows built once and kept on the workers while the optimiser runs."""
+        dask, _ = dask_modules()
+        build = partial(_rows_of_chunk, self.spec, self.pairs[2])
+        self._kept = dask.persist(*(dask.delayed(build)(*chunk) for chunk in self.chunks))
+        try:
+            yield
+        finally:
+            self._kept = None  # the futures go, and with them the rows on the workers
 
 
 # ------------------------------------------------------------------ the survey
@@ -317,3 +345,7 @@ class DistributedSparseModel(SparseModel):
 
     def n_unexplained(self):
         return self.data.survey["n_unexplained"], self.data.X.shape[0]
+
+    def optimising(self):
+        """The optimiser evaluates the bound many times: keep the rows meanwhile."""
+        return self.rows.kept()

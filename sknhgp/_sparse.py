@@ -484,6 +484,14 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
         the choice of the inducing inputs.
 
+    Notes
+    -----
+    X and y may be dask arrays chunked by rows (the ``cluster`` extra):
+    the bound's sums are then computed where the chunks live and reduced by
+    dask, on the default distributed client if there is one, and no process
+    holds the training rows; ``predict`` of a dask array returns dask arrays.
+    See the user guide, "Past one machine".
+
     Attributes
     ----------
     inducing_points_ : ndarray of shape (M_u, n_features)
@@ -491,7 +499,9 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     log_marginal_likelihood_value_ : float
         The bound at ``kernel_.theta``.
     kernel_, noise_variance_, X_train_, y_train_, n_outputs_, n_features_in_
-        As in :class:`NonholonomicGPRegressor` (and ``feature_names_in_``).
+        As in :class:`NonholonomicGPRegressor` (and ``feature_names_in_``);
+        X_train_ and y_train_ are the dask arrays themselves after a fit on
+        dask arrays.
 
     Examples
     --------

@@ -24,6 +24,13 @@ from sklearn.utils import gen_batches
 from ._callables import evaluate_constraint, evaluate_metric
 from ._gram import _symmetric_from_lower
 
+
+def _symmetric_from_upper(a):
+    """Fill the lower triangle of ``a`` from its upper one, in place."""
+    _symmetric_from_lower(a.T)
+    return a
+
+
 _PANEL = 128  # points per panel of rows in gram and contract
 
 
@@ -266,25 +273,31 @@ class DistributionBasis:
 
         Used for the likelihood gradient, which is linear in the kernel matrix.
         W is symmetric there, and so is S: with a uniform dimension only the
-        point blocks of W on and below the diagonal are read, half the work.
+        entries of W on and above its diagonal are read (half the work), so
+        that the transpose of a lower triangle from LAPACK serves as W.
         """
         m = self.uniform_dim
         if m is not None:
             N = self.n_points
             S = np.empty((N, N))
             for rows in gen_batches(N, _PANEL):
-                reduced = slice(rows.start * m, rows.stop * m)
-                width = rows.stop * m  # the columns of points 0 .. rows.stop - 1
-                panel = self.coupling[reduced] @ self.coupling[:width].T
-                panel *= W[reduced, :width]
-                blocks = panel.reshape(rows.stop - rows.start, m, rows.stop, m)
+                start, count = rows.start * m, (rows.stop - rows.start) * m
+                coupling = self.coupling[start : start + count]
+                # the points rows.start .. N - 1: this panel's diagonal block and those right of it
+                panel = coupling @ self.coupling[start:].T
+                panel *= W[start : start + count, start:]
+                square = W[start : start + count, start : start + count]
+                panel[:, :count] = (coupling @ coupling.T) * (
+                    np.triu(square) + np.triu(square, 1).T
+                )
+                blocks = panel.reshape(rows.stop - rows.start, m, N - rows.start, m)
                 # sums of strided slices: far faster than a reduction over axes (1, 3)
-                total = S[rows, : rows.stop]
+                total = S[rows, rows.start :]
                 total[...] = 0.0
                 for a in range(m):
                     for b in range(m):
                         total += blocks[:, a, :, b]
-            return _symmetric_from_lower(S)
+            return _symmetric_from_upper(S)
         weighted = W * (self.coupling @ self.coupling.T)
         members = sparse.csr_array(
             (np.ones(self.n_reduced), (self.owner, np.arange(self.n_reduced))),

@@ -82,14 +82,21 @@ class DenseGram:
         """log det G."""
         return 2.0 * self.copies * np.log(np.diag(self.L)).sum()
 
-    def factor_inverse(self):
-        """The inverse of the matrix L factors: G^-1, or (K + S)^-1 when Kronecker."""
+    def factor_inverse(self, consume=False, full=True):
+        """The inverse of the matrix L factors: G^-1, or (K + S)^-1 when Kronecker.
+
+        ``consume`` computes it in the memory of L, which is then gone
+        (``self.L`` is None): no copy of an R x R matrix. Without ``full``
+        only its lower triangle is right (Fortran order, as LAPACK leaves it).
+        """
         if self.L.shape[0] == 0:
             return np.zeros((0, 0))
-        inverse, info = lapack.dpotri(self.L, lower=True)
+        inverse, info = lapack.dpotri(self.L, lower=True, overwrite_c=consume)
+        if consume:
+            self.L = None
         if info != 0:
             raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
-        return _symmetric_from_lower(inverse)
+        return _symmetric_from_lower(inverse) if full else inverse
 
     def expand(self, factor_inverse):
         """G^-1 as a dense (R x R) matrix from :meth:`factor_inverse`."""
@@ -103,18 +110,25 @@ class DenseGram:
         """(S, t): d log N(z | 0, G) = 1/2 sum(S * dK) + 1/2 t ds^2 for a change dK
         of the signal kernel matrix and ds^2 of every noise variance.
 
-        With W = alpha alpha^T - G^-1 (``inverse`` = :meth:`factor_inverse`),
-        S is the adjoint of the Gram map applied to W and t = tr W. The map is
-        linear and alpha alpha^T has rank one: its part is g g^T with the
-        pullback g_i = C_i^T alpha_i, so no second R x R matrix is formed.
+        With W = alpha alpha^T - G^-1 (``inverse`` = :meth:`factor_inverse`,
+        whose lower triangle suffices when :meth:`needs_full_inverse` is
+        False), S is the adjoint of the Gram map applied to W and t = tr W.
+        The map is linear and alpha alpha^T has rank one: its part is g g^T
+        with the pullback g_i = C_i^T alpha_i, so no second R x R matrix is
+        formed.
         """
         g = basis.pullback(alpha)
-        # the inverse is symmetric: its transpose is the C-ordered view of
-        # LAPACK's Fortran output, whose rows the contraction reads
+        # the transpose of LAPACK's Fortran output is C-ordered, and its upper
+        # triangle (the lower one of G^-1) is what the contraction reads
         S = basis.contract(inverse.T)
         S *= -1.0
         S += g @ g.T
         return S, alpha @ alpha - np.trace(inverse)
+
+    @staticmethod
+    def needs_full_inverse(basis):
+        """Whether :meth:`gradient_weights` reads both triangles of the inverse."""
+        return basis.uniform_dim is None
 
     def scalar_cross(self, basis):
         """None: with differing training frames the cross-covariance has no scalar form."""
@@ -143,6 +157,10 @@ class KroneckerGram(DenseGram):
     def expand(self, factor_inverse):
         """G^-1 = (K + S)^-1 (x) I_m from the inverse of the factored matrix."""
         return np.kron(factor_inverse, np.eye(self.copies))
+
+    @staticmethod
+    def needs_full_inverse(basis):
+        return True
 
     def gradient_weights(self, alpha, basis, inverse):
         a = alpha.reshape(-1, self.copies)

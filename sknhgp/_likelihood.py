@@ -52,10 +52,13 @@ class ExactFit:
     log_likelihood: float
     gradient: np.ndarray | None
     inverse: np.ndarray | None = None  # G^-1 (of K + S when Kronecker), with the gradient
+    # (its lower triangle only unless full_inverse)
     kernel_matrix: np.ndarray | None = None  # the signal K it was computed from
 
 
-def exact_likelihood(basis, K, noise, z, off_energy, kernel_terms=None, noise_gradient=None):
+def exact_likelihood(
+    basis, K, noise, z, off_energy, kernel_terms=None, noise_gradient=None, full_inverse=False
+):
     """Factor the reduced Gram matrix and evaluate the log marginal likelihood.
 
     Parameters
@@ -74,7 +77,11 @@ def exact_likelihood(basis, K, noise, z, off_energy, kernel_terms=None, noise_gr
         ``kernel_terms(S) -> sum_ij S_ij dK_ij / dtheta``, shape (p,) (see
         :mod:`._kernel_gradient`); with ``noise_gradient`` (shape (p,),
         d s_i^2 / d theta, the same for every i) the gradient of the
-        likelihood is returned too.
+        likelihood is returned too, and G^-1 is computed in the memory of
+        the Cholesky factor, which is then gone (``fit.gram`` cannot solve).
+    full_inverse : bool
+        With the gradient, also keep all of G^-1 as ``fit.inverse`` (else
+        only what the gradient read of it).
 
     Raises
     ------
@@ -90,7 +97,8 @@ def exact_likelihood(basis, K, noise, z, off_energy, kernel_terms=None, noise_gr
     gradient = inverse = None
     if kernel_terms is not None:
         # d lml = 1/2 tr((alpha alpha^T - G^{-1}) dG) + the off-distribution term
-        inverse = gram.factor_inverse()
+        full = full_inverse or gram.needs_full_inverse(basis)
+        inverse = gram.factor_inverse(consume=True, full=full)
         S, trace = gram.gradient_weights(alpha, basis, inverse)
         gradient = 0.5 * kernel_terms(S)
         gradient += (0.5 * trace + off_weight) * noise_gradient

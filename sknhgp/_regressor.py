@@ -42,6 +42,7 @@ class ExactModel(Model):
             training.off_energy,
             (lambda S: contract(point.kernel, X, S, K)) if eval_gradient else None,
             noise_grad,
+            full_inverse=bool(self.parameters.constants),  # the constants' gradient reads it all
         )
         return point, training, fit
 

@@ -103,8 +103,9 @@ def test_no_and_full_rank_constraints(k):
 
 
 def test_contract_over_several_panels_is_the_formula():
-    """S_ij = sum_ab (C_i C_j^T)_ab W_(ia),(jb) for a symmetric W, across panels of rows
-    (only the lower point blocks are read, so a wrong mirror would show)."""
+    """S_ij = sum_ab (C_i C_j^T)_ab W_(ia),(jb) for a symmetric W, across panels of rows;
+    only W's upper triangle is read (the transpose of LAPACK's lower inverse), so
+    NaN below its diagonal, within the points' blocks too, must change nothing."""
     rng = np.random.default_rng(0)
     phi = rng.uniform(-3, 3, 300)  # 300 points: three panels of 128
     A = np.stack([np.sin(phi), -np.cos(phi), 0 * phi], 1)[:, None, :]
@@ -115,3 +116,5 @@ def test_contract_over_several_panels_is_the_formula():
     C = basis.coupling.reshape(300, m, 3)
     expected = np.einsum("iak,jbk,iajb->ij", C, C, W.reshape(300, m, 300, m))
     np.testing.assert_allclose(basis.contract(W), expected, rtol=1e-12, atol=1e-10)
+    upper = np.where(np.tri(300 * m, k=-1, dtype=bool), np.nan, W)
+    np.testing.assert_allclose(basis.contract(upper), expected, rtol=1e-12, atol=1e-10)

@@ -6,8 +6,8 @@ processes (this machine's 2 cores), on the rolling disk (n = 4, k = 2):
 1. **Equality.** The distributed fit (hyperparameters optimised) against the
    in-process fit of the same 10^5 points: largest relative difference of the
    hyperparameters and of the predictions.
-   A fit in process on the same rows in the opposite order shows what
-   rounding alone changes.
+   A fit in process on the same rows in the opposite order, and the scatter
+   of the bound about a smooth curve, show what rounding alone changes.
 2. **Scaling.** Time of one evaluation of the bound and its gradient (two
    reductions over the chunks) against N = 10^5 ... 10^7, on data generated
    chunk by chunk where the tasks run (as if read from storage: no process
@@ -107,6 +107,16 @@ def equality(n_inducing):
             f"{np.max(np.abs(std.compute() - local_std)):.1e} (absolute)",
             flush=True,
         )
+    # the bound's own rounding: its scatter about a smooth curve along one hyperparameter
+    steps = np.arange(-10, 11) * 1e-6
+    direction = np.eye(theta.size)[0]
+    along = [local.log_marginal_likelihood(local.kernel_.theta + t * direction) for t in steps]
+    scatter = np.std(along - np.polyval(np.polyfit(steps, along, 2), steps))
+    print(
+        f"   rounding of the bound in process: {scatter:.1e} (scatter about a quadratic over "
+        f"21 steps of 1e-6 in theta[0]); cond(K_uu) of the signal kernel = "
+        f"{np.linalg.cond(local.kernel_.k1(local.inducing_points_)):.1e}"
+    )
     print(f"   fitted kernel: {local.kernel_}")
 
 

@@ -213,10 +213,11 @@ def _scale_chunk(spec, peak, x, y, alpha):
     return {"squares": np.sum((residual / peak) ** 2, axis=0)}
 
 
-def _reduce_chunks(chunks, function):
+def _reduce_chunks(chunks, function, combine=add):
+    """``function(x, y, alpha)`` of every chunk, combined: one distributed reduction."""
     dask, _ = dask_modules()
     shared = dask.delayed(function)
-    return _tree([shared(x, y, a) for x, y, a in chunks], add).compute()
+    return _tree([shared(x, y, a) for x, y, a in chunks], combine).compute()
 
 
 def _normalised(spec, chunks, survey, n_samples):
@@ -263,7 +264,8 @@ class DistributedData:
 
 
 def distributed_data(estimator, X, y):
-    """Validated dask training data (nothing computed but the survey), and y's ndim."""
+    """X and Y (2-D) as dask arrays of the same row chunks, the (x, y, alpha)
+    delayed chunks and whether y was 1-D; nothing is computed."""
     if not is_dask_array(X):  # y is: X takes its row chunks
         X = as_dask(X, known_chunks(y, "y").chunks[0], "X")
     X = known_chunks(X, "X")
@@ -305,17 +307,14 @@ def distributed_data(estimator, X, y):
             raise ValueError("alpha must be finite and non-negative")
         alpha_chunks = [alpha] * len(X.chunks[0])
     chunks = list(zip(X.to_delayed().ravel(), Y.to_delayed().ravel(), alpha_chunks))
-    return X, Y, alpha_chunks, chunks, y.ndim == 1
+    return X, Y, chunks, y.ndim == 1
 
 
 def prepare(estimator, X, y, constraint, metric):
     """The validated, surveyed (and, with ``normalize_y``, normalised) dask data."""
-    X, Y, _, chunks, one_dimensional = distributed_data(estimator, X, y)
+    X, Y, chunks, one_dimensional = distributed_data(estimator, X, y)
     spec = ChunkSpec(constraint, metric, estimator.prior_mean, Y.shape[1], one_dimensional)
-    survey = _tree(
-        [dask_modules()[0].delayed(partial(_survey_chunk, spec))(*c) for c in chunks],
-        _combine_surveys,
-    ).compute()
+    survey = _reduce_chunks(chunks, partial(_survey_chunk, spec), _combine_surveys)
     if survey["peak"] > SCALE_RANGE[1] and not estimator.normalize_y:
         raise ValueError(
             f"y has entries of magnitude {survey['peak']:.3g}, whose squares overflow "

@@ -15,6 +15,18 @@ def is_dask_array(value):
     return module is not None and isinstance(value, module.Array)
 
 
+def check_not_dask_frame(value, name):
+    """A TypeError for a dask DataFrame or Series, which would be computed
+    into one process: the distributed fit takes dask arrays."""
+    module = sys.modules.get("dask.dataframe")
+    if module is not None and isinstance(value, (module.DataFrame, module.Series)):
+        raise TypeError(
+            f"{name} is a dask {type(value).__name__}: convert it to a dask array of rows "
+            f"with {name}.to_dask_array(lengths=True) (the columns in the constraint's "
+            "order) for a distributed fit"
+        )
+
+
 def dask_modules():
     try:
         import dask

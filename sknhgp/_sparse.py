@@ -40,7 +40,7 @@ from ._cross_gradient import (
     cross_kernel_input_gradient,
     diag_kernel_gradient,
 )
-from ._dask import is_dask_array
+from ._dask import check_not_dask_frame, is_dask_array
 from ._gram import DenseGram
 from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
@@ -572,6 +572,8 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         """In process, or on dask arrays of rows (see :mod:`._distributed`)."""
         from ._distributed import DistributedSparseModel, prepare  # it builds on this module
 
+        for name, value in (("X", X), ("y", y)):
+            check_not_dask_frame(value, name)
         if not (is_dask_array(X) or is_dask_array(y)):
             return super()._fit(X, y)
         kernel, constraint, metric = self._initial_objects()

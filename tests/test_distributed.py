@@ -1,6 +1,8 @@
 """The sparse GP on dask arrays: the in-process fit, summed chunk by chunk elsewhere."""
 
 import pickle
+import sys
+import types
 
 import numpy as np
 import pytest
@@ -215,6 +217,21 @@ def test_bad_dask_input_gets_clear_errors_and_the_estimator_is_unchanged():
     nan_query = gp.predict(chunked(bad_X)[0])  # lazy: the error comes with the values
     with pytest.raises(ValueError, match="Input X contains NaN"):
         nan_query.compute()
+
+
+def test_a_dask_dataframe_is_refused_rather_than_computed(monkeypatch):
+    # dask.dataframe needs pyarrow, which the test extra leaves out: a stand-in module
+    frames = types.ModuleType("dask.dataframe")
+    frames.DataFrame = type("DataFrame", (), {})
+    frames.Series = type("Series", (), {})
+    monkeypatch.setitem(sys.modules, "dask.dataframe", frames)
+    X, Y = problem()
+    gp = SparseNonholonomicGPRegressor(KERNEL, n_inducing=5, optimizer=None)
+    with pytest.raises(TypeError, match=r"X is a dask DataFrame: .*to_dask_array\(lengths=True\)"):
+        gp.fit(frames.DataFrame(), Y)
+    with pytest.raises(TypeError, match="y is a dask Series"):
+        gp.fit(X, frames.Series())
+    assert not hasattr(gp, "kernel_")
 
 
 def _raising(X):

@@ -500,8 +500,8 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         The bound at ``kernel_.theta``.
     kernel_, noise_variance_, X_train_, y_train_, n_outputs_, n_features_in_
         As in :class:`NonholonomicGPRegressor` (and ``feature_names_in_``);
-        X_train_ and y_train_ are the dask arrays themselves after a fit on
-        dask arrays.
+        ``X_train_`` and ``y_train_`` are the dask arrays themselves after a
+        fit on dask arrays.
 
     Examples
     --------

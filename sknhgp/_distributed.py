@@ -11,11 +11,12 @@ workers (:meth:`DistributedRows.kept`); otherwise, with fixed
 hyperparameters, each pass rebuilds them from the chunks, and no worker holds
 more than the chunks it works on.
 
-An evaluation of the bound and its gradient takes two reductions: the gradient
-of every chunk needs the adjoint of Sigma, which needs the sum of all chunks'
-Sigma parts first. Shipping each chunk's derivatives of those parts instead
-(one reduction) would cost a factor of the number of hyperparameters more
-products on the workers.
+An evaluation of the bound and its gradient is one graph of two chained
+reductions: the gradient of every chunk needs the adjoint of Sigma, which
+needs the sum of all chunks' Sigma parts first; a worker factors Sigma and
+hands the adjoint to the second pass, and the client waits once. Shipping each
+chunk's derivatives of its parts instead (a single pass) would cost a factor
+of the number of hyperparameters more products on the workers.
 
 dask is imported only when a dask array is given (the ``cluster`` extra).
 """
@@ -49,7 +50,8 @@ def _tree(tasks, combine):
 
 def _broadcast(value):
     """``value`` sent once to every worker of the default distributed client (a
-    future), rather than inside each chunk's task; itself without a client."""
+    future), rather than inside each chunk's task (dask warns of graphs past
+    10 MB: Sigma's adjoint for 512 inducing points); itself without a client."""
     try:
         from distributed import default_client
 
@@ -128,15 +130,34 @@ class DistributedRows:
 
     def total(self, statistics):
         """sum over all chunks of ``statistics(rows)``: one distributed reduction."""
+        return self._total(statistics).compute()
+
+    def total_then(self, first, solve, second):
+        """The sums of ``first``, ``solve`` of them, and the sums of
+        ``second(rows, solution=solved)``, as one graph computed at once: the
+        solution is computed on a worker and goes from there to the chunks'
+        tasks of the second pass, so the client waits once per evaluation."""
+        dask, _ = dask_modules()
+        sums = self._total(first)
+        solved = dask.delayed(solve)(sums)
+        seconds = self._total(dask.delayed(partial)(second, solution=solved))
+        return dask.compute(sums, solved, seconds)
+
+    def _total(self, statistics):
+        """The delayed sum of ``statistics`` over the chunks. A callable is
+        broadcast to the workers; a delayed one (computed in the same graph)
+        is one task that each worker fetches once."""
         dask, _ = dask_modules()
         if self._kept is not None:
-            shared = _broadcast(partial(_chunk_total, statistics, self.block))
-            tasks = [dask.delayed(_call)(shared, rows) for rows in self._kept]
+            chunk, data = partial(_chunk_total, statistics, self.block), [(r,) for r in self._kept]
         else:
-            mix = self.pairs[2]
-            shared = _broadcast(partial(_streamed_total, statistics, self.spec, mix, self.block))
-            tasks = [dask.delayed(_call)(shared, x, y, a) for x, y, a in self.chunks]
-        return _tree(tasks, add).compute()
+            chunk = partial(_streamed_total, statistics, self.spec, self.pairs[2], self.block)
+            data = self.chunks
+        if dask.is_dask_collection(statistics):
+            chunk = dask.delayed(partial)(chunk.func, *chunk.args)
+        else:
+            chunk = _broadcast(chunk)
+        return _tree([dask.delayed(_call)(chunk, *arguments) for arguments in data], add)
 
     @contextmanager
     def kept(self):

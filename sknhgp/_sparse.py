@@ -191,6 +191,12 @@ class InMemoryRows:
         blocks = gen_batches(len(self.rows.X), self.block)
         return reduce(add, (statistics(self.rows[rows]) for rows in blocks))
 
+    def total_then(self, first, solve, second):
+        """(sums of ``first``, ``solve(those sums)``, sums of ``second(rows, solved)``)."""
+        sums = self.total(first)
+        solved = solve(sums)
+        return sums, solved, self.total(partial(second, solution=solved))
+
 
 @dataclass(frozen=True)
 class Whitening:
@@ -234,8 +240,10 @@ class Adjoint:
     inducing: bool  # also d bound / d Z
 
 
-def gradient_statistics(rows, adjoint):
-    """One block's sums of the gradient (see :func:`_bound_gradient`)."""
+def gradient_statistics(rows, solution):
+    """One block's sums of the gradient (see :func:`_bound_gradient`), given the
+    :class:`WhitenedSolution` of the first pass."""
+    adjoint = solution.adjoint
     at, W_functions, beta_w = adjoint.at, adjoint.W_functions, adjoint.beta_w
     kernel, Z, L_inv = at.kernel, at.Z, at.L_inv
     n_u = len(Z)
@@ -289,12 +297,65 @@ def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
     K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
     L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
     at = Whitening(kernel, Z, _inverse_factor(L_uu), noise_var, noise_grad)
-    sums = rows.total(partial(bound_statistics, at=at))
+    first = partial(bound_statistics, at=at)
+    solve = partial(
+        whitened_solution,
+        at=at,
+        pairs=rows.pairs,
+        inducing=inducing_gradient if eval_gradient else None,
+    )
+    if eval_gradient:  # the gradient's pass needs the adjoint of the first pass's Sigma
+        sums, solution, gradient_sums = rows.total_then(first, solve, gradient_statistics)
+    else:
+        sums = rows.total(first)
+        solution = solve(sums)
+    bound = (
+        -0.5 * sums["data"]
+        + 0.5 * np.sum(solution.whitened**2)
+        - np.log(np.diag(solution.L_w)).sum()
+        - 0.5 * sums["log_noise"]
+        - 0.5 * solution.trace
+        - 0.5 * sums["n_reduced"] * LOG_2PI
+        + sums["off_value"]
+    )
+    gradient = None
+    if eval_gradient:
+        gradient = _bound_gradient(
+            gradient_sums, solution.adjoint, dK_uu, jitter if inducing_gradient else None
+        )
+        gradient[: len(noise_grad)] += noise_grad * sums["off_weight"]
+    statistic, dof = sums["off_distribution"]
+    n = sums["c_w"].shape[1]
+    return SparseFit(
+        L_uu,
+        np.kron(L_uu, np.eye(n)) @ solution.L_w,
+        at.L_inv.T @ solution.beta_w,
+        float(bound),
+        gradient,
+        (float(statistic), int(dof)),
+    )
 
-    # Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
-    # Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
-    # well conditioned when K_uu is nearly singular or the noise is tiny.
-    first, second, mix = rows.pairs
+
+@dataclass
+class WhitenedSolution:
+    """Sigma_w factored, and what the bound and its gradient take from it."""
+
+    L_w: np.ndarray  # Cholesky of Sigma_w, (M_u n) x (M_u n)
+    whitened: np.ndarray  # L_w^{-1} c_w
+    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
+    trace: float  # sum_i D_i tr(C_i C_i^T) (k(q_i, q_i) - |a_i|^2)
+    adjoint: Adjoint | None  # for the gradient's pass
+
+
+def whitened_solution(sums, at, pairs, inducing=None):
+    """Sigma_w from the first pass's ``sums``, factored and solved; with ``inducing``
+    (a bool: also the gradient in Z) the adjoint the gradient's pass needs.
+
+    Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
+    Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
+    well conditioned when K_uu is nearly singular or the noise is tiny.
+    """
+    first, second, mix = pairs
     n_u, n = sums["c_w"].shape
     terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]
     diagonal = first == second
@@ -307,35 +368,13 @@ def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
     sigma_w[:, second[off], :, first[off]] += terms[off]
     size = n_u * n
     L_w = cholesky(sigma_w.reshape(size, size), lower=True, check_finite=False)
-    L_sigma = np.kron(L_uu, np.eye(n)) @ L_w
     whitened = solve_triangular(L_w, sums["c_w"].ravel(), lower=True, check_finite=False)
     beta_w = solve_triangular(L_w, whitened, lower=True, trans="T", check_finite=False)
-    beta_w = beta_w.reshape(n_u, n)  # Sigma_w^{-1} c_w
-    bound = (
-        -0.5 * sums["data"]
-        + 0.5 * np.sum(whitened**2)
-        - np.log(np.diag(L_w)).sum()
-        - 0.5 * sums["log_noise"]
-        - 0.5 * trace
-        - 0.5 * sums["n_reduced"] * LOG_2PI
-        + sums["off_value"]
-    )
-    gradient = None
-    if eval_gradient:
-        adjoint = Adjoint(
-            at, _functions_adjoint(L_w, beta_w, rows.pairs), beta_w, inducing_gradient
-        )
-        gradient = _bound_gradient(
-            rows.total(partial(gradient_statistics, adjoint=adjoint)),
-            adjoint,
-            dK_uu,
-            jitter if inducing_gradient else None,
-        )
-        gradient[: len(noise_grad)] += noise_grad * sums["off_weight"]
-    statistic, dof = sums["off_distribution"]
-    return SparseFit(
-        L_uu, L_sigma, at.L_inv.T @ beta_w, float(bound), gradient, (float(statistic), int(dof))
-    )
+    beta_w = beta_w.reshape(n_u, n)
+    adjoint = None
+    if inducing is not None:
+        adjoint = Adjoint(at, _functions_adjoint(L_w, beta_w, pairs), beta_w, inducing)
+    return WhitenedSolution(L_w, whitened, beta_w, float(trace), adjoint)
 
 
 def _functions_adjoint(L_w, beta_w, pairs):

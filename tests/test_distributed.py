@@ -94,6 +94,20 @@ def test_the_bound_and_its_gradient_are_the_in_process_ones(name):
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
 
 
+def test_an_evaluation_of_the_bound_and_gradient_is_one_graph():
+    # the gradient's pass needs Sigma of the first: a worker solves it inside the
+    # same graph, so the client submits one computation per evaluation
+    from dask.callbacks import Callback
+
+    X, Y = problem()
+    gp = SparseNonholonomicGPRegressor(KERNEL, n_inducing=6, random_state=0, optimizer=None)
+    gp.fit(*chunked(X, Y))
+    graphs = []
+    with Callback(start=lambda dsk: graphs.append(len(dsk))):
+        gp.log_marginal_likelihood(gp.kernel_.theta, eval_gradient=True)
+    assert len(graphs) == 1
+
+
 def test_the_gradient_in_the_inducing_inputs_is_the_in_process_one():
     X, Y = problem(1)
     params = dict(n_inducing=8, random_state=0, optimizer=None, optimize_inducing=True)

@@ -9,11 +9,12 @@ processes (this machine's 2 cores), on the rolling disk (n = 4, k = 2):
    A fit in process on the same rows in the opposite order, and the scatter
    of the bound about a smooth curve, show what rounding alone changes.
 2. **Scaling.** Time of one evaluation of the bound and its gradient (two
-   reductions over the chunks) against N = 10^5 ... 10^7, on data generated
+   reductions over the chunks; one graph with the rows kept) against N = 10^5 ... 10^7, on data generated
    chunk by chunk where the tasks run (as if read from storage: no process
    ever holds the data set), and with the chunks' rows kept on the workers
-   (as during an optimisation; up to 10^6); log-log slope; and at 10^6 the ratio against
-   the in-process evaluation of the same points (the cluster's overhead).
+   (as during an optimisation; up to 10^6); log-log slope; and at 10^6 the
+   ratio against the in-process evaluation of the same points (the
+   cluster's overhead).
 3. **10^7 points**: the fit of the largest N (fixed hyperparameters) and its
    field error, predicted as a dask array.
 

@@ -11,12 +11,12 @@ workers (:meth:`DistributedRows.kept`); otherwise, with fixed
 hyperparameters, each pass rebuilds them from the chunks, and no worker holds
 more than the chunks it works on.
 
-An evaluation of the bound and its gradient is one graph of two chained
-reductions: the gradient of every chunk needs the adjoint of Sigma, which
-needs the sum of all chunks' Sigma parts first; a worker factors Sigma and
-hands the adjoint to the second pass, and the client waits once. Shipping each
-chunk's derivatives of its parts instead (a single pass) would cost a factor
-of the number of hyperparameters more products on the workers.
+An evaluation of the bound and its gradient by the optimiser is one graph of
+two chained reductions: the gradient of every chunk needs the adjoint of
+Sigma, which needs the sum of all chunks' Sigma parts first; a worker factors
+Sigma and hands the adjoint to the second pass, and the client waits once.
+Shipping each chunk's derivatives of its parts instead (a single pass) would
+cost a factor of the number of hyperparameters more products on the workers.
 
 dask is imported only when a dask array is given (the ``cluster`` extra).
 """
@@ -134,10 +134,19 @@ class DistributedRows:
 
     def total_then(self, first, solve, second):
         """The sums of ``first``, ``solve`` of them, and the sums of
-        ``second(rows, solution=solved)``, as one graph computed at once: the
-        solution is computed on a worker and goes from there to the chunks'
-        tasks of the second pass, so the client waits once per evaluation."""
+        ``second(rows, solution=solved)``.
+
+        With the rows kept (the optimiser's evaluations) this is one graph,
+        computed at once: the solution is computed on a worker and goes from
+        there to the second pass's tasks, so the client waits once. Streamed,
+        it is two: in one graph dask would hold every chunk of X and y from
+        the first pass until the second had read it, all the data at once.
+        """
         dask, _ = dask_modules()
+        if self._kept is None:
+            sums = self.total(first)
+            solved = solve(sums)
+            return sums, solved, self.total(partial(second, solution=solved))
         sums = self._total(first)
         solved = dask.delayed(solve)(sums)
         seconds = self._total(dask.delayed(partial)(second, solution=solved))

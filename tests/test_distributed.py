@@ -94,7 +94,7 @@ def test_the_bound_and_its_gradient_are_the_in_process_ones(name):
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
 
 
-def test_an_evaluation_of_the_bound_and_gradient_is_one_graph():
+def test_an_optimiser_evaluation_of_the_bound_and_gradient_is_one_graph():
     # the gradient's pass needs Sigma of the first: a worker solves it inside the
     # same graph, so the client submits one computation per evaluation
     from dask.callbacks import Callback
@@ -102,10 +102,15 @@ def test_an_evaluation_of_the_bound_and_gradient_is_one_graph():
     X, Y = problem()
     gp = SparseNonholonomicGPRegressor(KERNEL, n_inducing=6, random_state=0, optimizer=None)
     gp.fit(*chunked(X, Y))
+    theta = gp.kernel_.theta + 0.2
+    streamed = gp.log_marginal_likelihood(theta, eval_gradient=True)
     graphs = []
-    with Callback(start=lambda dsk: graphs.append(len(dsk))):
-        gp.log_marginal_likelihood(gp.kernel_.theta, eval_gradient=True)
+    with gp._model.optimising():  # the rows kept, as while the optimiser runs
+        with Callback(start=lambda dsk: graphs.append(len(dsk))):
+            kept = gp.log_marginal_likelihood(theta, eval_gradient=True)
     assert len(graphs) == 1
+    assert kept[0] == pytest.approx(streamed[0], rel=1e-13)
+    np.testing.assert_allclose(kept[1], streamed[1], rtol=1e-10)
 
 
 def test_the_gradient_in_the_inducing_inputs_is_the_in_process_one():

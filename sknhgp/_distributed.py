@@ -102,7 +102,8 @@ class ChunkSpec:
 
 def _rows_of_chunk(spec, mix, x, y, alpha):
     X, Y, floor = spec.arrays(x, y, alpha)
-    return BoundRows.of(X, spec.training(X, Y, floor), floor, mix)
+    training = spec.training(X, Y, floor)
+    return BoundRows.of(X, training, floor, mix.T @ pair_entries(training.basis))
 
 
 def _chunk_total(statistics, block, rows):

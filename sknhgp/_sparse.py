@@ -142,9 +142,9 @@ class BoundRows:
     functions: np.ndarray  # the independent functions of the entries of P_i, (r, B)
 
     @classmethod
-    def of(cls, X, training, noise_floor, mix):
-        """The rows of X and its :class:`~sknhgp._training.Training`, for the
-        ``mix`` of the pairs' functions (see :func:`_pair_weights`)."""
+    def of(cls, X, training, noise_floor, functions):
+        """The rows of X and its :class:`~sknhgp._training.Training`, with the
+        ``functions`` of the entries of P_i there (see :func:`_pair_weights`)."""
         basis, z = training.basis, training.targets
         return cls(
             X,
@@ -155,7 +155,7 @@ class BoundRows:
             basis.pullback(z),
             np.bincount(basis.owner, z**2, minlength=basis.n_points),
             training.off_energy,
-            mix.T @ pair_entries(basis),
+            functions,
         )
 
     def __getitem__(self, rows):
@@ -179,8 +179,8 @@ class InMemoryRows:
 
     @classmethod
     def of(cls, X, training, noise_floor, block=1024):
-        first, second, mix, _ = _pair_weights(training.basis)
-        return cls(BoundRows.of(X, training, noise_floor, mix), (first, second, mix), block)
+        first, second, mix, functions = _pair_weights(training.basis)
+        return cls(BoundRows.of(X, training, noise_floor, functions), (first, second, mix), block)
 
     @property
     def min_noise_floor(self):

@@ -5,7 +5,8 @@ processes (this machine's 2 cores), on the rolling disk (n = 4, k = 2):
 
 1. **Equality.** The distributed fit (hyperparameters optimised) against the
    in-process fit of the same 10^5 points: largest relative difference of the
-   hyperparameters and of the predictions.
+   hyperparameters and of the predictions, with scipy's default stopping rule
+   and with the optimiser run to convergence.
    A fit in process on the same rows in the opposite order, and the scatter
    of the bound about a smooth curve, show what rounding alone changes.
 2. **Scaling.** Time of one evaluation of the bound and its gradient (two
@@ -23,6 +24,7 @@ The peak resident memory of every worker process since it started
 of X). The worker peaks of part 2 include the kept rows of the smaller N.
 
 Usage: python benchmarks/bench_distributed.py [--max-n 10000000] [--n-inducing 64]
+       [--equality-only]
 """
 
 import argparse
@@ -33,6 +35,7 @@ import dask
 import dask.array as da
 import distributed
 import numpy as np
+import scipy.optimize
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
@@ -69,6 +72,33 @@ def peak_memory(client):
     return sorted(peaks.values())
 
 
+def converged(obj_func, initial_theta, bounds):
+    """L-BFGS-B, then Newton steps on the analytic gradient to its rounding.
+
+    scipy's L-BFGS-B stops when the bound changes by less than 2.2e-9 of its
+    value: at 10^5 points (bound 8e5) that leaves theta about 1e-5 from the
+    optimum, and two fits whose sums differ in the last bits stop at
+    different points. Near the optimum the bound's rounding (1e-6) is larger
+    than what a line search can resolve, so the polish uses the gradient
+    only: the Hessian from central differences of it (step 1e-5).
+    """
+    result = scipy.optimize.minimize(
+        obj_func, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds
+    )
+    theta, lower, upper = result.x, bounds[:, 0], bounds[:, 1]
+    for _ in range(3):
+        gradient = obj_func(theta)[1]
+        steps = 1e-5 * np.eye(theta.size)
+        hessian = np.column_stack(
+            [(obj_func(theta + h)[1] - obj_func(theta - h)[1]) / 2e-5 for h in steps]
+        )
+        step = np.linalg.solve((hessian + hessian.T) / 2, -gradient)
+        theta = np.clip(theta + step, lower, upper)
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    return theta, obj_func(theta)[0]
+
+
 def sparse(n_inducing, **kwargs):
     return SparseNonholonomicGPRegressor(
         KERNEL, constraint=DISK.constraint, n_inducing=n_inducing, random_state=0, **kwargs
@@ -78,44 +108,65 @@ def sparse(n_inducing, **kwargs):
 def equality(n_inducing):
     X, y = (np.asarray(a) for a in lazy_data(10**5))
     X_test = disk_rows(10**6, 2000)[:, :4]
-    started = time.perf_counter()
-    local = sparse(n_inducing).fit(X, y)
-    local_time = time.perf_counter() - started
-    started = time.perf_counter()
-    spread = sparse(n_inducing).fit(da.from_array(X, CHUNK // 4), da.from_array(y, CHUNK // 4))
-    spread_time = time.perf_counter() - started
-    # the same rows in the opposite order, in process: what rounding alone changes
-    reversed_fit = sparse(n_inducing, inducing_points=local.inducing_points_).fit(X[::-1], y[::-1])
+    print(
+        f"1. equality on 10^5 points, {n_inducing} inducing points, hyperparameters "
+        "optimised (4 chunks of 25000 rows on the cluster):",
+        flush=True,
+    )
+    for label, optimizer in (
+        ("scipy's L-BFGS-B stopping rule (the default)", "fmin_l_bfgs_b"),
+        ("optimised to convergence (L-BFGS-B, then Newton on the gradient)", converged),
+    ):
+        started = time.perf_counter()
+        local = sparse(n_inducing, optimizer=optimizer).fit(X, y)
+        local_time = time.perf_counter() - started
+        started = time.perf_counter()
+        spread = sparse(n_inducing, optimizer=optimizer).fit(
+            da.from_array(X, CHUNK // 4), da.from_array(y, CHUNK // 4)
+        )
+        spread_time = time.perf_counter() - started
+        # the same rows in the opposite order, in process: what rounding alone changes
+        reversed_fit = sparse(
+            n_inducing, optimizer=optimizer, inducing_points=local.inducing_points_
+        ).fit(X[::-1], y[::-1])
+        local_mean, local_std = local.predict(X_test, return_std=True)
+        gradient = local.log_marginal_likelihood(local.kernel_.theta, eval_gradient=True)[1]
+        print(
+            f"   {label}: fit in process {local_time:.1f} s, on the cluster "
+            f"{spread_time:.1f} s; largest |gradient| at the optimum "
+            f"{np.max(np.abs(gradient)):.1e}",
+            flush=True,
+        )
+        hyper = np.exp(local.kernel_.theta)
+        for name, other in (
+            ("on the cluster", spread),
+            ("in process, rows reversed", reversed_fit),
+        ):
+            mean, std = other.predict(da.from_array(X_test, 500), return_std=True)
+            relative = np.max(np.abs(np.exp(other.kernel_.theta) - hyper) / hyper)
+            print(
+                f"      fit {name} against in process: hyperparameters {relative:.1e} "
+                f"(relative), mean {np.max(np.abs(mean.compute() - local_mean)):.1e}, std "
+                f"{np.max(np.abs(std.compute() - local_std)):.1e} (absolute)",
+                flush=True,
+            )
     theta = local.kernel_.theta + 0.1
     value, gradient = local.log_marginal_likelihood(theta, eval_gradient=True)
     spread_value, spread_gradient = spread.log_marginal_likelihood(theta, eval_gradient=True)
-    local_mean, local_std = local.predict(X_test, return_std=True)
     print(
-        f"1. equality on 10^5 points, {n_inducing} inducing points, hyperparameters "
-        f"optimised:\n   in process {local_time:.1f} s, on the cluster {spread_time:.1f} s "
-        f"(4 chunks of 25000 rows)\n   at the same theta: bound {value:.10g}, relative "
-        f"difference {abs(spread_value - value) / abs(value):.1e}; gradient "
+        f"   at the same theta: bound {value:.10g}, relative difference "
+        f"{abs(spread_value - value) / abs(value):.1e}; gradient "
         f"{np.max(np.abs(spread_gradient - gradient)) / np.max(np.abs(gradient)):.1e}",
         flush=True,
     )
-    hyper = np.exp(local.kernel_.theta)
-    for name, other in (("on the cluster", spread), ("in process, rows reversed", reversed_fit)):
-        mean, std = other.predict(da.from_array(X_test, 500), return_std=True)
-        relative = np.max(np.abs(np.exp(other.kernel_.theta) - hyper) / hyper)
-        print(
-            f"   fit {name} against in process: hyperparameters {relative:.1e} (relative), "
-            f"mean {np.max(np.abs(mean.compute() - local_mean)):.1e}, std "
-            f"{np.max(np.abs(std.compute() - local_std)):.1e} (absolute)",
-            flush=True,
-        )
     # the bound's own rounding: its scatter about a smooth curve along one hyperparameter
     steps = np.arange(-10, 11) * 1e-6
     direction = np.eye(theta.size)[0]
     along = [local.log_marginal_likelihood(local.kernel_.theta + t * direction) for t in steps]
     scatter = np.std(along - np.polyval(np.polyfit(steps, along, 2), steps))
     print(
-        f"   rounding of the bound in process: {scatter:.1e} (scatter about a quadratic over "
-        f"21 steps of 1e-6 in theta[0]); cond(K_uu) of the signal kernel = "
+        f"   rounding of the bound in process: {scatter:.1e} absolute (scatter about a "
+        f"quadratic over 21 steps of 1e-6 in theta[0]); cond(K_uu) of the signal kernel = "
         f"{np.linalg.cond(local.kernel_.k1(local.inducing_points_)):.1e}"
     )
     print(f"   fitted kernel: {local.kernel_}")
@@ -186,6 +237,7 @@ def main():
     parser.add_argument("--max-n", type=int, default=10**7)
     parser.add_argument("--n-inducing", type=int, default=64)
     parser.add_argument("--equality-inducing", type=int, default=32)
+    parser.add_argument("--equality-only", action="store_true")
     args = parser.parse_args()
     sizes = [N for N in (10**5, 3 * 10**5, 10**6, 3 * 10**6, 10**7) if N <= args.max_n]
     with (
@@ -197,7 +249,8 @@ def main():
         print(f"LocalCluster: {len(client.scheduler_info()['workers'])} workers x 1 thread")
         equality(args.equality_inducing)
         print(f"   worker peaks {', '.join(f'{m:.0f}' for m in peak_memory(client))} MiB")
-        scaling(sizes, args.n_inducing, client)
+        if not args.equality_only:
+            scaling(sizes, args.n_inducing, client)
 
 
 if __name__ == "__main__":

@@ -7,10 +7,12 @@ it may be unknown. :class:`~sknhgp.constraints.ConstraintDiscovery` finds it
 from the same data: states q and noisy velocities q' (the paper's protocol,
 120 samples, noise sigma = 0.03). Rows a(q) = Xi theta(q) range over a
 library of functions of the angles. Each relation the data obey within the
-noise is found with as few terms as the data allow. The number of constraints
-k and the rows are chosen by the marginal likelihood of the NH GP. We run it
-on four systems with constraints and on an omnidirectional robot, which has
-none. For every system we print:
+noise is found with as few terms as the data allow, and a coefficient the
+data cannot tell from +-1 is fixed there. The number of constraints k and the
+rows are chosen by the marginal likelihood of the NH GP, less log N / 2 per
+fitted coefficient (BIC). We run it on four systems with constraints (the car
+also with a wheelbase of 1.3, whose coefficient stays fitted) and on an
+omnidirectional robot, which has none. For every system we print:
 
 * the discovered equations beside the true ones (seed 0);
 * how often the true k was found, over the seeds;
@@ -58,6 +60,8 @@ SYSTEMS = {
     "unicycle": (Unicycle(), TrigonometricLibrary(angles=[2])),
     "Chaplygin sleigh": (ChaplyginSleigh(), TrigonometricLibrary(angles=[2])),
     "kinematic car": (KinematicCar(), TrigonometricLibrary(angles=[2, 3], degree=2)),
+    # a wheelbase that is not 1: its coefficient stays fitted, the rear wheel's are +-1
+    "car, L = 1.3": (KinematicCar(length=1.3), TrigonometricLibrary(angles=[2, 3], degree=2)),
     "omnidirectional robot": (OmnidirectionalRobot(), TrigonometricLibrary(angles=[2])),
 }
 

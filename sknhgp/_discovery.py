@@ -19,6 +19,11 @@ every covector orthogonal to f(q) annihilates it). The number of constraints
 k and the rows are therefore chosen by the marginal likelihood of the NH GP
 on the data: among sets of candidate rows of pointwise rank k (a beam search),
 and among k.
+
+Fitted coefficients tilt D_q by as much as the noise allows, so a coefficient
+the data cannot tell from +-1 (geometry: a wheel's sin(theta) x' - cos(theta) y')
+is fixed at +-1, and each coefficient left fitted costs log N / 2 of the
+marginal likelihood (BIC), in the choice of the rows and of k.
 """
 
 import warnings
@@ -29,6 +34,7 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import eigh, qr
+from scipy.optimize import minimize
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import NotFittedError
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
@@ -142,8 +148,9 @@ class DiscoveredConstraint(Parametric):
     cloneable callable that keeps what was discovered, so it can be given to
     estimators that are cloned (GridSearchCV, Pipeline). Its coefficients can
     be refined with the kernel by the marginal likelihood, as any
-    :class:`Parametric` constant: :meth:`with_free_coefficients` names them
-    ``c1, c2, ...`` (each row's largest coefficient, 1, stays fixed).
+    :class:`Parametric` constant: :meth:`with_free_coefficients` names the
+    fitted ones ``c1, c2, ...`` (each row's largest coefficient, 1, and the
+    coefficients the discovery fixed at +-1 stay fixed).
 
     Parameters
     ----------
@@ -159,7 +166,7 @@ class DiscoveredConstraint(Parametric):
     **constants
         ``c<i>`` and ``c<i>_bounds``: coefficients to learn (see
         :meth:`with_free_coefficients`), in the order of the nonzero entries
-        of ``coefficients`` that are not a row's largest.
+        of ``coefficients`` that are neither a row's largest nor +-1.
 
     Examples
     --------
@@ -169,8 +176,11 @@ class DiscoveredConstraint(Parametric):
     >>> unicycle = DiscoveredConstraint(rows, TrigonometricLibrary(angles=[2]), [0, 1, 2])
     >>> unicycle(np.array([[0.0, 0.0, 0.5]])).round(3)  # (sin phi, -cos phi, 0)
     array([[[ 0.479, -0.878,  0.   ]]])
-    >>> unicycle.with_free_coefficients().free_parameters()
-    [('c1', (-2.0, -0.5))]
+    >>> unicycle.with_free_coefficients().free_parameters()  # +-1 stays fixed
+    []
+    >>> rows[0, 1, 1] = -0.9  # a fitted coefficient
+    >>> DiscoveredConstraint(rows, unicycle.library, [0, 1, 2]).with_free_coefficients().c1
+    -0.9
     """
 
     def __init__(
@@ -199,12 +209,16 @@ class DiscoveredConstraint(Parametric):
         return params
 
     def _free_entries(self):
-        """The (row, output, function) entries the constants c1, c2, ... stand for."""
+        """The (row, output, function) entries the constants c1, c2, ... stand for:
+        the fitted ones (neither a row's largest, 1 by normalisation, nor +-1,
+        which the discovery fixes where the data cannot tell them apart)."""
         coefficients = np.asarray(self.coefficients, dtype=float)
         entries = []
         for r, row in enumerate(coefficients):
             largest = np.unravel_index(np.argmax(np.abs(row)), row.shape)
-            entries += [(r, *e) for e in zip(*np.nonzero(row)) if tuple(e) != largest]
+            entries += [
+                (r, *e) for e in zip(*np.nonzero(row)) if tuple(e) != largest and abs(row[e]) != 1.0
+            ]
         return entries
 
     def _values(self):
@@ -214,8 +228,9 @@ class DiscoveredConstraint(Parametric):
         return coefficients
 
     def with_free_coefficients(self, spread: float = 2.0) -> "DiscoveredConstraint":
-        """A copy whose coefficients (all but each row's largest) are constants to
-        learn, within a factor ``spread`` of their discovered values."""
+        """A copy whose fitted coefficients (all but each row's largest and the
+        +-1) are constants to learn, within a factor ``spread`` of their
+        discovered values."""
         constants: dict[str, Any] = {}
         for i, entry in enumerate(self._free_entries(), start=1):
             value = float(np.asarray(self.coefficients, dtype=float)[entry])
@@ -280,6 +295,45 @@ def _smallest_energies(gram, metric, supports):
     return values[:, 0], coefficients
 
 
+def _energy(v, gram, metric):
+    return float(v @ gram @ v / (v @ metric @ v))
+
+
+def _unit_coefficients(v, gram, metric, N):
+    """(v, energy, free): v with the coefficients the data cannot tell from +-1 set to +-1.
+
+    A relation's coefficients are fitted, and a fitted 0.99 where the truth is
+    1 (a rear wheel's sin(theta) x' - cos(theta) y') tilts D_q by as much as the
+    noise allows. Each coefficient fixed is one parameter less, so the subset
+    to fix is chosen by BIC: N times the energy (the residuals' chi^2 in units
+    of the noise) plus log N per coefficient left free (each row's largest is
+    1 by normalisation, not fitted). The coefficients left free are refitted.
+    """
+    largest = np.argmax(np.abs(v))
+    others = [i for i in np.flatnonzero(v) if i != largest]
+    near = [i for i in others if 0.5 < abs(v[i]) < 2.0]
+
+    def refitted(fixed):
+        if not fixed:
+            return v, _energy(v, gram, metric), len(others)
+        u = v.copy()
+        u[fixed] = np.sign(v[fixed])
+        free = [i for i in others if i not in fixed]
+        if free:
+
+            def energy(w):
+                u[free] = w
+                return _energy(u, gram, metric)
+
+            u[free] = minimize(energy, v[free], method="Nelder-Mead").x
+        return u, _energy(u, gram, metric), len(free)
+
+    options = [
+        refitted(list(fixed)) for size in range(len(near) + 1) for fixed in combinations(near, size)
+    ]
+    return min(options, key=lambda o: N * o[1] + o[2] * np.log(N))
+
+
 _MAX_SUPPORTS = 5_000_000  # about a minute of small eigenproblems
 _BEAM = 5  # sets of each size extended to the next
 
@@ -308,7 +362,9 @@ class ConstraintDiscovery(BaseEstimator):
     q. Relations that the data obey up to the noise are found with the
     fewest terms the data allow, so they are sparse and readable. The
     number of constraints k and the rows are chosen by the marginal
-    likelihood of the nonholonomic GP on the same data, among sets of
+    likelihood of the nonholonomic GP on the same data, less log N / 2 per
+    fitted coefficient (BIC; coefficients the data cannot tell from +-1 are
+    fixed there, by BIC on the relation's residuals), among sets of
     candidate rows of pointwise rank k (a beam search) and among
     k = 0 ... n - 1: a product of
     a constraint with a library function is a relation too, and data from one
@@ -368,7 +424,9 @@ class ConstraintDiscovery(BaseEstimator):
     candidates_ : list of (str, float)
         The relations under the floor and their energies.
     log_marginal_likelihoods_ : dict
-        The NH GP's log marginal likelihood of the best set of each size k.
+        For each size k, the NH GP's log marginal likelihood of the best set
+        of k rows, less log(N) / 2 per fitted coefficient of the rows (BIC);
+        k is the size of the largest.
     identifiability_ : list of str
         What the data cannot decide: dropped library functions, velocity
         components within the noise, other sets of rows nearly as likely,
@@ -540,7 +598,7 @@ class ConstraintDiscovery(BaseEstimator):
         self.noise_ = sigma
         self.candidates_ = [
             (_format(v.reshape(n, L), velocity_names, names), float(energy))
-            for v, energy in candidates
+            for v, energy, _ in candidates
         ]
         self.log_marginal_likelihoods_ = lml
         self.identifiability_ = notes
@@ -588,10 +646,12 @@ class ConstraintDiscovery(BaseEstimator):
         Every support of up to ``max_terms`` terms is tried, smallest first (a
         batched s x s eigenproblem each), and a support is kept when its least
         energy is under the edge and none of its subsets was kept: each
-        relation with as few terms as the data allow.
+        relation with as few terms as the data allow. Returns (v, energy,
+        number of fitted coefficients) of the ``max_candidates`` first, their
+        coefficients fixed at +-1 where BIC prefers (:func:`_unit_coefficients`).
         """
         gram = D.T @ D
-        p = gram.shape[0]
+        N, p = D.shape
         active = np.flatnonzero(np.diag(gram) > 0)
 
         found, kept = [], []
@@ -617,19 +677,22 @@ class ConstraintDiscovery(BaseEstimator):
         # fewest terms, then the lowest degrees (a constraint rather than its
         # product with a library function, which vanishes where that does)
         found.sort(key=lambda f: (np.count_nonzero(f[0]), degree[f[0] != 0].sum(), f[1]))
-        return found[: self.max_candidates]
+        return [_unit_coefficients(v, gram, floor, N) for v, _ in found[: self.max_candidates]]
 
     def _select(self, X, y, base, candidates, theta, constraint, notes, velocity_names, names):
-        """The set of candidate rows (and k) of largest NH GP marginal likelihood.
+        """The set of candidate rows (and k) of largest NH GP marginal likelihood,
+        less log N / 2 per fitted coefficient of the rows (BIC).
 
         Sets are grown by a beam search: the best sets of k - 1 rows, each
         extended by every candidate, keeping those of pointwise rank k. Each is
         scored at the base GP's hyperparameters (one Cholesky); the best of each
-        size is refitted with its own, and k is the size of largest likelihood.
+        size is refitted with its own, and k is the size of largest score.
         """
         N, n = y.shape
         fixed = base.kernel_
-        vectors = [v.reshape(n, -1) for v, _ in candidates]
+        vectors = [v.reshape(n, -1) for v, _, _ in candidates]
+        # BIC: log N / 2 per fitted coefficient of the rows
+        cost = [0.5 * np.log(N) * free for _, _, free in candidates]
         # the likelihood at the base hyperparameters, as the estimator's fit computes
         # it (no centring, alpha = 1e-10), from one kernel matrix for every set
         K = signal_kernel(fixed, X)[0]
@@ -663,7 +726,7 @@ class ConstraintDiscovery(BaseEstimator):
                         rows = [vectors[j] for j in subset]
                         if _pointwise_rank(rows, theta) != k:
                             continue
-                        scored.append((score(rows), subset))
+                        scored.append((score(rows) - sum(cost[j] for j in subset), subset))
                 if not scored:
                     break
                 scored.sort(reverse=True)
@@ -671,7 +734,7 @@ class ConstraintDiscovery(BaseEstimator):
                 rows = [vectors[j] for j in scored[0][1]]
                 lml[k] = float(
                     self._gp(fixed, constraint(rows)).fit(X, y).log_marginal_likelihood_value_
-                )
+                ) - sum(cost[j] for j in scored[0][1])
         if self.n_constraints is None:
             best[0], lml[0] = [(0.0, ())], float(base.log_marginal_likelihood_value_)
         elif self.n_constraints == 0:
@@ -689,8 +752,8 @@ class ConstraintDiscovery(BaseEstimator):
         for subset in close[:3]:
             rows = [_format(vectors[i], velocity_names, names) for i in subset]
             notes.append(
-                "another set of rows is nearly as likely (log marginal likelihood within 2 "
-                f"at the base hyperparameters): {rows}"
+                "another set of rows is nearly as likely (log marginal likelihood less "
+                f"log N / 2 per fitted coefficient within 2, at the base hyperparameters): {rows}"
             )
         return [vectors[i] for i in scored[0][1]], lml
 
@@ -714,7 +777,7 @@ class ConstraintDiscovery(BaseEstimator):
             f"{self.noise_floor_:.3g}): " + " ".join(f"{s:.3g}" for s in self.spectrum_[:8])
         )
         lines.append(
-            "log marginal likelihood by k: "
+            "log marginal likelihood less log N / 2 per fitted coefficient, by k: "
             + ", ".join(f"{k}: {v:.1f}" for k, v in sorted(self.log_marginal_likelihoods_.items()))
         )
         lines += [f"note: {note}" for note in self.identifiability_]

@@ -14,8 +14,9 @@ from sklearn.utils._param_validation import InvalidParameterError
 
 from _reference import violation
 from sknhgp import NonholonomicGPRegressor
+from sknhgp._discovery import _energy, _unit_coefficients
 from sknhgp.constraints import ConstraintDiscovery, DiscoveredConstraint, TrigonometricLibrary
-from sknhgp.systems import OmnidirectionalRobot, Unicycle, VerticalRollingDisk
+from sknhgp.systems import KinematicCar, OmnidirectionalRobot, Unicycle, VerticalRollingDisk
 
 UNICYCLE, DISK, OMNI = Unicycle(), VerticalRollingDisk(), OmnidirectionalRobot()
 
@@ -168,7 +169,8 @@ def test_discovered_coefficients_are_refined_by_the_marginal_likelihood():
     disk = VerticalRollingDisk(radius=1.3, noise=0.003)
     discovery, X, y = discover(disk, 0)
     free = discovery.constraint_.with_free_coefficients()
-    assert len(free.learnable) == 3 and free.free_parameters()[0][1][0] < 0
+    # the other coefficients are +-1 (fixed by the discovery, so not learnable)
+    assert free.learnable and free.free_parameters()[0][1][0] < 0
     np.testing.assert_allclose(
         [getattr(free, name) for name in free.learnable], -1 / 1.3, rtol=0.01
     )  # the discovery itself
@@ -180,4 +182,51 @@ def test_discovered_coefficients_are_refined_by_the_marginal_likelihood():
         gp = NonholonomicGPRegressor(kernel, constraint=wrong).fit(X, y)
     learned = np.array(list(gp.constraint_params_.values()))
     np.testing.assert_allclose(learned, -1 / 1.3, rtol=0.01)  # measured within 0.4%
-    assert "free=['c1', 'c2', 'c3']" in repr(wrong)
+    assert f"free={list(free.learnable)}" in repr(wrong)
+
+
+def test_coefficients_the_data_cannot_tell_from_one_are_fixed_by_bic():
+    """A relation c1 x + c2 z with c2 = -1 fitted as -0.99 is fixed at -1 (one
+    parameter less for a chi^2 increase below log N); one with c2 = -0.7 keeps
+    its fitted value."""
+    rng = np.random.default_rng(0)
+    N, sigma = 400, 0.05
+    x = rng.normal(size=N)
+    for truth, fixed in ((-1.0, True), (-0.7, False)):
+        # the samples obey x - truth z = 0 up to noise, z the second column
+        D = np.column_stack([x + sigma * rng.normal(size=N), x / -truth])
+        D[:, 1] += sigma * rng.normal(size=N)
+        gram, metric = D.T @ D, sigma**2 * np.eye(2) * N
+        w, V = np.linalg.eigh(gram / N)
+        v = V[:, 0] / V[np.argmax(np.abs(V[:, 0])), 0]
+        u, energy, free = _unit_coefficients(v, gram, metric, N)
+        assert (free == 0) is fixed
+        if fixed:
+            np.testing.assert_array_equal(np.sort(np.abs(u)), [1.0, 1.0])
+            assert N * (energy - _energy(v, gram, metric)) < np.log(N)
+        else:
+            np.testing.assert_array_equal(u, v)
+            np.testing.assert_allclose(np.abs(u).min(), 0.7, rtol=0.05)
+
+
+@pytest.mark.parametrize("length", [1.0, 1.3])
+def test_the_kinematic_car_at_the_papers_noise(length):
+    """Seed 3 gave the rear wheel as -0.976 sin(theta) x' + cos(theta) cos(psi) y'
+    (psi barely moves: cos(psi) ~ 0.98) before unit coefficients were fixed by
+    BIC. The rear wheel's row is now exact; the front wheel's coefficient L or
+    1 / L stays fitted when L = 1.3."""
+    car = KinematicCar(length=length)
+    library = TrigonometricLibrary(angles=[2, 3], degree=2)
+    discovery, _, _ = discover(car, 3, library=library)
+    assert discovery.n_constraints_ == 2
+    states = car.test_trajectory()[1][::10]
+    rows, rear = discovery(states), car.constraint(states)[:, 0]
+    cosines = np.abs(np.einsum("irj,ij->ir", rows, rear)) / np.linalg.norm(rows, axis=2)
+    assert np.any(np.all(cosines > 1 - 1e-12, axis=0))  # one row is the rear wheel's
+    angle = largest_angle(discovery, car.constraint, states)
+    if length == 1.0:
+        assert angle < 1e-12
+    else:
+        assert 0 < angle < 0.01
+        fitted = [abs(c) for c in discovery.coefficients_.ravel() if 0 < abs(c) < 1]
+        assert len(fitted) == 1 and abs(fitted[0] - 1 / 1.3) < 0.05

@@ -37,7 +37,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp import NonholonomicGPRegressor
+from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
 from sknhgp.constraints import ConstraintDiscovery, TrigonometricLibrary
 from sknhgp.metrics import evaluate_on_test_trajectory
 from sknhgp.systems import (
@@ -80,8 +80,10 @@ def largest_angle(discovered, true, states):
     return float(np.mean(angles))
 
 
-def gp(system, constraint):
+def gp(system, constraint=None, basis=None):
     kernel = C(1.0) * RBF(np.ones(system.n_coordinates)) + WhiteKernel(1e-2)
+    if basis is not None:  # independent GPs on the coordinates nu of f = B nu
+        return AdaptedCoordinatesGPRegressor(kernel, basis=basis, normalize_y=True)
     return NonholonomicGPRegressor(kernel, constraint=constraint, normalize_y=True)
 
 
@@ -99,10 +101,12 @@ for name, (system, library) in SYSTEMS.items():
         found = discovery.n_constraints_ == true_k(system)
         angle = largest_angle(discovery, system.constraint, test_states[::10])
         errors = []
-        for constraint in (None, discovery.constraint_, system.constraint):
+        models = [{}, {"constraint": discovery.constraint_}, {"constraint": system.constraint}]
+        models.append({"basis": discovery.basis_})  # the adapted GP on the discovered basis
+        for model in models:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                model = gp(system, constraint).fit(X, y)
+                model = gp(system, **model).fit(X, y)
             metrics, _ = evaluate_on_test_trajectory(system, model.predict)
             errors += [metrics["mean field error"], metrics["mean planar error"]]
         rows.append([found, angle, *errors])
@@ -121,16 +125,20 @@ for name, (system, _) in SYSTEMS.items():
     print(reports[name])
 
 # %%
-# The table: means over the seeds.
-print(
-    f"\n{'system':22s} {'true k found':>12s} {'angle [rad]':>11s} "
-    f"{'field error: standard / discovered / true':>44s} {'rollout error: standard / discovered / true':>46s}"
-)
+# The table: means over the seeds. "NH" is NonholonomicGPRegressor with the
+# discovered or the true constraint; "adapted" is AdaptedCoordinatesGPRegressor
+# on the discovered basis.
+print(f"\n{'':22s} {'true k':>9s} {'angle':>7s}   {'field error':^35s}   {'rollout error':^35s}")
+columns = "standard NH disc. NH true adapted"
+print(f"{'system':22s} {'found':>9s} {'[rad]':>7s}   {columns:>35s}   {columns:>35s}")
 for name, rows in results.items():
     mean = rows.mean(axis=0)
+    field, rollout = mean[2::2], mean[3::2]
     print(
-        f"{name:22s} {int(rows[:, 0].sum()):>6d} of {len(rows):<3d} {mean[1]:11.4f} "
-        f"{mean[2]:14.4f} {mean[4]:14.4f} {mean[6]:14.4f} {mean[3]:15.4f} {mean[5]:15.4f} {mean[7]:15.4f}"
+        f"{name:22s} {int(rows[:, 0].sum()):>3d} of {len(rows):<2d} {mean[1]:7.4f}   "
+        + " ".join(f"{e:8.4f}" for e in field)
+        + "   "
+        + " ".join(f"{e:8.4f}" for e in rollout)
     )
 
 # %%

@@ -262,6 +262,71 @@ class DiscoveredConstraint(Parametric):
         return f"DiscoveredConstraint({list(self.equations)}{free})"
 
 
+class DiscoveredBasis:
+    """A basis B(q) of the discovered D_q whose vectors are coefficients @ library(q).
+
+    Made by :class:`ConstraintDiscovery` (its ``basis_``): the sparsest vector
+    fields of the library that every discovered row annihilates, for the
+    adapted-coordinates GP (:class:`~sknhgp.AdaptedCoordinatesGPRegressor`),
+    whose independent GPs on the coordinates nu of f = B nu have their own
+    hyperparameters. Picklable and cloneable.
+
+    Parameters
+    ----------
+    coefficients : array-like of shape (m, n, L')
+        Vector s is b_s(q)_j = sum_l coefficients[s, j, l] theta_l(q).
+    library : callable
+        theta(X) of shape (n_samples, L).
+    columns : array-like of int of shape (L',)
+        The library functions the vectors use.
+    equations : list of str, default=()
+        The vectors, readable.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.constraints import DiscoveredBasis, TrigonometricLibrary
+    >>> vectors = np.zeros((2, 3, 3))
+    >>> vectors[0, 0, 1] = vectors[0, 1, 2] = vectors[1, 2, 0] = 1.0  # heading, turn
+    >>> unicycle = DiscoveredBasis(vectors, TrigonometricLibrary(angles=[2]), [0, 1, 2])
+    >>> unicycle(np.array([[0.0, 0.0, 0.5]])).round(3)[0]  # columns b_1, b_2
+    array([[0.878, 0.   ],
+           [0.479, 0.   ],
+           [0.   , 1.   ]])
+    """
+
+    def __init__(
+        self, coefficients: ArrayLike, library: Any, columns: Any, equations: Any = ()
+    ) -> None:
+        self.coefficients = coefficients
+        self.library = library
+        self.columns = columns
+        self.equations = equations
+
+    def __call__(self, X: ArrayLike) -> Array:
+        theta = np.asarray(self.library(X), dtype=float)[:, np.asarray(self.columns, dtype=int)]
+        return np.einsum("sjl,il->ijs", np.asarray(self.coefficients, dtype=float), theta)
+
+    def __repr__(self) -> str:
+        return f"DiscoveredBasis({list(self.equations)})"
+
+
+def _format_vector(vector, term_names, digits=3):
+    """'(cos(phi), sin(phi), 0)' from the coefficients (n, L) of a vector field."""
+    components = []
+    for component in vector:
+        terms = []
+        for i in np.flatnonzero(component):
+            c = component[i]
+            coefficient = "" if np.isclose(abs(c), 1.0, rtol=1e-9) else f"{abs(c):.{digits}g}"
+            name = "" if term_names[i] == "1" else term_names[i]
+            term = f"{coefficient} {name}".strip() if coefficient and name else coefficient or name
+            terms.append(("- " if c < 0 else "+ ") + (term or "1"))
+        text = " ".join(terms)
+        components.append((text[2:] if text.startswith("+ ") else "-" + text[2:]) if terms else "0")
+    return "(" + ", ".join(components) + ")"
+
+
 def _format(row, velocity_names, term_names, digits=3):
     """'x' - 1.002 cos(phi)*theta' = 0' from a row of coefficients (n, L)."""
     parts = []
@@ -355,6 +420,55 @@ def _pointwise_rank(rows, theta, tolerance=0.1):
     return int(np.median(np.sum(s > tolerance, axis=1)))
 
 
+def _basis(rows, theta, max_terms, degree):
+    """The sparsest vector fields b = Xi theta(q) that the rows annihilate at every
+    sample, m = n - k of them of full rank at every sample; None if the library
+    has none with at most ``max_terms`` terms.
+
+    A(q_i) b(q_i) = (A_i (x) theta_i^T) vec(Xi): the Gram matrix
+    sum_i A_i^T A_i (x) theta_i theta_i^T, against I (x) Theta^T Theta, has
+    exact zeros (the rows are library functions, not data), and the supports
+    are searched as for the rows, fewest terms and lowest degrees first.
+    """
+    k, n, L = rows.shape
+    A = np.einsum("rjl,il->irj", rows, theta)
+    # ||A b||^2 / ||b||^2 is of the order of ||A||^2 off the null space, rounding on it
+    tolerance = 1e-10 * max(float(np.mean(np.sum(A**2, axis=(1, 2)))), 1.0)
+    gram = np.einsum("irj,irk,il,im->jlkm", A, A, theta, theta).reshape(n * L, n * L)
+    metric = np.kron(np.eye(n), theta.T @ theta)
+    found, kept = [], []
+    for size in range(1, min(max_terms, n * L) + 1):
+        for supports in _batches(range(n * L), size):
+            members = np.zeros((len(supports), n * L), dtype=bool)
+            np.put_along_axis(members, supports, True, axis=1)
+            minimal = np.ones(len(supports), dtype=bool)
+            for support in kept:
+                minimal &= ~members[:, support].all(axis=1)
+            supports = supports[minimal]
+            if len(supports) == 0:
+                continue
+            energies, coefficients = _smallest_energies(gram, metric, supports)
+            for i in np.flatnonzero(energies < tolerance):
+                v = np.zeros(n * L)
+                v[supports[i]] = coefficients[i]
+                v /= v[np.argmax(np.abs(v))]
+                found.append(v)
+                kept.append(supports[i])
+    found.sort(key=lambda v: (np.count_nonzero(v), degree[v != 0].sum()))
+    m, chosen = n - k, []
+    for v in found:
+        trial = [*chosen, v.reshape(n, L)]
+        B = np.einsum("sjl,il->ijs", np.array(trial), theta)
+        # each vector in units of its RMS over the samples: one that vanishes
+        # somewhere (cos(theta) e_psi) is not a basis there
+        B /= np.sqrt(np.mean(np.sum(B**2, axis=1), axis=0))
+        if np.linalg.svd(B, compute_uv=False)[:, -1].min() > 0.1:  # full rank everywhere
+            chosen = trial
+        if len(chosen) == m:
+            return np.array(chosen)
+    return None
+
+
 class ConstraintDiscovery(BaseEstimator):
     r"""Discover linear velocity constraints A(q) q' = 0 from states and velocities.
 
@@ -427,10 +541,18 @@ class ConstraintDiscovery(BaseEstimator):
         For each size k, the NH GP's log marginal likelihood of the best set
         of k rows, less log(N) / 2 per fitted coefficient of the rows (BIC);
         k is the size of the largest.
+    basis_ : DiscoveredBasis or None
+        n - k vector fields of the library that the discovered rows annihilate,
+        of full rank at every sample (the fewest terms first), for
+        :class:`~sknhgp.AdaptedCoordinatesGPRegressor`; None if the library
+        has none with at most ``max_terms`` terms (said in
+        ``identifiability_``).
+    basis_equations_ : list of str
+        The basis vectors, e.g. ``"(cos(phi), sin(phi), 0)"``.
     identifiability_ : list of str
         What the data cannot decide: dropped library functions, velocity
         components within the noise, other sets of rows nearly as likely,
-        and a library that cannot represent a constraint.
+        a library that cannot represent a constraint, or no basis of D_q.
     n_features_in_ : int
         Number of features seen during fit.
 
@@ -532,7 +654,7 @@ class ConstraintDiscovery(BaseEstimator):
         names = _names(library, self._coordinates(X.shape[1]), theta.shape[1])
         names_all = names
         notes = []
-        columns = self._independent(theta)
+        columns = self._independent(theta, _degrees(library, theta.shape[1]))
         dropped = [names[i] for i in range(theta.shape[1]) if i not in set(columns)]
         if dropped:
             notes.append(
@@ -601,6 +723,19 @@ class ConstraintDiscovery(BaseEstimator):
             for v, energy, _ in candidates
         ]
         self.log_marginal_likelihoods_ = lml
+        vectors = _basis(self.coefficients_, theta, self.max_terms, degree)
+        if vectors is None:
+            self.basis_, self.basis_equations_ = None, []
+            notes.append(
+                f"the library has no basis of D_q (n - k vector fields of at most "
+                f"max_terms={self.max_terms} terms that the rows annihilate, of full rank at "
+                "every sample): AdaptedCoordinatesGPRegressor needs one given"
+            )
+        else:
+            self.basis_equations_ = [_format_vector(v, names) for v in vectors]
+            self.basis_ = DiscoveredBasis(
+                vectors, library, np.asarray(columns), list(self.basis_equations_)
+            )
         self.identifiability_ = notes
         return self
 
@@ -613,14 +748,15 @@ class ConstraintDiscovery(BaseEstimator):
         return [f"q{i}" for i in range(count)]
 
     @staticmethod
-    def _independent(theta):
-        """Columns of theta that are linearly independent on the data (pivoted QR)."""
+    def _independent(theta, degrees):
+        """Columns of theta that are linearly independent on the data, the lowest
+        degrees first (1 is kept and sin^2 dropped, not the other way round): the
+        distance of each column to the span of those before it (QR, unit columns)."""
         norms = np.linalg.norm(theta, axis=0)
         usable = np.flatnonzero(norms > 0)
-        _, R, pivots = qr(theta[:, usable] / norms[usable], mode="economic", pivoting=True)
-        diagonal = np.abs(np.diag(R))
-        rank = int(np.sum(diagonal > 1e-8 * diagonal[0])) if diagonal.size else 0
-        return np.sort(usable[pivots[:rank]])
+        usable = usable[np.argsort(degrees[usable], kind="stable")]
+        R = qr(theta[:, usable] / norms[usable], mode="r")[0]
+        return np.sort(usable[np.abs(np.diag(R)) > 1e-8])
 
     def _kernel(self, d):
         if self.kernel is not None:
@@ -772,6 +908,9 @@ class ConstraintDiscovery(BaseEstimator):
         """The discovered equations, the spectrum against the floor, and what is undecided."""
         lines = [f"{self.n_constraints_} constraint(s), noise sigma = {self.noise_:.3g}:"]
         lines += [f"  {e}" for e in self.equations_] or ["  (none)"]
+        if self.basis_equations_:
+            lines.append("a basis of D_q (for AdaptedCoordinatesGPRegressor):")
+            lines += [f"  b{i} = {b}" for i, b in enumerate(self.basis_equations_, 1)]
         lines.append(
             f"energies along candidate rows, in units of the noise (pure noise < "
             f"{self.noise_floor_:.3g}): " + " ".join(f"{s:.3g}" for s in self.spectrum_[:8])

@@ -17,13 +17,19 @@ import numpy as np
 
 from ._basis import rank_tolerance
 from ._callables import evaluate_basis, readable, real_array
-from ._discovery import ConstraintDiscovery, DiscoveredConstraint, TrigonometricLibrary
+from ._discovery import (
+    ConstraintDiscovery,
+    DiscoveredBasis,
+    DiscoveredConstraint,
+    TrigonometricLibrary,
+)
 from ._parametric import Parametric
 from ._typing import Array, ArrayLike, Field
 
 __all__ = [
     "AccelerationConstraint",
     "ConstraintDiscovery",
+    "DiscoveredBasis",
     "DiscoveredConstraint",
     "FromBasis",
     "Parametric",

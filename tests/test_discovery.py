@@ -13,8 +13,8 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils._param_validation import InvalidParameterError
 
 from _reference import violation
-from sknhgp import NonholonomicGPRegressor
-from sknhgp._discovery import _energy, _unit_coefficients
+from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
+from sknhgp._discovery import _basis, _energy, _format_vector, _unit_coefficients
 from sknhgp.constraints import ConstraintDiscovery, DiscoveredConstraint, TrigonometricLibrary
 from sknhgp.systems import KinematicCar, OmnidirectionalRobot, Unicycle, VerticalRollingDisk
 
@@ -230,3 +230,62 @@ def test_the_kinematic_car_at_the_papers_noise(length):
         assert 0 < angle < 0.01
         fitted = [abs(c) for c in discovery.coefficients_.ravel() if 0 < abs(c) < 1]
         assert len(fitted) == 1 and abs(fitted[0] - 1 / 1.3) < 0.05
+
+
+@pytest.mark.parametrize("system", [UNICYCLE, DISK, OMNI, KinematicCar(length=1.3)])
+def test_a_basis_of_the_discovered_distribution(system):
+    """n - k library vector fields that the discovered rows annihilate, of full
+    rank at every state, for the adapted-coordinates GP."""
+    degree = 2 if isinstance(system, KinematicCar) else 1
+    library = TrigonometricLibrary(angles=list(system.angles), degree=degree)
+    discovery, X, y = discover(system, 0, library=library)
+    basis = discovery.basis_
+    states = np.vstack([X, system.test_trajectory()[1][::10]])
+    A, B = discovery(states), basis(states)
+    m = system.n_coordinates - discovery.n_constraints_
+    assert B.shape == (len(states), system.n_coordinates, m)
+    assert np.abs(np.einsum("irj,ijs->irs", A, B)).max() < 1e-12
+    assert np.linalg.svd(B, compute_uv=False)[:, -1].min() > 0.05
+    assert len(discovery.basis_equations_) == m and f"b{m} = (" in discovery.report()
+    copy = pickle.loads(pickle.dumps(basis))
+    np.testing.assert_array_equal(copy(X), basis(X))
+
+
+def test_the_basis_vectors_are_the_sparsest_that_vanish_nowhere():
+    """The car's steering direction is (0, 0, 0, 1), not cos(theta) (0, 0, 0, 1)
+    (one term too, but zero at theta = pi / 2); the unicycle's drive direction
+    has two terms, so with one term allowed there is no basis."""
+    car = KinematicCar()
+    discovery, _, _ = discover(car, 0, library=TrigonometricLibrary(angles=[2, 3], degree=2))
+    assert "(0, 0, 0, 1)" in discovery.basis_equations_
+    rows = np.zeros((1, 3, 3))
+    rows[0, 0, 2], rows[0, 1, 1] = 1.0, -1.0  # sin(phi) x' - cos(phi) y'
+    library = TrigonometricLibrary(angles=[2])
+    theta = library(np.random.default_rng(0).uniform(-3, 3, (50, 3)))
+    degree = np.tile(library.degrees(), 3)
+    assert _basis(rows, theta, 1, degree) is None
+    vectors = _basis(rows, theta, 2, degree)
+    assert [_format_vector(v, library.names(["x", "y", "phi"])) for v in vectors] == [
+        "(0, 0, 1)",
+        "(cos(phi), sin(phi), 0)",
+    ]
+
+
+def test_the_adapted_gp_on_the_discovered_basis():
+    """On the unicycle the independent GPs on nu = (speed, turn rate), each with
+    its own hyperparameters, beat the standard GP where the NH GP's shared kernel
+    does not (rollout error: examples/plot_constraint_discovery.py)."""
+    discovery, X, y = discover(UNICYCLE, 0)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        adapted = AdaptedCoordinatesGPRegressor(kernel, basis=discovery.basis_, normalize_y=True)
+        adapted = clone(adapted).fit(X, y)
+        standard = NonholonomicGPRegressor(kernel, normalize_y=True).fit(X, y)
+    states = UNICYCLE.test_trajectory()[1]
+    assert violation(UNICYCLE.constraint(states), adapted.predict(states)) < 1e-12
+    error = [
+        np.sqrt(np.mean((gp.predict(states) - UNICYCLE.true_field(states)) ** 2))
+        for gp in (adapted, standard)
+    ]
+    assert error[0] < 0.7 * error[1], error

@@ -18,9 +18,10 @@ omnidirectional robot, which has none. For every system we print:
 * how often the true k was found, over the seeds;
 * the largest principal angle between the discovered D_q and the true one,
   averaged over the test states;
-* the field and rollout (mean planar) errors of three GPs on the test
-  trajectory: the standard GP, and the NH GP with the discovered and with the
-  true constraint.
+* the field and rollout (mean planar) errors of four GPs on the test
+  trajectory: the standard GP, the NH GP with the discovered and with the
+  true constraint, and the adapted-coordinates GP on the discovered basis
+  of D_q (``discovery.basis_``).
 
 ``python examples/plot_constraint_discovery.py --seeds 10`` (the default)
 prints the table; ``--output-dir`` says where the figure of the spectra goes.

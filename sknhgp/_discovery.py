@@ -376,7 +376,7 @@ def _unit_coefficients(v, gram, metric, N):
     """
     largest = np.argmax(np.abs(v))
     others = [i for i in np.flatnonzero(v) if i != largest]
-    near = [i for i in others if 0.5 < abs(v[i]) < 2.0]
+    near = [i for i in others if 0.5 < abs(v[i]) < 2.0]  # farther ones cannot win
 
     def refitted(fixed):
         if not fixed:
@@ -410,6 +410,35 @@ def _batches(columns, size, batch=1 << 15):
         yield np.array(chunk, dtype=int).reshape(-1, size)
 
 
+def _sparsest(gram, metric, columns, max_terms, threshold):
+    """(v, energy) of least energy v^T G v / v^T F v on every support of up to
+    ``max_terms`` of the columns whose least energy is under ``threshold`` and
+    none of whose subsets was kept: the relations with the fewest terms.
+    Smallest supports first, each size a batch of s x s eigenproblems; v has
+    largest coefficient 1."""
+    p = gram.shape[0]
+    found, kept = [], []
+    for size in range(1, min(max_terms, len(columns)) + 1):
+        new = []
+        for supports in _batches(columns, size):
+            members = np.zeros((len(supports), p), dtype=bool)
+            np.put_along_axis(members, supports, True, axis=1)
+            minimal = np.ones(len(supports), dtype=bool)
+            for support in kept:  # no superset of a relation already found
+                minimal &= ~members[:, support].all(axis=1)
+            supports = supports[minimal]
+            if len(supports) == 0:
+                continue
+            energies, coefficients = _smallest_energies(gram, metric, supports)
+            for i in np.flatnonzero(energies < threshold):
+                v = np.zeros(p)
+                v[supports[i]] = coefficients[i]
+                found.append((v / v[np.argmax(np.abs(v))], float(energies[i])))
+                new.append(supports[i])
+        kept += new
+    return found
+
+
 def _pointwise_rank(rows, theta, tolerance=0.1):
     """The median over samples of the rank of the rows a_r(q_i), each normalised."""
     if not rows:
@@ -436,24 +465,7 @@ def _basis(rows, theta, max_terms, degree):
     tolerance = 1e-10 * max(float(np.mean(np.sum(A**2, axis=(1, 2)))), 1.0)
     gram = np.einsum("irj,irk,il,im->jlkm", A, A, theta, theta).reshape(n * L, n * L)
     metric = np.kron(np.eye(n), theta.T @ theta)
-    found, kept = [], []
-    for size in range(1, min(max_terms, n * L) + 1):
-        for supports in _batches(range(n * L), size):
-            members = np.zeros((len(supports), n * L), dtype=bool)
-            np.put_along_axis(members, supports, True, axis=1)
-            minimal = np.ones(len(supports), dtype=bool)
-            for support in kept:
-                minimal &= ~members[:, support].all(axis=1)
-            supports = supports[minimal]
-            if len(supports) == 0:
-                continue
-            energies, coefficients = _smallest_energies(gram, metric, supports)
-            for i in np.flatnonzero(energies < tolerance):
-                v = np.zeros(n * L)
-                v[supports[i]] = coefficients[i]
-                v /= v[np.argmax(np.abs(v))]
-                found.append(v)
-                kept.append(supports[i])
+    found = [v for v, _ in _sparsest(gram, metric, np.arange(n * L), max_terms, tolerance)]
     found.sort(key=lambda v: (np.count_nonzero(v), degree[v != 0].sum()))
     m, chosen = n - k, []
     for v in found:
@@ -787,33 +799,12 @@ class ConstraintDiscovery(BaseEstimator):
         coefficients fixed at +-1 where BIC prefers (:func:`_unit_coefficients`).
         """
         gram = D.T @ D
-        N, p = D.shape
         active = np.flatnonzero(np.diag(gram) > 0)
-
-        found, kept = [], []
-        for size in range(1, min(self.max_terms, len(active)) + 1):
-            new = []
-            for supports in _batches(active, size):
-                members = np.zeros((len(supports), p), dtype=bool)
-                np.put_along_axis(members, supports, True, axis=1)
-                minimal = np.ones(len(supports), dtype=bool)
-                for support in kept:  # no superset of a relation already found
-                    minimal &= ~members[:, support].all(axis=1)
-                supports = supports[minimal]
-                if len(supports) == 0:
-                    continue
-                energies, coefficients = _smallest_energies(gram, floor, supports)
-                for i in np.flatnonzero(energies < edge):
-                    v = np.zeros(p)
-                    v[supports[i]] = coefficients[i]
-                    v /= v[np.argmax(np.abs(v))]
-                    found.append((v, float(energies[i])))
-                    new.append(supports[i])
-            kept += new
+        found = _sparsest(gram, floor, active, self.max_terms, edge)
         # fewest terms, then the lowest degrees (a constraint rather than its
         # product with a library function, which vanishes where that does)
         found.sort(key=lambda f: (np.count_nonzero(f[0]), degree[f[0] != 0].sum(), f[1]))
-        return [_unit_coefficients(v, gram, floor, N) for v, _ in found[: self.max_candidates]]
+        return [_unit_coefficients(v, gram, floor, len(D)) for v, _ in found[: self.max_candidates]]
 
     def _select(self, X, y, base, candidates, theta, constraint, notes, velocity_names, names):
         """The set of candidate rows (and k) of largest NH GP marginal likelihood,

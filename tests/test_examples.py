@@ -224,9 +224,12 @@ def test_the_discovery_example_finds_every_constraint(tmp_path):
         directory=tmp_path,
     )
     for name, rows in namespace["results"].items():
-        # found, angle, then field and rollout errors: standard, discovered, true
-        found, angle, _, _, discovered, _, true, _ = rows[0]
+        # found, angle, then (field, rollout) errors: standard, NH discovered,
+        # NH true, adapted on the discovered basis
+        found, angle = rows[0][:2]
+        _, discovered, true, adapted = rows[0][2::2]
         assert found == 1 and angle < 0.05, name
         assert discovered < 1.5 * true + 1e-3, name  # field error
+        assert np.isfinite(adapted), name
     assert (tmp_path / "constraint_discovery.png").exists()
-    assert "true k found" in printed
+    assert "NH disc." in printed and "adapted" in printed

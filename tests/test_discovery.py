@@ -5,6 +5,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.linalg import null_space, subspace_angles
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning, NotFittedError
@@ -289,3 +291,31 @@ def test_the_adapted_gp_on_the_discovered_basis():
         for gp in (adapted, standard)
     ]
     assert error[0] < 0.7 * error[1], error
+
+
+@given(
+    n=st.integers(2, 4),
+    seed=st.integers(0, 2**31 - 1),
+    data=st.data(),
+)
+@settings(max_examples=25, deadline=None)
+def test_whatever_basis_is_returned_spans_the_distribution(n, seed, data):
+    """Random sparse rows over cos and sin of one angle: a basis, when one is
+    found, is annihilated by every row and has full rank m = n - k at every
+    sample, so D_q = span B(q) wherever the rows have rank k."""
+    k = data.draw(st.integers(0, n - 1))
+    library = TrigonometricLibrary(angles=[0])  # 1, cos(q0), sin(q0)
+    rng = np.random.default_rng(seed)
+    rows = np.zeros((k, n, 3))
+    for r in range(k):  # two terms: a unit one and a fitted one
+        (j1, l1), (j2, l2) = (divmod(int(i), 3) for i in rng.choice(3 * n, 2, replace=False))
+        rows[r, j1, l1], rows[r, j2, l2] = 1.0, rng.choice([-1.0, rng.uniform(-1, 1)])
+    X = rng.uniform(-3, 3, (60, n))
+    theta = library(X)
+    vectors = _basis(rows, theta, 3, np.tile(library.degrees(), n))
+    if vectors is None:
+        return
+    A, B = np.einsum("rjl,il->irj", rows, theta), np.einsum("sjl,il->ijs", vectors, theta)
+    assert B.shape == (60, n, n - k)
+    assert np.abs(np.einsum("irj,ijs->irs", A, B)).max(initial=0.0) < 1e-10
+    assert np.all(np.linalg.matrix_rank(B) == n - k)

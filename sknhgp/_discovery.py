@@ -707,7 +707,13 @@ class ConstraintDiscovery(BaseEstimator):
         edge = (1 + np.sqrt(n * L / N)) ** 2
         degree = np.tile(_degrees(library, len(names_all))[columns], n)
         candidates = self._candidates(D, floor, edge, degree)
-        if not candidates:
+        if not candidates and spectrum[0] < edge:
+            notes.append(
+                f"no relation of at most max_terms={self.max_terms} terms reaches the noise "
+                f"floor, but one with more does (the smallest energy along a row is "
+                f"{spectrum[0]:.3g} times the noise's, under {edge:.3g}): raise max_terms"
+            )
+        elif not candidates:
             notes.append(
                 f"no relation reaches the noise floor: the smallest energy along a row is "
                 f"{spectrum[0]:.3g} times the noise's (pure noise stays below {edge:.3g}); if a "

@@ -93,6 +93,10 @@ def test_a_library_that_cannot_represent_the_constraint_says_so():
     assert discovery.n_constraints_ == 0
     assert any("library cannot represent it" in note for note in discovery.identifiability_)
     assert "library cannot represent it" in discovery.report()
+    # a relation exists, with two terms: too few allowed is said as such
+    discovery, _, _ = discover(UNICYCLE, 0, max_terms=1)
+    assert discovery.n_constraints_ == 0
+    assert any("raise max_terms" in note for note in discovery.identifiability_)
 
 
 def test_what_the_data_cannot_decide_is_reported():

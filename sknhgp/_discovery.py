@@ -400,6 +400,7 @@ def _unit_coefficients(v, gram, metric, N):
 
 
 _MAX_SUPPORTS = 5_000_000  # about a minute of small eigenproblems
+_MAX_BASIS_CANDIDATES = 500  # the sparsest null vectors a basis is chosen from
 _BEAM = 5  # sets of each size extended to the next
 
 
@@ -450,9 +451,10 @@ def _pointwise_rank(rows, theta, tolerance=0.1):
 
 
 def _basis(rows, theta, max_terms, degree):
-    """The sparsest vector fields b = Xi theta(q) that the rows annihilate at every
-    sample, m = n - k of them of full rank at every sample; None if the library
-    has none with at most ``max_terms`` terms.
+    """m = n - k sparse vector fields b = Xi theta(q) that the rows annihilate at
+    every sample, of full rank at every sample and as well conditioned as the
+    library allows; None if the library has none with at most ``max_terms``
+    terms.
 
     A(q_i) b(q_i) = (A_i (x) theta_i^T) vec(Xi): the Gram matrix
     sum_i A_i^T A_i (x) theta_i theta_i^T, against I (x) Theta^T Theta, has
@@ -467,18 +469,28 @@ def _basis(rows, theta, max_terms, degree):
     metric = np.kron(np.eye(n), theta.T @ theta)
     found = [v for v, _ in _sparsest(gram, metric, np.arange(n * L), max_terms, tolerance)]
     found.sort(key=lambda v: (np.count_nonzero(v), degree[v != 0].sum()))
-    m, chosen = n - k, []
-    for v in found:
-        trial = [*chosen, v.reshape(n, L)]
-        B = np.einsum("sjl,il->ijs", np.array(trial), theta)
-        # each vector in units of its RMS over the samples: one that vanishes
-        # somewhere (cos(theta) e_psi) is not a basis there
+    candidates = [v.reshape(n, L) for v in found[:_MAX_BASIS_CANDIDATES]]
+
+    def conditioning(vectors):
+        """Worst smallest singular value over the samples, each vector in units
+        of its RMS: 1 for orthogonal vectors of constant length, 0 where one
+        vanishes (cos(theta) e_psi at pi / 2) or two become parallel."""
+        B = np.einsum("sjl,il->ijs", np.array(vectors), theta)
         B /= np.sqrt(np.mean(np.sum(B**2, axis=1), axis=0))
-        if np.linalg.svd(B, compute_uv=False)[:, -1].min() > 0.1:  # full rank everywhere
-            chosen = trial
-        if len(chosen) == m:
-            return np.array(chosen)
-    return None
+        return float(np.linalg.svd(B, compute_uv=False)[:, -1].min())
+
+    # greedily, the sparsest vector whose frame is within 1% of the best
+    # conditioned: a basis that is orthogonal where the library allows it
+    # (the sleigh's (cos, sin, 0) and (-a sin, a cos, 1), not (-a, 0, sin)
+    # and (0, a, cos)), for the adapted GP's coordinates nu
+    chosen: list = []
+    for _ in range(n - k):
+        scores = [conditioning([*chosen, v]) for v in candidates]
+        best = max(scores, default=0.0)
+        if best <= 0.1:  # no vector keeps the frame of full rank at every sample
+            return None
+        chosen.append(candidates[next(i for i, c in enumerate(scores) if c >= 0.99 * best)])
+    return np.array(chosen).reshape(n - k, n, L)
 
 
 class ConstraintDiscovery(BaseEstimator):
@@ -555,7 +567,7 @@ class ConstraintDiscovery(BaseEstimator):
         k is the size of the largest.
     basis_ : DiscoveredBasis or None
         n - k vector fields of the library that the discovered rows annihilate,
-        of full rank at every sample (the fewest terms first), for
+        of full rank at every sample (the sparsest of the best conditioned), for
         :class:`~sknhgp.AdaptedCoordinatesGPRegressor`; None if the library
         has none with at most ``max_terms`` terms (said in
         ``identifiability_``).

@@ -18,7 +18,13 @@ from _reference import violation
 from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
 from sknhgp._discovery import _basis, _energy, _format_vector, _unit_coefficients
 from sknhgp.constraints import ConstraintDiscovery, DiscoveredConstraint, TrigonometricLibrary
-from sknhgp.systems import KinematicCar, OmnidirectionalRobot, Unicycle, VerticalRollingDisk
+from sknhgp.systems import (
+    ChaplyginSleigh,
+    KinematicCar,
+    OmnidirectionalRobot,
+    Unicycle,
+    VerticalRollingDisk,
+)
 
 UNICYCLE, DISK, OMNI = Unicycle(), VerticalRollingDisk(), OmnidirectionalRobot()
 
@@ -323,3 +329,14 @@ def test_whatever_basis_is_returned_spans_the_distribution(n, seed, data):
     assert B.shape == (60, n, n - k)
     assert np.abs(np.einsum("irj,ijs->irs", A, B)).max(initial=0.0) < 1e-10
     assert np.all(np.linalg.matrix_rank(B) == n - k)
+
+
+def test_the_basis_is_as_well_conditioned_as_the_library_allows():
+    """The sleigh's (cos, sin, 0) and (-a sin, a cos, 1) are orthogonal, where the
+    sparser (-a, 0, sin) and (0, a, cos) are not; the adapted GP's coordinates
+    on the latter fit the sleigh worse (examples/plot_constraint_discovery.py)."""
+    sleigh = ChaplyginSleigh()
+    discovery, X, _ = discover(sleigh, 0)
+    B = discovery.basis_(X)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", B[:, :, 0], B[:, :, 1]), 0, atol=1e-12)
+    assert discovery.basis_equations_[0] == "(cos(theta), sin(theta), 0)"

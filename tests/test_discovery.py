@@ -340,3 +340,26 @@ def test_the_basis_is_as_well_conditioned_as_the_library_allows():
     B = discovery.basis_(X)
     np.testing.assert_allclose(np.einsum("ij,ij->i", B[:, :, 0], B[:, :, 1]), 0, atol=1e-12)
     assert discovery.basis_equations_[0] == "(cos(theta), sin(theta), 0)"
+
+
+def test_the_likelihood_of_each_k_pays_log_n_over_2_per_fitted_coefficient():
+    """log_marginal_likelihoods_[k] is the NH GP's, refitted from the standard
+    GP's hyperparameters on the discovered rows, less log(N) / 2 for each
+    coefficient that is neither a row's largest nor +-1 (BIC)."""
+    disk = VerticalRollingDisk(radius=1.3, noise=0.003)
+    discovery, X, y = discover(disk, 0)
+    kernel = C(1.0) * RBF(np.ones(4), (1e-2, 1e3)) + WhiteKernel(1e-3, (1e-8, 1e1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        base = NonholonomicGPRegressor(kernel, normalize_y=False).fit(X, y)
+        nh = NonholonomicGPRegressor(
+            base.kernel_, constraint=discovery.constraint_, normalize_y=False
+        ).fit(X, y)
+    fitted = len(discovery.constraint_.with_free_coefficients().learnable)
+    assert fitted >= 1
+    expected = nh.log_marginal_likelihood_value_ - 0.5 * np.log(len(X)) * fitted
+    k = discovery.n_constraints_
+    assert discovery.log_marginal_likelihoods_[k] == pytest.approx(expected, rel=1e-9)
+    assert discovery.log_marginal_likelihoods_[0] == pytest.approx(
+        base.log_marginal_likelihood_value_, rel=1e-9
+    )

@@ -311,38 +311,43 @@ class DiscoveredBasis:
         return f"DiscoveredBasis({list(self.equations)})"
 
 
-def _format_vector(vector, term_names, digits=3):
+def _combination(terms, digits=3):
+    """ "x' - 0.769 cos(phi)*theta'" from (coefficient, term) pairs, the term "" being 1.
+
+    A coefficient is left out only when it is +-1 (to rounding): the discovery
+    fixes those, and a fitted 0.998 stays visible."""
+    parts = []
+    for c, term in terms:
+        magnitude = "" if np.isclose(abs(c), 1.0, rtol=1e-9, atol=0) else f"{abs(c):.{digits}g}"
+        parts.append(
+            ("- " if c < 0 else "+ ") + (" ".join(p for p in (magnitude, term) if p) or "1")
+        )
+    text = " ".join(parts)
+    return "0" if not parts else text[2:] if text.startswith("+ ") else "-" + text[2:]
+
+
+def _format_vector(vector, term_names):
     """'(cos(phi), sin(phi), 0)' from the coefficients (n, L) of a vector field."""
-    components = []
-    for component in vector:
-        terms = []
-        for i in np.flatnonzero(component):
-            c = component[i]
-            coefficient = "" if np.isclose(abs(c), 1.0, rtol=1e-9) else f"{abs(c):.{digits}g}"
-            name = "" if term_names[i] == "1" else term_names[i]
-            term = f"{coefficient} {name}".strip() if coefficient and name else coefficient or name
-            terms.append(("- " if c < 0 else "+ ") + (term or "1"))
-        text = " ".join(terms)
-        components.append((text[2:] if text.startswith("+ ") else "-" + text[2:]) if terms else "0")
+    components = [
+        _combination(
+            (c[i], "" if term_names[i] == "1" else term_names[i]) for i in np.flatnonzero(c)
+        )
+        for c in vector
+    ]
     return "(" + ", ".join(components) + ")"
 
 
-def _format(row, velocity_names, term_names, digits=3):
-    """'x' - 1.002 cos(phi)*theta' = 0' from a row of coefficients (n, L)."""
-    parts = []
-    scale = np.abs(row).max()
-    for j, i in zip(*np.nonzero(np.abs(row) > 1e-12 * scale)):
-        c = row[j, i]
-        term = velocity_names[j] if term_names[i] == "1" else f"{term_names[i]}*{velocity_names[j]}"
-        magnitude = abs(c)
-        coefficient = (
-            ""
-            if np.isclose(magnitude, 1.0, rtol=0, atol=5 * 10**-digits)
-            else f"{magnitude:.{digits}g} "
+def _format(row, velocity_names, term_names):
+    """ "x' - 0.769 cos(phi)*theta' = 0" from a row of coefficients (n, L)."""
+    nonzero = zip(*np.nonzero(np.abs(row) > 1e-12 * np.abs(row).max()))
+    terms = [
+        (
+            row[j, i],
+            velocity_names[j] if term_names[i] == "1" else f"{term_names[i]}*{velocity_names[j]}",
         )
-        parts.append(("- " if c < 0 else "+ ") + coefficient + term)
-    text = " ".join(parts) if parts else "0"
-    return (text[2:] if text.startswith("+ ") else "-" + text[2:]) + " = 0"
+        for j, i in nonzero
+    ]
+    return _combination(terms) + " = 0"
 
 
 def _smallest_energies(gram, metric, supports):

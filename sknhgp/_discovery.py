@@ -130,15 +130,27 @@ class TrigonometricLibrary:
 
 
 def _degrees(library, L):
-    if hasattr(library, "degrees"):
-        return np.asarray(library.degrees(), dtype=int)
-    return np.zeros(L, dtype=int)
+    if not hasattr(library, "degrees"):
+        return np.zeros(L, dtype=int)
+    degrees = np.asarray(library.degrees(), dtype=int)
+    if degrees.shape != (L,):
+        raise ValueError(
+            f"library.degrees() must give one degree per function of library(X) ({L}); got "
+            f"shape {degrees.shape}"
+        )
+    return degrees
 
 
 def _names(library, coordinates, L):
-    if hasattr(library, "names"):
-        return list(library.names(coordinates))
-    return [f"theta_{i}" for i in range(L)]
+    if not hasattr(library, "names"):
+        return [f"theta_{i}" for i in range(L)]
+    names = list(library.names(coordinates))
+    if len(names) != L:
+        raise ValueError(
+            f"library.names(coordinates) must give one name per function of library(X) "
+            f"({L}); got {len(names)}"
+        )
+    return names
 
 
 class DiscoveredConstraint(Parametric):
@@ -262,7 +274,7 @@ class DiscoveredConstraint(Parametric):
         return f"DiscoveredConstraint({list(self.equations)}{free})"
 
 
-class DiscoveredBasis:
+class DiscoveredBasis(BaseEstimator):
     """A basis B(q) of the discovered D_q whose vectors are coefficients @ library(q).
 
     Made by :class:`ConstraintDiscovery` (its ``basis_``): the sparsest vector
@@ -405,6 +417,11 @@ def _unit_coefficients(v, gram, metric, N):
 
 
 _MAX_SUPPORTS = 5_000_000  # about a minute of small eigenproblems
+# A library function within this (relative) distance of the span of the others
+# on the data is dropped: kept, it leaves Theta^T Theta near singular (cond
+# 1e8 and more: negative "energies") and its near-null vectors, of energy
+# below the basis's 1e-10, would pass for exact ones.
+_DEPENDENT = 1e-4
 _MAX_BASIS_CANDIDATES = 500  # the sparsest null vectors a basis is chosen from
 _BEAM = 5  # sets of each size extended to the next
 
@@ -534,10 +551,10 @@ class ConstraintDiscovery(BaseEstimator):
     n_constraints : int, default=None
         Impose k instead of choosing it by the marginal likelihood.
     max_terms : int, default=4
-        The most terms theta_l(q) q'_j a candidate row may have. Every support
-        of up to ``max_terms`` terms is tried (sum_s C(n L, s) small
-        eigenproblems), and the relations kept are those with the fewest terms
-        the data allow.
+        The most terms theta_l(q) q'_j a candidate row, and a vector of the
+        basis ``basis_``, may have. Every support of up to ``max_terms`` terms
+        is tried (sum_s C(n L, s) small eigenproblems), and the relations kept
+        are those with the fewest terms the data allow.
     max_candidates : int, default=30
         The candidate relations kept for the search (lowest energy first).
     kernel : Kernel, default=None
@@ -596,8 +613,10 @@ class ConstraintDiscovery(BaseEstimator):
     ... ).fit(X, y)
     >>> discovery.n_constraints_
     1
-    >>> discovery.equations_  # doctest: +SKIP
-    ["sin(phi)*x' - 0.977 cos(phi)*y' = 0"]
+    >>> discovery.equations_
+    ["sin(phi)*x' - cos(phi)*y' = 0"]
+    >>> discovery.basis_equations_
+    ['(0, 0, 1)', '(cos(phi), sin(phi), 0)']
     """
 
     _parameter_constraints: dict = {
@@ -688,10 +707,21 @@ class ConstraintDiscovery(BaseEstimator):
         if dropped:
             notes.append(
                 "library functions that are linear combinations of the others on these data "
-                f"were dropped: {', '.join(dropped)}"
+                f"(to {_DEPENDENT:g} of their norm) were dropped: {', '.join(dropped)}"
             )
         theta, names = theta[:, columns], [names[i] for i in columns]
         L = theta.shape[1]
+        if L == 0:
+            raise ValueError(
+                "every function of library(X) is zero on these X: the library cannot "
+                "express a constraint on them (give a library with the constant, or X "
+                "where its functions vary)"
+            )
+        if self.n_constraints is not None and self.n_constraints >= n:
+            raise ValueError(
+                f"n_constraints must be less than n = {n}, the number of velocity "
+                f"components (k = n leaves no motion); got {self.n_constraints}"
+            )
         if N < 2 * n * L:
             raise ValueError(
                 f"too few samples for the library: {N} samples for n L = {n} x {L} = {n * L} "
@@ -786,12 +816,15 @@ class ConstraintDiscovery(BaseEstimator):
     def _independent(theta, degrees):
         """Columns of theta that are linearly independent on the data, the lowest
         degrees first (1 is kept and sin^2 dropped, not the other way round): the
-        distance of each column to the span of those before it (QR, unit columns)."""
+        distance of each column to the span of those before it (QR, unit columns)
+        is above ``_DEPENDENT``."""
         norms = np.linalg.norm(theta, axis=0)
         usable = np.flatnonzero(norms > 0)
         usable = usable[np.argsort(degrees[usable], kind="stable")]
+        if usable.size == 0:
+            return usable
         R = qr(theta[:, usable] / norms[usable], mode="r")[0]
-        return np.sort(usable[np.abs(np.diag(R)) > 1e-8])
+        return np.sort(usable[np.abs(np.diag(R)) > _DEPENDENT])
 
     def _kernel(self, d):
         if self.kernel is not None:
@@ -896,6 +929,7 @@ class ConstraintDiscovery(BaseEstimator):
                 f"no set of {self.n_constraints} candidate relations has pointwise rank "
                 f"{self.n_constraints}"
             )
+        lml = {size: float(value) for size, value in sorted(lml.items())}
         k = max(lml, key=lml.get)
         scored = best[k]
         close = [s for value, s in scored[1:] if value > scored[0][0] - 2.0]

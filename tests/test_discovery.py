@@ -145,6 +145,25 @@ def test_bad_input_is_named():
         ConstraintDiscovery(TrigonometricLibrary(), n_constraints=1).fit(X, y)
     with pytest.raises(ValueError, match="coordinates must name every column"):
         ConstraintDiscovery(library, coordinates=["x", "y"]).fit(X, y)
+    with pytest.raises(ValueError, match="n_constraints must be less than n = 3"):
+        ConstraintDiscovery(library, n_constraints=3).fit(X, y)
+    flat = X.copy()
+    flat[:, 2] = 0.0
+    with pytest.raises(ValueError, match=r"every function of library\(X\) is zero"):
+        ConstraintDiscovery(lambda X: np.sin(X[:, 2:3])).fit(flat, y)
+
+    class FewerDegrees(TrigonometricLibrary):
+        def degrees(self):
+            return super().degrees()[:-1]
+
+    class FewerNames(TrigonometricLibrary):
+        def names(self, coordinates):
+            return super().names(coordinates)[:-1]
+
+    with pytest.raises(ValueError, match=r"library.degrees\(\) must give one degree"):
+        ConstraintDiscovery(FewerDegrees(angles=[2])).fit(X, y)
+    with pytest.raises(ValueError, match=r"library.names\(coordinates\) must give one name"):
+        ConstraintDiscovery(FewerNames(angles=[2])).fit(X, y)
     ConstraintDiscovery(library, max_terms=9).fit(X, y)  # 9 terms: 511 supports, allowed
     big = TrigonometricLibrary(angles=[0, 1, 2], degree=2)  # 28 functions, 84 terms
     with pytest.raises(ValueError, match="supports to try"):
@@ -363,3 +382,33 @@ def test_the_likelihood_of_each_k_pays_log_n_over_2_per_fitted_coefficient():
     assert discovery.log_marginal_likelihoods_[0] == pytest.approx(
         base.log_marginal_likelihood_value_, rel=1e-9
     )
+
+
+@pytest.mark.parametrize("spread", [3e-5, 1e-4, 3e-4, 1e-3])
+def test_an_angle_that_barely_moves(spread):
+    """cos and sin of an angle within 1e-4 of a constant on the data: dropped
+    (kept, Theta^T Theta is near singular: negative energies, a factorisation
+    that fails, and near-null vectors taken for a basis that fails off the
+    data, 0.63 in A B); a basis is exact on any state."""
+    rng = np.random.default_rng(0)
+    X = np.c_[rng.uniform(-2, 2, (120, 2)), 0.3 + spread * rng.normal(size=120)]
+    speed = 1 + 0.5 * np.sin(X[:, 0]) + 0.5 * np.cos(X[:, 1])
+    y = np.c_[speed * np.cos(X[:, 2]), speed * np.sin(X[:, 2]), 0.5 * np.cos(X[:, 0])]
+    y += 0.03 * rng.normal(size=y.shape)
+    discovery = ConstraintDiscovery(TrigonometricLibrary(angles=[2])).fit(X, y)
+    assert discovery.n_constraints_ == 1 and discovery.spectrum_.min() > 0
+    elsewhere = X.copy()
+    elsewhere[:, 2] = np.linspace(0, 6, len(X))  # states the data never visit
+    A, B = discovery(elsewhere), discovery.basis_(elsewhere)
+    assert np.abs(np.einsum("irj,ijs->irs", A, B)).max() < 1e-12
+    assert np.linalg.matrix_rank(B[0]) == 2
+    if spread < 1e-4:
+        assert any("were dropped: cos(q2), sin(q2)" in note for note in discovery.identifiability_)
+
+
+def test_the_discovered_basis_clones_and_the_likelihoods_are_ordered_floats():
+    discovery, X, _ = discover(UNICYCLE, 0)
+    copy = clone(discovery.basis_)
+    np.testing.assert_array_equal(copy(X), discovery.basis_(X))
+    assert list(discovery.log_marginal_likelihoods_) == [0, 1]
+    assert all(type(v) is float for v in discovery.log_marginal_likelihoods_.values())

@@ -277,8 +277,9 @@ class DiscoveredConstraint(Parametric):
 class DiscoveredBasis(BaseEstimator):
     """A basis B(q) of the discovered D_q whose vectors are coefficients @ library(q).
 
-    Made by :class:`ConstraintDiscovery` (its ``basis_``): the sparsest vector
-    fields of the library that every discovered row annihilates, for the
+    Made by :class:`ConstraintDiscovery` (its ``basis_``): sparse vector fields
+    of the library that every discovered row annihilates, of full rank at every
+    sample and as well conditioned as the library allows, for the
     adapted-coordinates GP (:class:`~sknhgp.AdaptedCoordinatesGPRegressor`),
     whose independent GPs on the coordinates nu of f = B nu have their own
     hyperparameters. Picklable and cloneable.

@@ -32,6 +32,7 @@ from ._constants import fitted_copy, free_constants
 from ._dask import is_dask_array, predict_distributed
 from ._likelihood import unexplained
 from ._noise import _contains_white, white_noise
+from ._output import OutputPrior, prior_terms
 from ._paths import PosteriorSample
 from ._posterior import ExactPosterior, FieldPosterior
 from ._sklearn_compat import Interval, StrOptions, _fit_context, _num_samples, check_kernel_bounds
@@ -65,40 +66,52 @@ def factor_error(estimator, kernel):
 class Point:
     """One value of the packed parameter vector, unpacked onto fresh objects."""
 
-    kernel: Kernel
+    prior: OutputPrior
     constraint: object
     metric: object
     inducing: np.ndarray | None
 
+    @property
+    def kernel(self):
+        """The first term's scalar kernel (the only one of the paper's kernel)."""
+        return self.prior.kernel
+
 
 class Parameters:
-    """The vector the optimiser moves: kernel log-hyperparameters, then the learned
-    constants of the constraint and metric, then (optionally) the inducing inputs.
+    """The vector the optimiser moves: the prior's hyperparameters (the kernels'
+    log-hyperparameters, then the parameters of each output covariance W), then
+    the learned constants of the constraint and metric, then (optionally) the
+    inducing inputs.
 
     Unpacking never changes the objects it was built from: every point gets
-    its own kernel and constraint/metric copies.
+    its own kernels and constraint/metric copies.
     """
 
-    def __init__(self, kernel, constraint, metric, inducing=None, inducing_bounds=None):
-        self.kernel, self.constraint, self.metric = kernel, constraint, metric
+    def __init__(self, prior, constraint, metric, inducing=None, inducing_bounds=None):
+        self.prior, self.constraint, self.metric = prior, constraint, metric
         self.constants = free_constants(constraint, metric)
         self.inducing, self.inducing_bounds = inducing, inducing_bounds
 
     @property
+    def kernel(self):
+        return self.prior.kernel
+
+    @property
     def n_kernel(self):
-        return self.kernel.n_dims
+        """The prior's hyperparameters: kernel thetas and output covariances."""
+        return self.prior.n_params
 
     def vector(self):
         owners = {"constraint": self.constraint, "metric": self.metric}
         constants = [getattr(owners[role], name) for role, name, _ in self.constants]
-        parts = [self.kernel.theta, np.asarray(constants, dtype=float)]
+        parts = [self.prior.vector(), np.asarray(constants, dtype=float)]
         if self.inducing_bounds is not None:
             parts.append(self.inducing.ravel())
         return np.concatenate(parts)
 
     def bounds(self):
         parts = [
-            np.reshape(self.kernel.bounds, (-1, 2)),
+            self.prior.bounds(),
             np.array([b for _, _, b in self.constants], dtype=float).reshape(-1, 2),
         ]
         if self.inducing_bounds is not None:
@@ -139,9 +152,7 @@ class Parameters:
 
     def unpack(self, vector):
         n_theta, n_constants = self.n_kernel, len(self.constants)
-        kernel = clone(self.kernel)
-        if not np.array_equal(kernel.theta, vector[:n_theta]):  # exp(log(v)) may not be v
-            kernel.theta = vector[:n_theta]
+        prior = self.prior.unpack(vector[:n_theta])
         constraint, metric = self.constraint, self.metric
         if self.constants:
             constraint, metric = fitted_copy(constraint), fitted_copy(metric)
@@ -153,20 +164,20 @@ class Parameters:
         inducing = self.inducing
         if self.includes_inducing(vector):
             inducing = vector[n_theta + n_constants :].reshape(self.inducing.shape)
-        return Point(kernel, constraint, metric, inducing)
+        return Point(prior, constraint, metric, inducing)
 
     def restart(self, rng):
-        """A random start: log-uniform hyperparameters and uniform constants
-        inside their bounds; the inducing inputs start where they are."""
-        bounds = self.bounds()
+        """A random start: log-uniform hyperparameters and output scales and
+        uniform constants inside their bounds; the inducing inputs start where they are."""
         start = self.vector()
-        free = self.n_fixed_size
-        if not np.isfinite(bounds[:free]).all():
+        constants = self.bounds()[self.n_kernel : self.n_fixed_size]
+        if not np.isfinite(constants).all():
             raise ValueError(
                 "Multiple optimizer restarts (n_restarts_optimizer>0) requires that all "
                 "bounds are finite."
             )
-        start[:free] = rng.uniform(bounds[:free, 0], bounds[:free, 1])
+        start[: self.n_kernel] = self.prior.restart(rng)
+        start[self.n_kernel : self.n_fixed_size] = rng.uniform(constants[:, 0], constants[:, 1])
         return start
 
 
@@ -273,11 +284,12 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
     return min(finite, key=lambda optimum: optimum[0])[1]
 
 
-def check_bounds(kernel, parameters, vector):
+def check_bounds(prior, parameters, vector):
     """Warn of hyperparameters and learned constants at a bound (as scikit-learn)."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_kernel_bounds(kernel)
+        for kernel in prior.kernels:
+            check_kernel_bounds(kernel)
     for w in caught:  # re-issued so that they name the user's line
         warn(str(w.message), w.category)
     n_theta = parameters.n_kernel
@@ -799,6 +811,13 @@ class BaseProjectedGP(BaseNonholonomicGP):
         **BaseNonholonomicGP._parameter_constraints,
         "constraint": [None, callable],
         "metric": [None, callable],
+        "output_covariance": [
+            StrOptions({"shared", "diagonal", "full"}),
+            Interval(Integral, 1, None, closed="left"),
+            np.ndarray,
+            list,
+            tuple,
+        ],
     }
 
     def __init__(
@@ -816,10 +835,12 @@ class BaseProjectedGP(BaseNonholonomicGP):
         n_targets: int | None = None,
         random_state: RandomState = None,
         verbose: int = 0,
+        output_covariance: Any = "shared",
     ) -> None:
         self.kernel = kernel
         self.constraint = constraint
         self.metric = metric
+        self.output_covariance = output_covariance
         self.prior_mean = prior_mean
         self.alpha = alpha
         self.optimizer = optimizer
@@ -834,7 +855,14 @@ class BaseProjectedGP(BaseNonholonomicGP):
         return self.constraint is not None
 
     def _make_parameters(self, data, kernel, constraint, metric):
-        return Parameters(kernel, constraint, metric)
+        prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
+        parameters = Parameters(prior, constraint, metric)
+        if parameters.constants and not prior.shared:
+            raise ValueError(
+                "Learned constants of a Parametric constraint or metric need "
+                "output_covariance='shared'; fix the constants or the output covariance."
+            )
+        return parameters
 
     def _normalises_any_scale(self):
         return self.normalize_y
@@ -890,7 +918,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                 factor_error(self, parameters.unpack(vector).kernel)
             ) from exc
         if self.optimizer is not None and vector.size > 0:
-            check_bounds(point.kernel, parameters, vector)
+            check_bounds(point.prior, parameters, vector)
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
             attributes["alpha_"] = attributes["alpha_"][:, 0]
         check_off_distribution(*off_distribution, _contains_white(point.kernel))
@@ -909,23 +937,33 @@ class BaseProjectedGP(BaseNonholonomicGP):
             f"{role}__{name}": float(getattr(owners[role], name))
             for role, name, _ in parameters.constants
         }
+        noise = _per_output(white_noise(point.kernel)[0] * data.scale**2)
+        W = np.array(point.prior.matrices())
         return posterior, {
             "kernel_": point.kernel,
+            "kernels_": list(point.prior.kernels),
+            "output_covariance_": W[0] if len(W) == 1 else W,
             "constraint_": point.constraint,
             "metric_": point.metric,
             "constraint_params_": constants,
-            "noise_variance_": _per_output(white_noise(point.kernel)[0] * data.scale**2),
+            "noise_variance_": noise,
             **_normalisation_attributes(data, one_dimensional and self.normalize_y),
             "hyperparameters_": {
                 **kernel_hyperparameters(point.kernel),
-                "noise_variance": _per_output(white_noise(point.kernel)[0] * data.scale**2),
+                **{
+                    f"term_{r}__{name}": value
+                    for r, kernel in enumerate(point.prior.kernels[1:], 1)
+                    for name, value in kernel_hyperparameters(kernel).items()
+                },
+                **({} if point.prior.shared else point.prior.describe(data.scale)),
+                "noise_variance": noise,
                 "target_scale": _per_output(data.scale),
                 **constants,
             },
             "log_marginal_likelihood_value_": np.float64(value),
             "_model": model,
             "_packing": Parameters(
-                point.kernel,
+                point.prior,
                 point.constraint,
                 point.metric,
                 point.inducing,
@@ -937,7 +975,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
     def _prior(self):
         kernel = default_kernel() if self.kernel is None else self.kernel
         n_features = getattr(self, "n_features_in_", 0)
-        latent = ExactPosterior.prior(kernel, n_features)
+        latent = ExactPosterior.prior(prior_terms(self.output_covariance, kernel), n_features)
         return FieldPosterior(
             latent,
             self.constraint,
@@ -959,7 +997,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
         Parameters
         ----------
         theta : array-like of shape (n_kernel_params,) or (n_parameters,), default=None
-            Log-hyperparameters of the kernel, optionally followed by the
+            Log-hyperparameters of the kernel (of every term's kernel, then
+            the parameters of each learned output covariance, as in
+            ``output_covariance``), optionally followed by the
             other parameters the fit optimises: the learned constants of the
             constraint and metric (in the order of ``constraint_params_``) or,
             for the sparse estimator with ``optimize_inducing``, the inducing
@@ -987,7 +1027,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         full = parameters.complete(theta)
         size = np.asarray(theta).size
         if not clone_kernel:
-            self.kernel_.theta = full[: parameters.n_kernel]
+            self.kernel_.theta = full[: self.kernel_.theta.size]
         try:
             value = self._model.objective(full, eval_gradient)
         except np.linalg.LinAlgError:

@@ -72,9 +72,10 @@ class DistributionBasis:
         matrix is a Kronecker product K (x) C C^T.
     particular : ndarray of shape (n_points, n), optional
         A particular solution f_p of affine constraints A f = b (zeros).
-    coupling : ndarray of shape (n_points, n, n), optional
+    coupling : ndarray of shape (n_points, n, r), optional
         C(q_i) in the rows of the rotated frame that lie in D_q, zeros in the
-        others; ``None`` is the Euclidean C = U^T.
+        others (r = n, or r columns of C L for an output covariance L L^T);
+        ``None`` is the Euclidean C = U^T.
     """
 
     def __init__(self, rotation, rank, shared, particular=None, coupling=None):
@@ -161,6 +162,15 @@ class DistributionBasis:
     def kronecker(self):
         """Every point has the same frame and C C^T = I: the reduced Gram matrix is K (x) I_m."""
         return self.shared and self.uniform_dim is not None and not self.weighted
+
+    def mixed(self, L):
+        """These frames with the coupling C(q_i) L, L of shape (n, r): the reduced
+        coordinates C L g of a field P L g (see :mod:`._output`); ``self`` for None (L = I)."""
+        if L is None:
+            return self
+        return DistributionBasis(
+            self.rotation, self.rank, self.shared, self.particular, self.coupling_frames @ L
+        )
 
     def rotate(self, Y):
         """Coordinates of Y (n_points, n) in the adapted frames V(q_i)^T y_i."""
@@ -304,6 +314,22 @@ class DistributionBasis:
             shape=(self.n_points, self.n_reduced),
         )
         return members @ (members @ weighted).T
+
+
+    def contract_outputs(self, W, K):
+        """The n x n matrix sum_bc W_bc K(b, c) c_b^T c_c, c_b the coupling rows.
+
+        The adjoint of :meth:`mixed` in the Gram: for G(L) = gram_L(K) the
+        derivative of sum(W * G) along dL is 2 <contract_outputs(W, K) L, dL>.
+        ``W`` is a symmetric (M, M) matrix (both triangles are read), ``K`` the
+        (N, N) kernel matrix; computed in panels of rows, never an M x M temporary.
+        """
+        n = self.coupling.shape[1]
+        total = np.zeros((n, n))
+        for rows in gen_batches(self.n_reduced, _PANEL * 4):
+            weighted = W[rows] * K[np.ix_(self.owner[rows], self.owner)]
+            total += self.coupling[rows].T @ (weighted @ self.coupling)
+        return total
 
 
 def concatenate_bases(first, second):

@@ -886,7 +886,7 @@ class ConstraintDiscovery(BaseEstimator):
             basis = frames(X, n, constraint(rows), None)[0]
             energy = basis.off_distribution_energy(y)
             try:
-                return exact_likelihood(basis, K, noise, basis.reduce(y), energy).log_likelihood
+                return exact_likelihood([(basis, K)], noise, basis.reduce(y), energy).log_likelihood
             except np.linalg.LinAlgError:
                 return -np.inf
 

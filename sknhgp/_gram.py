@@ -19,20 +19,27 @@ import numpy as np
 from scipy.linalg import cho_solve, cholesky, lapack, solve_triangular
 
 
-def factor_gram(basis, K, noise):
-    """Factor G for the frames ``basis``, the signal kernel matrix K (N x N)
-    and the noise variance s_i^2 of every point (N,).
+def factor_gram(terms, noise):
+    """Factor G = sum_r gram_r(K_r) + diag(s^2) for the terms (frames, signal
+    kernel matrix K_r (N x N)) and the noise variance s_i^2 of every point (N,).
+
+    A term's frames carry its output covariance in their coupling (see
+    :meth:`~sknhgp._basis.DistributionBasis.mixed`); one term of Kronecker
+    frames is factored as (K + S) (x) I_m.
 
     Raises
     ------
     numpy.linalg.LinAlgError
         G is not positive definite.
     """
-    if basis.kronecker:
+    basis, K = terms[0]
+    if len(terms) == 1 and basis.kronecker:
         G = K.copy()
         G[np.diag_indices_from(G)] += noise
         return KroneckerGram(_cholesky(G), basis.uniform_dim, basis.columns[: basis.uniform_dim])
     G = basis.gram(K)
+    for other, K_other in terms[1:]:
+        G += other.gram(K_other)
     G[np.diag_indices_from(G)] += noise[basis.owner]
     return DenseGram(_cholesky(G))
 

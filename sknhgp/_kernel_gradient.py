@@ -23,7 +23,7 @@ the order of ``kernel.theta``.
 import numpy as np
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Product, Sum, WhiteKernel
 
-from ._noise import signal_kernel
+from ._noise import is_noise, signal_kernel
 from .kernels import ActiveDims
 
 
@@ -54,9 +54,9 @@ def contract(kernel, X, S, K=None):
         return np.zeros(kernel.theta.size)
     if isinstance(kernel, Sum):
         # C * RBF + WhiteKernel: the signal part's matrix is K itself
-        if _is_noise(kernel.k2):
+        if is_noise(kernel.k2):
             return np.concatenate([contract(kernel.k1, X, S, K), np.zeros(kernel.k2.theta.size)])
-        if _is_noise(kernel.k1):
+        if is_noise(kernel.k1):
             return np.concatenate([np.zeros(kernel.k1.theta.size), contract(kernel.k2, X, S, K)])
         return np.concatenate([contract(kernel.k1, X, S), contract(kernel.k2, X, S)])
     if isinstance(kernel, Product):
@@ -78,20 +78,6 @@ def contract(kernel, X, S, K=None):
     # any other kernel: its own gradient tensor, contracted
     _, gradient = kernel(X, eval_gradient=True)
     return np.einsum("ij,ijp->p", S, gradient)
-
-
-def _is_noise(kernel):
-    """The kernel is white noise alone (WhiteKernel, sums of them, scaled): no signal."""
-    if isinstance(kernel, WhiteKernel):
-        return True
-    if isinstance(kernel, Sum):
-        return _is_noise(kernel.k1) and _is_noise(kernel.k2)
-    if isinstance(kernel, Product):
-        return any(
-            isinstance(a, ConstantKernel) and _is_noise(b)
-            for a, b in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1))
-        )
-    return False
 
 
 def _rbf_terms(kernel, X, M):

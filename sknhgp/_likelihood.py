@@ -57,28 +57,30 @@ class ExactFit:
 
 
 def exact_likelihood(
-    basis, K, noise, z, off_energy, kernel_terms=None, noise_gradient=None, full_inverse=False
+    terms, noise, z, off_energy, kernel_terms=None, noise_gradient=None, full_inverse=False
 ):
     """Factor the reduced Gram matrix and evaluate the log marginal likelihood.
 
     Parameters
     ----------
-    basis : DistributionBasis
-        Frames at the training points.
-    K : ndarray of shape (N, N)
-        Signal part of the scalar kernel matrix (without WhiteKernel noise).
+    terms : list of (DistributionBasis, ndarray of shape (N, N))
+        The prior's terms: the frames at the training points with the term's
+        output covariance in their coupling, and the signal part of its
+        scalar kernel matrix (without WhiteKernel noise). The paper's kernel
+        is one term.
     noise : ndarray of shape (N,)
         Ambient noise variance s_i^2 of every observation.
     z : ndarray of shape (R,)
         Reduced targets U_i^T (y_i - mean_i).
     off_energy : ndarray of shape (N,)
         ||W_i^T y_i||^2, the off-distribution residual.
-    kernel_terms : callable, optional
-        ``kernel_terms(S) -> sum_ij S_ij dK_ij / dtheta``, shape (p,) (see
-        :mod:`._kernel_gradient`); with ``noise_gradient`` (shape (p,),
-        d s_i^2 / d theta, the same for every i) the gradient of the
-        likelihood is returned too, and G^-1 is computed in the memory of
-        the Cholesky factor, which is then gone (``fit.gram`` cannot solve).
+    kernel_terms : list of callable, optional
+        One per term, ``kernel_terms[r](S) -> sum_ij S_ij dK_r,ij / dtheta_r``
+        (see :mod:`._kernel_gradient`); with ``noise_gradient`` (d s_i^2 /
+        d theta_0, the same for every i, the noise being the first term's) the
+        gradient in the kernels' thetas is returned too, one after the other,
+        and G^-1 is computed in the memory of the Cholesky factor, which is
+        then gone (``fit.gram`` cannot solve).
     full_inverse : bool
         With the gradient, also keep all of G^-1 as ``fit.inverse`` (else
         only what the gradient read of it).
@@ -86,11 +88,12 @@ def exact_likelihood(
     Raises
     ------
     numpy.linalg.LinAlgError
-        G is not positive definite, or K is not finite.
+        G is not positive definite, or a kernel matrix is not finite.
     """
-    if not np.isfinite(K).all():
+    if not all(np.isfinite(K).all() for _, K in terms):
         raise np.linalg.LinAlgError("the kernel matrix has NaN or inf entries")
-    gram = factor_gram(basis, K, noise)
+    basis = terms[0][0]
+    gram = factor_gram(terms, noise)
     alpha = gram.solve(z)
     off_value, off_weight = off_distribution_term(basis.rank, noise, off_energy)
     lml = -0.5 * z @ alpha - 0.5 * gram.logdet() - 0.5 * basis.n_reduced * LOG_2PI + off_value
@@ -99,9 +102,12 @@ def exact_likelihood(
         # d lml = 1/2 tr((alpha alpha^T - G^{-1}) dG) + the off-distribution term
         full = full_inverse or gram.needs_full_inverse(basis)
         inverse = gram.factor_inverse(consume=True, full=full)
-        S, trace = gram.gradient_weights(alpha, basis, inverse)
-        gradient = 0.5 * kernel_terms(S)
-        gradient += (0.5 * trace + off_weight) * noise_gradient
+        parts = []
+        for (term_basis, _), term in zip(terms, kernel_terms):
+            S, trace = gram.gradient_weights(alpha, term_basis, inverse)
+            parts.append(0.5 * term(S))
+        parts[0] += (0.5 * trace + off_weight) * noise_gradient
+        gradient = np.concatenate(parts)
     if not np.isfinite(lml):
         raise np.linalg.LinAlgError("the log marginal likelihood is not finite")
-    return ExactFit(gram, alpha, float(lml), gradient, inverse, K)
+    return ExactFit(gram, alpha, float(lml), gradient, inverse, terms[0][1])

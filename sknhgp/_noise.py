@@ -98,3 +98,35 @@ def signal_kernel(kernel, X, eval_gradient=False):
 def signal_diag(kernel, X):
     """diag k(X) without its WhiteKernel part: the latent field's prior variance."""
     return kernel.diag(X) - white_noise(kernel)[0]
+
+
+def signal_part(kernel):
+    """``kernel`` without its WhiteKernel terms (C * RBF + WhiteKernel -> C * RBF).
+
+    Raises a ValueError for a kernel that is noise alone.
+    """
+    if isinstance(kernel, Sum):
+        first, second = _contains_white(kernel.k1), _contains_white(kernel.k2)
+        if first and second:
+            return signal_part(kernel.k1) + signal_part(kernel.k2)
+        if first:
+            return kernel.k2 if is_noise(kernel.k1) else signal_part(kernel.k1) + kernel.k2
+        if second:
+            return kernel.k1 if is_noise(kernel.k2) else kernel.k1 + signal_part(kernel.k2)
+    if is_noise(kernel):
+        raise ValueError(f"kernel={kernel!r} is observation noise alone: it has no signal part.")
+    return kernel
+
+
+def is_noise(kernel):
+    """The kernel is white noise alone (WhiteKernel, sums of them, scaled): no signal."""
+    if isinstance(kernel, WhiteKernel):
+        return True
+    if isinstance(kernel, Sum):
+        return is_noise(kernel.k1) and is_noise(kernel.k2)
+    if isinstance(kernel, Product):
+        return any(
+            isinstance(a, ConstantKernel) and is_noise(b)
+            for a, b in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1))
+        )
+    return False

@@ -34,6 +34,11 @@ def _cross(kernel, X, Y):
     return kernel(X, Y)
 
 
+def _prior_kernel(kernel, X, Y):
+    """The signal part of k(X, Y): k(X) without its WhiteKernel part when Y is X."""
+    return signal_kernel(kernel, X)[0] if Y is X and len(X) else _cross(kernel, X, Y)
+
+
 def _root(cov):
     """A square root R R^T = cov of a PSD matrix (negative rounding clipped)."""
     eigenvalues, eigenvectors = np.linalg.eigh(cov)
@@ -123,28 +128,57 @@ class PathTerms:
 
 
 class LatentPosterior:
-    """Posterior of the unprojected latent g: mean k(x, support) weights, and the
-    covariance corrections that the subclasses know how to whiten."""
+    """Posterior of the unprojected latent g: mean sum_r k_r(x, support) weights_r,
+    and the covariance corrections that the subclasses know how to whiten.
+
+    ``terms`` are the prior's (k_r, L_r), g ~ GP(0, sum_r k_r L_r L_r^T) (L_r
+    None for W = I, see :mod:`._output`); ``weights`` one array per term.
+    """
 
     explained_sign = -1.0  # the data's part of Cov(h): subtracted (exact) or added (sparse)
 
-    def __init__(self, kernel, support, weights):
-        self.kernel, self.support, self.weights = kernel, support, weights
+    def __init__(self, terms, support, weights):
+        self.terms, self.support, self.weights = terms, support, weights
+        self.kernel = terms[0][0]  # the first term's: it carries the noise
+
+    @property
+    def shared(self):
+        """One term with W = I: the paper's kernel and its Kronecker shortcuts."""
+        return len(self.terms) == 1 and self.terms[0][1] is None
+
+    def prior_gram(self, X, basis, Y, other):
+        """Cov(h(X), h(Y)) under the prior: sum_r gram_r(k_r(X, Y)), (M, M')."""
+        return sum(
+            basis.mixed(L).gram(_prior_kernel(kernel, X, Y), other.mixed(L))
+            for kernel, L in self.terms
+        )
+
+    def prior_diagonal(self, X, basis):
+        """Var f(x) under the prior, per output: sum_r k_r(x, x) diag(P L_r L_r^T P^T), (N', n)."""
+        return sum(
+            signal_diag(kernel, X)[:, None] * basis.mixed(L).projector_diagonal()
+            for kernel, L in self.terms
+        )
 
     def path_cross(self, a, b):
         """Cov(h(X_a), h(X_b)) of the reduced coordinates of two sets of points,
         from their :meth:`path_factors`: gram(k - S_a^T S_b) -/+ F_a^T F_b."""
-        K = _cross(self.kernel, a.X, b.X)  # k(X, Y) with Y given: no WhiteKernel part
         (scalar_a, reduced_a), (scalar_b, reduced_b) = a.factors, b.factors
-        if scalar_a is not None:
-            K = K - scalar_a.T @ scalar_b
-        return a.basis.gram(K, b.basis) + self.explained_sign * (reduced_a.T @ reduced_b)
+        if scalar_a is not None:  # the sparse posterior: one term, W = I
+            K = _cross(self.kernel, a.X, b.X) - scalar_a.T @ scalar_b
+            prior = a.basis.gram(K, b.basis)
+        else:
+            prior = self.prior_gram(a.X, a.basis, b.X, b.basis)
+        return prior + self.explained_sign * (reduced_a.T @ reduced_b)
 
     def mean(self, X, basis):
         """The projected posterior mean P(x) E[g(x)], (N', n), normalised units."""
         if self.support.shape[0] == 0:  # the prior
             return np.zeros((X.shape[0], basis.n_outputs))
-        return basis.project(_cross(self.kernel, X, self.support) @ self.weights)
+        return sum(
+            basis.mixed(L).project(_cross(kernel, X, self.support) @ weights)
+            for (kernel, L), weights in zip(self.terms, self.weights)
+        )
 
 
 class ExactPosterior(LatentPosterior):
@@ -152,7 +186,8 @@ class ExactPosterior(LatentPosterior):
 
     Parameters
     ----------
-    kernel : Kernel
+    terms : list of (Kernel, ndarray or None)
+        The prior's (k_r, L_r) (see :mod:`._output`).
     X_train : ndarray of shape (N, d)
     basis : DistributionBasis
         The training frames.
@@ -162,13 +197,14 @@ class ExactPosterior(LatentPosterior):
         G^-1 z.
     """
 
-    def __init__(self, kernel, X_train, basis, gram, alpha):
-        super().__init__(kernel, X_train, basis.pullback(alpha))
+    def __init__(self, terms, X_train, basis, gram, alpha):
+        weights = [basis.mixed(L).pullback(alpha) for _, L in terms]
+        super().__init__(terms, X_train, weights)
         self.basis, self.gram = basis, gram
         self.width = max(gram.size, X_train.shape[0])  # reduced targets, or kernel row
 
     @classmethod
-    def prior(cls, kernel, n_features):
+    def prior(cls, terms, n_features):
         """The posterior of no data: the prior of g, of any output dimension.
 
         Its Gram matrix is an empty Kronecker product whose frame is that of
@@ -176,21 +212,24 @@ class ExactPosterior(LatentPosterior):
         """
         empty = DistributionBasis.unconstrained(0, 0)
         return cls(
-            kernel,
+            terms,
             np.zeros((0, n_features)),
             empty,
             KroneckerGram(np.zeros((0, 0)), 0, None),
             np.zeros(0),
         )
 
+    def _scalar_cross(self, basis):
+        """:meth:`KroneckerGram.scalar_cross` where the prior is the paper's P k P, else None."""
+        return self.gram.scalar_cross(basis) if self.shared else None
+
     def _explained(self, X, basis, T):
         """V = L^-1 Cov(z, h(X)): scalar (N, N') when T is not None, else (R, R')."""
         if self.support.shape[0] == 0:  # the prior
             return np.zeros((0, X.shape[0] if T is not None else basis.n_reduced))
-        cross = _cross(self.kernel, X, self.support)
         if T is not None:
-            return self.gram.whiten(cross.T)
-        return self.gram.whiten(basis.gram(cross, self.basis).T)
+            return self.gram.whiten(_cross(self.kernel, X, self.support).T)
+        return self.gram.whiten(self.prior_gram(X, basis, self.support, self.basis).T)
 
     def _directions(self, basis, T):
         """Directions w_j = U' q_j and the fractions lam_j of V^T V they lose."""
@@ -204,28 +243,25 @@ class ExactPosterior(LatentPosterior):
 
     def path_factors(self, X, basis):
         """(None, V), V = L^-1 Cov(z, h(X)) in reduced form: Cov(h, h') = gram(k) - V^T V'."""
-        if self.support.shape[0] == 0:  # the prior
-            return None, np.zeros((0, basis.n_reduced))
-        cross = _cross(self.kernel, X, self.support)
-        return None, self.gram.whiten(basis.gram(cross, self.basis).T)
+        return None, self._explained(X, basis, None)
 
     def variance(self, X, basis):
-        T = self.gram.scalar_cross(basis)
-        k_diag = signal_diag(self.kernel, X)
+        T = self._scalar_cross(basis)
         V = self._explained(X, basis, T)
         if T is None:  # lift(V^T): the rows of Cov(f(x), z) L^-T
-            return k_diag[:, None] * basis.projector_diagonal() - basis.lift_energy(V.T)
+            return self.prior_diagonal(X, basis) - basis.lift_energy(V.T)
         directions, lam = self._directions(basis, T)
         # sum_j (k'' - lam_j |v|^2) w_j^2: the difference first, as it cancels
+        k_diag = signal_diag(self.kernel, X)
         remaining = k_diag[:, None] - np.sum(V**2, axis=0)[:, None] * lam[None, :]
         return remaining @ directions**2
 
     def covariance(self, X, basis):
-        T = self.gram.scalar_cross(basis)
-        K = signal_kernel(self.kernel, X)[0]
+        T = self._scalar_cross(basis)
         V = self._explained(X, basis, T)
         if T is None:
-            return ReducedCovariance(basis.gram(K) - V.T @ V, basis)
+            return ReducedCovariance(self.prior_gram(X, basis, X, basis) - V.T @ V, basis)
+        K = signal_kernel(self.kernel, X)[0]
         directions, lam = self._directions(basis, T)
         VtV = V.T @ V
         scalars, by_value = [], {}
@@ -242,7 +278,7 @@ class SparsePosterior(LatentPosterior):
     """
 
     def __init__(self, kernel, Z, L_uu, L_sigma, beta):
-        super().__init__(kernel, Z, beta)
+        super().__init__([(kernel, None)], Z, [beta])
         self.L_uu, self.L_sigma = L_uu, L_sigma
         self.width = beta.size  # M_u n rows of L_Sigma
 
@@ -255,7 +291,7 @@ class SparsePosterior(LatentPosterior):
     def _factors(self, X, basis):
         K_ux = _cross(self.kernel, self.support, X)
         R = solve_triangular(self.L_uu, K_ux, lower=True, check_finite=False)
-        n_u, n = self.weights.shape
+        n_u, n = self.weights[0].shape
         # rows (p, a), columns: reduced coordinates b of the query points
         H = K_ux[:, None, basis.owner] * basis.coupling.T[None, :, :]
         E = solve_triangular(self.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)

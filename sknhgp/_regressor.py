@@ -6,6 +6,8 @@ kernel's hyperparameters and in the learned constants of the constraint and
 metric (see _constants), and the exact posterior (see _posterior).
 """
 
+from functools import partial
+
 import numpy as np
 
 from ._base import BaseProjectedGP, Model
@@ -14,6 +16,20 @@ from ._kernel_gradient import contract
 from ._likelihood import exact_likelihood
 from ._noise import signal_kernel, white_noise
 from ._posterior import ExactPosterior
+
+
+def output_gradient(basis, K, L, alpha, inverse):
+    """d log marginal likelihood / d L of a term with output covariance L L^T (None: W = I).
+
+    With Wbar = alpha alpha^T - G^-1 the derivative is Gamma L, Gamma =
+    sum_ij K_ij C_i^T Wbar_ij C_j over the unmixed couplings C_i; its alpha
+    part is g^T K g with the pullback g_i = C_i^T alpha_i (no R x R matrix).
+    """
+    if L is None:
+        return None
+    g = basis.pullback(alpha)
+    gamma = g.T @ (K @ g) - basis.contract_outputs(inverse, K)
+    return gamma @ L
 
 
 class ExactModel(Model):
@@ -33,25 +49,37 @@ class ExactModel(Model):
             training = self.data.in_frames(point.constraint, point.metric)
         noise_var, noise_grad = white_noise(point.kernel)
         X = self.data.X
-        K = signal_kernel(point.kernel, X)[0]
+        kernels = point.prior.kernels
+        terms = [
+            (training.basis.mixed(L), signal_kernel(kernel, X)[0])
+            for kernel, L in point.prior.terms()
+        ]
+        learns_outputs = eval_gradient and not point.prior.shared
         fit = exact_likelihood(
-            training.basis,
-            K,
+            terms,
             noise_var + self.data.noise_floor,
             training.targets,
             training.off_energy,
-            (lambda S: contract(point.kernel, X, S, K)) if eval_gradient else None,
+            [partial(contract, k, X, K=K) for k, (_, K) in zip(kernels, terms)]
+            if eval_gradient
+            else None,
             noise_grad,
-            full_inverse=bool(self.parameters.constants),  # the constants' gradient reads it all
+            # the gradients in the constants and in W read all of G^-1
+            full_inverse=bool(self.parameters.constants) or learns_outputs,
         )
-        return point, training, fit
+        return point, training, terms, fit
 
     def objective(self, vector, eval_gradient=False):
         """The log marginal likelihood at ``vector`` (and its gradient)."""
-        point, training, fit = self._evaluate(vector, eval_gradient)
+        point, training, terms, fit = self._evaluate(vector, eval_gradient)
         if not eval_gradient:
             return fit.log_likelihood
-        gradient = fit.gradient
+        factors = [
+            output_gradient(training.basis, K, L, fit.alpha, fit.inverse)
+            for (_, K), L in zip(terms, point.prior.factors())
+        ]
+        sizes = np.cumsum([k.theta.size for k in point.prior.kernels])[:-1]
+        gradient = point.prior.gradient(np.split(fit.gradient, sizes), factors)
         if self.parameters.constants:
             gradient = np.concatenate([gradient, self._constant_gradient(point, training, fit)])
         return fit.log_likelihood, gradient
@@ -87,9 +115,11 @@ class ExactModel(Model):
     def infer(self, vector):
         """The exact posterior at ``vector``: (point, latent, lml, off-distribution
         statistic, attributes)."""
-        point, training, fit = self._evaluate(vector, False)
-        latent = ExactPosterior(point.kernel, self.data.X, training.basis, fit.gram, fit.alpha)
-        if not np.all(np.isfinite(latent.weights)):
+        point, training, _, fit = self._evaluate(vector, False)
+        latent = ExactPosterior(
+            point.prior.terms(), self.data.X, training.basis, fit.gram, fit.alpha
+        )
+        if not all(np.all(np.isfinite(weights)) for weights in latent.weights):
             raise np.linalg.LinAlgError("the posterior weights are not finite")
         alpha = fit.alpha
         if point.constraint is None:  # scikit-learn's layout: one column per output

@@ -44,6 +44,7 @@ from ._dask import check_not_dask_frame, is_dask_array
 from ._gram import DenseGram
 from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
+from ._output import OutputPrior, describe
 from ._posterior import SparsePosterior
 from ._sklearn_compat import Interval, StrOptions
 from ._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
@@ -585,6 +586,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         n_targets: int | None = None,
         random_state: RandomState = None,
         verbose: int = 0,
+        output_covariance: str = "shared",
     ) -> None:
         super().__init__(
             kernel,
@@ -599,6 +601,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
             n_targets=n_targets,
             random_state=random_state,
             verbose=verbose,
+            output_covariance=output_covariance,
         )
         self.n_inducing = n_inducing
         self.inducing_points = inducing_points
@@ -658,7 +661,14 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         return KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
 
     def _make_parameters(self, data, kernel, constraint, metric):
-        parameters = Parameters(kernel, constraint, metric, self._inducing_inputs(data.X))
+        if not (isinstance(self.output_covariance, str) and self.output_covariance == "shared"):
+            raise ValueError(
+                f"{type(self).__name__} supports output_covariance='shared' only; got "
+                f"{describe(self.output_covariance)}. Use NonholonomicGPRegressor (exact) for "
+                "a learned output covariance."
+            )
+        prior = OutputPrior.initial("shared", kernel, data.n_outputs)
+        parameters = Parameters(prior, constraint, metric, self._inducing_inputs(data.X))
         if parameters.constants:
             raise ValueError(
                 f"{type(self).__name__} does not learn constants of the constraint or "

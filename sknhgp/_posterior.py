@@ -39,6 +39,10 @@ def _prior_kernel(kernel, X, Y):
     return signal_kernel(kernel, X)[0] if Y is X and len(X) else _cross(kernel, X, Y)
 
 
+def _is_diagonal(W):
+    return not np.any(W[~np.eye(W.shape[0], dtype=bool)])
+
+
 def _root(cov):
     """A square root R R^T = cov of a PSD matrix (negative rounding clipped)."""
     eigenvalues, eigenvectors = np.linalg.eigh(cov)
@@ -146,6 +150,11 @@ class LatentPosterior:
         """One term with W = I: the paper's kernel and its Kronecker shortcuts."""
         return len(self.terms) == 1 and self.terms[0][1] is None
 
+    @property
+    def uncorrelated(self):
+        """Every W_r is diagonal: without a constraint the outputs are independent."""
+        return all(L is None or _is_diagonal(L @ L.T) for _, L in self.terms)
+
     def prior_gram(self, X, basis, Y, other):
         """Cov(h(X), h(Y)) under the prior: sum_r gram_r(k_r(X, Y)), (M, M')."""
         return sum(
@@ -198,7 +207,8 @@ class ExactPosterior(LatentPosterior):
     """
 
     def __init__(self, terms, X_train, basis, gram, alpha):
-        weights = [basis.mixed(L).pullback(alpha) for _, L in terms]
+        # no data (the prior): nothing to pull back, the mean is zero
+        weights = [basis.mixed(L).pullback(alpha) if len(X_train) else None for _, L in terms]
         super().__init__(terms, X_train, weights)
         self.basis, self.gram = basis, gram
         self.width = max(gram.size, X_train.shape[0])  # reduced targets, or kernel row
@@ -337,8 +347,9 @@ class FieldPosterior:
 
     @property
     def independent(self):
-        """The outputs are independent GPs (no constraint): scikit-learn's layouts apply."""
-        return self.constraint is None
+        """The outputs are independent GPs (no constraint, no correlation in W):
+        scikit-learn's layouts apply."""
+        return self.constraint is None and self.latent.uncorrelated
 
     def at(self, X):
         """Evaluate the frames and the prior mean at X (callables see a copy of X)."""
@@ -403,7 +414,11 @@ class FieldPosterior:
 
     def prior_variance(self, q):
         """The largest prior variance of g (normalised units) at the query points."""
-        return float(np.max(signal_diag(self.latent.kernel, q.X), initial=0.0))
+        return max(
+            float(np.max(signal_diag(kernel, q.X), initial=0.0))
+            * (1.0 if L is None else float(np.max(np.sum(L**2, axis=1))))
+            for kernel, L in self.latent.terms
+        )
 
     def draws(self, q, rng, n_samples):
         """Zero-mean draws of f, (N', n, n_samples), in the units of y."""

@@ -119,7 +119,7 @@ class ExactModel(Model):
         latent = ExactPosterior(
             point.prior.terms(), self.data.X, training.basis, fit.gram, fit.alpha
         )
-        if not all(np.all(np.isfinite(weights)) for weights in latent.weights):
+        if not all(np.all(np.isfinite(w)) for w in latent.weights if w is not None):
             raise np.linalg.LinAlgError("the posterior weights are not finite")
         alpha = fit.alpha
         if point.constraint is None:  # scikit-learn's layout: one column per output

@@ -207,3 +207,35 @@ def sample_major(cov, mean):
             full[:, a, :, a] = cov[:, :, a]
         cov = full
     return cov.reshape(n_points * n, n_points * n)
+
+
+def coregional_gram(terms, X, Y, P_left, P_right):
+    """Ambient Gram [P_i (sum_r k_r(x_i, y_j) W_r) P_j^T] of the multi-output
+    kernel, shape (N n, N' n); ``terms`` are pairs (scalar kernel, W)."""
+    blocks = sum(
+        np.einsum("iab,ij,bc,jdc->iajd", P_left, kernel(X, Y), W, P_right) for kernel, W in terms
+    )
+    return blocks.reshape(P_left.shape[0] * P_left.shape[1], -1)
+
+
+def naive_coregional_posterior(terms, constraint, X, Y, X_test, noise):
+    """Posterior mean (N_test, n), covariance (N_test n, N_test n) and LML of
+    K_NH = P(q) [sum_r k_r(q, q') W_r] P(q') plus ambient noise, in ambient
+    coordinates; ``constraint`` None is P = I."""
+    n = Y.shape[1]
+
+    def P(Z):
+        if constraint is None:
+            return np.broadcast_to(np.eye(n), (len(Z), n, n))
+        return projectors(constraint(Z))
+
+    P_train, P_test = P(X), P(X_test)
+    K_yy = coregional_gram(terms, X, X, P_train, P_train) + noise * np.eye(Y.size)
+    K_sy = coregional_gram(terms, X_test, X, P_test, P_train)
+    K_ss = coregional_gram(terms, X_test, X_test, P_test, P_test)
+    r = Y.ravel()
+    mean = K_sy @ np.linalg.solve(K_yy, r)
+    cov = K_ss - K_sy @ np.linalg.solve(K_yy, K_sy.T)
+    _, logdet = np.linalg.slogdet(K_yy)
+    lml = -0.5 * r @ np.linalg.solve(K_yy, r) - 0.5 * logdet - 0.5 * r.size * np.log(2 * np.pi)
+    return mean.reshape(-1, n), cov, lml

@@ -1,0 +1,327 @@
+"""The output covariance inside K_NH: K = P(q) [sum_r k_r(q, q') W_r] P(q').
+
+Checked against a naive ambient reference written from that formula
+(tests/_reference.py), by finite differences for the gradient in W's
+parameters, for admissibility of means, samples and covariances on random
+constraint fields and random W, and for scikit-learn's contracts.
+"""
+
+import pickle
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sklearn.base import clone
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.model_selection import GridSearchCV
+
+from _reference import (
+    constraint_fields,
+    naive_coregional_posterior,
+    rolling_disk_constraint,
+    sample_major,
+    unicycle_constraint,
+    violation,
+)
+from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+from sknhgp.constraints import Parametric
+
+ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
+EQUAL = 1e-8  # relative agreement with the naive reference
+
+
+def _relative(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+
+
+@st.composite
+def covariances(draw, n):
+    """A random PSD W of size n, of random rank (a low rank makes it singular)."""
+    rank = draw(st.integers(1, n))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    B = rng.normal(size=(n, rank))
+    return B @ B.T
+
+
+@st.composite
+def problems(draw, constrained=True):
+    if constrained:
+        constraint, d = draw(constraint_fields())
+        n = constraint.coefficients.shape[2]
+    else:
+        constraint, d, n = None, draw(st.integers(1, 3)), draw(st.integers(1, 4))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    N, N_test = draw(st.integers(2, 8)), draw(st.integers(1, 4))
+    X, X_test = rng.normal(size=(N, d)), rng.normal(size=(N_test, d))
+    Y = rng.normal(size=(N, n))
+    n_terms = draw(st.integers(1, 2))
+    terms = [
+        (C(draw(st.floats(0.3, 3.0))) * RBF(draw(st.floats(0.3, 3.0))), draw(covariances(n)))
+        for _ in range(n_terms)
+    ]
+    noise = draw(st.floats(1e-2, 1.0))
+    return constraint, X, Y, X_test, terms, noise
+
+
+def _fixed(terms, noise):
+    """The estimator of the terms (k_r, W_r) with fixed hyperparameters."""
+    kernel = terms[0][0] + WhiteKernel(noise, "fixed")
+    spec = [terms[0][1]] + [(W, k) for k, W in terms[1:]]
+    return kernel, spec if len(terms) > 1 else terms[0][1]
+
+
+@settings(deadline=None)
+@given(problems(), st.booleans())
+def test_equals_the_naive_ambient_reference(problem, with_constraint):
+    constraint, X, Y, X_test, terms, noise = problem
+    constraint = constraint if with_constraint else None
+    kernel, spec = _fixed(terms, noise)
+    gp = NonholonomicGPRegressor(
+        kernel, constraint=constraint, output_covariance=spec, alpha=0.0, optimizer=None
+    ).fit(X, Y)
+    mean_ref, cov_ref, lml_ref = naive_coregional_posterior(
+        terms, constraint, X, Y, X_test, noise
+    )
+    mean, cov = gp.predict(X_test, return_cov=True)
+    mean = mean.reshape(mean_ref.shape)
+    assert _relative(mean, mean_ref) < EQUAL
+    assert _relative(sample_major(cov, mean), cov_ref) < EQUAL
+    assert abs(gp.log_marginal_likelihood_value_ - lml_ref) < EQUAL * max(abs(lml_ref), 1.0)
+    _, std = gp.predict(X_test, return_std=True)
+    expected = np.sqrt(np.maximum(np.diag(cov_ref), 0)).reshape(mean_ref.shape)
+    np.testing.assert_allclose(std.reshape(expected.shape), expected, atol=1e-7)
+
+
+@settings(deadline=None, max_examples=20)
+@given(problems())
+def test_means_samples_covariances_and_paths_are_admissible(problem):
+    constraint, X, Y, X_test, terms, noise = problem
+    kernel, spec = _fixed(terms, noise)
+    gp = NonholonomicGPRegressor(
+        kernel, constraint=constraint, output_covariance=spec, optimizer=None
+    ).fit(X, Y)
+    A = constraint(X_test)
+    mean, cov = gp.predict(X_test, return_cov=True)
+    assert violation(A, mean) < ADMISSIBLE
+    n = mean.shape[1]
+    blocks = cov.reshape(len(X_test), n, len(X_test) * n)
+    assert violation(A, blocks) < ADMISSIBLE
+    assert violation(A, gp.sample_y(X_test, 3, random_state=0)) < ADMISSIBLE
+    path = gp.sample_path(random_state=0)
+    assert violation(A, path(X_test)) < ADMISSIBLE
+    # a path's values carry a nugget of std 1e-5 of the largest prior std
+    scale = max(np.max(k.diag(X_test)) * np.max(np.diag(W)) for k, W in terms)
+    np.testing.assert_allclose(path(X_test[:1]), path(X_test)[:1], atol=1e-4 * np.sqrt(scale))
+
+
+STRUCTURES = ["diagonal", "full", 2, ["full", ("diagonal", 2.0 * RBF(0.7))]]
+
+
+@pytest.mark.parametrize("structure", STRUCTURES, ids=str)
+@pytest.mark.parametrize("constrained", [True, False])
+def test_the_gradient_in_every_parameter_matches_finite_differences(structure, constrained):
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-2, 2, size=(25, 4))
+    Y = rng.normal(size=(25, 4))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-1),
+        constraint=rolling_disk_constraint if constrained else None,
+        output_covariance=structure,
+        optimizer=None,
+    ).fit(X, Y)
+    theta = gp._packing.vector() + 0.3 * rng.normal(size=gp._packing.vector().size)
+    _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
+    h = 1e-6
+    numeric = [
+        (gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e))
+        / (2 * h)
+        for e in np.eye(theta.size)
+    ]
+    # central differences: O(h^2) truncation and O(eps |lml| / h) rounding
+    np.testing.assert_allclose(gradient, numeric, atol=1e-5 * np.abs(gradient).max())
+
+
+def test_an_identity_w_is_the_paper_kernel():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(30, 3))
+    Y = rng.normal(size=(30, 3))
+    kernel = C(1.3) * RBF([0.8, 1.1, 0.9]) + WhiteKernel(0.1)
+    shared = NonholonomicGPRegressor(kernel, constraint=unicycle_constraint, optimizer=None)
+    fixed = clone(shared).set_params(output_covariance=np.eye(3))
+    shared.fit(X, Y), fixed.fit(X, Y)
+    for a, b in zip(shared.predict(X[:7], return_std=True), fixed.predict(X[:7], return_std=True)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+    assert abs(shared.log_marginal_likelihood_value_ - fixed.log_marginal_likelihood_value_) < 1e-9
+
+
+def test_a_diagonal_w_without_a_constraint_is_one_gp_per_output_with_its_scale():
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-2, 2, size=(40, 2))
+    Y = np.stack([np.sin(X[:, 0]), 0.1 * np.cos(X[:, 1]), X[:, 0] * X[:, 1]], axis=1)
+    w = np.array([2.0, 0.05, 0.7])
+    gp = NonholonomicGPRegressor(
+        RBF([1.0, 0.7]) + WhiteKernel(1e-3, "fixed"),
+        output_covariance=np.diag(w),
+        optimizer=None,
+    ).fit(X, Y)
+    mean, cov = gp.predict(X[:5], return_cov=True)
+    assert cov.shape == (5, 5, 3)  # independent outputs: scikit-learn's layout
+    for a in range(3):
+        reference = GaussianProcessRegressor(
+            w[a] * RBF([1.0, 0.7]) + WhiteKernel(1e-3), optimizer=None
+        ).fit(X, Y[:, a])
+        ref_mean, ref_cov = reference.predict(X[:5], return_cov=True)
+        np.testing.assert_allclose(mean[:, a], ref_mean, rtol=1e-8, atol=1e-10)
+        # scikit-learn's covariance includes the WhiteKernel's noise; ours is the latent's
+        np.testing.assert_allclose(cov[:, :, a] + 1e-3 * np.eye(5), ref_cov, atol=1e-8)
+
+
+def test_a_correlating_w_without_a_constraint_couples_the_outputs():
+    rng = np.random.default_rng(2)
+    X = rng.uniform(-2, 2, size=(30, 1))
+    F = np.sin(2 * X[:, 0])
+    Y = np.stack([F, -F], axis=1) + 0.01 * rng.normal(size=(30, 2))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.0) + WhiteKernel(1e-2), output_covariance="full", random_state=0
+    ).fit(X, Y)
+    correlation = gp.hyperparameters_["output_correlation"]
+    assert correlation[0, 1] < -0.9  # the data say the outputs are opposite
+    _, cov = gp.predict(X[:3], return_cov=True)
+    assert cov.shape == (3, 2, 3, 2)
+    assert cov[0, 0, 0, 1] < 0
+
+
+def test_a_learned_output_covariance_is_a_fitted_attribute_and_readable():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(40, 3))
+    Y = np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]], axis=1)
+    Y += 0.01 * rng.normal(size=Y.shape)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3)
+    gp = NonholonomicGPRegressor(
+        kernel, constraint=unicycle_constraint, output_covariance="full", normalize_y=True
+    ).fit(X, Y)
+    W = gp.output_covariance_
+    assert W.shape == (3, 3) and np.allclose(W, W.T)
+    assert np.linalg.eigvalsh(W).min() > 0
+    scales = gp.hyperparameters_["output_scales"]
+    np.testing.assert_allclose(scales, np.sqrt(np.diag(W)) * gp._y_train_std, rtol=1e-12)
+    np.testing.assert_allclose(np.diag(gp.hyperparameters_["output_correlation"]), 1.0)
+    lmc = clone(gp).set_params(output_covariance=["full", "diagonal"]).fit(X, Y)
+    assert lmc.output_covariance_.shape == (2, 3, 3) and len(lmc.kernels_) == 2
+    assert any(name.startswith("term_1__") for name in lmc.hyperparameters_)
+    assert violation(unicycle_constraint(X), lmc.predict(X)) < ADMISSIBLE
+
+
+def test_learning_w_raises_the_likelihood_where_the_outputs_differ_in_scale():
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-2, 2, size=(60, 3))
+    Y = np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.05 * np.sin(X[:, 0])], axis=1)
+    Y += 0.01 * rng.normal(size=Y.shape)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3)
+    values = {
+        structure: NonholonomicGPRegressor(
+            kernel, constraint=unicycle_constraint, output_covariance=structure
+        )
+        .fit(X, Y)
+        .log_marginal_likelihood_value_
+        for structure in ("shared", "diagonal")
+    }
+    # the shared kernel is the diagonal W = I: the optimum can only be higher
+    assert values["diagonal"] > values["shared"]
+
+
+def test_an_output_covariance_survives_clone_pickle_and_a_grid_search():
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-2, 2, size=(36, 3))
+    Y = np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]], axis=1)
+    estimator = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), constraint=unicycle_constraint
+    )
+    grid = {"output_covariance": ["shared", "diagonal", "full", ["full", "full"]]}
+    search = GridSearchCV(estimator, grid, cv=2).fit(X, Y)
+    assert search.best_params_["output_covariance"] in grid["output_covariance"]
+    assert len(search.cv_results_["params"]) == 4
+    fitted = clone(estimator).set_params(output_covariance=["full", "full"]).fit(X, Y)
+    assert clone(fitted).get_params()["output_covariance"] == ["full", "full"]
+    restored = pickle.loads(pickle.dumps(fitted))
+    np.testing.assert_array_equal(restored.predict(X[:4]), fitted.predict(X[:4]))
+
+
+def test_normalize_y_makes_the_model_equivariant_to_the_units_of_y():
+    rng = np.random.default_rng(6)
+    X = rng.uniform(-2, 2, size=(30, 3))
+    Y = np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]], axis=1)
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2),
+        constraint=unicycle_constraint,
+        output_covariance=np.diag([1.0, 2.0, 0.5]),
+        normalize_y=True,
+        optimizer=None,
+    )
+    small = clone(gp).fit(X, Y).predict(X[:5], return_std=True)
+    large = clone(gp).fit(X, 1e3 * Y).predict(X[:5], return_std=True)
+    for a, b in zip(small, large):
+        np.testing.assert_allclose(1e3 * a, b, rtol=1e-9, atol=1e-9)
+
+
+class Wheel(Parametric):
+    learnable = ("radius",)
+
+    def __init__(self, radius=1.0, radius_bounds=(0.1, 10.0)):
+        self.radius, self.radius_bounds = radius, radius_bounds
+
+    def __call__(self, X):
+        return rolling_disk_constraint(X, self.radius)
+
+
+@pytest.mark.parametrize(
+    "structure, error, match",
+    [
+        (np.eye(3), ValueError, r"shape \(n_outputs, n_outputs\) = \(4, 4\)"),
+        (5, ValueError, "between 1 and the number of outputs, 4"),
+        (0, ValueError, "output_covariance"),
+        ("ful", ValueError, "output_covariance"),
+        (np.diag([1.0, -1.0, 1.0, 1.0]), ValueError, "not positive semidefinite"),
+        (np.full((4, 4), np.nan), ValueError, "NaN"),
+        (np.triu(np.ones((4, 4))), ValueError, "not symmetric"),
+        ([], ValueError, "empty list"),
+        ([("full", "not a kernel")], TypeError, r"output_covariance\[0\]"),
+        (["full", ("full", RBF() + WhiteKernel())], ValueError, "first term's kernel only"),
+        ([["full"]], ValueError, "output_covariance must be"),
+    ],
+    ids=str,
+)
+def test_bad_output_covariances_are_named(structure, error, match):
+    rng = np.random.default_rng(0)
+    X, Y = rng.normal(size=(10, 4)), rng.normal(size=(10, 4))
+    gp = NonholonomicGPRegressor(
+        RBF() + WhiteKernel(), constraint=rolling_disk_constraint, output_covariance=structure
+    )
+    with pytest.raises(error, match=match):
+        gp.fit(X, Y)
+    assert not hasattr(gp, "kernel_")  # the failed fit left nothing behind
+
+
+def test_combinations_not_supported_say_so():
+    rng = np.random.default_rng(0)
+    X, Y = rng.normal(size=(10, 4)), rng.normal(size=(10, 4))
+    with pytest.raises(ValueError, match="output_covariance='shared'"):
+        NonholonomicGPRegressor(
+            RBF() + WhiteKernel(), constraint=Wheel(), output_covariance="full"
+        ).fit(X, Y)
+    with pytest.raises(ValueError, match="supports output_covariance='shared' only"):
+        SparseNonholonomicGPRegressor(
+            RBF() + WhiteKernel(), constraint=rolling_disk_constraint, output_covariance="full"
+        ).fit(X, Y)
+
+
+def test_the_unfitted_prior_uses_a_fixed_w():
+    W = np.array([[2.0, 0.5], [0.5, 1.0]])
+    gp = NonholonomicGPRegressor(RBF(), n_targets=2, output_covariance=W)
+    X = np.linspace(0, 1, 3)[:, None]
+    _, cov = gp.predict(X, return_cov=True)
+    np.testing.assert_allclose(cov[:, 0, :, 1], RBF()(X) * 0.5, atol=1e-12)
+    np.testing.assert_allclose(cov[:, 0, :, 0], RBF()(X) * 2.0, atol=1e-12)

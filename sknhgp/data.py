@@ -22,6 +22,11 @@ D_q exceeds the learned noise: on a unicycle log with sigma = 0.01 on the
 positions (``tests/test_data.py``) by 2.3 times. It says the velocities are
 not white-noise observations. The field is still learned (field error 0.0098
 there, against 0.00015 from the true velocities).
+
+Logs as robots record them: :func:`read_rosbag` reads the poses and the
+commands of a ROS 1 or ROS 2 bag (SQLite or MCAP) as (q, u, t), and
+:func:`training_pairs_from_rosbag` turns a bag into training pairs (X, y) in
+one call (``pip install sknhgp[ros]``).
 """
 
 from typing import Any
@@ -30,9 +35,10 @@ import numpy as np
 from scipy.interpolate import make_smoothing_spline
 
 from ._callables import real_array
+from ._rosbag import read_rosbag
 from ._typing import Array, ArrayLike
 
-__all__ = ["velocities_from_positions"]
+__all__ = ["velocities_from_positions", "read_rosbag", "training_pairs_from_rosbag"]
 
 
 def velocities_from_positions(
@@ -108,3 +114,55 @@ def velocities_from_positions(
     noise = np.sqrt(np.mean((values - smoothed) ** 2, axis=0))
     kept = slice(trim, times.size - trim)
     return smoothed[kept], velocity[kept], noise
+
+
+def training_pairs_from_rosbag(
+    path: Any,
+    pose_topic: str | None = None,
+    command_topic: str | None = None,
+    *,
+    stamps: str = "header",
+    command_fields: Any = ("linear.x", "angular.z"),
+    trim: int = 0,
+) -> tuple[Array, Array]:
+    """The training pairs X = [q, u], y = q' of a robot's ROS bag, in one call.
+
+    :func:`read_rosbag` reads the poses q = (x, y, heading) and the commands u
+    held at the pose times; :func:`velocities_from_positions` smooths the
+    poses and differentiates them. Fit a model of q' = f(q, u) on the result,
+    such as :class:`~sknhgp.NonholonomicGPRegressor` with
+    :func:`~sknhgp.kernels.control_affine_kernel`.
+
+    Parameters
+    ----------
+    path, pose_topic, command_topic, stamps, command_fields
+        The bag and what to read from it, as in :func:`read_rosbag`.
+    trim : int, default=0
+        Samples dropped at each end of the log, as in
+        :func:`velocities_from_positions`.
+
+    Returns
+    -------
+    X : ndarray of shape (n_times - 2 trim, 3 + len(command_fields))
+        The smoothed poses and the command applied there, [x, y, heading, u].
+    y : ndarray of shape (n_times - 2 trim, 3)
+        The velocities (x', y', heading').
+
+    See Also
+    --------
+    read_rosbag : the poses, commands and times (q, u, t) of a bag.
+
+    Examples
+    --------
+    :func:`read_rosbag` shows how a bag is written; the gallery's "From a ROS
+    bag to a model" learns a simulated robot from its bag with this function.
+    """
+    q, u, t = read_rosbag(
+        path, pose_topic, command_topic, stamps=stamps, command_fields=command_fields
+    )
+    if len(t) < 5:
+        raise ValueError(
+            f"the bag has {len(t)} poses from the first command on; velocities need at least 5"
+        )
+    smoothed, velocity, _ = velocities_from_positions(t, q, angles=[2], trim=trim)
+    return np.hstack([smoothed, u[trim : len(u) - trim]]), velocity

@@ -233,3 +233,20 @@ def test_the_discovery_example_finds_every_constraint(tmp_path):
         assert np.isfinite(adapted), name
     assert (tmp_path / "constraint_discovery.png").exists()
     assert "NH disc." in printed and "adapted" in printed
+
+
+def test_the_rosbag_example_learns_the_robot_from_its_bags(tmp_path):
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("rosbags")
+    namespace, printed = run_example(
+        "plot_rosbag_to_model", "--output-dir", str(tmp_path), directory=tmp_path
+    )
+    assert "commands held as applied: True" in printed
+    errors = {
+        line[:20].strip(): float(line.split("mean planar error")[1].split()[0])
+        for line in printed.splitlines()
+        if "mean planar error" in line
+    }
+    assert errors["NH GP from the bag"] < 0.5 * errors["nominal model"]
+    assert namespace["violation"] < 1e-12
+    assert (tmp_path / "rosbag_to_model.png").exists()

@@ -198,7 +198,7 @@ if plt is not None:
         command_ax.step(t, u[:, i], where="post", color=f"C{i}", lw=1)
         command_ax.plot(t, u[:, i], ".", ms=4, color=f"C{i}", label=f"{name} at the poses")
     command_ax.set(xlabel="t (s since the first pose kept)", title="/cmd_vel of run_0, held")
-    command_ax.set_xlim(0, 5)
+    command_ax.set_xlim(0, 2)
     command_ax.legend(fontsize=8)
     for i, (name, path) in enumerate(paths.items()):
         style = "k--" if name == "true robot" else f"C{i}"

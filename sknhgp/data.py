@@ -154,8 +154,38 @@ def training_pairs_from_rosbag(
 
     Examples
     --------
-    :func:`read_rosbag` shows how a bag is written; the gallery's "From a ROS
-    bag to a model" learns a simulated robot from its bag with this function.
+    A ROS 2 bag (SQLite storage) of a robot driving along x at 0.5 m/s,
+    written with ``rosbags``; the gallery's "From a ROS bag to a model"
+    learns a simulated robot from its bags.
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import numpy as np
+    >>> from rosbags.rosbag2 import Writer
+    >>> from rosbags.typesys import Stores, get_typestore
+    >>> from sknhgp.data import training_pairs_from_rosbag
+    >>> store = get_typestore(Stores.ROS2_HUMBLE)
+    >>> T = store.types
+    >>> def driving(ns):
+    ...     stamp = T["builtin_interfaces/msg/Time"](ns // 10**9, ns % 10**9)
+    ...     position = T["geometry_msgs/msg/Point"](0.5 * ns / 1e9, 0.0, 0.0)
+    ...     heading = T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0)
+    ...     where = T["geometry_msgs/msg/Pose"](position, heading)
+    ...     return T["geometry_msgs/msg/PoseStamped"](T["std_msgs/msg/Header"](stamp, "map"), where)
+    >>> vector = T["geometry_msgs/msg/Vector3"]
+    >>> forward = T["geometry_msgs/msg/Twist"](vector(0.5, 0.0, 0.0), vector(0.0, 0.0, 0.0))
+    >>> bag = Path(tempfile.mkdtemp()) / "straight"
+    >>> with Writer(bag, version=9) as writer:
+    ...     pose = writer.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=store)
+    ...     cmd = writer.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=store)
+    ...     writer.write(cmd, 0, store.serialize_cdr(forward, cmd.msgtype))
+    ...     for ns in range(0, 2 * 10**9, 10**8):  # poses at 10 Hz for 2 s
+    ...         writer.write(pose, ns, store.serialize_cdr(driving(ns), pose.msgtype))
+    >>> X, y = training_pairs_from_rosbag(bag, trim=2)
+    >>> X.shape, y.shape  # X = [x, y, heading, v, w], y = (x', y', heading')
+    ((16, 5), (16, 3))
+    >>> bool(np.allclose(y, [0.5, 0.0, 0.0])), bool(np.all(X[:, 3:] == [0.5, 0.0]))
+    (True, True)
     """
     q, u, t = read_rosbag(
         path, pose_topic, command_topic, stamps=stamps, command_fields=command_fields

@@ -22,6 +22,11 @@ D_q exceeds the learned noise: on a unicycle log with sigma = 0.01 on the
 positions (``tests/test_data.py``) by 2.3 times. It says the velocities are
 not white-noise observations. The field is still learned (field error 0.0098
 there, against 0.00015 from the true velocities).
+
+Logs as robots record them: :func:`read_rosbag` reads the poses and the
+commands of a ROS 1 or ROS 2 bag (SQLite or MCAP) as (q, u, t), and
+:func:`training_pairs_from_rosbag` turns a bag into training pairs (X, y) in
+one call (``pip install sknhgp[ros]``).
 """
 
 from typing import Any
@@ -30,9 +35,10 @@ import numpy as np
 from scipy.interpolate import make_smoothing_spline
 
 from ._callables import real_array
+from ._rosbag import read_rosbag
 from ._typing import Array, ArrayLike
 
-__all__ = ["velocities_from_positions"]
+__all__ = ["velocities_from_positions", "read_rosbag", "training_pairs_from_rosbag"]
 
 
 def velocities_from_positions(
@@ -108,3 +114,85 @@ def velocities_from_positions(
     noise = np.sqrt(np.mean((values - smoothed) ** 2, axis=0))
     kept = slice(trim, times.size - trim)
     return smoothed[kept], velocity[kept], noise
+
+
+def training_pairs_from_rosbag(
+    path: Any,
+    pose_topic: str | None = None,
+    command_topic: str | None = None,
+    *,
+    stamps: str = "header",
+    command_fields: Any = ("linear.x", "angular.z"),
+    trim: int = 0,
+) -> tuple[Array, Array]:
+    """The training pairs X = [q, u], y = q' of a robot's ROS bag, in one call.
+
+    :func:`read_rosbag` reads the poses q = (x, y, heading) and the commands u
+    held at the pose times; :func:`velocities_from_positions` smooths the
+    poses and differentiates them. Fit a model of q' = f(q, u) on the result,
+    such as :class:`~sknhgp.NonholonomicGPRegressor` with
+    :func:`~sknhgp.kernels.control_affine_kernel`.
+
+    Parameters
+    ----------
+    path, pose_topic, command_topic, stamps, command_fields
+        The bag and what to read from it, as in :func:`read_rosbag`.
+    trim : int, default=0
+        Samples dropped at each end of the log, as in
+        :func:`velocities_from_positions`.
+
+    Returns
+    -------
+    X : ndarray of shape (n_times - 2 trim, 3 + len(command_fields))
+        The smoothed poses and the command applied there, [x, y, heading, u].
+    y : ndarray of shape (n_times - 2 trim, 3)
+        The velocities (x', y', heading').
+
+    See Also
+    --------
+    read_rosbag : the poses, commands and times (q, u, t) of a bag.
+
+    Examples
+    --------
+    A ROS 2 bag (SQLite storage) of a robot driving along x at 0.5 m/s,
+    written with ``rosbags``; the gallery's "From a ROS bag to a model"
+    learns a simulated robot from its bags.
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import numpy as np
+    >>> from rosbags.rosbag2 import Writer
+    >>> from rosbags.typesys import Stores, get_typestore
+    >>> from sknhgp.data import training_pairs_from_rosbag
+    >>> store = get_typestore(Stores.ROS2_HUMBLE)
+    >>> T = store.types
+    >>> def driving(ns):
+    ...     stamp = T["builtin_interfaces/msg/Time"](ns // 10**9, ns % 10**9)
+    ...     position = T["geometry_msgs/msg/Point"](0.5 * ns / 1e9, 0.0, 0.0)
+    ...     heading = T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0)
+    ...     where = T["geometry_msgs/msg/Pose"](position, heading)
+    ...     return T["geometry_msgs/msg/PoseStamped"](T["std_msgs/msg/Header"](stamp, "map"), where)
+    >>> vector = T["geometry_msgs/msg/Vector3"]
+    >>> forward = T["geometry_msgs/msg/Twist"](vector(0.5, 0.0, 0.0), vector(0.0, 0.0, 0.0))
+    >>> bag = Path(tempfile.mkdtemp()) / "straight"
+    >>> with Writer(bag, version=9) as writer:
+    ...     pose = writer.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=store)
+    ...     cmd = writer.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=store)
+    ...     writer.write(cmd, 0, store.serialize_cdr(forward, cmd.msgtype))
+    ...     for ns in range(0, 2 * 10**9, 10**8):  # poses at 10 Hz for 2 s
+    ...         writer.write(pose, ns, store.serialize_cdr(driving(ns), pose.msgtype))
+    >>> X, y = training_pairs_from_rosbag(bag, trim=2)
+    >>> X.shape, y.shape  # X = [x, y, heading, v, w], y = (x', y', heading')
+    ((16, 5), (16, 3))
+    >>> bool(np.allclose(y, [0.5, 0.0, 0.0])), bool(np.all(X[:, 3:] == [0.5, 0.0]))
+    (True, True)
+    """
+    q, u, t = read_rosbag(
+        path, pose_topic, command_topic, stamps=stamps, command_fields=command_fields
+    )
+    if len(t) < 5:
+        raise ValueError(
+            f"the bag has {len(t)} poses from the first command on; velocities need at least 5"
+        )
+    smoothed, velocity, _ = velocities_from_positions(t, q, angles=[2], trim=trim)
+    return np.hstack([smoothed, u[trim : len(u) - trim]]), velocity

@@ -36,6 +36,7 @@ from ._mechanics import (
     UnicycleMassMatrix,
     smooth_commands,
 )
+from ._physics import PhysicsDifferentialDrive, PhysicsRollingDisk  # simulated by MuJoCo
 from ._rollout import rollout, time_grid
 from ._typing import Array, ArrayLike, RandomState
 
@@ -58,6 +59,8 @@ __all__ = [
     "RollingDiskMassMatrix",
     "UnicycleConstraint",
     "UnicycleMassMatrix",
+    "PhysicsRollingDisk",
+    "PhysicsDifferentialDrive",
 ]
 
 

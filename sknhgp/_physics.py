@@ -62,6 +62,27 @@ class _Simulated:
 
     coordinates: tuple[str, ...] = ()
     angles: tuple[int, ...] = ()
+    def __init__(
+        self,
+        friction,
+        timestep,
+        initial_conditions,
+        dt,
+        train_horizon,
+        n_train,
+        noise,
+        test_initial_condition,
+        test_horizon,
+    ):
+        self.friction = friction
+        self.timestep = timestep
+        self.initial_conditions = initial_conditions
+        self.dt = dt
+        self.train_horizon = train_horizon
+        self.n_train = n_train
+        self.noise = noise
+        self.test_initial_condition = test_initial_condition
+        self.test_horizon = test_horizon
 
     @property
     def n_coordinates(self) -> int:
@@ -160,15 +181,17 @@ class PhysicsRollingDisk(_Simulated):
         self.omega = omega
         self.epsilon = epsilon
         self.servo_gain = servo_gain
-        self.friction = friction
-        self.timestep = timestep
-        self.initial_conditions = initial_conditions
-        self.dt = dt
-        self.train_horizon = train_horizon
-        self.n_train = n_train
-        self.noise = noise
-        self.test_initial_condition = test_initial_condition
-        self.test_horizon = test_horizon
+        super().__init__(
+            friction,
+            timestep,
+            initial_conditions,
+            dt,
+            train_horizon,
+            n_train,
+            noise,
+            test_initial_condition,
+            test_horizon,
+        )
 
     @property
     def kinematic(self):
@@ -328,6 +351,11 @@ class PhysicsDifferentialDrive(_Simulated):
         samples with noise 0.03, a 10 s test from (0, 0, 0.3) under the
         commands of seed 12345, as :class:`~sknhgp.systems.CommandedUnicycle`.
         Every trajectory starts with the wheels at the first command.
+    previous_command : bool, default=False
+        Keyword only. Append the command of one sample earlier, u(t - dt), to
+        the inputs (X = [q, u, u(t - dt)], and the test commands have four
+        columns): the servos lag, so q' depends on how the command changes,
+        not only on its value, and a model that sees only u cannot learn it.
 
     Examples
     --------
@@ -359,19 +387,23 @@ class PhysicsDifferentialDrive(_Simulated):
         noise=0.03,
         test_initial_condition=(0, 0, 0.3),
         test_horizon=10.0,
+        previous_command=False,
     ):
         self.wheel_radius = wheel_radius
         self.track = track
         self.servo_gain = servo_gain
-        self.friction = friction
-        self.timestep = timestep
-        self.initial_conditions = initial_conditions
-        self.dt = dt
-        self.train_horizon = train_horizon
-        self.n_train = n_train
-        self.noise = noise
-        self.test_initial_condition = test_initial_condition
-        self.test_horizon = test_horizon
+        super().__init__(
+            friction,
+            timestep,
+            initial_conditions,
+            dt,
+            train_horizon,
+            n_train,
+            noise,
+            test_initial_condition,
+            test_horizon,
+        )
+        self.previous_command = previous_command
 
     def xml(self) -> str:
         """The MJCF model."""
@@ -442,8 +474,9 @@ class PhysicsDifferentialDrive(_Simulated):
         -------
         t : ndarray of shape (n_times,)
             The time grid, step ``dt``.
-        u : ndarray of shape (n_times, 2)
-            The commands at those times.
+        u : ndarray of shape (n_times, 2), or (n_times, 4)
+            The commands at those times (and, with ``previous_command``, one
+            sample earlier).
         q : ndarray of shape (n_times, 3)
             The configurations.
         velocity : ndarray of shape (n_times, 3)
@@ -454,8 +487,12 @@ class PhysicsDifferentialDrive(_Simulated):
         data = mujoco.MjData(model)
         t = self.time_grid(horizon)
         steps = _steps_per_sample(self.dt, self.timestep)
-        fine = np.arange(len(t) * steps) * self.timestep
+        fine = np.arange(-steps, len(t) * steps) * self.timestep  # from t = -dt
         u = self.commands(fine, random_state)
+        inputs = u[steps::steps]
+        if self.previous_command:
+            inputs = np.hstack([inputs, u[:-steps:steps]])
+        u = u[steps:]
         x, y, phi = np.asarray(start, dtype=float)
         data.qpos[:] = (x, y, 0.0, phi, 0.0, 0.0)
         f = self.nominal_field([[x, y, phi, *u[0]]])[0]
@@ -466,7 +503,7 @@ class PhysicsDifferentialDrive(_Simulated):
             for j in range(k * steps, (k + 1) * steps):
                 data.ctrl[:] = u[j]
                 mujoco.mj_step(model, data)
-        return t, u[::steps], q, velocity
+        return t, inputs, q, velocity
 
     def _runs(self, rng):
         """The training trajectories: (t, [(q, u, velocity), ...])."""
@@ -493,8 +530,9 @@ class PhysicsDifferentialDrive(_Simulated):
 
         Returns
         -------
-        X : ndarray of shape (n_train, 5)
-            States and the commands applied there, [q, u].
+        X : ndarray of shape (n_train, 5), or (n_train, 7)
+            States and the commands applied there, [q, u] (and u(t - dt)
+            with ``previous_command``).
         y : ndarray of shape (n_train, 3)
             Simulated velocities plus noise.
         """

@@ -1,0 +1,108 @@
+"""The MuJoCo-simulated systems: deterministic, the kinematic systems' interface, small slip."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sknhgp import _physics
+from sknhgp.systems import CommandedUnicycle, PhysicsDifferentialDrive, PhysicsRollingDisk
+
+pytest.importorskip("mujoco")
+
+SHORT = dict(train_horizon=2.0, n_train=30, test_horizon=3.0)
+
+
+def disk(**options):
+    return PhysicsRollingDisk(**{**SHORT, **options})
+
+
+def robot(**options):
+    return PhysicsDifferentialDrive(**{**SHORT, **options})
+
+
+def test_importing_sknhgp_does_not_import_mujoco():
+    code = "import sys, sknhgp.systems; assert 'mujoco' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_without_mujoco_the_error_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco raises ImportError
+    with pytest.raises(ImportError, match=r"pip install sknhgp\[physics\]"):
+        disk().test_trajectory()
+
+
+@pytest.mark.parametrize("make", [disk, robot])
+def test_deterministic_given_a_seed(make):
+    X, y = make().training_data(random_state=3)
+    X_again, y_again = make().training_data(random_state=3)
+    np.testing.assert_array_equal(X, X_again)
+    np.testing.assert_array_equal(y, y_again)
+    assert not np.array_equal(y, make().training_data(random_state=4)[1])
+
+
+def test_disk_has_the_kinematic_disks_interface():
+    system = disk()
+    X, y = system.training_data(random_state=0)
+    assert X.shape == y.shape == (30, 4)
+    t, q = system.test_trajectory()
+    assert t.shape == (61,) and q.shape == (61, 4)
+    assert system.test_velocities().shape == (61, 4)
+    assert system.constraint(q).shape == (61, 2, 4) and system.basis(q).shape == (61, 4, 2)
+    assert system.nominal_field(q).shape == (61, 4)
+    t_logs, trajectories = system.logs()
+    assert len(trajectories) == 3 and trajectories[0][0].shape == (len(t_logs), 4)
+
+
+def test_robot_has_the_commanded_systems_interface():
+    system, kinematic = robot(), CommandedUnicycle(train_horizon=2.0, test_horizon=3.0)
+    X, y = system.training_data(random_state=0)
+    assert X.shape == (30, 5) and y.shape == (30, 3)
+    (t, u, q), (t_k, u_k, q_k) = system.test_trajectory(), kinematic.test_trajectory()
+    assert (t.shape, u.shape, q.shape) == (t_k.shape, u_k.shape, q_k.shape)
+    assert system.coordinates == kinematic.coordinates and system.angles == kinematic.angles
+    t_logs, trajectories = system.logs(random_state=0)
+    q_log, u_log = trajectories[0]
+    assert q_log.shape == (len(t_logs), 3) and u_log.shape == (len(t_logs), 2)
+    # the training samples are rows of the logged trajectories
+    pool = np.vstack([np.hstack(pair) for pair in trajectories])
+    assert all(np.any(np.all(pool == row, axis=1)) for row in X)
+
+
+def test_previous_command_is_the_command_one_sample_earlier():
+    t, u, _ = robot(previous_command=True).test_trajectory()
+    assert u.shape == (len(t), 4)
+    np.testing.assert_array_equal(u[1:, 2:], u[:-1, :2])
+    np.testing.assert_array_equal(u[:, :2], robot().test_trajectory()[1])
+
+
+@pytest.mark.parametrize("make, measured", [(disk, 0.0078), (robot, 0.0058)])
+def test_slip_is_small_but_not_zero(make, measured):
+    """Rolling is friction, not a formula: |A q'| stays near the measured max
+    (docs/user_guide.rst), a few mm/s at speeds near 1 m/s."""
+    system = make(test_horizon=10.0)
+    _, *_, q = system.test_trajectory()
+    slip = system.slip(q, system.test_velocities())
+    assert 1e-4 < slip.max() < 3 * measured
+
+
+@pytest.mark.parametrize("make", [disk, robot])
+def test_slip_grows_when_friction_cannot_hold_rolling(make):
+    system = make(friction=0.02, test_horizon=10.0)
+    _, *_, q = system.test_trajectory()
+    assert system.slip(q, system.test_velocities()).max() > 0.05
+
+
+def test_robot_follows_its_kinematic_model_closely():
+    system = robot(test_horizon=10.0)
+    t, u, q = system.test_trajectory()
+    error = np.linalg.norm(
+        system.test_velocities() - system.nominal_field(np.hstack([q, u])), axis=1
+    )
+    assert 1e-3 < error.mean() < 0.1
+
+
+def test_dt_must_be_a_multiple_of_the_timestep():
+    with pytest.raises(ValueError, match="dt must be a positive multiple of timestep"):
+        _physics._steps_per_sample(0.05, 0.003)

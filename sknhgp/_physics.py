@@ -62,6 +62,7 @@ class _Simulated:
 
     coordinates: tuple[str, ...] = ()
     angles: tuple[int, ...] = ()
+
     def __init__(
         self,
         friction,

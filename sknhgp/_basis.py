@@ -93,6 +93,7 @@ class DistributionBasis:
             coupling if self.weighted else self.rotation * self.in_distribution[:, :, None]
         )
         self.coupling = self.coupling_frames[self.in_distribution]  # (M, n): C(q_i) rows
+        self.unmixed = self  # the frames before an output covariance (see mixed)
 
     @classmethod
     def from_constraint(cls, A, b=None, M=None):
@@ -168,9 +169,11 @@ class DistributionBasis:
         coordinates C L g of a field P L g (see :mod:`._output`); ``self`` for None (L = I)."""
         if L is None:
             return self
-        return DistributionBasis(
+        mixed = DistributionBasis(
             self.rotation, self.rank, self.shared, self.particular, self.coupling_frames @ L
         )
+        mixed.unmixed = self
+        return mixed
 
     def rotate(self, Y):
         """Coordinates of Y (n_points, n) in the adapted frames V(q_i)^T y_i."""

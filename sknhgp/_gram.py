@@ -37,6 +37,8 @@ def factor_gram(terms, noise):
         G = K.copy()
         G[np.diag_indices_from(G)] += noise
         return KroneckerGram(_cholesky(G), basis.uniform_dim, basis.columns[: basis.uniform_dim])
+    if len(terms) == 1 and basis.unmixed.kronecker:
+        return RotatedKroneckerGram.factor(basis, K, noise)
     G = basis.gram(K)
     for other, K_other in terms[1:]:
         G += other.gram(K_other)
@@ -137,6 +139,16 @@ class DenseGram:
         """Whether :meth:`gradient_weights` reads both triangles of the inverse."""
         return basis.uniform_dim is None
 
+    def output_weights(self, alpha, basis, inverse, K):
+        """Gamma = sum_ij K_ij C_i^T (alpha alpha^T - G^-1)_ij C_j, (n, n), over the
+        unmixed couplings C_i of ``basis``: d lml / dL = Gamma L for a term of
+        output covariance L L^T (see :mod:`._output`). Its alpha part is
+        g^T K g with the pullback g_i = C_i^T alpha_i; ``inverse`` is all of G^-1.
+        """
+        plain = basis.unmixed
+        g = plain.pullback(alpha)
+        return g.T @ (K @ g) - plain.contract_outputs(inverse, K)
+
     def scalar_cross(self, basis):
         """None: with differing training frames the cross-covariance has no scalar form."""
         return None
@@ -188,6 +200,106 @@ class KroneckerGram(DenseGram):
         if self.frame is None:  # the prior's empty Gram: T T^T = I
             return query_frame
         return query_frame @ self.frame.T
+
+
+class RotatedKroneckerGram(DenseGram):
+    """G = K (x) B + S (x) I_m for one frame U at every point and an output
+    covariance W: B = U^T W U = Q diag(lam) Q^T, so in the rotated reduced
+    coordinates (I (x) Q^T) z the m directions are independent, direction j
+    with covariance lam_j K + S: m Choleskys of N x N, never one of (N m)^2.
+
+    Parameters
+    ----------
+    factors : list of ndarray of shape (N, N)
+        Lower Cholesky factors of lam_j K + S.
+    Q : ndarray of shape (m, m)
+    lam : ndarray of shape (m,)
+    """
+
+    def __init__(self, factors, Q, lam):
+        self.factors, self.Q, self.lam = factors, Q, lam
+        self.L = None  # no single factor (L_ is not set for this structure)
+
+    @classmethod
+    def factor(cls, basis, K, noise):
+        m = basis.uniform_dim
+        frame_mixing = basis.coupling[:m]  # U^T L, the same at every point
+        lam, Q = np.linalg.eigh(frame_mixing @ frame_mixing.T)
+        lam = np.maximum(lam, 0.0)
+        factors, by_value = [], {}
+        for value in lam:  # equal eigenvalues share one factor
+            if value not in by_value:
+                G = value * K
+                G[np.diag_indices_from(G)] += noise
+                by_value[value] = _cholesky(G)
+            factors.append(by_value[value])
+        return cls(factors, Q, lam)
+
+    @property
+    def size(self):
+        return self.factors[0].shape[0] * len(self.lam) if self.factors else 0
+
+    def _rotated(self, R, func):
+        """func(j, rows) on the rotated direction j of R (R, ...), rotated back if asked."""
+        m = len(self.lam)
+        blocks = R.reshape(-1, m, *R.shape[1:])
+        rotated = np.einsum("am,ia...->im...", self.Q, blocks)
+        out = np.stack([func(j, rotated[:, j]) for j in range(m)], axis=1)
+        return out
+
+    def whiten(self, R):
+        """An L^-1 R with L L^T = G: the rotated directions, each whitened."""
+        out = self._rotated(
+            R, lambda j, B: solve_triangular(self.factors[j], B, lower=True, check_finite=False)
+        )
+        return out.reshape(R.shape)
+
+    def solve(self, R):
+        out = self._rotated(R, lambda j, B: cho_solve((self.factors[j], True), B, check_finite=False))
+        return np.einsum("am,im...->ia...", self.Q, out).reshape(R.shape)
+
+    def logdet(self):
+        return 2.0 * sum(np.log(np.diag(F)).sum() for F in self.factors)
+
+    def factor_inverse(self, consume=False, full=True):
+        """The (m, N, N) inverses (lam_j K + S)^-1 of the rotated directions."""
+        inverses, by_id = [], {}
+        for F in self.factors:
+            if id(F) not in by_id:
+                inverse, info = lapack.dpotri(F, lower=True)
+                if info != 0:
+                    raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
+                by_id[id(F)] = _symmetric_from_lower(inverse)
+            inverses.append(by_id[id(F)])
+        return np.array(inverses)
+
+    def expand(self, factor_inverse):
+        """G^-1 as a dense (N m x N m) matrix."""
+        m = len(self.lam)
+        dense = np.einsum("am,mij,bm->iajb", self.Q, factor_inverse, self.Q)
+        n_points = factor_inverse.shape[1]
+        return dense.reshape(n_points * m, n_points * m)
+
+    @staticmethod
+    def needs_full_inverse(basis):
+        return True
+
+    def gradient_weights(self, alpha, basis, inverse):
+        """(S, t) of :meth:`DenseGram.gradient_weights`: S = A B A^T - sum_j lam_j M_j
+        with A the (N, m) reduced alpha and M_j = (lam_j K + S)^-1."""
+        A = alpha.reshape(-1, len(self.lam))
+        B = (self.Q * self.lam) @ self.Q.T
+        S = A @ B @ A.T
+        S -= np.einsum("j,jab->ab", self.lam, inverse)
+        return S, alpha @ alpha - np.einsum("jaa->", inverse)
+
+    def output_weights(self, alpha, basis, inverse, K):
+        """sum_ij K_ij C_i^T (alpha alpha^T - G^-1)_ij C_j, (n, n), C_i = U^T."""
+        A = alpha.reshape(-1, len(self.lam))
+        inner = A.T @ K @ A
+        inner -= (self.Q * np.einsum("ab,jab->j", K, inverse)) @ self.Q.T
+        frame = basis.unmixed.columns[: len(self.lam)]  # U^T
+        return frame.T @ inner @ frame
 
 
 def _symmetric_from_lower(a, block=512):

@@ -18,20 +18,6 @@ from ._noise import signal_kernel, white_noise
 from ._posterior import ExactPosterior
 
 
-def output_gradient(basis, K, L, alpha, inverse):
-    """d log marginal likelihood / d L of a term with output covariance L L^T (None: W = I).
-
-    With Wbar = alpha alpha^T - G^-1 the derivative is Gamma L, Gamma =
-    sum_ij K_ij C_i^T Wbar_ij C_j over the unmixed couplings C_i; its alpha
-    part is g^T K g with the pullback g_i = C_i^T alpha_i (no R x R matrix).
-    """
-    if L is None:
-        return None
-    g = basis.pullback(alpha)
-    gamma = g.T @ (K @ g) - basis.contract_outputs(inverse, K)
-    return gamma @ L
-
-
 class ExactModel(Model):
     """The exact likelihood of ``data`` as a function of the packed parameter vector.
 
@@ -74,9 +60,10 @@ class ExactModel(Model):
         point, training, terms, fit = self._evaluate(vector, eval_gradient)
         if not eval_gradient:
             return fit.log_likelihood
+        # d lml / d L_r = Gamma_r L_r (see DenseGram.output_weights)
         factors = [
-            output_gradient(training.basis, K, L, fit.alpha, fit.inverse)
-            for (_, K), L in zip(terms, point.prior.factors())
+            None if L is None else fit.gram.output_weights(fit.alpha, basis, fit.inverse, K) @ L
+            for (basis, K), L in zip(terms, point.prior.factors())
         ]
         sizes = np.cumsum([k.theta.size for k in point.prior.kernels])[:-1]
         gradient = point.prior.gradient(np.split(fit.gradient, sizes), factors)
@@ -129,7 +116,7 @@ class ExactModel(Model):
             latent,
             fit.log_likelihood,
             self.off_distribution(training, point.kernel),
-            {"L_": fit.gram.L, "alpha_": alpha},
+            {"L_": fit.gram.L, "alpha_": alpha},  # L is None when factored by direction
         )
 
 

@@ -167,6 +167,8 @@ def test_a_diagonal_w_without_a_constraint_is_one_gp_per_output_with_its_scale()
         output_covariance=np.diag(w),
         optimizer=None,
     ).fit(X, Y)
+    # one frame everywhere: factored direction by direction, never as (N n)^2
+    assert type(gp._posterior.latent.gram).__name__ == "RotatedKroneckerGram"
     mean, cov = gp.predict(X[:5], return_cov=True)
     assert cov.shape == (5, 5, 3)  # independent outputs: scikit-learn's layout
     for a in range(3):

@@ -25,14 +25,20 @@ from sklearn.base import clone
 from sklearn.utils import gen_batches
 
 from ._basis import pseudo_inverse
-from .constraints import Parametric
+from .constraints import ConstraintDiscovery, Parametric
 
 # Working memory for the (N, n, block) pullback of G^-1 columns.
 _BLOCK_BYTES = 64 * 2**20
 
 
 def fitted_copy(func):
-    """A copy whose constants the fit may change (the user's object stays as given)."""
+    """A copy whose constants the fit may change (the user's object stays as given).
+
+    A live :class:`ConstraintDiscovery` is replaced by the constraint it has
+    discovered: refitting the discovery must not change an estimator already
+    fitted with it."""
+    if isinstance(func, ConstraintDiscovery):
+        func = func.discovered()
     return clone(func) if isinstance(func, Parametric) else func
 
 

@@ -43,11 +43,13 @@ from sklearn.utils.validation import validate_data
 
 from ._basis import frames
 from ._callables import _call
+from ._evidence import _RANK_MARGIN, domain_points, inexact, keeping_rank, rank_margin
 from ._likelihood import exact_likelihood
 from ._noise import signal_kernel, white_noise
 from ._parametric import Parametric
 from ._sklearn_compat import Interval
 from ._typing import Array, ArrayLike
+from ._warn import warn
 
 
 class TrigonometricLibrary:
@@ -153,6 +155,35 @@ def _names(library, coordinates, L):
     return names
 
 
+def _library_terms(owner, X):
+    """library(X) restricted to ``owner.columns`` (a DiscoveredConstraint or a
+    DiscoveredBasis), with errors that name the argument and the fix."""
+    L = np.shape(owner.coefficients)[-1]
+    columns = np.asarray(owner.columns)
+    name = type(owner).__name__
+    if columns.ndim != 1 or len(columns) != L or not np.issubdtype(columns.dtype, np.integer):
+        raise ValueError(
+            f"{name}: columns must be {L} integers, one library function per coefficient "
+            f"(coefficients has shape {np.shape(owner.coefficients)}); got {owner.columns!r}. "
+            "Give the columns of the library that the coefficients were discovered on "
+            "(ConstraintDiscovery's constraint_ and basis_ carry them)"
+        )
+    X = np.asarray(X, dtype=float)
+    if owner.n_features is not None and (X.ndim != 2 or X.shape[1] != owner.n_features):
+        raise ValueError(
+            f"{name}: X must have the {owner.n_features} columns it was discovered on "
+            f"(shape (n_samples, {owner.n_features})); got shape {X.shape}"
+        )
+    theta = _call(owner.library, "library", X)
+    if theta.ndim != 2 or not np.all((-theta.shape[1] <= columns) & (columns < theta.shape[1])):
+        raise ValueError(
+            f"{name}: columns {columns.tolist()} must index the functions of library(X), "
+            f"which has shape {theta.shape}; give the library the coefficients were "
+            "discovered with"
+        )
+    return theta[:, columns]
+
+
 class DiscoveredConstraint(Parametric):
     """The constraint A(q) whose rows are coefficients @ library(q).
 
@@ -175,6 +206,9 @@ class DiscoveredConstraint(Parametric):
         dependent on the data).
     equations : list of str, default=()
         The rows as readable equations.
+    n_features : int, default=None
+        The number of columns of X it was discovered on (X of another width is
+        refused); None accepts any X the library reads.
     **constants
         ``c<i>`` and ``c<i>_bounds``: coefficients to learn (see
         :meth:`with_free_coefficients`), in the order of the nonzero entries
@@ -201,12 +235,14 @@ class DiscoveredConstraint(Parametric):
         library: Any,
         columns: Any,
         equations: Any = (),
+        n_features: int | None = None,
         **constants: Any,
     ) -> None:
         self.coefficients = coefficients
         self.library = library
         self.columns = columns
         self.equations = equations
+        self.n_features = n_features
         for name, value in constants.items():
             setattr(self, name, value)
         self._constants = list(constants)
@@ -249,11 +285,16 @@ class DiscoveredConstraint(Parametric):
             low, high = sorted((value / spread, value * spread))
             constants[f"c{i}"], constants[f"c{i}_bounds"] = value, (low, high)
         return DiscoveredConstraint(
-            self.coefficients, self.library, self.columns, self.equations, **constants
+            self.coefficients,
+            self.library,
+            self.columns,
+            self.equations,
+            self.n_features,
+            **constants,
         )
 
     def _theta(self, X):
-        return np.asarray(self.library(X), dtype=float)[:, np.asarray(self.columns, dtype=int)]
+        return _library_terms(self, X)
 
     def __call__(self, X: ArrayLike) -> Array:
         coefficients = self._values()
@@ -294,6 +335,9 @@ class DiscoveredBasis(BaseEstimator):
         The library functions the vectors use.
     equations : list of str, default=()
         The vectors, readable.
+    n_features : int, default=None
+        The number of columns of X it was discovered on (X of another width is
+        refused); None accepts any X the library reads.
 
     Examples
     --------
@@ -309,15 +353,21 @@ class DiscoveredBasis(BaseEstimator):
     """
 
     def __init__(
-        self, coefficients: ArrayLike, library: Any, columns: Any, equations: Any = ()
+        self,
+        coefficients: ArrayLike,
+        library: Any,
+        columns: Any,
+        equations: Any = (),
+        n_features: int | None = None,
     ) -> None:
         self.coefficients = coefficients
         self.library = library
         self.columns = columns
         self.equations = equations
+        self.n_features = n_features
 
     def __call__(self, X: ArrayLike) -> Array:
-        theta = np.asarray(self.library(X), dtype=float)[:, np.asarray(self.columns, dtype=int)]
+        theta = _library_terms(self, X)
         return np.einsum("sjl,il->ijs", np.asarray(self.coefficients, dtype=float), theta)
 
     def __repr__(self) -> str:
@@ -425,6 +475,7 @@ _MAX_SUPPORTS = 5_000_000  # about a minute of small eigenproblems
 _DEPENDENT = 1e-4
 _MAX_BASIS_CANDIDATES = 500  # the sparsest null vectors a basis is chosen from
 _BEAM = 5  # sets of each size extended to the next
+_CLOSE = 2.0  # log likelihoods closer than this: the data cannot tell the sets apart
 
 
 def _batches(columns, size, batch=1 << 15):
@@ -471,6 +522,46 @@ def _pointwise_rank(rows, theta, tolerance=0.1):
     A /= np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
     s = np.linalg.svd(A, compute_uv=False)
     return int(np.median(np.sum(s > tolerance, axis=1)))
+
+
+def _clear_k(k, lml, best, candidates, theta, notes, velocity_names, names):
+    """The largest k whose evidence is clear: it beats every smaller k by more than
+    ``_CLOSE`` and each of its rows is exact (its energy not above the lowest
+    one's by more than exact rows allow). A k with thin evidence is said to be
+    undecided, and the smaller k kept."""
+    n = len(velocity_names)
+    lowest = min(
+        ((energy, v.reshape(n, -1)) for v, energy, _ in candidates),
+        key=lambda c: c[0],
+        default=None,
+    )
+    while k > 0:
+        smaller = max((j for j in lml if j < k), key=lml.get, default=None)
+        if smaller is None:
+            return k
+        reasons = []
+        if lml[k] - lml[smaller] <= _CLOSE:
+            reasons.append(f"its log marginal likelihood is within {_CLOSE:g} of k = {smaller}'s")
+        for i in best[k][0][1]:
+            v, energy, _ = candidates[i]
+            ratio, bad = inexact(v.reshape(n, -1), energy, lowest, theta)
+            if bad:
+                reasons.append(
+                    f"{_format(v.reshape(n, -1), velocity_names, names)} holds only "
+                    f"approximately (its energy is {ratio:.3g} times the lowest relation's, "
+                    "more than exact rows spread): a relation of the one observed field, "
+                    "not shown to be a constraint"
+                )
+        if not reasons:
+            return k
+        notes.append(
+            f"k is undecided between {smaller} and {k}: k = {k} is more likely "
+            f"({lml[k]:.1f} against {lml[smaller]:.1f}), but {'; and '.join(reasons)}. The "
+            f"smaller k = {smaller} is kept; more samples, or logs with varied commands "
+            f"(X = [q, u]), settle it; n_constraints={k} imposes the larger"
+        )
+        k = smaller
+    return k
 
 
 def _basis(rows, theta, max_terms, degree):
@@ -686,9 +777,16 @@ class ConstraintDiscovery(BaseEstimator):
                 f"y must hold velocities of shape (n_samples, n) with n >= 2; got shape {y.shape}"
             )
         N, n = y.shape
-        if self.coordinates is not None and len(self.coordinates) < X.shape[1]:
+        if n > X.shape[1]:
             raise ValueError(
-                f"coordinates must name every column of X ({X.shape[1]}); got "
+                f"y has {n} velocity columns but X only {X.shape[1]} columns: y must hold the "
+                f"velocities of the first n columns of X (the coordinates q of X = [q] or "
+                f"X = [q, u]); pass X with every coordinate, or y of the coordinates in X"
+            )
+        if self.coordinates is not None and len(self.coordinates) != X.shape[1]:
+            raise ValueError(
+                f"coordinates must name every column of X ({X.shape[1]}: the coordinates "
+                f"whose velocities are y's {n} columns, then any inputs); got "
                 f"{len(self.coordinates)} names"
             )
         library = self._library()
@@ -742,7 +840,7 @@ class ConstraintDiscovery(BaseEstimator):
                 "the estimated noise is 0: the velocities are interpolated exactly; give the "
                 "noise level with noise="
             )
-        velocity_names = [f"{c}'" for c in self._coordinates(n)]
+        velocity_names = [f"{c}'" for c in self._coordinates(X.shape[1])[:n]]
         for j in np.flatnonzero(np.sqrt(np.mean(y**2, axis=0)) < 2 * sigma):
             notes.append(
                 f"{velocity_names[j]} stays within the noise (RMS below 2 sigma): relations "
@@ -771,13 +869,16 @@ class ConstraintDiscovery(BaseEstimator):
         def constraint(rows):
             return DiscoveredConstraint(np.array(rows).reshape(-1, n, L), library, columns)
 
+        domain = domain_points(X, library)
+        theta_domain = _call(library, "library", domain)[:, columns]
         rows, lml = self._select(
-            X, y, base, candidates, theta, constraint, notes, velocity_names, names
+            X, y, base, candidates, (theta, theta_domain), constraint, notes, velocity_names, names
         )
+        self._say_where_rank_drops(rows, theta, theta_domain, domain, notes)
         self.coefficients_ = np.array(rows).reshape(len(rows), n, L)  # (k, n, L')
         self.equations_ = [_format(r, velocity_names, names) for r in self.coefficients_]
         self.constraint_ = DiscoveredConstraint(
-            self.coefficients_, library, np.asarray(columns), list(self.equations_)
+            self.coefficients_, library, np.asarray(columns), list(self.equations_), X.shape[1]
         )
         self.n_constraints_ = len(rows)
         self.library_names_ = names
@@ -800,7 +901,7 @@ class ConstraintDiscovery(BaseEstimator):
         else:
             self.basis_equations_ = [_format_vector(v, names) for v in vectors]
             self.basis_ = DiscoveredBasis(
-                vectors, library, np.asarray(columns), list(self.basis_equations_)
+                vectors, library, np.asarray(columns), list(self.basis_equations_), X.shape[1]
             )
         self.identifiability_ = notes
         return self
@@ -863,7 +964,7 @@ class ConstraintDiscovery(BaseEstimator):
         found.sort(key=lambda f: (np.count_nonzero(f[0]), degree[f[0] != 0].sum(), f[1]))
         return [_unit_coefficients(v, gram, floor, len(D)) for v, _ in found[: self.max_candidates]]
 
-    def _select(self, X, y, base, candidates, theta, constraint, notes, velocity_names, names):
+    def _select(self, X, y, base, candidates, thetas, constraint, notes, velocity_names, names):
         """The set of candidate rows (and k) of largest NH GP marginal likelihood,
         less log N / 2 per fitted coefficient of the rows (BIC).
 
@@ -873,6 +974,7 @@ class ConstraintDiscovery(BaseEstimator):
         size is refitted with its own, and k is the size of largest score.
         """
         N, n = y.shape
+        theta, theta_domain = thetas
         fixed = base.kernel_
         vectors = [v.reshape(n, -1) for v, _, _ in candidates]
         # BIC: log N / 2 per fitted coefficient of the rows
@@ -914,11 +1016,12 @@ class ConstraintDiscovery(BaseEstimator):
                 if not scored:
                     break
                 scored.sort(reverse=True)
-                beam, best[k] = [s for _, s in scored[:_BEAM]], scored
-                rows = [vectors[j] for j in scored[0][1]]
+                beam = [s for _, s in scored[:_BEAM]]
+                best[k] = keeping_rank(scored, vectors, theta, theta_domain, _CLOSE)
+                rows = [vectors[j] for j in best[k][0][1]]
                 lml[k] = float(
                     self._gp(fixed, constraint(rows)).fit(X, y).log_marginal_likelihood_value_
-                ) - sum(cost[j] for j in scored[0][1])
+                ) - sum(cost[j] for j in best[k][0][1])
         if self.n_constraints is None:
             best[0], lml[0] = [(0.0, ())], float(base.log_marginal_likelihood_value_)
         elif self.n_constraints == 0:
@@ -932,8 +1035,10 @@ class ConstraintDiscovery(BaseEstimator):
             )
         lml = {size: float(value) for size, value in sorted(lml.items())}
         k = max(lml, key=lml.get)
+        if self.n_constraints is None:
+            k = _clear_k(k, lml, best, candidates, theta, notes, velocity_names, names)
         scored = best[k]
-        close = [s for value, s in scored[1:] if value > scored[0][0] - 2.0]
+        close = [s for value, s in scored[1:] if value > scored[0][0] - _CLOSE]
         for subset in close[:3]:
             rows = [_format(vectors[i], velocity_names, names) for i in subset]
             notes.append(
@@ -942,19 +1047,60 @@ class ConstraintDiscovery(BaseEstimator):
             )
         return [vectors[i] for i in scored[0][1]], lml
 
+    def _say_where_rank_drops(self, rows, theta, theta_domain, domain, notes):
+        """A note and a warning if the rows lose rank k somewhere on the domain."""
+        if not rows:
+            return
+        margin, worst = rank_margin(rows, theta, theta_domain)
+        if margin > _RANK_MARGIN:
+            return
+        where = ", ".join(
+            f"{name}={value:.3g}"
+            for name, value in zip(self._coordinates(domain.shape[1]), domain[worst])
+        )
+        message = (
+            f"the discovered rows lose rank {len(rows)} off the data, at {where} (their "
+            f"k-th singular value (k = {len(rows)}), in units of their RMS on the data, is "
+            f"{margin:.2g}): there the NH GP on them does not enforce the constraint, and no "
+            "set of candidate rows as likely keeps the rank on the domain (the box of the "
+            "data, the library's angles on the whole circle). Raise max_terms, or work "
+            "only where the data went"
+        )
+        notes.append(message)
+        warn(message)
+
     # ------------------------------------------------------- the constraint
-    def __call__(self, X: ArrayLike) -> Array:
-        """A(X) of the discovered constraint, shape (n_samples, k, n)."""
+    def discovered(self) -> DiscoveredConstraint:
+        """``constraint_``, the discovered constraint frozen (what an estimator
+        given this discovery is fitted with: a refit of the discovery leaves it).
+
+        Raises
+        ------
+        NotFittedError
+            Before ``fit``.
+        """
         if "constraint_" not in self.__dict__:
             raise NotFittedError(
                 "This ConstraintDiscovery is not fitted yet: call fit(X, y) first. An "
                 "estimator that clones its constraint (GridSearchCV, clone) needs the "
                 "fitted constraint_ instead."
             )
-        return self.constraint_(X)
+        return self.constraint_
+
+    def __call__(self, X: ArrayLike) -> Array:
+        """A(X) of the discovered constraint, shape (n_samples, k, n)."""
+        constraint = self.discovered()
+        width = np.shape(X)[1] if np.ndim(X) == 2 else None
+        if width != self.n_features_in_:
+            raise ValueError(
+                f"X must have the {self.n_features_in_} columns the discovery was fitted on "
+                f"(shape (n_samples, {self.n_features_in_})); got shape {np.shape(X)}"
+            )
+        return constraint(X)
 
     def report(self) -> str:
         """The discovered equations, the spectrum against the floor, and what is undecided."""
+        self.discovered()  # NotFittedError before fit
         lines = [f"{self.n_constraints_} constraint(s), noise sigma = {self.noise_:.3g}:"]
         lines += [f"  {e}" for e in self.equations_] or ["  (none)"]
         if self.basis_equations_:

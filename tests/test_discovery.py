@@ -1,6 +1,7 @@
 """Constraint discovery: A(q) learned from states and noisy velocities."""
 
 import pickle
+import re
 import warnings
 
 import numpy as np
@@ -17,7 +18,12 @@ from sklearn.utils._param_validation import InvalidParameterError
 from _reference import violation
 from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
 from sknhgp._discovery import _basis, _energy, _format_vector, _unit_coefficients
-from sknhgp.constraints import ConstraintDiscovery, DiscoveredConstraint, TrigonometricLibrary
+from sknhgp.constraints import (
+    ConstraintDiscovery,
+    DiscoveredBasis,
+    DiscoveredConstraint,
+    TrigonometricLibrary,
+)
 from sknhgp.systems import (
     ChaplyginSleigh,
     KinematicCar,
@@ -251,13 +257,14 @@ def test_the_kinematic_car_at_the_papers_noise(length):
     discovery, _, _ = discover(car, 3, library=library)
     assert discovery.n_constraints_ == 2
     states = car.test_trajectory()[1][::10]
-    rows, rear = discovery(states), car.constraint(states)[:, 0]
-    cosines = np.abs(np.einsum("irj,ij->ir", rows, rear)) / np.linalg.norm(rows, axis=2)
-    assert np.any(np.all(cosines > 1 - 1e-12, axis=0))  # one row is the rear wheel's
     angle = largest_angle(discovery, car.constraint, states)
-    if length == 1.0:
+    if length == 1.0:  # no fitted coefficient (the sets exact on these data tie to rounding)
+        np.testing.assert_array_equal(np.unique(np.abs(discovery.coefficients_)), [0.0, 1.0])
         assert angle < 1e-12
     else:
+        rows, rear = discovery(states), car.constraint(states)[:, 0]
+        cosines = np.abs(np.einsum("irj,ij->ir", rows, rear)) / np.linalg.norm(rows, axis=2)
+        assert np.any(np.all(cosines > 1 - 1e-12, axis=0))  # one row is the rear wheel's
         assert 0 < angle < 0.01
         fitted = [abs(c) for c in discovery.coefficients_.ravel() if 0 < abs(c) < 1]
         assert len(fitted) == 1 and abs(fitted[0] - 1 / 1.3) < 0.05
@@ -412,3 +419,182 @@ def test_the_discovered_basis_clones_and_the_likelihoods_are_ordered_floats():
     np.testing.assert_array_equal(copy(X), discovery.basis_(X))
     assert list(discovery.log_marginal_likelihoods_) == [0, 1]
     assert all(type(v) is float for v in discovery.log_marginal_likelihoods_.values())
+
+
+# ---------------------------------------------------------------- issue 25, section 2
+def kth_singular_value(constraint, X, states):
+    """Worst k-th singular value of A on ``states``, each row in units of its RMS
+    on the data X: 0 where the rank drops."""
+    rms = np.sqrt(np.mean(np.sum(constraint(X) ** 2, axis=2), axis=0))
+    return np.linalg.svd(constraint(states) / rms[None, :, None], compute_uv=False)[:, -1].min()
+
+
+def whole_circle(X, angles, size=2000, seed=1):
+    """Random states of the box of X, the angles over the whole circle."""
+    rng = np.random.default_rng(seed)
+    states = rng.uniform(X.min(axis=0), X.max(axis=0), (size, X.shape[1]))
+    for a in angles:
+        states[:, a] = rng.uniform(-np.pi, np.pi, size)
+    return states
+
+
+def test_the_disks_rows_keep_rank_2_on_the_whole_circle():
+    """Seed 0 gave x' - cos(phi) theta' = 0 and -sin(phi) x' + cos(phi) y' = 0,
+    exact on the data and parallel at phi = pi / 2 (rank 1 there: the NH GP does
+    not enforce the second constraint). Of the sets the data cannot tell apart,
+    one that keeps rank 2 on the whole circle is chosen."""
+    discovery, X, _ = discover(DISK, 0)
+    assert discovery.n_constraints_ == 2
+    assert kth_singular_value(discovery, X, whole_circle(X, DISK.angles)) > 0.5
+    assert largest_angle(discovery, DISK.constraint, DISK.test_trajectory()[1][::20]) < 0.05
+
+
+def test_rows_that_lose_rank_off_the_data_are_said_so():
+    """The car's front wheel needs five terms to keep rank 2 everywhere; with
+    four, every row the data allow is the front row times cos(theta) or
+    sin(theta), which drop rank where those vanish: a note and a warning name
+    the state."""
+    car = KinematicCar()
+    X, y = car.training_data(random_state=3)
+    library = TrigonometricLibrary(angles=[2, 3], degree=2)
+    with pytest.warns(UserWarning, match="lose rank 2 off the data"):
+        discovery = ConstraintDiscovery(library, coordinates=car.coordinates).fit(X, y)
+    assert kth_singular_value(discovery, X, whole_circle(X, car.angles)) < 0.05
+    note = next(n for n in discovery.identifiability_ if "lose rank 2" in n)
+    assert "theta=" in note and "raise max_terms" in note.lower()
+
+
+def heading_data(seed, centre, width, N=80, noise=0.03):
+    """D_q = span (cos phi, sin phi, 1) (two constraints, as the disk's), headings
+    in an arc of the circle only."""
+    rng = np.random.default_rng(seed)
+    X = np.c_[rng.uniform(-2, 2, (N, 2)), centre + width * rng.uniform(-1, 1, N)]
+    speed = 1 + 0.5 * np.sin(X[:, 0]) + 0.3 * np.cos(X[:, 1])
+    y = speed[:, None] * np.c_[np.cos(X[:, 2]), np.sin(X[:, 2]), np.ones(N)]
+    return X, y + noise * rng.normal(size=y.shape)
+
+
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    centre=st.floats(-np.pi, np.pi),
+    width=st.floats(0.5, np.pi),
+)
+@settings(max_examples=8, deadline=None)
+def test_a_discovered_constraint_has_rank_k_on_the_whole_circle(seed, centre, width):
+    """Whatever arc of headings the data visit, the discovered A has rank k at
+    random states of the whole circle (its k-th singular value, rows in units of
+    their RMS on the data, well above 0): the true rows, which keep it, are
+    among the sparsest relations."""
+    X, y = heading_data(seed, centre, width)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        discovery = ConstraintDiscovery(TrigonometricLibrary(angles=[2])).fit(X, y)
+    assert discovery.n_constraints_ == 2
+    assert not any("lose rank" in note for note in discovery.identifiability_)
+    states = whole_circle(X, [2], seed=seed % 1000)  # not the discovery's own states
+    assert kth_singular_value(discovery, X, states) > 0.05
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_thirty_samples_do_not_over_estimate_k(seed):
+    """With 30 samples the unicycle gave k = 2 on 5 of 6 seeds: a relation of the
+    one observed field (the turn rate about 0.45 times the speed) scored above
+    the true k. Its energy is several times the true row's, more than exact rows
+    spread: k is reported undecided and the smaller kept."""
+    X, y = Unicycle(n_train=30).training_data(random_state=seed)
+    library = TrigonometricLibrary(angles=[2])
+    discovery = ConstraintDiscovery(library, coordinates=UNICYCLE.coordinates).fit(X, y)
+    assert discovery.n_constraints_ == 1
+    assert largest_angle(discovery, UNICYCLE.constraint, X) < 0.05
+    if max(discovery.log_marginal_likelihoods_, key=discovery.log_marginal_likelihoods_.get) == 2:
+        assert "k is undecided between 1 and 2" in discovery.report()
+
+
+def test_a_refit_discovery_leaves_an_estimator_fitted_with_it():
+    """A live ConstraintDiscovery given as constraint=: the estimator is fitted
+    with what it had discovered, and keeps it when the discovery is refit on
+    other data (here a free robot's: k = 0)."""
+    discovery, X, y = discover(UNICYCLE, 0)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    gp = NonholonomicGPRegressor(kernel, constraint=discovery).fit(X, y)
+    states = UNICYCLE.test_trajectory()[1][::10]
+    before = gp.predict(states)
+    discovery.fit(*OMNI.training_data(random_state=0))
+    assert discovery.n_constraints_ == 0
+    np.testing.assert_array_equal(gp.predict(states), before)
+    assert violation(UNICYCLE.constraint(states), gp.predict(states)) < 1e-10
+    assert isinstance(gp.constraint_, DiscoveredConstraint)
+    with pytest.raises(NotFittedError, match=r"call fit\(X, y\) first"):
+        NonholonomicGPRegressor(kernel, constraint=ConstraintDiscovery()).fit(X, y)
+
+
+def brockett_commanded():
+    from sknhgp.systems import CommandedSystem
+
+    class Brockett(CommandedSystem):
+        coordinates, inputs, angles = ("x", "y", "z"), ("u1", "u2"), ()
+        command_centre, command_amplitude = (0.0, 0.0), (1.0, 1.0)
+
+        def constraint(self, X):
+            x, y = self._states(X)[:, 0], self._states(X)[:, 1]
+            return np.stack([y, -x, np.ones_like(x)], 1)[:, None, :]
+
+        def basis(self, X):
+            x, y = self._states(X)[:, 0], self._states(X)[:, 1]
+            one, zero = np.ones_like(x), np.zeros_like(x)
+            return np.stack([np.stack([one, zero, -y], 1), np.stack([zero, one, x], 1)], 2)
+
+        def drift(self, q):
+            return 0.2 * np.stack([np.cos(q[:, 2]), np.sin(q[:, 2])], 1)
+
+    starts = [(1, 0, 0), (0, 1, 0), (-1, -1, 0)]
+    return Brockett((1.1, 0.9), 0.1, starts, 0.05, 10.0, 120, 0.03, (0, 0, 0), 5.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_commanded_data_settle_what_one_field_cannot(seed):
+    """Brockett's integrator from one field (a rotation: x x' + y y' ~ 0 holds too)
+    gives k = 2; logs with varied commands, X = [q, u] and rows reading q only,
+    give the one constraint z' = x y' - y x' exactly."""
+    from sknhgp.systems import NonholonomicIntegrator
+
+    library = TrigonometricLibrary(polynomial=[0, 1])  # x and y: the state columns
+    one_field = NonholonomicIntegrator()
+    X, y = one_field.training_data(random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        single = ConstraintDiscovery(library, coordinates=one_field.coordinates).fit(X, y)
+    assert single.n_constraints_ == 2  # the limitation the commands lift
+    robot = brockett_commanded()
+    X, y = robot.training_data(random_state=seed)
+    names = robot.coordinates + robot.inputs
+    discovery = ConstraintDiscovery(library, coordinates=names).fit(X, y)
+    assert discovery.n_constraints_ == 1
+    assert re.search(r"\d\.\d", discovery.equations_[0]) is None  # unit coefficients
+    assert largest_angle(discovery, robot.constraint, robot.test_trajectory()[2][::10]) < 1e-12
+
+
+def test_weak_errors_of_the_discovery_name_the_argument():
+    X, y = UNICYCLE.training_data(random_state=0)
+    library = TrigonometricLibrary(angles=[2])
+    with pytest.raises(NotFittedError, match=r"call fit\(X, y\) first"):
+        ConstraintDiscovery(library).report()
+    with pytest.raises(ValueError, match="y has 4 velocity columns but X only 3"):
+        ConstraintDiscovery(library).fit(X, np.c_[y, y[:, 0]])
+    with pytest.raises(ValueError, match=r"coordinates must name every column of X \(4"):
+        ConstraintDiscovery(library, coordinates=["x", "y", "phi"]).fit(np.c_[X, X[:, 0]], y)
+    discovery = ConstraintDiscovery(library, coordinates=UNICYCLE.coordinates).fit(X, y)
+    for bad in (X[:, :2], np.c_[X, X]):
+        with pytest.raises(ValueError, match=r"X must have the 3 columns"):
+            discovery(bad)
+        with pytest.raises(ValueError, match=r"DiscoveredConstraint: X must have the 3 columns"):
+            discovery.constraint_(bad)
+        with pytest.raises(ValueError, match=r"DiscoveredBasis: X must have the 3 columns"):
+            discovery.basis_(bad)
+    rows, vectors = discovery.coefficients_, discovery.basis_.coefficients
+    with pytest.raises(ValueError, match=r"DiscoveredConstraint: columns must be 3 integers"):
+        DiscoveredConstraint(rows, library, [0, 1])(X)
+    with pytest.raises(ValueError, match=r"DiscoveredBasis: columns must be 3 integers"):
+        DiscoveredBasis(vectors, library, [0, 1])(X)
+    with pytest.raises(ValueError, match=r"columns \[0, 1, 5\] must index the functions"):
+        DiscoveredConstraint(rows, library, [0, 1, 5])(X)

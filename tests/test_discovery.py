@@ -438,12 +438,13 @@ def whole_circle(X, angles, size=2000, seed=1):
     return states
 
 
-def test_the_disks_rows_keep_rank_2_on_the_whole_circle():
-    """Seed 0 gave x' - cos(phi) theta' = 0 and -sin(phi) x' + cos(phi) y' = 0,
+@pytest.mark.parametrize("seed", [1, 3])
+def test_the_disks_rows_keep_rank_2_on_the_whole_circle(seed):
+    """Seed 3 gave x' - cos(phi) theta' = 0 and sin(phi) x' - cos(phi) y' = 0,
     exact on the data and parallel at phi = pi / 2 (rank 1 there: the NH GP does
-    not enforce the second constraint). Of the sets the data cannot tell apart,
-    one that keeps rank 2 on the whole circle is chosen."""
-    discovery, X, _ = discover(DISK, 0)
+    not enforce the second constraint; seed 1 likewise). Of the sets the data
+    cannot tell apart, one that keeps rank 2 on the whole circle is chosen."""
+    discovery, X, _ = discover(DISK, seed)
     assert discovery.n_constraints_ == 2
     assert kth_singular_value(discovery, X, whole_circle(X, DISK.angles)) > 0.5
     assert largest_angle(discovery, DISK.constraint, DISK.test_trajectory()[1][::20]) < 0.05
@@ -571,7 +572,9 @@ def test_commanded_data_settle_what_one_field_cannot(seed):
     discovery = ConstraintDiscovery(library, coordinates=names).fit(X, y)
     assert discovery.n_constraints_ == 1
     assert re.search(r"\d\.\d", discovery.equations_[0]) is None  # unit coefficients
-    assert largest_angle(discovery, robot.constraint, robot.test_trajectory()[2][::10]) < 1e-12
+    _, commands, states = robot.test_trajectory()
+    test = np.c_[states, commands][::10]  # X = [q, u], as fitted
+    assert largest_angle(discovery, robot.constraint, test) < 1e-12
 
 
 def test_weak_errors_of_the_discovery_name_the_argument():

@@ -626,6 +626,14 @@ class ConstraintDiscovery(BaseEstimator):
     the velocities along candidate rows in units of the noise, and pure noise
     puts them in the Marchenko-Pastur band below ``noise_floor_``.
 
+    The rows must keep rank k where the data did not go too (the box of the
+    data, the library's angles over the whole circle): among the sets the
+    data cannot tell apart, one that does is taken, and ``identifiability_``
+    (and a warning) says where none does. A larger k is kept only on clear
+    evidence (a gain above 2, and every row as exact as the lowest relation,
+    by an F test of their energies); otherwise k is reported undecided and the
+    smaller kept.
+
     After ``fit`` the estimator is the discovered constraint: ``discovery(X)``
     returns A(X), and ``constraint_`` is the same callable frozen, to give to
     estimators that are cloned.
@@ -690,7 +698,11 @@ class ConstraintDiscovery(BaseEstimator):
     identifiability_ : list of str
         What the data cannot decide: dropped library functions, velocity
         components within the noise, other sets of rows nearly as likely,
-        a library that cannot represent a constraint, or no basis of D_q.
+        a k undecided (a larger k whose evidence is thin: a gain within 2, or
+        a row that holds only approximately), rows that lose rank k off the
+        data (the box of the data, the library's angles on the whole circle;
+        also warned), a library that cannot represent a constraint, or no
+        basis of D_q.
     n_features_in_ : int
         Number of features seen during fit.
 
@@ -1073,6 +1085,10 @@ class ConstraintDiscovery(BaseEstimator):
     def discovered(self) -> DiscoveredConstraint:
         """``constraint_``, the discovered constraint frozen (what an estimator
         given this discovery is fitted with: a refit of the discovery leaves it).
+
+        Returns
+        -------
+        constraint : DiscoveredConstraint
 
         Raises
         ------

@@ -151,7 +151,9 @@ def main():
         standard = [m for m in rows if not m.startswith("NH")]
         best_field = min(rows[m][0] for m in standard)
         best_rollout = min(rows[m][1] for m in standard)
-        print(f"\n{name} ({args.seeds} seeds): field error, rollout error, ratios to the best standard GP")
+        print(
+            f"\n{name} ({args.seeds} seeds): field error, rollout error, ratios to the best standard GP"
+        )
         for model, (field, planar, seconds) in rows.items():
             print(
                 f"  {model:24s} {field:8.4f} {planar:8.4f}   x{field / best_field:5.2f} "
@@ -159,9 +161,7 @@ def main():
             )
         nh = rows.get(f"NH, {args.recommended}")
         if nh is not None:
-            verdicts.append(
-                (name, nh[0] / best_field, nh[1] / best_rollout)
-            )
+            verdicts.append((name, nh[0] / best_field, nh[1] / best_rollout))
     print(f"\nNH GP with output_covariance={args.recommended!r} / best standard GP:")
     for name, field, planar in verdicts:
         mark = "" if field <= 1.0 and planar <= 1.0 else "   <- above 1.0"

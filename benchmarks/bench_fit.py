@@ -12,6 +12,9 @@ machines are noise:
 * one evaluation of the log marginal likelihood and its gradient against the
   same Cholesky (goal: at most 3.5x at N = 1000 and N = 4000; its floor is
   about 3x: the Cholesky, the inverse from it, an O(N^2 p) contraction);
+* the same two with a learned output covariance (output_covariance="full",
+  K_NH = P k W P; goals: the fit within 1.5x and the likelihood with its
+  gradient in the kernel and in W within 3.5x of the same Cholesky);
 * the unconstrained path (constraint=None) against scikit-learn's
   GaussianProcessRegressor on the same data and kernel (goal: within 1.2x),
   with fixed hyperparameters and with hyperparameter optimisation.
@@ -97,10 +100,22 @@ def main():
     std = NonholonomicGPRegressor(kernel, alpha=noise, optimizer=None)
     skl = GaussianProcessRegressor(kernel, alpha=noise, optimizer=None)
 
+    nh_w = NonholonomicGPRegressor(
+        kernel,
+        constraint=rolling_disk_constraint,
+        alpha=noise,
+        optimizer=None,
+        output_covariance="full",
+    )
     theta = nh.fit(X, Y).kernel_.theta
+    theta_w = nh_w.fit(X, Y)._packing.vector()
     candidates = {
         "NH GP fit": lambda: nh.fit(X, Y),
         "LML and gradient": lambda: nh.log_marginal_likelihood(theta, eval_gradient=True),
+        "NH GP fit, W full": lambda: nh_w.fit(X, Y),
+        "LML and gradient, W full": lambda: nh_w.log_marginal_likelihood(
+            theta_w, eval_gradient=True
+        ),
         # one LAPACK potrf call (Fortran order, so scipy copies nothing but the input)
         "Cholesky of reduced Gram": lambda: cholesky(reduced.T, lower=True, check_finite=False),
         "naive ambient fit": lambda: naive_fit(kernel, X, Y, noise),
@@ -119,6 +134,16 @@ def main():
         (
             "LML and gradient / one Cholesky (N m)",
             t["LML and gradient"] / t["Cholesky of reduced Gram"],
+            "<= 3.5",
+        ),
+        (
+            "NH fit, W / one Cholesky (N m)",
+            t["NH GP fit, W full"] / t["Cholesky of reduced Gram"],
+            "<= 1.5",
+        ),
+        (
+            "LML and gradient, W / one Cholesky (N m)",
+            t["LML and gradient, W full"] / t["Cholesky of reduced Gram"],
             "<= 3.5",
         ),
         (

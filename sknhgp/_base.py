@@ -955,7 +955,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                     for r, kernel in enumerate(point.prior.kernels[1:], 1)
                     for name, value in kernel_hyperparameters(kernel).items()
                 },
-                **({} if point.prior.shared else point.prior.describe(data.scale)),
+                **({} if point.prior.shared else point.prior.describe(data.scale, data.X)),
                 "noise_variance": noise,
                 "target_scale": _per_output(data.scale),
                 **constants,

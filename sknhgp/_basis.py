@@ -318,7 +318,6 @@ class DistributionBasis:
         )
         return members @ (members @ weighted).T
 
-
     def contract_outputs(self, W, K):
         """The n x n matrix sum_bc W_bc K(b, c) c_b^T c_c, c_b the coupling rows.
 

@@ -255,7 +255,9 @@ class RotatedKroneckerGram(DenseGram):
         return out.reshape(R.shape)
 
     def solve(self, R):
-        out = self._rotated(R, lambda j, B: cho_solve((self.factors[j], True), B, check_finite=False))
+        out = self._rotated(
+            R, lambda j, B: cho_solve((self.factors[j], True), B, check_finite=False)
+        )
         return np.einsum("am,im...->ia...", self.Q, out).reshape(R.shape)
 
     def logdet(self):

@@ -23,7 +23,7 @@ import numpy as np
 from sklearn.base import clone
 from sklearn.gaussian_process.kernels import Kernel
 
-from ._noise import _contains_white, signal_part
+from ._noise import _contains_white, signal_diag, signal_part
 
 STRUCTURES = ("shared", "diagonal", "full")
 
@@ -339,14 +339,19 @@ class OutputPrior:
         return np.concatenate(parts)
 
     # ------------------------------------------------------------ description
-    def describe(self, scale):
-        """``hyperparameters_`` entries: output scales and correlations, in the units of y."""
+    def describe(self, scale, X):
+        """``hyperparameters_`` entries: each output's prior std (before the
+        projection; sqrt(k_r(x, x) W_aa) in the units of y, at the first
+        training input, which a stationary kernel does not depend on) and W as
+        a correlation matrix. W's scale and a ConstantKernel's trade off; their
+        product, which these read, is what the data determine."""
         scale = np.broadcast_to(np.asarray(scale, dtype=float), (self.covariances[0].n,))
         described = []
-        for W in self.matrices():
+        for kernel, W in zip(self.kernels, self.matrices()):
+            variance = float(signal_diag(kernel, X[:1])[0]) if len(X) else 1.0
             std = np.sqrt(np.diag(W))
             safe = np.where(std > 0, std, 1.0)
-            described.append((std * scale, W / np.outer(safe, safe)))
+            described.append((std * np.sqrt(max(variance, 0.0)) * scale, W / np.outer(safe, safe)))
         if len(described) == 1:
             return {"output_scales": described[0][0], "output_correlation": described[0][1]}
         return {

@@ -226,11 +226,44 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     verbose : int, default=0
         1 prints the result of each optimiser run (its log marginal
         likelihood, evaluations and time); 2 also every evaluation.
+    output_covariance : {"shared", "diagonal", "full"}, int, ndarray or list, default="shared"
+        The covariance W of the outputs of the latent field g, so that the
+        prior is :math:`K_{NH}(q, q') = P(q)\, [\sum_r k_r(q, q') W_r]\, P(q')`
+        (the intrinsic and linear models of coregionalisation inside the
+        projection; the reduced Gram matrix has blocks
+        :math:`k_r\, C_i L_r L_r^T C_j^T`, never ambient ones).
+        ``"shared"`` is the paper's :math:`W = I`: one signal variance and one
+        set of length scales for every output. ``"diagonal"`` learns a scale
+        per output, ``"full"`` any positive definite W (its Cholesky factor),
+        an int r a W of rank r, all by the marginal likelihood with its
+        closed-form gradient, starting from W = I. An (n, n) array is a fixed
+        W. A list gives one term each (the linear model of
+        coregionalisation): an entry is one of the above, or a pair
+        ``(structure, kernel)`` with a scalar kernel of its own; terms without
+        one get a copy of ``kernel`` without its WhiteKernel, the r-th with its
+        length scales multiplied by 3**r (so that the terms differ). The
+        noise belongs to the first term's kernel. W's overall scale trades off
+        with a ConstantKernel's: ``hyperparameters_`` reports both. With
+        ``normalize_y`` W is learned in the units of the normalised targets
+        (centred by the least-squares offset, divided by one RMS scale), so
+        that its diagonal gives the outputs' relative scales; without a
+        constraint each output is first scaled by its own std, as in
+        scikit-learn. Learned constants of a Parametric constraint or metric
+        need ``"shared"``. Where every point has one frame (no constraint, or
+        A constant) and there is one term, G = K (x) U^T W U + noise is factored
+        along the eigenvectors of U^T W U: m Choleskys of N x N. Without a
+        constraint the outputs are independent (scikit-learn's layouts) only
+        where every W is diagonal.
 
     Attributes
     ----------
     kernel_ : Kernel
-        The scalar kernel with the fitted hyperparameters.
+        The scalar kernel with the fitted hyperparameters (of the first term).
+    kernels_ : list of Kernel
+        The fitted scalar kernel of every term of ``output_covariance``.
+    output_covariance_ : ndarray of shape (n_outputs, n_outputs) or (n_terms, n_outputs, n_outputs)
+        The fitted W (of every term, for a list), in the units of the
+        normalised targets; the identity for ``"shared"``.
     log_marginal_likelihood_value_ : float
         Log marginal likelihood of ``kernel_.theta`` and the learned
         constants (of the normalised targets when ``normalize_y=True``).
@@ -253,17 +286,23 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         ``kernel_`` by its nested name, in natural units (not logs; relative
         to ``target_scale**2`` for variances when ``normalize_y=True``), the
         ``noise_variance`` in the units of y, the ``target_scale`` and the
-        learned constants (as in ``constraint_params_``).
+        learned constants (as in ``constraint_params_``). With an output
+        covariance also the hyperparameters of the other terms' kernels
+        (``term_1__...``), ``output_scales`` (each output's prior std before
+        the projection, sqrt(k(x, x) W_aa), in the units of y) and
+        ``output_correlation`` (W as a correlation matrix), lists for several
+        terms.
     X_train_ : ndarray of shape (n_samples, n_features)
         Training inputs.
     y_train_ : ndarray of shape (n_samples,) or (n_samples, n_outputs)
         Training targets, as given.
     n_outputs_ : int
         Dimension n of the vector field.
-    L_ : ndarray
+    L_ : ndarray or None
         Lower Cholesky factor of the reduced Gram matrix (``(N m) x (N m)``),
         or of the ``N x N`` matrix K + noise when the Gram matrix is
-        ``K (x) I_m``.
+        ``K (x) I_m``; None when it is factored direction by direction (an
+        output covariance with one frame everywhere).
     alpha_ : ndarray of shape (n_reduced,)
         Dual weights G^-1 z of the reduced targets, sample-major. Without a
         constraint, scikit-learn's (n_samples, n_outputs), or (n_samples,)

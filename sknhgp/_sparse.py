@@ -520,9 +520,12 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         each side. An optimiser step then cost 1.2 to 1.8 times as much (N =
         2e4, 128 inducing points) and the problem has M_u n_features more
         parameters: worth it when few inducing points must cover the data.
-    n_restarts_optimizer, normalize_y, copy_X_train, random_state
+    n_restarts_optimizer, normalize_y, copy_X_train, random_state, verbose
         As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
         the choice of the inducing inputs.
+    output_covariance : "shared", default="shared"
+        Only the paper's W = I for now: a learned output covariance is the
+        exact estimator's (fit raises a ValueError for any other value).
 
     Notes
     -----

@@ -82,9 +82,7 @@ def test_equals_the_naive_ambient_reference(problem, with_constraint):
     gp = NonholonomicGPRegressor(
         kernel, constraint=constraint, output_covariance=spec, alpha=0.0, optimizer=None
     ).fit(X, Y)
-    mean_ref, cov_ref, lml_ref = naive_coregional_posterior(
-        terms, constraint, X, Y, X_test, noise
-    )
+    mean_ref, cov_ref, lml_ref = naive_coregional_posterior(terms, constraint, X, Y, X_test, noise)
     mean, cov = gp.predict(X_test, return_cov=True)
     mean = mean.reshape(mean_ref.shape)
     assert _relative(mean, mean_ref) < EQUAL
@@ -209,7 +207,9 @@ def test_a_learned_output_covariance_is_a_fitted_attribute_and_readable():
     assert W.shape == (3, 3) and np.allclose(W, W.T)
     assert np.linalg.eigvalsh(W).min() > 0
     scales = gp.hyperparameters_["output_scales"]
-    np.testing.assert_allclose(scales, np.sqrt(np.diag(W)) * gp._y_train_std, rtol=1e-12)
+    signal = gp.kernel_.k1.k1.constant_value  # C * RBF: k(x, x) = C
+    expected = np.sqrt(signal * np.diag(W)) * gp._y_train_std
+    np.testing.assert_allclose(scales, expected, rtol=1e-12)
     np.testing.assert_allclose(np.diag(gp.hyperparameters_["output_correlation"]), 1.0)
     lmc = clone(gp).set_params(output_covariance=["full", "diagonal"]).fit(X, Y)
     assert lmc.output_covariance_.shape == (2, 3, 3) and len(lmc.kernels_) == 2

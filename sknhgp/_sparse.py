@@ -249,8 +249,8 @@ class Kept:
     they fit in ``budget`` bytes: the gradient's pass then evaluates neither
     the kernel nor the whitening again (the data are read once)."""
 
-    def __init__(self, budget=_KEPT_BYTES):
-        self.budget, self.blocks = budget, []
+    def __init__(self, budget=None):
+        self.budget, self.blocks = _KEPT_BYTES if budget is None else budget, []
 
     def keep(self, *arrays):
         size = sum(a.nbytes for a in arrays)

@@ -204,14 +204,13 @@ def _scaled(product, X, S, K, Y=None):
         return None
     for constant, other, first in ((product.k1, product.k2, True), (product.k2, product.k1, False)):
         if isinstance(constant, ConstantKernel) and constant.constant_value > 0:
-            c = float(constant.constant_value)
-            if constant.theta.size:
-                own = np.array([np.einsum("ij,ij->", S, K)])
+            if type(other) is RBF:  # S * K once, for both
+                M = S * K
+                own = np.array([M.sum()]) if constant.theta.size else np.zeros(0)
+                rest = _rbf_terms(other, X, M, Y) if other.theta.size else np.zeros(0)
             else:
-                own = np.zeros(0)
-            if type(other) is RBF:
-                rest = _rbf_terms(other, X, S * K, Y) if other.theta.size else np.zeros(0)
-            else:
+                own = np.array([np.einsum("ij,ij->", S, K)]) if constant.theta.size else np.zeros(0)
+                c = float(constant.constant_value)
                 rest = contract(other, X, c * S, K / c, Y)
             return np.concatenate([own, rest] if first else [rest, own])
     return None

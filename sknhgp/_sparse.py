@@ -36,7 +36,7 @@ from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state, gen_batches
 
 from ._base import BaseProjectedGP, Model, Parameters, off_distribution_statistic
-from ._cross_gradient import cross_kernel_input_gradient, diag_kernel_gradient
+from ._cross_gradient import cross_kernel, cross_kernel_input_gradient, diag_kernel_gradient
 from ._dask import check_not_dask_frame, is_dask_array
 from ._gram import DenseGram
 from ._kernel_gradient import contract, contract_inputs
@@ -50,6 +50,13 @@ from ._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 _JITTERS = (1e-10, 1e-8, 1e-6)
 # The cross kernels the bound's pass keeps for the gradient's, at most (bytes).
 _KEPT_BYTES = 2**28
+
+
+def block_rows(n_inducing):
+    """Rows per block: a block's cross kernel is about 8 MB (2^20 entries), so that
+    its products are large enough for BLAS (and few: each is a synchronisation
+    of BLAS's threads, costly on a loaded machine), and at least 1024 rows."""
+    return max(1024, 2**20 // max(n_inducing, 1))
 
 
 def _factor_inducing(K_uu, dK_uu):
@@ -222,7 +229,7 @@ def whitened_cross(rows, at):
     Kw is one triangular product (half a general one), by the transposes so
     that BLAS reads K_uf in place.
     """
-    K = at.kernel(at.Z, rows.X)
+    K = cross_kernel(at.kernel, at.Z, rows.X)
     return K, dtrmm(1.0, at.L_inv, K.T, side=1, lower=1, trans_a=1).T
 
 
@@ -235,6 +242,9 @@ def weighted_grams(A, weights):
     grams = np.empty((len(weights), len(A), len(A)))
     positive, negative = np.all(weights >= 0, axis=1), np.all(weights <= 0, axis=1)
     for r in np.flatnonzero(positive | negative):
+        if np.all(weights[r] == weights[r, 0]):  # one weight: A A^T, scaled
+            grams[r] = weights[r, 0] * (A @ A.T)
+            continue
         half = A * np.sqrt(np.abs(weights[r]))
         grams[r] = half @ half.T if positive[r] else -(half @ half.T)
     mixed = ~(positive | negative)
@@ -286,6 +296,16 @@ def bound_statistics(rows, at, keep=None):
     }
 
 
+def _combined(products, functions):
+    """sum_r functions[r] * products[r] (columns scaled), in place in ``products``."""
+    total = products[0]
+    total *= functions[0] if np.ptp(functions[0]) else functions[0, 0]
+    for product, function in zip(products[1:], functions[1:]):
+        product *= function
+        total += product
+    return total
+
+
 @dataclass(frozen=True)
 class Adjoint:
     """What every block needs for the gradient: the bound's adjoint of the whitened
@@ -314,10 +334,10 @@ def gradient_statistics(rows, solution, kept=None):
     K, Kw = kept if kept is not None else whitened_cross(rows, at)
     D = 1.0 / (at.noise_var + rows.noise_floor)
     products = (adjoint.left @ Kw).reshape(len(rows.functions), len(at.Z), len(D))
-    g = products[0] * rows.functions[0]  # L^-T W'(i) a_i, column by column
-    for product, function in zip(products[1:], rows.functions[1:]):
-        g += product * function
-    adj_uf = D * (adjoint.beta_u @ rows.V.T + 2.0 * g)
+    g = _combined(products, rows.functions)  # L^-T W'(i) a_i, column by column
+    adj_uf = adjoint.beta_u @ rows.V.T
+    adj_uf += 2.0 * g
+    adj_uf *= D
     k_diag, dk_diag = diag_kernel_gradient(at.kernel, rows.X)
     k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
     # the adjoint of D_i; a_i^T W'(i) a_i = (L^-T W'(i) a_i) . k_i
@@ -522,7 +542,9 @@ class SparseModel(Model):
 
     def __init__(self, data, parameters):
         super().__init__(data, parameters)
-        self.rows = InMemoryRows.of(data.X, self.training, data.noise_floor)
+        self.rows = InMemoryRows.of(
+            data.X, self.training, data.noise_floor, block_rows(len(parameters.inducing))
+        )
 
     def _bound(self, vector, eval_gradient):
         point = self.parameters.unpack(vector)

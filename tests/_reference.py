@@ -207,3 +207,10 @@ def sample_major(cov, mean):
             full[:, a, :, a] = cov[:, :, a]
         cov = full
     return cov.reshape(n_points * n, n_points * n)
+
+
+def central_differences(function, point, h):
+    """(f(x + h e_k) - f(x - h e_k)) / 2h for every coordinate k of ``point``."""
+    return np.array(
+        [(function(point + h * e) - function(point - h * e)) / (2 * h) for e in np.eye(point.size)]
+    )

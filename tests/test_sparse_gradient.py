@@ -21,7 +21,7 @@ from sklearn.gaussian_process.kernels import (
 )
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import SmoothConstraint, constant_constraint
+from _reference import SmoothConstraint, central_differences, constant_constraint
 from sknhgp import SparseNonholonomicGPRegressor, _sparse
 from sknhgp._cross_gradient import (
     cross_kernel_gradient,
@@ -213,13 +213,7 @@ def test_the_bound_gradient_is_its_finite_differences(kernel, name):
     value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
     assert value == gp.log_marginal_likelihood(point)
     h = 1e-5
-    numeric = np.array(
-        [
-            (gp.log_marginal_likelihood(point + h * e) - gp.log_marginal_likelihood(point - h * e))
-            / (2 * h)
-            for e in np.eye(point.size)
-        ]
-    )
+    numeric = central_differences(gp.log_marginal_likelihood, point, h)
     # central differences: h^2 |f'''| ~ 1e-10 and rounding eps |f| / h ~ 1e-9 here
     np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
 

@@ -239,3 +239,10 @@ def naive_coregional_posterior(terms, constraint, X, Y, X_test, noise):
     _, logdet = np.linalg.slogdet(K_yy)
     lml = -0.5 * r @ np.linalg.solve(K_yy, r) - 0.5 * logdet - 0.5 * r.size * np.log(2 * np.pi)
     return mean.reshape(-1, n), cov, lml
+
+
+def central_differences(function, point, h):
+    """(f(x + h e_k) - f(x - h e_k)) / 2h for every coordinate k of ``point``."""
+    return np.array(
+        [(function(point + h * e) - function(point - h * e)) / (2 * h) for e in np.eye(point.size)]
+    )

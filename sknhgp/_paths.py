@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import LinAlgError, cholesky, solve_triangular
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
 from ._rollout import _check_starts, _check_t_eval, _check_velocity, _Inputs
@@ -50,10 +52,27 @@ def _jittered_cholesky(cov, scale):
     )
 
 
+def _frozen(estimator):
+    """A shallow copy of the estimator as it is now, with a copy of its kernel.
+
+    A path draws one posterior: refitting the estimator (or setting its kernel's
+    parameters in place) afterwards must not change how the path validates X
+    (width, feature names) nor, unfitted, the prior it samples.
+    """
+    frozen = object.__new__(type(estimator))
+    frozen.__dict__.update(vars(estimator))
+    if isinstance(getattr(frozen, "kernel", None), Kernel):
+        frozen.kernel = clone(frozen.kernel)
+    return frozen
+
+
 class PosteriorSample:
     """One draw of an estimator's posterior (or prior) field, a callable X -> f(X).
 
-    Made by :meth:`~sknhgp.NonholonomicGPRegressor.sample_path`. Each call
+    Made by :meth:`~sknhgp.NonholonomicGPRegressor.sample_path`; it keeps
+    the posterior, the kernel and the input checks of that moment, so a path
+    made before the estimator is refit stays a draw of the old posterior and
+    accepts the inputs the old fit did. Each call
     draws the field at X from the posterior conditioned on the data and on
     every value the path returned before, so repeated calls are one function:
     asked twice at a point it answers the same, to a nugget: every value
@@ -97,8 +116,8 @@ class PosteriorSample:
     """
 
     def __init__(self, estimator, random_state=None):
-        self._estimator = estimator
-        self._posterior = estimator._posterior_or_prior()
+        self._estimator = _frozen(estimator)
+        self._posterior = self._estimator._posterior_or_prior()
         self._rng = check_random_state(random_state)
         self._revealed = None  # PathTerms of the points revealed so far
         self._L = np.zeros((0, 0))  # Cholesky factor of Cov(h) over them

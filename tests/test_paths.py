@@ -1,5 +1,6 @@
 """Posterior sample paths revealed call by call, and rollouts of them."""
 
+import copy
 import pickle
 
 import numpy as np
@@ -219,3 +220,32 @@ def test_a_path_is_stable_where_the_posterior_variance_is_far_below_the_priors()
     path = gp.sample_path(0)
     values = [path(p[None]) for p in points]  # one by one, as an integrator asks
     assert np.abs(np.ravel(values) - gp.predict(points)).max() < 1e-2
+
+
+@pytest.mark.filterwarnings("ignore:The part of y outside D_q")  # the refit's quality is moot
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_a_path_made_before_a_refit_stays_a_draw_of_the_old_posterior(name):
+    """The path keeps the posterior and the input checks of its making: a refit on
+    wider X must neither reject the old inputs nor change the values."""
+    estimator = ESTIMATORS[name]().fit(X, Y)
+    untouched = copy.deepcopy(estimator)
+    path, reference = estimator.sample_path(3), untouched.sample_path(3)
+    np.testing.assert_array_equal(path(FIRST), reference(FIRST))
+    estimator.set_params(optimizer=None)
+    estimator.fit(np.hstack([X, X[:, :1]]), Y)
+    np.testing.assert_allclose(path(SECOND), reference(SECOND), rtol=1e-12, atol=1e-12)
+
+
+def test_a_prior_path_stays_the_prior_after_a_fit_or_a_change_of_kernel():
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.0) + WhiteKernel(1e-2), constraint=UNICYCLE.constraint
+    )
+    path = gp.sample_path(0)
+    reference = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.0) + WhiteKernel(1e-2), constraint=UNICYCLE.constraint
+    ).sample_path(0)
+    np.testing.assert_array_equal(path(FIRST), reference(FIRST))
+    gp.set_params(kernel__k1__k2__length_scale=0.01)  # in place, on the kernel object
+    np.testing.assert_allclose(path(SECOND), reference(SECOND), rtol=1e-12, atol=1e-12)
+    gp.set_params(optimizer=None).fit(np.hstack([X, X]), Y)
+    np.testing.assert_allclose(path(FIRST - 0.5), reference(FIRST - 0.5), rtol=1e-12, atol=1e-12)

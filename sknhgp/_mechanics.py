@@ -22,6 +22,7 @@ the acceleration closest to a_free in the M norm among those with A q'' = b.
 import numpy as np
 from sklearn.utils import check_random_state
 
+from ._protocol import check_protocol, draw_rows, missing, vector
 from ._rollout import rollout_second_order, time_grid
 from .constraints import Parametric
 
@@ -205,23 +206,23 @@ class SecondOrderSystem:
     # -- to be provided by each system
     def constraint(self, X):
         """The pair (A, b): A(q) of shape (N, k, n) and b(q, v) of shape (N, k)."""
-        raise NotImplementedError
+        raise missing(self, "constraint(X)")
 
     def basis(self, q):
         """B(q) of shape (N, n, m), columns spanning ker A(q); q of width n (or 2n)."""
-        raise NotImplementedError
+        raise missing(self, "basis(q)")
 
     def mass_matrix(self, X):
         """M(q) of shape (N, n, n), symmetric positive definite."""
-        raise NotImplementedError
+        raise missing(self, "mass_matrix(X)")
 
     def actuation(self, X):
         """The known generalised forces tau(X), shape (N, n)."""
-        raise NotImplementedError
+        raise missing(self, "actuation(X)")
 
     def friction(self, X):
         """The unknown generalised friction forces F(X), shape (N, n)."""
-        raise NotImplementedError
+        raise missing(self, "friction(X)")
 
     def coriolis(self, X):
         """Coriolis and centrifugal forces c(q, v), shape (N, n): zero for a constant M."""
@@ -229,11 +230,11 @@ class SecondOrderSystem:
 
     def parametric_constraint(self, **params):
         """A :class:`~sknhgp.constraints.Parametric` computing ``constraint``."""
-        raise NotImplementedError
+        raise missing(self, "parametric_constraint(**params)")
 
     def parametric_metric(self, **params):
         """A :class:`~sknhgp.constraints.Parametric` computing M / m."""
-        raise NotImplementedError
+        raise missing(self, "parametric_metric(**params)")
 
     # -- derived
     @property
@@ -320,12 +321,13 @@ class SecondOrderSystem:
         y : ndarray of shape (n_train, n)
             Observations y_i = q''(X_i) + eta_i, eta_i ~ N(0, noise^2 I).
         """
+        check_protocol(self, "train_horizon", "state_noise", "velocity_noise", "noise")
         rng = check_random_state(random_state)
         n = self.n_coordinates
         starts = self._admissible(np.atleast_2d(self.initial_conditions), "initial_conditions")
         t = self.time_grid(self.train_horizon)
         states = rollout_second_order(self.acceleration, starts, t).reshape(-1, 2 * n)
-        sampled = states[rng.choice(len(states), self.n_train, replace=False)]
+        sampled = draw_rows(rng, states, self.n_train)
         B = self.basis(sampled[:, :n])
         BT = B.transpose(0, 2, 1)
         nu = np.linalg.solve(BT @ B, _matvec(BT, sampled[:, n:])[..., None])[..., 0]
@@ -339,6 +341,7 @@ class SecondOrderSystem:
 
     def test_trajectory(self):
         """The true trajectory from ``test_initial_condition``: (t, states (n_times, 2n))."""
+        check_protocol(self, "test_horizon")
         start = self._admissible(self.test_initial_condition, "test_initial_condition")
         t = self.time_grid(self.test_horizon)
         return t, rollout_second_order(self.acceleration, start, t)
@@ -607,7 +610,13 @@ class TorqueDrivenRollingDisk(SecondOrderRollingDisk):
         )
 
     def _torques(self, X, gains):
+        gains = vector(gains, 2, "gains", "torque (steering, drive)")
         u = np.asarray(X, dtype=float)[:, 2 * self.n_coordinates :]
+        if u.shape[1] != 2:
+            raise ValueError(
+                f"X must be [q, v, u] with 2 torque columns after the {2 * self.n_coordinates} "
+                f"of the state; got shape {np.shape(X)}"
+            )
         zero = np.zeros(len(u))
         return np.stack([zero, zero, gains[0] * u[:, 0], gains[1] * u[:, 1]], axis=1)
 
@@ -637,16 +646,18 @@ class TorqueDrivenRollingDisk(SecondOrderRollingDisk):
         y : ndarray of shape (n_train, n)
             Observed accelerations q''(X) + noise.
         """
+        check_protocol(self, "train_horizon", "noise")
         rng = check_random_state(random_state)
         starts = self._admissible(np.atleast_2d(self.initial_conditions), "initial_conditions")
         t = self.time_grid(self.train_horizon)
         pool = np.concatenate([np.hstack(self._driven(start, t, rng)) for start in starts])
-        X = pool[rng.choice(len(pool), self.n_train, replace=False)]
+        X = draw_rows(rng, pool, self.n_train)
         noise = self.noise * rng.standard_normal((self.n_train, self.n_coordinates))
         return X, self.acceleration(X) + noise
 
     def test_trajectory(self):
         """The true trajectory under fixed test torques: (t, torques, states (n_times, 2n))."""
+        check_protocol(self, "test_horizon")
         start = self._admissible(self.test_initial_condition, "test_initial_condition")
         t = self.time_grid(self.test_horizon)
         states, u = self._driven(start, t, check_random_state(12345))

@@ -34,6 +34,45 @@ from ._typing import Array, ArrayLike
 
 __all__ = ["velocities_from_positions"]
 
+# The log's duration in the unit of time the spline is fitted in (measured: on
+# 200 samples of sines of 1 to 16 periods and noise 0.001 to 0.1, a duration
+# of 10 misses the fastest, 1000 smooths the slowest too little).
+_SPAN = 100.0
+# Stamps closer than this fraction of the duration are one sample logged twice
+# to the spline (whose weights go as 1 / gap^3): its velocities break near 1e-12.
+_MIN_GAP = 1e-9
+
+
+def _check_stamps(times):
+    """Strictly increasing stamps, none a repeat of its predecessor to rounding."""
+    gaps = np.diff(times)
+    if np.any(gaps <= 0):
+        raise ValueError("t must be strictly increasing (sort the log, drop repeated stamps)")
+    close = np.flatnonzero(gaps < _MIN_GAP * (times[-1] - times[0]))
+    if close.size:
+        k = close[0]
+        raise ValueError(
+            f"t has {close.size} stamp(s) closer to the previous one than {_MIN_GAP:g} of the "
+            f"log's duration (t[{k}] = {times[k]!r}, t[{k + 1}] = {times[k + 1]!r}): a sample "
+            "logged twice, to rounding, which breaks the smoothing spline. Merge such samples "
+            "(average their Q) or drop the repeats."
+        )
+
+
+def _angle_columns(angles, n):
+    """The columns of Q given as angles, as a list of ints in [0, n)."""
+    if isinstance(angles, (int, np.integer)):
+        raise TypeError(
+            f"angles must be a sequence of columns, e.g. [{angles}]; got the int {angles}"
+        )
+    columns = list(angles)
+    if any(
+        isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 0 <= c < n
+        for c in columns
+    ):
+        raise ValueError(f"angles must be columns of Q (integers 0 to {n - 1}); got {angles}")
+    return [int(c) for c in columns]
+
 
 def velocities_from_positions(
     t: ArrayLike, Q: ArrayLike, *, angles: Any = (), trim: int = 0
@@ -43,7 +82,10 @@ def velocities_from_positions(
     Parameters
     ----------
     t : array-like of shape (n_times,)
-        Strictly increasing time stamps, at least 5, not necessarily regular.
+        Strictly increasing time stamps, at least 5, not necessarily regular,
+        in any unit (the velocities are per that unit). Two stamps closer
+        than 1e-9 of the log's duration are one sample logged twice and are
+        refused: merge them first.
     Q : array-like of shape (n_times, n)
         Measured configurations.
     angles : sequence of int, default=()
@@ -89,22 +131,24 @@ def velocities_from_positions(
         )
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(values))):
         raise ValueError("t and Q must be finite; drop or interpolate the missing samples first")
-    if np.any(np.diff(times) <= 0):
-        raise ValueError("t must be strictly increasing (sort the log, drop repeated stamps)")
+    _check_stamps(times)
     if (
         isinstance(trim, bool)
         or not isinstance(trim, (int, np.integer))
         or not (0 <= trim and 2 * trim < times.size - 1)
     ):
         raise ValueError(f"trim must be an integer in [0, {(times.size - 2) // 2}]; got {trim!r}")
-    columns = list(angles)
-    if any(not 0 <= c < values.shape[1] for c in columns):
-        raise ValueError(f"angles must be columns of Q (0 to {values.shape[1] - 1}); got {angles}")
+    columns = _angle_columns(angles, values.shape[1])
     values[:, columns] = np.unwrap(values[:, columns], axis=0)
+    # scipy searches the smoothing weight (units time^3) in a fixed interval:
+    # in a fixed unit of time the search, and the velocities, do not depend on
+    # whether t is in seconds or minutes
+    unit = (times[-1] - times[0]) / _SPAN
+    scaled = (times - times[0]) / unit
     smoothed, velocity = np.empty_like(values), np.empty_like(values)
     for j in range(values.shape[1]):
-        spline = make_smoothing_spline(times, values[:, j])
-        smoothed[:, j], velocity[:, j] = spline(times), spline.derivative()(times)
+        spline = make_smoothing_spline(scaled, values[:, j])
+        smoothed[:, j], velocity[:, j] = spline(scaled), spline.derivative()(scaled) / unit
     noise = np.sqrt(np.mean((values - smoothed) ** 2, axis=0))
     kept = slice(trim, times.size - trim)
     return smoothed[kept], velocity[kept], noise

@@ -36,6 +36,7 @@ from ._mechanics import (
     UnicycleMassMatrix,
     smooth_commands,
 )
+from ._protocol import check_protocol, draw_rows, missing, non_negative, positive, vector
 from ._rollout import rollout, time_grid
 from ._typing import Array, ArrayLike, RandomState
 
@@ -159,19 +160,19 @@ class NonholonomicSystem:
     # -- to be provided by each system
     def constraint(self, X: Array) -> Array:
         """A(q) of shape (n_samples, k, n)."""
-        raise NotImplementedError
+        raise missing(self, "constraint(X)")
 
     def basis(self, X: Array) -> Array:
         """B(q) of shape (n_samples, n, m), columns spanning D_q."""
-        raise NotImplementedError
+        raise missing(self, "basis(X)")
 
     def nominal_velocity(self, X):
         """nu_nom(q), shape (n_samples, m)."""
-        raise NotImplementedError
+        raise missing(self, "nominal_velocity(X)")
 
     def disturbance(self, X):
         """delta(q), shape (n_samples, m)."""
-        raise NotImplementedError
+        raise missing(self, "disturbance(X)")
 
     # -- derived
     @property
@@ -207,11 +208,12 @@ class NonholonomicSystem:
         y : ndarray of shape (n_train, n)
             Observations y_i = f*(q_i) + eta_i.
         """
+        check_protocol(self, "train_horizon", "state_noise", "noise")
         rng = check_random_state(random_state)
         t = self.time_grid(self.train_horizon)
         states = rollout(self.true_field, np.asarray(self.initial_conditions, float), t)
         states = states.reshape(-1, self.n_coordinates)
-        sampled = states[rng.choice(len(states), self.n_train, replace=False)]
+        sampled = draw_rows(rng, states, self.n_train)
         perturbed = sampled.copy()
         dims = list(self.perturbed)
         perturbed[:, dims] += self.state_noise * rng.standard_normal((self.n_train, len(dims)))
@@ -221,6 +223,7 @@ class NonholonomicSystem:
 
     def test_trajectory(self) -> tuple[Array, Array]:
         """The true trajectory from ``test_initial_condition``: (t, states)."""
+        check_protocol(self, "test_horizon")
         t = self.time_grid(self.test_horizon)
         return t, rollout(self.true_field, np.asarray(self.test_initial_condition, float), t)
 
@@ -523,12 +526,16 @@ class KinematicCar(_Planar):
         A = np.zeros((X.shape[0], 2, 4))
         A[:, 0, 0], A[:, 0, 1] = np.sin(theta), -np.cos(theta)
         A[:, 1, 0], A[:, 1, 1] = np.sin(theta + psi), -np.cos(theta + psi)
-        A[:, 1, 2] = -self.length * np.cos(psi)
+        A[:, 1, 2] = -self._wheelbase() * np.cos(psi)
         return A
+
+    def _wheelbase(self):
+        # at L = 0 both wheels are one: A loses rank where psi = 0, B's drive vanishes
+        return positive(self.length, "length")
 
     def basis(self, X):
         theta, psi, zero = X[:, 2], X[:, 3], np.zeros(len(X))
-        L = self.length
+        L = self._wheelbase()
         drive = np.stack(
             [L * np.cos(psi) * np.cos(theta), L * np.cos(psi) * np.sin(theta), np.sin(psi), zero], 1
         )
@@ -733,21 +740,42 @@ class CommandedSystem:
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) of shape (n_samples, k, n), from the state columns of X."""
-        raise NotImplementedError
+        raise missing(self, "constraint(X)")
 
     def basis(self, X: ArrayLike) -> Array:
         """B(q) of shape (n_samples, n, m), from the state columns of X."""
-        raise NotImplementedError
+        raise missing(self, "basis(X)")
 
     def drift(self, q: Array) -> Array:
         """d(q) of shape (n_samples, m), the drift in the coordinates of B."""
-        raise NotImplementedError
+        raise missing(self, "drift(q)")
+
+    def _check_design(self):
+        """The subclass's names and command ranges: one centre and amplitude per input."""
+        if not self.coordinates or not self.inputs:
+            raise ValueError(
+                f"{type(self).__name__} must name its coordinates and inputs (class "
+                f"attributes); got coordinates={self.coordinates!r}, inputs={self.inputs!r}"
+            )
+        p = len(self.inputs)
+        vector(self.command_centre, p, "command_centre", "input")
+        if np.any(vector(self.command_amplitude, p, "command_amplitude", "input") < 0):
+            raise ValueError(f"command_amplitude must be >= 0; got {self.command_amplitude!r}")
 
     def _velocity(self, X, gains, epsilon):
         X = np.atleast_2d(np.asarray(X, dtype=float))
-        n = self.n_coordinates
-        q, u = X[:, :n], X[:, n : n + len(self.inputs)]
-        nu = np.asarray(gains, dtype=float) * u + epsilon * self.drift(q)
+        n, p = self.n_coordinates, len(self.inputs)
+        if X.ndim != 2 or X.shape[1] != n + p:
+            raise ValueError(
+                f"X must be [q, u], {n} state and {p} input columns ({self.coordinates + self.inputs}); "
+                f"got shape {X.shape}"
+            )
+        gains = vector(gains, p, "gains", f"input {self.inputs}")
+        epsilon = float(np.asarray(epsilon))
+        if not np.isfinite(epsilon):
+            raise ValueError(f"epsilon must be finite; got {epsilon!r}")
+        q, u = X[:, :n], X[:, n:]
+        nu = gains * u + epsilon * self.drift(q)
         return np.einsum("inm,im->in", self.basis(q), nu)
 
     def field(self, X: ArrayLike) -> Array:
@@ -776,11 +804,12 @@ class CommandedSystem:
         y : ndarray of shape (n_train, n)
             Observed velocities f(q, u) + noise.
         """
+        noise = non_negative(self.noise, "noise")
         rng = check_random_state(random_state)
         _, trajectories = self.logs(random_state=rng)
         pool = np.concatenate([np.hstack([q, u]) for q, u in trajectories])
-        X = pool[rng.choice(len(pool), self.n_train, replace=False)]
-        return X, self.field(X) + self.noise * rng.standard_normal((len(X), self.n_coordinates))
+        X = draw_rows(rng, pool, self.n_train)
+        return X, self.field(X) + noise * rng.standard_normal((len(X), self.n_coordinates))
 
     def logs(self, random_state: RandomState = None) -> tuple[Array, list]:
         """The true training trajectories under random commands, as a robot logs them.
@@ -793,6 +822,8 @@ class CommandedSystem:
             For each start, the states q (n_times, n) and the commands u
             (n_times, p) applied.
         """
+        self._check_design()
+        check_protocol(self, "train_horizon")
         rng = check_random_state(random_state)
         t = self.time_grid(self.train_horizon)
         trajectories = []
@@ -803,6 +834,8 @@ class CommandedSystem:
 
     def test_trajectory(self) -> tuple[Array, Array, Array]:
         """The true trajectory under fixed test commands: (t, commands, states)."""
+        self._check_design()
+        check_protocol(self, "test_horizon")
         t = self.time_grid(self.test_horizon)
         u = self.commands(t, random_state=12345)
         q = rollout(self.field, np.asarray(self.test_initial_condition, float), t, control=u)
@@ -966,7 +999,7 @@ class CommandedCar(CommandedSystem):
         )
 
     def _car(self):
-        return KinematicCar(length=self.length)
+        return KinematicCar(length=positive(self.length, "length"))
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) of :class:`KinematicCar`, shape (n_samples, 2, 4), from the state columns."""
@@ -975,7 +1008,7 @@ class CommandedCar(CommandedSystem):
     def basis(self, X: ArrayLike) -> Array:
         """B(q) of shape (n_samples, 4, 2): a unit front-wheel speed, and steering."""
         B = self._car().basis(self._states(X))
-        B[:, :, 0] /= self.length
+        B[:, :, 0] /= positive(self.length, "length")
         return B
 
     def drift(self, q: Array) -> Array:

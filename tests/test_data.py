@@ -101,3 +101,46 @@ def test_bad_logs_are_named():
         velocities_from_positions(t, Q, angles=[3])
     with pytest.raises(ValueError, match="trim"):
         velocities_from_positions(t, Q, trim=5)
+
+
+def test_a_sample_logged_twice_is_refused_not_smoothed_into_every_velocity():
+    t, _, measured = log(0, (0.0, 0.0, 0.0))
+    for gap in (1e-15, 1e-12, 1e-10):  # below rounding of the stamps: one sample, twice
+        stamps = np.insert(t, 101, t[100] + gap * t[-1])
+        positions = np.insert(measured, 101, measured[100] + 0.01, axis=0)
+        with pytest.raises(ValueError, match=r"t\[100\] = .* a sample logged twice.*Merge"):
+            velocities_from_positions(stamps, positions, angles=[2])
+
+
+def test_velocities_do_not_depend_on_the_unit_of_time():
+    """Minutes, seconds or milliseconds: the same log gives the same velocities (to
+    the smoothing weight's search, 1e-5 of its interval), and a near repeat of a stamp
+    (1e-6 of the log) changes nothing."""
+    t, q, measured = log(0, (0.0, 0.0, 0.0))
+    truth = UNICYCLE.true_field(q[10:-10])
+    velocities = {}
+    for unit in (1e-3, 1.0, 60.0):
+        _, velocity, _ = velocities_from_positions(t / unit, measured, angles=[2], trim=10)
+        velocities[unit] = velocity / unit
+        assert np.sqrt(np.mean((velocities[unit] - truth) ** 2)) < 0.02
+    np.testing.assert_allclose(velocities[1e-3], velocities[1.0], atol=1e-3)
+    np.testing.assert_allclose(velocities[60.0], velocities[1.0], atol=1e-3)
+    stamps = np.insert(t, 101, t[100] + 1e-6 * t[-1])
+    positions = np.insert(measured, 101, measured[100], axis=0)
+    _, velocity, _ = velocities_from_positions(stamps, positions, angles=[2], trim=10)
+    assert np.sqrt(np.mean((np.delete(velocity, 91, axis=0) - truth) ** 2)) < 0.02
+
+
+@pytest.mark.parametrize(
+    "angles, error, match",
+    [
+        (2, TypeError, r"angles must be a sequence of columns, e.g. \[2\]"),
+        ([1.5], ValueError, "angles must be columns of Q"),
+        ([True], ValueError, "angles must be columns of Q"),
+        (["2"], ValueError, "angles must be columns of Q"),
+    ],
+)
+def test_angles_that_are_not_a_sequence_of_columns_are_named(angles, error, match):
+    t = np.linspace(0, 1, 10)
+    with pytest.raises(error, match=match):
+        velocities_from_positions(t, np.zeros((10, 3)), angles=angles)

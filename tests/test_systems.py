@@ -10,8 +10,14 @@ from sknhgp import NonholonomicGPRegressor
 from sknhgp.constraints import FromBasis
 from sknhgp.systems import (
     ChaplyginSleigh,
+    CommandedCar,
+    CommandedSystem,
+    CommandedUnicycle,
     KinematicCar,
     NonholonomicIntegrator,
+    NonholonomicSystem,
+    SecondOrderUnicycle,
+    TorqueDrivenRollingDisk,
     Unicycle,
     VerticalRollingDisk,
 )
@@ -144,3 +150,82 @@ def test_system_methods_survive_clone_and_pickle():
         copy = pickle.loads(pickle.dumps(gp))
         np.testing.assert_array_equal(copy.predict(X[40:50]), gp.predict(X[40:50]))
         clone(gp).fit(X[:40], y[:40])
+
+
+class _Bare(CommandedSystem):
+    """A commanded subclass that names its columns and ranges but no methods."""
+
+    coordinates, inputs = ("x", "y", "z"), ("a", "b")
+    command_centre, command_amplitude = (0.0, 0.0), (1.0, 1.0)
+
+
+class _NoRanges(CommandedUnicycle):
+    command_centre, command_amplitude = (), ()
+
+
+class _ShortRanges(CommandedUnicycle):
+    command_amplitude = (1.0,)
+
+
+def _bare():
+    return _Bare((1.0, 1.0), 0.0, [(0, 0, 0)], 0.1, 1.0, 5, 0.01, (0, 0, 0), 1.0)
+
+
+ROBOT_X = CommandedUnicycle().training_data(random_state=0)[0]  # [x, y, phi, v, w]
+
+
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda: CommandedUnicycle(noise=np.nan).training_data(0), "noise must be a finite"),
+        (lambda: CommandedUnicycle(noise=-0.1).training_data(0), "noise must be a finite"),
+        (lambda: Unicycle(noise=np.nan).training_data(0), "noise must be a finite"),
+        (lambda: Unicycle(state_noise=np.inf).training_data(0), "state_noise must be"),
+        # one input column missing: the other must not be read in its place
+        (lambda: CommandedUnicycle().field(ROBOT_X[:, :4]), r"X must be \[q, u\], 3 state and 2"),
+        (lambda: CommandedUnicycle().field(ROBOT_X[:, :3]), r"X must be \[q, u\]"),
+        (lambda: CommandedUnicycle().nominal_field(ROBOT_X[:, :4]), r"X must be \[q, u\]"),
+        (lambda: CommandedUnicycle(gains=(1.0,)).field(ROBOT_X), "gains must be 2 finite"),
+        (lambda: CommandedUnicycle(gains=(1, 1, 1)).training_data(0), "gains must be 2"),
+        (lambda: CommandedUnicycle(gains=(1, np.nan)).field(ROBOT_X), "gains must be 2 finite"),
+        (lambda: CommandedUnicycle(dt=0).training_data(0), "dt must be a positive"),
+        (lambda: CommandedUnicycle(dt=-0.1).test_trajectory(), "dt must be a positive"),
+        (lambda: Unicycle(dt=0).training_data(0), "dt must be a positive"),
+        (lambda: Unicycle(test_horizon=0.0).test_trajectory(), "test_horizon must be"),
+        (lambda: CommandedUnicycle(train_horizon=0.01).training_data(0), "shorter than dt"),
+        (lambda: CommandedCar(length=0).training_data(0), "length must be a positive"),
+        (lambda: CommandedCar(length=0).constraint(np.zeros((1, 6))), "length must be"),
+        (lambda: KinematicCar(length=0).training_data(0), "length must be a positive"),
+        (lambda: KinematicCar(length=np.nan).basis(np.zeros((1, 4))), "length must be"),
+        (lambda: CommandedUnicycle(n_train=10_000).training_data(0), "n_train = 10000 is above"),
+        (lambda: Unicycle(n_train=10_000).training_data(0), "n_train = 10000 is above"),
+        (lambda: Unicycle(n_train=0).training_data(0), "n_train must be a positive integer"),
+        (lambda: _NoRanges().training_data(0), "command_centre must be 2 finite"),
+        (lambda: _ShortRanges().test_trajectory(), "command_amplitude must be 2 finite"),
+    ],
+)
+def test_bad_settings_of_a_system_are_named(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_a_subclass_missing_its_methods_is_told_which():
+    with pytest.raises(NotImplementedError, match="_Bare must define drift"):
+        _bare().training_data(0)
+    with pytest.raises(NotImplementedError, match="_Bare must define constraint"):
+        _bare().constraint(np.zeros((1, 5)))
+    with pytest.raises(
+        NotImplementedError, match="Skate must define nominal_velocity.*NonholonomicSystem"
+    ):
+        type("Skate", (NonholonomicSystem,), {"coordinates": ("x",)})(
+            [(0,)], 0.1, 1.0, 5, 0.0, 0.0, True, (0,), 1.0
+        ).training_data(0)
+
+
+def test_the_second_order_systems_name_their_settings_too():
+    with pytest.raises(ValueError, match="velocity_noise must be"):
+        SecondOrderUnicycle(velocity_noise=np.nan).training_data(0)
+    with pytest.raises(ValueError, match="n_train = 10000 is above"):
+        TorqueDrivenRollingDisk(n_train=10_000).training_data(0)
+    with pytest.raises(ValueError, match="gains must be 2 finite"):
+        TorqueDrivenRollingDisk(gains=(1.0,)).training_data(0)

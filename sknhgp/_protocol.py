@@ -1,0 +1,78 @@
+"""Checks of a system's data protocol, so a bad setting is named, not broadcast.
+
+The systems store their settings as given (like estimators); these checks run
+where the settings are used (``training_data``, ``logs``, ``test_trajectory``,
+the fields), and name the setting, what is wrong and the fix.
+"""
+
+from numbers import Integral, Real
+
+import numpy as np
+
+
+def positive(value, name):
+    """``value`` as a positive finite float, or a ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, Real) or not 0 < value < np.inf:
+        raise ValueError(f"{name} must be a positive finite number; got {value!r}")
+    return float(value)
+
+
+def non_negative(value, name):
+    """``value`` as a non-negative finite float (a noise std), or a ValueError."""
+    if isinstance(value, bool) or not isinstance(value, Real) or not 0 <= value < np.inf:
+        raise ValueError(f"{name} must be a finite number >= 0 (a std); got {value!r}")
+    return float(value)
+
+
+def vector(value, length, name, what):
+    """``value`` as a finite float vector of ``length`` entries (one per ``what``)."""
+    array = np.asarray(value, dtype=float) if _numeric(value) else None
+    if array is None or array.shape != (length,) or not np.isfinite(array).all():
+        raise ValueError(f"{name} must be {length} finite number(s), one per {what}; got {value!r}")
+    return array
+
+
+def _numeric(value):
+    try:
+        np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def check_protocol(system, horizon, *noises):
+    """``dt``, the horizon named ``horizon`` and the noise stds named ``noises``."""
+    positive(system.dt, "dt")
+    if positive(getattr(system, horizon), horizon) < system.dt:
+        raise ValueError(
+            f"{horizon} = {getattr(system, horizon)!r} is shorter than dt = {system.dt!r}: "
+            "a trajectory needs at least one step"
+        )
+    for noise in noises:
+        non_negative(getattr(system, noise), noise)
+
+
+def draw_rows(rng, pool, n_train):
+    """``n_train`` rows of ``pool`` drawn without replacement."""
+    if isinstance(n_train, bool) or not isinstance(n_train, Integral) or n_train < 1:
+        raise ValueError(f"n_train must be a positive integer; got {n_train!r}")
+    if n_train > len(pool):
+        raise ValueError(
+            f"n_train = {n_train} is above the {len(pool)} sampled states the training "
+            "trajectories give (drawn without replacement): lower n_train, or lengthen "
+            "train_horizon, shorten dt or add initial_conditions"
+        )
+    return pool[rng.choice(len(pool), n_train, replace=False)]
+
+
+def missing(system, method):
+    """The NotImplementedError of a subclass that does not define ``method``."""
+    return NotImplementedError(
+        f"{type(system).__name__} must define {method}: a subclass of "
+        f"{_base_name(system)} provides it (see the class's example)"
+    )
+
+
+def _base_name(system):
+    bases = [c.__name__ for c in type(system).__mro__ if c.__module__.startswith("sknhgp")]
+    return bases[-1] if bases else type(system).__name__

@@ -337,7 +337,9 @@ def distributed_data(estimator, X, y):
         if not np.isfinite(alpha) or alpha < 0:
             raise ValueError("alpha must be finite and non-negative")
         alpha_chunks = [alpha] * len(X.chunks[0])
-    chunks = list(zip(X.to_delayed().ravel(), Y.to_delayed().ravel(), alpha_chunks))
+    chunks = zip(X.to_delayed().ravel(), Y.to_delayed().ravel(), alpha_chunks)
+    # an empty chunk (a boolean filter's) adds nothing to any sum: leave it out
+    chunks = [chunk for chunk, rows in zip(chunks, X.chunks[0]) if rows]
     return X, Y, chunks, y.ndim == 1
 
 

@@ -167,7 +167,8 @@ def _runge_kutta(field, starts, t_eval, inputs, substeps):
 
     def rhs(t, Q):
         points = Q.copy()
-        return _check_velocity(field(inputs.append(t, points)), "sample path", points, n)
+        velocity = inputs.evaluate(field, t, points, "sample path")
+        return _check_velocity(velocity, "sample path", points, n)
 
     states = np.empty((n_traj, len(t_eval), n))
     states[:, 0] = Q = starts

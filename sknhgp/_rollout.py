@@ -178,7 +178,7 @@ def _rollout(
         columns = state.reshape(n_traj, n, -1)
         # a fresh copy: the field cannot write into the integrator's state
         points = np.array(columns.transpose(0, 2, 1).reshape(-1, n), copy=True)
-        velocity = _check_velocity(field(inputs.append(t, points)), name, points, n)
+        velocity = _check_velocity(inputs.evaluate(field, t, points, name), name, points, n)
         finite = np.isfinite(velocity).all(axis=1)
         if not finite.all():
             # stop here: solve_ivp would shrink its step without end
@@ -231,6 +231,22 @@ class _Inputs:
         if not np.all(np.isfinite(sequence)):
             raise ValueError("control holds NaN or inf")
         self.sequence = sequence
+
+    def evaluate(self, field, t, points, name):
+        """``field`` at X = [points, u(t)]; a failure names ``control`` when inputs are
+        appended, since their number is the likeliest reason a field rejects X."""
+        X = self.append(t, points)
+        if self.control is None:
+            return field(X)
+        try:
+            return field(X)
+        except (ValueError, IndexError) as exc:
+            n, p = points.shape[1], X.shape[1] - points.shape[1]
+            raise ValueError(
+                f"{name}(X) failed on X = [q, u] of {n} state and {p} input column(s), the "
+                f"inputs from control: {str(exc).rstrip('.')}. If {name} expects another number of inputs, "
+                "control must give them (shape (n_times, p), or control(t, Q) -> (n_points, p))"
+            ) from exc
 
     def append(self, t, points):
         """X = [points, u(t)] for points (n_traj * k, n) in trajectory-major order."""

@@ -6,7 +6,7 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import violation
-from sknhgp import NonholonomicGPRegressor, rollout, rollout_second_order
+from sknhgp import NonholonomicGPRegressor, rollout, rollout_samples, rollout_second_order
 from sknhgp.kernels import ActiveDims, control_affine_kernel
 from sknhgp.systems import CommandedCar, CommandedUnicycle, TorqueDrivenRollingDisk, Unicycle
 
@@ -204,3 +204,52 @@ def test_posterior_draws_are_admissible_for_every_input(fitted):
         assert violation(A, path(X)) < 1e-12
         draws = gp.sample_y(X, n_samples=4, random_state=0)
         assert max(violation(A, draws[:, :, s]) for s in range(4)) < 1e-12
+
+
+STATE_KERNEL = C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2])
+
+
+@pytest.mark.parametrize(
+    "kernel, input_dims, error, match",
+    [
+        (STATE_KERNEL, [3, 3], ValueError, "input_dims must be distinct"),
+        (STATE_KERNEL, [3, -1], ValueError, "input_dims must be distinct non-negative"),
+        (STATE_KERNEL, [2, 3], ValueError, r"kernel reads the input column\(s\) \[2\]"),
+        (STATE_KERNEL + ActiveDims(RBF(), [4]), [3, 4], ValueError, r"column\(s\) \[4\]"),
+        (RBF(), [3], ValueError, "kernel RBF.* reads every column of X"),
+        (C(1.0) * RBF(), [3], ValueError, "reads every column of X"),
+        (STATE_KERNEL, [3.5], TypeError, "input_dims must be a sequence of integer columns"),
+        (STATE_KERNEL, [True], TypeError, "input_dims must be a sequence of integer columns"),
+        (STATE_KERNEL, 3, TypeError, r"input_dims must be a sequence of columns, e.g. \[3\]"),
+        ("rbf", [3], TypeError, "kernel must be a scikit-learn Kernel"),
+        (ActiveDims(RBF(), [0.5]), [3], TypeError, "active_dims must hold integer"),
+    ],
+)
+def test_a_control_affine_kernel_refuses_what_would_not_be_affine_in_u(
+    kernel, input_dims, error, match
+):
+    with pytest.raises(error, match=match):
+        control_affine_kernel(kernel, input_dims)
+
+
+def test_a_control_affine_kernel_accepts_constants_and_powers_of_state_terms():
+    kernel = control_affine_kernel((C(2.0) * ActiveDims(RBF(), [0, 1])) ** 2, [3, 4])
+    X = np.array([[0.0, 0.0, 5.0, 1.0, 2.0]])
+    assert kernel(X)[0, 0] == pytest.approx(4.0 * (1 + 1 + 4))  # k0 (1 + u1^2 + u2^2)
+
+
+@pytest.mark.parametrize("p", [1, 3])
+def test_a_policy_giving_the_wrong_number_of_inputs_is_named(fitted, p):
+    gp, _ = fitted
+    t = np.linspace(0, 0.5, 3)
+
+    def policy(t, Q):
+        return np.zeros((len(Q), p))
+
+    for field in (gp.predict, CommandedUnicycle().field):
+        with pytest.raises(ValueError, match=f"3 state and {p} input column.*from control"):
+            rollout(field, np.zeros(3), t, control=policy)
+    with pytest.raises(ValueError, match=f"sample path.*{p} input column.*from control"):
+        rollout_samples(gp, np.zeros(3), t, 2, control=policy)
+    with pytest.raises(ValueError, match=f"{p} input column.*control must give them"):
+        rollout(gp.predict, np.zeros(3), t, control=np.zeros((3, p)))

@@ -280,3 +280,29 @@ def test_a_local_cluster_gives_the_in_process_fit():
     local_mean, local_std = local.predict(X_test, return_std=True)
     np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-8)
     np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["varying rank", "normalised, one frame"])
+def test_empty_chunks_of_a_boolean_filter_add_nothing(name):
+    """A boolean filter, then compute_chunk_sizes(), leaves chunks of no rows: the
+    fit is the in-process fit of the rows kept (fixed hyperparameters: the bound
+    and its gradient, not two optimiser runs)."""
+    X, Y = problem()
+    keep = np.ones(len(X), bool)
+    keep[70:140] = False  # the second chunk, whole
+    keep[280:] = False  # the last chunk, whole
+    lazy_X, lazy_Y, lazy_keep = chunked(X, Y, keep)
+    lazy_X, lazy_Y = lazy_X[lazy_keep], lazy_Y[lazy_keep]
+    lazy_X.compute_chunk_sizes()
+    lazy_Y.compute_chunk_sizes()
+    assert 0 in lazy_X.chunks[0]
+    params = dict(n_inducing=12, random_state=0, optimizer=None, alpha=1e-3, **CASES[name])
+    local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X[keep], Y[keep])
+    spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(lazy_X, lazy_Y)
+    theta = local.kernel_.theta + 0.3
+    value, gradient = local.log_marginal_likelihood(theta, eval_gradient=True)
+    spread_value, spread_gradient = spread.log_marginal_likelihood(theta, eval_gradient=True)
+    assert spread_value == pytest.approx(value, rel=1e-12)
+    np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
+    mean = spread.predict(lazy_X)  # and a prediction on the filtered rows
+    np.testing.assert_allclose(mean.compute(), local.predict(X[keep]), rtol=1e-9, atol=1e-12)

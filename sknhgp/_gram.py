@@ -163,7 +163,7 @@ class KroneckerGram(DenseGram):
         return True
 
     def gradient_weights(self, alpha, basis, inverse):
-        a = alpha.reshape(-1, self.copies)
+        a = alpha.reshape(len(inverse), self.copies)  # also m = 0, D_q = {0}
         W = a @ a.T
         W -= self.copies * inverse  # tr over the m copies of (K + S)^-1
         return W, np.trace(W)

@@ -65,22 +65,23 @@ class KroneckerCovariance:
     frame (see :meth:`KroneckerGram.scalar_cross`).
     """
 
-    def __init__(self, scalars, directions):
+    def __init__(self, scalars, directions, n_points):
         self.scalars, self.directions = scalars, directions  # list of (N', N'), (m', n)
+        self.n_points = n_points  # N', also when m' = 0 (D_q = {0}: no scalars)
 
     def dense(self):
         return sum(np.kron(c, np.outer(w, w)) for c, w in zip(self.scalars, self.directions))
 
     def per_output(self):
         """The (N', N', n) covariance of each output with itself: sum_j C_j w_j[a]^2."""
-        n_points = self.scalars[0].shape[0] if self.scalars else 0
+        n_points = self.n_points
         blocks = np.zeros((n_points, n_points, self.directions.shape[1]))
         for c, w in zip(self.scalars, self.directions):
             blocks += c[:, :, None] * w**2
         return blocks
 
     def sample(self, rng, n_samples):
-        n_points = self.scalars[0].shape[0] if self.scalars else 0
+        n_points = self.n_points
         noise = rng.standard_normal((n_points, len(self.scalars) * n_samples))
         draws = np.zeros((n_points, self.directions.shape[1], n_samples))
         root = None
@@ -231,7 +232,7 @@ class ExactPosterior(LatentPosterior):
         scalars, by_value = [], {}
         for value in lam:  # equal fractions share one matrix (and one root)
             scalars.append(by_value.setdefault(value, K - value * VtV))
-        return KroneckerCovariance(scalars, directions)
+        return KroneckerCovariance(scalars, directions, len(K))
 
 
 class SparsePosterior(LatentPosterior):
@@ -360,7 +361,8 @@ class FieldPosterior:
         basis = q.basis
         lift = basis.lift(np.eye(basis.n_reduced)) * np.reshape(self.scale, (1, -1, 1))
         factors = self.latent.path_factors(q.X, basis)
-        return PathTerms(q.X, basis, factors, self.mean(q), lift.reshape(-1, basis.n_reduced))
+        rows = lift.shape[0] * lift.shape[1]  # N' n, also when n_reduced = 0 (D_q = {0})
+        return PathTerms(q.X, basis, factors, self.mean(q), lift.reshape(rows, basis.n_reduced))
 
     def path_cross(self, a, b):
         return self.latent.path_cross(a, b)

@@ -19,12 +19,19 @@ __all__ = [
 ]
 
 
-def _as_values(value: Any, name: str, min_ndim: int = 1) -> Array:
-    """``value`` as a non-empty float array of at least ``min_ndim`` axes, or a clear error."""
+def _as_values(value: Any, name: str, min_ndim: int = 1, constraints_axis: int = -1) -> Array:
+    """``value`` as a non-empty float array of at least ``min_ndim`` axes, or a clear error.
+
+    Only the axis ``constraints_axis`` may be of length 0: k = 0 constraints
+    (A of shape (N, 0, n), b of shape (N, 0)) is a valid constraint, met by every field.
+    """
     array = real_array(value, f"{name} must be", ValueError)
     if array.ndim < min_ndim:
         raise ValueError(f"{name} must have at least {min_ndim} axis(es); got shape {array.shape}")
-    if array.size == 0:
+    shape = list(array.shape)
+    if 0 <= constraints_axis < array.ndim:
+        del shape[constraints_axis]
+    if array.size == 0 and (0 in shape or not 0 <= constraints_axis < array.ndim):
         # a mean over nothing is NaN with a RuntimeWarning: say so instead
         raise ValueError(f"{name} is empty (shape {array.shape}); it needs at least one value")
     return array
@@ -73,7 +80,7 @@ def constraint_violation(A: ArrayLike, F: ArrayLike) -> Array:
     Parameters
     ----------
     A : array-like of shape (n_points, k, n)
-        Constraint matrices.
+        Constraint matrices; k = 0 (no constraint) gives zero violations.
     F : array-like of shape (n_points, n)
         Vector field values; shape (n_points,) is accepted when n == 1 (a 1-D
         single-output model's prediction).
@@ -95,7 +102,7 @@ def constraint_violation(A: ArrayLike, F: ArrayLike) -> Array:
     >>> constraint_violation([[[1.0, 0.0]]], [[0.5, 2.0]])
     array([0.5])
     """
-    A, F = _as_values(A, "A"), _as_values(F, "F")
+    A, F = _as_values(A, "A", constraints_axis=1), _as_values(F, "F")
     if A.ndim != 3:
         raise ValueError(f"A must have shape (n_points, k, n); got shape {A.shape}")
     if F.ndim == 1 and A.shape[2] == 1:
@@ -345,8 +352,8 @@ class ConstraintViolationScorer:
         if F.ndim == 1:
             F = F[:, None]
         value = self.constraint(np.array(X, dtype=float))
-        A = _as_values(value[0] if isinstance(value, tuple) else value, "constraint(X)", 3)
-        b = _as_values(value[1], "b of constraint(X)") if isinstance(value, tuple) else None
+        A = _as_values(value[0] if isinstance(value, tuple) else value, "constraint(X)", 3, 1)
+        b = _as_values(value[1], "b of constraint(X)", 1, 1) if isinstance(value, tuple) else None
         b = np.zeros(A.shape[:2]) if b is None else b
         if A.shape[0::2] != F.shape or b.shape != A.shape[:2]:
             raise ValueError(

@@ -975,3 +975,34 @@ def no_warning_is_attributed_to_the_package():
         f"{os.path.relpath(w.filename, PACKAGE_DIR)}:{w.lineno}: {w.category.__name__}: {w.message}"
         for w in inside
     )
+
+
+# ------------------------------------------------------------- D_q = {0}: the zero field
+def full_rank(X):
+    """k = n = 2 constraints of full rank everywhere: the only admissible field is 0."""
+    c, s = np.cos(X[:, 0]), np.sin(X[:, 0])
+    return np.stack([np.stack([c, s], 1), np.stack([-s, c], 1)], 1)
+
+
+@pytest.mark.parametrize("kind", ["exact", "sparse"])
+def test_a_constraint_of_full_rank_gives_the_zero_field_and_the_noise_likelihood(kind):
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(25, 2)), rng.normal(size=(25, 2))
+    kernel = C(1.0) * RBF(1.0) + WhiteKernel(0.3)
+    common = dict(constraint=full_rank, optimizer=None)
+    if kind == "exact":
+        gp = NonholonomicGPRegressor(kernel, **common)
+    else:
+        gp = SparseNonholonomicGPRegressor(kernel, n_inducing=5, random_state=0, **common)
+    prior_draws = gp.sample_y(X[:4], 3)
+    gp.fit(X, y)
+    X_test = rng.normal(size=(6, 2))
+    mean, std = gp.predict(X_test, return_std=True)
+    cov = gp.predict(X_test, return_cov=True)[1]
+    for value in (prior_draws, mean, std, cov, gp.sample_y(X_test, 3), gp.sample_path(0)(X_test)):
+        np.testing.assert_array_equal(value, np.zeros_like(value))
+    assert cov.shape == (6, 2, 6, 2)
+    # all of y is off the distribution: the likelihood is that of noise alone, N(0, s2 I)
+    s2 = 0.3 + gp.alpha
+    expected = -0.5 * np.sum(y**2) / s2 - 0.5 * y.size * np.log(2 * np.pi * s2)
+    assert gp.log_marginal_likelihood_value_ == pytest.approx(expected, rel=1e-10)

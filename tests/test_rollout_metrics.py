@@ -312,3 +312,19 @@ def test_metrics_accept_their_documented_variants():
     )
     assert planar_error(states, 0 * states).shape == (2, 4)
     assert paper_metrics(field_errors=0.5)["mean field error"] == 0.5
+
+
+def test_no_constraint_as_k_zero_is_measured_as_no_violation():
+    """A of shape (N, 0, n) is accepted by the estimators: the metrics take it too."""
+    from sknhgp.metrics import ConstraintViolationScorer
+
+    X = np.random.default_rng(0).normal(size=(12, 2))
+    none = lambda X: np.zeros((len(X), 0, 2))  # noqa: E731
+    np.testing.assert_array_equal(constraint_violation(none(X), X), np.zeros(12))
+    gp = NonholonomicGPRegressor(alpha=1e-2, constraint=none, optimizer=None).fit(X, X)
+    assert ConstraintViolationScorer(none)(gp, X) == 0.0
+    pair = ConstraintViolationScorer(lambda X: (none(X), np.zeros((len(X), 0))))
+    assert pair(gp, X) == 0.0
+    for empty in (np.zeros((0, 1, 2)), np.zeros((12, 1, 0)), np.zeros((12, 0, 0))):
+        with pytest.raises(ValueError, match="A is empty"):
+            constraint_violation(empty, X)

@@ -6,6 +6,7 @@ no code with sknhgp.
 """
 
 import numpy as np
+import scipy.optimize
 from hypothesis import strategies as st
 
 
@@ -207,3 +208,52 @@ def sample_major(cov, mean):
             full[:, a, :, a] = cov[:, :, a]
         cov = full
     return cov.reshape(n_points * n, n_points * n)
+
+
+def converged(obj_func, initial_theta, bounds):
+    """An optimiser run to the optimum: L-BFGS-B, then Newton steps on the gradient.
+
+    scikit-learn's L-BFGS-B stops once the objective changes by less than
+    ftol = 2.2e-9 of its value or the projected gradient is below 1e-5: two
+    fits whose sums differ in the last bits stop at different points, 1e-6
+    to 1e-5 apart in theta. Newton's steps take theta to where the gradient
+    is its rounding; they use the gradient only (near the optimum the
+    objective's rounding exceeds what a line search resolves), with the
+    Hessian from forward differences of it (step 1e-5: Newton converges at a
+    rate of about 1e-5). Hyperparameters on a bound stay there. The polish of
+    benchmarks/bench_distributed.py's ``converged``.
+    """
+    result = scipy.optimize.minimize(
+        obj_func, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds
+    )
+    theta, lower, upper = result.x, bounds[:, 0], bounds[:, 1]
+    free = (theta > lower + 1e-6) & (theta < upper - 1e-6)
+    steps = 1e-5 * np.eye(theta.size)[free]
+    for _ in range(4):
+        gradient = obj_func(theta)[1]
+        hessian = np.array([(obj_func(theta + h)[1] - gradient)[free] / 1e-5 for h in steps])
+        step = np.linalg.solve((hessian + hessian.T) / 2, -gradient[free])
+        theta[free] = np.clip(theta[free] + step, lower[free], upper[free])
+        if np.max(np.abs(step), initial=0.0) < 1e-10:
+            break
+    return theta, obj_func(theta)[0]
+
+
+def optimum_shift_bound(objective, theta, other, other_theta, step=1e-5):
+    """How far apart the converged optima of two objectives that agree to rounding can lie.
+
+    ``objective(t) -> (value, gradient)`` has its optimum at ``theta``, ``other``
+    at ``other_theta``, both run to convergence (see :func:`converged`): their
+    gradients there, r and r', are rounding. Near ``theta`` the other's gradient
+    is g(theta) + dg + H (t - theta), with dg the two gradients' difference at
+    ``theta`` and H the Hessian; at ``other_theta`` it is r', so
+    other_theta - theta = H^-1 (r' - r - dg), of norm at most
+    ||H^-1|| (|r| + |r'| + |dg|). Twice that covers the second-order terms.
+    H is a forward difference of the gradient (a relative error of about step).
+    """
+    gradient = objective(theta)[1]
+    residuals = np.linalg.norm(gradient) + np.linalg.norm(other(other_theta)[1])
+    difference = np.linalg.norm(other(theta)[1] - gradient)
+    hessian = np.array([objective(theta + h)[1] - gradient for h in step * np.eye(theta.size)])
+    hessian = (hessian + hessian.T) / (2 * step)
+    return 2 * (residuals + difference) / np.min(np.abs(np.linalg.eigvalsh(hessian)))

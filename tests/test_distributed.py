@@ -16,6 +16,8 @@ from _reference import (
     Nominal,
     SmoothConstraint,
     constant_constraint,
+    converged,
+    optimum_shift_bound,
     rolling_disk_constraint,
     rolling_disk_field,
     violation,
@@ -126,6 +128,19 @@ def test_the_gradient_in_the_inducing_inputs_is_the_in_process_one():
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
 
 
+def same_optimum(local, spread):
+    """Both fits' hyperparameters agree as far as their bounds' rounding lets
+    converged optima agree (see optimum_shift_bound), and that is tight."""
+    bound = optimum_shift_bound(
+        lambda t: local.log_marginal_likelihood(t, eval_gradient=True),
+        local.kernel_.theta,
+        lambda t: spread.log_marginal_likelihood(t, eval_gradient=True),
+        spread.kernel_.theta,
+    )
+    assert bound < 1e-6
+    assert np.linalg.norm(spread.kernel_.theta - local.kernel_.theta) <= bound
+
+
 @pytest.mark.parametrize("choice", ["kmeans", "subset"])
 def test_a_fit_on_dask_arrays_is_the_in_process_fit(choice):
     X, Y = disk_problem(2000)
@@ -135,16 +150,24 @@ def test_a_fit_on_dask_arrays_is_the_in_process_fit(choice):
         inducing_points=choice,
         random_state=3,
     )
-    local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
-    spread = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(*chunked(X, Y, rows=300))
-    # the same optimiser on the same bound to rounding: the same optimum (theta is log)
+    # optimised: scipy's default stopping rule (ftol 2.2e-9 of the bound) lets two
+    # fits whose sums differ in the last bits stop 1e-6 apart in theta, 1.3e-8 in
+    # the mean; run to convergence, the optima agree to the gradients' rounding
+    local = SparseNonholonomicGPRegressor(DISK_KERNEL, optimizer=converged, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(DISK_KERNEL, optimizer=converged, **params)
+    spread.fit(*chunked(X, Y, rows=300))
     np.testing.assert_array_equal(spread.inducing_points_, local.inducing_points_)
-    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, rtol=0, atol=1e-6)
+    same_optimum(local, spread)
+    # at one theta, the same posterior to rounding (sums over the rows in chunks, in
+    # another order: 3e-12 measured)
+    local = SparseNonholonomicGPRegressor(local.kernel_, optimizer=None, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(local.kernel, optimizer=None, **params)
+    spread.fit(*chunked(X, Y, rows=300))
     X_test = np.random.default_rng(1).uniform(-3, 3, (50, 4))
     mean, std = spread.predict(X_test, return_std=True)
     local_mean, local_std = local.predict(X_test, return_std=True)
-    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-10)
     assert violation(rolling_disk_constraint(X_test), mean) < 1e-12
     # the fitted estimator keeps the dask arrays, not a copy of the rows
     assert isinstance(spread.X_train_, da.Array) and spread.n_features_in_ == 4

@@ -178,6 +178,30 @@ def test_bad_active_dims_are_refused_when_the_kernel_is_called(name):
             call()
 
 
+ENTRIES = st.one_of(
+    st.integers(-2, 6), st.booleans(), st.integers(-2, 6).map(np.int64), st.floats(-2, 6)
+)
+
+
+@given(
+    entries=st.lists(ENTRIES, max_size=4),
+    container=st.sampled_from([list, tuple, np.array]),
+    n_features=st.integers(1, 5),
+)
+def test_the_quick_check_of_active_dims_is_the_full_one(entries, container, n_features):
+    """The fast path for a list of in-range ints (a rollout calls the kernel at
+    every step) selects what the full check selects, and refuses what it refuses."""
+    kernel = ActiveDims(RBF(), container(entries))
+
+    def outcome(check):
+        try:
+            return check(n_features).tolist()
+        except (TypeError, ValueError) as error:
+            return type(error), str(error)
+
+    assert outcome(kernel._checked_dims) == outcome(kernel._validated_dims)
+
+
 def test_active_dims_accepts_numpy_integers_and_repeats():
     expected = RBF([0.7, 1.3])(X[:, [2, 3]])
     for dims in ([2, 3], (2, 3), np.array([2, 3]), [np.int32(2), np.int64(3)], np.arange(2, 4)):

@@ -220,7 +220,8 @@ def converged(obj_func, initial_theta, bounds):
     is its rounding; they use the gradient only (near the optimum the
     objective's rounding exceeds what a line search resolves), with the
     Hessian from forward differences of it (step 1e-5: Newton converges at a
-    rate of about 1e-5). Hyperparameters on a bound stay there. The polish of
+    rate of about 1e-5). Hyperparameters on a bound stay there, and a run that stopped far from
+    an optimum (a Newton step above 1e-3) is left as it is. The polish of
     benchmarks/bench_distributed.py's ``converged``.
     """
     result = scipy.optimize.minimize(
@@ -232,14 +233,19 @@ def converged(obj_func, initial_theta, bounds):
     for _ in range(4):
         gradient = obj_func(theta)[1]
         hessian = np.array([(obj_func(theta + h)[1] - gradient)[free] / 1e-5 for h in steps])
-        step = np.linalg.solve((hessian + hessian.T) / 2, -gradient[free])
+        try:
+            step = np.linalg.solve((hessian + hessian.T) / 2, -gradient[free])
+        except np.linalg.LinAlgError:
+            break  # a flat direction: a restart that stopped away from an optimum
+        if np.max(np.abs(step), initial=0.0) > 1e-3:
+            break  # not near an optimum (a restart stopped elsewhere): no Newton there
         theta[free] = np.clip(theta[free] + step, lower[free], upper[free])
         if np.max(np.abs(step), initial=0.0) < 1e-10:
             break
     return theta, obj_func(theta)[0]
 
 
-def optimum_shift_bound(objective, theta, other, other_theta, step=1e-5):
+def optimum_shift_bound(objective, theta, other, other_theta, free=None, step=1e-5):
     """How far apart the converged optima of two objectives that agree to rounding can lie.
 
     ``objective(t) -> (value, gradient)`` has its optimum at ``theta``, ``other``
@@ -250,10 +256,31 @@ def optimum_shift_bound(objective, theta, other, other_theta, step=1e-5):
     other_theta - theta = H^-1 (r' - r - dg), of norm at most
     ||H^-1|| (|r| + |r'| + |dg|). Twice that covers the second-order terms.
     H is a forward difference of the gradient (a relative error of about step).
+    Only the ``free`` entries count (those not held on a bound).
     """
+    free = np.ones(theta.size, bool) if free is None else free
     gradient = objective(theta)[1]
-    residuals = np.linalg.norm(gradient) + np.linalg.norm(other(other_theta)[1])
-    difference = np.linalg.norm(other(theta)[1] - gradient)
-    hessian = np.array([objective(theta + h)[1] - gradient for h in step * np.eye(theta.size)])
+    residuals = np.linalg.norm(gradient[free]) + np.linalg.norm(other(other_theta)[1][free])
+    difference = np.linalg.norm((other(theta)[1] - gradient)[free])
+    steps = step * np.eye(theta.size)[free]
+    hessian = np.array([(objective(theta + h)[1] - gradient)[free] for h in steps])
     hessian = (hessian + hessian.T) / (2 * step)
     return 2 * (residuals + difference) / np.min(np.abs(np.linalg.eigvalsh(hessian)))
+
+
+def assert_same_optimum(gp, other, tight=1e-6):
+    """Two fitted GPs' hyperparameters, each run to convergence, agree as far as
+    their likelihoods' rounding lets optima agree (:func:`optimum_shift_bound`),
+    and that is within ``tight``; those on a bound are on the same one."""
+    theta, other_theta, bounds = gp.kernel_.theta, other.kernel_.theta, gp.kernel_.bounds
+    free = (theta > bounds[:, 0] + 1e-6) & (theta < bounds[:, 1] - 1e-6)
+    np.testing.assert_array_equal(other_theta[~free], theta[~free])  # the same bounds held
+    bound = optimum_shift_bound(
+        lambda t: gp.log_marginal_likelihood(t, eval_gradient=True),
+        theta,
+        lambda t: other.log_marginal_likelihood(t, eval_gradient=True),
+        other_theta,
+        free,
+    )
+    assert bound < tight
+    assert np.linalg.norm(other_theta - theta) <= bound

@@ -11,7 +11,13 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV
 
-from _reference import AffineConstraint, unicycle_constraint, violation
+from _reference import (
+    AffineConstraint,
+    assert_same_optimum,
+    converged,
+    unicycle_constraint,
+    violation,
+)
 from sknhgp import (
     AdaptedCoordinatesGPRegressor,
     NonholonomicGPRegressor,
@@ -68,12 +74,16 @@ def test_predict_y_adds_the_observation_noise(data, name):
 
 def test_predict_y_is_scikit_learns_predict_with_a_white_kernel(data):
     X, y, X_test = data
-    ours = NonholonomicGPRegressor(KERNEL, normalize_y=True, random_state=0).fit(X, y)
-    theirs = GaussianProcessRegressor(KERNEL, normalize_y=True, random_state=0).fit(X, y)
-    np.testing.assert_allclose(ours.kernel_.theta, theirs.kernel_.theta, rtol=1e-6)
+    params = dict(normalize_y=True, random_state=0, optimizer=converged)
+    ours = NonholonomicGPRegressor(KERNEL, **params).fit(X, y)
+    theirs = GaussianProcessRegressor(KERNEL, **params).fit(X, y)
+    assert_same_optimum(theirs, ours)
+    # at one theta, the same std to rounding (at scipy's default stopping rule the
+    # two fits' hyperparameters differ by up to 1e-5, their std by as much)
+    ours = NonholonomicGPRegressor(theirs.kernel_, **dict(params, optimizer=None)).fit(X, y)
     _, std = ours.predict_y(X_test, return_std=True)
     _, std_ref = theirs.predict(X_test, return_std=True)  # includes the WhiteKernel
-    np.testing.assert_allclose(std, std_ref, rtol=1e-5)
+    np.testing.assert_allclose(std, std_ref, rtol=1e-10)
 
 
 def test_predict_y_of_the_prior_adds_the_kernels_noise():

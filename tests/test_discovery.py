@@ -70,12 +70,17 @@ def test_a_free_system_has_no_constraint_and_gives_the_standard_gp():
     discovery, X, y = discover(OMNI, 0)
     assert discovery.n_constraints_ == 0 and discovery.equations_ == []
     kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
-    free = NonholonomicGPRegressor(kernel).fit(X, y)
-    found = NonholonomicGPRegressor(kernel, constraint=discovery.constraint_).fit(X, y)
+    # at fixed hyperparameters (two optimisations of likelihoods summed in another
+    # order may stop 1e-6 apart): the same likelihood and gradient, the same posterior
+    free = NonholonomicGPRegressor(kernel, optimizer=None).fit(X, y)
+    found = NonholonomicGPRegressor(kernel, constraint=discovery.constraint_, optimizer=None)
+    found.fit(X, y)
     np.testing.assert_allclose(found.predict(X[:10]), free.predict(X[:10]), atol=1e-10)
-    assert found.log_marginal_likelihood_value_ == pytest.approx(
-        free.log_marginal_likelihood_value_, rel=1e-10
-    )
+    for theta in (kernel.theta, kernel.theta + 0.3):
+        value, gradient = found.log_marginal_likelihood(theta, eval_gradient=True)
+        free_value, free_gradient = free.log_marginal_likelihood(theta, eval_gradient=True)
+        assert value == pytest.approx(free_value, rel=1e-10)
+        np.testing.assert_allclose(gradient, free_gradient, rtol=1e-8, atol=1e-8 * abs(value))
 
 
 def test_the_discovered_constraint_is_a_constraint_for_any_estimator():

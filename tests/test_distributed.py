@@ -15,9 +15,9 @@ from _reference import (
     MetricField,
     Nominal,
     SmoothConstraint,
+    assert_same_optimum,
     constant_constraint,
     converged,
-    optimum_shift_bound,
     rolling_disk_constraint,
     rolling_disk_field,
     violation,
@@ -128,19 +128,6 @@ def test_the_gradient_in_the_inducing_inputs_is_the_in_process_one():
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
 
 
-def same_optimum(local, spread):
-    """Both fits' hyperparameters agree as far as their bounds' rounding lets
-    converged optima agree (see optimum_shift_bound), and that is tight."""
-    bound = optimum_shift_bound(
-        lambda t: local.log_marginal_likelihood(t, eval_gradient=True),
-        local.kernel_.theta,
-        lambda t: spread.log_marginal_likelihood(t, eval_gradient=True),
-        spread.kernel_.theta,
-    )
-    assert bound < 1e-6
-    assert np.linalg.norm(spread.kernel_.theta - local.kernel_.theta) <= bound
-
-
 @pytest.mark.parametrize("choice", ["kmeans", "subset"])
 def test_a_fit_on_dask_arrays_is_the_in_process_fit(choice):
     X, Y = disk_problem(2000)
@@ -157,7 +144,7 @@ def test_a_fit_on_dask_arrays_is_the_in_process_fit(choice):
     spread = SparseNonholonomicGPRegressor(DISK_KERNEL, optimizer=converged, **params)
     spread.fit(*chunked(X, Y, rows=300))
     np.testing.assert_array_equal(spread.inducing_points_, local.inducing_points_)
-    same_optimum(local, spread)
+    assert_same_optimum(local, spread)
     # at one theta, the same posterior to rounding (sums over the rows in chunks, in
     # another order: 3e-12 measured)
     local = SparseNonholonomicGPRegressor(local.kernel_, optimizer=None, **params).fit(X, Y)
@@ -180,12 +167,17 @@ def test_one_dimensional_y_and_per_sample_alpha():
     X = rng.uniform(-2, 2, (400, 1))
     y = np.sin(2 * X[:, 0]) + 0.1 * rng.normal(size=400)
     alpha = rng.uniform(1e-3, 1e-2, 400)
-    params = dict(n_inducing=10, random_state=0, alpha=alpha)
+    params = dict(n_inducing=10, random_state=0, alpha=alpha, optimizer=converged)
     local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, y)
     spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(*chunked(X, y, rows=90))
-    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, atol=1e-6)
+    assert_same_optimum(local, spread)
     assert spread.predict(X[:5]).shape == (5,)
-    np.testing.assert_allclose(spread.predict(X[:5]), local.predict(X[:5]), atol=1e-8)
+    # at one theta, the same posterior to rounding (scipy's default stopping rule
+    # would leave the optimised fits 1e-6 apart in theta)
+    params["optimizer"] = None
+    local = SparseNonholonomicGPRegressor(local.kernel_, **params).fit(X, y)
+    spread = SparseNonholonomicGPRegressor(local.kernel, **params).fit(*chunked(X, y, rows=90))
+    np.testing.assert_allclose(spread.predict(X[:5]), local.predict(X[:5]), atol=1e-10)
 
 
 def fitted_estimators():
@@ -286,8 +278,11 @@ def test_a_local_cluster_gives_the_in_process_fit():
     X, Y = disk_problem(20000)
     # 32 inducing points: K_uu's condition number (2e9 here) bounds how well the
     # gradient, hence where the optimiser stops, is known (48 points: 1e11, 6e-6)
-    params = dict(constraint=rolling_disk_constraint, n_inducing=32, random_state=0)
+    params = dict(
+        constraint=rolling_disk_constraint, n_inducing=32, random_state=0, optimizer=converged
+    )
     local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
+    fixed = dict(params, optimizer=None)
     X_test = np.random.default_rng(1).uniform(-3, 3, (3000, 4))
     with (
         dask.config.set(scheduler=None),
@@ -297,9 +292,13 @@ def test_a_local_cluster_gives_the_in_process_fit():
         distributed.Client(cluster),
     ):
         spread = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(*chunked(X, Y, rows=2500))
+        assert_same_optimum(local, spread)
+        # at one theta, the same posterior to rounding
+        spread = SparseNonholonomicGPRegressor(local.kernel_, **fixed)
+        spread.fit(*chunked(X, Y, rows=2500))
         mean, std = spread.predict(chunked(X_test, rows=1000)[0], return_std=True)
         mean, std = mean.compute(), std.compute()
-    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, rtol=0, atol=1e-6)
+    local = SparseNonholonomicGPRegressor(local.kernel_, **fixed).fit(X, Y)
     local_mean, local_std = local.predict(X_test, return_std=True)
-    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-10)

@@ -14,6 +14,7 @@ from sklearn.gaussian_process.kernels import (
 )
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
+from _reference import assert_same_optimum, converged
 from sknhgp import (
     AdaptedCoordinatesGPRegressor,
     NonholonomicGPRegressor,
@@ -43,13 +44,11 @@ def test_matches_gaussian_process_regressor(data, name, targets, normalize_y):
     X, Y, X_test = data
     y = {"1d": Y[:, 0], "2d": Y, "2d one column": Y[:, :1]}[targets]
     params = dict(alpha=1e-2, n_restarts_optimizer=2, random_state=0, normalize_y=normalize_y)
-    ours = NonholonomicGPRegressor(KERNELS[name], **params).fit(X, y)
-    theirs = GaussianProcessRegressor(KERNELS[name], **params).fit(X, y)
-
-    np.testing.assert_allclose(ours.kernel_.theta, theirs.kernel_.theta, rtol=1e-6, atol=1e-8)
-    assert ours.log_marginal_likelihood_value_ == pytest.approx(
-        theirs.log_marginal_likelihood_value_, rel=1e-10
-    )
+    # run to convergence: scipy's default stopping rule (ftol 2.2e-9) lets two
+    # likelihoods summed in another order stop 1e-6 apart in theta
+    ours = NonholonomicGPRegressor(KERNELS[name], optimizer=converged, **params).fit(X, y)
+    theirs = GaussianProcessRegressor(KERNELS[name], optimizer=converged, **params).fit(X, y)
+    assert_same_optimum(theirs, ours)
     theta = ours.kernel_.theta + 0.1
     lml, grad = ours.log_marginal_likelihood(theta, eval_gradient=True)
     lml_ref, grad_ref = theirs.log_marginal_likelihood(theta, eval_gradient=True)
@@ -59,6 +58,9 @@ def test_matches_gaussian_process_regressor(data, name, targets, normalize_y):
 
     # at one theta (the optimisers agree to 1e-6 only), every output to rounding
     fixed = dict(params, optimizer=None)
+    assert ours.log_marginal_likelihood_value_ == pytest.approx(
+        ours.log_marginal_likelihood(theirs.kernel_.theta), rel=1e-10
+    )
     ours = NonholonomicGPRegressor(theirs.kernel_, **fixed).fit(X, y)
     theirs = GaussianProcessRegressor(theirs.kernel_, **fixed).fit(X, y)
     for option in ({}, {"return_std": True}, {"return_cov": True}):
@@ -163,8 +165,11 @@ def test_non_vector_inputs_without_a_constraint():
     X = np.array(["AGCT", "AGC", "AACT", "TAA", "AAA", "GAACA"])
     y = np.array([1.0, 1.0, 2.0, 2.0, 3.0, 3.0])
     queries = ["AGT", "AAA", "CC"]
-    ours = NonholonomicGPRegressor(SequenceKernel(), alpha=1e-2).fit(X, y)
-    theirs = GaussianProcessRegressor(SequenceKernel(), alpha=1e-2).fit(X, y)
+    ours = NonholonomicGPRegressor(SequenceKernel(), alpha=1e-2, optimizer=converged).fit(X, y)
+    theirs = GaussianProcessRegressor(SequenceKernel(), alpha=1e-2, optimizer=converged).fit(X, y)
+    assert_same_optimum(theirs, ours)
+    # at one theta, the same posterior to rounding
+    ours = NonholonomicGPRegressor(theirs.kernel_, alpha=1e-2, optimizer=None).fit(X, y)
     for a, b in zip(
         ours.predict(queries, return_std=True), theirs.predict(queries, return_std=True)
     ):
@@ -191,9 +196,11 @@ def test_non_vector_inputs_without_a_constraint():
 def test_latent_std_excludes_white_noise(data):
     X, Y, X_test = data
     kernel = C(1.0) * RBF([1.0, 1.0]) + WhiteKernel(1e-2)
-    ours = NonholonomicGPRegressor(kernel, random_state=0).fit(X, Y)
-    theirs = GaussianProcessRegressor(kernel, random_state=0).fit(X, Y)
-    np.testing.assert_allclose(ours.kernel_.theta, theirs.kernel_.theta, rtol=1e-6)
+    ours = NonholonomicGPRegressor(kernel, random_state=0, optimizer=converged).fit(X, Y)
+    theirs = GaussianProcessRegressor(kernel, random_state=0, optimizer=converged).fit(X, Y)
+    assert_same_optimum(theirs, ours)
+    # at one theta, the same std to rounding
+    ours = NonholonomicGPRegressor(theirs.kernel_, optimizer=None).fit(X, Y)
     noise = theirs.kernel_.k2.noise_level
     assert ours.noise_variance_ == pytest.approx(noise)
     _, std = ours.predict(X_test, return_std=True)

@@ -57,6 +57,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from joblib import Parallel, delayed
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
@@ -169,24 +170,35 @@ def evaluate(disk, field, hybrids=True):
     return metrics, curves
 
 
-def compare(disk, kernel, seeds, hybrids=True, verbose=True):
-    """Fit every model on every seed's data: metrics (model -> list over seeds)
-    and curves (model -> list over seeds)."""
+def fit_and_evaluate(disk, kernel, seed, hybrids):
+    """Every model fitted on one seed's data and evaluated: (name, metrics,
+    curves, seconds) per model."""
+    X, y = disk.training_data(random_state=seed)
+    results = []
+    for name, model in make_models(disk, kernel).items():
+        start = time.perf_counter()
+        field = disk.nominal_field if model is None else model.fit(X, y).predict
+        values, curves = evaluate(disk, field, hybrids and model is not None)
+        results.append((name, values, dict(curves, X=X), time.perf_counter() - start))
+    return results
+
+
+def compare(disk, kernel, seeds, hybrids=True, verbose=True, n_jobs=-1):
+    """Fit every model on every seed's data, the seeds in parallel: metrics
+    (model -> list over seeds) and curves (model -> list over seeds)."""
     metrics, curves = {}, {}
-    for seed in seeds:
-        X, y = disk.training_data(random_state=seed)
-        for name, model in make_models(disk, kernel).items():
-            start = time.perf_counter()
-            field = disk.nominal_field if model is None else model.fit(X, y).predict
-            values, seed_curves = evaluate(disk, field, hybrids and model is not None)
+    jobs = (delayed(fit_and_evaluate)(disk, kernel, seed, hybrids) for seed in seeds)
+    # the seeds' results in order, each as soon as it is ready
+    for seed, results in zip(seeds, Parallel(n_jobs, return_as="generator")(jobs)):
+        for name, values, seed_curves, seconds in results:
             metrics.setdefault(name, []).append(values)
-            curves.setdefault(name, []).append(dict(seed_curves, X=X))
+            curves.setdefault(name, []).append(seed_curves)
             if verbose:
                 print(
                     f"  seed {seed}  {name:28s} field error {values['mean field error']:.4f}"
                     f"  max violation {values['max constraint violation']:.1e}"
                     f"  planar error {values['mean planar error']:.3f}"
-                    f"  ({time.perf_counter() - start:.1f} s)",
+                    f"  ({seconds:.1f} s)",
                     flush=True,
                 )
     return metrics, curves
@@ -233,17 +245,20 @@ def median_seed(metrics, model="NH GP"):
 TABLE_1_NOISE = [0.00198, 0.00409, 0.0939, 0.0583]
 
 
-def learned_noise(disk, seeds):
-    """Median over seeds of each output's learned WhiteKernel level (normalised)."""
-    levels = [
-        [
-            GaussianProcessRegressor(chart_kernel(), normalize_y=True)
-            .fit(X, y[:, j])
-            .kernel_.k2.noise_level
-            for j in range(y.shape[1])
-        ]
-        for X, y in (disk.training_data(random_state=seed) for seed in seeds)
+def noise_levels(disk, seed):
+    """One seed's learned WhiteKernel level of each output (normalised)."""
+    X, y = disk.training_data(random_state=seed)
+    return [
+        GaussianProcessRegressor(chart_kernel(), normalize_y=True)
+        .fit(X, y[:, j])
+        .kernel_.k2.noise_level
+        for j in range(y.shape[1])
     ]
+
+
+def learned_noise(disk, seeds, n_jobs=-1):
+    """Median over seeds of each output's learned WhiteKernel level (normalised)."""
+    levels = Parallel(n_jobs)(delayed(noise_levels)(disk, seed) for seed in seeds)
     return np.median(levels, axis=0)
 
 
@@ -265,6 +280,9 @@ def options():
         "--output-dir", type=Path, default=Path("figures"), help="where the figures are saved"
     )
     parser.add_argument("--no-plots", action="store_true", help="save no figures")
+    parser.add_argument(
+        "--n-jobs", type=int, default=-1, help="seeds fitted in parallel (-1: one per core)"
+    )
     return parser.parse_known_args()[0]
 
 
@@ -281,7 +299,7 @@ print(
     f"{disk.test_initial_condition} for T = {disk.test_horizon:g}, periodic kernel, "
     f"{len(seeds)} seeds"
 )
-headline, headline_curves = compare(disk, periodic_kernel(), seeds)
+headline, headline_curves = compare(disk, periodic_kernel(), seeds, n_jobs=args.n_jobs)
 print("\nTable 2 (mean ± std over seeds; the paper's single run below):\n")
 print(table(headline))
 
@@ -325,7 +343,9 @@ for model, runs in learned.items():
 
 long_disk = VerticalRollingDisk(train_horizon=25.0)
 print(f"\n25 s training horizon, squared exponential in the chart, {len(seeds)} seeds\n")
-long, long_curves = compare(long_disk, chart_kernel(), seeds, hybrids=False, verbose=False)
+long, long_curves = compare(
+    long_disk, chart_kernel(), seeds, hybrids=False, verbose=False, n_jobs=args.n_jobs
+)
 print(table(long, paper=False))
 
 # %%

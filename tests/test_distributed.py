@@ -15,7 +15,9 @@ from _reference import (
     MetricField,
     Nominal,
     SmoothConstraint,
+    assert_same_optimum,
     constant_constraint,
+    converged,
     rolling_disk_constraint,
     rolling_disk_field,
     violation,
@@ -135,16 +137,24 @@ def test_a_fit_on_dask_arrays_is_the_in_process_fit(choice):
         inducing_points=choice,
         random_state=3,
     )
-    local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
-    spread = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(*chunked(X, Y, rows=300))
-    # the same optimiser on the same bound to rounding: the same optimum (theta is log)
+    # optimised: scipy's default stopping rule (ftol 2.2e-9 of the bound) lets two
+    # fits whose sums differ in the last bits stop 1e-6 apart in theta, 1.3e-8 in
+    # the mean; run to convergence, the optima agree to the gradients' rounding
+    local = SparseNonholonomicGPRegressor(DISK_KERNEL, optimizer=converged, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(DISK_KERNEL, optimizer=converged, **params)
+    spread.fit(*chunked(X, Y, rows=300))
     np.testing.assert_array_equal(spread.inducing_points_, local.inducing_points_)
-    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, rtol=0, atol=1e-6)
+    assert_same_optimum(local, spread)
+    # at one theta, the same posterior to rounding (sums over the rows in chunks, in
+    # another order: 3e-12 measured)
+    local = SparseNonholonomicGPRegressor(local.kernel_, optimizer=None, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(local.kernel, optimizer=None, **params)
+    spread.fit(*chunked(X, Y, rows=300))
     X_test = np.random.default_rng(1).uniform(-3, 3, (50, 4))
     mean, std = spread.predict(X_test, return_std=True)
     local_mean, local_std = local.predict(X_test, return_std=True)
-    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-10)
     assert violation(rolling_disk_constraint(X_test), mean) < 1e-12
     # the fitted estimator keeps the dask arrays, not a copy of the rows
     assert isinstance(spread.X_train_, da.Array) and spread.n_features_in_ == 4
@@ -175,12 +185,17 @@ def test_one_dimensional_y_and_per_sample_alpha():
     X = rng.uniform(-2, 2, (400, 1))
     y = np.sin(2 * X[:, 0]) + 0.1 * rng.normal(size=400)
     alpha = rng.uniform(1e-3, 1e-2, 400)
-    params = dict(n_inducing=10, random_state=0, alpha=alpha)
+    params = dict(n_inducing=10, random_state=0, alpha=alpha, optimizer=converged)
     local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, y)
     spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(*chunked(X, y, rows=90))
-    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, atol=1e-6)
+    assert_same_optimum(local, spread)
     assert spread.predict(X[:5]).shape == (5,)
-    np.testing.assert_allclose(spread.predict(X[:5]), local.predict(X[:5]), atol=1e-8)
+    # at one theta, the same posterior to rounding (scipy's default stopping rule
+    # would leave the optimised fits 1e-6 apart in theta)
+    params["optimizer"] = None
+    local = SparseNonholonomicGPRegressor(local.kernel_, **params).fit(X, y)
+    spread = SparseNonholonomicGPRegressor(local.kernel, **params).fit(*chunked(X, y, rows=90))
+    np.testing.assert_allclose(spread.predict(X[:5]), local.predict(X[:5]), atol=1e-10)
 
 
 def fitted_estimators():
@@ -281,8 +296,11 @@ def test_a_local_cluster_gives_the_in_process_fit():
     X, Y = disk_problem(20000)
     # 32 inducing points: K_uu's condition number (2e9 here) bounds how well the
     # gradient, hence where the optimiser stops, is known (48 points: 1e11, 6e-6)
-    params = dict(constraint=rolling_disk_constraint, n_inducing=32, random_state=0)
+    params = dict(
+        constraint=rolling_disk_constraint, n_inducing=32, random_state=0, optimizer=converged
+    )
     local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
+    fixed = dict(params, optimizer=None)
     X_test = np.random.default_rng(1).uniform(-3, 3, (3000, 4))
     with (
         dask.config.set(scheduler=None),
@@ -292,12 +310,16 @@ def test_a_local_cluster_gives_the_in_process_fit():
         distributed.Client(cluster),
     ):
         spread = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(*chunked(X, Y, rows=2500))
+        assert_same_optimum(local, spread)
+        # at one theta, the same posterior to rounding
+        spread = SparseNonholonomicGPRegressor(local.kernel_, **fixed)
+        spread.fit(*chunked(X, Y, rows=2500))
         mean, std = spread.predict(chunked(X_test, rows=1000)[0], return_std=True)
         mean, std = mean.compute(), std.compute()
-    np.testing.assert_allclose(spread.kernel_.theta, local.kernel_.theta, rtol=0, atol=1e-6)
+    local = SparseNonholonomicGPRegressor(local.kernel_, **fixed).fit(X, Y)
     local_mean, local_std = local.predict(X_test, return_std=True)
-    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-10)
 
 
 @pytest.mark.parametrize("name", ["varying rank", "normalised, one frame"])

@@ -14,7 +14,7 @@ Section V of Beckers, Bloch and Colombo learns the disk's vector field from 120
 noisy samples and compares a standard vector GP (kernel k(q, q') I, one GP per
 output) with the nonholonomic GP (kernel P(q) k(q, q') P(q'), trained in the
 adapted coordinates nu = B(q)^+ y). We run that protocol over 10 data seeds
-and compare five models:
+and compare six models:
 
 * the nominal model f_nom (no learning);
 * the paper's standard GP: scikit-learn's GaussianProcessRegressor per output;
@@ -22,6 +22,8 @@ and compare five models:
   hyperparameters shared by the outputs;
 * ``NonholonomicGPRegressor(constraint=disk.constraint)``: the NH GP, kernel in
   ambient coordinates;
+* the same with ``output_covariance="full"``: K_NH = P(q) k(q, q') W P(q')
+  with the outputs' covariance W learned (user guide, "Output covariance");
 * ``AdaptedCoordinatesGPRegressor(basis=disk.basis)``: the NH GP as the paper
   trains it, one GP per adapted coordinate, mapped back through B(q).
 
@@ -99,6 +101,7 @@ COLOURS = {
     "standard GP (per output)": "tab:orange",
     "standard GP (shared)": "tab:brown",
     "NH GP": "tab:blue",
+    "NH GP, learned W": "tab:purple",
     "NH GP, adapted coordinates": "tab:green",
 }
 
@@ -122,6 +125,9 @@ def make_models(disk, kernel):
         ),
         "standard GP (shared)": NonholonomicGPRegressor(kernel, normalize_y=True),
         "NH GP": NonholonomicGPRegressor(kernel, constraint=disk.constraint, normalize_y=True),
+        "NH GP, learned W": NonholonomicGPRegressor(
+            kernel, constraint=disk.constraint, normalize_y=True, output_covariance="full"
+        ),
         "NH GP, adapted coordinates": AdaptedCoordinatesGPRegressor(
             kernel, basis=disk.basis, normalize_y=True
         ),
@@ -302,6 +308,15 @@ print(
 headline, headline_curves = compare(disk, periodic_kernel(), seeds, n_jobs=args.n_jobs)
 print("\nTable 2 (mean ± std over seeds; the paper's single run below):\n")
 print(table(headline))
+standard_planar = np.mean(
+    [run["mean planar error"] for run in headline["standard GP (per output)"]]
+)
+for model in ("NH GP", "NH GP, learned W", "NH GP, adapted coordinates"):
+    planar = np.mean([run["mean planar error"] for run in headline[model]])
+    print(
+        f"{model} / standard GP (per output), mean planar error: "
+        f"{planar / standard_planar:.2f} (the paper: 0.40)"
+    )
 
 # %%
 # What drives the planar error

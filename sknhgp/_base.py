@@ -381,9 +381,14 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self : object
             The fitted estimator.
         """
+        return self._all_or_nothing(self._fit, X, y)
+
+    def _all_or_nothing(self, step, *args):
+        """Set the attributes ``step(*args)`` returns, or on any exception leave
+        ``self`` exactly as it was."""
         previous = dict(self.__dict__)
         try:
-            fitted = self._fit(X, y)
+            fitted = step(*args)
         except BaseException:
             self.__dict__.clear()
             self.__dict__.update(previous)
@@ -394,9 +399,24 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
     def _fit(self, X, y):
         """Everything a fit sets, as a dict of attributes; ``self`` is not changed
         (but for validate_data's n_features_in_, restored by fit on failure)."""
+        X_train, y, data = self._training_data(X, y)
+        posterior, attributes = self._build(data, y.ndim == 1)
+        return {
+            "X_train_": X_train,
+            "y_train_": np.copy(y) if self.copy_X_train else y,
+            "n_outputs_": data.n_outputs,
+            "_posterior": posterior,
+            **attributes,
+        }
+
+    def _training_data(self, X, y, reset=True):
+        """(X_train, y, TrainingData) of validated X and y, not normalised.
+
+        ``reset=False`` (partial_fit) checks X against the features seen in fit.
+        """
         if y is not None:  # converted first, as validate_data's errors do not name y
             y = real_array(y, "y must be", ValueError)
-        X, y = self._validate_X(X, y)
+        X, y = self._validate_X(X, y, reset=reset)
         Y = np.array(y.reshape(y.shape[0], -1), dtype=np.float64, copy=True)
         n_samples = Y.shape[0]
         if self.n_targets is not None and Y.shape[1] != self.n_targets:
@@ -426,14 +446,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
             evaluate_prior_mean(self.prior_mean, X_train, Y.shape[1], y.ndim == 1),
             np.array(np.broadcast_to(alpha, (n_samples,))),
         )
-        posterior, attributes = self._build(data, y.ndim == 1)
-        return {
-            "X_train_": X_train,
-            "y_train_": np.copy(y) if self.copy_X_train else y,
-            "n_outputs_": Y.shape[1],
-            "_posterior": posterior,
-            **attributes,
-        }
+        return X_train, y, data
 
     def _build(self, data, one_dimensional):
         """Infer from ``data``: returns (posterior, dict of fitted attributes)."""
@@ -443,7 +456,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """Whether a callable or the inference itself needs numeric X."""
         return True
 
-    def _validate_X(self, X, y="no_validation") -> Any:
+    def _validate_X(self, X, y="no_validation", reset=True) -> Any:
         """X (and y, in fit) validated as scikit-learn does.
 
         X is a float64 matrix, unless nothing but the kernel reads it and the
@@ -454,7 +467,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         numeric = kernel.requires_vector_input or self._reads_X_as_numbers()
         options = {"dtype": np.float64} if numeric else {"dtype": None, "ensure_2d": False}
         fitting = not (isinstance(y, str) and y == "no_validation")
-        arguments = {"reset": fitting, **options}
+        arguments = {"reset": fitting and reset, **options}
         if fitting:
             arguments.update(y=y, multi_output=True, y_numeric=True)
         try:

@@ -39,11 +39,50 @@ def factor_gram(terms, noise):
         return KroneckerGram(_cholesky(G), basis.uniform_dim, basis.columns[: basis.uniform_dim])
     if len(terms) == 1 and basis.unmixed.kronecker:
         return RotatedKroneckerGram.factor(basis, K, noise)
+    return dense_gram(terms, noise)
+
+
+def dense_gram(terms, noise):
+    """:func:`factor_gram` as one Cholesky of the whole reduced Gram matrix, whatever the frames."""
+    basis, K = terms[0]
     G = basis.gram(K)
     for other, K_other in terms[1:]:
         G += other.gram(K_other)
     G[np.diag_indices_from(G)] += noise[basis.owner]
     return DenseGram(_cholesky(G))
+
+
+def appended_factor(L, cross, corner):
+    """The Cholesky factor of [[L L^T, cross], [cross^T, corner]], a new array.
+
+    It is [[L, 0], [B^T, L22]] with B = L^-1 cross and L22 L22^T = corner - B^T B
+    (the Schur complement): O(n^2 b) for b new rows, L is not changed.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        The Schur complement is not positive definite.
+    """
+    n, b = L.shape[0], corner.shape[0]
+    if n == 0:
+        return _cholesky(np.array(corner))
+    if b == 0:
+        return L
+    B = solve_triangular(L, cross, lower=True, check_finite=False)
+    schur = corner - B.T @ B
+    if not np.all(np.isfinite(schur)):
+        raise np.linalg.LinAlgError("the Schur complement of the new rows is not finite")
+    factor = np.zeros((n + b, n + b), order="F")  # Fortran, as LAPACK leaves L
+    factor[:n, :n] = L
+    factor[n:, :n] = B.T
+    factor[n:, n:] = _cholesky(schur)
+    return factor
+
+
+def _with_noise(corner, noise):
+    corner = np.array(corner, dtype=float)
+    corner[np.diag_indices_from(corner)] += noise
+    return corner
 
 
 def _cholesky(G):
@@ -153,6 +192,11 @@ class DenseGram:
         """None: with differing training frames the cross-covariance has no scalar form."""
         return None
 
+    def append(self, cross, corner, noise):
+        """The factor of G with new rows: ``cross`` their Gram blocks with the old
+        rows (R, R'), ``corner`` among themselves (R', R'), ``noise`` their noise (R',)."""
+        return type(self)(appended_factor(self.L, cross, _with_noise(corner, noise)))
+
 
 class KroneckerGram(DenseGram):
     """G = (K + S) (x) I_m with (K + S) = L L^T, every training point having frame U.
@@ -172,6 +216,17 @@ class KroneckerGram(DenseGram):
         super().__init__(L)
         self.copies = m
         self.frame = frame
+
+    def append(self, cross, corner, noise):
+        """:meth:`DenseGram.append` for the scalar blocks: ``cross`` k(X, X') (N, N'),
+        ``corner`` k(X', X') (N', N') without noise, ``noise`` of the new points (N',)."""
+        return KroneckerGram(
+            appended_factor(self.L, cross, _with_noise(corner, noise)), self.copies, self.frame
+        )
+
+    def dense(self):
+        """The same G as a :class:`DenseGram`: L (x) I_m is its (sample-major) factor."""
+        return DenseGram(np.asfortranarray(np.kron(self.L, np.eye(self.copies))))
 
     def expand(self, factor_inverse):
         """G^-1 = (K + S)^-1 (x) I_m from the inverse of the factored matrix."""
@@ -238,6 +293,18 @@ class RotatedKroneckerGram(DenseGram):
     @property
     def size(self):
         return self.factors[0].shape[0] * len(self.lam) if self.factors else 0
+
+    def append(self, cross, corner, noise):
+        """:meth:`KroneckerGram.append` direction by direction: lam_j K + S of each
+        distinct lam_j grows by its own block update."""
+        factors, by_value = [], {}
+        for value, F in zip(self.lam, self.factors):
+            if value not in by_value:
+                by_value[value] = appended_factor(
+                    F, value * cross, _with_noise(value * corner, noise)
+                )
+            factors.append(by_value[value])
+        return RotatedKroneckerGram(factors, self.Q, self.lam)
 
     def _rotated(self, R, func):
         """func(j, rows) on the rotated direction j of R (R, ...), rotated back if asked."""

@@ -43,6 +43,14 @@ def off_distribution_term(rank, noise, off_energy):
     return value, 0.5 * np.sum(energy / s2**2 - rank / s2)
 
 
+def log_likelihood(gram, alpha, z, basis, noise, off_energy):
+    """log N(z | 0, G) plus the off-distribution term, for the factored ``gram``
+    and alpha = G^-1 z; and the off-distribution term's d / d s^2."""
+    off_value, off_weight = off_distribution_term(basis.rank, noise, off_energy)
+    lml = -0.5 * z @ alpha - 0.5 * gram.logdet() - 0.5 * basis.n_reduced * LOG_2PI + off_value
+    return lml, off_weight
+
+
 @dataclass
 class ExactFit:
     """The factored reduced Gram matrix at one theta and what it gives."""
@@ -95,8 +103,7 @@ def exact_likelihood(
     basis = terms[0][0]
     gram = factor_gram(terms, noise)
     alpha = gram.solve(z)
-    off_value, off_weight = off_distribution_term(basis.rank, noise, off_energy)
-    lml = -0.5 * z @ alpha - 0.5 * gram.logdet() - 0.5 * basis.n_reduced * LOG_2PI + off_value
+    lml, off_weight = log_likelihood(gram, alpha, z, basis, noise, off_energy)
     gradient = inverse = None
     if kernel_terms is not None:
         # d lml = 1/2 tr((alpha alpha^T - G^{-1}) dG) + the off-distribution term

@@ -7,15 +7,21 @@ metric (see _constants), and the exact posterior (see _posterior).
 """
 
 from functools import partial
+from numbers import Integral
+from typing import Any
 
 import numpy as np
+from sklearn.gaussian_process.kernels import Kernel
 
 from ._base import BaseProjectedGP, Model
 from ._constants import constant_gradient, geometry_derivatives
 from ._kernel_gradient import contract
 from ._likelihood import exact_likelihood
 from ._noise import signal_kernel, white_noise
+from ._online import partial_fit_attributes
 from ._posterior import ExactPosterior
+from ._sklearn_compat import Interval, _fit_context
+from ._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 
 
 class ExactModel(Model):
@@ -226,6 +232,12 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     verbose : int, default=0
         1 prints the result of each optimiser run (its log marginal
         likelihood, evaluations and time); 2 also every evaluation.
+    refit_every : int, default=None
+        In :meth:`partial_fit`, re-optimise the hyperparameters (from their
+        current values, on all the samples so far) once this many samples
+        have been added since the last optimisation; ``None`` keeps the
+        hyperparameters of the first fit and only updates the factorisation.
+        Ignored with ``optimizer=None``.
 
     Attributes
     ----------
@@ -303,5 +315,94 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     True
     """
 
+    _parameter_constraints: dict = {
+        **BaseProjectedGP._parameter_constraints,
+        "refit_every": [Interval(Integral, 1, None, closed="left"), None],
+    }
+
+    def __init__(
+        self,
+        kernel: Kernel | None = None,
+        *,
+        constraint: Constraint | None = None,
+        metric: Field | None = None,
+        prior_mean: Field | None = None,
+        alpha: float | ArrayLike = 1e-10,
+        optimizer: Optimizer = "fmin_l_bfgs_b",
+        n_restarts_optimizer: int = 0,
+        normalize_y: bool = False,
+        copy_X_train: bool = True,
+        n_targets: int | None = None,
+        random_state: RandomState = None,
+        verbose: int = 0,
+        output_covariance: Any = "shared",
+        refit_every: int | None = None,
+    ) -> None:
+        super().__init__(
+            kernel,
+            constraint=constraint,
+            metric=metric,
+            prior_mean=prior_mean,
+            alpha=alpha,
+            optimizer=optimizer,
+            n_restarts_optimizer=n_restarts_optimizer,
+            normalize_y=normalize_y,
+            copy_X_train=copy_X_train,
+            n_targets=n_targets,
+            random_state=random_state,
+            verbose=verbose,
+            output_covariance=output_covariance,
+        )
+        self.refit_every = refit_every
+
     def _make_model(self, data, parameters):
         return ExactModel(data, parameters)
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def partial_fit(self, X: ArrayLike, y: ArrayLike) -> "NonholonomicGPRegressor":
+        """Add samples to the model, updating it rather than refitting.
+
+        The first call (on an unfitted estimator) is :meth:`fit`. Later calls
+        add the samples at the current hyperparameters: the factor of the
+        reduced Gram matrix grows by a block Cholesky update, O(R^2 b) for b
+        new reduced rows where a refit costs O(R^3), and the result is the
+        posterior that :meth:`fit` with ``optimizer=None`` and the same
+        hyperparameters gives on all the samples, to rounding. With
+        ``refit_every`` the hyperparameters are re-optimised every so many
+        samples. With ``normalize_y`` the normalisation (offset and scale) is
+        the one of the first fit, kept: later samples are centred and scaled
+        as the first batch was.
+
+        Like :meth:`fit` the call is all-or-nothing: if it raises (bad input,
+        a Gram matrix that is no longer positive definite) the estimator is
+        left exactly as it was.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            New configurations, of the fitted number of features.
+        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
+            Their observations, of the fitted shape.
+
+        Returns
+        -------
+        self : object
+            The updated estimator.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+        >>> from sknhgp import NonholonomicGPRegressor
+        >>> rng = np.random.default_rng(0)
+        >>> X = rng.uniform(-2, 2, size=(40, 1))
+        >>> y = np.sin(X[:, 0]) + 0.1 * rng.normal(size=40)
+        >>> gp = NonholonomicGPRegressor(RBF() + WhiteKernel(1e-2), optimizer=None)
+        >>> gp = gp.partial_fit(X[:30], y[:30]).partial_fit(X[30:], y[30:])
+        >>> refit = NonholonomicGPRegressor(RBF() + WhiteKernel(1e-2), optimizer=None).fit(X, y)
+        >>> bool(np.allclose(gp.predict(X), refit.predict(X), rtol=1e-10, atol=0))
+        True
+        """
+        if "_posterior" not in self.__dict__:
+            return self._all_or_nothing(self._fit, X, y)
+        return self._all_or_nothing(partial_fit_attributes, self, X, y)

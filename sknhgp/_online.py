@@ -1,0 +1,151 @@
+"""Online learning of the exact GP: new samples at the current hyperparameters.
+
+The reduced Gram matrix of the old and the new samples is
+[[G11, G12], [G21, G22]]; with G11 = L L^T already factored, its factor is
+[[L, 0], [B^T, L22]] with B = L^-1 G12 and L22 = chol(G22 - B^T B) (see
+:func:`~sknhgp._gram.appended_factor`): O(R^2 b) for b new rows, where a
+refit costs O(R^3). Every structure of G grows so: the dense factor, the
+N x N factor of K + S when G = (K + S) (x) I_m, and each direction's factor
+of a learned output covariance with one frame everywhere. Only what is linear
+in N (the frames, the reduced targets, alpha = G^-1 z) is recomputed.
+
+The targets' normalisation is the one of the first fit, kept: the new
+samples are centred and scaled as the first batch was.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+
+from ._base import check_off_distribution, factor_error, off_distribution_statistic
+from ._gram import KroneckerGram, RotatedKroneckerGram, dense_gram
+from ._likelihood import log_likelihood, unexplained
+from ._noise import _contains_white, signal_kernel, white_noise
+from ._posterior import ExactPosterior, _cross
+
+
+def batch_data(estimator, X, y):
+    """(X, y, TrainingData) of a new batch in the normalisation of the fitted model."""
+    X, y, raw = estimator._training_data(X, y, reset=False)
+    fitted = estimator._model.data
+    if raw.n_outputs != fitted.n_outputs or (y.ndim == 1) != (estimator.y_train_.ndim == 1):
+        raise ValueError(
+            f"y has {raw.n_outputs} output(s) of shape {y.shape[1:]}, but the model was "
+            f"fitted on y of shape {estimator.y_train_.shape[1:]}: give partial_fit "
+            "targets of the fitted shape."
+        )
+    return X, y, replace(raw, offset=fitted.offset, scale=fitted.scale)
+
+
+def joined(data, batch):
+    """The samples of ``data`` followed by those of ``batch``, in ``data``'s normalisation."""
+    return replace(
+        data,
+        **{
+            name: np.concatenate([getattr(data, name), getattr(batch, name)])
+            for name in ("X", "Y", "mu", "noise_floor")
+        },
+    )
+
+
+def grown_gram(latent, X_new, new_basis, all_basis, noise_new, noise_old):
+    """The factored Gram matrix of ``latent``'s samples followed by the new ones.
+
+    ``new_basis`` are the new samples' frames, ``all_basis`` those of every
+    sample; ``noise_*`` the noise variance of every sample (N,).
+    """
+    gram, X_old = latent.gram, latent.support
+    scalar = isinstance(gram, KroneckerGram | RotatedKroneckerGram)
+    if scalar and all_basis.kronecker:  # one frame still: the N x N factors grow
+        kernel = latent.kernel
+        cross = _cross(kernel, X_old, X_new)
+        corner = signal_kernel(kernel, X_new)[0]
+        return _checked(gram.append(cross, corner, noise_new), cross, corner)
+    if isinstance(gram, KroneckerGram):  # the new frames differ: exactly L (x) I_m
+        gram = gram.dense()
+    elif isinstance(gram, RotatedKroneckerGram):  # no dense factor to read off: once, refactor
+        terms = [
+            (latent.basis.mixed(L), signal_kernel(kernel, X_old)[0]) for kernel, L in latent.terms
+        ]
+        gram = dense_gram(terms, noise_old)
+    cross = latent.prior_gram(X_old, latent.basis, X_new, new_basis)
+    corner = latent.prior_gram(X_new, new_basis, X_new, new_basis)
+    return _checked(gram.append(cross, corner, noise_new[new_basis.owner]), cross, corner)
+
+
+def _checked(gram, *blocks):
+    if not all(np.all(np.isfinite(block)) for block in blocks):
+        raise np.linalg.LinAlgError("the kernel matrix has NaN or inf entries")
+    return gram
+
+
+def added_samples(estimator, batch, data, one_dimensional):
+    """The attributes of ``estimator`` (fitted, exact) with the samples of ``batch``
+    added at its hyperparameters (``data``: all the samples); ``estimator`` is not changed."""
+    model, posterior = estimator._model, estimator._posterior
+    latent = posterior.latent
+    constraint, metric = estimator.constraint_, estimator.metric_
+    white = white_noise(estimator.kernel_)[0]
+    new = batch.in_frames(constraint, metric)
+    if not _contains_white(estimator.kernel_):
+        bad = unexplained(new.basis, batch.noise_floor, new.off_energy, new.energy)
+        if np.any(bad):
+            raise ValueError(
+                f"{np.count_nonzero(bad)} of {bad.size} new samples have a part of y outside "
+                "D_q, which only noise can explain, but alpha=0 and the kernel has no "
+                "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
+            )
+    training = data.in_frames(constraint, metric)
+    noise = white + data.noise_floor
+    n_old = model.data.X.shape[0]
+    gram = grown_gram(latent, batch.X, new.basis, training.basis, noise[n_old:], noise[:n_old])
+    z = training.targets
+    alpha = gram.solve(z)
+    lml, _ = log_likelihood(gram, alpha, z, training.basis, noise, training.off_energy)
+    grown = ExactPosterior(latent.terms, data.X, training.basis, gram, alpha)
+    if not np.isfinite(lml) or not all(np.all(np.isfinite(w)) for w in grown.weights):
+        raise np.linalg.LinAlgError("the updated posterior is not finite")
+    statistic = off_distribution_statistic(training.basis.rank, training.off_energy, noise)
+    check_off_distribution(*statistic, _contains_white(estimator.kernel_))
+    if constraint is None:  # scikit-learn's layout: one column per output
+        alpha = alpha.reshape(data.Y.shape)
+        if one_dimensional:
+            alpha = alpha[:, 0]
+    return {
+        "_posterior": replace(posterior, latent=grown),
+        "_model": type(model)(data, model.parameters),
+        "log_marginal_likelihood_value_": np.float64(lml),
+        "L_": gram.L,
+        "alpha_": alpha,
+    }
+
+
+def refitted(estimator, data):
+    """The attributes of a fit of ``data`` from the current hyperparameters
+    (normalisation kept)."""
+    packing = estimator._packing
+    model = type(estimator._model)(data, packing)
+    one_dimensional = estimator.y_train_.ndim == 1
+    posterior, attributes = estimator._infer(model, data, packing, one_dimensional)
+    return {"_posterior": posterior, **attributes}
+
+
+def partial_fit_attributes(estimator, X, y):
+    """Everything :meth:`NonholonomicGPRegressor.partial_fit` sets, as a dict."""
+    X, y, batch = batch_data(estimator, X, y)
+    data = joined(estimator._model.data, batch)
+    added = estimator.__dict__.get("_added_since_optimised", 0) + len(y)
+    every = estimator.refit_every
+    if every is not None and added >= every and estimator.optimizer is not None:
+        attributes, added = refitted(estimator, data), 0
+    else:
+        try:
+            attributes = added_samples(estimator, batch, data, y.ndim == 1)
+        except np.linalg.LinAlgError as exc:
+            raise np.linalg.LinAlgError(factor_error(estimator, estimator.kernel_)) from exc
+    return {
+        **attributes,
+        "X_train_": data.X,
+        "y_train_": np.concatenate([estimator.y_train_, y]),
+        "_added_since_optimised": added,
+    }

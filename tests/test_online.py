@@ -1,0 +1,362 @@
+"""partial_fit of the exact GP: a block Cholesky update equals a fit on all the data.
+
+The reference is ``fit`` on every sample at the same hyperparameters
+(``optimizer=None``); the update never refactors. Both are backward stable
+Cholesky factorisations of the same matrix, whose condition number is below
+~1e4 here (noise variance 1e-2 against a unit signal), so the mean, std and
+log marginal likelihood agree to far better than the 1e-10 relative asked.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import RBF, DotProduct, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+
+from _reference import (
+    AffineConstraint,
+    MetricField,
+    Nominal,
+    SmoothConstraint,
+    constant_constraint,
+    split,
+    unicycle_constraint,
+)
+from sknhgp import NonholonomicGPRegressor
+from sknhgp._gram import DenseGram, KroneckerGram, RotatedKroneckerGram
+from sknhgp._training import TrainingData
+
+EQUAL = 1e-10  # relative, max-norm: the brief's agreement with a fit on all the data
+BATCHES = (0, 9, 13, 20)  # the first fit and two updates
+
+
+def _relative(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+
+
+def _unicycle_kernel():
+    return C(1.0) * RBF([1.0, 1.0, 1.0]) + WhiteKernel(1e-2)
+
+
+# name: (estimator parameters, n_features, n_outputs, structure of the fitted Gram)
+CASES = {
+    "unconstrained-1d": (dict(kernel=RBF() + WhiteKernel(1e-2)), 1, None, KroneckerGram),
+    "unconstrained": (dict(kernel=RBF() + WhiteKernel(1e-2)), 2, 3, KroneckerGram),
+    "constant-A": (
+        dict(kernel=RBF() + WhiteKernel(1e-2), constraint=constant_constraint),
+        2,
+        4,
+        KroneckerGram,
+    ),
+    "unicycle": (
+        dict(kernel=_unicycle_kernel(), constraint=unicycle_constraint),
+        3,
+        3,
+        DenseGram,
+    ),
+    "rank-changes": (
+        dict(
+            kernel=RBF() + WhiteKernel(1e-2),
+            constraint=SmoothConstraint(3, 2, 4, 2, 2, drop=True),
+        ),
+        2,
+        4,
+        DenseGram,
+    ),
+    "affine-metric-prior-mean": (
+        dict(
+            kernel=RBF() + WhiteKernel(1e-2),
+            constraint=AffineConstraint(SmoothConstraint(4, 2, 3, 1, 1), 3),
+            metric=MetricField(5, 2, 3),
+            prior_mean=Nominal(3),
+        ),
+        2,
+        3,
+        DenseGram,
+    ),
+    "learned-W": (
+        dict(kernel=RBF() + WhiteKernel(1e-2), output_covariance="full"),
+        2,
+        3,
+        RotatedKroneckerGram,
+    ),
+    "learned-W-constant-A": (
+        dict(
+            kernel=RBF() + WhiteKernel(1e-2),
+            constraint=constant_constraint,
+            output_covariance="full",
+        ),
+        2,
+        4,
+        RotatedKroneckerGram,
+    ),
+    "learned-W-unicycle": (
+        dict(
+            kernel=_unicycle_kernel(),
+            constraint=unicycle_constraint,
+            output_covariance="full",
+        ),
+        3,
+        3,
+        DenseGram,
+    ),
+    "lmc-unicycle": (
+        dict(
+            kernel=_unicycle_kernel(),
+            constraint=unicycle_constraint,
+            output_covariance=["full", "diagonal"],
+        ),
+        3,
+        3,
+        DenseGram,
+    ),
+}
+
+
+def _data(n_features, n_outputs, n_samples=BATCHES[-1], seed=0, constraint=None):
+    """Smooth targets plus noise of std 0.1, admissible for ``constraint`` but for the noise."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-2, 2, size=(n_samples, n_features))
+    shape = (n_samples,) if n_outputs is None else (n_samples, n_outputs)
+    y = np.sin(X.sum(axis=1, keepdims=n_outputs is not None) + np.arange(n_outputs or 1)) + 0.5
+    if constraint is not None:
+        A, b = split(constraint(X))
+        A_plus = np.linalg.pinv(A)
+        y = y - np.einsum("ink,ikm,im->in", A_plus, A, y) + np.einsum("ink,ik->in", A_plus, b)
+    return X, y.reshape(shape) + 0.1 * rng.normal(size=shape)
+
+
+def _in_batches(gp, X, y):
+    for start, stop in zip(BATCHES[:-1], BATCHES[1:]):
+        gp.partial_fit(X[start:stop], y[start:stop])
+    return gp
+
+
+def _fixed(gp):
+    """The fitted hyperparameters, held fixed: kernel_ and each term's W."""
+    params = {"kernel": gp.kernel_, "optimizer": None}
+    if gp.get_params()["output_covariance"] != "shared":
+        W = gp.output_covariance_
+        params["output_covariance"] = [W] if W.ndim == 2 else list(W)
+        kernels = gp.kernels_
+        if len(kernels) > 1:
+            pytest.skip("an LMC's kernels are not all settable")  # see the LMC test below
+    return params
+
+
+def _assert_same_model(online, refit, X_test):
+    mean, std = online.predict(X_test, return_std=True)
+    mean_ref, std_ref = refit.predict(X_test, return_std=True)
+    assert _relative(mean, mean_ref) < EQUAL
+    assert _relative(std, std_ref) < EQUAL
+    lml, lml_ref = online.log_marginal_likelihood_value_, refit.log_marginal_likelihood_value_
+    assert abs(lml - lml_ref) < EQUAL * abs(lml_ref)
+
+    # the model of log_marginal_likelihood(theta) has every sample too
+    def at_fitted(gp):  # the kernels' and W's parameters
+        return gp.log_marginal_likelihood(gp._packing.vector()[: gp._packing.n_kernel])
+
+    assert abs(at_fitted(online) - at_fitted(refit)) < EQUAL * abs(lml_ref)
+    np.testing.assert_array_equal(online.X_train_, refit.X_train_)
+    np.testing.assert_array_equal(online.y_train_, refit.y_train_)
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_partial_fit_in_batches_equals_fit_at_fixed_hyperparameters(name):
+    params, d, n, structure = CASES[name]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    online = _in_batches(NonholonomicGPRegressor(**params, optimizer=None), X, y)
+    refit = NonholonomicGPRegressor(**params, optimizer=None).fit(X, y)
+    assert isinstance(online._posterior.latent.gram, structure)
+    assert isinstance(refit._posterior.latent.gram, structure)
+    _assert_same_model(online, refit, _data(d, n, 7, seed=1)[0])
+    if structure is not RotatedKroneckerGram:
+        assert online.L_.shape == refit.L_.shape
+        np.testing.assert_allclose(online.alpha_, refit.alpha_, rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["unicycle", "learned-W", "unconstrained"])
+def test_partial_fit_after_an_optimised_first_fit_keeps_its_hyperparameters(name):
+    params, d, n, _ = CASES[name]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    online = NonholonomicGPRegressor(**params).partial_fit(X[:12], y[:12])
+    first = NonholonomicGPRegressor(**params).fit(X[:12], y[:12])
+    np.testing.assert_array_equal(online.kernel_.theta, first.kernel_.theta)  # first call is fit
+    online.partial_fit(X[12:], y[12:])
+    np.testing.assert_array_equal(online.kernel_.theta, first.kernel_.theta)
+    refit = NonholonomicGPRegressor(**{**params, **_fixed(first)}).fit(X, y)
+    _assert_same_model(online, refit, _data(d, n, 7, seed=1)[0])
+
+
+def test_partial_fit_of_an_lmc_equals_fit_with_its_terms_fixed():
+    params, d, n, _ = CASES["lmc-unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    online = _in_batches(NonholonomicGPRegressor(**params, optimizer=None), X, y)
+    refit = NonholonomicGPRegressor(**params, optimizer=None).fit(X, y)
+    _assert_same_model(online, refit, _data(d, n, 7, seed=1)[0])
+
+
+def _fixed_normalisation(offset, scale):
+    """TrainingData.normalised replaced by one that returns the given normalisation."""
+    return lambda data, constraint, metric: replace(data, offset=offset, scale=scale)
+
+
+@pytest.mark.parametrize("name", ["unconstrained-1d", "unconstrained", "unicycle", "learned-W"])
+def test_normalisation_is_that_of_the_first_fit(name, monkeypatch):
+    params, d, n, _ = CASES[name]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    online = _in_batches(NonholonomicGPRegressor(**params, optimizer=None, normalize_y=True), X, y)
+    first = NonholonomicGPRegressor(**params, optimizer=None, normalize_y=True)
+    first.fit(X[: BATCHES[1]], y[: BATCHES[1]])
+    np.testing.assert_array_equal(online._y_train_mean, first._y_train_mean)
+    np.testing.assert_array_equal(online._y_train_std, first._y_train_std)
+    # a fit on all the data whose normalisation is the first batch's: the same model
+    data = first._model.data
+    monkeypatch.setattr(TrainingData, "normalised", _fixed_normalisation(data.offset, data.scale))
+    refit = NonholonomicGPRegressor(**params, optimizer=None, normalize_y=True).fit(X, y)
+    _assert_same_model(online, refit, _data(d, n, 7, seed=1)[0])
+    # and not the model of a normalisation refitted on all the data
+    monkeypatch.undo()
+    renormalised = NonholonomicGPRegressor(**params, optimizer=None, normalize_y=True).fit(X, y)
+    assert _relative(online.predict(X), renormalised.predict(X)) > 1e-6
+
+
+def test_refit_every_reoptimises_from_the_current_hyperparameters():
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, 30, constraint=params.get("constraint"))
+    gp = NonholonomicGPRegressor(**params, refit_every=10).partial_fit(X[:12], y[:12])
+    theta_first = gp.kernel_.theta.copy()
+    gp.partial_fit(X[12:18], y[12:18])  # 6 added: kept
+    np.testing.assert_array_equal(gp.kernel_.theta, theta_first)
+    gp.partial_fit(X[18:22], y[18:22])  # 10 added: re-optimised on all 22
+    first = NonholonomicGPRegressor(**params).fit(X[:12], y[:12])
+    warm = NonholonomicGPRegressor(**{**params, "kernel": first.kernel_}).fit(X[:22], y[:22])
+    assert not np.allclose(gp.kernel_.theta, theta_first)
+    np.testing.assert_allclose(gp.kernel_.theta, warm.kernel_.theta, rtol=0, atol=1e-8)
+    _assert_same_model(gp, warm, X[22:])
+    gp.partial_fit(X[22:30], y[22:30])  # 8 more: kept again
+    np.testing.assert_array_equal(gp.kernel_.theta, warm.kernel_.theta)
+
+
+def _snapshot(gp, X_test):
+    return dict(gp.__dict__), gp.predict(X_test, return_std=True), gp.L_.copy()
+
+
+def _assert_unchanged(gp, snapshot, X_test):
+    state, (mean, std), L = snapshot
+    assert gp.__dict__.keys() == state.keys()
+    assert all(gp.__dict__[key] is value for key, value in state.items())
+    np.testing.assert_array_equal(gp.L_, L)
+    new_mean, new_std = gp.predict(X_test, return_std=True)
+    np.testing.assert_array_equal(new_mean, mean)
+    np.testing.assert_array_equal(new_std, std)
+
+
+class InterruptedPriorMean:
+    """A zero prior mean that raises KeyboardInterrupt at a point with q_0 = 42."""
+
+    def __call__(self, X):
+        if np.any(X[:, 0] == 42.0):
+            raise KeyboardInterrupt
+        return np.zeros((X.shape[0], 3))
+
+
+@pytest.mark.parametrize(
+    "bad, error, match",
+    [
+        (lambda X, y: (X[:, :2], y), ValueError, "features"),
+        (lambda X, y: (X, y[:, :2]), ValueError, "output"),
+        (lambda X, y: (X, np.where(X > 0, np.nan, y)), ValueError, "NaN"),
+        (lambda X, y: (X[:3], y[:4]), ValueError, "inconsistent"),
+    ],
+    ids=["features", "outputs", "nan", "lengths"],
+)
+def test_a_rejected_batch_leaves_the_model_as_it_was(bad, error, match):
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    gp = NonholonomicGPRegressor(**params, optimizer=None).partial_fit(X[:12], y[:12])
+    snapshot = _snapshot(gp, X)
+    with pytest.raises(error, match=match):
+        gp.partial_fit(*bad(X[12:], y[12:]))
+    _assert_unchanged(gp, snapshot, X)
+
+
+def test_an_interrupt_in_a_callable_leaves_the_model_as_it_was():
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    gp = NonholonomicGPRegressor(**params, optimizer=None, prior_mean=InterruptedPriorMean())
+    gp.partial_fit(X[:12], y[:12])
+    snapshot = _snapshot(gp, X)
+    X_bad = X[12:].copy()
+    X_bad[-1, 0] = 42.0
+    with pytest.raises(KeyboardInterrupt):
+        gp.partial_fit(X_bad, y[12:])
+    _assert_unchanged(gp, snapshot, X)
+
+
+@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")  # theta = log(sigma_0 = 0)
+def test_a_gram_that_is_no_longer_positive_definite_leaves_the_model_as_it_was():
+    # k(x, x') = x x' has rank one: the Schur complement of x = 2 after x = 1 is 4 - 2 * 2 = 0
+    gp = NonholonomicGPRegressor(DotProduct(sigma_0=0.0), alpha=0.0, optimizer=None)
+    gp.partial_fit([[1.0]], [1.0])
+    snapshot = _snapshot(gp, np.array([[0.5]]))
+    with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
+        gp.partial_fit([[2.0]], [2.0])
+    _assert_unchanged(gp, snapshot, np.array([[0.5]]))
+
+
+def test_partial_fit_checks_feature_names():
+    pandas = pytest.importorskip("pandas")
+    X, y = _data(2, 3)
+    frame = pandas.DataFrame(X, columns=["a", "b"])
+    gp = NonholonomicGPRegressor(RBF() + WhiteKernel(1e-2), optimizer=None)
+    gp.partial_fit(frame[:10], y[:10]).partial_fit(frame[10:], y[10:])
+    np.testing.assert_array_equal(gp.feature_names_in_, ["a", "b"])
+    with pytest.raises(ValueError, match="feature names"):
+        gp.partial_fit(frame.rename(columns={"a": "c"}), y)
+
+
+def test_partial_fit_returns_self_and_validates_refit_every():
+    X, y = _data(1, None)
+    gp = NonholonomicGPRegressor(RBF() + WhiteKernel(1e-2), optimizer=None)
+    assert gp.partial_fit(X[:5], y[:5]) is gp
+    assert gp.partial_fit(X[5:], y[5:]) is gp
+    with pytest.raises(ValueError, match="refit_every"):
+        clone(gp).set_params(refit_every=0).partial_fit(X, y)
+
+
+def test_partial_fit_continues_a_model_fitted_with_fit():
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    fitted = NonholonomicGPRegressor(**params, optimizer=None).fit(X[:12], y[:12])
+    fitted.partial_fit(X[12:], y[12:])
+    refit = NonholonomicGPRegressor(**params, optimizer=None).fit(X, y)
+    _assert_same_model(fitted, refit, X)
+
+
+def test_a_kronecker_model_whose_new_frames_differ_becomes_dense():
+    # A(q) = [sin phi, -cos phi, 0] is the same at one point; a second point turns it
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    online = NonholonomicGPRegressor(**params, optimizer=None).partial_fit(X[:1], y[:1])
+    assert isinstance(online._posterior.latent.gram, KroneckerGram)
+    online.partial_fit(X[1:], y[1:])
+    assert isinstance(online._posterior.latent.gram, DenseGram)
+    _assert_same_model(online, NonholonomicGPRegressor(**params, optimizer=None).fit(X, y), X)
+
+
+def test_a_rotated_kronecker_model_whose_new_frames_differ_becomes_dense():
+    params = dict(_fixed_unicycle_w(), constraint=unicycle_constraint, optimizer=None)
+    X, y = _data(3, 3, constraint=unicycle_constraint)
+    online = NonholonomicGPRegressor(**params).partial_fit(X[:1], y[:1])
+    assert isinstance(online._posterior.latent.gram, RotatedKroneckerGram)
+    online.partial_fit(X[1:], y[1:])
+    assert isinstance(online._posterior.latent.gram, DenseGram)
+    _assert_same_model(online, NonholonomicGPRegressor(**params).fit(X, y), X)
+
+
+def _fixed_unicycle_w():
+    W = np.array([[1.0, 0.3, 0.0], [0.3, 0.8, 0.1], [0.0, 0.1, 0.5]])
+    return dict(kernel=_unicycle_kernel(), output_covariance=W)

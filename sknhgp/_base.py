@@ -185,9 +185,11 @@ class Model:
     """The objective of ``data`` as a function of the packed ``parameters``; the
     targets' frames at the initial constants (all of them without constants)."""
 
-    def __init__(self, data, parameters):
+    def __init__(self, data, parameters, training=None):
         self.data, self.parameters = data, parameters
-        self.training = data.in_frames(parameters.constraint, parameters.metric)
+        if training is None:  # else given: the targets in the frames of the initial constants
+            training = data.in_frames(parameters.constraint, parameters.metric)
+        self.training = training
 
     def n_unexplained(self):
         """(How many samples have a part of y outside D_q that only noise explains,

@@ -18,6 +18,8 @@ in sample-major order (the m_i coordinates of point i are adjacent).
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, lapack, solve_triangular
 
+from ._factor import GrownFactor
+
 
 def factor_gram(terms, noise):
     """Factor G = sum_r gram_r(K_r) + diag(s^2) for the terms (frames, signal
@@ -52,31 +54,63 @@ def dense_gram(terms, noise):
     return DenseGram(_cholesky(G))
 
 
-def appended_factor(L, cross, corner):
-    """The Cholesky factor of [[L L^T, cross], [cross^T, corner]], a new array.
+def appended_factor(L, cross, corner, solution, rhs):
+    """The Cholesky factor of [[L L^T, cross], [cross^T, corner]] (L is not
+    changed), and the solution of the grown system from ``solution`` (of the
+    rows so far) and the new right-hand sides ``rhs``.
 
-    It is [[L, 0], [B^T, L22]] with B = L^-1 cross and L22 L22^T = corner - B^T B
-    (the Schur complement): O(n^2 b) for b new rows, L is not changed.
+    The factor is [[L, 0], [B^T, L22]] with B = L^-1 cross and L22 L22^T =
+    corner - B^T B (the Schur complement): O(n^2 b) for b new rows, kept as a
+    :class:`~sknhgp._factor.GrownFactor` so that L is not copied (see
+    :meth:`~sknhgp._factor.GrownFactor.append` for the solution).
 
     Raises
     ------
     numpy.linalg.LinAlgError
         The Schur complement is not positive definite.
     """
-    n, b = L.shape[0], corner.shape[0]
-    if n == 0:
-        return _cholesky(np.array(corner))
-    if b == 0:
-        return L
-    B = solve_triangular(L, cross, lower=True, check_finite=False)
-    schur = corner - B.T @ B
-    if not np.all(np.isfinite(schur)):
-        raise np.linalg.LinAlgError("the Schur complement of the new rows is not finite")
-    factor = np.zeros((n + b, n + b), order="F")  # Fortran, as LAPACK leaves L
-    factor[:n, :n] = L
-    factor[n:, :n] = B.T
-    factor[n:, n:] = _cholesky(schur)
-    return factor
+    if L.shape[0] == 0:
+        L = _cholesky(np.array(corner))
+        return L, cho_solve((L, True), rhs, check_finite=False)
+    if corner.shape[0] == 0:
+        return L, solution
+    grown = L if isinstance(L, GrownFactor) else GrownFactor(L)
+    return grown.append(cross, corner, _cholesky, solution, rhs)
+
+
+def dense_factor(L):
+    """A factor as one lower triangular array (a :class:`GrownFactor` assembled)."""
+    return L.dense() if isinstance(L, GrownFactor) else L
+
+
+def _lower_solve(L, B):
+    """L^-1 B."""
+    if isinstance(L, GrownFactor):
+        return L.whiten(B)
+    return solve_triangular(L, B, lower=True, check_finite=False)
+
+
+def _factor_solve(L, B):
+    """(L L^T)^-1 B."""
+    if isinstance(L, GrownFactor):
+        return L.unwhiten(L.whiten(B))
+    return cho_solve((L, True), B, check_finite=False)
+
+
+def _log_diagonal(L):
+    """sum log diag L."""
+    diagonal = L.diagonal() if isinstance(L, GrownFactor) else np.diag(L)
+    return np.log(diagonal).sum()
+
+
+def _inverse_of_factor(L, consume):
+    """(L L^T)^-1, its lower triangle (LAPACK's dpotri), in L's memory if ``consume``."""
+    if isinstance(L, GrownFactor):
+        L, consume = L.dense(), False
+    inverse, info = lapack.dpotri(L, lower=True, overwrite_c=consume)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
+    return inverse
 
 
 def _with_noise(corner, noise):
@@ -120,15 +154,15 @@ class DenseGram:
 
     def whiten(self, R):
         """L^-1 R for reduced vectors R of shape (R, ...)."""
-        return self._apply(lambda B: solve_triangular(self.L, B, lower=True, check_finite=False), R)
+        return self._apply(lambda B: _lower_solve(self.L, B), R)
 
     def solve(self, R):
         """G^-1 R for reduced vectors R of shape (R, ...)."""
-        return self._apply(lambda B: cho_solve((self.L, True), B, check_finite=False), R)
+        return self._apply(lambda B: _factor_solve(self.L, B), R)
 
     def logdet(self):
         """log det G."""
-        return 2.0 * self.copies * np.log(np.diag(self.L)).sum()
+        return 2.0 * self.copies * _log_diagonal(self.L)
 
     def factor_inverse(self, consume=False, full=True):
         """The inverse of the matrix L factors: G^-1, or (K + S)^-1 when Kronecker.
@@ -139,11 +173,11 @@ class DenseGram:
         """
         if self.L.shape[0] == 0:
             return np.zeros((0, 0))
-        inverse, info = lapack.dpotri(self.L, lower=True, overwrite_c=consume)
-        if consume:
-            self.L = None
-        if info != 0:
-            raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
+        try:
+            inverse = _inverse_of_factor(self.L, consume)
+        finally:
+            if consume:
+                self.L = None
         return _symmetric_from_lower(inverse) if full else inverse
 
     def expand(self, factor_inverse):
@@ -192,10 +226,12 @@ class DenseGram:
         """None: with differing training frames the cross-covariance has no scalar form."""
         return None
 
-    def append(self, cross, corner, noise):
-        """The factor of G with new rows: ``cross`` their Gram blocks with the old
-        rows (R, R'), ``corner`` among themselves (R', R'), ``noise`` their noise (R',)."""
-        return type(self)(appended_factor(self.L, cross, _with_noise(corner, noise)))
+    def append(self, cross, corner, noise, alpha, z):
+        """G with new rows, factored, and G^-1 [z_old; z] from ``alpha`` = G^-1 z_old:
+        ``cross`` their Gram blocks with the old rows (R, R'), ``corner`` among
+        themselves (R', R'), ``noise`` their noise (R',), ``z`` their targets (R',)."""
+        L, solution = appended_factor(self.L, cross, _with_noise(corner, noise), alpha, z)
+        return DenseGram(L), solution
 
 
 class KroneckerGram(DenseGram):
@@ -217,16 +253,19 @@ class KroneckerGram(DenseGram):
         self.copies = m
         self.frame = frame
 
-    def append(self, cross, corner, noise):
+    def append(self, cross, corner, noise, alpha, z):
         """:meth:`DenseGram.append` for the scalar blocks: ``cross`` k(X, X') (N, N'),
-        ``corner`` k(X', X') (N', N') without noise, ``noise`` of the new points (N',)."""
-        return KroneckerGram(
-            appended_factor(self.L, cross, _with_noise(corner, noise)), self.copies, self.frame
+        ``corner`` k(X', X') (N', N') without noise, ``noise`` of the new points (N',);
+        the m reduced outputs are the columns of one solve."""
+        m = self.copies
+        L, solution = appended_factor(
+            self.L, cross, _with_noise(corner, noise), alpha.reshape(-1, m), z.reshape(-1, m)
         )
+        return KroneckerGram(L, m, self.frame), solution.reshape(-1)
 
     def dense(self):
         """The same G as a :class:`DenseGram`: L (x) I_m is its (sample-major) factor."""
-        return DenseGram(np.asfortranarray(np.kron(self.L, np.eye(self.copies))))
+        return DenseGram(np.asfortranarray(np.kron(dense_factor(self.L), np.eye(self.copies))))
 
     def expand(self, factor_inverse):
         """G^-1 = (K + S)^-1 (x) I_m from the inverse of the factored matrix."""
@@ -294,17 +333,27 @@ class RotatedKroneckerGram(DenseGram):
     def size(self):
         return self.factors[0].shape[0] * len(self.lam) if self.factors else 0
 
-    def append(self, cross, corner, noise):
+    def append(self, cross, corner, noise, alpha, z):
         """:meth:`KroneckerGram.append` direction by direction: lam_j K + S of each
-        distinct lam_j grows by its own block update."""
-        factors, by_value = [], {}
+        distinct lam_j grows by its own block update, its directions' columns of
+        the rotated alpha and z solved together."""
+        m = len(self.lam)
+        rotated_alpha, rotated_z = alpha.reshape(-1, m) @ self.Q, z.reshape(-1, m) @ self.Q
+        solution = np.empty((rotated_alpha.shape[0] + rotated_z.shape[0], m))
+        by_value = {}
         for value, F in zip(self.lam, self.factors):
-            if value not in by_value:
-                by_value[value] = appended_factor(
-                    F, value * cross, _with_noise(value * corner, noise)
-                )
-            factors.append(by_value[value])
-        return RotatedKroneckerGram(factors, self.Q, self.lam)
+            if value in by_value:
+                continue
+            columns = self.lam == value
+            by_value[value], solution[:, columns] = appended_factor(
+                F,
+                value * cross,
+                _with_noise(value * corner, noise),
+                rotated_alpha[:, columns],
+                rotated_z[:, columns],
+            )
+        factors = [by_value[value] for value in self.lam]
+        return RotatedKroneckerGram(factors, self.Q, self.lam), (solution @ self.Q.T).reshape(-1)
 
     def _rotated(self, R, func):
         """func(j, rows) on the rotated direction j of R (R, ...), rotated back if asked."""
@@ -316,27 +365,22 @@ class RotatedKroneckerGram(DenseGram):
 
     def whiten(self, R):
         """An L^-1 R with L L^T = G: the rotated directions, each whitened."""
-        out = self._rotated(
-            R, lambda j, B: solve_triangular(self.factors[j], B, lower=True, check_finite=False)
-        )
+        out = self._rotated(R, lambda j, B: _lower_solve(self.factors[j], B))
         return out.reshape(R.shape)
 
     def solve(self, R):
-        out = self._rotated(R, lambda j, B: cho_solve((self.factors[j], True), B, check_finite=False))
+        out = self._rotated(R, lambda j, B: _factor_solve(self.factors[j], B))
         return np.einsum("am,im...->ia...", self.Q, out).reshape(R.shape)
 
     def logdet(self):
-        return 2.0 * sum(np.log(np.diag(F)).sum() for F in self.factors)
+        return 2.0 * sum(_log_diagonal(F) for F in self.factors)
 
     def factor_inverse(self, consume=False, full=True):
         """The (m, N, N) inverses (lam_j K + S)^-1 of the rotated directions."""
         inverses, by_id = [], {}
         for F in self.factors:
             if id(F) not in by_id:
-                inverse, info = lapack.dpotri(F, lower=True)
-                if info != 0:
-                    raise np.linalg.LinAlgError(f"dpotri failed with info={info}")
-                by_id[id(F)] = _symmetric_from_lower(inverse)
+                by_id[id(F)] = _symmetric_from_lower(_inverse_of_factor(F, False))
             inverses.append(by_id[id(F)])
         return np.array(inverses)
 

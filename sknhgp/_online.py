@@ -18,10 +18,12 @@ from dataclasses import replace
 import numpy as np
 
 from ._base import check_off_distribution, factor_error, off_distribution_statistic
+from ._basis import DistributionBasis, concatenate_bases
 from ._gram import KroneckerGram, RotatedKroneckerGram, dense_gram
 from ._likelihood import log_likelihood, unexplained
 from ._noise import _contains_white, signal_kernel, white_noise
 from ._posterior import ExactPosterior, _cross
+from ._training import Training
 
 
 def batch_data(estimator, X, y):
@@ -48,19 +50,60 @@ def joined(data, batch):
     )
 
 
-def grown_gram(latent, X_new, new_basis, all_basis, noise_new, noise_old):
-    """The factored Gram matrix of ``latent``'s samples followed by the new ones.
+def joined_basis(first, second):
+    """The frames of ``first``'s points followed by ``second``'s; one shared frame
+    stays shared (a Kronecker Gram matrix stays one)."""
+    same = (
+        first.shared
+        and second.shared
+        and first.weighted == second.weighted
+        and np.array_equal(first.rank[:1], second.rank[:1])
+        and np.array_equal(first.coupling_frames[:1], second.coupling_frames[:1])
+        and np.array_equal(first.rotation[:1], second.rotation[:1])
+    )
+    if not same:
+        return concatenate_bases(first, second)
+    n = first.n_points + second.n_points
+    return DistributionBasis(
+        np.broadcast_to(first.rotation[:1], (n,) + first.rotation.shape[1:]),
+        np.broadcast_to(first.rank[:1], (n,)),
+        True,
+        np.concatenate([first.particular, second.particular]),
+        np.broadcast_to(first.coupling_frames[:1], (n,) + first.coupling_frames.shape[1:])
+        if first.weighted
+        else None,
+    )
 
-    ``new_basis`` are the new samples' frames, ``all_basis`` those of every
-    sample; ``noise_*`` the noise variance of every sample (N,).
+
+def joined_training(first, second):
+    """The targets in frames of ``first``'s samples followed by ``second``'s."""
+    arrays = ("targets", "off_energy", "energy", "residual", "mean")
+    return Training(
+        joined_basis(first.basis, second.basis),
+        *(np.concatenate([getattr(first, name), getattr(second, name)]) for name in arrays),
+        tuple(
+            None if a is None else np.concatenate([a, b])
+            for a, b in zip(first.values, second.values)
+        ),
+    )
+
+
+def grown_gram(latent, X_new, new, all_basis, noise_new, noise_old):
+    """The factored Gram matrix of ``latent``'s samples followed by the new ones,
+    and its alpha: (gram, G^-1 z).
+
+    ``new`` is the new samples' :class:`~sknhgp._training.Training`,
+    ``all_basis`` the frames of every sample; ``noise_*`` the noise variance of
+    every sample (N,).
     """
-    gram, X_old = latent.gram, latent.support
+    gram, X_old, alpha = latent.gram, latent.support, latent.alpha
     scalar = isinstance(gram, KroneckerGram | RotatedKroneckerGram)
     if scalar and all_basis.kronecker:  # one frame still: the N x N factors grow
         kernel = latent.kernel
         cross = _cross(kernel, X_old, X_new)
         corner = signal_kernel(kernel, X_new)[0]
-        return _checked(gram.append(cross, corner, noise_new), cross, corner)
+        _check_finite(cross, corner)
+        return gram.append(cross, corner, noise_new, alpha, new.targets)
     if isinstance(gram, KroneckerGram):  # the new frames differ: exactly L (x) I_m
         gram = gram.dense()
     elif isinstance(gram, RotatedKroneckerGram):  # no dense factor to read off: once, refactor
@@ -68,15 +111,29 @@ def grown_gram(latent, X_new, new_basis, all_basis, noise_new, noise_old):
             (latent.basis.mixed(L), signal_kernel(kernel, X_old)[0]) for kernel, L in latent.terms
         ]
         gram = dense_gram(terms, noise_old)
+    new_basis = new.basis
     cross = latent.prior_gram(X_old, latent.basis, X_new, new_basis)
     corner = latent.prior_gram(X_new, new_basis, X_new, new_basis)
-    return _checked(gram.append(cross, corner, noise_new[new_basis.owner]), cross, corner)
+    _check_finite(cross, corner)
+    return gram.append(cross, corner, noise_new[new_basis.owner], alpha, new.targets)
 
 
-def _checked(gram, *blocks):
+def _check_finite(*blocks):
     if not all(np.all(np.isfinite(block)) for block in blocks):
         raise np.linalg.LinAlgError("the kernel matrix has NaN or inf entries")
-    return gram
+
+
+def _check_explained(kernel, batch, new):
+    """The ValueError of fit where a new sample's off-distribution residual has no noise."""
+    if _contains_white(kernel):
+        return
+    bad = unexplained(new.basis, batch.noise_floor, new.off_energy, new.energy)
+    if np.any(bad):
+        raise ValueError(
+            f"{np.count_nonzero(bad)} of {bad.size} new samples have a part of y outside "
+            "D_q, which only noise can explain, but alpha=0 and the kernel has no "
+            "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
+        )
 
 
 def added_samples(estimator, batch, data, one_dimensional):
@@ -85,37 +142,35 @@ def added_samples(estimator, batch, data, one_dimensional):
     model, posterior = estimator._model, estimator._posterior
     latent = posterior.latent
     constraint, metric = estimator.constraint_, estimator.metric_
-    white = white_noise(estimator.kernel_)[0]
     new = batch.in_frames(constraint, metric)
-    if not _contains_white(estimator.kernel_):
-        bad = unexplained(new.basis, batch.noise_floor, new.off_energy, new.energy)
-        if np.any(bad):
-            raise ValueError(
-                f"{np.count_nonzero(bad)} of {bad.size} new samples have a part of y outside "
-                "D_q, which only noise can explain, but alpha=0 and the kernel has no "
-                "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
-            )
-    training = data.in_frames(constraint, metric)
-    noise = white + data.noise_floor
+    _check_explained(estimator.kernel_, batch, new)
+    learned = bool(model.parameters.constants)  # the model's frames are the initial constants'
+    old = model.data.in_frames(constraint, metric) if learned else model.training
+    training = joined_training(old, new)
+    noise = white_noise(estimator.kernel_)[0] + data.noise_floor
     n_old = model.data.X.shape[0]
-    gram = grown_gram(latent, batch.X, new.basis, training.basis, noise[n_old:], noise[:n_old])
+    gram, alpha = grown_gram(latent, batch.X, new, training.basis, noise[n_old:], noise[:n_old])
     z = training.targets
-    alpha = gram.solve(z)
     lml, _ = log_likelihood(gram, alpha, z, training.basis, noise, training.off_energy)
     grown = ExactPosterior(latent.terms, data.X, training.basis, gram, alpha)
     if not np.isfinite(lml) or not all(np.all(np.isfinite(w)) for w in grown.weights):
         raise np.linalg.LinAlgError("the updated posterior is not finite")
     statistic = off_distribution_statistic(training.basis.rank, training.off_energy, noise)
     check_off_distribution(*statistic, _contains_white(estimator.kernel_))
+    initial = model.parameters
+    model_training = (
+        joined_training(model.training, batch.in_frames(initial.constraint, initial.metric))
+        if learned
+        else training
+    )
     if constraint is None:  # scikit-learn's layout: one column per output
         alpha = alpha.reshape(data.Y.shape)
         if one_dimensional:
             alpha = alpha[:, 0]
     return {
         "_posterior": replace(posterior, latent=grown),
-        "_model": type(model)(data, model.parameters),
+        "_model": type(model)(data, initial, model_training),
         "log_marginal_likelihood_value_": np.float64(lml),
-        "L_": gram.L,
         "alpha_": alpha,
     }
 

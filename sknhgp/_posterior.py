@@ -210,7 +210,7 @@ class ExactPosterior(LatentPosterior):
         # no data (the prior): nothing to pull back, the mean is zero
         weights = [basis.mixed(L).pullback(alpha) if len(X_train) else None for _, L in terms]
         super().__init__(terms, X_train, weights)
-        self.basis, self.gram = basis, gram
+        self.basis, self.gram, self.alpha = basis, gram, alpha
         self.width = max(gram.size, X_train.shape[0])  # reduced targets, or kernel row
 
     @classmethod

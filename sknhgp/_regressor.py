@@ -15,6 +15,7 @@ from sklearn.gaussian_process.kernels import Kernel
 
 from ._base import BaseProjectedGP, Model
 from ._constants import constant_gradient, geometry_derivatives
+from ._gram import dense_factor
 from ._kernel_gradient import contract
 from ._likelihood import exact_likelihood
 from ._noise import signal_kernel, white_noise
@@ -405,4 +406,16 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         """
         if "_posterior" not in self.__dict__:
             return self._all_or_nothing(self._fit, X, y)
-        return self._all_or_nothing(partial_fit_attributes, self, X, y)
+        self._all_or_nothing(partial_fit_attributes, self, X, y)
+        self.__dict__.pop("L_", None)  # assembled from the grown factor when asked
+        return self
+
+    def __getattr__(self, name):
+        # L_ of a model grown by partial_fit: its factor is kept in blocks (see
+        # _factor), assembled here once, on first access
+        state = self.__dict__
+        if name != "L_" or "_posterior" not in state:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        L = state["_posterior"].latent.gram.L
+        state["L_"] = None if L is None else dense_factor(L)
+        return state["L_"]

@@ -11,9 +11,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sklearn.base import clone
 from sklearn.gaussian_process.kernels import RBF, DotProduct, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
+from test_constants import DiskRadius
 
 from _reference import (
     AffineConstraint,
@@ -25,6 +28,7 @@ from _reference import (
     unicycle_constraint,
 )
 from sknhgp import NonholonomicGPRegressor
+from sknhgp._factor import GrownFactor
 from sknhgp._gram import DenseGram, KroneckerGram, RotatedKroneckerGram
 from sknhgp._training import TrainingData
 
@@ -360,3 +364,67 @@ def test_a_rotated_kronecker_model_whose_new_frames_differ_becomes_dense():
 def _fixed_unicycle_w():
     W = np.array([[1.0, 0.3, 0.0], [0.3, 0.8, 0.1], [0.0, 0.1, 0.5]])
     return dict(kernel=_unicycle_kernel(), output_covariance=W)
+
+
+@settings(max_examples=30)
+@given(
+    st.integers(1, 12),
+    st.lists(st.integers(1, 5), min_size=1, max_size=8),
+    st.integers(1, 3),
+    st.integers(0, 2**32 - 1),
+)
+def test_grown_factor_is_the_cholesky_factor_of_the_grown_matrix(n0, blocks, k, seed):
+    rng = np.random.default_rng(seed)
+    n = n0 + sum(blocks)
+    A = rng.normal(size=(n, n + 2))
+    G = A @ A.T / n + 0.1 * np.eye(n)  # SPD, condition ~ 1e2
+    z = rng.normal(size=(n, k))
+    L_full = np.linalg.cholesky(G)
+    factor = GrownFactor(np.linalg.cholesky(G[:n0, :n0]))
+    solution = np.linalg.solve(G[:n0, :n0], z[:n0])
+    start = n0
+    for b in blocks:
+        stop = start + b
+        factor, solution = factor.append(
+            G[:start, start:stop],
+            G[start:stop, start:stop],
+            np.linalg.cholesky,
+            solution,
+            z[start:stop],
+        )
+        start = stop
+    np.testing.assert_allclose(factor.dense(), L_full, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(factor.diagonal(), np.diag(L_full), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(solution, np.linalg.solve(G, z), rtol=0, atol=1e-9)
+    R = rng.normal(size=(n, 2))
+    np.testing.assert_allclose(factor.whiten(R), np.linalg.solve(L_full, R), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(factor.unwhiten(R), np.linalg.solve(L_full.T, R), rtol=0, atol=1e-9)
+
+
+def test_many_small_batches_merge_the_factor_and_still_equal_fit():
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, 40, constraint=params.get("constraint"))
+    online = NonholonomicGPRegressor(**params, optimizer=None).partial_fit(X[:8], y[:8])
+    for i in range(8, 40):  # one sample at a time: the blocks are merged on the way
+        online.partial_fit(X[i : i + 1], y[i : i + 1])
+    refit = NonholonomicGPRegressor(**params, optimizer=None).fit(X, y)
+    _assert_same_model(online, refit, _data(d, n, 7, seed=1)[0])
+    np.testing.assert_allclose(online.L_, refit.L_, rtol=0, atol=1e-10)
+    assert online.L_ is online.L_  # assembled once
+
+
+def test_partial_fit_with_learned_constants_keeps_them():
+    X, y = _data(4, 4, 24, constraint=DiskRadius(1.3))
+    kernel = RBF([1.0] * 4) + WhiteKernel(1e-2)
+    online = NonholonomicGPRegressor(kernel, constraint=DiskRadius()).partial_fit(X[:14], y[:14])
+    radius = online.constraint_params_["constraint__radius"]
+    assert abs(radius - 1.3) < 0.2  # learned, not the initial 1.0
+    online.partial_fit(X[14:], y[14:])
+    assert online.constraint_params_["constraint__radius"] == radius
+    fixed = NonholonomicGPRegressor(online.kernel_, constraint=DiskRadius(radius), optimizer=None)
+    refit = fixed.fit(X, y)
+    mean, mean_ref = online.predict(X), refit.predict(X)
+    assert _relative(mean, mean_ref) < EQUAL
+    assert abs(online.log_marginal_likelihood_value_ - refit.log_marginal_likelihood_value_) < (
+        EQUAL * abs(refit.log_marginal_likelihood_value_)
+    )

@@ -7,6 +7,7 @@ Cholesky factorisations of the same matrix, whose condition number is below
 log marginal likelihood agree to far better than the 1e-10 relative asked.
 """
 
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -428,3 +429,22 @@ def test_partial_fit_with_learned_constants_keeps_them():
     assert abs(online.log_marginal_likelihood_value_ - refit.log_marginal_likelihood_value_) < (
         EQUAL * abs(refit.log_marginal_likelihood_value_)
     )
+
+
+@pytest.mark.parametrize("name", ["unicycle", "unconstrained", "learned-W"])
+def test_a_grown_model_samples_pickles_and_gives_the_covariance_of_a_fit(name):
+    params, d, n, _ = CASES[name]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    online = _in_batches(NonholonomicGPRegressor(**params, optimizer=None), X, y)
+    refit = NonholonomicGPRegressor(**params, optimizer=None).fit(X, y)
+    X_test = _data(d, n, 5, seed=1)[0]
+    cov = online.predict(X_test, return_cov=True)[1]
+    assert _relative(cov, refit.predict(X_test, return_cov=True)[1]) < EQUAL
+    restored = pickle.loads(pickle.dumps(online))
+    np.testing.assert_array_equal(restored.predict(X_test), online.predict(X_test))
+    # a draw's square root of the covariance is not unique (its null space): no equality
+    draws = online.sample_y(X_test, 3, random_state=0)
+    assert draws.shape == refit.sample_y(X_test, 3, random_state=0).shape
+    assert np.all(np.isfinite(draws))
+    path = online.sample_path(random_state=0)
+    assert np.all(np.isfinite(path(X_test)))

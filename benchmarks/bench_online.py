@@ -21,27 +21,11 @@ import statistics
 import time
 
 import numpy as np
+from bench_fit import data, rolling_disk_constraint  # the rolling disk's data and A(q)
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor
-
-
-def rolling_disk_constraint(X):
-    phi = X[:, 2]
-    A = np.zeros((X.shape[0], 2, 4))
-    A[:, 0, 0] = A[:, 1, 1] = 1.0
-    A[:, 0, 3], A[:, 1, 3] = -np.cos(phi), -np.sin(phi)
-    return A
-
-
-def data(n_samples, seed=0):
-    rng = np.random.default_rng(seed)
-    X = rng.uniform(-3, 3, size=(n_samples, 4))
-    phi, theta = X[:, 2], X[:, 3]
-    nu1, nu2 = 1 + 0.1 * np.sin(phi) + 0.06 * np.cos(theta), 0.35 + 0.08 * np.cos(phi)
-    Y = np.stack([np.cos(phi) * nu1, np.sin(phi) * nu1, nu2, nu1], axis=1)
-    return X, Y + 0.03 * rng.normal(size=Y.shape)
 
 
 def timed(func):

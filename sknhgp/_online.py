@@ -6,8 +6,10 @@ The reduced Gram matrix of the old and the new samples is
 :func:`~sknhgp._gram.appended_factor`): O(R^2 b) for b new rows, where a
 refit costs O(R^3). Every structure of G grows so: the dense factor, the
 N x N factor of K + S when G = (K + S) (x) I_m, and each direction's factor
-of a learned output covariance with one frame everywhere. Only what is linear
-in N (the frames, the reduced targets, alpha = G^-1 z) is recomputed.
+of a learned output covariance with one frame everywhere. The old factor is
+not copied (see :class:`~sknhgp._factor.GrownFactor`), alpha = G^-1 z follows
+from the block inverse with one triangular solve, and the old samples' frames
+and reduced targets are reused: only the new samples' are computed.
 
 The targets' normalisation is the one of the first fit, kept: the new
 samples are centred and scaled as the first batch was.

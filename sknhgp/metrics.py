@@ -16,6 +16,7 @@ __all__ = [
     "evaluate_on_test_trajectory",
     "field_error_scorer",
     "ConstraintViolationScorer",
+    "RolloutErrorScorer",
 ]
 
 
@@ -361,3 +362,120 @@ class ConstraintViolationScorer:
 
     def __repr__(self):
         return f"ConstraintViolationScorer({readable(self.constraint)!r})"
+
+
+class RolloutErrorScorer:
+    """Scorer of the rollout error on logged trajectories: ``-mean_t Delta(t)``.
+
+    A callable ``scorer(estimator, X, y)`` for ``GridSearchCV(scoring=...)``
+    and ``cross_validate`` (greater is better, hence the sign). The rows of X
+    are a log sampled every ``dt``, in time order: the state q in the first
+    ``n_states`` columns, the inputs u (if any) in the rest. X is cut into
+    consecutive windows of ``window`` rows; from the first state of each, the
+    estimator's field is rolled out (:func:`~sknhgp.rollout`, the logged
+    inputs replayed, linear in between) and compared with the logged states
+    by :func:`planar_error`; the score is minus the mean over the windows'
+    times. y is not read: the reference is the logged states, not the
+    velocities. A field can fit the velocities well and roll out badly;
+    this is the score that sees it.
+
+    Cross-validate over whole trajectories, ``GroupKFold`` with the trajectory
+    ids as ``groups`` (shuffled samples would score the rollout on scattered
+    rows), and choose ``window`` to divide the length of every trajectory so
+    that no window straddles two of them (the scorer cannot see where a
+    trajectory ends). The rows must stay in time order: no shuffling split.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period of the rows of X.
+    n_states : int, default=None
+        Number of state columns; ``None``: all columns (no inputs).
+    window : int, default=None
+        Rows per rollout, at least 2; ``None``: one rollout over all the rows.
+        A last window of fewer rows is rolled out too if it has two or more.
+    dims : pair of int, default=(0, 1)
+        State columns of the planar position.
+    rtol, atol : float, default=1e-6, 1e-8
+        Tolerances of the integration.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.metrics import RolloutErrorScorer
+    >>> class Drift:  # q' = u, whatever q
+    ...     def predict(self, X):
+    ...         return X[:, 2:]
+    >>> t = np.linspace(0, 1, 11)
+    >>> X = np.c_[t, 2 * t, np.ones_like(t), 2 * np.ones_like(t)]  # q = (t, 2t), u = (1, 2)
+    >>> scorer = RolloutErrorScorer(dt=0.1, n_states=2, window=5)
+    >>> bool(-1e-6 < scorer(Drift(), X) <= 0)
+    True
+    """
+
+    def __init__(
+        self,
+        dt: float,
+        n_states: int | None = None,
+        window: int | None = None,
+        dims: tuple[int, int] = (0, 1),
+        rtol: float = 1e-6,
+        atol: float = 1e-8,
+    ) -> None:
+        self.dt = dt
+        self.n_states = n_states
+        self.window = window
+        self.dims = dims
+        self.rtol = rtol
+        self.atol = atol
+
+    def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
+        X = _as_values(X, "X", min_ndim=2)
+        n_states, window = self._check(X)
+        full = len(X) // window * window
+        batches = [X[:full].reshape(-1, window, X.shape[1]), X[None, full:]]
+        # the full windows in one rollout call (one predict per stage for all)
+        errors = [
+            self._errors(estimator, batch, n_states).ravel()
+            for batch in batches
+            if len(batch) and batch.shape[1] >= 2
+        ]
+        return -float(np.mean(np.concatenate(errors)))
+
+    def _check(self, X: Array) -> tuple[int, int]:
+        """(n_states, window) checked against X, or a clear error."""
+        if not (np.ndim(self.dt) == 0 and np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds; got {self.dt!r}")
+        n_states = X.shape[1] if self.n_states is None else self.n_states
+        if not isinstance(n_states, (int, np.integer)) or not 1 <= n_states <= X.shape[1]:
+            raise ValueError(
+                f"n_states must be an integer from 1 to the {X.shape[1]} columns of X; "
+                f"got {self.n_states!r}"
+            )
+        window = len(X) if self.window is None else self.window
+        if not isinstance(window, (int, np.integer)) or window < 2:
+            raise ValueError(f"window must be an integer of at least 2 rows; got {self.window!r}")
+        if len(X) < 2:
+            raise ValueError(f"X must hold at least 2 rows to roll out; got {len(X)}")
+        return int(n_states), int(window)
+
+    def _errors(self, estimator: Any, logs: Array, n_states: int) -> Array:
+        """Delta(t) of the rollouts from the first state of each log of ``logs``
+        (n_logs, n_times, n_columns), shape (n_logs, n_times)."""
+        t = self.dt * np.arange(logs.shape[1])
+        inputs = logs[:, :, n_states:] if n_states < logs.shape[2] else None
+        states = rollout(
+            estimator.predict,
+            logs[:, 0, :n_states],
+            t,
+            control=inputs,
+            rtol=self.rtol,
+            atol=self.atol,
+        )
+        return planar_error(states, logs[:, :, :n_states], self.dims)
+
+    def __repr__(self):
+        return (
+            f"RolloutErrorScorer(dt={self.dt!r}, n_states={self.n_states!r}, "
+            f"window={self.window!r}, dims={self.dims!r})"
+        )

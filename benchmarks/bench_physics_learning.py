@@ -1,0 +1,198 @@
+"""Learning the MuJoCo systems on top of their kinematic model: field and rollout error.
+
+For each physics system and seed: three training trajectories (the system's
+``initial_conditions``), every ``stride``-th sample kept (about the system's
+``n_train`` samples in all) with velocity noise 0.03, X = [q] for the disk and
+[q, u, u(t - dt)] for the robot (``previous_command=True``). Every variant is
+fitted on the same data and evaluated on the test trajectory: the mean field
+error |f_hat - q'| along it and the mean planar error of the rollout (25 s for
+the disk, 10 s for the robot under the test commands).
+
+Variants: the kinematic prior alone (``nominal_field``); the standard GP and
+the NH GP alone (``normalize_y=True``) and on the prior
+(``prior_mean=nominal_field``, ``normalize_y=False``); and the recommended
+configuration: the NH GP on the prior whose kernel is chosen by
+``GridSearchCV`` with :class:`sknhgp.metrics.RolloutErrorScorer` over the
+training trajectories (``GroupKFold``, one trajectory held out per fold), the
+candidates including a kernel of zero signal variance, the prior alone.
+
+Run ``python benchmarks/bench_physics_learning.py [n_seeds] [disk|robot|both]``
+(needs ``pip install sknhgp[physics]``; about a minute a seed on a loaded
+machine).
+"""
+
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.utils import check_random_state
+
+from sknhgp import NonholonomicGPRegressor, rollout
+from sknhgp.kernels import ActiveDims, circle_kernel, control_affine_kernel, torus_kernel
+from sknhgp.metrics import RolloutErrorScorer
+from sknhgp.systems import PhysicsDifferentialDrive, PhysicsRollingDisk
+
+NOISE = 0.03
+
+
+def zero_signal():
+    """The prior alone as a kernel: no signal, only the noise."""
+    return C(0.0, "fixed") * RBF(1.0, "fixed") + WhiteKernel(1e-3)
+
+
+class Disk:
+    name = "rolling disk (25 s)"
+    system = PhysicsRollingDisk()
+    stride = 5  # 41 samples a trajectory, 123 in all
+    n_states = 4
+
+    def logs(self, seed):
+        """[(X, velocity)] of the training trajectories, at every sample."""
+        runs = [self.system.simulate(s, self.system.train_horizon) for s in self._starts()]
+        return [(q, velocity) for _, q, velocity in runs]
+
+    def _starts(self):
+        return np.atleast_2d(np.asarray(self.system.initial_conditions, dtype=float))
+
+    def test(self):
+        t, q, velocity = self.system.simulate(
+            self.system.test_initial_condition, self.system.test_horizon
+        )
+        return t, q, q, velocity, None
+
+    def kernels(self):
+        """Signal kernels: the torus kernel on the angles (the disk is translation invariant)."""
+        return {"torus(phi, theta)": C(1.0, (1e-8, 1e3)) * torus_kernel([2, 3])}
+
+
+class Robot(Disk):
+    name = "differential drive (10 s)"
+    system = PhysicsDifferentialDrive(previous_command=True)
+    stride = 4  # 51 samples a trajectory, 153 in all
+    n_states = 3
+
+    def logs(self, seed):
+        rng = check_random_state(seed)  # as the system's logs: one stream for all starts
+        runs = [self.system.simulate(s, self.system.train_horizon, rng) for s in self._starts()]
+        return [(np.hstack([q, u]), velocity) for _, u, q, velocity in runs]
+
+    def test(self):
+        t, u, q, velocity = self.system.simulate(
+            self.system.test_initial_condition, self.system.test_horizon, 12345
+        )
+        return t, np.hstack([q, u]), q, velocity, u
+
+    def kernels(self):
+        """Signal kernels on phi and the commands (the robot is translation invariant)."""
+        phi = circle_kernel(2)
+        return {
+            "control-affine(phi; u)": control_affine_kernel(C(1.0, (1e-8, 1e3)) * phi, [3, 4]),
+            "phi x RBF(u)": C(1.0, (1e-8, 1e3)) * phi * ActiveDims(RBF([5.0, 5.0]), [3, 4]),
+            "phi x RBF(u, u_prev)": C(1.0, (1e-8, 1e3))
+            * phi
+            * ActiveDims(RBF([5.0] * 4), [3, 4, 5, 6]),
+        }
+
+
+def data(case, seed):
+    """Thinned noisy training data and the trajectory id of every row."""
+    rng = check_random_state(seed)
+    X, y, groups = [], [], []
+    for i, (log, velocity) in enumerate(case.logs(seed)):
+        rows = slice(None, None, case.stride)
+        X.append(log[rows])
+        y.append(velocity[rows] + NOISE * rng.standard_normal(velocity[rows].shape))
+        groups.append(np.full(len(X[-1]), i))
+    return np.concatenate(X), np.concatenate(y), np.concatenate(groups)
+
+
+def variants(case, X, y, groups):
+    """name -> fitted model (anything with predict)."""
+    system = case.system
+    nh = {"constraint": system.constraint}
+    prior = {"prior_mean": system.nominal_field}
+    kernels = {name: kernel + WhiteKernel(1e-3) for name, kernel in case.kernels().items()}
+    first, kernel = next(iter(kernels.items()))
+    models = {
+        f"standard GP, {first}": NonholonomicGPRegressor(kernel, normalize_y=True),
+        f"NH GP, {first}": NonholonomicGPRegressor(kernel, normalize_y=True, **nh),
+    }
+    for name, kernel in kernels.items():
+        models[f"standard GP on prior, {name}"] = NonholonomicGPRegressor(kernel, **prior)
+        models[f"NH GP on prior, {name}"] = NonholonomicGPRegressor(kernel, **nh, **prior)
+    fitted = {"prior alone": Prior(system.nominal_field)}
+    fitted.update({label: model.fit(X, y) for label, model in models.items()})
+    fitted["recommended: NH GP on prior, kernel by rollout CV"] = select(case, X, y, groups)
+    return fitted
+
+
+def select(case, X, y, groups):
+    """The NH GP on the prior, its kernel chosen on held-out trajectories."""
+    candidates = [zero_signal()] + [k + WhiteKernel(1e-3) for k in case.kernels().values()]
+    system = case.system
+    search = GridSearchCV(
+        NonholonomicGPRegressor(constraint=system.constraint, prior_mean=system.nominal_field),
+        {"kernel": candidates},
+        scoring=RolloutErrorScorer(dt=case.stride * system.dt, n_states=case.n_states),
+        cv=GroupKFold(n_splits=3),
+    )
+    return search.fit(X, y, groups=groups)
+
+
+class Prior:
+    def __init__(self, field):
+        self.field = field
+
+    def predict(self, X):
+        return self.field(X)
+
+
+def chosen(case, model):
+    """Which candidate the search chose."""
+    if not hasattr(model, "best_index_"):
+        return None
+    names = ["zero signal (prior alone)", *case.kernels()]
+    return names[model.best_index_]
+
+
+def evaluate(case, model, test):
+    t, X, q, velocity, u = test
+    field = np.linalg.norm(model.predict(X) - velocity, axis=1).mean()
+    states = rollout(model.predict, q[0], t, control=u, rtol=1e-6, atol=1e-8)
+    return field, np.linalg.norm(states[:, :2] - q[:, :2], axis=1).mean()
+
+
+def run(case, seeds):
+    test = case.test()
+    results, choices = {}, Counter()
+    for seed in seeds:
+        start = time.perf_counter()
+        X, y, groups = data(case, seed)
+        for label, model in variants(case, X, y, groups).items():
+            results.setdefault(label, []).append(evaluate(case, model, test))
+            choices.update([chosen(case, model)] if chosen(case, model) else [])
+        print(f"  seed {seed} ({time.perf_counter() - start:.0f} s)", file=sys.stderr)
+    print(f"{case.name}, {len(seeds)} seeds, {len(X)} samples: mean (std) over seeds")
+    prior = np.array(results["prior alone"])[:, 1]
+    for label, values in results.items():
+        values = np.array(values)
+        mean, std = values.mean(0), values.std(0)
+        # 1e-3: the prior alone as a zero-signal GP rolls out to the integrator's tolerance
+        no_worse = np.sum(values[:, 1] <= prior * (1 + 1e-3))
+        print(
+            f"  {label:56s} field {mean[0]:.4f} ({std[0]:.4f})  rollout {mean[1]:.4f} "
+            f"({std[1]:.4f})  no worse than the prior in {no_worse}/{len(seeds)}"
+        )
+    print(f"  kernels chosen by rollout CV: {dict(choices)}")
+
+
+if __name__ == "__main__":
+    n_seeds = int(sys.argv[1]) if len(sys.argv) > 1 else 10
+    which = sys.argv[2] if len(sys.argv) > 2 else "both"
+    cases = {"disk": [Disk()], "robot": [Robot()], "both": [Disk(), Robot()]}[which]
+    for case in cases:
+        run(case, range(n_seeds))

@@ -1,0 +1,141 @@
+"""RolloutErrorScorer: hand-computed scores, windows, model selection over trajectories."""
+
+import pickle
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.model_selection import GridSearchCV, GroupKFold, cross_validate
+
+from sknhgp import NonholonomicGPRegressor
+from sknhgp.metrics import RolloutErrorScorer
+
+DT = 0.1
+
+
+class Field:
+    """q' = u + bias, for X = [q, u] with two states and two inputs."""
+
+    def __init__(self, bias=(0.0, 0.0)):
+        self.bias = np.asarray(bias)
+
+    def predict(self, X):
+        return X[:, 2:] + self.bias
+
+
+def integrator_log(n_rows, u=(1.0, -0.5), start=(0.0, 0.0)):
+    """The exact log of q' = u (constant), [q, u] every DT."""
+    t = DT * np.arange(n_rows)[:, None]
+    return np.hstack([np.asarray(start) + t * np.asarray(u), np.tile(u, (n_rows, 1))])
+
+
+def test_the_exact_field_scores_zero():
+    X = integrator_log(20)
+    assert -1e-9 < RolloutErrorScorer(DT, n_states=2, window=5)(Field(), X) <= 0
+
+
+@pytest.mark.parametrize(
+    ("n_rows", "window", "steps"),
+    [
+        (10, None, list(range(10))),  # one rollout: Delta = 0.3 t over all times
+        (10, 5, [0, 1, 2, 3, 4] * 2),  # each window starts again from the logged state
+        (12, 5, [0, 1, 2, 3, 4] * 2 + [0, 1]),  # a last window of two rows counts
+        (11, 5, [0, 1, 2, 3, 4] * 2),  # one of a single row has nothing to roll out
+    ],
+)
+def test_a_biased_field_scores_its_drift_over_the_windows(n_rows, window, steps):
+    # a constant velocity error of norm 0.3 puts the rollout 0.3 t off at time t
+    scorer = RolloutErrorScorer(DT, n_states=2, window=window)
+    expected = -0.3 * DT * np.mean(steps)
+    assert scorer(Field((0.3, 0.0)), integrator_log(n_rows)) == pytest.approx(expected, rel=1e-6)
+
+
+def test_inputs_are_replayed_and_dims_select_the_position():
+    # u changes linearly in time: the logged state is quadratic, replayed exactly
+    t = DT * np.arange(8)
+    u = np.c_[t, np.ones_like(t)]
+    X = np.c_[t**2 / 2, t, u]
+    assert -1e-7 < RolloutErrorScorer(DT, n_states=2)(Field(), X) <= 0
+    # only the second coordinate counts with dims=(1,): a bias on the first is not seen
+    assert -1e-7 < RolloutErrorScorer(DT, n_states=2, dims=(1,))(Field((0.5, 0.0)), X) <= 0
+
+
+def test_without_inputs_every_column_is_state():
+    class Rotation:
+        def predict(self, X):
+            return np.c_[-X[:, 1], X[:, 0]]
+
+    t = DT * np.arange(30)
+    X = np.c_[np.cos(t), np.sin(t)]
+    assert -1e-5 < RolloutErrorScorer(DT, window=10)(Rotation(), X) <= 0
+
+
+def test_survives_pickle_and_says_what_it_is():
+    scorer = RolloutErrorScorer(DT, n_states=2, window=5)
+    again = pickle.loads(pickle.dumps(scorer))
+    X = integrator_log(10)
+    assert again(Field((0.3, 0.0)), X) == scorer(Field((0.3, 0.0)), X)
+    assert repr(again) == "RolloutErrorScorer(dt=0.1, n_states=2, window=5, dims=(0, 1))"
+
+
+def exact_prior(X):
+    return X[:, 2:]
+
+
+def biased_prior(X):
+    return X[:, 2:] + [0.3, 0.0]
+
+
+def trajectories():
+    """Three logged trajectories of q' = u under different commands, and their ids."""
+    logs = [
+        integrator_log(10, u, s) for u, s in [((1, 0), (0, 0)), ((0, 1), (1, 0)), ((1, 1), (0, 1))]
+    ]
+    X = np.concatenate(logs)
+    return X, X[:, 2:].copy(), np.repeat([0, 1, 2], 10)
+
+
+def prior_only(prior):
+    zero = C(0.0, "fixed") * RBF(1.0, "fixed") + WhiteKernel(1e-2, "fixed")
+    return NonholonomicGPRegressor(zero, prior_mean=prior, n_targets=2)
+
+
+def test_cross_validate_over_trajectories_scores_each_held_out_one():
+    X, y, groups = trajectories()
+    scorer = RolloutErrorScorer(DT, n_states=2, window=10)
+    scores = cross_validate(
+        prior_only(biased_prior), X, y, groups=groups, cv=GroupKFold(3), scoring=scorer
+    )["test_score"]
+    np.testing.assert_allclose(scores, -0.3 * DT * np.mean(range(10)), rtol=1e-6)
+
+
+def test_grid_search_chooses_the_model_that_rolls_out_best():
+    X, y, groups = trajectories()
+    search = GridSearchCV(
+        prior_only(exact_prior),
+        {"prior_mean": [biased_prior, exact_prior]},
+        scoring=RolloutErrorScorer(DT, n_states=2, window=10),
+        cv=GroupKFold(3),
+    ).fit(X, y, groups=groups)
+    assert search.best_params_["prior_mean"] is exact_prior
+    assert search.best_score_ > -1e-6
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"dt": 0.0}, "dt must be a positive"),
+        ({"dt": DT, "n_states": 5}, "n_states must be an integer from 1 to the 4"),
+        ({"dt": DT, "n_states": 2.0}, "n_states must be an integer"),
+        ({"dt": DT, "window": 1}, "window must be an integer of at least 2"),
+    ],
+)
+def test_bad_parameters_are_named(params, message):
+    with pytest.raises(ValueError, match=message):
+        RolloutErrorScorer(**params)(Field(), integrator_log(10))
+
+
+def test_a_single_row_cannot_be_rolled_out():
+    with pytest.raises(ValueError, match="at least 2 rows"):
+        RolloutErrorScorer(DT, n_states=2)(Field(), integrator_log(1))

@@ -9,8 +9,9 @@ error |f_hat - q'| along it and the mean planar error of the rollout (25 s for
 the disk, 10 s for the robot under the test commands).
 
 Variants: the kinematic prior alone (``nominal_field``); the standard GP and
-the NH GP alone (``normalize_y=True``) and on the prior
-(``prior_mean=nominal_field``, ``normalize_y=False``); and the recommended
+the NH GP alone (``normalize_y=True``, three restarts of the optimiser) and
+on the prior (``prior_mean=nominal_field``, ``normalize_y=False``), with each
+signal kernel of :meth:`Disk.kernels` / :meth:`Robot.kernels`; and the recommended
 configuration: the NH GP on the prior whose kernel is chosen by
 ``GridSearchCV`` with :class:`sknhgp.metrics.RolloutErrorScorer` over the
 training trajectories (``GroupKFold``, one trajectory held out per fold), the
@@ -32,7 +33,7 @@ from sklearn.model_selection import GridSearchCV, GroupKFold
 from sklearn.utils import check_random_state
 
 from sknhgp import NonholonomicGPRegressor, rollout
-from sknhgp.kernels import ActiveDims, circle_kernel, control_affine_kernel, torus_kernel
+from sknhgp.kernels import circle_kernel, control_affine_kernel, torus_kernel
 from sknhgp.metrics import RolloutErrorScorer
 from sknhgp.systems import PhysicsDifferentialDrive, PhysicsRollingDisk
 
@@ -88,13 +89,11 @@ class Robot(Disk):
 
     def kernels(self):
         """Signal kernels on phi and the commands (the robot is translation invariant)."""
-        phi = circle_kernel(2)
+        phi = C(1.0, (1e-8, 1e3)) * circle_kernel(2)
         return {
-            "control-affine(phi; u)": control_affine_kernel(C(1.0, (1e-8, 1e3)) * phi, [3, 4]),
-            "phi x RBF(u)": C(1.0, (1e-8, 1e3)) * phi * ActiveDims(RBF([5.0, 5.0]), [3, 4]),
-            "phi x RBF(u, u_prev)": C(1.0, (1e-8, 1e3))
-            * phi
-            * ActiveDims(RBF([5.0] * 4), [3, 4, 5, 6]),
+            "control-affine(phi; u)": control_affine_kernel(phi, [3, 4]),
+            # the servos lag: q' reads how the command changes, u(t) - u(t - dt)
+            "control-affine(phi; u, u_prev)": control_affine_kernel(phi, [3, 4, 5, 6]),
         }
 
 
@@ -117,9 +116,11 @@ def variants(case, X, y, groups):
     prior = {"prior_mean": system.nominal_field}
     kernels = {name: kernel + WhiteKernel(1e-3) for name, kernel in case.kernels().items()}
     first, kernel = next(iter(kernels.items()))
+    # alone, a fit from the initial kernel can stop in a noise-only optimum: restart
+    alone = {"normalize_y": True, "n_restarts_optimizer": 3, "random_state": 0}
     models = {
-        f"standard GP, {first}": NonholonomicGPRegressor(kernel, normalize_y=True),
-        f"NH GP, {first}": NonholonomicGPRegressor(kernel, normalize_y=True, **nh),
+        f"standard GP, {first}": NonholonomicGPRegressor(kernel, **alone),
+        f"NH GP, {first}": NonholonomicGPRegressor(kernel, **alone, **nh),
     }
     for name, kernel in kernels.items():
         models[f"standard GP on prior, {name}"] = NonholonomicGPRegressor(kernel, **prior)
@@ -169,14 +170,18 @@ def evaluate(case, model, test):
 def run(case, seeds):
     test = case.test()
     results, choices = {}, Counter()
-    for seed in seeds:
+    for count, seed in enumerate(seeds, 1):
         start = time.perf_counter()
         X, y, groups = data(case, seed)
         for label, model in variants(case, X, y, groups).items():
             results.setdefault(label, []).append(evaluate(case, model, test))
             choices.update([chosen(case, model)] if chosen(case, model) else [])
         print(f"  seed {seed} ({time.perf_counter() - start:.0f} s)", file=sys.stderr)
-    print(f"{case.name}, {len(seeds)} seeds, {len(X)} samples: mean (std) over seeds")
+        table(case, results, choices, count, len(X))  # so far: a long run can be cut short
+
+
+def table(case, results, choices, n_seeds, n_samples):
+    print(f"{case.name}, {n_seeds} seeds, {n_samples} samples: mean (std) over seeds")
     prior = np.array(results["prior alone"])[:, 1]
     for label, values in results.items():
         values = np.array(values)
@@ -185,9 +190,9 @@ def run(case, seeds):
         no_worse = np.sum(values[:, 1] <= prior * (1 + 1e-3))
         print(
             f"  {label:56s} field {mean[0]:.4f} ({std[0]:.4f})  rollout {mean[1]:.4f} "
-            f"({std[1]:.4f})  no worse than the prior in {no_worse}/{len(seeds)}"
+            f"({std[1]:.4f})  no worse than the prior in {no_worse}/{n_seeds}"
         )
-    print(f"  kernels chosen by rollout CV: {dict(choices)}")
+    print(f"  kernels chosen by rollout CV: {dict(choices)}", flush=True)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,8 @@ import pickle
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV, GroupKFold, cross_validate
@@ -49,6 +51,19 @@ def test_a_biased_field_scores_its_drift_over_the_windows(n_rows, window, steps)
     scorer = RolloutErrorScorer(DT, n_states=2, window=window)
     expected = -0.3 * DT * np.mean(steps)
     assert scorer(Field((0.3, 0.0)), integrator_log(n_rows)) == pytest.approx(expected, rel=1e-6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(n_rows=st.integers(2, 30), window=st.integers(2, 12), drift=st.floats(-1, 1))
+def test_windows_rolled_out_together_score_as_one_by_one(n_rows, window, drift):
+    X = integrator_log(n_rows, u=(1.0, drift))
+    field = Field((0.2, -0.1 * drift))
+    pieces = [X[start : start + window] for start in range(0, n_rows, window)]
+    pieces = [piece for piece in pieces if len(piece) >= 2]
+    one_by_one = RolloutErrorScorer(DT, n_states=2)
+    expected = sum(one_by_one(field, p) * len(p) for p in pieces) / sum(map(len, pieces))
+    together = RolloutErrorScorer(DT, n_states=2, window=window)(field, X)
+    assert together == pytest.approx(expected, rel=1e-6, abs=1e-9)
 
 
 def test_inputs_are_replayed_and_dims_select_the_position():

@@ -103,7 +103,7 @@ class _Simulated:
         raise NotImplementedError
 
     def slip(self, X: ArrayLike, velocity: ArrayLike) -> Array:
-        """|A(q) q'| at every sample (the state columns of X), shape (n_samples,)."""
+        """The slip ``|A(q) q'|`` at every sample (the state columns of X), shape (n_samples,)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         velocity = np.atleast_2d(np.asarray(velocity, dtype=float))
         return np.linalg.norm(np.einsum("ikn,in->ik", self.constraint(X), velocity), axis=-1)

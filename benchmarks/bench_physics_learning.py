@@ -9,7 +9,7 @@ error |f_hat - q'| along it and the mean planar error of the rollout (25 s for
 the disk, 10 s for the robot under the test commands).
 
 Variants: the kinematic prior alone (``nominal_field``); the standard GP and
-the NH GP alone (``normalize_y=True``, three restarts of the optimiser) and
+the NH GP alone (``normalize_y=True``, three restarts of the optimiser for the disk) and
 on the prior (``prior_mean=nominal_field``, ``normalize_y=False``), with each
 signal kernel of :meth:`Disk.kernels` / :meth:`Robot.kernels`; and the recommended
 configuration: the NH GP on the prior whose kernel is chosen by
@@ -18,8 +18,8 @@ training trajectories (``GroupKFold``, one trajectory held out per fold), the
 candidates including a kernel of zero signal variance, the prior alone.
 
 Run ``python benchmarks/bench_physics_learning.py [n_seeds] [disk|robot|both]``
-(needs ``pip install sknhgp[physics]``; about a minute a seed on a loaded
-machine).
+(needs ``pip install sknhgp[physics]``; 20 s to 2 min a seed on a shared
+2-core machine). The table is printed again after every seed.
 """
 
 import sys
@@ -27,6 +27,7 @@ import time
 from collections import Counter
 
 import numpy as np
+from sklearn.base import clone
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV, GroupKFold
@@ -50,6 +51,8 @@ class Disk:
     system = PhysicsRollingDisk()
     stride = 5  # 41 samples a trajectory, 123 in all
     n_states = 4
+    # alone, the standard GP's fit from the initial kernel stops in a noise-only optimum
+    restarts = 3
 
     def logs(self, seed):
         """[(X, velocity)] of the training trajectories, at every sample."""
@@ -75,6 +78,7 @@ class Robot(Disk):
     system = PhysicsDifferentialDrive(previous_command=True)
     stride = 4  # 51 samples a trajectory, 153 in all
     n_states = 3
+    restarts = 0  # seed 0 gives the same numbers with 3 restarts, at 2.5 times the cost
 
     def logs(self, seed):
         rng = check_random_state(seed)  # as the system's logs: one stream for all starts
@@ -116,8 +120,7 @@ def variants(case, X, y, groups):
     prior = {"prior_mean": system.nominal_field}
     kernels = {name: kernel + WhiteKernel(1e-3) for name, kernel in case.kernels().items()}
     first, kernel = next(iter(kernels.items()))
-    # alone, a fit from the initial kernel can stop in a noise-only optimum: restart
-    alone = {"normalize_y": True, "n_restarts_optimizer": 3, "random_state": 0}
+    alone = {"normalize_y": True, "n_restarts_optimizer": case.restarts, "random_state": 0}
     models = {
         f"standard GP, {first}": NonholonomicGPRegressor(kernel, **alone),
         f"NH GP, {first}": NonholonomicGPRegressor(kernel, **alone, **nh),
@@ -127,8 +130,21 @@ def variants(case, X, y, groups):
         models[f"NH GP on prior, {name}"] = NonholonomicGPRegressor(kernel, **nh, **prior)
     fitted = {"prior alone": Prior(system.nominal_field)}
     fitted.update({label: model.fit(X, y) for label, model in models.items()})
-    fitted["recommended: NH GP on prior, kernel by rollout CV"] = select(case, X, y, groups)
+    search = select(case, X, y, groups)
+    fitted["NH GP on prior, kernel by rollout CV"] = search
+    fitted["recommended: as above, the prior unless better on every fold"] = strict(search, X, y)
     return fitted
+
+
+def strict(search, X, y):
+    """The search's best candidate if it rolls out better than the prior alone (candidate
+    0) on every held-out trajectory, else the prior alone: refitted on all the data."""
+    results, best = search.cv_results_, search.best_index_
+    folds = [results[f"split{i}_test_score"] for i in range(search.n_splits_)]
+    better = all(fold[best] > fold[0] for fold in folds)
+    model = clone(search.estimator).set_params(**results["params"][best if better else 0])
+    model.best_index_ = best if better else 0  # for chosen()
+    return model.fit(X, y)
 
 
 def select(case, X, y, groups):
@@ -175,7 +191,8 @@ def run(case, seeds):
         X, y, groups = data(case, seed)
         for label, model in variants(case, X, y, groups).items():
             results.setdefault(label, []).append(evaluate(case, model, test))
-            choices.update([chosen(case, model)] if chosen(case, model) else [])
+            if chosen(case, model):
+                choices.update([f"{label[:11]}: {chosen(case, model)}"])
         print(f"  seed {seed} ({time.perf_counter() - start:.0f} s)", file=sys.stderr)
         table(case, results, choices, count, len(X))  # so far: a long run can be cut short
 

@@ -131,8 +131,8 @@ def variants(case, X, y, groups):
     fitted = {"prior alone": Prior(system.nominal_field)}
     fitted.update({label: model.fit(X, y) for label, model in models.items()})
     search = select(case, X, y, groups)
-    fitted["NH GP on prior, kernel by rollout CV"] = search
-    fitted["recommended: as above, the prior unless better on every fold"] = strict(search, X, y)
+    fitted["recommended: NH GP on prior, kernel by rollout CV"] = search
+    fitted["strict: as above, the prior unless better in every fold"] = strict(search, X, y)
     return fitted
 
 
@@ -206,7 +206,7 @@ def table(case, results, choices, n_seeds, n_samples):
         # 1e-3: the prior alone as a zero-signal GP rolls out to the integrator's tolerance
         no_worse = np.sum(values[:, 1] <= prior * (1 + 1e-3))
         print(
-            f"  {label:56s} field {mean[0]:.4f} ({std[0]:.4f})  rollout {mean[1]:.4f} "
+            f"  {label:60s} field {mean[0]:.4f} ({std[0]:.4f})  rollout {mean[1]:.4f} "
             f"({std[1]:.4f})  no worse than the prior in {no_worse}/{n_seeds}"
         )
     print(f"  kernels chosen by rollout CV: {dict(choices)}", flush=True)

@@ -111,14 +111,23 @@ def test_stamped_commands_round_trip(tmp_path, fmt, log):
 
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_a_model_learned_from_the_bag_is_the_model_learned_from_the_arrays(tmp_path, fmt, log):
+    """The bag's training pairs are the arrays' pairs: the log read back is the
+    log written to rounding (the round-trip tests), and from it the pairs are
+    velocities_from_positions' to the last bit. (The pairs of the written
+    arrays themselves agree only to about 1e-9: the spline's smoothing weight
+    is a minimum that scipy's scalar search finds to its tolerance, and
+    rounding in the input moves it.)"""
     t_ns, q_true, command_ns, u_true = log
-    X_bag, y_bag = training_pairs_from_rosbag(bag_of(tmp_path, fmt, log), trim=3)
-    t = np.arange(len(q_true)) * (POSE_NS / 1e9)
-    wrapped = np.c_[q_true[:, :2], np.angle(np.exp(1j * q_true[:, 2]))]
-    q_hat, velocity, _ = velocities_from_positions(t, wrapped, angles=[2], trim=3)
+    bag = bag_of(tmp_path, fmt, log)
+    X_bag, y_bag = training_pairs_from_rosbag(bag, trim=3)
+    q_read, u_read, t_read = read_rosbag(bag)
+    np.testing.assert_allclose(q_read[:, :2], q_true[:, :2], rtol=0, atol=1e-12)
     u_held = u_true[np.minimum(np.arange(len(q_true)) // PER_COMMAND, N_COMMANDS - 1)]
-    X, y = np.hstack([q_hat, u_held[3:-3]]), velocity
-    np.testing.assert_allclose(X_bag, X, rtol=1e-10, atol=1e-10)
+    np.testing.assert_array_equal(u_read, u_held)
+    q_hat, velocity, _ = velocities_from_positions(t_read, q_read, angles=[2], trim=3)
+    X, y = np.hstack([q_hat, u_read[3:-3]]), velocity
+    np.testing.assert_array_equal(X_bag, X)
+    np.testing.assert_array_equal(y_bag, y)
     state_kernel = C(1.0) * ActiveDims(RBF([1.0, 1.0]), [0, 1]) * circle_kernel(2)
     kernel = control_affine_kernel(state_kernel, [3, 4]) + WhiteKernel(1e-4)
     fitted = [

@@ -68,9 +68,7 @@ class OutputCovariance:
         if isinstance(structure, np.ndarray):
             self.fixed = _factor_of_fixed(structure, n)
             rank = self.fixed.shape[1]
-        elif structure == "shared" or structure == "diagonal":
-            rank = n
-        elif structure == "full":
+        elif structure in STRUCTURES:
             rank = n
         elif isinstance(structure, Integral) and not isinstance(structure, bool):
             if not 1 <= structure <= n:
@@ -116,9 +114,9 @@ class OutputCovariance:
     def bounds(self):
         if self.structure == "diagonal":
             return np.tile(_LOG_VARIANCE_BOUNDS, (self.n, 1))
-        on_diagonal = (self._rows == self._cols)[:, None] if self._triangular else None
-        if on_diagonal is None:
+        if not self._triangular:
             return np.zeros((0, 2))
+        on_diagonal = (self._rows == self._cols)[:, None]
         return np.where(on_diagonal, _LOG_FACTOR_BOUNDS, _OFF_DIAGONAL_BOUNDS)
 
     def restart(self, rng):

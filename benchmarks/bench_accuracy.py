@@ -134,7 +134,7 @@ def main():
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--systems", nargs="*", default=list(systems()))
     parser.add_argument("--structures", nargs="*", default=list(STRUCTURES))
-    parser.add_argument("--recommended", default="full")
+    parser.add_argument("--recommended", default="diagonal")
     args = parser.parse_args()
     started = time.perf_counter()
     tasks = [(name, seed) for name in args.systems for seed in range(args.seeds)]

@@ -22,8 +22,8 @@ and compare six models:
   hyperparameters shared by the outputs;
 * ``NonholonomicGPRegressor(constraint=disk.constraint)``: the NH GP, kernel in
   ambient coordinates;
-* the same with ``output_covariance="full"``: K_NH = P(q) k(q, q') W P(q')
-  with the outputs' covariance W learned (user guide, "Output covariance");
+* the same with ``output_covariance="diagonal"``: K_NH = P(q) k(q, q') W P(q')
+  with a scale per output, W = diag(w), learned (user guide, "Output covariance");
 * ``AdaptedCoordinatesGPRegressor(basis=disk.basis)``: the NH GP as the paper
   trains it, one GP per adapted coordinate, mapped back through B(q).
 
@@ -126,7 +126,7 @@ def make_models(disk, kernel):
         "standard GP (shared)": NonholonomicGPRegressor(kernel, normalize_y=True),
         "NH GP": NonholonomicGPRegressor(kernel, constraint=disk.constraint, normalize_y=True),
         "NH GP, learned W": NonholonomicGPRegressor(
-            kernel, constraint=disk.constraint, normalize_y=True, output_covariance="full"
+            kernel, constraint=disk.constraint, normalize_y=True, output_covariance="diagonal"
         ),
         "NH GP, adapted coordinates": AdaptedCoordinatesGPRegressor(
             kernel, basis=disk.basis, normalize_y=True

@@ -66,11 +66,14 @@ class OutputCovariance:
         self.structure, self.n = structure, n
         self.fixed = None
         if isinstance(structure, np.ndarray):
+            self.kind = "fixed"
             self.fixed = _factor_of_fixed(structure, n)
             rank = self.fixed.shape[1]
-        elif structure in STRUCTURES:
+        elif isinstance(structure, str) and structure in STRUCTURES:
+            self.kind = "triangular" if structure == "full" else structure
             rank = n
         elif isinstance(structure, Integral) and not isinstance(structure, bool):
+            self.kind = "triangular"
             if not 1 <= structure <= n:
                 raise ValueError(
                     f"output_covariance={structure}: a rank must be between 1 and the "
@@ -88,18 +91,18 @@ class OutputCovariance:
 
     @property
     def _triangular(self):
-        return self.fixed is None and self.structure not in ("shared", "diagonal")
+        return self.kind == "triangular"
 
     @property
     def identity(self):
         """W = I: the term is the paper's kernel, with its Kronecker shortcuts."""
-        return self.fixed is None and self.structure == "shared"
+        return self.kind == "shared"
 
     @property
     def n_params(self):
-        if self.fixed is not None or self.structure == "shared":
+        if self.kind in ("fixed", "shared"):
             return 0
-        if self.structure == "diagonal":
+        if self.kind == "diagonal":
             return self.n
         return self._rows.size
 
@@ -112,7 +115,7 @@ class OutputCovariance:
         return start
 
     def bounds(self):
-        if self.structure == "diagonal":
+        if self.kind == "diagonal":
             return np.tile(_LOG_VARIANCE_BOUNDS, (self.n, 1))
         if not self._triangular:
             return np.zeros((0, 2))
@@ -129,7 +132,7 @@ class OutputCovariance:
         return start
 
     def _diagonal_mask(self):
-        if self.structure == "diagonal":
+        if self.kind == "diagonal":
             return np.ones(self.n, dtype=bool)
         return self._rows == self._cols
 
@@ -137,9 +140,9 @@ class OutputCovariance:
         """L of shape (n, rank), or None for W = I (the caller's shortcut)."""
         if self.identity:
             return None
-        if self.fixed is not None:
+        if self.kind == "fixed":
             return self.fixed
-        if self.structure == "diagonal":
+        if self.kind == "diagonal":
             return np.diag(np.exp(0.5 * params))
         L = np.zeros((self.n, self.rank))
         diagonal = self._diagonal_mask()
@@ -148,7 +151,7 @@ class OutputCovariance:
 
     def gradient(self, params, dL):
         """d objective / d params from d objective / d L (n, rank)."""
-        if self.structure == "diagonal":
+        if self.kind == "diagonal":
             return 0.5 * np.diag(dL) * np.exp(0.5 * params)
         if not self._triangular:
             return np.zeros(0)

@@ -320,6 +320,27 @@ def test_combinations_not_supported_say_so():
         ).fit(X, Y)
 
 
+@pytest.mark.parametrize("constrained", [True, False])
+def test_a_fixed_w_beside_learned_terms_and_kernels_is_optimised(constrained):
+    """Fixed W's (one per output: separate independent GPs inside the
+    projection) with the kernels' hyperparameters learned; a fixed W stays as given."""
+    rng = np.random.default_rng(7)
+    X = rng.uniform(-2, 2, size=(30, 3))
+    Y = np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]], axis=1)
+    Y += 0.01 * rng.normal(size=Y.shape)
+    separate = [np.diag(e) for e in np.eye(3)]
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2),
+        constraint=unicycle_constraint if constrained else None,
+        output_covariance=[separate[0], (separate[1], RBF([1.0] * 3)), ("diagonal", RBF())],
+    ).fit(X, Y)
+    np.testing.assert_array_equal(gp.output_covariance_[0], separate[0])
+    np.testing.assert_array_equal(gp.output_covariance_[1], separate[1])
+    assert len(gp.kernels_) == 3
+    if constrained:
+        assert violation(unicycle_constraint(X), gp.predict(X)) < ADMISSIBLE
+
+
 def test_the_unfitted_prior_uses_a_fixed_w():
     W = np.array([[2.0, 0.5], [0.5, 1.0]])
     gp = NonholonomicGPRegressor(RBF(), n_targets=2, output_covariance=W)

@@ -356,12 +356,11 @@ class RotatedKroneckerGram(DenseGram):
         return RotatedKroneckerGram(factors, self.Q, self.lam), (solution @ self.Q.T).reshape(-1)
 
     def _rotated(self, R, func):
-        """func(j, rows) on the rotated direction j of R (R, ...), rotated back if asked."""
+        """func(j, rows) on each rotated direction j of R (R, ...), stacked as (N, m, ...)."""
         m = len(self.lam)
         blocks = R.reshape(-1, m, *R.shape[1:])
         rotated = np.einsum("am,ia...->im...", self.Q, blocks)
-        out = np.stack([func(j, rotated[:, j]) for j in range(m)], axis=1)
-        return out
+        return np.stack([func(j, rotated[:, j]) for j in range(m)], axis=1)
 
     def whiten(self, R):
         """An L^-1 R with L L^T = G: the rotated directions, each whitened."""

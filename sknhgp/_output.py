@@ -41,7 +41,7 @@ _PSD_TOLERANCE = 1e-10
 _LENGTH_SCALE_SPREAD = 3.0
 
 
-def describe(value):
+def describe_structure(value):
     """A short text of one term's structure, for messages."""
     return "a fixed matrix" if isinstance(value, np.ndarray) else repr(value)
 

@@ -44,7 +44,7 @@ from ._dask import check_not_dask_frame, is_dask_array
 from ._gram import DenseGram
 from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
-from ._output import OutputPrior, describe
+from ._output import OutputPrior, describe_structure
 from ._posterior import SparsePosterior
 from ._sklearn_compat import Interval, StrOptions
 from ._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
@@ -667,7 +667,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         if not (isinstance(self.output_covariance, str) and self.output_covariance == "shared"):
             raise ValueError(
                 f"{type(self).__name__} supports output_covariance='shared' only; got "
-                f"{describe(self.output_covariance)}. Use NonholonomicGPRegressor (exact) for "
+                f"{describe_structure(self.output_covariance)}. Use NonholonomicGPRegressor (exact) for "
                 "a learned output covariance."
             )
         prior = OutputPrior.initial("shared", kernel, data.n_outputs)

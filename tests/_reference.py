@@ -185,6 +185,11 @@ def naive_posterior(kernel, constraint, X, Y, X_test, noise, prior_mean=None, me
     return mean.reshape(-1, n), cov, lml
 
 
+def relative_error(a, b):
+    """max |a - b| relative to max |b|."""
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+
+
 def violation(A, F):
     """max |A(q_i) f_i| / (max ||A(q_i)|| max |f|): admissibility, relative to size."""
     worst = np.abs(np.einsum("ikn,in...->ik...", A, F)).max()

@@ -25,6 +25,7 @@ from _reference import (
     Nominal,
     SmoothConstraint,
     constant_constraint,
+    relative_error,
     split,
     unicycle_constraint,
 )
@@ -35,10 +36,6 @@ from sknhgp._training import TrainingData
 
 EQUAL = 1e-10  # relative, max-norm: the brief's agreement with a fit on all the data
 BATCHES = (0, 9, 13, 20)  # the first fit and two updates
-
-
-def _relative(a, b):
-    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
 
 
 def _unicycle_kernel():
@@ -154,8 +151,8 @@ def _fixed(gp):
 def _assert_same_model(online, refit, X_test):
     mean, std = online.predict(X_test, return_std=True)
     mean_ref, std_ref = refit.predict(X_test, return_std=True)
-    assert _relative(mean, mean_ref) < EQUAL
-    assert _relative(std, std_ref) < EQUAL
+    assert relative_error(mean, mean_ref) < EQUAL
+    assert relative_error(std, std_ref) < EQUAL
     lml, lml_ref = online.log_marginal_likelihood_value_, refit.log_marginal_likelihood_value_
     assert abs(lml - lml_ref) < EQUAL * abs(lml_ref)
 
@@ -225,7 +222,7 @@ def test_normalisation_is_that_of_the_first_fit(name, monkeypatch):
     # and not the model of a normalisation refitted on all the data
     monkeypatch.undo()
     renormalised = NonholonomicGPRegressor(**params, optimizer=None, normalize_y=True).fit(X, y)
-    assert _relative(online.predict(X), renormalised.predict(X)) > 1e-6
+    assert relative_error(online.predict(X), renormalised.predict(X)) > 1e-6
 
 
 def test_refit_every_reoptimises_from_the_current_hyperparameters():
@@ -425,7 +422,7 @@ def test_partial_fit_with_learned_constants_keeps_them():
     fixed = NonholonomicGPRegressor(online.kernel_, constraint=DiskRadius(radius), optimizer=None)
     refit = fixed.fit(X, y)
     mean, mean_ref = online.predict(X), refit.predict(X)
-    assert _relative(mean, mean_ref) < EQUAL
+    assert relative_error(mean, mean_ref) < EQUAL
     assert abs(online.log_marginal_likelihood_value_ - refit.log_marginal_likelihood_value_) < (
         EQUAL * abs(refit.log_marginal_likelihood_value_)
     )
@@ -439,7 +436,7 @@ def test_a_grown_model_samples_pickles_and_gives_the_covariance_of_a_fit(name):
     refit = NonholonomicGPRegressor(**params, optimizer=None).fit(X, y)
     X_test = _data(d, n, 5, seed=1)[0]
     cov = online.predict(X_test, return_cov=True)[1]
-    assert _relative(cov, refit.predict(X_test, return_cov=True)[1]) < EQUAL
+    assert relative_error(cov, refit.predict(X_test, return_cov=True)[1]) < EQUAL
     restored = pickle.loads(pickle.dumps(online))
     np.testing.assert_array_equal(restored.predict(X_test), online.predict(X_test))
     # a draw's square root of the covariance is not unique (its null space): no equality

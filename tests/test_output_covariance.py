@@ -21,6 +21,7 @@ from sklearn.model_selection import GridSearchCV
 from _reference import (
     constraint_fields,
     naive_coregional_posterior,
+    relative_error,
     rolling_disk_constraint,
     sample_major,
     unicycle_constraint,
@@ -33,10 +34,6 @@ ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
 EQUAL = 1e-8  # relative agreement with the naive reference
 
 
-def _relative(a, b):
-    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
-
-
 @st.composite
 def covariances(draw, n):
     """A random PSD W of size n, of random rank (a low rank makes it singular)."""
@@ -47,12 +44,9 @@ def covariances(draw, n):
 
 
 @st.composite
-def problems(draw, constrained=True):
-    if constrained:
-        constraint, d = draw(constraint_fields())
-        n = constraint.coefficients.shape[2]
-    else:
-        constraint, d, n = None, draw(st.integers(1, 3)), draw(st.integers(1, 4))
+def problems(draw):
+    constraint, d = draw(constraint_fields())
+    n = constraint.coefficients.shape[2]
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     N, N_test = draw(st.integers(2, 8)), draw(st.integers(1, 4))
     X, X_test = rng.normal(size=(N, d)), rng.normal(size=(N_test, d))
@@ -85,8 +79,8 @@ def test_equals_the_naive_ambient_reference(problem, with_constraint):
     mean_ref, cov_ref, lml_ref = naive_coregional_posterior(terms, constraint, X, Y, X_test, noise)
     mean, cov = gp.predict(X_test, return_cov=True)
     mean = mean.reshape(mean_ref.shape)
-    assert _relative(mean, mean_ref) < EQUAL
-    assert _relative(sample_major(cov, mean), cov_ref) < EQUAL
+    assert relative_error(mean, mean_ref) < EQUAL
+    assert relative_error(sample_major(cov, mean), cov_ref) < EQUAL
     assert abs(gp.log_marginal_likelihood_value_ - lml_ref) < EQUAL * max(abs(lml_ref), 1.0)
     _, std = gp.predict(X_test, return_std=True)
     expected = np.sqrt(np.maximum(np.diag(cov_ref), 0)).reshape(mean_ref.shape)

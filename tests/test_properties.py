@@ -17,6 +17,7 @@ from _reference import (
     naive_posterior,
     nh_gram,
     projectors,
+    relative_error,
     sample_major,
     violation,
 )
@@ -24,10 +25,6 @@ from sknhgp import NonholonomicGPRegressor
 
 ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
 EQUAL = 1e-8  # relative agreement with the naive reference
-
-
-def _relative(a, b):
-    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
 
 
 @st.composite
@@ -61,8 +58,8 @@ def test_estimator_equals_naive_ambient_reference(problem, white):
     mean, cov = gp.predict(X_test, return_cov=True)
     cov = sample_major(cov, mean)
     _, std = gp.predict(X_test, return_std=True)
-    assert _relative(mean, mean_ref) < EQUAL
-    assert _relative(cov, cov_ref) < EQUAL
+    assert relative_error(mean, mean_ref) < EQUAL
+    assert relative_error(cov, cov_ref) < EQUAL
     std_ref = np.sqrt(np.maximum(np.diag(cov_ref), 0)).reshape(std.shape)
     assert np.abs(std - std_ref).max() < 1e-6 * np.sqrt(np.abs(cov_ref).max())
     assert abs(gp.log_marginal_likelihood_value_ - lml_ref) < EQUAL * max(abs(lml_ref), 1)

@@ -19,7 +19,7 @@ model's mean error and its ratio to the best standard GP, and the NH GP with
 the recommended output covariance against that best.
 
 Usage: python benchmarks/bench_accuracy.py [--seeds 10] [--jobs 2]
-[--structures shared diagonal full lmc2]
+[--structures shared diagonal full lmc2 independent]
 """
 
 import argparse
@@ -51,6 +51,7 @@ STRUCTURES = {
     "diagonal": "diagonal",
     "full": "full",
     "lmc2": ["full", "full"],
+    "independent": "independent",
 }
 
 

@@ -288,12 +288,14 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
 
 def check_bounds(prior, parameters, vector):
     """Warn of hyperparameters and learned constants at a bound (as scikit-learn)."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        for kernel in prior.kernels:
+    for r, kernel in enumerate(prior.kernels):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             check_kernel_bounds(kernel)
-    for w in caught:  # re-issued so that they name the user's line
-        warn(str(w.message), w.category)
+        # re-issued so that they name the user's line, and the term beyond the first
+        term = f" (In kernels_[{r}], the term {r} of output_covariance.)" if r else ""
+        for w in caught:
+            warn(str(w.message) + term, w.category)
     n_theta = parameters.n_kernel
     for (role, name, (low, high)), value in zip(parameters.constants, vector[n_theta:]):
         if min(value - low, high - value) <= 1e-5 * max(high - low, abs(value)):
@@ -827,7 +829,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         "constraint": [None, callable],
         "metric": [None, callable],
         "output_covariance": [
-            StrOptions({"shared", "diagonal", "full"}),
+            StrOptions({"shared", "diagonal", "full", "independent"}),
             Interval(Integral, 1, None, closed="left"),
             np.ndarray,
             list,

@@ -26,6 +26,8 @@ from sklearn.gaussian_process.kernels import Kernel
 from ._noise import _contains_white, signal_diag, signal_part
 
 STRUCTURES = ("shared", "diagonal", "full")
+# One term per output, each with a scalar kernel of its own: W_a = w_a e_a e_a^T.
+INDEPENDENT = "independent"
 
 # Bounds of the learned entries: log w of a diagonal W and log L_jj of a
 # Cholesky factor (W's diagonal then spans the same 1e-5 .. 1e5), and the
@@ -44,6 +46,10 @@ _LENGTH_SCALE_SPREAD = 3.0
 def describe_structure(value):
     """A short text of one term's structure, for messages."""
     return "a fixed matrix" if isinstance(value, np.ndarray) else repr(value)
+
+
+class _Axis(int):
+    """The structure of the a-th term of ``"independent"``: W = w e_a e_a^T, log w learned."""
 
 
 class OutputCovariance:
@@ -65,7 +71,10 @@ class OutputCovariance:
     def __init__(self, structure, n):
         self.structure, self.n = structure, n
         self.fixed = None
-        if isinstance(structure, np.ndarray):
+        if isinstance(structure, _Axis):
+            self.kind, self.axis = "axis", int(structure)
+            rank = 1
+        elif isinstance(structure, np.ndarray):
             self.kind = "fixed"
             self.fixed = _factor_of_fixed(structure, n)
             rank = self.fixed.shape[1]
@@ -82,8 +91,8 @@ class OutputCovariance:
             rank = int(structure)
         else:
             raise ValueError(
-                f"output_covariance must be 'shared', 'diagonal', 'full', a rank (int), "
-                f"an (n, n) array or a list of these; got {structure!r}."
+                f"output_covariance must be 'shared', 'diagonal', 'full', 'independent', "
+                f"a rank (int), an (n, n) array or a list of these; got {structure!r}."
             )
         self.rank = rank
         rows, cols = np.tril_indices(n, m=rank) if self._triangular else (None, None)
@@ -104,6 +113,8 @@ class OutputCovariance:
             return 0
         if self.kind == "diagonal":
             return self.n
+        if self.kind == "axis":
+            return 1
         return self._rows.size
 
     def initial(self):
@@ -115,8 +126,8 @@ class OutputCovariance:
         return start
 
     def bounds(self):
-        if self.kind == "diagonal":
-            return np.tile(_LOG_VARIANCE_BOUNDS, (self.n, 1))
+        if self.kind in ("diagonal", "axis"):
+            return np.tile(_LOG_VARIANCE_BOUNDS, (self.n_params, 1))
         if not self._triangular:
             return np.zeros((0, 2))
         on_diagonal = (self._rows == self._cols)[:, None]
@@ -132,8 +143,8 @@ class OutputCovariance:
         return start
 
     def _diagonal_mask(self):
-        if self.kind == "diagonal":
-            return np.ones(self.n, dtype=bool)
+        if self.kind in ("diagonal", "axis"):
+            return np.ones(self.n_params, dtype=bool)
         return self._rows == self._cols
 
     def factor(self, params):
@@ -144,6 +155,10 @@ class OutputCovariance:
             return self.fixed
         if self.kind == "diagonal":
             return np.diag(np.exp(0.5 * params))
+        if self.kind == "axis":
+            L = np.zeros((self.n, 1))
+            L[self.axis, 0] = np.exp(0.5 * params[0])
+            return L
         L = np.zeros((self.n, self.rank))
         diagonal = self._diagonal_mask()
         L[self._rows, self._cols] = np.where(diagonal, np.exp(params), params)
@@ -153,6 +168,8 @@ class OutputCovariance:
         """d objective / d params from d objective / d L (n, rank)."""
         if self.kind == "diagonal":
             return 0.5 * np.diag(dL) * np.exp(0.5 * params)
+        if self.kind == "axis":
+            return 0.5 * dL[self.axis] * np.exp(0.5 * params)
         if not self._triangular:
             return np.zeros(0)
         entries = dL[self._rows, self._cols]
@@ -197,7 +214,18 @@ def _spread(kernel, factor):
     return kernel
 
 
-def _entries(spec, kernel):
+def _independent_entries(kernel, n):
+    """``"independent"``: the a-th term is (w_a e_a e_a^T, a copy of ``kernel``), so
+    that g's outputs are independent GPs, each with its own hyperparameters; the
+    first copy keeps the WhiteKernel (one noise for all outputs)."""
+    return [(_Axis(a), clone(kernel if a == 0 else signal_part(kernel))) for a in range(n)]
+
+
+def _is_independent(spec):
+    return isinstance(spec, str) and spec == INDEPENDENT
+
+
+def _entries(spec, kernel, n):
     """(structure, kernel) of every term of ``output_covariance=spec``.
 
     A list gives one term each: an entry is a structure, or a pair
@@ -206,12 +234,19 @@ def _entries(spec, kernel):
     multiplied by 3**r. The observation noise (a WhiteKernel) belongs to the
     first term's kernel only.
     """
+    if _is_independent(spec):
+        return _independent_entries(kernel, n)
     entries = list(spec) if isinstance(spec, list) else [spec]
     if not entries:
         raise ValueError("output_covariance: an empty list has no term; give at least one.")
     terms = []
     for r, entry in enumerate(entries):
         structure, own = entry if isinstance(entry, tuple) and len(entry) == 2 else (entry, None)
+        if _is_independent(structure):
+            raise ValueError(
+                f"output_covariance[{r}]: 'independent' is one term per output by itself; "
+                "give it alone, not in a list."
+            )
         if own is not None and not isinstance(own, Kernel):
             raise TypeError(
                 f"output_covariance[{r}]: a pair must be (structure, kernel) with a "
@@ -229,10 +264,13 @@ def _entries(spec, kernel):
 
 
 def prior_terms(spec, kernel):
-    """The (k_r, L_r) of the unfitted prior: a fixed W as given, W = I where learned."""
+    """The (k_r, L_r) of the unfitted prior: a fixed W as given, W = I where learned
+    (``"independent"``'s identical copies of ``kernel`` sum to k I: the shared prior)."""
+    if _is_independent(spec):
+        return [(clone(kernel), None)]
     return [
         (own, _factor_of_fixed(structure, structure.shape[0]) if _is_array(structure) else None)
-        for structure, own in _entries(spec, kernel)
+        for structure, own in _entries(spec, kernel, None)
     ]
 
 
@@ -258,7 +296,7 @@ class OutputPrior:
     @classmethod
     def initial(cls, spec, kernel, n):
         """The prior of ``output_covariance=spec`` before fitting (W = I where learned)."""
-        entries = _entries(spec, kernel)
+        entries = _entries(spec, kernel, n)
         covariances = [OutputCovariance(structure, n) for structure, _ in entries]
         return cls([k for _, k in entries], covariances, [c.initial() for c in covariances])
 
@@ -355,6 +393,9 @@ class OutputPrior:
             described.append((std * np.sqrt(max(variance, 0.0)) * scale, W / np.outer(safe, safe)))
         if len(described) == 1:
             return {"output_scales": described[0][0], "output_correlation": described[0][1]}
+        if all(c.kind == "axis" for c in self.covariances):  # "independent": term a is output a
+            scales = np.array([s[c.axis] for (s, _), c in zip(described, self.covariances)])
+            return {"output_scales": scales, "output_correlation": np.eye(scales.size)}
         return {
             "output_scales": [s for s, _ in described],
             "output_correlation": [c for _, c in described],

@@ -233,7 +233,8 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     verbose : int, default=0
         1 prints the result of each optimiser run (its log marginal
         likelihood, evaluations and time); 2 also every evaluation.
-    output_covariance : {"shared", "diagonal", "full"}, int, ndarray or list, default="shared"
+    output_covariance : {"shared", "diagonal", "full", "independent"}, int, ndarray or list, \
+default="shared"
         The covariance W of the outputs of the latent field g, so that the
         prior is :math:`K_{NH}(q, q') = P(q)\, [\sum_r k_r(q, q') W_r]\, P(q')`
         (the intrinsic and linear models of coregionalisation inside the
@@ -243,8 +244,12 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         set of length scales for every output. ``"diagonal"`` learns a scale
         per output, ``"full"`` any positive definite W (its Cholesky factor),
         an int r a W of rank r, all by the marginal likelihood with its
-        closed-form gradient, starting from W = I. An (n, n) array is a fixed
-        W. A list gives one term each (the linear model of
+        closed-form gradient, starting from W = I. ``"independent"`` gives
+        every output a scalar kernel of its own: n terms
+        :math:`k_a(q, q')\, w_a e_a e_a^T`, each copy of ``kernel`` with its own
+        length scales and w_a learned (without a constraint: one GP per
+        output, as independent scikit-learn GPs but with one shared noise).
+        An (n, n) array is a fixed W. A list gives one term each (the linear model of
         coregionalisation): an entry is one of the above, or a pair
         ``(structure, kernel)`` with a scalar kernel of its own; terms without
         one get a copy of ``kernel`` without its WhiteKernel, the r-th with its

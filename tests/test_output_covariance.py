@@ -109,7 +109,7 @@ def test_means_samples_covariances_and_paths_are_admissible(problem):
     np.testing.assert_allclose(path(X_test[:1]), path(X_test)[:1], atol=1e-4 * np.sqrt(scale))
 
 
-STRUCTURES = ["diagonal", "full", 2, ["full", ("diagonal", 2.0 * RBF(0.7))]]
+STRUCTURES = ["diagonal", "full", 2, ["full", ("diagonal", 2.0 * RBF(0.7))], "independent"]
 
 
 @pytest.mark.parametrize("structure", STRUCTURES, ids=str)
@@ -236,10 +236,10 @@ def test_an_output_covariance_survives_clone_pickle_and_a_grid_search():
     estimator = NonholonomicGPRegressor(
         C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), constraint=unicycle_constraint
     )
-    grid = {"output_covariance": ["shared", "diagonal", "full", ["full", "full"]]}
+    grid = {"output_covariance": ["shared", "diagonal", "full", ["full", "full"], "independent"]}
     search = GridSearchCV(estimator, grid, cv=2).fit(X, Y)
     assert search.best_params_["output_covariance"] in grid["output_covariance"]
-    assert len(search.cv_results_["params"]) == 4
+    assert len(search.cv_results_["params"]) == 5
     fitted = clone(estimator).set_params(output_covariance=["full", "full"]).fit(X, Y)
     assert clone(fitted).get_params()["output_covariance"] == ["full", "full"]
     restored = pickle.loads(pickle.dumps(fitted))
@@ -287,6 +287,7 @@ class Wheel(Parametric):
         ([("full", "not a kernel")], TypeError, r"output_covariance\[0\]"),
         (["full", ("full", RBF() + WhiteKernel())], ValueError, "first term's kernel only"),
         ([["full"]], ValueError, "output_covariance must be"),
+        (["full", "independent"], ValueError, r"output_covariance\[1\]: 'independent' is one"),
     ],
     ids=str,
 )
@@ -342,3 +343,72 @@ def test_the_unfitted_prior_uses_a_fixed_w():
     _, cov = gp.predict(X, return_cov=True)
     np.testing.assert_allclose(cov[:, 0, :, 1], RBF()(X) * 0.5, atol=1e-12)
     np.testing.assert_allclose(cov[:, 0, :, 0], RBF()(X) * 2.0, atol=1e-12)
+
+
+def _three_outputs(seed, N=40):
+    """Outputs of different scales and smoothness: the turn rate slow, the speed fast."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-2, 2, size=(N, 3))
+    speed = 1.0 + 0.5 * np.sin(3 * X[:, 0])
+    Y = np.stack([speed * np.cos(X[:, 2]), speed * np.sin(X[:, 2]), 0.2 * X[:, 1]], axis=1)
+    return X, Y + 0.01 * rng.normal(size=Y.shape)
+
+
+def test_independent_outputs_without_a_constraint_are_one_sklearn_gp_per_output():
+    """'independent': term a is (w_a e_a e_a^T, k_a), so without a constraint output a
+    is scikit-learn's GP with the kernel w_a k_a and the shared noise."""
+    X, Y = _three_outputs(8)
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), output_covariance="independent"
+    ).fit(X, Y)
+    assert len(gp.kernels_) == 3 and gp.output_covariance_.shape == (3, 3, 3)
+    for a, W in enumerate(gp.output_covariance_):  # rank one, on output a
+        np.testing.assert_array_equal(np.flatnonzero(W), [a * 3 + a])
+    noise = float(gp.noise_variance_)  # one noise, in the units of y (no normalize_y)
+    mean, std = gp.predict(X[:6], return_std=True)
+    for a in range(3):
+        signal = gp.kernels_[a].k1 if a == 0 else gp.kernels_[a]
+        reference = GaussianProcessRegressor(
+            C(gp.output_covariance_[a][a, a], "fixed") * signal + WhiteKernel(noise),
+            optimizer=None,
+        ).fit(X, Y[:, a])
+        ref_mean, ref_cov = reference.predict(X[:6], return_cov=True)
+        np.testing.assert_allclose(mean[:, a], ref_mean, rtol=1e-8, atol=1e-10)
+        latent = np.sqrt(np.clip(np.diag(ref_cov) - noise, 0.0, None))  # ours: no noise
+        np.testing.assert_allclose(std[:, a], latent, rtol=1e-6, atol=1e-8)
+    # each output has its own length scales: they were learned apart
+    scales = [np.asarray(k.get_params()["k2__length_scale"]) for k in gp.kernels_[1:]]
+    assert not np.allclose(scales[0], scales[1], rtol=1e-3)
+
+
+def test_independent_outputs_with_a_constraint_are_admissible_and_described():
+    X, Y = _three_outputs(9)  # (v cos phi, v sin phi, omega): in D_q but for the noise
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2),
+        constraint=unicycle_constraint,
+        output_covariance="independent",
+        normalize_y=True,
+        random_state=0,
+    ).fit(X, Y)
+    X_test = np.random.default_rng(1).uniform(-2, 2, size=(5, 3))
+    A = unicycle_constraint(X_test)
+    mean, cov = gp.predict(X_test, return_cov=True)
+    assert violation(A, mean) < ADMISSIBLE
+    for i in range(5):  # A_i Cov(f_i, f_j) = 0
+        for j in range(5):
+            assert np.abs(A[i] @ cov[i, :, j, :]).max() < ADMISSIBLE * np.abs(cov).max()
+    assert violation(A, gp.sample_y(X_test, 4, random_state=0)) < ADMISSIBLE
+    scales = gp.hyperparameters_["output_scales"]
+    assert scales.shape == (3,) and np.all(scales > 0)
+    np.testing.assert_array_equal(gp.hyperparameters_["output_correlation"], np.eye(3))
+    assert {f"term_{r}__k2__length_scale" for r in (1, 2)} <= set(gp.hyperparameters_)
+
+
+def test_the_unfitted_independent_prior_is_the_shared_prior():
+    X = np.random.default_rng(2).uniform(-2, 2, size=(4, 3))
+    kernel = C(1.5) * RBF([1.0] * 3)
+    shared = NonholonomicGPRegressor(kernel, constraint=unicycle_constraint, n_targets=3)
+    independent = clone(shared).set_params(output_covariance="independent")
+    np.testing.assert_array_equal(
+        independent.predict(X, return_cov=True)[1], shared.predict(X, return_cov=True)[1]
+    )

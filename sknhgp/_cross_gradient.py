@@ -14,6 +14,7 @@ other.
 """
 
 import numpy as np
+from scipy.spatial.distance import cdist
 from sklearn.gaussian_process.kernels import (
     RBF,
     ConstantKernel,
@@ -23,6 +24,29 @@ from sklearn.gaussian_process.kernels import (
 )
 
 from .kernels import ActiveDims
+
+
+def cross_kernel(kernel, X, Y):
+    """k(X, Y), as ``kernel(X, Y)``, with fewer temporaries for the common kernels:
+    a WhiteKernel term is skipped (zero between distinct argument sets), a
+    constant factor scales in place, and an RBF is exponentiated in place."""
+    if isinstance(kernel, Sum):
+        if isinstance(kernel.k2, WhiteKernel):
+            return cross_kernel(kernel.k1, X, Y)
+        if isinstance(kernel.k1, WhiteKernel):
+            return cross_kernel(kernel.k2, X, Y)
+    if isinstance(kernel, Product):
+        for constant, other in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1)):
+            if isinstance(constant, ConstantKernel):
+                K = cross_kernel(other, X, Y)
+                K *= constant.constant_value
+                return K
+    if type(kernel) is RBF:
+        scale = np.asarray(kernel.length_scale, dtype=float)
+        K = cdist(X / scale, Y / scale, metric="sqeuclidean")
+        K *= -0.5
+        return np.exp(K, out=K)
+    return kernel(X, Y)
 
 
 def cross_kernel_gradient(kernel, X, Y):

@@ -30,7 +30,15 @@ import numpy as np
 from ._callables import evaluate_prior_mean
 from ._dask import as_dask, dask_modules, is_dask_array, known_chunks
 from ._likelihood import unexplained
-from ._sparse import BoundRows, InMemoryRows, SparseModel, add, pair_entries, pair_mix
+from ._sparse import (
+    BoundRows,
+    InMemoryRows,
+    SparseModel,
+    add,
+    block_rows,
+    pair_entries,
+    pair_mix,
+)
 from ._training import SCALE_RANGE, TrainingData, checked_rms
 
 # Chunks' sums are added this many at a time (a tree: no task holds them all).
@@ -373,7 +381,7 @@ class DistributedSparseModel(SparseModel):
 
     def __init__(self, data, parameters):
         self.data, self.parameters = data, parameters
-        self.rows = distributed_rows(data)
+        self.rows = distributed_rows(data, block_rows(len(parameters.inducing)))
 
     def n_unexplained(self):
         return self.data.survey["n_unexplained"], self.data.X.shape[0]

@@ -29,19 +29,17 @@ from numbers import Integral
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
+from scipy.linalg.blas import dtrmm
 from scipy.linalg.lapack import dtrtri
 from sklearn.cluster import KMeans
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state, gen_batches
 
 from ._base import BaseProjectedGP, Model, Parameters, off_distribution_statistic
-from ._cross_gradient import (
-    cross_kernel_gradient,
-    cross_kernel_input_gradient,
-    diag_kernel_gradient,
-)
+from ._cross_gradient import cross_kernel, cross_kernel_input_gradient, diag_kernel_gradient
 from ._dask import check_not_dask_frame, is_dask_array
 from ._gram import DenseGram
+from ._kernel_gradient import contract, contract_inputs
 from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
 from ._output import OutputPrior, describe_structure
@@ -51,6 +49,15 @@ from ._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)
+# The cross kernels the bound's pass keeps for the gradient's, at most (bytes).
+_KEPT_BYTES = 2**28
+
+
+def block_rows(n_inducing):
+    """Rows per block: a block's cross kernel is about 8 MB (2^20 entries), so that
+    its products are large enough for BLAS (and few: each is a synchronisation
+    of BLAS's threads, costly on a loaded machine), and at least 1024 rows."""
+    return max(1024, 2**20 // max(n_inducing, 1))
 
 
 def _factor_inducing(K_uu, dK_uu):
@@ -193,10 +200,17 @@ class InMemoryRows:
         return reduce(add, (statistics(self.rows[rows]) for rows in blocks))
 
     def total_then(self, first, solve, second):
-        """(sums of ``first``, ``solve(those sums)``, sums of ``second(rows, solved)``)."""
-        sums = self.total(first)
+        """(sums of ``first``, ``solve(those sums)``, sums of ``second(rows, solved)``);
+        what ``first`` keeps of a block (see :class:`Kept`) goes to ``second``."""
+        blocks = list(gen_batches(len(self.rows.X), self.block))
+        kept = Kept()
+        sums = reduce(add, (first(self.rows[rows], keep=kept) for rows in blocks))
         solved = solve(sums)
-        return sums, solved, self.total(partial(second, solution=solved))
+        seconds = (
+            second(self.rows[rows], solution=solved, kept=kept.take(index))
+            for index, rows in enumerate(blocks)
+        )
+        return sums, solved, reduce(add, seconds)
 
 
 @dataclass(frozen=True)
@@ -210,16 +224,68 @@ class Whitening:
     noise_grad: np.ndarray
 
 
-def bound_statistics(rows, at):
-    """One block's sums of the bound: the whitened Sigma's parts, c_w and the scalars."""
+def whitened_cross(rows, at):
+    """The block's cross kernel K_uf = k(Z, X) and Kw = L_uu^{-1} K_uf (columns a_i).
+
+    Kw is one triangular product (half a general one), by the transposes so
+    that BLAS reads K_uf in place.
+    """
+    K = cross_kernel(at.kernel, at.Z, rows.X)
+    return K, dtrmm(1.0, at.L_inv, K.T, side=1, lower=1, trans_a=1).T
+
+
+def weighted_grams(A, weights):
+    """A diag(w_r) A^T for every row w_r of ``weights``, shape (r, M, M).
+
+    A row of one sign is a symmetric product (B^T B, B = A sqrt|w_r|: half the
+    multiply-adds); the rows that change sign are one stacked product.
+    """
+    grams = np.empty((len(weights), len(A), len(A)))
+    positive, negative = np.all(weights >= 0, axis=1), np.all(weights <= 0, axis=1)
+    for r in np.flatnonzero(positive | negative):
+        if np.all(weights[r] == weights[r, 0]):  # one weight: A A^T, scaled
+            grams[r] = weights[r, 0] * (A @ A.T)
+            continue
+        half = A * np.sqrt(np.abs(weights[r]))
+        grams[r] = half @ half.T if positive[r] else -(half @ half.T)
+    mixed = ~(positive | negative)
+    if mixed.any():
+        stacked = (weights[mixed][:, None, :] * A).reshape(-1, A.shape[1])
+        grams[mixed] = (stacked @ A.T).reshape(-1, len(A), len(A))
+    return grams
+
+
+class Kept:
+    """Each block's (K_uf, Kw) from the bound's pass, for the gradient's, while
+    they fit in ``budget`` bytes: the gradient's pass then evaluates neither
+    the kernel nor the whitening again (the data are read once)."""
+
+    def __init__(self, budget=None):
+        self.budget, self.blocks = _KEPT_BYTES if budget is None else budget, []
+
+    def keep(self, *arrays):
+        size = sum(a.nbytes for a in arrays)
+        fits = size <= self.budget
+        self.budget -= size if fits else 0
+        self.blocks.append(arrays if fits else None)
+
+    def take(self, block):
+        """The arrays of the ``block``-th block (None if not kept), released."""
+        arrays, self.blocks[block] = self.blocks[block], None
+        return arrays
+
+
+def bound_statistics(rows, at, keep=None):
+    """One block's sums of the bound: the whitened Sigma's parts, c_w and the
+    scalars; ``keep`` (a :class:`Kept`) receives the block's cross kernel."""
     noise = at.noise_var + rows.noise_floor
     D = 1.0 / noise
-    Kw = at.L_inv @ at.kernel(at.Z, rows.X)
-    scaled = (rows.functions * D)[:, None, :] * Kw[None]  # one product for all functions
-    parts = (scaled.reshape(-1, Kw.shape[1]) @ Kw.T).reshape(len(rows.functions), len(Kw), len(Kw))
+    K, Kw = whitened_cross(rows, at)
+    if keep is not None:
+        keep.keep(K, Kw)
     off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
     return {
-        "parts": parts,  # sum_i D_i a_i a_i^T functions[r, i]
+        "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
         "c_w": (Kw * D) @ rows.V,
         "prior_trace": np.sum(D * rows.traces * (at.kernel.diag(rows.X) - at.noise_var)),
         "data": np.sum(D * rows.z_energy),
@@ -231,47 +297,64 @@ def bound_statistics(rows, at):
     }
 
 
+def _combined(products, functions):
+    """sum_r functions[r] * products[r] (columns scaled), in place in ``products``."""
+    total = products[0]
+    total *= functions[0] if np.ptp(functions[0]) else functions[0, 0]
+    for product, function in zip(products[1:], functions[1:]):
+        product *= function
+        total += product
+    return total
+
+
 @dataclass(frozen=True)
 class Adjoint:
-    """What every block needs for the gradient: the bound's adjoint of the whitened Sigma."""
+    """What every block needs for the gradient: the bound's adjoint of the whitened
+    Sigma, in the forms that take one product per block (see :func:`gradient_statistics`)."""
 
     at: Whitening
-    W_functions: np.ndarray  # (r, M_u, M_u)
-    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
+    left: np.ndarray  # L^-T W'_r stacked, (r M_u, M_u)
+    beta_u: np.ndarray  # L^-T beta_w, (M_u, n)
+    H: np.ndarray  # sum_i adj_Kw[:, i] a_i^T, (M_u, M_u), from the first pass's sums
     inducing: bool  # also d bound / d Z
 
 
-def gradient_statistics(rows, solution):
+def gradient_statistics(rows, solution, kept=None):
     """One block's sums of the gradient (see :func:`_bound_gradient`), given the
-    :class:`WhitenedSolution` of the first pass."""
+    :class:`WhitenedSolution` of the first pass (and the block's ``kept``
+    (K_uf, Kw) from it, if at hand).
+
+    The bound's adjoint of Kw is adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i),
+    W'(i) = sum_r f_r(i) W'_r, and the kernel's parameters see
+    adj_uf = L^-T adj_Kw = D (beta_u V^T + 2 sum_r f_r (L^-T W'_r) Kw): one
+    stacked product of the block, contracted in closed form with the kernel's
+    derivatives (:func:`~._kernel_gradient.contract`), never a (M_u, B, p) tensor.
+    """
     adjoint = solution.adjoint
-    at, W_functions, beta_w = adjoint.at, adjoint.W_functions, adjoint.beta_w
-    kernel, Z, L_inv = at.kernel, at.Z, at.L_inv
-    n_u = len(Z)
-    K_uf, dK_uf = cross_kernel_gradient(kernel, Z, rows.X)
-    k_diag, dk_diag = diag_kernel_gradient(kernel, rows.X)
-    k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
+    at = adjoint.at
+    K, Kw = kept if kept is not None else whitened_cross(rows, at)
     D = 1.0 / (at.noise_var + rows.noise_floor)
-    Kw = L_inv @ K_uf
-    # g[p, i] = sum_{q,a,b} W[p,a,q,b] a_i[q] P_i[b,a]
-    T = (W_functions.reshape(-1, n_u) @ Kw).reshape(len(W_functions), n_u, len(D))
-    g = np.einsum("rpi,ri->pi", T, rows.functions)
-    adj_Kw = D * (beta_w @ rows.V.T + 2 * g + rows.traces * Kw)
-    adj_uf = L_inv.T @ adj_Kw  # tr(adj_Kw^T L^-1 dK_uf) = sum(adj_uf * dK_uf)
+    products = (adjoint.left @ Kw).reshape(len(rows.functions), len(at.Z), len(D))
+    g = _combined(products, rows.functions)  # L^-T W'(i) a_i, column by column
+    adj_uf = adjoint.beta_u @ rows.V.T
+    adj_uf += 2.0 * g
+    adj_uf *= D
+    k_diag, dk_diag = diag_kernel_gradient(at.kernel, rows.X)
+    k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
+    # the adjoint of D_i; a_i^T W'(i) a_i = (L^-T W'(i) a_i) . k_i
     adj_D = (
-        np.sum((Kw.T @ beta_w) * rows.V, axis=1)
-        + np.sum(g * Kw, axis=0)
+        np.sum((K.T @ adjoint.beta_u) * rows.V, axis=1)
+        + np.einsum("pi,pi->i", g, K)
         - 0.5 * rows.z_energy
         + 0.5 * rows.m / D
-        - 0.5 * rows.traces * (k_diag - np.sum(Kw**2, axis=0))
+        - 0.5 * rows.traces * k_diag
     )
     sums = {
-        "H": adj_Kw @ Kw.T,  # sum_i adj_Kw[:, i] a_i^T
-        "kernel": np.einsum("pi,pik->k", adj_uf, dK_uf) - 0.5 * (D * rows.traces) @ dk_diag,
+        "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * rows.traces) @ dk_diag,
         "noise": -np.sum(adj_D * D**2),  # dD/ds^2 = -D^2
     }
     if adjoint.inducing:  # k(z_p, x_i) moves with z_p
-        sums["Z"] = np.einsum("pi,pid->pd", adj_uf, cross_kernel_input_gradient(kernel, Z, rows.X))
+        sums["Z"] = contract_inputs(at.kernel, at.Z, rows.X, adj_uf, K)
     return sums
 
 
@@ -374,8 +457,24 @@ def whitened_solution(sums, at, pairs, inducing=None):
     beta_w = beta_w.reshape(n_u, n)
     adjoint = None
     if inducing is not None:
-        adjoint = Adjoint(at, _functions_adjoint(L_w, beta_w, pairs), beta_w, inducing)
+        adjoint = _adjoint(at, L_w, beta_w, sums, pairs, inducing)
     return WhitenedSolution(L_w, whitened, beta_w, float(trace), adjoint)
+
+
+def _adjoint(at, L_w, beta_w, sums, pairs, inducing):
+    """The :class:`Adjoint` of the whitened solution.
+
+    W'_r = W_r + t_r I / 2 carries the trace term D_i tr(C_i C_i^T) a_i, since
+    tr(C_i C_i^T) = sum_r t_r f_r(i) with t_r the sum of ``mix`` over the
+    diagonal pairs; and H = sum_i adj_Kw[:, i] a_i^T = beta_w c_w^T +
+    2 sum_r W'_r parts_r is a sum of the first pass, not of another pass.
+    """
+    first, second, mix = pairs
+    W_functions = _functions_adjoint(L_w, beta_w, pairs)
+    W_functions += 0.5 * mix[first == second].sum(axis=0)[:, None, None] * np.eye(len(beta_w))
+    H = beta_w @ sums["c_w"].T + 2.0 * np.einsum("rpq,rqs->ps", W_functions, sums["parts"])
+    left = (at.L_inv.T @ W_functions).reshape(-1, len(beta_w))
+    return Adjoint(at, left, at.L_inv.T @ beta_w, H, inducing)
 
 
 def _functions_adjoint(L_w, beta_w, pairs):
@@ -412,7 +511,7 @@ def _bound_gradient(sums, adjoint, dK_uu, jitter=None):
     singular, and this part stays a difference of large terms.
     """
     at = adjoint.at
-    L_inv, H = at.L_inv, sums["H"]
+    L_inv, H = at.L_inv, adjoint.H
     grad = sums["kernel"] + sums["noise"] * at.noise_grad
     # Kw moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
     H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
@@ -444,7 +543,9 @@ class SparseModel(Model):
 
     def __init__(self, data, parameters):
         super().__init__(data, parameters)
-        self.rows = InMemoryRows.of(data.X, self.training, data.noise_floor)
+        self.rows = InMemoryRows.of(
+            data.X, self.training, data.noise_floor, block_rows(len(parameters.inducing))
+        )
 
     def _bound(self, vector, eval_gradient):
         point = self.parameters.unpack(vector)

@@ -247,6 +247,13 @@ def naive_coregional_posterior(terms, constraint, X, Y, X_test, noise):
     return mean.reshape(-1, n), cov, lml
 
 
+def central_differences(function, point, h):
+    """(f(x + h e_k) - f(x - h e_k)) / 2h for every coordinate k of ``point``."""
+    return np.array(
+        [(function(point + h * e) - function(point - h * e)) / (2 * h) for e in np.eye(point.size)]
+    )
+
+
 def converged(obj_func, initial_theta, bounds):
     """An optimiser run to the optimum: L-BFGS-B, then Newton steps on the gradient.
 

@@ -6,6 +6,7 @@ from sklearn.gaussian_process.kernels import RBF, ExpSineSquared, Matern, WhiteK
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp._cross_gradient import (
+    cross_kernel,
     cross_kernel_gradient,
     cross_kernel_input_gradient,
     diag_kernel_gradient,
@@ -29,6 +30,7 @@ def test_cross_and_diagonal_gradients(kernel):
     K_s, G_s = kernel(np.vstack([X, Y]), eval_gradient=True)
     K, G = cross_kernel_gradient(kernel, X, Y)
     np.testing.assert_allclose(K, K_s[:5, 5:], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(cross_kernel(kernel, X, Y), K_s[:5, 5:], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(G, G_s[:5, 5:], rtol=1e-10, atol=1e-14)
     d, g = diag_kernel_gradient(kernel, Y)
     index = np.arange(5, 12)

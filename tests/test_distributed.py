@@ -162,6 +162,24 @@ def test_a_fit_on_dask_arrays_is_the_in_process_fit(choice):
     np.testing.assert_array_equal(again.predict(X_test), spread.predict(X_test))
 
 
+def test_a_fit_at_fixed_hyperparameters_is_the_in_process_fit():
+    # optimizer=None: the same bound, posterior and predictions to rounding (two
+    # optimiser runs would agree only to the stopping rule)
+    X, Y = disk_problem(3000)
+    params = dict(constraint=rolling_disk_constraint, n_inducing=30, random_state=0)
+    local = SparseNonholonomicGPRegressor(DISK_KERNEL, optimizer=None, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(DISK_KERNEL, optimizer=None, **params)
+    spread.fit(*chunked(X, Y, rows=700))
+    assert spread.log_marginal_likelihood_value_ == pytest.approx(
+        local.log_marginal_likelihood_value_, rel=1e-12
+    )
+    X_test = np.random.default_rng(1).uniform(-3, 3, (50, 4))
+    mean, std = spread.predict(X_test, return_std=True)
+    local_mean, local_std = local.predict(X_test, return_std=True)
+    np.testing.assert_allclose(mean, local_mean, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-10)
+
+
 def test_one_dimensional_y_and_per_sample_alpha():
     rng = np.random.default_rng(0)
     X = rng.uniform(-2, 2, (400, 1))

@@ -11,6 +11,7 @@ from sklearn.utils.estimator_checks import (
 
 from _reference import (
     SmoothConstraint,
+    central_differences,
     constant_constraint,
     sample_major,
     unicycle_constraint,
@@ -242,13 +243,7 @@ def test_bound_gradient_in_the_inducing_inputs_matches_finite_differences(kernel
     value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
     assert value == gp.log_marginal_likelihood(point)
     h = 1e-6
-    numeric = np.array(
-        [
-            (gp.log_marginal_likelihood(point + h * e) - gp.log_marginal_likelihood(point - h * e))
-            / (2 * h)
-            for e in np.eye(point.size)
-        ]
-    )
+    numeric = central_differences(gp.log_marginal_likelihood, point, h)
     np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
 
 

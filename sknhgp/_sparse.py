@@ -299,6 +299,8 @@ def bound_statistics(rows, at, keep=None):
 
 def _combined(products, functions):
     """sum_r functions[r] * products[r] (columns scaled), in place in ``products``."""
+    if len(products) == 0:  # D_q = {0} everywhere: no function of P, nothing to sum
+        return np.zeros(products.shape[1:])
     total = products[0]
     total *= functions[0] if np.ptp(functions[0]) else functions[0, 0]
     for product, function in zip(products[1:], functions[1:]):

@@ -234,6 +234,12 @@ def whitened_cross(rows, at):
     return K, dtrmm(1.0, at.L_inv, K.T, side=1, lower=1, trans_a=1).T
 
 
+def unwhitened(at, adj_Kw):
+    """L_uu^-T adj_Kw: the adjoint of K_uf from that of Kw (``adj_Kw`` C-ordered,
+    overwritten). One triangular product, by the transposes, as in :func:`whitened_cross`."""
+    return dtrmm(1.0, at.L_inv, adj_Kw.T, side=1, lower=1, overwrite_b=1).T
+
+
 def weighted_grams(A, weights):
     """A diag(w_r) A^T for every row w_r of ``weights``, shape (r, M, M).
 
@@ -315,8 +321,8 @@ class Adjoint:
     Sigma, in the forms that take one product per block (see :func:`gradient_statistics`)."""
 
     at: Whitening
-    left: np.ndarray  # L^-T W'_r stacked, (r M_u, M_u)
-    beta_u: np.ndarray  # L^-T beta_w, (M_u, n)
+    W_stacked: np.ndarray  # W'_r stacked, (r M_u, M_u)
+    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
     H: np.ndarray  # sum_i adj_Kw[:, i] a_i^T, (M_u, M_u), from the first pass's sums
     inducing: bool  # also d bound / d Z
 
@@ -327,30 +333,40 @@ def gradient_statistics(rows, solution, kept=None):
     (K_uf, Kw) from it, if at hand).
 
     The bound's adjoint of Kw is adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i),
-    W'(i) = sum_r f_r(i) W'_r, and the kernel's parameters see
-    adj_uf = L^-T adj_Kw = D (beta_u V^T + 2 sum_r f_r (L^-T W'_r) Kw): one
-    stacked product of the block, contracted in closed form with the kernel's
-    derivatives (:func:`~._kernel_gradient.contract`), never a (M_u, B, p) tensor.
+    W'(i) = sum_r f_r(i) W'_r: one stacked product of the block. The
+    kernel's parameters see adj_uf = L^-T adj_Kw, one triangular product,
+    contracted in closed form with the kernel's derivatives
+    (:func:`~._kernel_gradient.contract`), never a (M_u, B, p) tensor.
+
+    Everything up to adj_Kw stays whitened: the adjoint of D_i takes
+    v_i^T beta_w^T a_i and a_i^T W'(i) a_i from whitened factors. Unwhitened
+    (L^-T W'_r and L^-T beta_w contracted with k_i = L a_i) they are the same
+    numbers with a rounding cond(L_uu) times larger (5e4 at cond(K_uu) = 2e9),
+    and so is the kernel's term, its adjoint formed as sum_r f_r (L^-T W'_r) Kw:
+    near the optimum of the disk's 2e4 points with 32 inducing points, such a
+    gradient moved by 8e-5 with the split of the rows into blocks or dask
+    chunks, the whitened one by 2e-7.
     """
     adjoint = solution.adjoint
     at = adjoint.at
     K, Kw = kept if kept is not None else whitened_cross(rows, at)
     D = 1.0 / (at.noise_var + rows.noise_floor)
-    products = (adjoint.left @ Kw).reshape(len(rows.functions), len(at.Z), len(D))
-    g = _combined(products, rows.functions)  # L^-T W'(i) a_i, column by column
-    adj_uf = adjoint.beta_u @ rows.V.T
-    adj_uf += 2.0 * g
-    adj_uf *= D
+    products = (adjoint.W_stacked @ Kw).reshape(len(rows.functions), len(at.Z), len(D))
+    g = _combined(products, rows.functions)  # W'(i) a_i, column by column
     k_diag, dk_diag = diag_kernel_gradient(at.kernel, rows.X)
     k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
-    # the adjoint of D_i; a_i^T W'(i) a_i = (L^-T W'(i) a_i) . k_i
+    # the adjoint of D_i
     adj_D = (
-        np.sum((K.T @ adjoint.beta_u) * rows.V, axis=1)
-        + np.einsum("pi,pi->i", g, K)
+        np.sum((Kw.T @ adjoint.beta_w) * rows.V, axis=1)
+        + np.einsum("pi,pi->i", g, Kw)
         - 0.5 * rows.z_energy
         + 0.5 * rows.m / D
         - 0.5 * rows.traces * k_diag
     )
+    adj_Kw = adjoint.beta_w @ rows.V.T
+    adj_Kw += 2.0 * g
+    adj_Kw *= D
+    adj_uf = unwhitened(at, adj_Kw)
     sums = {
         "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * rows.traces) @ dk_diag,
         "noise": -np.sum(adj_D * D**2),  # dD/ds^2 = -D^2
@@ -475,8 +491,7 @@ def _adjoint(at, L_w, beta_w, sums, pairs, inducing):
     W_functions = _functions_adjoint(L_w, beta_w, pairs)
     W_functions += 0.5 * mix[first == second].sum(axis=0)[:, None, None] * np.eye(len(beta_w))
     H = beta_w @ sums["c_w"].T + 2.0 * np.einsum("rpq,rqs->ps", W_functions, sums["parts"])
-    left = (at.L_inv.T @ W_functions).reshape(-1, len(beta_w))
-    return Adjoint(at, left, at.L_inv.T @ beta_w, H, inducing)
+    return Adjoint(at, W_functions.reshape(-1, len(beta_w)), beta_w, H, inducing)
 
 
 def _functions_adjoint(L_w, beta_w, pairs):

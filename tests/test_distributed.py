@@ -180,6 +180,22 @@ def test_a_fit_at_fixed_hyperparameters_is_the_in_process_fit():
     np.testing.assert_allclose(std, local_std, rtol=0, atol=1e-10)
 
 
+def test_the_gradient_near_an_ill_conditioned_optimum_is_the_in_process_one():
+    # 32 inducing points on the disk's 2e4 points: cond(K_uu) = 2e9. In process
+    # the rows are one block, on dask eight chunks; the gradient agrees to 2e-7
+    # (8e-5 when its adjoint was pulled back through L_uu^-1 before the
+    # whitened parts were combined: a rounding cond(L_uu) = 5e4 times larger)
+    X, Y = disk_problem(20000)
+    params = dict(constraint=rolling_disk_constraint, n_inducing=32, random_state=0, optimizer=None)
+    theta = np.array([-2.0978, 0.9579, 0.7538, -6.9937])  # near the bound's optimum
+    local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
+    spread = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(*chunked(X, Y, rows=2500))
+    value, gradient = local.log_marginal_likelihood(theta, eval_gradient=True)
+    spread_value, spread_gradient = spread.log_marginal_likelihood(theta, eval_gradient=True)
+    assert spread_value == pytest.approx(value, rel=1e-12)
+    np.testing.assert_allclose(spread_gradient, gradient, rtol=0, atol=1e-6)
+
+
 def test_one_dimensional_y_and_per_sample_alpha():
     rng = np.random.default_rng(0)
     X = rng.uniform(-2, 2, (400, 1))

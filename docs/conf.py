@@ -58,4 +58,7 @@ sphinx_gallery_conf = {
     "download_all_examples": False,
     "within_subsection_order": "FileNameSortKey",
     "remove_config_comments": True,
+    # the examples run side by side on Sphinx's -j processes (joblib gives each
+    # worker its share of the BLAS threads)
+    "parallel": True,
 }

@@ -233,8 +233,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     verbose : int, default=0
         1 prints the result of each optimiser run (its log marginal
         likelihood, evaluations and time); 2 also every evaluation.
-    output_covariance : {"shared", "diagonal", "full", "independent"}, int, ndarray or list, \
-default="shared"
+    output_covariance : {"shared", "diagonal", "full", "independent"}, int, ndarray or list, default="shared"
         The covariance W of the outputs of the latent field g, so that the
         prior is :math:`K_{NH}(q, q') = P(q)\, [\sum_r k_r(q, q') W_r]\, P(q')`
         (the intrinsic and linear models of coregionalisation inside the

@@ -120,7 +120,7 @@ def _inverse_factor(L):
 
 @dataclass
 class SparseFit:
-    """What the bound at one theta leaves for prediction."""
+    """What the bound at one theta leaves for prediction (and for adding rows)."""
 
     L_uu: np.ndarray  # Cholesky of K_uu + jitter
     L_sigma: np.ndarray  # Cholesky of Sigma, (M_u n) x (M_u n)
@@ -128,6 +128,8 @@ class SparseFit:
     log_likelihood: float
     gradient: np.ndarray | None
     off_distribution: tuple  # (statistic, dof) of check_off_distribution
+    at: "Whitening | None" = None  # the kernel, Z and L_uu^-1 the sums were taken with
+    sums: "BoundSums | None" = None  # the rows' sums, to which more rows add
 
 
 @dataclass
@@ -411,31 +413,84 @@ def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
     else:
         sums = rows.total(first)
         solution = solve(sums)
-    bound = (
-        -0.5 * sums["data"]
-        + 0.5 * np.sum(solution.whitened**2)
-        - np.log(np.diag(solution.L_w)).sum()
-        - 0.5 * sums["log_noise"]
-        - 0.5 * solution.trace
-        - 0.5 * sums["n_reduced"] * LOG_2PI
-        + sums["off_value"]
-    )
     gradient = None
     if eval_gradient:
         gradient = _bound_gradient(
             gradient_sums, solution.adjoint, dK_uu, jitter if inducing_gradient else None
         )
         gradient[: len(noise_grad)] += noise_grad * sums["off_weight"]
-    statistic, dof = sums["off_distribution"]
-    n = sums["c_w"].shape[1]
+    return finished_fit(L_uu, at, solution, gradient)
+
+
+def finished_fit(L_uu, at, solution, gradient=None):
+    """The :class:`SparseFit` of a :class:`WhitenedSolution`: the bound from its
+    sums, and Sigma's factor and beta unwhitened."""
+    sums = solution.sums
+    bound = (
+        -0.5 * sums.data
+        + 0.5 * np.sum(solution.whitened**2)
+        - np.log(np.diag(solution.L_w)).sum()
+        - 0.5 * sums.log_noise
+        - 0.5 * sums.trace
+        - 0.5 * sums.n_reduced * LOG_2PI
+        + sums.off_value
+    )
+    statistic, dof = sums.off_distribution
+    n_u, n = solution.beta_w.shape
+    # L_Sigma = (L_uu (x) I_n) L_w: one product of L_uu with L_w's rows grouped by
+    # inducing point, a factor n fewer flops than with the Kronecker product itself
+    L_sigma = (L_uu @ solution.L_w.reshape(n_u, -1)).reshape(solution.L_w.shape)
     return SparseFit(
         L_uu,
-        np.kron(L_uu, np.eye(n)) @ solution.L_w,
+        L_sigma,
         at.L_inv.T @ solution.beta_w,
         float(bound),
         gradient,
         (float(statistic), int(dof)),
+        at,
+        sums,
     )
+
+
+@dataclass(frozen=True)
+class BoundSums:
+    """The sums over training rows the bound is made of, at one theta and Z, in a
+    form that any rows add to: Sigma_w's part of the rows itself, where a pass
+    sums its parts in the functions of the rows' P (whose mix is of the rows at
+    hand, see :func:`_pair_weights`). ``a + b`` is the sums of both rows."""
+
+    sigma: np.ndarray  # sum_i D_i (a_i a_i^T) (x) P_i, (M_u n, M_u n): Sigma_w - I
+    c_w: np.ndarray  # sum_i D_i a_i v_i^T, (M_u, n)
+    trace: float  # sum_i D_i tr(C_i C_i^T) (k(q_i, q_i) - |a_i|^2)
+    data: float  # sum_i D_i |z_i|^2
+    log_noise: float  # sum_i m_i log s_i^2
+    n_reduced: float  # sum_i m_i
+    off_value: float  # the off-distribution term
+    off_distribution: np.ndarray  # (statistic, dof) of check_off_distribution
+
+    @classmethod
+    def of(cls, sums, pairs):
+        """The :class:`BoundSums` of a pass's ``sums`` (:func:`bound_statistics`)."""
+        first, second, mix = pairs
+        n_u, n = sums["c_w"].shape
+        terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]
+        diagonal = first == second
+        # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
+        trace = sums["prior_trace"] - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
+        sigma = np.zeros((n_u, n, n_u, n))
+        off = ~diagonal
+        sigma[:, first, :, second] += terms
+        sigma[:, second[off], :, first[off]] += terms[off]
+        return cls(
+            sigma.reshape(n_u * n, n_u * n),
+            sums["c_w"],
+            float(trace),
+            *(float(sums[key]) for key in ("data", "log_noise", "n_reduced", "off_value")),
+            np.asarray(sums["off_distribution"]),
+        )
+
+    def __add__(self, other):
+        return BoundSums(*(getattr(self, f.name) + getattr(other, f.name) for f in fields(self)))
 
 
 @dataclass
@@ -445,8 +500,18 @@ class WhitenedSolution:
     L_w: np.ndarray  # Cholesky of Sigma_w, (M_u n) x (M_u n)
     whitened: np.ndarray  # L_w^{-1} c_w
     beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
-    trace: float  # sum_i D_i tr(C_i C_i^T) (k(q_i, q_i) - |a_i|^2)
+    sums: BoundSums  # of every row
     adjoint: Adjoint | None  # for the gradient's pass
+
+
+def solved(sums):
+    """The :class:`WhitenedSolution` (without the adjoint) of :class:`BoundSums`."""
+    size = sums.sigma.shape[0]
+    sigma_w = sums.sigma + np.eye(size)
+    L_w = cholesky(sigma_w, lower=True, check_finite=False)
+    whitened = solve_triangular(L_w, sums.c_w.ravel(), lower=True, check_finite=False)
+    beta_w = solve_triangular(L_w, whitened, lower=True, trans="T", check_finite=False)
+    return WhitenedSolution(L_w, whitened, beta_w.reshape(sums.c_w.shape), sums, None)
 
 
 def whitened_solution(sums, at, pairs, inducing=None):
@@ -457,26 +522,10 @@ def whitened_solution(sums, at, pairs, inducing=None):
     Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
     well conditioned when K_uu is nearly singular or the noise is tiny.
     """
-    first, second, mix = pairs
-    n_u, n = sums["c_w"].shape
-    terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]
-    diagonal = first == second
-    # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
-    trace = sums["prior_trace"] - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
-    sigma_w = np.zeros((n_u, n, n_u, n))
-    sigma_w[:, np.arange(n), :, np.arange(n)] = np.eye(n_u)
-    off = ~diagonal
-    sigma_w[:, first, :, second] += terms
-    sigma_w[:, second[off], :, first[off]] += terms[off]
-    size = n_u * n
-    L_w = cholesky(sigma_w.reshape(size, size), lower=True, check_finite=False)
-    whitened = solve_triangular(L_w, sums["c_w"].ravel(), lower=True, check_finite=False)
-    beta_w = solve_triangular(L_w, whitened, lower=True, trans="T", check_finite=False)
-    beta_w = beta_w.reshape(n_u, n)
-    adjoint = None
+    solution = solved(BoundSums.of(sums, pairs))
     if inducing is not None:
-        adjoint = _adjoint(at, L_w, beta_w, sums, pairs, inducing)
-    return WhitenedSolution(L_w, whitened, beta_w, float(trace), adjoint)
+        solution.adjoint = _adjoint(at, solution.L_w, solution.beta_w, sums, pairs, inducing)
+    return solution
 
 
 def _adjoint(at, L_w, beta_w, sums, pairs, inducing):
@@ -592,7 +641,7 @@ class SparseModel(Model):
             latent,
             fit.log_likelihood,
             fit.off_distribution,
-            {"inducing_points_": point.inducing},
+            {"inducing_points_": point.inducing, "_bound_sums": (fit.at, fit.sums)},
         )
 
 

@@ -29,24 +29,27 @@ from ._training import Training
 
 
 def batch_data(estimator, X, y):
-    """(X, y, TrainingData) of a new batch in the normalisation of the fitted model."""
+    """(X, y, TrainingData) of a new batch in the normalisation of the fitted model
+    (read from its posterior: neither the model nor the samples so far are read)."""
     X, y, raw = estimator._training_data(X, y, reset=False)
-    fitted = estimator._model.data
-    if raw.n_outputs != fitted.n_outputs or (y.ndim == 1) != (estimator.y_train_.ndim == 1):
+    fitted = estimator._posterior
+    if raw.n_outputs != fitted.n_outputs or (y.ndim == 1) != fitted.one_dimensional:
+        shape = () if fitted.one_dimensional else (fitted.n_outputs,)
         raise ValueError(
             f"y has {raw.n_outputs} output(s) of shape {y.shape[1:]}, but the model was "
-            f"fitted on y of shape {estimator.y_train_.shape[1:]}: give partial_fit "
-            "targets of the fitted shape."
+            f"fitted on y of shape {shape}: give partial_fit targets of the fitted shape."
         )
     return X, y, replace(raw, offset=fitted.offset, scale=fitted.scale)
 
 
-def joined(data, batch):
-    """The samples of ``data`` followed by those of ``batch``, in ``data``'s normalisation."""
+def joined(data, *batches):
+    """The samples of ``data`` followed by those of the ``batches``, in ``data``'s
+    normalisation."""
+    parts = (data, *batches)
     return replace(
         data,
         **{
-            name: np.concatenate([getattr(data, name), getattr(batch, name)])
+            name: np.concatenate([getattr(part, name) for part in parts])
             for name in ("X", "Y", "mu", "noise_floor")
         },
     )
@@ -182,7 +185,7 @@ def refitted(estimator, data):
     (normalisation kept)."""
     packing = estimator._packing
     model = type(estimator._model)(data, packing)
-    one_dimensional = estimator.y_train_.ndim == 1
+    one_dimensional = estimator._posterior.one_dimensional
     posterior, attributes = estimator._infer(model, data, packing, one_dimensional)
     return {"_posterior": posterior, **attributes}
 

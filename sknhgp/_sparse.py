@@ -44,7 +44,7 @@ from ._likelihood import LOG_2PI, off_distribution_term
 from ._noise import signal_kernel, white_noise
 from ._output import OutputPrior, describe_structure
 from ._posterior import SparsePosterior
-from ._sklearn_compat import Interval, StrOptions
+from ._sklearn_compat import Interval, StrOptions, _fit_context
 from ._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
@@ -693,6 +693,13 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     output_covariance : "shared", default="shared"
         Only the paper's W = I for now: a learned output covariance is the
         exact estimator's (fit raises a ValueError for any other value).
+    refit_every : int, default=None
+        In :meth:`partial_fit`, re-optimise the hyperparameters (from their
+        current values and the current inducing inputs, on all the samples so
+        far: the cost of a fit, O(N)) once this many samples have been added
+        since the last optimisation; ``None`` keeps the hyperparameters and
+        inducing inputs of the first fit and only adds the new samples' sums.
+        Ignored with ``optimizer=None``.
 
     Notes
     -----
@@ -711,7 +718,9 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     kernel_, noise_variance_, X_train_, y_train_, n_outputs_, n_features_in_
         As in :class:`NonholonomicGPRegressor` (and ``feature_names_in_``);
         ``X_train_`` and ``y_train_`` are the dask arrays themselves after a
-        fit on dask arrays.
+        fit on dask arrays. After :meth:`partial_fit` the samples are kept as
+        the batches they came in, and ``X_train_`` and ``y_train_`` are
+        joined when first read.
 
     Examples
     --------
@@ -736,6 +745,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         "n_inducing": [Interval(Integral, 1, None, closed="left")],
         "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
         "optimize_inducing": ["boolean"],
+        "refit_every": [Interval(Integral, 1, None, closed="left"), None],
     }
 
     def __init__(
@@ -757,6 +767,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         random_state: RandomState = None,
         verbose: int = 0,
         output_covariance: str = "shared",
+        refit_every: int | None = None,
     ) -> None:
         super().__init__(
             kernel,
@@ -776,6 +787,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         self.n_inducing = n_inducing
         self.inducing_points = inducing_points
         self.optimize_inducing = optimize_inducing
+        self.refit_every = refit_every
 
     def _reads_X_as_numbers(self):
         return True  # the inducing inputs live in the space of X
@@ -854,3 +866,76 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
 
     def _make_model(self, data, parameters):
         return SparseModel(data, parameters)
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def partial_fit(self, X: ArrayLike, y: ArrayLike) -> "SparseNonholonomicGPRegressor":
+        """Add samples to the model, updating the bound's sums rather than refitting.
+
+        The first call (on an unfitted estimator) is :meth:`fit`. Later calls
+        add the samples at the current hyperparameters and inducing inputs:
+        Titsias' bound and the posterior of the inducing values are sums over
+        the samples, which a fit keeps, so b new samples add their own terms,
+        O(b r M_u^2) for the cross kernel's products, and the
+        (M_u n) x (M_u n) matrix Sigma is factored again, O((M_u n)^3): the
+        cost does not grow with N, and the old samples are not read. The
+        result is the model that :meth:`fit` with ``optimizer=None``, the
+        same kernel and ``inducing_points=inducing_points_`` gives on all the
+        samples, to rounding. With ``refit_every`` the hyperparameters (and,
+        with ``optimize_inducing``, the inducing inputs) are re-optimised
+        every so many samples, on all of them. With ``normalize_y`` the
+        normalisation (offset and scale) is the one of the first fit, kept:
+        later samples are centred and scaled as the first batch was.
+
+        Like :meth:`fit` the call is all-or-nothing: if it raises (bad input,
+        an exception in a callable, a matrix that does not factor) the
+        estimator is left exactly as it was. A model fitted on dask arrays
+        takes no partial_fit.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            New configurations, of the fitted number of features.
+        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
+            Their observations, of the fitted shape.
+
+        Returns
+        -------
+        self : object
+            The updated estimator.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+        >>> from sknhgp import SparseNonholonomicGPRegressor
+        >>> rng = np.random.default_rng(0)
+        >>> X = rng.uniform(-2, 2, size=(400, 1))
+        >>> y = np.sin(X[:, 0]) + 0.1 * rng.normal(size=400)
+        >>> params = dict(kernel=RBF() + WhiteKernel(1e-2), n_inducing=20, optimizer=None)
+        >>> gp = SparseNonholonomicGPRegressor(**params, random_state=0)
+        >>> gp = gp.partial_fit(X[:300], y[:300]).partial_fit(X[300:], y[300:])
+        >>> refit = SparseNonholonomicGPRegressor(
+        ...     **params, inducing_points=gp.inducing_points_).fit(X, y)
+        >>> bool(np.allclose(gp.predict(X), refit.predict(X), rtol=1e-10, atol=0))
+        True
+        """
+        from ._sparse_online import GrownSparseModel, sparse_partial_fit_attributes
+
+        if "_posterior" not in self.__dict__:
+            return self._all_or_nothing(self._fit, X, y)
+        self._all_or_nothing(sparse_partial_fit_attributes, self, X, y)
+        if isinstance(self._model, GrownSparseModel):  # the samples are the model's batches
+            self.__dict__.pop("X_train_", None)
+            self.__dict__.pop("y_train_", None)
+        return self
+
+    def __getattr__(self, name):
+        # X_train_ and y_train_ of a model grown by partial_fit: joined from its
+        # batches on first access (see _sparse_online)
+        from ._sparse_online import GrownSparseModel
+
+        model = self.__dict__.get("_model")
+        if name not in ("X_train_", "y_train_") or not isinstance(model, GrownSparseModel):
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        X_train, y_train, _ = model.joined
+        return X_train if name == "X_train_" else y_train

@@ -258,3 +258,22 @@ def test_the_rosbag_example_learns_the_robot_from_its_bags(tmp_path):
     assert errors["NH GP from the bag"] < 0.5 * errors["nominal model"]
     assert namespace["violation"] < 1e-12
     assert (tmp_path / "rosbag_to_model.png").exists()
+
+
+def test_the_online_example_improves_as_it_drives(tmp_path):
+    """The gallery's online example: after 40 s of driving, the model learned by
+    partial_fit beats the nominal model and its own first fit on the held-out
+    drive, the sparse model follows the exact one, and both are admissible."""
+    pytest.importorskip("matplotlib")
+    namespace, printed = run_example(
+        "plot_online_learning", "--output-dir", str(tmp_path), directory=tmp_path
+    )
+    history, nominal = namespace["history"], np.array(namespace["nominal"])
+    exact, sparse = np.array(history["exact"]), np.array(history["sparse"])
+    # (field error, 2 s rollout error) after every 5 s of driving
+    assert history["samples"][-1] == len(namespace["X_stream"])
+    assert np.all(exact[-1] < 0.6 * nominal) and np.all(exact[-1] < 0.8 * exact[0])
+    np.testing.assert_allclose(sparse, exact, rtol=0.05)
+    assert namespace["violation"].max() < 1e-12
+    assert (tmp_path / "online_learning.png").exists()
+    assert "2 s rollout error" in printed and str(tmp_path) not in printed

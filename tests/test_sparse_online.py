@@ -331,6 +331,9 @@ def test_partial_fit_returns_self_validates_and_refuses_dask():
     da = pytest.importorskip("dask.array")
     with pytest.raises(TypeError, match="dask"):
         gp.partial_fit(da.from_array(X[:5]), y[:5])
+    on_dask = clone(gp).fit(da.from_array(X, chunks=20), da.from_array(y, chunks=20))
+    with pytest.raises(TypeError, match="dask"):
+        on_dask.partial_fit(X[:5], y[:5])
 
 
 def test_partial_fit_checks_feature_names():

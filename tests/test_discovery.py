@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import null_space, subspace_angles
 from sklearn.base import clone
@@ -485,17 +485,21 @@ def heading_data(seed, centre, width, N=80, noise=0.03):
     centre=st.floats(-np.pi, np.pi),
     width=st.floats(0.5, np.pi),
 )
+@example(seed=2520, centre=1.0, width=0.5)  # a narrow arc: k undecided, the smaller kept
 @settings(max_examples=8, deadline=None)
 def test_a_discovered_constraint_has_rank_k_on_the_whole_circle(seed, centre, width):
     """Whatever arc of headings the data visit, the discovered A has rank k at
     random states of the whole circle (its k-th singular value, rows in units of
     their RMS on the data, well above 0): the true rows, which keep it, are
-    among the sparsest relations."""
+    among the sparsest relations. k is the true 2, or, where a narrow arc leaves
+    the second row only approximately exact, the smaller k = 1 said undecided."""
     X, y = heading_data(seed, centre, width)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         discovery = ConstraintDiscovery(TrigonometricLibrary(angles=[2])).fit(X, y)
-    assert discovery.n_constraints_ == 2
+    if discovery.n_constraints_ != 2:
+        assert discovery.n_constraints_ == 1
+        assert "k is undecided between 1 and 2" in discovery.report()
     assert not any("lose rank" in note for note in discovery.identifiability_)
     states = whole_circle(X, [2], seed=seed % 1000)  # not the discovery's own states
     assert kth_singular_value(discovery, X, states) > 0.05

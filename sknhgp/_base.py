@@ -346,6 +346,29 @@ def check_off_distribution(statistic, dof, has_white):
     )
 
 
+def _passes_as_it_is(estimator, X):
+    """Whether ``validate_data(estimator, X, reset=False, dtype=np.float64)`` would
+    return X itself, silently: a plain finite float64 matrix of the fitted
+    width, for an estimator fitted without feature names.
+
+    Then the validation is this check (a few microseconds), not scikit-learn's
+    (about 200: a rollout predicts at one point per step, hundreds of times).
+    Anything else (lists, DataFrames, other dtypes, NaN, a wrong width, an
+    unfitted estimator) goes through validate_data, with its conversions,
+    warnings and errors.
+    """
+    state = estimator.__dict__
+    return (
+        type(X) is np.ndarray
+        and X.dtype == np.float64
+        and X.ndim == 2
+        and X.shape[0] > 0
+        and X.shape[1] == state.get("n_features_in_", -1)
+        and "feature_names_in_" not in state
+        and bool(np.isfinite(X).all())
+    )
+
+
 class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
     """The shared shell; see the module docstring. Not for direct use."""
 
@@ -467,8 +490,10 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """
         kernel = self.__dict__.get("kernel_") or self.kernel or default_kernel()
         numeric = kernel.requires_vector_input or self._reads_X_as_numbers()
-        options = {"dtype": np.float64} if numeric else {"dtype": None, "ensure_2d": False}
         fitting = not (isinstance(y, str) and y == "no_validation")
+        if numeric and not fitting and _passes_as_it_is(self, X):
+            return X
+        options = {"dtype": np.float64} if numeric else {"dtype": None, "ensure_2d": False}
         arguments = {"reset": fitting and reset, **options}
         if fitting:
             arguments.update(y=y, multi_output=True, y_numeric=True)

@@ -212,3 +212,86 @@ def test_prediction_in_blocks_equals_prediction_at_once(unicycle, monkeypatch):
         np.testing.assert_allclose(block_std**2, std**2, rtol=0, atol=1e-14 * prior)
         np.testing.assert_allclose(gp.predict(X_test), mean, rtol=1e-12, atol=atol)
         monkeypatch.undo()
+
+
+# ------------------------------------------------- the fast validation of predict
+def _sklearn_validated(gp, X):
+    from sklearn.utils.validation import validate_data
+
+    return validate_data(gp, X, reset=False, dtype=np.float64)
+
+
+def test_a_plain_matrix_passes_as_it_is_exactly_when_validate_data_returns_it(unicycle):
+    import warnings
+
+    from sknhgp._base import _passes_as_it_is
+
+    X, Y, X_test = unicycle
+    gp = _model(unicycle_constraint).fit(X, Y)
+    plain = [X_test, X_test[:1], np.asfortranarray(X_test), X_test[::2], X_test.copy()]
+    for Z in plain:
+        assert _passes_as_it_is(gp, Z)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert _sklearn_validated(gp, Z) is Z  # scikit-learn too returns it, silently
+    others = [
+        X_test.tolist(),
+        X_test.astype(np.float32),
+        X_test.astype(">f8"),
+        X_test[:, :2],
+        X_test[0],
+        X_test[:0],
+        np.where(X_test > 1.5, np.nan, X_test),
+        np.where(X_test > 1.5, np.inf, X_test),
+        X_test[None],
+    ]
+    for Z in others:
+        assert not _passes_as_it_is(gp, Z)
+    assert not _passes_as_it_is(_model(unicycle_constraint), X_test)  # unfitted
+
+
+@pytest.mark.parametrize(
+    "bad",
+    ["nan", "inf", "width", "one-dimensional", "empty", "three-dimensional"],
+)
+def test_predict_refuses_bad_arrays_as_validate_data_does(unicycle, bad):
+    X, Y, X_test = unicycle
+    Z = {
+        "nan": np.where(X_test > 1.5, np.nan, X_test),
+        "inf": np.where(X_test > 1.5, np.inf, X_test),
+        "width": X_test[:, :2],
+        "one-dimensional": X_test[0],
+        "empty": X_test[:0],
+        "three-dimensional": X_test[None],
+    }[bad]
+    for constraint in (unicycle_constraint, None):
+        gp = _model(constraint).fit(X, Y)
+        with pytest.raises(ValueError) as expected:
+            _sklearn_validated(gp, Z)
+        with pytest.raises(ValueError) as raised:
+            gp.predict(Z)
+        assert str(raised.value) == str(expected.value)
+
+
+def test_predict_on_a_plain_matrix_equals_predict_on_other_inputs(unicycle):
+    X, Y, X_test = unicycle
+    for constraint in (unicycle_constraint, None):
+        gp = _model(constraint).fit(X, Y)
+        mean, std = gp.predict(X_test, return_std=True)
+        for Z in (X_test.tolist(), np.asfortranarray(X_test), X_test.astype(">f8")):
+            m, s = gp.predict(Z, return_std=True)
+            np.testing.assert_array_equal(m, mean)
+            np.testing.assert_array_equal(s, std)
+        one = gp.predict(X_test[:1])
+        np.testing.assert_array_equal(one, gp.predict(X_test[:1].tolist()))
+        one[...] = np.nan  # a fresh array: the next prediction is not changed
+        np.testing.assert_array_equal(gp.predict(X_test[:1]), gp.predict(X_test[:1].tolist()))
+
+
+def test_predict_on_a_plain_matrix_still_warns_of_missing_feature_names(unicycle):
+    pd = pytest.importorskip("pandas")
+    X, Y, X_test = unicycle
+    gp = _model(unicycle_constraint).fit(pd.DataFrame(X, columns=["x", "y", "phi"]), Y)
+    with pytest.warns(UserWarning, match="does not have valid feature names"):
+        gp.predict(X_test)
+

@@ -24,9 +24,10 @@ from scipy.stats import chi2
 from sklearn.base import BaseEstimator, MultiOutputMixin, RegressorMixin, clone
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel
-from sklearn.utils import check_random_state, gen_batches
+from sklearn.utils import check_random_state
 from sklearn.utils.validation import validate_data
 
+from ._basis import gen_batches
 from ._callables import evaluate_prior_mean, readable, real_array
 from ._constants import fitted_copy, free_constants
 from ._dask import is_dask_array, predict_distributed
@@ -805,6 +806,10 @@ def _normalisation_attributes(data, scalar):
 
 def predict_in_blocks(posterior, points, return_std, block_size):
     """[mean] or [mean, std] of the posterior at ``points``, ``block_size`` rows at a time."""
+    if 0 < _num_samples(points) <= block_size:  # one block (a rollout's step): no copies
+        query = posterior.at(points)
+        block = [posterior.mean(query)] + ([posterior.std(query)] if return_std else [])
+        return [_single(b) for b in block]
     outputs = None
     for rows in gen_batches(_num_samples(points), block_size):
         query = posterior.at(points[rows])

@@ -19,7 +19,6 @@ without a metric), so the reduced Gram matrix has blocks k(q_i, q_j) C_i C_j^T.
 
 import numpy as np
 from scipy import sparse
-from sklearn.utils import gen_batches
 
 from ._callables import evaluate_constraint, evaluate_metric
 from ._gram import _symmetric_from_lower
@@ -32,6 +31,14 @@ def _symmetric_from_upper(a):
 
 
 _PANEL = 128  # points per panel of rows in gram and contract
+
+
+def gen_batches(n, batch_size):
+    """Slices of ``batch_size`` consecutive indices of range(n), the last one
+    shorter: scikit-learn's ``gen_batches`` without its parameter validation,
+    which costs 100 us a call (a rollout predicts hundreds of times)."""
+    for start in range(0, n, batch_size):
+        yield slice(start, min(start + batch_size, n))
 
 
 def rank_tolerance(singular_values, shape):

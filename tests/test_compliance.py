@@ -295,3 +295,13 @@ def test_predict_on_a_plain_matrix_still_warns_of_missing_feature_names(unicycle
     with pytest.warns(UserWarning, match="does not have valid feature names"):
         gp.predict(X_test)
 
+
+def test_gen_batches_is_scikit_learns():
+    from sklearn.utils import gen_batches as sklearn_batches
+
+    from sknhgp._basis import gen_batches
+
+    for n in range(1, 30):
+        for size in range(1, 12):
+            assert list(gen_batches(n, size)) == list(sklearn_batches(n, size))
+

@@ -19,6 +19,7 @@ from ._base import (
 from ._callables import evaluate_basis, evaluate_prior_mean
 from ._noise import _contains_white, white_noise
 from ._posterior import PathTerms, _root
+from ._sklearn_compat import gpr_mean
 from ._typing import ArrayLike, Field, Optimizer, RandomState
 
 
@@ -100,7 +101,11 @@ class _AdaptedPosterior:
         return self.gps if self.gps is not None else [self.prior_gp] * q.B.shape[2]
 
     def mean(self, q):
-        nu = q.nu_prior + np.stack([gp.predict(q.X) for gp in self._gps(q)], axis=1)
+        # q.X is validated: the fitted GPs' means without validating it once more each
+        means = [gpr_mean(gp, q.X) for gp in self.gps] if self.gps is not None else None
+        if means is None:
+            means = [gp.predict(q.X) for gp in self._gps(q)]
+        nu = q.nu_prior + np.stack(means, axis=1)
         return np.einsum("inm,im->in", q.B, nu)
 
     def std(self, q):

@@ -305,3 +305,20 @@ def test_gen_batches_is_scikit_learns():
         for size in range(1, 12):
             assert list(gen_batches(n, size)) == list(sklearn_batches(n, size))
 
+
+@pytest.mark.parametrize("normalize_y", [False, True])
+@pytest.mark.parametrize("outputs", [None, 1, 2])
+def test_gpr_mean_is_predict_bit_for_bit(unicycle, normalize_y, outputs):
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    from sknhgp._sklearn_compat import gpr_mean
+
+    X, Y, X_test = unicycle
+    y = Y[:, 0] if outputs is None else Y[:, :outputs]
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3)
+    gp = GaussianProcessRegressor(kernel, normalize_y=normalize_y, random_state=0).fit(X, y)
+    for Z in (X_test, X_test[:1]):
+        expected = gp.predict(Z)
+        mean = gpr_mean(gp, Z)
+        assert mean.shape == expected.shape
+        np.testing.assert_array_equal(mean, expected)

@@ -22,6 +22,8 @@ and ``constraint(X)`` returns the pair (A, b) of the differentiated constraints
 A(q) q'' = b(q, q'), with ``mass_matrix(X)`` for Gauss' principle.
 """
 
+import pickle
+
 import numpy as np
 from sklearn.utils import check_random_state
 
@@ -81,6 +83,20 @@ def _drive_and_turn(phi):
     return _columns(
         np.stack([np.cos(phi), np.sin(phi), zero], 1), np.stack([zero, zero, zero + 1], 1)
     )
+
+
+_TEST_TRAJECTORY = "_test_trajectory"  # the attribute that keeps it
+
+
+def _state_key(system, kept):
+    """The class and pickled attributes of ``system`` (but ``kept``), which
+    determine what its methods compute; None when they do not pickle (a lambda
+    attribute), and then nothing is kept."""
+    state = {name: value for name, value in vars(system).items() if name != kept}
+    try:
+        return type(system), pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # anything that does not pickle: compute every time
+        return None
 
 
 class NonholonomicSystem:
@@ -225,10 +241,22 @@ class NonholonomicSystem:
         return perturbed, y
 
     def test_trajectory(self) -> tuple[Array, Array]:
-        """The true trajectory from ``test_initial_condition``: (t, states)."""
+        """The true trajectory from ``test_initial_condition``: (t, states).
+
+        It is integrated once and kept (in the instance, so a pickled copy
+        sent to a worker has it too) until an attribute of the system
+        changes; every call returns fresh copies.
+        """
         check_protocol(self, "test_horizon")
-        t = self.time_grid(self.test_horizon)
-        return t, rollout(self.true_field, np.asarray(self.test_initial_condition, float), t)
+        key = _state_key(self, _TEST_TRAJECTORY)
+        kept = self.__dict__.get(_TEST_TRAJECTORY)
+        if key is None or kept is None or kept[0] != key:
+            t = self.time_grid(self.test_horizon)
+            states = rollout(self.true_field, np.asarray(self.test_initial_condition, float), t)
+            kept = (key, t, states)
+            if key is not None:
+                self.__dict__[_TEST_TRAJECTORY] = kept
+        return kept[1].copy(), kept[2].copy()
 
 
 class VerticalRollingDisk(NonholonomicSystem):

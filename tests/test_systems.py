@@ -229,3 +229,53 @@ def test_the_second_order_systems_name_their_settings_too():
         TorqueDrivenRollingDisk(n_train=10_000).training_data(0)
     with pytest.raises(ValueError, match="gains must be 2 finite"):
         TorqueDrivenRollingDisk(gains=(1.0,)).training_data(0)
+
+
+def test_the_test_trajectory_is_kept_until_the_system_changes(monkeypatch):
+    import sknhgp.systems as systems
+
+    disk = VerticalRollingDisk(test_horizon=3.0)
+    t, q = disk.test_trajectory()
+    expected = systems.rollout(disk.true_field, np.asarray(disk.test_initial_condition, float), t)
+    np.testing.assert_array_equal(q, expected)
+    calls = []
+    monkeypatch.setattr(systems, "rollout", lambda *a, **k: calls.append(a) or expected)
+    for _ in range(3):  # kept: no rollout, and fresh copies the caller may change
+        t_again, q_again = disk.test_trajectory()
+        np.testing.assert_array_equal(q_again, q)
+        np.testing.assert_array_equal(t_again, t)
+        q_again[...], t_again[...] = np.nan, np.nan
+    copy = pickle.loads(pickle.dumps(disk))  # what a joblib worker gets: kept too
+    np.testing.assert_array_equal(copy.test_trajectory()[1], q)
+    assert calls == []
+    monkeypatch.undo()
+    # any change of an attribute, also inside one, integrates again
+    for change in (
+        lambda d: setattr(d, "test_horizon", 2.0),
+        lambda d: setattr(d, "radius", 0.5),
+        lambda d: setattr(d, "test_initial_condition", np.array([0.0, 0.0, 0.2, 0.1])),
+    ):
+        changed = pickle.loads(pickle.dumps(disk))
+        change(changed)
+        t_new, q_new = changed.test_trajectory()
+        start = np.asarray(changed.test_initial_condition, float)
+        np.testing.assert_array_equal(q_new, systems.rollout(changed.true_field, start, t_new))
+    changed.test_initial_condition[3] = 0.3
+    t_new, q_new = changed.test_trajectory()
+    assert q_new[0, 3] == 0.3
+    # a subclass with another field is another system, even with the same attributes
+    Other = type("Other", (VerticalRollingDisk,), {"disturbance": lambda self, X: 0 * X[:, :2]})
+    other = Other(test_horizon=3.0)
+    other.__dict__["_test_trajectory"] = disk.__dict__["_test_trajectory"]
+    np.testing.assert_array_equal(
+        other.test_trajectory()[1], systems.rollout(other.true_field, q[0], t)
+    )
+    assert not np.array_equal(other.test_trajectory()[1], q)
+
+
+def test_a_system_that_does_not_pickle_integrates_its_test_trajectory_every_time():
+    disk = VerticalRollingDisk(test_horizon=2.0)
+    disk.note = lambda: None  # an attribute that does not pickle
+    first, second = disk.test_trajectory()[1], disk.test_trajectory()[1]
+    np.testing.assert_array_equal(first, second)
+    assert "_test_trajectory" not in disk.__dict__

@@ -31,6 +31,7 @@ def _symmetric_from_upper(a):
 
 
 _PANEL = 128  # points per panel of rows in gram and contract
+_EPS = np.finfo(float).eps
 
 
 def gen_batches(n, batch_size):
@@ -50,7 +51,7 @@ def rank_tolerance(singular_values, shape):
     """
     k, n = shape
     s_max = singular_values.max(axis=-1, initial=0.0)
-    return max(k, n) * np.finfo(float).eps * s_max
+    return max(k, n) * _EPS * s_max
 
 
 def inverse_singular_values(s, shape):
@@ -113,8 +114,9 @@ class DistributionBasis:
         principle picks, (I - P_M) A^+ b = M^-1 A^T (A M^-1 A^T)^+ b.
         """
         n_points, k, n = A.shape
-        shared = n_points > 0 and bool(np.all(A == A[:1]))
-        if M is not None:
+        # one point (a rollout's step) shares its frame with itself: no comparison
+        shared = n_points == 1 or (n_points > 0 and bool(np.all(A == A[:1])))
+        if M is not None and n_points > 1:
             shared = shared and bool(np.all(M == M[:1]))
         u, s, vt = np.linalg.svd(A[:1] if shared else A, full_matrices=True)
         rank = np.sum(s > rank_tolerance(s, (k, n))[:, None], axis=1)
@@ -132,7 +134,7 @@ class DistributionBasis:
                     "ijk,ij->ik", vt, np.einsum("ijk,ik->ij", coupling, particular)
                 )
                 particular = particular - projected
-        if shared:
+        if shared and n_points > 1:  # one point: the arrays have its shape already
             vt, coupling, particular = (
                 None if a is None else np.broadcast_to(a, (n_points,) + a.shape[1:])
                 for a in (vt, coupling, particular)

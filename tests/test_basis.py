@@ -118,3 +118,21 @@ def test_contract_over_several_panels_is_the_formula():
     np.testing.assert_allclose(basis.contract(W), expected, rtol=1e-12, atol=1e-10)
     upper = np.where(np.tri(300 * m, k=-1, dtype=bool), np.nan, W)
     np.testing.assert_allclose(basis.contract(upper), expected, rtol=1e-12, atol=1e-10)
+
+
+def test_the_frames_of_one_point_are_its_frames_among_others():
+    # one point skips the test for a shared frame and the broadcast: the same numbers
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(6, 2, 4)), rng.normal(size=(6, 2))
+    A[2, 1] = 2 * A[2, 0]  # a point of lower rank
+    root = rng.normal(size=(6, 4, 4))
+    M = root @ root.transpose(0, 2, 1) + 4 * np.eye(4)
+    for args in ((A,), (A, b), (A, b, M), (A, None, M)):
+        batch = DistributionBasis.from_constraint(*args)
+        for i in range(len(A)):
+            one = DistributionBasis.from_constraint(
+                *(a if a is None else a[i : i + 1] for a in args)
+            )
+            assert one.shared
+            for name in ("rotation", "rank", "particular", "coupling_frames"):
+                np.testing.assert_array_equal(getattr(one, name), getattr(batch, name)[i : i + 1])

@@ -25,7 +25,7 @@ def _contains_white(kernel):
         return True
     if isinstance(kernel, KernelOperator):
         return _contains_white(kernel.k1) or _contains_white(kernel.k2)
-    if isinstance(kernel, Exponentiation):
+    if isinstance(kernel, (Exponentiation, ActiveDims)):
         return _contains_white(kernel.kernel)
     return any(
         _contains_white(value)
@@ -49,12 +49,13 @@ def white_noise(kernel):
     gradient : ndarray of shape (len(kernel.theta),)
         d sigma^2 / d theta, theta being the kernel's log-hyperparameters.
     """
-    n_theta = kernel.theta.shape[0]
+    # theta only where its size is needed: assembling it (scikit-learn's
+    # hyperparameters, by dir()) at every node costs more than the rest
     if isinstance(kernel, WhiteKernel):
         level = kernel.noise_level
-        return level, np.full(n_theta, level)  # d level / d log(level) = level
+        return level, np.full(kernel.theta.shape[0], level)  # d level / d log(level) = level
     if not _contains_white(kernel):
-        return 0.0, np.zeros(n_theta)
+        return 0.0, np.zeros(kernel.theta.shape[0])
     if isinstance(kernel, ActiveDims):  # white noise does not depend on the columns
         return white_noise(kernel.kernel)
     if isinstance(kernel, Sum):

@@ -360,10 +360,15 @@ class VerticalRollingDisk(NonholonomicSystem):
         return A
 
     def basis(self, X):
-        phi, zero, one = X[:, 2], np.zeros(len(X)), np.ones(len(X))
-        roll = np.stack([self.radius * np.cos(phi), self.radius * np.sin(phi), zero, one], 1)
-        turn = np.stack([zero, zero, one, zero], 1)
-        return _columns(roll, turn)
+        # columns roll = (R cos phi, R sin phi, 0, 1) and turn = (0, 0, 1, 0), written
+        # into zeros: a quarter of the time of stacking them (true_field, and the
+        # adapted GP's predict, ask for B at every step of a rollout)
+        phi = X[:, 2]
+        B = np.zeros((X.shape[0], 4, 2))
+        B[:, 0, 0] = self.radius * np.cos(phi)
+        B[:, 1, 0] = self.radius * np.sin(phi)
+        B[:, 3, 0] = B[:, 2, 1] = 1.0
+        return B
 
     def nominal_velocity(self, X):
         phi, theta = X[:, 2], X[:, 3]

@@ -279,3 +279,15 @@ def test_a_system_that_does_not_pickle_integrates_its_test_trajectory_every_time
     first, second = disk.test_trajectory()[1], disk.test_trajectory()[1]
     np.testing.assert_array_equal(first, second)
     assert "_test_trajectory" not in disk.__dict__
+
+
+def test_the_rolling_disks_basis_is_its_two_columns():
+    disk = VerticalRollingDisk(radius=0.7)
+    X = np.random.default_rng(0).uniform(-4, 4, size=(20, 4))
+    for Z in (X, X.astype(np.float32), np.round(X).astype(int), X[:1], X[:0]):
+        phi, zero, one = Z[:, 2], np.zeros(len(Z)), np.ones(len(Z))
+        roll = np.stack([0.7 * np.cos(phi), 0.7 * np.sin(phi), zero, one], 1)
+        turn = np.stack([zero, zero, one, zero], 1)
+        B = disk.basis(Z)
+        assert B.dtype == np.float64 and B.flags.c_contiguous
+        np.testing.assert_array_equal(B, np.stack([roll, turn], axis=2))

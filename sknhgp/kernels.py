@@ -101,7 +101,23 @@ class ActiveDims(Kernel):
                 f"ActiveDims selects columns of X of shape (n_samples, n_features); "
                 f"got X of shape {X.shape}"
             )
-        return X[:, self._checked_dims(X.shape[1])]
+        # an index array, not a slice: indexing gives another memory layout (the
+        # columns' order in memory), which sums over the selection would round differently
+        return X[:, self._kept_columns(X.shape[1])]
+
+    def _kept_columns(self, n_features):
+        """``_checked_dims(n_features)``, kept for the list (or tuple) of ints and
+        the width it was checked for: the kernel is called at every step of a
+        rollout, with the same ones. Any other ``active_dims`` is checked at
+        every call."""
+        dims = self.active_dims
+        if type(dims) not in (list, tuple) or not all(type(d) is int for d in dims):
+            return self._checked_dims(n_features)
+        key = (tuple(dims), n_features)
+        kept = self.__dict__.get("_columns")
+        if kept is None or kept[0] != key:
+            kept = self.__dict__["_columns"] = (key, self._checked_dims(n_features))
+        return kept[1]
 
     def _checked_dims(self, n_features):
         """``active_dims`` as an int array of columns of an X of width n_features."""

@@ -421,3 +421,31 @@ def test_gram_errors_name_the_argument(call, error, message):
     X = np.random.default_rng(4).normal(size=(5, 3))
     with pytest.raises(error, match=message):
         call(X)
+
+
+def test_the_kept_columns_follow_active_dims_and_select_fresh_copies():
+    kernel = ActiveDims(RBF(), [2, 3])
+    for _ in range(2):  # checked once, then kept: the same selection
+        selected = kernel._select(X)
+        np.testing.assert_array_equal(selected, X[:, [2, 3]])
+        assert selected.strides == X[:, [2, 3]].strides  # the layout of indexing, too
+        assert not np.shares_memory(selected, X)
+    kernel.active_dims.append(0)  # changed in place
+    np.testing.assert_array_equal(kernel._select(X), X[:, [2, 3, 0]])
+    kernel.set_params(active_dims=(1,))
+    np.testing.assert_array_equal(kernel._select(X), X[:, [1]])
+    with pytest.raises(ValueError, match="holds column 3, but X has 3"):
+        ActiveDims(RBF(), [3])._select(X[:, :3])
+    for dims in ([3, 1], [1, 1], [0, 1, 3], [True], [2.0], np.array([1, 2]), []):
+        kernel = ActiveDims(RBF(), dims)
+        for width in (4, 3, 4):  # kept for width 4, then checked again for 3, then 4
+            Z = X[:, :width]
+            try:
+                expected = Z[:, kernel._validated_dims(width)]
+            except (TypeError, ValueError) as error:
+                with pytest.raises(type(error)):
+                    kernel._select(Z)
+                continue
+            np.testing.assert_array_equal(kernel._select(Z), expected)
+    copy = pickle.loads(pickle.dumps(ActiveDims(RBF([0.7, 1.3]), [2, 3])))
+    np.testing.assert_array_equal(copy(X), RBF([0.7, 1.3])(X[:, [2, 3]]))

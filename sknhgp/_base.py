@@ -353,7 +353,7 @@ def _passes_as_it_is(estimator, X):
     width, for an estimator fitted without feature names.
 
     Then the validation is this check (a few microseconds), not scikit-learn's
-    (about 200: a rollout predicts at one point per step, hundreds of times).
+    (about 130: a rollout predicts at one point per step, hundreds of times).
     Anything else (lists, DataFrames, other dtypes, NaN, a wrong width, an
     unfitted estimator) goes through validate_data, with its conversions,
     warnings and errors.

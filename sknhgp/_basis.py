@@ -37,7 +37,7 @@ _EPS = np.finfo(float).eps
 def gen_batches(n, batch_size):
     """Slices of ``batch_size`` consecutive indices of range(n), the last one
     shorter: scikit-learn's ``gen_batches`` without its parameter validation,
-    which costs 100 us a call (a rollout predicts hundreds of times)."""
+    which costs 40 us a call (a rollout predicts hundreds of times)."""
     for start in range(0, n, batch_size):
         yield slice(start, min(start + batch_size, n))
 

@@ -24,9 +24,10 @@ from scipy.stats import chi2
 from sklearn.base import BaseEstimator, MultiOutputMixin, RegressorMixin, clone
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Kernel
-from sklearn.utils import check_random_state, gen_batches
+from sklearn.utils import check_random_state
 from sklearn.utils.validation import validate_data
 
+from ._basis import gen_batches
 from ._callables import evaluate_prior_mean, readable, real_array
 from ._constants import fitted_copy, free_constants
 from ._dask import is_dask_array, predict_distributed
@@ -348,6 +349,29 @@ def check_off_distribution(statistic, dof, has_white):
     )
 
 
+def _passes_as_it_is(estimator, X):
+    """Whether ``validate_data(estimator, X, reset=False, dtype=np.float64)`` would
+    return X itself, silently: a plain finite float64 matrix of the fitted
+    width, for an estimator fitted without feature names.
+
+    Then the validation is this check (a few microseconds), not scikit-learn's
+    (about 130: a rollout predicts at one point per step, hundreds of times).
+    Anything else (lists, DataFrames, other dtypes, NaN, a wrong width, an
+    unfitted estimator) goes through validate_data, with its conversions,
+    warnings and errors.
+    """
+    state = estimator.__dict__
+    return (
+        type(X) is np.ndarray
+        and X.dtype == np.float64
+        and X.ndim == 2
+        and X.shape[0] > 0
+        and X.shape[1] == state.get("n_features_in_", -1)
+        and "feature_names_in_" not in state
+        and bool(np.isfinite(X).all())
+    )
+
+
 class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
     """The shared shell; see the module docstring. Not for direct use."""
 
@@ -469,8 +493,10 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         """
         kernel = self.__dict__.get("kernel_") or self.kernel or default_kernel()
         numeric = kernel.requires_vector_input or self._reads_X_as_numbers()
-        options = {"dtype": np.float64} if numeric else {"dtype": None, "ensure_2d": False}
         fitting = not (isinstance(y, str) and y == "no_validation")
+        if numeric and not fitting and _passes_as_it_is(self, X):
+            return X
+        options = {"dtype": np.float64} if numeric else {"dtype": None, "ensure_2d": False}
         arguments = {"reset": fitting and reset, **options}
         if fitting:
             arguments.update(y=y, multi_output=True, y_numeric=True)
@@ -782,6 +808,10 @@ def _normalisation_attributes(data, scalar):
 
 def predict_in_blocks(posterior, points, return_std, block_size):
     """[mean] or [mean, std] of the posterior at ``points``, ``block_size`` rows at a time."""
+    if 0 < _num_samples(points) <= block_size:  # one block (a rollout's step): no copies
+        query = posterior.at(points)
+        block = [posterior.mean(query)] + ([posterior.std(query)] if return_std else [])
+        return [_single(b) for b in block]
     outputs = None
     for rows in gen_batches(_num_samples(points), block_size):
         query = posterior.at(points[rows])

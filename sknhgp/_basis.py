@@ -19,7 +19,6 @@ without a metric), so the reduced Gram matrix has blocks k(q_i, q_j) C_i C_j^T.
 
 import numpy as np
 from scipy import sparse
-from sklearn.utils import gen_batches
 
 from ._callables import evaluate_constraint, evaluate_metric
 from ._gram import _symmetric_from_lower
@@ -32,6 +31,15 @@ def _symmetric_from_upper(a):
 
 
 _PANEL = 128  # points per panel of rows in gram and contract
+_EPS = np.finfo(float).eps
+
+
+def gen_batches(n, batch_size):
+    """Slices of ``batch_size`` consecutive indices of range(n), the last one
+    shorter: scikit-learn's ``gen_batches`` without its parameter validation,
+    which costs 40 us a call (a rollout predicts hundreds of times)."""
+    for start in range(0, n, batch_size):
+        yield slice(start, min(start + batch_size, n))
 
 
 def rank_tolerance(singular_values, shape):
@@ -43,7 +51,7 @@ def rank_tolerance(singular_values, shape):
     """
     k, n = shape
     s_max = singular_values.max(axis=-1, initial=0.0)
-    return max(k, n) * np.finfo(float).eps * s_max
+    return max(k, n) * _EPS * s_max
 
 
 def inverse_singular_values(s, shape):
@@ -106,8 +114,9 @@ class DistributionBasis:
         principle picks, (I - P_M) A^+ b = M^-1 A^T (A M^-1 A^T)^+ b.
         """
         n_points, k, n = A.shape
-        shared = n_points > 0 and bool(np.all(A == A[:1]))
-        if M is not None:
+        # one point (a rollout's step) shares its frame with itself: no comparison
+        shared = n_points == 1 or (n_points > 0 and bool(np.all(A == A[:1])))
+        if M is not None and n_points > 1:
             shared = shared and bool(np.all(M == M[:1]))
         u, s, vt = np.linalg.svd(A[:1] if shared else A, full_matrices=True)
         rank = np.sum(s > rank_tolerance(s, (k, n))[:, None], axis=1)
@@ -125,7 +134,7 @@ class DistributionBasis:
                     "ijk,ij->ik", vt, np.einsum("ijk,ik->ij", coupling, particular)
                 )
                 particular = particular - projected
-        if shared:
+        if shared and n_points > 1:  # one point: the arrays have its shape already
             vt, coupling, particular = (
                 None if a is None else np.broadcast_to(a, (n_points,) + a.shape[1:])
                 for a in (vt, coupling, particular)

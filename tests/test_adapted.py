@@ -9,7 +9,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import sample_major, violation
+from _reference import assert_same_optimum, converged, sample_major, violation
 from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
 from sknhgp.kernels import ActiveDims
 from sknhgp.systems import VerticalRollingDisk
@@ -157,3 +157,31 @@ def test_guard_rail_uses_the_ambient_noise_the_coordinates_imply(scales):
     sideways = DISK.constraint(X)[:, 0, :] * 0.2  # a slip the basis cannot hold
     with pytest.warns(UserWarning, match="outside D_q"):
         AdaptedCoordinatesGPRegressor(kernel, basis=basis, normalize_y=True).fit(X, y + sideways)
+
+
+def test_the_disks_heading_coordinate_is_the_standard_gp_of_its_heading_rate():
+    """The disk's basis (R cos phi, R sin phi, 0, 1), (0, 0, 1, 0) has nu_2 = phi':
+    the adapted GP of nu_2 is scikit-learn's GP of output 3. At fixed
+    hyperparameters they agree to the rounding of B^+ (an SVD); optimised to
+    convergence from the same start they reach one optimum, as far as the two
+    likelihoods' rounding lets optima agree. (The demo's heading-rate columns of
+    the two models rest on this; there the optimiser stops by its default rule.)"""
+    disk = VerticalRollingDisk()
+    X, y = disk.training_data(random_state=0)
+    kernel = C(1.0) * RBF([1.0] * 4, (1e-2, 1e3)) + WhiteKernel(1e-3)
+    X_test = disk.training_data(random_state=1)[0][:20]
+    for optimizer in (None, converged):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # length scales of unused inputs at a bound
+            adapted = AdaptedCoordinatesGPRegressor(
+                kernel, basis=disk.basis, optimizer=optimizer
+            ).fit(X, y)
+            standard = GaussianProcessRegressor(kernel, optimizer=optimizer).fit(X, y[:, 2])
+        heading = adapted.estimators_[1]
+        if optimizer is None:
+            for a, b in zip(
+                heading.predict(X_test, return_std=True), standard.predict(X_test, return_std=True)
+            ):
+                np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+        else:
+            assert_same_optimum(heading, standard)

@@ -10,6 +10,9 @@ from sknhgp import NonholonomicGPRegressor, rollout, rollout_samples, rollout_se
 from sknhgp.kernels import ActiveDims, control_affine_kernel
 from sknhgp.systems import CommandedCar, CommandedUnicycle, TorqueDrivenRollingDisk, Unicycle
 
+# its module-scoped fixture is computed once: the whole module on one xdist worker
+pytestmark = pytest.mark.xdist_group("test_control")
+
 UNICYCLE = Unicycle()
 GAINS = np.array([0.8, 1.3])  # the actuators' unknown gains
 

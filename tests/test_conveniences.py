@@ -26,6 +26,9 @@ from sknhgp import (
 from sknhgp.metrics import ConstraintViolationScorer, field_error, field_error_scorer
 from sknhgp.systems import Unicycle
 
+# its module-scoped fixture is computed once: the whole module on one xdist worker
+pytestmark = pytest.mark.xdist_group("test_conveniences")
+
 UNICYCLE = Unicycle()
 KERNEL = C(1.0) * RBF([1.0, 1.0, 1.0]) + WhiteKernel(1e-2)
 

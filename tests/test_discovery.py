@@ -376,7 +376,9 @@ def test_the_basis_is_as_well_conditioned_as_the_library_allows():
 def test_the_likelihood_of_each_k_pays_log_n_over_2_per_fitted_coefficient():
     """log_marginal_likelihoods_[k] is the NH GP's, refitted from the standard
     GP's hyperparameters on the discovered rows, less log(N) / 2 for each
-    coefficient that is neither a row's largest nor +-1 (BIC)."""
+    coefficient that is neither a row's largest nor +-1 (BIC). The refits here
+    are the discovery's own computations (its default kernel, the same rows,
+    the same start), so they repeat it to the bit: rel=1e-9 is no stopping rule's."""
     disk = VerticalRollingDisk(radius=1.3, noise=0.003)
     discovery, X, y = discover(disk, 0)
     kernel = C(1.0) * RBF(np.ones(4), (1e-2, 1e3)) + WhiteKernel(1e-3, (1e-8, 1e1))

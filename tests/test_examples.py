@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.slow  # demonstrations and clusters: minutes
+# demonstrations: minutes; their module-scoped runs once, on one xdist worker
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("test_examples")]
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -103,7 +104,10 @@ def test_the_adapted_heading_model_is_the_standard_gps(disk_demo):
     headline = disk_demo[0]["headline"]
     for adapted, standard in zip(headline["NH GP, adapted coordinates"], headline[STANDARD]):
         for key in ("heading-rate bias", "planar error, only phi' learned"):
-            assert adapted[key] == pytest.approx(standard[key], rel=1e-6, abs=1e-9)
+            # two default L-BFGS-B runs on data equal to rounding (nu_2 = B^+ y by an
+            # SVD) stop within its rule (pgtol 1e-5), not at one point; that the two
+            # reach one optimum is test_adapted's, run to convergence
+            assert adapted[key] == pytest.approx(standard[key], rel=1e-3, abs=1e-6)
         assert adapted["mean planar error"] != pytest.approx(
             standard["mean planar error"], rel=1e-3
         )

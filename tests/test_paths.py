@@ -23,6 +23,9 @@ from sknhgp._rollout import _Inputs
 from sknhgp.kernels import ActiveDims, control_affine_kernel
 from sknhgp.systems import CommandedUnicycle, Unicycle
 
+# its module-scoped fixture is computed once: the whole module on one xdist worker
+pytestmark = pytest.mark.xdist_group("test_paths")
+
 UNICYCLE = Unicycle()
 X, Y = UNICYCLE.training_data(random_state=0)
 KERNEL = C(1.0) * RBF(1.0) + WhiteKernel(1e-3)

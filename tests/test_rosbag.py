@@ -15,6 +15,9 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
+# its module-scoped fixture is computed once: the whole module on one xdist worker
+pytestmark = pytest.mark.xdist_group("test_rosbag")
+
 pytest.importorskip("rosbags")
 
 from _bags import (  # noqa: E402

@@ -64,6 +64,7 @@ class OutputCovariance:
         diagonal, its entries below), any positive definite W.
         An int r: W = L L^T with L of shape (n, r), lower trapezoidal, rank r.
         An array: that W, fixed (symmetric positive semidefinite).
+        An ``_Axis(a)``: W = w e_a e_a^T, log w learned (a term of ``"independent"``).
     n : int
         The number of outputs.
     """

@@ -34,7 +34,7 @@ from sklearn.gaussian_process.kernels import RBF
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor
-from sknhgp._basis import DistributionBasis
+from sknhgp._geometry._frames import DistributionBasis
 
 
 def rolling_disk_constraint(X):

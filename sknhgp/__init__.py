@@ -1,11 +1,11 @@
 """Structure-preserving Gaussian-process learning of nonholonomic dynamics."""
 
 from . import constraints, data, kernels, metrics, systems
-from ._adapted import AdaptedCoordinatesGPRegressor
-from ._paths import PosteriorSample, rollout_samples
-from ._regressor import NonholonomicGPRegressor
+from ._gp._adapted import AdaptedCoordinatesGPRegressor
+from ._gp._exact import NonholonomicGPRegressor
+from ._gp._sample_paths import PosteriorSample, rollout_samples
+from ._gp._sparse import SparseNonholonomicGPRegressor
 from ._rollout import rollout, rollout_second_order
-from ._sparse import SparseNonholonomicGPRegressor
 
 __all__ = [
     "NonholonomicGPRegressor",

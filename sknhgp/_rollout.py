@@ -5,8 +5,8 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ._callables import real_array
-from ._typing import Array, ArrayLike, Field
+from ._core._callables import real_array
+from ._core._typing import Array, ArrayLike, Field
 
 
 def time_grid(horizon: float, dt: float) -> Array:

@@ -4,9 +4,9 @@ from typing import Any
 
 import numpy as np
 
-from ._callables import readable, real_array
+from ._core._callables import readable, real_array
+from ._core._typing import Array, ArrayLike, Constraint, Field
 from ._rollout import rollout
-from ._typing import Array, ArrayLike, Constraint, Field
 
 __all__ = [
     "field_error",

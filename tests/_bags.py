@@ -1,6 +1,6 @@
 """Real ROS bags, written with rosbags' own writers, for the tests of the reader.
 
-Written independently of ``sknhgp._rosbag``: the messages are built here from
+Written independently of ``sknhgp.data._rosbag``: the messages are built here from
 the ROS message definitions (the quaternion of a heading phi about z is
 (x, y, z, w) = (0, 0, sin(phi / 2), cos(phi / 2))).
 """

@@ -6,7 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from _reference import constant_constraint, constraint_fields, nh_gram, projectors
-from sknhgp._basis import DistributionBasis
+from sknhgp._geometry._frames import DistributionBasis
 
 
 @st.composite

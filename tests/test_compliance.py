@@ -195,7 +195,7 @@ def test_grid_search_over_nested_kernel_parameters_serial_and_parallel(unicycle)
 
 
 def test_prediction_in_blocks_equals_prediction_at_once(unicycle, monkeypatch):
-    import sknhgp._base as base
+    import sknhgp._gp._base as base
 
     X, Y, X_test = unicycle
     for constraint in (unicycle_constraint, None):
@@ -224,7 +224,7 @@ def _sklearn_validated(gp, X):
 def test_a_plain_matrix_passes_as_it_is_exactly_when_validate_data_returns_it(unicycle):
     import warnings
 
-    from sknhgp._base import _passes_as_it_is
+    from sknhgp._gp._base import _passes_as_it_is
 
     X, Y, X_test = unicycle
     gp = _model(unicycle_constraint).fit(X, Y)
@@ -299,7 +299,7 @@ def test_predict_on_a_plain_matrix_still_warns_of_missing_feature_names(unicycle
 def test_gen_batches_is_scikit_learns():
     from sklearn.utils import gen_batches as sklearn_batches
 
-    from sknhgp._basis import gen_batches
+    from sknhgp._geometry._frames import gen_batches
 
     for n in range(1, 30):
         for size in range(1, 12):
@@ -311,7 +311,7 @@ def test_gen_batches_is_scikit_learns():
 def test_gpr_mean_is_predict_bit_for_bit(unicycle, normalize_y, outputs):
     from sklearn.gaussian_process import GaussianProcessRegressor
 
-    from sknhgp._sklearn_compat import gpr_mean
+    from sknhgp._core._sklearn_compat import gpr_mean
 
     X, Y, X_test = unicycle
     y = Y[:, 0] if outputs is None else Y[:, :outputs]

@@ -5,7 +5,7 @@ import pytest
 from sklearn.gaussian_process.kernels import RBF, ExpSineSquared, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp._cross_gradient import (
+from sknhgp._linalg._cross_gradient import (
     cross_kernel,
     cross_kernel_gradient,
     cross_kernel_input_gradient,

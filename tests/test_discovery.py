@@ -17,13 +17,13 @@ from sklearn.utils._param_validation import InvalidParameterError
 
 from _reference import violation
 from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
-from sknhgp._discovery import _basis, _energy, _format_vector, _unit_coefficients
 from sknhgp.constraints import (
     ConstraintDiscovery,
     DiscoveredBasis,
     DiscoveredConstraint,
     TrigonometricLibrary,
 )
+from sknhgp.constraints._discovery import _basis, _energy, _format_vector, _unit_coefficients
 from sknhgp.systems import (
     ChaplyginSleigh,
     KinematicCar,

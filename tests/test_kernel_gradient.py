@@ -12,8 +12,8 @@ from sklearn.gaussian_process.kernels import (
 )
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp._kernel_gradient import contract
-from sknhgp._noise import signal_kernel
+from sknhgp._linalg._kernel_gradient import contract
+from sknhgp._linalg._noise import signal_kernel
 from sknhgp.kernels import ActiveDims, control_affine_kernel, torus_kernel
 
 

@@ -28,7 +28,7 @@ from _reference import (
     violation,
 )
 from sknhgp import NonholonomicGPRegressor
-from sknhgp._noise import white_noise
+from sknhgp._linalg._noise import white_noise
 from sknhgp.kernels import ActiveDims, circle_kernel, nonholonomic_gram, torus_kernel
 
 X = np.random.default_rng(0).uniform(-3, 3, size=(7, 4))

@@ -21,7 +21,7 @@ from _reference import (
     sample_major,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
-from sknhgp._basis import DistributionBasis
+from sknhgp._geometry._frames import DistributionBasis
 
 
 @st.composite

@@ -233,7 +233,7 @@ def test_inverse_from_the_cholesky_factor_is_symmetric_and_exact(n):
     """Blocked symmetrisation across panel edges; the upper triangle of L is never read."""
     from scipy.linalg import cholesky
 
-    from sknhgp._gram import DenseGram
+    from sknhgp._linalg._gram import DenseGram
 
     rng = np.random.default_rng(n)
     A = rng.normal(size=(n, n))

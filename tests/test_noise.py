@@ -5,7 +5,7 @@ import pytest
 from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp._noise import white_noise
+from sknhgp._linalg._noise import white_noise
 
 KERNELS = [
     C(2.0) * RBF(1.5),

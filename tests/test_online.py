@@ -30,9 +30,9 @@ from _reference import (
     unicycle_constraint,
 )
 from sknhgp import NonholonomicGPRegressor
-from sknhgp._factor import GrownFactor
-from sknhgp._gram import DenseGram, KroneckerGram, RotatedKroneckerGram
-from sknhgp._training import TrainingData
+from sknhgp._gp._training import TrainingData
+from sknhgp._linalg._factor import GrownFactor
+from sknhgp._linalg._gram import DenseGram, KroneckerGram, RotatedKroneckerGram
 
 EQUAL = 1e-10  # relative, max-norm: the brief's agreement with a fit on all the data
 BATCHES = (0, 9, 13, 20)  # the first fit and two updates

@@ -18,7 +18,7 @@ from sknhgp import (
     SparseNonholonomicGPRegressor,
     rollout_samples,
 )
-from sknhgp._paths import _runge_kutta
+from sknhgp._gp._sample_paths import _runge_kutta
 from sknhgp._rollout import _Inputs
 from sknhgp.kernels import ActiveDims, control_affine_kernel
 from sknhgp.systems import CommandedUnicycle, Unicycle

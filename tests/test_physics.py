@@ -6,8 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from sknhgp import _physics
-from sknhgp.systems import CommandedUnicycle, PhysicsDifferentialDrive, PhysicsRollingDisk
+from sknhgp.systems import CommandedUnicycle, PhysicsDifferentialDrive, PhysicsRollingDisk, _physics
 
 pytest.importorskip("mujoco")
 

@@ -18,8 +18,8 @@ from _reference import (
     violation,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
-from sknhgp._basis import DistributionBasis
-from sknhgp._sparse import InMemoryRows, _pair_weights, sparse_bound
+from sknhgp._geometry._frames import DistributionBasis
+from sknhgp._gp._sparse import InMemoryRows, _pair_weights, sparse_bound
 from sknhgp.kernels import ActiveDims
 from sknhgp.systems import VerticalRollingDisk
 

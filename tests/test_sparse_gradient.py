@@ -22,15 +22,9 @@ from sklearn.gaussian_process.kernels import (
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import SmoothConstraint, central_differences, constant_constraint
-from sknhgp import SparseNonholonomicGPRegressor, _sparse
-from sknhgp._cross_gradient import (
-    cross_kernel_gradient,
-    cross_kernel_input_gradient,
-    diag_kernel_gradient,
-)
-from sknhgp._kernel_gradient import contract, contract_inputs
-from sknhgp._noise import signal_kernel, white_noise
-from sknhgp._sparse import (
+from sknhgp import SparseNonholonomicGPRegressor
+from sknhgp._gp import _sparse
+from sknhgp._gp._sparse import (
     InMemoryRows,
     Whitening,
     _factor_inducing,
@@ -41,6 +35,13 @@ from sknhgp._sparse import (
     sparse_bound,
     whitened_solution,
 )
+from sknhgp._linalg._cross_gradient import (
+    cross_kernel_gradient,
+    cross_kernel_input_gradient,
+    diag_kernel_gradient,
+)
+from sknhgp._linalg._kernel_gradient import contract, contract_inputs
+from sknhgp._linalg._noise import signal_kernel, white_noise
 from sknhgp.kernels import ActiveDims, circle_kernel, control_affine_kernel, torus_kernel
 
 pytestmark = pytest.mark.filterwarnings("ignore:The part of y outside D_q")

@@ -1,0 +1,137 @@
+"""k(X, Y) and its gradient with respect to the kernel's log-hyperparameters.
+
+scikit-learn kernels return a gradient only for k(X, X). The sparse bound needs
+it for the cross kernel k(Z, X) between inducing and training inputs. This
+module computes it for the kernels a configuration-space model is built from
+(sums, products, ConstantKernel, RBF, WhiteKernel, ActiveDims) and falls back
+to the gradient of k([X; Y]), which costs (|X| + |Y|)^2 instead of |X| |Y|,
+for any other kernel.
+
+For optimising the inducing inputs it also gives the derivative of k(z, y)
+with respect to its first argument, analytic for the same kernels and by a
+central difference of the cross kernel (all rows of Z moved at once) for any
+other.
+"""
+
+import numpy as np
+from scipy.spatial.distance import cdist
+from sklearn.gaussian_process.kernels import (
+    RBF,
+    ConstantKernel,
+    Product,
+    Sum,
+    WhiteKernel,
+)
+
+from ..kernels import ActiveDims
+
+
+def cross_kernel(kernel, X, Y):
+    """k(X, Y), as ``kernel(X, Y)``, with fewer temporaries for the common kernels:
+    a WhiteKernel term is skipped (zero between distinct argument sets), a
+    constant factor scales in place, and an RBF is exponentiated in place."""
+    if isinstance(kernel, Sum):
+        if isinstance(kernel.k2, WhiteKernel):
+            return cross_kernel(kernel.k1, X, Y)
+        if isinstance(kernel.k1, WhiteKernel):
+            return cross_kernel(kernel.k2, X, Y)
+    if isinstance(kernel, Product):
+        for constant, other in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1)):
+            if isinstance(constant, ConstantKernel):
+                K = cross_kernel(other, X, Y)
+                K *= constant.constant_value
+                return K
+    if type(kernel) is RBF:
+        scale = np.asarray(kernel.length_scale, dtype=float)
+        K = cdist(X / scale, Y / scale, metric="sqeuclidean")
+        K *= -0.5
+        return np.exp(K, out=K)
+    return kernel(X, Y)
+
+
+def cross_kernel_gradient(kernel, X, Y):
+    """k(X, Y) of shape (|X|, |Y|) and its gradient, shape (|X|, |Y|, n_theta)."""
+    if isinstance(kernel, Sum):
+        K1, G1 = cross_kernel_gradient(kernel.k1, X, Y)
+        K2, G2 = cross_kernel_gradient(kernel.k2, X, Y)
+        return K1 + K2, np.concatenate([G1, G2], axis=2)
+    if isinstance(kernel, Product):
+        K1, G1 = cross_kernel_gradient(kernel.k1, X, Y)
+        K2, G2 = cross_kernel_gradient(kernel.k2, X, Y)
+        return K1 * K2, np.concatenate([G1 * K2[:, :, None], K1[:, :, None] * G2], axis=2)
+    if isinstance(kernel, ActiveDims):
+        return cross_kernel_gradient(kernel.kernel, kernel._select(X), kernel._select(Y))
+    n_theta = kernel.theta.shape[0]
+    if isinstance(kernel, ConstantKernel):
+        K = np.full((X.shape[0], Y.shape[0]), kernel.constant_value)
+        return K, np.repeat(K[:, :, None], n_theta, axis=2)  # d c / d log c = c
+    if isinstance(kernel, WhiteKernel):  # zero between distinct argument sets
+        return np.zeros((X.shape[0], Y.shape[0])), np.zeros((X.shape[0], Y.shape[0], n_theta))
+    if type(kernel) is RBF:  # not its subclass Matern
+        scale = np.broadcast_to(np.asarray(kernel.length_scale, float), (X.shape[1],))
+        scaled = (X[:, None, :] - Y[None, :, :]) / scale
+        K = np.exp(-0.5 * np.sum(scaled**2, axis=2))
+        if n_theta == 0:
+            return K, np.zeros(K.shape + (0,))
+        if np.ndim(kernel.length_scale) == 0 or len(np.atleast_1d(kernel.length_scale)) == 1:
+            return K, (K * np.sum(scaled**2, axis=2))[:, :, None]
+        return K, K[:, :, None] * scaled**2  # d K / d log l_d = K (x_d - y_d)^2 / l_d^2
+    # any other kernel: the off-diagonal block of the stacked kernel's gradient
+    K, G = kernel(np.vstack([X, Y]), eval_gradient=True)
+    return K[: X.shape[0], X.shape[0] :], G[: X.shape[0], X.shape[0] :]
+
+
+def diag_kernel_gradient(kernel, X):
+    """k(x_i, x_i) of shape (|X|,) and its gradient, shape (|X|, n_theta)."""
+    if isinstance(kernel, Sum):
+        d1, g1 = diag_kernel_gradient(kernel.k1, X)
+        d2, g2 = diag_kernel_gradient(kernel.k2, X)
+        return d1 + d2, np.concatenate([g1, g2], axis=1)
+    if isinstance(kernel, Product):
+        d1, g1 = diag_kernel_gradient(kernel.k1, X)
+        d2, g2 = diag_kernel_gradient(kernel.k2, X)
+        return d1 * d2, np.concatenate([g1 * d2[:, None], d1[:, None] * g2], axis=1)
+    if isinstance(kernel, ActiveDims):
+        return diag_kernel_gradient(kernel.kernel, kernel._select(X))
+    n_theta = kernel.theta.shape[0]
+    if isinstance(kernel, (ConstantKernel, WhiteKernel)):
+        value = kernel.diag(X)  # c, or the noise level: d value / d log value = value
+        return value, np.repeat(value[:, None], n_theta, axis=1)
+    if type(kernel) is RBF:  # not its subclass Matern
+        return np.ones(X.shape[0]), np.zeros((X.shape[0], n_theta))
+    K, G = kernel(X, eval_gradient=True)
+    index = np.arange(X.shape[0])
+    return K[index, index], G[index, index]
+
+
+def cross_kernel_input_gradient(kernel, X, Y):
+    """d k(x_p, y_i) / d x_p: shape (|X|, |Y|, n_features)."""
+    if isinstance(kernel, Sum):
+        return cross_kernel_input_gradient(kernel.k1, X, Y) + cross_kernel_input_gradient(
+            kernel.k2, X, Y
+        )
+    if isinstance(kernel, Product):
+        return cross_kernel_input_gradient(kernel.k1, X, Y) * kernel.k2(X, Y)[
+            :, :, None
+        ] + kernel.k1(X, Y)[:, :, None] * cross_kernel_input_gradient(kernel.k2, X, Y)
+    if isinstance(kernel, ActiveDims):
+        gradient = np.zeros((X.shape[0], Y.shape[0], X.shape[1]))
+        columns = np.asarray(kernel.active_dims, dtype=int)
+        inner = cross_kernel_input_gradient(kernel.kernel, kernel._select(X), kernel._select(Y))
+        np.add.at(gradient, (slice(None), slice(None), columns), inner)  # a column may repeat
+        return gradient
+    if isinstance(kernel, (ConstantKernel, WhiteKernel)):  # constant in x away from y
+        return np.zeros((X.shape[0], Y.shape[0], X.shape[1]))
+    if type(kernel) is RBF:
+        scale = np.broadcast_to(np.asarray(kernel.length_scale, float), (X.shape[1],))
+        difference = X[:, None, :] - Y[None, :, :]
+        K = np.exp(-0.5 * np.sum((difference / scale) ** 2, axis=2))
+        return -K[:, :, None] * difference / scale**2
+    # any other kernel: row p of k(X + h e_d, Y) moves with x_p only
+    gradient = np.empty((X.shape[0], Y.shape[0], X.shape[1]))
+    for d in range(X.shape[1]):
+        step = 1e-6 * max(1.0, float(np.abs(X[:, d]).max(initial=0.0)))
+        shift = np.zeros(X.shape[1])
+        shift[d] = step
+        gradient[:, :, d] = (kernel(X + shift, Y) - kernel(X - shift, Y)) / (2 * step)
+    return gradient

@@ -1,0 +1,242 @@
+"""From a robot's log to training pairs: velocities from sampled, noisy positions.
+
+A log holds time stamps t_k (not necessarily regular) and measured
+configurations q_k (motion capture, odometry), with angles wrapped to
+(-pi, pi]; velocities are rarely measured. :func:`velocities_from_positions`
+unwraps the angles, fits one smoothing spline per coordinate with
+:func:`scipy.interpolate.make_smoothing_spline` (the penalised cubic spline
+whose smoothing weight is chosen by generalised cross-validation, so no
+tuning; irregular time stamps are native to it) and returns the smoothed
+configurations and their derivative: the pairs (q, q') a nonholonomic GP is
+fitted on.
+
+Why a smoothing spline: a Savitzky-Golay filter (``scipy.signal.savgol_filter``)
+needs regular samples and a window chosen by hand, and finite differences
+amplify the noise by 1/dt. The spline's errors are not white: they are
+correlated along the trajectory and largest in the first and last few
+samples, where the spline has data on one side only (``trim`` drops them).
+The GP's WhiteKernel then learns an effective noise level. Because the
+errors are correlated, the GP explains part of them as signal inside D_q, and
+the estimator's off-distribution check may report that the part of y outside
+D_q exceeds the learned noise: on a unicycle log with sigma = 0.01 on the
+positions (``tests/test_data.py``) by 2.3 times. It says the velocities are
+not white-noise observations. The field is still learned (field error 0.0098
+there, against 0.00015 from the true velocities).
+
+Logs as robots record them: :func:`read_rosbag` reads the poses and the
+commands of a ROS 1 or ROS 2 bag (SQLite or MCAP) as (q, u, t), and
+:func:`training_pairs_from_rosbag` turns a bag into training pairs (X, y) in
+one call (``pip install sknhgp[ros]``).
+"""
+
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import make_smoothing_spline
+
+from .._core._callables import real_array
+from .._core._typing import Array, ArrayLike
+from ._rosbag import read_rosbag
+
+__all__ = ["velocities_from_positions", "read_rosbag", "training_pairs_from_rosbag"]
+
+# The log's duration in the unit of time the spline is fitted in (measured: on
+# 200 samples of sines of 1 to 16 periods and noise 0.001 to 0.1, a duration
+# of 10 misses the fastest, 1000 smooths the slowest too little).
+_SPAN = 100.0
+# Stamps closer than this fraction of the duration are one sample logged twice
+# to the spline (whose weights go as 1 / gap^3): its velocities break near 1e-12.
+_MIN_GAP = 1e-9
+
+
+def _check_stamps(times):
+    """Strictly increasing stamps, none a repeat of its predecessor to rounding."""
+    gaps = np.diff(times)
+    if np.any(gaps <= 0):
+        raise ValueError("t must be strictly increasing (sort the log, drop repeated stamps)")
+    close = np.flatnonzero(gaps < _MIN_GAP * (times[-1] - times[0]))
+    if close.size:
+        k = close[0]
+        raise ValueError(
+            f"t has {close.size} stamp(s) closer to the previous one than {_MIN_GAP:g} of the "
+            f"log's duration (t[{k}] = {times[k]!r}, t[{k + 1}] = {times[k + 1]!r}): a sample "
+            "logged twice, to rounding, which breaks the smoothing spline. Merge such samples "
+            "(average their Q) or drop the repeats."
+        )
+
+
+def _angle_columns(angles, n):
+    """The columns of Q given as angles, as a list of ints in [0, n)."""
+    if isinstance(angles, (int, np.integer)):
+        raise TypeError(
+            f"angles must be a sequence of columns, e.g. [{angles}]; got the int {angles}"
+        )
+    columns = list(angles)
+    if any(
+        isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 0 <= c < n
+        for c in columns
+    ):
+        raise ValueError(f"angles must be columns of Q (integers 0 to {n - 1}); got {angles}")
+    return [int(c) for c in columns]
+
+
+def velocities_from_positions(
+    t: ArrayLike, Q: ArrayLike, *, angles: Any = (), trim: int = 0
+) -> tuple[Array, Array, Array]:
+    """Smoothed configurations, velocities and the position noise of one log.
+
+    Parameters
+    ----------
+    t : array-like of shape (n_times,)
+        Strictly increasing time stamps, at least 5, not necessarily regular,
+        in any unit (the velocities are per that unit). Two stamps closer
+        than 1e-9 of the log's duration are one sample logged twice and are
+        refused: merge them first.
+    Q : array-like of shape (n_times, n)
+        Measured configurations.
+    angles : sequence of int, default=()
+        Columns of Q that are angles, wrapped (to (-pi, pi] or any interval
+        of length 2 pi); they are unwrapped before smoothing and returned
+        unwrapped (continuous).
+    trim : int, default=0
+        Samples dropped at each end, where the spline's derivative is least
+        accurate.
+
+    Returns
+    -------
+    q : ndarray of shape (n_times - 2 trim, n)
+        The smoothed configurations.
+    velocity : ndarray of shape (n_times - 2 trim, n)
+        Their time derivative.
+    noise : ndarray of shape (n,)
+        The RMS residual Q - q of each coordinate over the whole log: an
+        estimate of the position noise (slightly low, since the spline fits
+        part of it).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.data import velocities_from_positions
+    >>> rng = np.random.default_rng(0)
+    >>> t = np.sort(rng.uniform(0, 10, 200))  # irregular time stamps
+    >>> heading = np.angle(np.exp(1j * 0.8 * t))  # wrapped to (-pi, pi]
+    >>> Q = np.c_[np.sin(t), heading] + 0.01 * rng.normal(size=(200, 2))
+    >>> q, v, noise = velocities_from_positions(t, Q, angles=[1], trim=5)
+    >>> bool(np.abs(v[:, 1] - 0.8).max() < 0.05), bool(np.abs(v[:, 0] - np.cos(t[5:-5])).max() < 0.1)
+    (True, True)
+    >>> bool(0.005 < noise[1] < 0.015)
+    True
+    """
+    times = np.asarray(real_array(t, "t must be", ValueError))
+    values = np.array(real_array(Q, "Q must be", ValueError), dtype=float)
+    if times.ndim != 1 or times.size < 5:
+        raise ValueError(f"t must be 1-D with at least 5 time stamps; got shape {times.shape}")
+    if values.ndim != 2 or values.shape[0] != times.size:
+        raise ValueError(
+            f"Q must have shape (n_times, n) = ({times.size}, n); got shape {values.shape}"
+        )
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(values))):
+        raise ValueError("t and Q must be finite; drop or interpolate the missing samples first")
+    _check_stamps(times)
+    if (
+        isinstance(trim, bool)
+        or not isinstance(trim, (int, np.integer))
+        or not (0 <= trim and 2 * trim < times.size - 1)
+    ):
+        raise ValueError(f"trim must be an integer in [0, {(times.size - 2) // 2}]; got {trim!r}")
+    columns = _angle_columns(angles, values.shape[1])
+    values[:, columns] = np.unwrap(values[:, columns], axis=0)
+    # scipy searches the smoothing weight (units time^3) in a fixed interval:
+    # in a fixed unit of time the search, and the velocities, do not depend on
+    # whether t is in seconds or minutes
+    unit = (times[-1] - times[0]) / _SPAN
+    scaled = (times - times[0]) / unit
+    smoothed, velocity = np.empty_like(values), np.empty_like(values)
+    for j in range(values.shape[1]):
+        spline = make_smoothing_spline(scaled, values[:, j])
+        smoothed[:, j], velocity[:, j] = spline(scaled), spline.derivative()(scaled) / unit
+    noise = np.sqrt(np.mean((values - smoothed) ** 2, axis=0))
+    kept = slice(trim, times.size - trim)
+    return smoothed[kept], velocity[kept], noise
+
+
+def training_pairs_from_rosbag(
+    path: Any,
+    pose_topic: str | None = None,
+    command_topic: str | None = None,
+    *,
+    stamps: str = "header",
+    command_fields: Any = ("linear.x", "angular.z"),
+    trim: int = 0,
+) -> tuple[Array, Array]:
+    """The training pairs X = [q, u], y = q' of a robot's ROS bag, in one call.
+
+    :func:`read_rosbag` reads the poses q = (x, y, heading) and the commands u
+    held at the pose times; :func:`velocities_from_positions` smooths the
+    poses and differentiates them. Fit a model of q' = f(q, u) on the result,
+    such as :class:`~sknhgp.NonholonomicGPRegressor` with
+    :func:`~sknhgp.kernels.control_affine_kernel`.
+
+    Parameters
+    ----------
+    path, pose_topic, command_topic, stamps, command_fields
+        The bag and what to read from it, as in :func:`read_rosbag`.
+    trim : int, default=0
+        Samples dropped at each end of the log, as in
+        :func:`velocities_from_positions`.
+
+    Returns
+    -------
+    X : ndarray of shape (n_times - 2 trim, 3 + len(command_fields))
+        The smoothed poses and the command applied there, [x, y, heading, u].
+    y : ndarray of shape (n_times - 2 trim, 3)
+        The velocities (x', y', heading').
+
+    See Also
+    --------
+    read_rosbag : the poses, commands and times (q, u, t) of a bag.
+
+    Examples
+    --------
+    A ROS 2 bag (SQLite storage) of a robot driving along x at 0.5 m/s,
+    written with ``rosbags``; the gallery's "From a ROS bag to a model"
+    learns a simulated robot from its bags.
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import numpy as np
+    >>> from rosbags.rosbag2 import Writer
+    >>> from rosbags.typesys import Stores, get_typestore
+    >>> from sknhgp.data import training_pairs_from_rosbag
+    >>> store = get_typestore(Stores.ROS2_HUMBLE)
+    >>> T = store.types
+    >>> def driving(ns):
+    ...     stamp = T["builtin_interfaces/msg/Time"](ns // 10**9, ns % 10**9)
+    ...     position = T["geometry_msgs/msg/Point"](0.5 * ns / 1e9, 0.0, 0.0)
+    ...     heading = T["geometry_msgs/msg/Quaternion"](0.0, 0.0, 0.0, 1.0)
+    ...     where = T["geometry_msgs/msg/Pose"](position, heading)
+    ...     return T["geometry_msgs/msg/PoseStamped"](T["std_msgs/msg/Header"](stamp, "map"), where)
+    >>> vector = T["geometry_msgs/msg/Vector3"]
+    >>> forward = T["geometry_msgs/msg/Twist"](vector(0.5, 0.0, 0.0), vector(0.0, 0.0, 0.0))
+    >>> bag = Path(tempfile.mkdtemp()) / "straight"
+    >>> with Writer(bag, version=9) as writer:
+    ...     pose = writer.add_connection("/pose", "geometry_msgs/msg/PoseStamped", typestore=store)
+    ...     cmd = writer.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=store)
+    ...     writer.write(cmd, 0, store.serialize_cdr(forward, cmd.msgtype))
+    ...     for ns in range(0, 2 * 10**9, 10**8):  # poses at 10 Hz for 2 s
+    ...         writer.write(pose, ns, store.serialize_cdr(driving(ns), pose.msgtype))
+    >>> X, y = training_pairs_from_rosbag(bag, trim=2)
+    >>> X.shape, y.shape  # X = [x, y, heading, v, w], y = (x', y', heading')
+    ((16, 5), (16, 3))
+    >>> bool(np.allclose(y, [0.5, 0.0, 0.0])), bool(np.all(X[:, 3:] == [0.5, 0.0]))
+    (True, True)
+    """
+    q, u, t = read_rosbag(
+        path, pose_topic, command_topic, stamps=stamps, command_fields=command_fields
+    )
+    if len(t) < 5:
+        raise ValueError(
+            f"the bag has {len(t)} poses from the first command on; velocities need at least 5"
+        )
+    smoothed, velocity, _ = velocities_from_positions(t, q, angles=[2], trim=trim)
+    return np.hstack([smoothed, u[trim : len(u) - trim]]), velocity

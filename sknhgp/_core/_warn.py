@@ -9,7 +9,7 @@ import sklearn
 
 _INTERNAL = tuple(
     os.path.dirname(str(module.__file__)) + os.sep
-    for module in (sys.modules[__name__.rpartition(".")[0]], sklearn, scipy)
+    for module in (sys.modules[__name__.partition(".")[0]], sklearn, scipy)
 )
 
 

@@ -43,9 +43,10 @@ from .._linalg._likelihood import unexplained
 from .._linalg._noise import _contains_white, white_noise
 from .._linalg._output import OutputPrior, prior_terms
 from ._constant_gradient import fitted_copy, free_constants
+from ._normalisation import SCALE_RANGE
 from ._posterior import ExactPosterior, FieldPosterior
 from ._sample_paths import PosteriorSample
-from ._training import SCALE_RANGE, TrainingData
+from ._training import TrainingData
 
 _Estimator = TypeVar("_Estimator", bound="BaseNonholonomicGP")
 

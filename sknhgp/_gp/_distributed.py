@@ -30,6 +30,14 @@ import numpy as np
 from .._core._callables import evaluate_prior_mean
 from .._core._dask import as_dask, dask_modules, is_dask_array, known_chunks
 from .._linalg._likelihood import unexplained
+from ._normalisation import (
+    SCALE_RANGE,
+    normalisation,
+    offset_sums,
+    one_frame,
+    same_frame,
+    square_sums,
+)
 from ._sparse import (
     BoundRows,
     InMemoryRows,
@@ -39,7 +47,7 @@ from ._sparse import (
     pair_entries,
     pair_mix,
 )
-from ._training import SCALE_RANGE, TrainingData, checked_rms
+from ._training import TrainingData
 
 # Chunks' sums are added this many at a time (a tree: no task holds them all).
 _FAN_IN = 8
@@ -202,54 +210,32 @@ def _survey_chunk(spec, x, y, alpha):
         "min_noise_floor": float(np.min(floor, initial=np.inf)),
         "peak": float(np.max(np.abs(Y), initial=0.0)),
         "residual_peak": float(np.max(np.abs(training.residual), initial=0.0)),
-        "frame": _shared_frame(basis),
+        "frame": one_frame(basis),
     }
 
 
-def _shared_frame(basis):
-    """P of every point where all points share one frame; False otherwise (None: no points)."""
-    if basis.n_points == 0:
-        return None
-    return basis.projector()[0] if basis.shared else False
-
-
 def _combine_surveys(first, second):
-    frames = first["frame"], second["frame"]
-    if frames[0] is None or frames[1] is None:
-        frame = frames[1] if frames[0] is None else frames[0]
-    elif frames[0] is False or frames[1] is False:
-        frame = False
-    else:
-        frame = frames[0] if np.allclose(*frames, rtol=0, atol=1e-12) else False
     return {
         "R": np.linalg.qr(np.vstack([first["R"], second["R"]]), mode="r"),
         "n_unexplained": first["n_unexplained"] + second["n_unexplained"],
         "min_noise_floor": min(first["min_noise_floor"], second["min_noise_floor"]),
         "peak": max(first["peak"], second["peak"]),
         "residual_peak": max(first["residual_peak"], second["residual_peak"]),
-        "frame": frame,
+        "frame": same_frame(first["frame"], second["frame"]),
     }
 
 
 # ------------------------------------------------------------- normalisation
-def _offset_chunk(spec, peak, x, y, alpha):
-    """The normal equations of the least-squares offset, in units of ``peak``."""
+def _offset_chunk(spec, unit, shared, x, y, alpha):
     X, Y, floor = spec.arrays(x, y, alpha)
     training = spec.training(X, Y, floor)
-    P, residual = training.basis.projector(), training.residual / peak
-    return {
-        "normal": np.einsum("ikn,ikl->nl", P, P),
-        "right": np.einsum("ikn,ik->n", P, residual),
-        "sum": residual.sum(axis=0),
-    }
+    return offset_sums(training.basis, training.residual, unit, shared)
 
 
-def _scale_chunk(spec, peak, x, y, alpha):
-    """The squares of the residual per output (centred by ``spec``'s offset), in
-    units of ``peak``."""
+def _square_chunk(spec, unit, x, y, alpha):
+    """The chunk's :func:`square_sums`, centred by ``spec``'s offset."""
     X, Y, floor = spec.arrays(x, y, alpha)
-    residual = spec.training(X, Y, floor).residual
-    return {"squares": np.sum((residual / peak) ** 2, axis=0)}
+    return {"squares": square_sums(spec.training(X, Y, floor).residual, unit)}
 
 
 def _reduce_chunks(chunks, function, combine=add):
@@ -260,22 +246,21 @@ def _reduce_chunks(chunks, function, combine=add):
 
 
 def _normalised(spec, chunks, survey, n_samples):
-    """``spec`` with the offset and scale of :meth:`TrainingData.normalised`."""
-    peak = survey["residual_peak"]
-    if peak == 0:
-        return replace(spec, offset=np.zeros(spec.n_outputs), scale=1.0)
-    sums = _reduce_chunks(chunks, partial(_offset_chunk, spec, peak))
-    if survey["frame"] is not False:  # one frame everywhere: the mean (scikit-learn's centring)
-        offset = peak * sums["sum"] / n_samples
-    else:
-        offset = peak * np.linalg.lstsq(sums["normal"], sums["right"], rcond=None)[0]
-    centred = replace(spec, offset=offset)
-    squares = _reduce_chunks(chunks, partial(_scale_chunk, centred, peak))["squares"]
-    if spec.constraint is None:  # scikit-learn's scale per output
-        scale = np.array([checked_rms(peak * np.sqrt(s / n_samples)) for s in squares])
-        return replace(centred, scale=np.where(scale == 0, 1.0, scale))
-    scale = checked_rms(peak * np.sqrt(squares.sum() / (n_samples * spec.n_outputs)))
-    return replace(centred, scale=1.0 if scale == 0 else scale)
+    """``spec`` with the offset and scale of :mod:`._normalisation`, summed over the chunks."""
+
+    def squares(offset, unit):
+        centred = replace(spec, offset=offset)
+        return _reduce_chunks(chunks, partial(_square_chunk, centred, unit))["squares"]
+
+    offset, scale = normalisation(
+        survey["residual_peak"],
+        survey["frame"],
+        n_samples,
+        lambda unit, shared: _reduce_chunks(chunks, partial(_offset_chunk, spec, unit, shared)),
+        squares,
+        per_output=spec.constraint is None,
+    )
+    return replace(spec, offset=offset, scale=scale)
 
 
 # ------------------------------------------------------------------- the data

@@ -19,7 +19,8 @@ from _reference import (
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._geometry._frames import DistributionBasis
-from sknhgp._gp._sparse import InMemoryRows, _pair_weights, sparse_bound
+from sknhgp._gp._sparse._bound import sparse_bound
+from sknhgp._gp._sparse._rows import InMemoryRows, _pair_weights
 from sknhgp.kernels import ActiveDims
 from sknhgp.systems import VerticalRollingDisk
 

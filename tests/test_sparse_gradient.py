@@ -23,18 +23,18 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import SmoothConstraint, central_differences, constant_constraint
 from sknhgp import SparseNonholonomicGPRegressor
-from sknhgp._gp import _sparse
-from sknhgp._gp._sparse import (
-    InMemoryRows,
+from sknhgp._gp._sparse import _bound as _sparse
+from sknhgp._gp._sparse._bound import (
     Whitening,
     _factor_inducing,
     _functions_adjoint,
     _inverse_factor,
-    add,
     bound_statistics,
     sparse_bound,
     whitened_solution,
 )
+from sknhgp._gp._sparse._rows import InMemoryRows
+from sknhgp._gp._sparse._rows import add_statistics as add
 from sknhgp._linalg._cross_gradient import (
     cross_kernel_gradient,
     cross_kernel_input_gradient,

@@ -22,7 +22,7 @@ from test_online import CASES, _data, _fixed_normalisation
 
 from _reference import relative_error, rolling_disk_constraint, unicycle_constraint
 from sknhgp import SparseNonholonomicGPRegressor
-from sknhgp._gp._sparse_online import Batches, GrownSparseModel
+from sknhgp._gp._sparse._online import Batches, GrownSparseModel
 from sknhgp._gp._training import TrainingData
 
 EQUAL = 1e-10  # relative, max-norm: the brief's agreement with a fit on all the data

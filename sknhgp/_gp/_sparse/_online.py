@@ -1,12 +1,12 @@
 """Online learning of the sparse GP: the new rows' sums added to the bound's.
 
 Titsias' bound, its Sigma_w and c_w are sums over the training rows (see
-:mod:`._sparse`). A fit keeps them at its hyperparameters and inducing inputs
-(:class:`~._sparse.BoundSums`: Sigma_w's part of the rows in full, as many
+:mod:`._bound`). A fit keeps them at its hyperparameters and inducing inputs
+(:class:`~._bound.BoundSums`: Sigma_w's part of the rows in full, as many
 numbers as its factor, and a few scalars), with L_uu^-1. b new rows add their
 own sums, computed from them alone: the cross kernel k(Z, X_b) whitened by
 L_uu^-1 and its weighted products, O(b r M_u^2) (r <= n (n + 1) / 2 functions
-of P, see :func:`~._sparse._pair_weights`). Sigma_w = I + (the sum) is then
+of P, see :func:`~._rows._pair_weights`). Sigma_w = I + (the sum) is then
 factored again, O((M_u n)^3 / 3): independent of N and of b, and faster than
 b m rank-one updates of the factor would be at these sizes. The old rows are
 not read.
@@ -26,21 +26,15 @@ from functools import cached_property, partial
 
 import numpy as np
 
-from .._core._dask import is_dask_array
-from .._linalg._noise import _contains_white
-from ._base import check_off_distribution, factor_error
+from ..._core._dask import is_dask_array
+from ..._linalg._noise import _contains_white
+from .._base import check_off_distribution, factor_error
+from .._exact_online import _check_explained, batch_data, joined
+from .._posterior import SparsePosterior
+from ._bound import BoundSums, bound_statistics, finished_fit, solved
 from ._distributed import DistributedSparseModel
-from ._exact_online import _check_explained, batch_data, joined
-from ._posterior import SparsePosterior
-from ._sparse import (
-    BoundSums,
-    InMemoryRows,
-    SparseModel,
-    block_rows,
-    bound_statistics,
-    finished_fit,
-    solved,
-)
+from ._model import SparseModel
+from ._rows import InMemoryRows, block_rows
 
 
 class Batches:
@@ -106,7 +100,7 @@ class GrownSparseModel:
 
     @cached_property
     def model(self):
-        """The :class:`~._sparse.SparseModel` of every sample (their frames
+        """The :class:`~._model.SparseModel` of every sample (their frames
         computed again, once)."""
         return SparseModel(self.data, self.parameters)
 

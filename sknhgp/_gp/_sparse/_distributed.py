@@ -1,8 +1,8 @@
 """The sparse NH GP on data that never sits in one process: dask arrays chunked by rows.
 
-Titsias' bound is a sum over training points (see :mod:`._sparse`): each chunk
-of rows gives the M_u-sized sums of :func:`~._sparse.bound_statistics` and
-:func:`~._sparse.gradient_statistics` where it lives, dask adds them up in a
+Titsias' bound is a sum over training points (see :mod:`._bound`): each chunk
+of rows gives the M_u-sized sums of :func:`~._bound.bound_statistics` and
+:func:`~._bound.gradient_statistics` where it lives, dask adds them up in a
 tree, and the client finishes the bound from them, as the in-process fit does
 from its blocks. Only matrices of the inducing points' size travel. Each chunk
 builds its rows (frames, reduced targets: the constraint, metric and prior
@@ -27,10 +27,10 @@ from functools import partial, reduce
 
 import numpy as np
 
-from .._core._callables import evaluate_prior_mean
-from .._core._dask import as_dask, dask_modules, is_dask_array, known_chunks
-from .._linalg._likelihood import unexplained
-from ._normalisation import (
+from ..._core._callables import evaluate_prior_mean
+from ..._core._dask import as_dask, dask_modules, is_dask_array, known_chunks
+from ..._linalg._likelihood import unexplained
+from .._normalisation import (
     SCALE_RANGE,
     normalisation,
     offset_sums,
@@ -38,16 +38,9 @@ from ._normalisation import (
     same_frame,
     square_sums,
 )
-from ._sparse import (
-    BoundRows,
-    InMemoryRows,
-    SparseModel,
-    add,
-    block_rows,
-    pair_entries,
-    pair_mix,
-)
-from ._training import TrainingData
+from .._training import TrainingData
+from ._model import SparseModel
+from ._rows import BoundRows, InMemoryRows, add_statistics, block_rows, pair_entries, pair_mix
 
 # Chunks' sums are added this many at a time (a tree: no task holds them all).
 _FAN_IN = 8
@@ -77,7 +70,7 @@ def _broadcast(value):
     return client.scatter(value, broadcast=True, hash=False)
 
 
-def _call(function, *arguments):
+def _apply(function, *arguments):
     return function(*arguments)
 
 
@@ -119,7 +112,7 @@ class ChunkSpec:
 def _rows_of_chunk(spec, mix, x, y, alpha):
     X, Y, floor = spec.arrays(x, y, alpha)
     training = spec.training(X, Y, floor)
-    return BoundRows.of(X, training, floor, mix.T @ pair_entries(training.basis))
+    return BoundRows.from_training(X, training, floor, mix.T @ pair_entries(training.basis))
 
 
 def _chunk_total(statistics, block, rows):
@@ -132,7 +125,7 @@ def _streamed_total(statistics, spec, mix, block, x, y, alpha):
 
 
 class DistributedRows:
-    """The training rows as dask chunks: the row source of :func:`~._sparse.sparse_bound`.
+    """The training rows as dask chunks: the row source of :func:`~._bound.sparse_bound`.
 
     Each reduction rebuilds every chunk's rows from (x, y, alpha), so that no
     worker holds more than the chunks it works on; inside :meth:`kept` they
@@ -183,7 +176,9 @@ class DistributedRows:
             chunk = dask.delayed(partial)(chunk.func, *chunk.args)
         else:
             chunk = _broadcast(chunk)
-        return _tree([dask.delayed(_call)(chunk, *arguments) for arguments in data], add)
+        return _tree(
+            [dask.delayed(_apply)(chunk, *arguments) for arguments in data], add_statistics
+        )
 
     @contextmanager
     def kept(self):
@@ -238,7 +233,7 @@ def _square_chunk(spec, unit, x, y, alpha):
     return {"squares": square_sums(spec.training(X, Y, floor).residual, unit)}
 
 
-def _reduce_chunks(chunks, function, combine=add):
+def _reduce_chunks(chunks, function, combine=add_statistics):
     """``function(x, y, alpha)`` of every chunk, combined: one distributed reduction."""
     dask, _ = dask_modules()
     shared = dask.delayed(function)
@@ -352,7 +347,7 @@ def prepare(estimator, X, y, constraint, metric):
 
 
 def distributed_rows(data, block=1024):
-    """The row source of ``data`` for :func:`~._sparse.sparse_bound`."""
+    """The row source of ``data`` for :func:`~._bound.sparse_bound`."""
     n = data.n_outputs
     first, second = np.triu_indices(n)
     mix = pair_mix(data.survey["R"])
@@ -362,7 +357,7 @@ def distributed_rows(data, block=1024):
 
 
 class DistributedSparseModel(SparseModel):
-    """Titsias' bound of :class:`DistributedData` (see :class:`~._sparse.SparseModel`)."""
+    """Titsias' bound of :class:`DistributedData` (see :class:`~._model.SparseModel`)."""
 
     def __init__(self, data, parameters):
         self.data, self.parameters = data, parameters

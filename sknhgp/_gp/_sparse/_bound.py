@@ -1,0 +1,447 @@
+"""Titsias' collapsed bound of the sparse NH GP and its gradient, from sums over rows."""
+
+from dataclasses import dataclass, fields
+from functools import partial
+
+import numpy as np
+from scipy.linalg import cholesky, solve_triangular
+from scipy.linalg.blas import dtrmm
+from scipy.linalg.lapack import dtrtri
+from sklearn.gaussian_process.kernels import Kernel
+
+from ..._linalg._cross_gradient import (
+    cross_kernel,
+    cross_kernel_input_gradient,
+    diag_kernel_gradient,
+)
+from ..._linalg._gram import DenseGram
+from ..._linalg._kernel_gradient import contract, contract_inputs
+from ..._linalg._likelihood import LOG_2PI, off_distribution_term
+from ..._linalg._noise import signal_kernel, white_noise
+from .._base import off_distribution_statistic
+
+# Added to K_uu, relative to its largest entry: the smallest of these that factors.
+_JITTERS = (1e-10, 1e-8, 1e-6)
+# The cross kernels the bound's pass keeps for the gradient's, at most (bytes).
+_KEPT_BYTES = 2**28
+
+
+def _factor_inducing(K_uu, dK_uu):
+    """Cholesky of K_uu + jitter * max(diag K_uu) I, the gradient of that matrix,
+    and (jitter, index of the largest diagonal entry)."""
+    largest = int(np.argmax(np.diag(K_uu)))
+    scale = max(K_uu[largest, largest], 1e-300)
+    for jitter in _JITTERS:
+        try:
+            L = cholesky(K_uu + jitter * scale * np.eye(len(K_uu)), lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            continue
+        if dK_uu is not None:  # the jitter follows the prior variance
+            dK_uu = dK_uu + jitter * np.eye(len(K_uu))[:, :, None] * dK_uu[largest, largest]
+        return L, dK_uu, (jitter, largest)
+    raise np.linalg.LinAlgError("K_uu is not positive definite: use fewer inducing points")
+
+
+def _inverse_factor(L):
+    """L^{-1} for the lower triangular L: one product with it whitens a block
+    of the cross kernel far faster than a triangular solve with many right-hand
+    sides, at the same accuracy (both err by about eps * cond(L))."""
+    inverse, info = dtrtri(L, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("K_uu is singular: use fewer inducing points")
+    return inverse
+
+
+@dataclass
+class SparseFit:
+    """What the bound at one theta leaves for prediction (and for adding rows)."""
+
+    L_uu: np.ndarray  # Cholesky of K_uu + jitter
+    L_sigma: np.ndarray  # Cholesky of Sigma, (M_u n) x (M_u n)
+    beta: np.ndarray  # Sigma^{-1} c, shape (M_u, n)
+    log_likelihood: float
+    gradient: np.ndarray | None
+    off_distribution: tuple  # (statistic, dof) of check_off_distribution
+    at: "Whitening | None" = None  # the kernel, Z and L_uu^-1 the sums were taken with
+    sums: "BoundSums | None" = None  # the rows' sums, to which more rows add
+
+
+@dataclass(frozen=True)
+class Whitening:
+    """What every block needs at one theta: the kernel, Z, L_uu^{-1} and the noise."""
+
+    kernel: Kernel
+    Z: np.ndarray
+    L_inv: np.ndarray
+    noise_var: float
+    noise_grad: np.ndarray
+
+
+def whitened_cross(rows, at):
+    """The block's cross kernel K_uf = k(Z, X) and Kw = L_uu^{-1} K_uf (columns a_i).
+
+    Kw is one triangular product (half a general one), by the transposes so
+    that BLAS reads K_uf in place.
+    """
+    K = cross_kernel(at.kernel, at.Z, rows.X)
+    return K, dtrmm(1.0, at.L_inv, K.T, side=1, lower=1, trans_a=1).T
+
+
+def unwhitened(at, adj_Kw):
+    """L_uu^-T adj_Kw: the adjoint of K_uf from that of Kw (``adj_Kw`` C-ordered,
+    overwritten). One triangular product, by the transposes, as in :func:`whitened_cross`."""
+    return dtrmm(1.0, at.L_inv, adj_Kw.T, side=1, lower=1, overwrite_b=1).T
+
+
+def weighted_grams(A, weights):
+    """A diag(w_r) A^T for every row w_r of ``weights``, shape (r, M, M).
+
+    A row of one sign is a symmetric product (B^T B, B = A sqrt|w_r|: half the
+    multiply-adds); the rows that change sign are one stacked product.
+    """
+    grams = np.empty((len(weights), len(A), len(A)))
+    positive, negative = np.all(weights >= 0, axis=1), np.all(weights <= 0, axis=1)
+    for r in np.flatnonzero(positive | negative):
+        if np.all(weights[r] == weights[r, 0]):  # one weight: A A^T, scaled
+            grams[r] = weights[r, 0] * (A @ A.T)
+            continue
+        half = A * np.sqrt(np.abs(weights[r]))
+        grams[r] = half @ half.T if positive[r] else -(half @ half.T)
+    mixed = ~(positive | negative)
+    if mixed.any():
+        stacked = (weights[mixed][:, None, :] * A).reshape(-1, A.shape[1])
+        grams[mixed] = (stacked @ A.T).reshape(-1, len(A), len(A))
+    return grams
+
+
+class Kept:
+    """Each block's (K_uf, Kw) from the bound's pass, for the gradient's, while
+    they fit in ``budget`` bytes: the gradient's pass then evaluates neither
+    the kernel nor the whitening again (the data are read once)."""
+
+    def __init__(self, budget=None):
+        self.budget, self.blocks = _KEPT_BYTES if budget is None else budget, []
+
+    def keep(self, *arrays):
+        size = sum(a.nbytes for a in arrays)
+        fits = size <= self.budget
+        self.budget -= size if fits else 0
+        self.blocks.append(arrays if fits else None)
+
+    def take(self, block):
+        """The arrays of the ``block``-th block (None if not kept), released."""
+        arrays, self.blocks[block] = self.blocks[block], None
+        return arrays
+
+
+def bound_statistics(rows, at, keep=None):
+    """One block's sums of the bound: the whitened Sigma's parts, c_w and the
+    scalars; ``keep`` (a :class:`Kept`) receives the block's cross kernel."""
+    noise = at.noise_var + rows.noise_floor
+    D = 1.0 / noise
+    K, Kw = whitened_cross(rows, at)
+    if keep is not None:
+        keep.keep(K, Kw)
+    off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
+    return {
+        "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
+        "c_w": (Kw * D) @ rows.V,
+        "prior_trace": np.sum(D * rows.traces * (at.kernel.diag(rows.X) - at.noise_var)),
+        "data": np.sum(D * rows.z_energy),
+        "log_noise": np.sum(rows.m * np.log(noise)),
+        "n_reduced": np.sum(rows.m),
+        "off_value": off_value,
+        "off_weight": off_weight,
+        "off_distribution": np.array(off_distribution_statistic(rows.rank, rows.off_energy, noise)),
+    }
+
+
+def _combined(products, functions):
+    """sum_r functions[r] * products[r] (columns scaled), in place in ``products``."""
+    if len(products) == 0:  # D_q = {0} everywhere: no function of P, nothing to sum
+        return np.zeros(products.shape[1:])
+    total = products[0]
+    total *= functions[0] if np.ptp(functions[0]) else functions[0, 0]
+    for product, function in zip(products[1:], functions[1:]):
+        product *= function
+        total += product
+    return total
+
+
+@dataclass(frozen=True)
+class Adjoint:
+    """What every block needs for the gradient: the bound's adjoint of the whitened
+    Sigma, in the forms that take one product per block (see :func:`gradient_statistics`)."""
+
+    at: Whitening
+    W_stacked: np.ndarray  # W'_r stacked, (r M_u, M_u)
+    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
+    H: np.ndarray  # sum_i adj_Kw[:, i] a_i^T, (M_u, M_u), from the first pass's sums
+    inducing: bool  # also d bound / d Z
+
+
+def gradient_statistics(rows, solution, kept=None):
+    """One block's sums of the gradient (see :func:`_bound_gradient`), given the
+    :class:`WhitenedSolution` of the first pass (and the block's ``kept``
+    (K_uf, Kw) from it, if at hand).
+
+    The bound's adjoint of Kw is adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i),
+    W'(i) = sum_r f_r(i) W'_r: one stacked product of the block. The
+    kernel's parameters see adj_uf = L^-T adj_Kw, one triangular product,
+    contracted in closed form with the kernel's derivatives
+    (:func:`~sknhgp._linalg._kernel_gradient.contract`), never a (M_u, B, p) tensor.
+
+    Everything up to adj_Kw stays whitened: the adjoint of D_i takes
+    v_i^T beta_w^T a_i and a_i^T W'(i) a_i from whitened factors. Unwhitened
+    (L^-T W'_r and L^-T beta_w contracted with k_i = L a_i) they are the same
+    numbers with a rounding cond(L_uu) times larger (5e4 at cond(K_uu) = 2e9),
+    and so is the kernel's term, its adjoint formed as sum_r f_r (L^-T W'_r) Kw:
+    near the optimum of the disk's 2e4 points with 32 inducing points, such a
+    gradient moved by 8e-5 with the split of the rows into blocks or dask
+    chunks, the whitened one by 2e-7.
+    """
+    adjoint = solution.adjoint
+    at = adjoint.at
+    K, Kw = kept if kept is not None else whitened_cross(rows, at)
+    D = 1.0 / (at.noise_var + rows.noise_floor)
+    products = (adjoint.W_stacked @ Kw).reshape(len(rows.functions), len(at.Z), len(D))
+    g = _combined(products, rows.functions)  # W'(i) a_i, column by column
+    k_diag, dk_diag = diag_kernel_gradient(at.kernel, rows.X)
+    k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
+    # the adjoint of D_i
+    adj_D = (
+        np.sum((Kw.T @ adjoint.beta_w) * rows.V, axis=1)
+        + np.einsum("pi,pi->i", g, Kw)
+        - 0.5 * rows.z_energy
+        + 0.5 * rows.m / D
+        - 0.5 * rows.traces * k_diag
+    )
+    adj_Kw = adjoint.beta_w @ rows.V.T
+    adj_Kw += 2.0 * g
+    adj_Kw *= D
+    adj_uf = unwhitened(at, adj_Kw)
+    sums = {
+        "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * rows.traces) @ dk_diag,
+        "noise": -np.sum(adj_D * D**2),  # dD/ds^2 = -D^2
+    }
+    if adjoint.inducing:  # k(z_p, x_i) moves with z_p
+        sums["Z"] = contract_inputs(at.kernel, at.Z, rows.X, adj_uf, K)
+    return sums
+
+
+def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
+    """Collapsed evidence lower bound of the sparse NH GP and its gradient.
+
+    Parameters
+    ----------
+    rows : InMemoryRows or a distributed equivalent
+        The training points: ``rows.total(statistics)`` sums a function of
+        :class:`BoundRows` over all of them, and ``rows.min_noise_floor`` is
+        the smallest alpha.
+    kernel : Kernel
+        The scalar kernel, with its WhiteKernel noise.
+    Z : ndarray of shape (M_u, d)
+        The inducing inputs.
+    eval_gradient : bool
+        Also the gradient in the kernel's log-hyperparameters and, with
+        ``inducing_gradient``, in Z (raveled) after them.
+    """
+    noise_var, noise_grad = white_noise(kernel)
+    if noise_var + rows.min_noise_floor <= 0:
+        raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
+    K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
+    L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
+    at = Whitening(kernel, Z, _inverse_factor(L_uu), noise_var, noise_grad)
+    first = partial(bound_statistics, at=at)
+    solve = partial(
+        whitened_solution,
+        at=at,
+        pairs=rows.pairs,
+        inducing=inducing_gradient if eval_gradient else None,
+    )
+    if eval_gradient:  # the gradient's pass needs the adjoint of the first pass's Sigma
+        sums, solution, gradient_sums = rows.total_then(first, solve, gradient_statistics)
+    else:
+        sums = rows.total(first)
+        solution = solve(sums)
+    gradient = None
+    if eval_gradient:
+        gradient = _bound_gradient(
+            gradient_sums, solution.adjoint, dK_uu, jitter if inducing_gradient else None
+        )
+        gradient[: len(noise_grad)] += noise_grad * sums["off_weight"]
+    return finished_fit(L_uu, at, solution, gradient)
+
+
+def finished_fit(L_uu, at, solution, gradient=None):
+    """The :class:`SparseFit` of a :class:`WhitenedSolution`: the bound from its
+    sums, and Sigma's factor and beta unwhitened."""
+    sums = solution.sums
+    bound = (
+        -0.5 * sums.data
+        + 0.5 * np.sum(solution.whitened**2)
+        - np.log(np.diag(solution.L_w)).sum()
+        - 0.5 * sums.log_noise
+        - 0.5 * sums.trace
+        - 0.5 * sums.n_reduced * LOG_2PI
+        + sums.off_value
+    )
+    statistic, dof = sums.off_distribution
+    n_u, n = solution.beta_w.shape
+    # L_Sigma = (L_uu (x) I_n) L_w: one product of L_uu with L_w's rows grouped by
+    # inducing point, a factor n fewer flops than with the Kronecker product itself
+    L_sigma = (L_uu @ solution.L_w.reshape(n_u, -1)).reshape(solution.L_w.shape)
+    return SparseFit(
+        L_uu,
+        L_sigma,
+        at.L_inv.T @ solution.beta_w,
+        float(bound),
+        gradient,
+        (float(statistic), int(dof)),
+        at,
+        sums,
+    )
+
+
+@dataclass(frozen=True)
+class BoundSums:
+    """The sums over training rows the bound is made of, at one theta and Z, in a
+    form that any rows add to: Sigma_w's part of the rows itself, where a pass
+    sums its parts in the functions of the rows' P (whose mix is of the rows at
+    hand, see :func:`_pair_weights`). ``a + b`` is the sums of both rows."""
+
+    sigma: np.ndarray  # sum_i D_i (a_i a_i^T) (x) P_i, (M_u n, M_u n): Sigma_w - I
+    c_w: np.ndarray  # sum_i D_i a_i v_i^T, (M_u, n)
+    trace: float  # sum_i D_i tr(C_i C_i^T) (k(q_i, q_i) - |a_i|^2)
+    data: float  # sum_i D_i |z_i|^2
+    log_noise: float  # sum_i m_i log s_i^2
+    n_reduced: float  # sum_i m_i
+    off_value: float  # the off-distribution term
+    off_distribution: np.ndarray  # (statistic, dof) of check_off_distribution
+
+    @classmethod
+    def of(cls, sums, pairs):
+        """The :class:`BoundSums` of a pass's ``sums`` (:func:`bound_statistics`)."""
+        first, second, mix = pairs
+        n_u, n = sums["c_w"].shape
+        terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]
+        diagonal = first == second
+        # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
+        trace = sums["prior_trace"] - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
+        sigma = np.zeros((n_u, n, n_u, n))
+        off = ~diagonal
+        sigma[:, first, :, second] += terms
+        sigma[:, second[off], :, first[off]] += terms[off]
+        return cls(
+            sigma.reshape(n_u * n, n_u * n),
+            sums["c_w"],
+            float(trace),
+            *(float(sums[key]) for key in ("data", "log_noise", "n_reduced", "off_value")),
+            np.asarray(sums["off_distribution"]),
+        )
+
+    def __add__(self, other):
+        return BoundSums(*(getattr(self, f.name) + getattr(other, f.name) for f in fields(self)))
+
+
+@dataclass
+class WhitenedSolution:
+    """Sigma_w factored, and what the bound and its gradient take from it."""
+
+    L_w: np.ndarray  # Cholesky of Sigma_w, (M_u n) x (M_u n)
+    whitened: np.ndarray  # L_w^{-1} c_w
+    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
+    sums: BoundSums  # of every row
+    adjoint: Adjoint | None  # for the gradient's pass
+
+
+def solved(sums):
+    """The :class:`WhitenedSolution` (without the adjoint) of :class:`BoundSums`."""
+    size = sums.sigma.shape[0]
+    sigma_w = sums.sigma + np.eye(size)
+    L_w = cholesky(sigma_w, lower=True, check_finite=False)
+    whitened = solve_triangular(L_w, sums.c_w.ravel(), lower=True, check_finite=False)
+    beta_w = solve_triangular(L_w, whitened, lower=True, trans="T", check_finite=False)
+    return WhitenedSolution(L_w, whitened, beta_w.reshape(sums.c_w.shape), sums, None)
+
+
+def whitened_solution(sums, at, pairs, inducing=None):
+    """Sigma_w from the first pass's ``sums``, factored and solved; with ``inducing``
+    (a bool: also the gradient in Z) the adjoint the gradient's pass needs.
+
+    Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
+    Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
+    well conditioned when K_uu is nearly singular or the noise is tiny.
+    """
+    solution = solved(BoundSums.of(sums, pairs))
+    if inducing is not None:
+        solution.adjoint = _adjoint(at, solution.L_w, solution.beta_w, sums, pairs, inducing)
+    return solution
+
+
+def _adjoint(at, L_w, beta_w, sums, pairs, inducing):
+    """The :class:`Adjoint` of the whitened solution.
+
+    W'_r = W_r + t_r I / 2 carries the trace term D_i tr(C_i C_i^T) a_i, since
+    tr(C_i C_i^T) = sum_r t_r f_r(i) with t_r the sum of ``mix`` over the
+    diagonal pairs; and H = sum_i adj_Kw[:, i] a_i^T = beta_w c_w^T +
+    2 sum_r W'_r parts_r is a sum of the first pass, not of another pass.
+    """
+    first, second, mix = pairs
+    W_functions = _functions_adjoint(L_w, beta_w, pairs)
+    W_functions += 0.5 * mix[first == second].sum(axis=0)[:, None, None] * np.eye(len(beta_w))
+    H = beta_w @ sums["c_w"].T + 2.0 * np.einsum("rpq,rqs->ps", W_functions, sums["parts"])
+    return Adjoint(at, W_functions.reshape(-1, len(beta_w)), beta_w, H, inducing)
+
+
+def _functions_adjoint(L_w, beta_w, pairs):
+    """W = -1/2 (beta_w beta_w^T + Sigma_w^{-1}), the bound's adjoint of Sigma_w,
+    contracted with the pairs (a, b) of P_i, then with their functions:
+    W_functions[r] = sum_{a <= b} mix[(a, b), r] (W[:, a, :, b] + W[:, b, :, a] off the diagonal)."""
+    n_u, n = beta_w.shape
+    sigma_w_inv = DenseGram(L_w).factor_inverse()
+    W = (-0.5 * (np.outer(beta_w.ravel(), beta_w.ravel()) + sigma_w_inv)).reshape(n_u, n, n_u, n)
+    first, second, mix = pairs
+    W_pairs = W[:, first, :, second] + np.where(
+        (first != second)[:, None, None], W[:, second, :, first], 0.0
+    )  # (pairs, p, q)
+    return np.einsum("kr,kpq->rpq", mix, W_pairs)
+
+
+def _bound_gradient(sums, adjoint, dK_uu, jitter=None):
+    """Gradient of the bound (without the off-distribution term), in whitened form.
+
+    The bound depends on K_uf and K_uu only through the whitened cross kernel
+    Kw = L_uu^{-1} K_uf (columns a_i), and its
+    adjoint adj_Kw involves only Sigma_w^{-1} (Sigma_w >= I). A hyperparameter
+    moves Kw by dKw = L^{-1} dK_uf - Phi(L^{-1} dK_uu L^-T) Kw, Phi taking the lower
+    triangle with half the diagonal (the derivative of a Cholesky factor), so
+    the gradient is sum((L^-T adj_Kw) * dK_uf) - sum(Phi(L^-1 dK_uu L^-T) * adj_Kw Kw^T).
+    Through K_uu^{-1} instead (the textbook adjoint of K_uu), the second term
+    loses its digits once K_uu is nearly singular: 10% error at cond 1e14.
+    ``sums`` are the blocks' :func:`gradient_statistics`.
+
+    Returns the gradient in the kernel's log-hyperparameters, followed, given
+    the ``jitter`` of K_uu, by the one in the inducing inputs Z, which
+    needs the adjoint of K_uu itself, -L^-T Phi(adj_Kw Kw^T) L^-1 (symmetrised):
+    moving one z_p is a large step in whitened coordinates when K_uu is nearly
+    singular, and this part stays a difference of large terms.
+    """
+    at = adjoint.at
+    L_inv, H = at.L_inv, adjoint.H
+    grad = sums["kernel"] + sums["noise"] * at.noise_grad
+    # Kw moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
+    H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
+    for k in range(dK_uu.shape[2]):
+        grad[k] -= np.sum((L_inv @ dK_uu[:, :, k] @ L_inv.T) * H_lower)
+    if jitter is None:
+        return grad
+    inducing = sums["Z"]
+    adj_uu = -L_inv.T @ H_lower @ L_inv
+    adj_uu = 0.5 * (adj_uu + adj_uu.T)
+    # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
+    dK_zz = cross_kernel_input_gradient(at.kernel, at.Z, at.Z)  # d k(z_p, z_q) / d z_p
+    inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, dK_zz)
+    factor, largest = jitter
+    inducing[largest] += factor * np.trace(adj_uu) * 2 * dK_zz[largest, largest]
+    return np.concatenate([grad, inducing.ravel()])

@@ -1,0 +1,307 @@
+"""SparseNonholonomicGPRegressor: the estimator on the bound, in process or on dask arrays."""
+
+from numbers import Integral
+
+import numpy as np
+from sklearn.cluster import KMeans
+from sklearn.gaussian_process.kernels import Kernel
+from sklearn.utils import check_random_state
+
+from ..._core._dask import check_not_dask_frame, is_dask_array
+from ..._core._sklearn_compat import Interval, StrOptions, _fit_context
+from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
+from ..._linalg._output import OutputPrior, describe_structure
+from .._base import BaseProjectedGP, Parameters
+from ._distributed import DistributedSparseModel, prepare
+from ._model import SparseModel
+from ._online import GrownSparseModel, sparse_partial_fit_attributes
+
+
+class SparseNonholonomicGPRegressor(BaseProjectedGP):
+    r"""Sparse nonholonomic GP regression with inducing points (Titsias' bound).
+
+    The same model as :class:`NonholonomicGPRegressor` (constraint, kernel,
+    prior mean, ambient noise, normalisation), with the exact marginal
+    likelihood replaced by the collapsed variational bound of Titsias (2009)
+    for inducing values u = g(Z) of the unprojected latent g at M_u inducing
+    inputs Z. Fitting costs O(N r M_u^2) time and O(n^2 M_u^2 + r M_u B) memory
+    (B training points per block), linear in N; r <= n (n + 1) / 2 is the
+    number of independent functions among the entries of P(q) (5 for the
+    rolling disk). Predictions are projected at
+    the query points, so the mean, the std and every sample are exactly
+    admissible whatever the approximation. With Z = X the bound is the exact
+    log marginal likelihood, up to a jitter on K_uu (1e-10 of its largest
+    entry, raised to 1e-8 or 1e-6 only if K_uu does not factor).
+
+    Parameters
+    ----------
+    kernel, constraint, metric, prior_mean, alpha, optimizer
+        As in :class:`NonholonomicGPRegressor`. ``optimizer`` maximises the
+        bound over the kernel's hyperparameters with its analytic gradient.
+        Constants of a :class:`~sknhgp.constraints.Parametric` constraint or
+        metric are not learned here (fit raises unless their bounds are
+        ``"fixed"``): learn them with the exact estimator on a subset.
+    n_inducing : int, default=256
+        Number M_u of inducing inputs (all training points if fewer); ignored
+        when ``inducing_points`` is an array.
+    inducing_points : {"kmeans", "subset"} or array-like, default="kmeans"
+        How to choose Z: k-means centres of the training inputs (of a random
+        subset of 40 per centre on large data; seeded by ``random_state``), a
+        random subset of them, or the given array of
+        shape (n_inducing, n_features). This is where the optimisation of the
+        inducing inputs starts.
+    optimize_inducing : bool, default=False
+        Also move the inducing inputs to maximise the bound, with the kernel's
+        hyperparameters and the analytic gradient in Z (analytic kernel
+        derivatives for sums, products, ConstantKernel, RBF, WhiteKernel and
+        ActiveDims; a central difference of the cross kernel for others). They
+        stay within the range of the training inputs widened by its width on
+        each side. An optimiser step then cost 1.2 to 1.8 times as much (N =
+        2e4, 128 inducing points) and the problem has M_u n_features more
+        parameters: worth it when few inducing points must cover the data.
+    n_restarts_optimizer, normalize_y, copy_X_train, random_state, verbose
+        As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
+        the choice of the inducing inputs.
+    output_covariance : "shared", default="shared"
+        Only the paper's W = I for now: a learned output covariance is the
+        exact estimator's (fit raises a ValueError for any other value).
+    refit_every : int, default=None
+        In :meth:`partial_fit`, re-optimise the hyperparameters (from their
+        current values and the current inducing inputs, on all the samples so
+        far: the cost of a fit, O(N)) once this many samples have been added
+        since the last optimisation; ``None`` keeps the hyperparameters and
+        inducing inputs of the first fit and only adds the new samples' sums.
+        Ignored with ``optimizer=None``.
+
+    Notes
+    -----
+    X and y may be dask arrays chunked by rows (the ``cluster`` extra):
+    the bound's sums are then computed where the chunks live and reduced by
+    dask, on the default distributed client if there is one, and no process
+    holds the training rows; ``predict`` of a dask array returns dask arrays.
+    See the user guide, "Past one machine".
+
+    Attributes
+    ----------
+    inducing_points_ : ndarray of shape (M_u, n_features)
+        The inducing inputs Z.
+    log_marginal_likelihood_value_ : float
+        The bound at ``kernel_.theta``.
+    kernel_, noise_variance_, X_train_, y_train_, n_outputs_, n_features_in_
+        As in :class:`NonholonomicGPRegressor` (and ``feature_names_in_``);
+        ``X_train_`` and ``y_train_`` are the dask arrays themselves after a
+        fit on dask arrays. After :meth:`partial_fit` the samples are kept as
+        the batches they came in, and ``X_train_`` and ``y_train_`` are
+        joined when first read.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+    >>> from sknhgp import SparseNonholonomicGPRegressor
+    >>> from sknhgp.systems import Unicycle
+    >>> system = Unicycle(n_train=400)
+    >>> X, y = system.training_data(random_state=0)
+    >>> gp = SparseNonholonomicGPRegressor(
+    ...     1.0 * RBF([1.0] * 3) + WhiteKernel(1e-2), constraint=system.constraint,
+    ...     n_inducing=40, random_state=0).fit(X, y)
+    >>> gp.inducing_points_.shape
+    (40, 3)
+    >>> mean = gp.predict(X[:5])
+    >>> bool(np.abs(np.einsum("ikn,in->ik", system.constraint(X[:5]), mean)).max() < 1e-12)
+    True
+    """
+
+    _parameter_constraints: dict = {
+        **BaseProjectedGP._parameter_constraints,
+        "n_inducing": [Interval(Integral, 1, None, closed="left")],
+        "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
+        "optimize_inducing": ["boolean"],
+        "refit_every": [Interval(Integral, 1, None, closed="left"), None],
+    }
+
+    def __init__(
+        self,
+        kernel: Kernel | None = None,
+        *,
+        constraint: Constraint | None = None,
+        metric: Field | None = None,
+        prior_mean: Field | None = None,
+        n_inducing: int = 256,
+        inducing_points: str | ArrayLike = "kmeans",
+        optimize_inducing: bool = False,
+        alpha: float | ArrayLike = 1e-10,
+        optimizer: Optimizer = "fmin_l_bfgs_b",
+        n_restarts_optimizer: int = 0,
+        normalize_y: bool = False,
+        copy_X_train: bool = True,
+        n_targets: int | None = None,
+        random_state: RandomState = None,
+        verbose: int = 0,
+        output_covariance: str = "shared",
+        refit_every: int | None = None,
+    ) -> None:
+        super().__init__(
+            kernel,
+            constraint=constraint,
+            metric=metric,
+            prior_mean=prior_mean,
+            alpha=alpha,
+            optimizer=optimizer,
+            n_restarts_optimizer=n_restarts_optimizer,
+            normalize_y=normalize_y,
+            copy_X_train=copy_X_train,
+            n_targets=n_targets,
+            random_state=random_state,
+            verbose=verbose,
+            output_covariance=output_covariance,
+        )
+        self.n_inducing = n_inducing
+        self.inducing_points = inducing_points
+        self.optimize_inducing = optimize_inducing
+        self.refit_every = refit_every
+
+    def _reads_X_as_numbers(self):
+        return True  # the inducing inputs live in the space of X
+
+    def _fit(self, X, y):
+        """In process, or on dask arrays of rows (see :mod:`._distributed`)."""
+        for name, value in (("X", X), ("y", y)):
+            check_not_dask_frame(value, name)
+        if not (is_dask_array(X) or is_dask_array(y)):
+            return super()._fit(X, y)
+        kernel, constraint, metric = self._initial_objects()
+        data = prepare(self, X, y, constraint, metric)
+        parameters = self._make_parameters(data, kernel, constraint, metric)
+        model = DistributedSparseModel(data, parameters)
+        posterior, attributes = self._infer(model, data, parameters, data.spec.one_dimensional)
+        self.__dict__.pop("feature_names_in_", None)  # as validate_data for unnamed columns
+        return {
+            "X_train_": data.X,
+            "y_train_": data.Y[:, 0] if data.spec.one_dimensional else data.Y,
+            "n_outputs_": data.n_outputs,
+            "n_features_in_": data.X.shape[1],
+            "_posterior": posterior,
+            **attributes,
+        }
+
+    def _inducing_inputs(self, X):
+        """Z: given, all of X, a random subset or k-means centres."""
+        if not isinstance(self.inducing_points, str):
+            Z = np.asarray(self.inducing_points, dtype=np.float64)
+            if Z.ndim != 2 or Z.shape[1] != X.shape[1] or not np.all(np.isfinite(Z)):
+                raise ValueError(
+                    f"inducing_points must be a finite array of shape (n, {X.shape[1]}); "
+                    f"got shape {Z.shape}"
+                )
+            return Z.copy()
+        # np.asarray: X may be a dask array, of which only these rows are computed
+        if self.n_inducing >= X.shape[0]:
+            return np.array(X, dtype=np.float64)
+        rng = check_random_state(self.random_state)
+        if self.inducing_points == "subset":
+            chosen = np.sort(rng.choice(X.shape[0], self.n_inducing, replace=False))
+            return np.asarray(X[chosen], dtype=np.float64)
+        # k-means on at most 40 points per centre: the centres barely move beyond
+        sample = (
+            X
+            if X.shape[0] <= 40 * self.n_inducing
+            else X[rng.choice(X.shape[0], 40 * self.n_inducing, replace=False)]
+        )
+        sample = np.asarray(sample, dtype=np.float64)
+        seed = rng.randint(np.iinfo(np.int32).max)
+        return KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
+
+    def _make_parameters(self, data, kernel, constraint, metric):
+        if not (isinstance(self.output_covariance, str) and self.output_covariance == "shared"):
+            raise ValueError(
+                f"{type(self).__name__} supports output_covariance='shared' only; got "
+                f"{describe_structure(self.output_covariance)}. Use NonholonomicGPRegressor (exact) for "
+                "a learned output covariance."
+            )
+        prior = OutputPrior.initial("shared", kernel, data.n_outputs)
+        parameters = Parameters(prior, constraint, metric, self._inducing_inputs(data.X))
+        if parameters.constants:
+            raise ValueError(
+                f"{type(self).__name__} does not learn constants of the constraint or "
+                f"metric ({', '.join(name for _, name, _ in parameters.constants)}): set "
+                "their bounds to 'fixed', or learn them with NonholonomicGPRegressor on a "
+                "subset."
+            )
+        if self.optimize_inducing:  # within the data's range widened by its width
+            low, high = (np.asarray(v) for v in (data.X.min(axis=0), data.X.max(axis=0)))
+            width = np.maximum(high - low, 1e-12)
+            parameters.inducing_bounds = np.stack([low - width, high + width], axis=1)
+        return parameters
+
+    def _make_model(self, data, parameters):
+        return SparseModel(data, parameters)
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def partial_fit(self, X: ArrayLike, y: ArrayLike) -> "SparseNonholonomicGPRegressor":
+        """Add samples to the model, updating the bound's sums rather than refitting.
+
+        The first call (on an unfitted estimator) is :meth:`fit`. Later calls
+        add the samples at the current hyperparameters and inducing inputs:
+        Titsias' bound and the posterior of the inducing values are sums over
+        the samples, which a fit keeps, so b new samples add their own terms,
+        O(b r M_u^2) for the cross kernel's products, and the
+        (M_u n) x (M_u n) matrix Sigma is factored again, O((M_u n)^3): the
+        cost does not grow with N, and the old samples are not read. The
+        result is the model that :meth:`fit` with ``optimizer=None``, the
+        same kernel and ``inducing_points=inducing_points_`` gives on all the
+        samples, to rounding. With ``refit_every`` the hyperparameters (and,
+        with ``optimize_inducing``, the inducing inputs) are re-optimised
+        every so many samples, on all of them. With ``normalize_y`` the
+        normalisation (offset and scale) is the one of the first fit, kept:
+        later samples are centred and scaled as the first batch was.
+
+        Like :meth:`fit` the call is all-or-nothing: if it raises (bad input,
+        an exception in a callable, a matrix that does not factor) the
+        estimator is left exactly as it was. A model fitted on dask arrays
+        takes no partial_fit.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            New configurations, of the fitted number of features.
+        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
+            Their observations, of the fitted shape.
+
+        Returns
+        -------
+        self : object
+            The updated estimator.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+        >>> from sknhgp import SparseNonholonomicGPRegressor
+        >>> rng = np.random.default_rng(0)
+        >>> X = rng.uniform(-2, 2, size=(400, 1))
+        >>> y = np.sin(X[:, 0]) + 0.1 * rng.normal(size=400)
+        >>> params = dict(kernel=RBF() + WhiteKernel(1e-2), n_inducing=20, optimizer=None)
+        >>> gp = SparseNonholonomicGPRegressor(**params, random_state=0)
+        >>> gp = gp.partial_fit(X[:300], y[:300]).partial_fit(X[300:], y[300:])
+        >>> refit = SparseNonholonomicGPRegressor(
+        ...     **params, inducing_points=gp.inducing_points_).fit(X, y)
+        >>> bool(np.allclose(gp.predict(X), refit.predict(X), rtol=1e-10, atol=0))
+        True
+        """
+        if "_posterior" not in self.__dict__:
+            return self._all_or_nothing(self._fit, X, y)
+        self._all_or_nothing(sparse_partial_fit_attributes, self, X, y)
+        if isinstance(self._model, GrownSparseModel):  # the samples are the model's batches
+            self.__dict__.pop("X_train_", None)
+            self.__dict__.pop("y_train_", None)
+        return self
+
+    def __getattr__(self, name):
+        # X_train_ and y_train_ of a model grown by partial_fit: joined from its
+        # batches on first access (see ._online)
+        model = self.__dict__.get("_model")
+        if name not in ("X_train_", "y_train_") or not isinstance(model, GrownSparseModel):
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        X_train, y_train, _ = model.joined
+        return X_train if name == "X_train_" else y_train

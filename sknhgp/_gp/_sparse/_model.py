@@ -1,0 +1,57 @@
+"""The sparse GP's model: the bound as a function of the packed parameters, and its posterior."""
+
+import numpy as np
+
+from .._base import Model
+from .._posterior import SparsePosterior
+from ._bound import sparse_bound
+from ._rows import InMemoryRows, block_rows
+
+
+class SparseModel(Model):
+    """Titsias' bound of ``data`` as a function of the packed parameter vector.
+
+    Parameters
+    ----------
+    data : TrainingData
+    parameters : Parameters
+        The packing: kernel theta, then (with ``optimize_inducing``) the
+        inducing inputs; no constants.
+    """
+
+    def __init__(self, data, parameters):
+        super().__init__(data, parameters)
+        self.rows = InMemoryRows.of(
+            data.X, self.training, data.noise_floor, block_rows(len(parameters.inducing))
+        )
+
+    def _bound(self, vector, eval_gradient):
+        point = self.parameters.unpack(vector)
+        fit = sparse_bound(
+            self.rows,
+            point.kernel,
+            point.inducing,
+            eval_gradient,
+            inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
+        )
+        return point, fit
+
+    def objective(self, vector, eval_gradient=False):
+        """The bound at ``vector`` (and its gradient)."""
+        _, fit = self._bound(vector, eval_gradient)
+        return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
+
+    def infer(self, vector):
+        """The sparse posterior at ``vector``: (point, latent, bound, off-distribution
+        statistic, attributes)."""
+        point, fit = self._bound(vector, False)
+        if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
+            raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
+        latent = SparsePosterior(point.kernel, point.inducing, fit.L_uu, fit.L_sigma, fit.beta)
+        return (
+            point,
+            latent,
+            fit.log_likelihood,
+            fit.off_distribution,
+            {"inducing_points_": point.inducing, "_bound_sums": (fit.at, fit.sums)},
+        )

@@ -195,7 +195,7 @@ def test_grid_search_over_nested_kernel_parameters_serial_and_parallel(unicycle)
 
 
 def test_prediction_in_blocks_equals_prediction_at_once(unicycle, monkeypatch):
-    import sknhgp._gp._base as base
+    import sknhgp._gp._shell as base
 
     X, Y, X_test = unicycle
     for constraint in (unicycle_constraint, None):
@@ -224,7 +224,7 @@ def _sklearn_validated(gp, X):
 def test_a_plain_matrix_passes_as_it_is_exactly_when_validate_data_returns_it(unicycle):
     import warnings
 
-    from sknhgp._gp._base import _passes_as_it_is
+    from sknhgp._gp._validation import _passes_as_it_is
 
     X, Y, X_test = unicycle
     gp = _model(unicycle_constraint).fit(X, Y)

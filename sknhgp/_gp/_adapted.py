@@ -13,14 +13,10 @@ from .._core._callables import evaluate_basis, evaluate_prior_mean
 from .._core._sklearn_compat import gpr_mean
 from .._core._typing import ArrayLike, Field, Optimizer, RandomState
 from .._linalg._noise import _contains_white, white_noise
-from ._base import (
-    BaseNonholonomicGP,
-    check_off_distribution,
-    default_kernel,
-    kernel_hyperparameters,
-    off_distribution_statistic,
-)
+from ._attributes import kernel_hyperparameters
+from ._guards import check_off_distribution, off_distribution_statistic
 from ._posterior import PathTerms, _root
+from ._shell import BaseNonholonomicGP, default_kernel
 
 
 @dataclass

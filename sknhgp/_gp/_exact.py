@@ -19,10 +19,11 @@ from .._linalg._gram import dense_factor
 from .._linalg._kernel_gradient import contract
 from .._linalg._likelihood import exact_likelihood
 from .._linalg._noise import signal_kernel, white_noise
-from ._base import BaseProjectedGP, Model
 from ._constant_gradient import constant_gradient, geometry_derivatives
 from ._exact_online import partial_fit_attributes
+from ._model import Model
 from ._posterior import ExactPosterior
+from ._projected import BaseProjectedGP
 
 
 class ExactModel(Model):

@@ -23,7 +23,7 @@ from .._geometry._frames import DistributionBasis, concatenate_bases
 from .._linalg._gram import KroneckerGram, RotatedKroneckerGram, dense_gram
 from .._linalg._likelihood import log_likelihood, unexplained
 from .._linalg._noise import _contains_white, signal_kernel, white_noise
-from ._base import check_off_distribution, factor_error, off_distribution_statistic
+from ._guards import check_off_distribution, factor_error, off_distribution_statistic
 from ._posterior import ExactPosterior, _cross
 from ._training import Training
 

@@ -48,8 +48,11 @@ from .._linalg._kernel_gradient import contract, contract_inputs
 from .._linalg._likelihood import LOG_2PI, off_distribution_term
 from .._linalg._noise import signal_kernel, white_noise
 from .._linalg._output import OutputPrior, describe_structure
-from ._base import BaseProjectedGP, Model, Parameters, off_distribution_statistic
+from ._guards import off_distribution_statistic
+from ._model import Model
+from ._parameters import Parameters
 from ._posterior import SparsePosterior
+from ._projected import BaseProjectedGP
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)

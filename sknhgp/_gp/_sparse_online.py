@@ -28,9 +28,9 @@ import numpy as np
 
 from .._core._dask import is_dask_array
 from .._linalg._noise import _contains_white
-from ._base import check_off_distribution, factor_error
 from ._distributed import DistributedSparseModel
 from ._exact_online import _check_explained, batch_data, joined
+from ._guards import check_off_distribution, factor_error
 from ._posterior import SparsePosterior
 from ._sparse import (
     BoundSums,

@@ -1,0 +1,132 @@
+"""The packed parameter vector that the optimiser moves, and what it unpacks to.
+
+:class:`Parameters` maps the vector (the prior's log-hyperparameters and
+output covariances, the learned constants of the constraint and metric, the
+inducing inputs) to fresh objects and back; :class:`Point` is one value of it.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._linalg._output import OutputPrior
+from ._constant_gradient import fitted_copy, free_constants
+
+
+@dataclass
+class Point:
+    """One value of the packed parameter vector, unpacked onto fresh objects."""
+
+    prior: OutputPrior
+    constraint: object
+    metric: object
+    inducing: np.ndarray | None
+
+    @property
+    def kernel(self):
+        """The first term's scalar kernel (the only one of the paper's kernel)."""
+        return self.prior.kernel
+
+
+class Parameters:
+    """The vector the optimiser moves: the prior's hyperparameters (the kernels'
+    log-hyperparameters, then the parameters of each output covariance W), then
+    the learned constants of the constraint and metric, then (optionally) the
+    inducing inputs.
+
+    Unpacking never changes the objects it was built from: every point gets
+    its own kernels and constraint/metric copies.
+    """
+
+    def __init__(self, prior, constraint, metric, inducing=None, inducing_bounds=None):
+        self.prior, self.constraint, self.metric = prior, constraint, metric
+        self.constants = free_constants(constraint, metric)
+        self.inducing, self.inducing_bounds = inducing, inducing_bounds
+
+    @property
+    def kernel(self):
+        return self.prior.kernel
+
+    @property
+    def n_kernel(self):
+        """The prior's hyperparameters: kernel thetas and output covariances."""
+        return self.prior.n_params
+
+    def vector(self):
+        owners = {"constraint": self.constraint, "metric": self.metric}
+        constants = [getattr(owners[role], name) for role, name, _ in self.constants]
+        parts = [self.prior.vector(), np.asarray(constants, dtype=float)]
+        if self.inducing_bounds is not None:
+            parts.append(self.inducing.ravel())
+        return np.concatenate(parts)
+
+    def bounds(self):
+        parts = [
+            self.prior.bounds(),
+            np.array([b for _, _, b in self.constants], dtype=float).reshape(-1, 2),
+        ]
+        if self.inducing_bounds is not None:
+            parts.append(np.tile(self.inducing_bounds, (self.inducing.shape[0], 1)))
+        return np.vstack(parts)
+
+    @property
+    def n_fixed_size(self):
+        """Kernel hyperparameters and constants: the vector without inducing inputs."""
+        return self.n_kernel + len(self.constants)
+
+    def complete(self, theta):
+        """The vector from theta: the kernel's part alone (the rest at the
+        current values), with the constants, or with the inducing inputs too."""
+        theta = np.asarray(theta, dtype=np.float64)
+        sizes = [self.n_kernel, self.n_fixed_size]
+        if self.inducing is not None:
+            sizes.append(self.n_fixed_size + self.inducing.size)
+        if theta.ndim != 1 or theta.size not in sizes:
+            raise ValueError(
+                f"theta must have {self.n_kernel} kernel hyperparameters, optionally "
+                f"followed by {len(self.constants)} constants"
+                + (
+                    f" and {self.inducing.size} inducing inputs"
+                    if self.inducing is not None
+                    else ""
+                )
+                + f"; got shape {theta.shape}"
+            )
+        if theta.size >= self.n_fixed_size:
+            return theta
+        full = self.vector()[: self.n_fixed_size]
+        full[: theta.size] = theta
+        return full
+
+    def includes_inducing(self, vector):
+        return self.inducing is not None and vector.size == self.n_fixed_size + self.inducing.size
+
+    def unpack(self, vector):
+        n_theta, n_constants = self.n_kernel, len(self.constants)
+        prior = self.prior.unpack(vector[:n_theta])
+        constraint, metric = self.constraint, self.metric
+        if self.constants:
+            constraint, metric = fitted_copy(constraint), fitted_copy(metric)
+            owners = {"constraint": constraint, "metric": metric}
+            for (role, name, _), value in zip(
+                self.constants, vector[n_theta : n_theta + n_constants]
+            ):
+                owners[role].set_params(**{name: float(value)})
+        inducing = self.inducing
+        if self.includes_inducing(vector):
+            inducing = vector[n_theta + n_constants :].reshape(self.inducing.shape)
+        return Point(prior, constraint, metric, inducing)
+
+    def restart(self, rng):
+        """A random start: log-uniform hyperparameters and output scales and
+        uniform constants inside their bounds; the inducing inputs start where they are."""
+        start = self.vector()
+        constants = self.bounds()[self.n_kernel : self.n_fixed_size]
+        if not np.isfinite(constants).all():
+            raise ValueError(
+                "Multiple optimizer restarts (n_restarts_optimizer>0) requires that all "
+                "bounds are finite."
+            )
+        start[: self.n_kernel] = self.prior.restart(rng)
+        start[self.n_kernel : self.n_fixed_size] = rng.uniform(constants[:, 0], constants[:, 1])
+        return start

@@ -1,0 +1,267 @@
+"""The projected estimators' shell: f = f_p + P (mu + offset) + scale * P g.
+
+What the exact and the sparse estimators share beyond :mod:`._shell`: the
+constraint, metric and output covariance, the packed parameters, the
+optimisation of a model and the attributes of its result.
+"""
+
+from numbers import Integral
+from typing import Any
+
+import numpy as np
+from sklearn.base import clone
+from sklearn.gaussian_process.kernels import Kernel
+from sklearn.utils import check_random_state
+
+from .._core._sklearn_compat import Interval, StrOptions
+from .._core._typing import Array, ArrayLike, Constraint, Field, Optimizer, RandomState
+from .._core._warn import warn
+from .._linalg._noise import _contains_white, white_noise
+from .._linalg._output import OutputPrior, prior_terms
+from ._attributes import _normalisation_attributes, _per_output, kernel_hyperparameters
+from ._constant_gradient import fitted_copy
+from ._guards import check_bounds, check_off_distribution, factor_error
+from ._optimiser import maximise
+from ._parameters import Parameters
+from ._posterior import ExactPosterior, FieldPosterior
+from ._shell import BaseNonholonomicGP, default_kernel
+
+
+class BaseProjectedGP(BaseNonholonomicGP):
+    """The exact and sparse estimators: f = f_p + P (mu + offset) + scale * P g,
+    g ~ GP(0, k I_n), ambient noise. A subclass gives ``_make_model(data, parameters)``,
+    an object with ``training`` (the targets in frames), ``objective(vector,
+    eval_gradient)`` (the log marginal likelihood or its bound, and gradient)
+    and ``infer(vector)`` (the unpacked point, the latent posterior, its
+    objective value, the training it used and attributes), and may extend
+    ``_make_parameters``.
+    """
+
+    _normalize_y_rescales = True
+
+    _parameter_constraints: dict = {
+        **BaseNonholonomicGP._parameter_constraints,
+        "constraint": [None, callable],
+        "metric": [None, callable],
+        "output_covariance": [
+            StrOptions({"shared", "diagonal", "full", "independent"}),
+            Interval(Integral, 1, None, closed="left"),
+            np.ndarray,
+            list,
+            tuple,
+        ],
+    }
+
+    def __init__(
+        self,
+        kernel: Kernel | None = None,
+        *,
+        constraint: Constraint | None = None,
+        metric: Field | None = None,
+        prior_mean: Field | None = None,
+        alpha: float | ArrayLike = 1e-10,
+        optimizer: Optimizer = "fmin_l_bfgs_b",
+        n_restarts_optimizer: int = 0,
+        normalize_y: bool = False,
+        copy_X_train: bool = True,
+        n_targets: int | None = None,
+        random_state: RandomState = None,
+        verbose: int = 0,
+        output_covariance: Any = "shared",
+    ) -> None:
+        self.kernel = kernel
+        self.constraint = constraint
+        self.metric = metric
+        self.output_covariance = output_covariance
+        self.prior_mean = prior_mean
+        self.alpha = alpha
+        self.optimizer = optimizer
+        self.n_restarts_optimizer = n_restarts_optimizer
+        self.normalize_y = normalize_y
+        self.copy_X_train = copy_X_train
+        self.n_targets = n_targets
+        self.random_state = random_state
+        self.verbose = verbose
+
+    def _reads_X_as_numbers(self):
+        return self.constraint is not None
+
+    def _make_parameters(self, data, kernel, constraint, metric):
+        prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
+        parameters = Parameters(prior, constraint, metric)
+        if parameters.constants and not prior.shared:
+            raise ValueError(
+                "Learned constants of a Parametric constraint or metric need "
+                "output_covariance='shared'; fix the constants or the output covariance."
+            )
+        return parameters
+
+    def _initial_objects(self):
+        """Fresh copies of the kernel, constraint and metric to fit."""
+        kernel = default_kernel() if self.kernel is None else clone(self.kernel)
+        if self.metric is not None and self.constraint is None:
+            warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
+        constraint = fitted_copy(self.constraint)
+        metric = None if self.constraint is None else fitted_copy(self.metric)
+        return kernel, constraint, metric
+
+    def _build(self, data, one_dimensional):
+        kernel, constraint, metric = self._initial_objects()
+        if self.normalize_y:  # at the initial constants, then held fixed
+            data = data.normalised(constraint, metric)
+        parameters = self._make_parameters(data, kernel, constraint, metric)
+        model = self._make_model(data, parameters)
+        return self._infer(model, data, parameters, one_dimensional)
+
+    def _infer(self, model, data, parameters, one_dimensional):
+        """Optimise ``model`` and describe the result: (posterior, attributes).
+
+        ``data`` gives the outputs' number and normalisation (``n_outputs``,
+        ``offset``, ``scale``); the samples are the model's.
+        """
+        if not _contains_white(parameters.kernel):
+            bad, total = model.n_unexplained()
+            if bad:
+                raise ValueError(
+                    f"{bad} of {total} samples have a part of y outside "
+                    "D_q, which only noise can explain, but alpha=0 and the kernel has no "
+                    "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
+                )
+        vector = parameters.vector()
+        try:
+            if self.optimizer is not None and vector.size > 0:
+                rng = check_random_state(self.random_state)
+                with model.optimising():
+                    vector = maximise(
+                        model.objective,
+                        parameters,
+                        self.optimizer,
+                        self.n_restarts_optimizer,
+                        rng,
+                        self.verbose,
+                        type(self).__name__,
+                    )
+            point, latent, value, off_distribution, attributes = model.infer(vector)
+        except np.linalg.LinAlgError as exc:
+            raise np.linalg.LinAlgError(
+                factor_error(self, parameters.unpack(vector).kernel)
+            ) from exc
+        if self.optimizer is not None and vector.size > 0:
+            check_bounds(point.prior, parameters, vector)
+        if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
+            attributes["alpha_"] = attributes["alpha_"][:, 0]
+        check_off_distribution(*off_distribution, _contains_white(point.kernel))
+        posterior = FieldPosterior(
+            latent,
+            point.constraint,
+            point.metric,
+            self.prior_mean,
+            data.n_outputs,
+            one_dimensional,
+            data.offset,
+            data.scale,
+        )
+        owners = {"constraint": point.constraint, "metric": point.metric}
+        constants = {
+            f"{role}__{name}": float(getattr(owners[role], name))
+            for role, name, _ in parameters.constants
+        }
+        noise = _per_output(white_noise(point.kernel)[0] * data.scale**2)
+        W = np.array(point.prior.matrices())
+        return posterior, {
+            "kernel_": point.kernel,
+            "kernels_": list(point.prior.kernels),
+            "output_covariance_": W[0] if len(W) == 1 else W,
+            "constraint_": point.constraint,
+            "metric_": point.metric,
+            "constraint_params_": constants,
+            "noise_variance_": noise,
+            **_normalisation_attributes(data, one_dimensional and self.normalize_y),
+            "hyperparameters_": {
+                **kernel_hyperparameters(point.kernel),
+                **{
+                    f"term_{r}__{name}": value
+                    for r, kernel in enumerate(point.prior.kernels[1:], 1)
+                    for name, value in kernel_hyperparameters(kernel).items()
+                },
+                **({} if point.prior.shared else point.prior.describe(data.scale, data.X)),
+                "noise_variance": noise,
+                "target_scale": _per_output(data.scale),
+                **constants,
+            },
+            "log_marginal_likelihood_value_": np.float64(value),
+            "_model": model,
+            "_packing": Parameters(
+                point.prior,
+                point.constraint,
+                point.metric,
+                point.inducing,
+                parameters.inducing_bounds,
+            ),
+            **attributes,
+        }
+
+    def _prior(self):
+        kernel = default_kernel() if self.kernel is None else self.kernel
+        n_features = getattr(self, "n_features_in_", 0)
+        latent = ExactPosterior.prior(prior_terms(self.output_covariance, kernel), n_features)
+        return FieldPosterior(
+            latent,
+            self.constraint,
+            self.metric,
+            self.prior_mean,
+            self.n_targets,
+            self.n_targets == 1,
+        )
+
+    def log_marginal_likelihood(
+        self, theta: ArrayLike | None = None, eval_gradient: bool = False, clone_kernel: bool = True
+    ) -> np.float64 | tuple[np.float64, Array]:
+        """Log marginal likelihood (or its bound) of the training data at theta.
+
+        It is the likelihood of the ambient observations under
+        ``K_NH + sigma^2 I``: the reduced coordinates' Gaussian plus the
+        off-distribution residual, which is pure noise.
+
+        Parameters
+        ----------
+        theta : array-like of shape (n_kernel_params,) or (n_parameters,), default=None
+            Log-hyperparameters of the kernel (of every term's kernel, then
+            the parameters of each learned output covariance, as in
+            ``output_covariance``), optionally followed by the
+            other parameters the fit optimises: the learned constants of the
+            constraint and metric (in the order of ``constraint_params_``) or,
+            for the sparse estimator with ``optimize_inducing``, the inducing
+            inputs, raveled; left out, they keep their fitted values. ``None``
+            returns ``log_marginal_likelihood_value_``.
+        eval_gradient : bool, default=False
+            Also return the gradient with respect to theta (needs theta).
+        clone_kernel : bool, default=True
+            False also sets ``kernel_.theta`` to theta's kernel part, as
+            scikit-learn does (the fitted posterior is not recomputed).
+
+        Returns
+        -------
+        log_likelihood : numpy.float64
+            The log marginal likelihood (``-inf`` where the Gram matrix cannot
+            be factored).
+        log_likelihood_gradient : ndarray of the shape of theta
+            Its gradient; only returned when ``eval_gradient`` is True.
+        """
+        if theta is None:
+            if eval_gradient:
+                raise ValueError("Gradient can only be evaluated for theta!=None")
+            return self.log_marginal_likelihood_value_
+        parameters = self._packing
+        full = parameters.complete(theta)
+        size = np.asarray(theta).size
+        if not clone_kernel:
+            self.kernel_.theta = full[: self.kernel_.theta.size]
+        try:
+            value = self._model.objective(full, eval_gradient)
+        except np.linalg.LinAlgError:
+            undefined = np.float64(-np.inf)
+            return (undefined, np.zeros(size)) if eval_gradient else undefined
+        if eval_gradient:
+            return np.float64(value[0]), value[1][:size]
+        return np.float64(value)

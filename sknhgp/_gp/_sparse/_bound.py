@@ -18,7 +18,7 @@ from ..._linalg._gram import DenseGram
 from ..._linalg._kernel_gradient import contract, contract_inputs
 from ..._linalg._likelihood import LOG_2PI, off_distribution_term
 from ..._linalg._noise import signal_kernel, white_noise
-from .._base import off_distribution_statistic
+from .._guards import off_distribution_statistic
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)

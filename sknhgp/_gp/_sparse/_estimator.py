@@ -11,7 +11,8 @@ from ..._core._dask import check_not_dask_frame, is_dask_array
 from ..._core._sklearn_compat import Interval, StrOptions, _fit_context
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 from ..._linalg._output import OutputPrior, describe_structure
-from .._base import BaseProjectedGP, Parameters
+from .._parameters import Parameters
+from .._projected import BaseProjectedGP
 from ._distributed import DistributedSparseModel, prepare
 from ._model import SparseModel
 from ._online import GrownSparseModel, sparse_partial_fit_attributes

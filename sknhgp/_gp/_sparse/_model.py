@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .._base import Model
+from .._model import Model
 from .._posterior import SparsePosterior
 from ._bound import sparse_bound
 from ._rows import InMemoryRows, block_rows

@@ -41,7 +41,7 @@ from ._mechanics import (
     smooth_commands,
 )
 from ._physics import PhysicsDifferentialDrive, PhysicsRollingDisk  # simulated by MuJoCo
-from ._protocol import check_protocol, draw_rows, missing, non_negative, positive, vector
+from ._settings import check_protocol, draw_rows, missing, non_negative, positive, vector
 
 __all__ = [
     "NonholonomicSystem",

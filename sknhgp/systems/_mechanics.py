@@ -24,7 +24,7 @@ from sklearn.utils import check_random_state
 
 from .._geometry._parametric import Parametric
 from .._rollout import rollout_second_order, time_grid
-from ._protocol import check_protocol, draw_rows, missing, vector
+from ._settings import check_protocol, draw_rows, missing, vector
 
 __all__ = [
     "SecondOrderSystem",

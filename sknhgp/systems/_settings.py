@@ -1,4 +1,4 @@
-"""Checks of a system's data protocol, so a bad setting is named, not broadcast.
+"""Checks of a system's settings (its data protocol), so a bad one is named, not broadcast.
 
 The systems store their settings as given (like estimators); these checks run
 where the settings are used (``training_data``, ``logs``, ``test_trajectory``,
@@ -74,5 +74,10 @@ def missing(system, method):
 
 
 def _base_name(system):
-    bases = [c.__name__ for c in type(system).__mro__ if c.__module__.startswith("sknhgp")]
+    """The public base of the package ``system`` derives from (the shared private one is not it)."""
+    bases = [
+        c.__name__
+        for c in type(system).__mro__
+        if c.__module__.startswith("sknhgp") and not c.__name__.startswith("_")
+    ]
     return bases[-1] if bases else type(system).__name__

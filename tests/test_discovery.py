@@ -23,7 +23,8 @@ from sknhgp.constraints import (
     DiscoveredConstraint,
     TrigonometricLibrary,
 )
-from sknhgp.constraints._discovery import _basis, _energy, _format_vector, _unit_coefficients
+from sknhgp.constraints._formatting import _format_vector
+from sknhgp.constraints._search import _basis, _energy, _unit_coefficients
 from sknhgp.systems import (
     ChaplyginSleigh,
     KinematicCar,

@@ -27,12 +27,10 @@ marginal likelihood (BIC), in the choice of the rows and of k.
 """
 
 import warnings
-from math import comb
 from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
-from scipy.linalg import eigh
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import NotFittedError
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
@@ -43,17 +41,14 @@ from .._core._callables import _call
 from .._core._sklearn_compat import Interval
 from .._core._typing import Array, ArrayLike
 from .._core._warn import warn
-from .._geometry._frames import frames
 from .._geometry._parametric import LiveConstraint
 from .._gp._exact import NonholonomicGPRegressor
-from .._linalg._likelihood import exact_likelihood
-from .._linalg._noise import signal_kernel, white_noise
 from ._discovered import DiscoveredBasis, DiscoveredConstraint
-from ._evidence import _RANK_MARGIN, domain_points, keeping_rank, rank_margin
-from ._formatting import _format, _format_vector
-from ._library import _DEPENDENT, TrigonometricLibrary, _degrees, _names, independent_columns
-from ._search import _MAX_SUPPORTS, _basis, _sparsest, _unit_coefficients
-from ._selection import _BEAM, _CLOSE, _clear_k, _pointwise_rank
+from ._evidence import domain_points, rank_drop
+from ._formatting import _format_vector
+from ._library import TrigonometricLibrary, library_terms
+from ._search import _basis, check_supports, relations
+from ._selection import _clear_k, beam_search, by_size, close_sets, likelihood_at
 
 
 class ConstraintDiscovery(LiveConstraint, BaseEstimator):
@@ -211,6 +206,9 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
     def fit(self, X: ArrayLike, y: ArrayLike) -> "ConstraintDiscovery":
         """Discover the constraints that states X and velocities y obey.
 
+        The fit is all-or-nothing: if it raises, the estimator is left exactly
+        as it was before the call.
+
         Parameters
         ----------
         X : array-like of shape (n_samples, n_features)
@@ -222,22 +220,65 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         -------
         self : ConstraintDiscovery
         """
-        state = dict(self.__dict__)
+        previous = dict(self.__dict__)
         try:
-            return self._fit(X, y)
-        except BaseException:  # a failed fit leaves the estimator as it was
+            fitted = self._fit(X, y)
+        except BaseException:
             self.__dict__.clear()
-            self.__dict__.update(state)
+            self.__dict__.update(previous)
             raise
+        self.__dict__.update(fitted)  # commit: nothing of the new state is visible before
+        return self
 
     def _fit(self, X, y):
+        """Everything a fit sets, as a dict of attributes; ``self`` is not changed
+        (but for validate_data's n_features_in_, restored by fit on failure)."""
+        X, y = self._validated(X, y)
+        notes: list[str] = []
+        terms = library_terms(self._library(), X, y.shape[1], self._coordinates, notes)
+        self._check_size(len(y), *terms.shape)
+        base, sigma = self._noise_model(X, y, terms, notes)
+        spectrum, edge, candidates = relations(
+            y, terms.theta, sigma, terms.degree, self.max_terms, self.max_candidates, notes
+        )
+        domain = domain_points(X, terms.library)
+        theta_domain = _call(terms.library, "library", domain)[:, terms.columns]
+        rows, lml = self._select(X, y, base, candidates, terms, theta_domain, notes)
+        where = self._coordinates(X.shape[1])
+        rank_note = rank_drop(rows, terms.theta, theta_domain, domain, where)
+        if rank_note:  # the NH GP would not enforce the rows there: warned, not only noted
+            notes.append(rank_note)
+            warn(rank_note)
+        coefficients = np.array(rows).reshape(len(rows), *terms.shape)  # (k, n, L')
+        equations = [terms.equation(row) for row in coefficients]
+        fitted = {
+            "coefficients_": coefficients,
+            "equations_": equations,
+            "constraint_": terms.discovered(DiscoveredConstraint, coefficients, equations),
+            "n_constraints_": len(rows),
+            "library_names_": terms.names,
+            "spectrum_": spectrum,
+            "noise_floor_": edge,
+            "noise_": sigma,
+            "candidates_": [
+                (terms.equation(v.reshape(terms.shape)), float(energy))
+                for v, energy, _ in candidates
+            ],
+            "log_marginal_likelihoods_": lml,
+        }
+        fitted.update(self._basis_of(coefficients, terms, notes))
+        return {**fitted, "identifiability_": notes}
+
+    def _validated(self, X, y):
+        """X and y as validate_data gives them (which sets n_features_in_), y of
+        n >= 2 velocities of the first columns of X, and the coordinates' names."""
         self._validate_params()
         X, y = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
         if y.ndim != 2 or y.shape[1] < 2:
             raise ValueError(
                 f"y must hold velocities of shape (n_samples, n) with n >= 2; got shape {y.shape}"
             )
-        N, n = y.shape
+        n = y.shape[1]
         if n > X.shape[1]:
             raise ValueError(
                 f"y has {n} velocity columns but X only {X.shape[1]} columns: y must hold the "
@@ -250,33 +291,11 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
                 f"whose velocities are y's {n} columns, then any inputs); got "
                 f"{len(self.coordinates)} names"
             )
-        library = self._library()
-        theta = _call(library, "library", X)  # a copy of X; its errors named
-        if theta.ndim != 2 or theta.shape[0] != N:
-            raise ValueError(
-                f"library(X) must return an array of shape (n_samples, L) = ({N}, L); "
-                f"got shape {theta.shape}"
-            )
-        if not np.all(np.isfinite(theta)):
-            raise ValueError("library(X) returned NaN or inf")
-        names = _names(library, self._coordinates(X.shape[1]), theta.shape[1])
-        names_all = names
-        notes = []
-        columns = independent_columns(theta, _degrees(library, theta.shape[1]))
-        dropped = [names[i] for i in range(theta.shape[1]) if i not in set(columns)]
-        if dropped:
-            notes.append(
-                "library functions that are linear combinations of the others on these data "
-                f"(to {_DEPENDENT:g} of their norm) were dropped: {', '.join(dropped)}"
-            )
-        theta, names = theta[:, columns], [names[i] for i in columns]
-        L = theta.shape[1]
-        if L == 0:
-            raise ValueError(
-                "every function of library(X) is zero on these X: the library cannot "
-                "express a constraint on them (give a library with the constant, or X "
-                "where its functions vary)"
-            )
+        return X, y
+
+    def _check_size(self, N, n, L):
+        """The errors of a problem that is not one (k = n) or too large for the
+        data (N < 2 n L) or for the support search."""
         if self.n_constraints is not None and self.n_constraints >= n:
             raise ValueError(
                 f"n_constraints must be less than n = {n}, the number of velocity "
@@ -288,12 +307,11 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
                 f"unknown coefficients; at least 2 n L = {2 * n * L} are needed. Use a smaller "
                 "library (fewer angles, a lower degree) or more data."
             )
-        count = sum(comb(n * L, s) for s in range(1, self.max_terms + 1))
-        if count > _MAX_SUPPORTS:
-            raise ValueError(
-                f"max_terms={self.max_terms} over n L = {n * L} terms is {count:.3g} supports "
-                f"to try (at most {_MAX_SUPPORTS:.0e}); lower max_terms or use a smaller library"
-            )
+        check_supports(n * L, self.max_terms)
+
+    def _noise_model(self, X, y, terms, notes):
+        """(base GP, sigma): the unconstrained GP on the data and the noise, given or
+        its estimate; velocity components within the noise are noted."""
         base = self._base_gp(X, y)
         sigma = float(self.noise) if self.noise is not None else np.sqrt(base.noise_variance_)
         if not sigma > 0:
@@ -301,71 +319,28 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
                 "the estimated noise is 0: the velocities are interpolated exactly; give the "
                 "noise level with noise="
             )
-        velocity_names = [f"{c}'" for c in self._coordinates(X.shape[1])[:n]]
         for j in np.flatnonzero(np.sqrt(np.mean(y**2, axis=0)) < 2 * sigma):
             notes.append(
-                f"{velocity_names[j]} stays within the noise (RMS below 2 sigma): relations "
-                "involving it cannot be told from its not being excited"
+                f"{terms.velocity_names[j]} stays within the noise (RMS below 2 sigma): "
+                "relations involving it cannot be told from its not being excited"
             )
+        return base, sigma
 
-        D = (y[:, :, None] * theta[:, None, :]).reshape(N, n * L)
-        floor = sigma**2 * np.kron(np.eye(n), theta.T @ theta)
-        spectrum = eigh(D.T @ D, floor, eigvals_only=True)
-        edge = (1 + np.sqrt(n * L / N)) ** 2
-        degree = np.tile(_degrees(library, len(names_all))[columns], n)
-        candidates = self._candidates(D, floor, edge, degree)
-        if not candidates and spectrum[0] < edge:
-            notes.append(
-                f"no relation of at most max_terms={self.max_terms} terms reaches the noise "
-                f"floor, but one with more does (the smallest energy along a row is "
-                f"{spectrum[0]:.3g} times the noise's, under {edge:.3g}): raise max_terms"
-            )
-        elif not candidates:
-            notes.append(
-                f"no relation reaches the noise floor: the smallest energy along a row is "
-                f"{spectrum[0]:.3g} times the noise's (pure noise stays below {edge:.3g}); if a "
-                "constraint is expected, the library cannot represent it"
-            )
-
-        def constraint(rows):
-            return DiscoveredConstraint(np.array(rows).reshape(-1, n, L), library, columns)
-
-        domain = domain_points(X, library)
-        theta_domain = _call(library, "library", domain)[:, columns]
-        rows, lml = self._select(
-            X, y, base, candidates, (theta, theta_domain), constraint, notes, velocity_names, names
-        )
-        self._say_where_rank_drops(rows, theta, theta_domain, domain, notes)
-        self.coefficients_ = np.array(rows).reshape(len(rows), n, L)  # (k, n, L')
-        self.equations_ = [_format(r, velocity_names, names) for r in self.coefficients_]
-        self.constraint_ = DiscoveredConstraint(
-            self.coefficients_, library, np.asarray(columns), list(self.equations_), X.shape[1]
-        )
-        self.n_constraints_ = len(rows)
-        self.library_names_ = names
-        self.spectrum_ = spectrum
-        self.noise_floor_ = edge
-        self.noise_ = sigma
-        self.candidates_ = [
-            (_format(v.reshape(n, L), velocity_names, names), float(energy))
-            for v, energy, _ in candidates
-        ]
-        self.log_marginal_likelihoods_ = lml
-        vectors = _basis(self.coefficients_, theta, self.max_terms, degree)
+    def _basis_of(self, coefficients, terms, notes):
+        """``basis_`` and ``basis_equations_`` of the rows; None (noted) if the library has none."""
+        vectors = _basis(coefficients, terms.theta, self.max_terms, terms.degree)
         if vectors is None:
-            self.basis_, self.basis_equations_ = None, []
             notes.append(
                 f"the library has no basis of D_q (n - k vector fields of at most "
                 f"max_terms={self.max_terms} terms that the rows annihilate, of full rank at "
                 "every sample): AdaptedCoordinatesGPRegressor needs one given"
             )
-        else:
-            self.basis_equations_ = [_format_vector(v, names) for v in vectors]
-            self.basis_ = DiscoveredBasis(
-                vectors, library, np.asarray(columns), list(self.basis_equations_), X.shape[1]
-            )
-        self.identifiability_ = notes
-        return self
+            return {"basis_": None, "basis_equations_": []}
+        equations = [_format_vector(v, terms.names) for v in vectors]
+        return {
+            "basis_equations_": equations,
+            "basis_": terms.discovered(DiscoveredBasis, vectors, equations),
+        }
 
     def _library(self):
         return self.library if self.library is not None else TrigonometricLibrary()
@@ -391,128 +366,45 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
             warnings.simplefilter("ignore")
             return self._gp(self._kernel(X.shape[1]), None).fit(X, y)
 
-    def _candidates(self, D, floor, edge, degree):
-        """The sparsest relations v (largest coefficient 1) with energy below the edge.
-
-        Every support of up to ``max_terms`` terms is tried, smallest first (a
-        batched s x s eigenproblem each), and a support is kept when its least
-        energy is under the edge and none of its subsets was kept: each
-        relation with as few terms as the data allow. Returns (v, energy,
-        number of fitted coefficients) of the ``max_candidates`` first, their
-        coefficients fixed at +-1 where BIC prefers (:func:`_unit_coefficients`).
-        """
-        gram = D.T @ D
-        active = np.flatnonzero(np.diag(gram) > 0)
-        found = _sparsest(gram, floor, active, self.max_terms, edge)
-        # fewest terms, then the lowest degrees (a constraint rather than its
-        # product with a library function, which vanishes where that does)
-        found.sort(key=lambda f: (np.count_nonzero(f[0]), degree[f[0] != 0].sum(), f[1]))
-        return [_unit_coefficients(v, gram, floor, len(D)) for v, _ in found[: self.max_candidates]]
-
-    def _select(self, X, y, base, candidates, thetas, constraint, notes, velocity_names, names):
+    def _select(self, X, y, base, candidates, terms, theta_domain, notes):
         """The set of candidate rows (and k) of largest NH GP marginal likelihood,
         less log N / 2 per fitted coefficient of the rows (BIC).
 
-        Sets are grown by a beam search: the best sets of k - 1 rows, each
-        extended by every candidate, keeping those of pointwise rank k. Each is
-        scored at the base GP's hyperparameters (one Cholesky); the best of each
-        size is refitted with its own, and k is the size of largest score.
+        Sets are grown by a beam search (:func:`beam_search`), scored at the base
+        GP's hyperparameters (one Cholesky); the best of each size is refitted
+        with its own, and k is the size of largest score, if its evidence is
+        clear (:func:`_clear_k`).
         """
         N, n = y.shape
-        theta, theta_domain = thetas
         fixed = base.kernel_
         vectors = [v.reshape(n, -1) for v, _, _ in candidates]
         # BIC: log N / 2 per fitted coefficient of the rows
         cost = [0.5 * np.log(N) * free for _, _, free in candidates]
-        # the likelihood at the base hyperparameters, as the estimator's fit computes
-        # it (no centring, alpha = 1e-10), from one kernel matrix for every set
-        K = signal_kernel(fixed, X)[0]
-        noise = np.full(N, white_noise(fixed)[0] + base.alpha)
-
-        def score(rows):
-            basis = frames(X, n, constraint(rows), None)[0]
-            energy = basis.off_distribution_energy(y)
-            try:
-                return exact_likelihood([(basis, K)], noise, basis.reduce(y), energy).log_likelihood
-            except np.linalg.LinAlgError:
-                return -np.inf
-
+        score = likelihood_at(fixed, base.alpha, X, y, terms.constraint)
         largest = min(n - 1, len(vectors)) if self.n_constraints is None else self.n_constraints
         if largest > len(vectors):
             raise ValueError(
                 f"n_constraints={largest}, but only {len(vectors)} candidate relations reach "
                 "the noise floor"
             )
-        beam, best, lml = [()], {}, {}
+
+        def refitted(rows):
+            gp = self._gp(fixed, terms.constraint(rows)).fit(X, y)
+            return float(gp.log_marginal_likelihood_value_)
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            for k in range(1, largest + 1):
-                scored, seen = [], set()
-                for previous in beam:
-                    for i in range(len(vectors)):
-                        subset = tuple(sorted({*previous, i}))
-                        if len(subset) != k or subset in seen:
-                            continue
-                        seen.add(subset)
-                        rows = [vectors[j] for j in subset]
-                        if _pointwise_rank(rows, theta) != k:
-                            continue
-                        scored.append((score(rows) - sum(cost[j] for j in subset), subset))
-                if not scored:
-                    break
-                scored.sort(reverse=True)
-                beam = [s for _, s in scored[:_BEAM]]
-                best[k] = keeping_rank(scored, vectors, theta, theta_domain, _CLOSE)
-                rows = [vectors[j] for j in best[k][0][1]]
-                lml[k] = float(
-                    self._gp(fixed, constraint(rows)).fit(X, y).log_marginal_likelihood_value_
-                ) - sum(cost[j] for j in best[k][0][1])
-        if self.n_constraints is None:
-            best[0], lml[0] = [(0.0, ())], float(base.log_marginal_likelihood_value_)
-        elif self.n_constraints == 0:
-            best[0], lml = [(0.0, ())], {0: float(base.log_marginal_likelihood_value_)}
-        else:
-            lml = {k: v for k, v in lml.items() if k == self.n_constraints}
-        if not lml:
-            raise ValueError(
-                f"no set of {self.n_constraints} candidate relations has pointwise rank "
-                f"{self.n_constraints}"
+            best, lml = beam_search(
+                vectors, cost, largest, score, refitted, terms.theta, theta_domain
             )
-        lml = {size: float(value) for size, value in sorted(lml.items())}
+        lml = by_size(best, lml, float(base.log_marginal_likelihood_value_), self.n_constraints)
         k = max(lml, key=lml.get)
         if self.n_constraints is None:
-            k = _clear_k(k, lml, best, candidates, theta, notes, velocity_names, names)
-        scored = best[k]
-        close = [s for value, s in scored[1:] if value > scored[0][0] - _CLOSE]
-        for subset in close[:3]:
-            rows = [_format(vectors[i], velocity_names, names) for i in subset]
-            notes.append(
-                "another set of rows is nearly as likely (log marginal likelihood less "
-                f"log N / 2 per fitted coefficient within 2, at the base hyperparameters): {rows}"
+            k = _clear_k(
+                k, lml, best, candidates, terms.theta, notes, terms.velocity_names, terms.names
             )
-        return [vectors[i] for i in scored[0][1]], lml
-
-    def _say_where_rank_drops(self, rows, theta, theta_domain, domain, notes):
-        """A note and a warning if the rows lose rank k somewhere on the domain."""
-        if not rows:
-            return
-        margin, worst = rank_margin(rows, theta, theta_domain)
-        if margin > _RANK_MARGIN:
-            return
-        where = ", ".join(
-            f"{name}={value:.3g}"
-            for name, value in zip(self._coordinates(domain.shape[1]), domain[worst])
-        )
-        message = (
-            f"the discovered rows lose rank {len(rows)} off the data, at {where} (their "
-            f"k-th singular value (k = {len(rows)}), in units of their RMS on the data, is "
-            f"{margin:.2g}): there the NH GP on them does not enforce the constraint, and no "
-            "set of candidate rows as likely keeps the rank on the domain (the box of the "
-            "data, the library's angles on the whole circle). Raise max_terms, or work "
-            "only where the data went"
-        )
-        notes.append(message)
-        warn(message)
+        notes.extend(close_sets(best[k], vectors, terms.equation))
+        return [vectors[i] for i in best[k][0][1]], lml
 
     # ------------------------------------------------------- the constraint
     def discovered(self) -> DiscoveredConstraint:

@@ -89,3 +89,22 @@ def keeping_rank(scored, vectors, theta, theta_domain, close):
         if holds_rank([vectors[j] for j in subset], theta, theta_domain):
             return [scored[position], *scored[:position], *scored[position + 1 :]]
     return scored
+
+
+def rank_drop(rows, theta, theta_domain, domain, coordinates):
+    """What to say if the rows lose rank k somewhere on the domain (a point of
+    ``domain``, its columns named ``coordinates``), else None."""
+    if not rows:
+        return None
+    margin, worst = rank_margin(rows, theta, theta_domain)
+    if margin > _RANK_MARGIN:
+        return None
+    where = ", ".join(f"{name}={value:.3g}" for name, value in zip(coordinates, domain[worst]))
+    return (
+        f"the discovered rows lose rank {len(rows)} off the data, at {where} (their "
+        f"k-th singular value (k = {len(rows)}), in units of their RMS on the data, is "
+        f"{margin:.2g}): there the NH GP on them does not enforce the constraint, and no "
+        "set of candidate rows as likely keeps the rank on the domain (the box of the "
+        "data, the library's angles on the whole circle). Raise max_terms, or work "
+        "only where the data went"
+    )

@@ -7,12 +7,15 @@ On the data, functions that depend linearly on the others are dropped
 """
 
 from itertools import combinations_with_replacement
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.linalg import qr
 
+from .._core._callables import _call
 from .._core._typing import Array, ArrayLike
+from ._discovered import DiscoveredConstraint
+from ._formatting import _format
 
 # A library function within this (relative) distance of the span of the others
 # on the data is dropped: kept, it leaves Theta^T Theta near singular (cond
@@ -136,3 +139,81 @@ def independent_columns(theta, degrees):
         return usable
     R = qr(theta[:, usable] / norms[usable], mode="r")[0]
     return np.sort(usable[np.abs(np.diag(R)) > _DEPENDENT])
+
+
+class LibraryTerms(NamedTuple):
+    """The terms theta_l(q) q'_j that a discovery's rows combine, on its data.
+
+    The library, the columns of library(X) kept (the others depend linearly
+    on them there), their values theta on the data and their names, the
+    velocities' names, the degree of each of the n L' terms (in the order of
+    vec(Xi)), and the width of X.
+    """
+
+    library: Any
+    columns: Array
+    theta: Array
+    names: list[str]
+    velocity_names: list[str]
+    degree: Array
+    n_features: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(n, L'): the shape of a row's coefficients."""
+        return len(self.velocity_names), self.theta.shape[1]
+
+    def constraint(self, rows: Any) -> DiscoveredConstraint:
+        """The constraint of candidate rows (vectors of n L' coefficients), to score them."""
+        return DiscoveredConstraint(
+            np.array(rows).reshape(-1, *self.shape), self.library, self.columns
+        )
+
+    def equation(self, row: Any) -> str:
+        """The row of coefficients (n, L') as an equation, "sin(phi)*x' - ... = 0"."""
+        return _format(row, self.velocity_names, self.names)
+
+    def discovered(self, kind: Any, coefficients: Any, equations: list[str]) -> Any:
+        """``kind`` (DiscoveredConstraint or DiscoveredBasis) of these coefficients,
+        frozen for the estimators: it refuses an X of another width."""
+        columns = np.asarray(self.columns)
+        return kind(coefficients, self.library, columns, list(equations), self.n_features)
+
+
+def library_terms(library, X, n, coordinates, notes):
+    """The library on X, less the functions that depend linearly on the others
+    there (noted in ``notes``), as the terms of rows of n velocities.
+    ``coordinates(count)`` names the columns of X."""
+    theta = _call(library, "library", X)  # a copy of X; its errors named
+    if theta.ndim != 2 or theta.shape[0] != len(X):
+        raise ValueError(
+            f"library(X) must return an array of shape (n_samples, L) = ({len(X)}, L); "
+            f"got shape {theta.shape}"
+        )
+    if not np.all(np.isfinite(theta)):
+        raise ValueError("library(X) returned NaN or inf")
+    coordinates = coordinates(X.shape[1])
+    names = _names(library, coordinates, theta.shape[1])
+    degrees = _degrees(library, theta.shape[1])
+    columns = independent_columns(theta, degrees)
+    dropped = [names[i] for i in range(theta.shape[1]) if i not in set(columns)]
+    if dropped:
+        notes.append(
+            "library functions that are linear combinations of the others on these data "
+            f"(to {_DEPENDENT:g} of their norm) were dropped: {', '.join(dropped)}"
+        )
+    if len(columns) == 0:
+        raise ValueError(
+            "every function of library(X) is zero on these X: the library cannot "
+            "express a constraint on them (give a library with the constant, or X "
+            "where its functions vary)"
+        )
+    return LibraryTerms(
+        library,
+        columns,
+        theta[:, columns],
+        [names[i] for i in columns],
+        [f"{c}'" for c in coordinates[:n]],
+        np.tile(degrees[columns], n),
+        X.shape[1],
+    )

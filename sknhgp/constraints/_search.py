@@ -9,12 +9,25 @@ from +-1), and on the rows for a basis of D_q (:func:`_basis`).
 """
 
 from itertools import combinations, islice
+from math import comb
 
 import numpy as np
+from scipy.linalg import eigh
 from scipy.optimize import minimize
 
 _MAX_SUPPORTS = 5_000_000  # about a minute of small eigenproblems
 _MAX_BASIS_CANDIDATES = 500  # the sparsest null vectors a basis is chosen from
+
+
+def check_supports(p, max_terms):
+    """Refuse a search over more than ``_MAX_SUPPORTS`` supports of up to
+    ``max_terms`` of p terms."""
+    count = sum(comb(p, s) for s in range(1, max_terms + 1))
+    if count > _MAX_SUPPORTS:
+        raise ValueError(
+            f"max_terms={max_terms} over n L = {p} terms is {count:.3g} supports "
+            f"to try (at most {_MAX_SUPPORTS:.0e}); lower max_terms or use a smaller library"
+        )
 
 
 def _smallest_energies(gram, metric, supports):
@@ -148,3 +161,49 @@ def _basis(rows, theta, max_terms, degree):
             return None
         chosen.append(candidates[next(i for i, c in enumerate(scores) if c >= 0.99 * best)])
     return np.array(chosen).reshape(n - k, n, L)
+
+
+def relations(y, theta, sigma, degree, max_terms, max_candidates, notes):
+    """(spectrum, edge, candidates) of the velocities y on the library's values
+    theta: the generalised eigenvalues of (D^T D, sigma^2 I (x) Theta^T Theta),
+    the energies along the rows in units of the noise; the pure-noise band's
+    edge; and the sparsest relations under it (:func:`_candidates`), noted in
+    ``notes`` where there are none."""
+    N, n, L = len(y), y.shape[1], theta.shape[1]
+    D = (y[:, :, None] * theta[:, None, :]).reshape(N, n * L)
+    floor = sigma**2 * np.kron(np.eye(n), theta.T @ theta)
+    spectrum = eigh(D.T @ D, floor, eigvals_only=True)
+    edge = (1 + np.sqrt(n * L / N)) ** 2
+    candidates = _candidates(D, floor, edge, degree, max_terms, max_candidates)
+    if not candidates and spectrum[0] < edge:
+        notes.append(
+            f"no relation of at most max_terms={max_terms} terms reaches the noise "
+            f"floor, but one with more does (the smallest energy along a row is "
+            f"{spectrum[0]:.3g} times the noise's, under {edge:.3g}): raise max_terms"
+        )
+    elif not candidates:
+        notes.append(
+            f"no relation reaches the noise floor: the smallest energy along a row is "
+            f"{spectrum[0]:.3g} times the noise's (pure noise stays below {edge:.3g}); if a "
+            "constraint is expected, the library cannot represent it"
+        )
+    return spectrum, edge, candidates
+
+
+def _candidates(D, floor, edge, degree, max_terms, max_candidates):
+    """The sparsest relations v (largest coefficient 1) with energy below the edge.
+
+    Every support of up to ``max_terms`` terms is tried, smallest first (a
+    batched s x s eigenproblem each), and a support is kept when its least
+    energy is under the edge and none of its subsets was kept: each
+    relation with as few terms as the data allow. Returns (v, energy,
+    number of fitted coefficients) of the ``max_candidates`` first, their
+    coefficients fixed at +-1 where BIC prefers (:func:`_unit_coefficients`).
+    """
+    gram = D.T @ D
+    active = np.flatnonzero(np.diag(gram) > 0)
+    found = _sparsest(gram, floor, active, max_terms, edge)
+    # fewest terms, then the lowest degrees (a constraint rather than its
+    # product with a library function, which vanishes where that does)
+    found.sort(key=lambda f: (np.count_nonzero(f[0]), degree[f[0] != 0].sum(), f[1]))
+    return [_unit_coefficients(v, gram, floor, len(D)) for v, _ in found[:max_candidates]]

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from sklearn.gaussian_process.kernels import Kernel
 
+from .._core._commit import all_or_nothing
 from .._core._sklearn_compat import Interval, _fit_context
 from .._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 from .._linalg._gram import dense_factor
@@ -449,8 +450,8 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         True
         """
         if "_posterior" not in self.__dict__:
-            return self._all_or_nothing(self._fit, X, y)
-        self._all_or_nothing(partial_fit_attributes, self, X, y)
+            return all_or_nothing(self, self._fit, X, y)
+        all_or_nothing(self, partial_fit_attributes, self, X, y)
         self.__dict__.pop("L_", None)  # assembled from the grown factor when asked
         return self
 

@@ -21,6 +21,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import validate_data
 
 from .._core._callables import evaluate_prior_mean, readable, real_array
+from .._core._commit import all_or_nothing
 from .._core._dask import is_dask_array, predict_distributed
 from .._core._sklearn_compat import Interval, StrOptions, _fit_context, _num_samples
 from .._core._typing import Array, ArrayLike, RandomState
@@ -78,20 +79,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         self : object
             The fitted estimator.
         """
-        return self._all_or_nothing(self._fit, X, y)
-
-    def _all_or_nothing(self, step, *args):
-        """Set the attributes ``step(*args)`` returns, or on any exception leave
-        ``self`` exactly as it was."""
-        previous = dict(self.__dict__)
-        try:
-            fitted = step(*args)
-        except BaseException:
-            self.__dict__.clear()
-            self.__dict__.update(previous)
-            raise
-        self.__dict__.update(fitted)  # commit: nothing of the new state is visible before
-        return self
+        return all_or_nothing(self, self._fit, X, y)
 
     def _fit(self, X, y):
         """Everything a fit sets, as a dict of attributes; ``self`` is not changed

@@ -38,6 +38,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils.validation import validate_data
 
 from .._core._callables import _call
+from .._core._commit import all_or_nothing
 from .._core._sklearn_compat import Interval
 from .._core._typing import Array, ArrayLike
 from .._core._warn import warn
@@ -220,15 +221,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         -------
         self : ConstraintDiscovery
         """
-        previous = dict(self.__dict__)
-        try:
-            fitted = self._fit(X, y)
-        except BaseException:
-            self.__dict__.clear()
-            self.__dict__.update(previous)
-            raise
-        self.__dict__.update(fitted)  # commit: nothing of the new state is visible before
-        return self
+        return all_or_nothing(self, self._fit, X, y)
 
     def _fit(self, X, y):
         """Everything a fit sets, as a dict of attributes; ``self`` is not changed

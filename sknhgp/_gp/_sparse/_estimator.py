@@ -7,6 +7,7 @@ from sklearn.cluster import KMeans
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
+from ..._core._commit import all_or_nothing
 from ..._core._dask import check_not_dask_frame, is_dask_array
 from ..._core._sklearn_compat import Interval, StrOptions, _fit_context
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
@@ -291,8 +292,8 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         True
         """
         if "_posterior" not in self.__dict__:
-            return self._all_or_nothing(self._fit, X, y)
-        self._all_or_nothing(sparse_partial_fit_attributes, self, X, y)
+            return all_or_nothing(self, self._fit, X, y)
+        all_or_nothing(self, sparse_partial_fit_attributes, self, X, y)
         if isinstance(self._model, GrownSparseModel):  # the samples are the model's batches
             self.__dict__.pop("X_train_", None)
             self.__dict__.pop("y_train_", None)

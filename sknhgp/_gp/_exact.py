@@ -38,18 +38,18 @@ class ExactModel(Model):
     """
 
     def _evaluate(self, vector, eval_gradient):
-        point = self.parameters.unpack(vector)
+        unpacked = self.parameters.unpack(vector)
         training = self.training
         if self.parameters.constants:
-            training = self.data.in_frames(point.constraint, point.metric)
-        noise_var, noise_grad = white_noise(point.kernel)
+            training = self.data.in_frames(unpacked.constraint, unpacked.metric)
+        noise_var, noise_grad = white_noise(unpacked.kernel)
         X = self.data.X
-        kernels = point.prior.kernels
+        kernels = unpacked.prior.kernels
         terms = [
             (training.basis.mixed(L), signal_kernel(kernel, X)[0])
-            for kernel, L in point.prior.terms()
+            for kernel, L in unpacked.prior.terms()
         ]
-        learns_outputs = eval_gradient and not point.prior.shared
+        learns_outputs = eval_gradient and not unpacked.prior.shared
         fit = exact_likelihood(
             terms,
             noise_var + self.data.noise_floor,
@@ -62,33 +62,33 @@ class ExactModel(Model):
             # the gradients in the constants and in W read all of G^-1
             full_inverse=bool(self.parameters.constants) or learns_outputs,
         )
-        return point, training, terms, fit
+        return unpacked, training, terms, fit
 
     def objective(self, vector, eval_gradient=False):
         """The log marginal likelihood at ``vector`` (and its gradient)."""
-        point, training, terms, fit = self._evaluate(vector, eval_gradient)
+        unpacked, training, terms, fit = self._evaluate(vector, eval_gradient)
         if not eval_gradient:
             return fit.log_likelihood
         # d lml / d L_r = Gamma_r L_r (see DenseGram.output_weights)
         factors = [
             None if L is None else fit.gram.output_weights(fit.alpha, basis, fit.inverse, K) @ L
-            for (basis, K), L in zip(terms, point.prior.factors())
+            for (basis, K), L in zip(terms, unpacked.prior.factors())
         ]
-        sizes = np.cumsum([k.theta.size for k in point.prior.kernels])[:-1]
-        gradient = point.prior.gradient(np.split(fit.gradient, sizes), factors)
+        sizes = np.cumsum([k.theta.size for k in unpacked.prior.kernels])[:-1]
+        gradient = unpacked.prior.gradient(np.split(fit.gradient, sizes), factors)
         if self.parameters.constants:
-            gradient = np.concatenate([gradient, self._constant_gradient(point, training, fit)])
+            gradient = np.concatenate([gradient, self._constant_gradient(unpacked, training, fit)])
         return fit.log_likelihood, gradient
 
-    def _constant_gradient(self, point, training, fit):
+    def _constant_gradient(self, unpacked, training, fit):
         """d log marginal likelihood / d constants (see _constants)."""
         A, b, M = training.values
         derivatives = [
             (dP, df / self.data.scale)
             for dP, df in geometry_derivatives(
                 self.parameters.constants,
-                point.constraint,
-                point.metric,
+                unpacked.constraint,
+                unpacked.metric,
                 self.data.X,
                 A,
                 b,
@@ -96,7 +96,7 @@ class ExactModel(Model):
                 training.basis,
             )
         ]
-        noise = white_noise(point.kernel)[0] + self.data.noise_floor
+        noise = white_noise(unpacked.kernel)[0] + self.data.noise_floor
         return constant_gradient(
             training.basis,
             fit.kernel_matrix,
@@ -109,22 +109,22 @@ class ExactModel(Model):
         )
 
     def infer(self, vector):
-        """The exact posterior at ``vector``: (point, latent, lml, off-distribution
+        """The exact posterior at ``vector``: (unpacked, latent, lml, off-distribution
         statistic, attributes)."""
-        point, training, _, fit = self._evaluate(vector, False)
+        unpacked, training, _, fit = self._evaluate(vector, False)
         latent = ExactPosterior(
-            point.prior.terms(), self.data.X, training.basis, fit.gram, fit.alpha
+            unpacked.prior.terms(), self.data.X, training.basis, fit.gram, fit.alpha
         )
         if not all(np.all(np.isfinite(w)) for w in latent.weights if w is not None):
             raise np.linalg.LinAlgError("the posterior weights are not finite")
         alpha = fit.alpha
-        if point.constraint is None:  # scikit-learn's layout: one column per output
+        if unpacked.constraint is None:  # scikit-learn's layout: one column per output
             alpha = alpha.reshape(self.data.Y.shape)
         return (
-            point,
+            unpacked,
             latent,
             fit.log_likelihood,
-            self.off_distribution(training, point.kernel),
+            self.off_distribution(training, unpacked.kernel),
             {"L_": fit.gram.L, "alpha_": alpha},  # L is None when factored by direction
         )
 
@@ -148,7 +148,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     Inference is done in reduced coordinates: with an orthonormal basis
     :math:`U(q)` of :math:`D_q` (``n x m``), the Gram matrix has blocks
     :math:`k(q_i, q_j) U_i^T U_j` and size ``(N m) x (N m)``, never
-    ``(N n) x (N n)``. Where every point shares one basis (``constraint=None``,
+    ``(N n) x (N n)``. Where every unpacked shares one basis (``constraint=None``,
     or A constant in q) it is the Kronecker product ``K (x) I_m`` and a single
     ``N x N`` Cholesky serves all outputs.
 
@@ -262,7 +262,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         that its diagonal gives the outputs' relative scales; without a
         constraint each output is first scaled by its own std, as in
         scikit-learn. Learned constants of a Parametric constraint or metric
-        need ``"shared"``. Where every point has one frame (no constraint, or
+        need ``"shared"``. Where every unpacked has one frame (no constraint, or
         A constant) and there is one term, G = K (x) U^T W U + noise is factored
         along the eigenvectors of U^T W U: m Choleskys of N x N. Without a
         constraint the outputs are independent (scikit-learn's layouts) only

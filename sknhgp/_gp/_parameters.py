@@ -2,7 +2,8 @@
 
 :class:`Parameters` maps the vector (the prior's log-hyperparameters and
 output covariances, the learned constants of the constraint and metric, the
-inducing inputs) to fresh objects and back; :class:`Point` is one value of it.
+inducing inputs) to fresh objects and back; :class:`UnpackedParameters` is
+what one value of it stands for.
 """
 
 from dataclasses import dataclass
@@ -14,8 +15,10 @@ from ._constant_gradient import fitted_copy, free_constants
 
 
 @dataclass
-class Point:
-    """One value of the packed parameter vector, unpacked onto fresh objects."""
+class UnpackedParameters:
+    """What one value of the packed vector stands for, on fresh objects: the
+    prior (kernels and output covariances), the constraint and metric (with
+    their learned constants) and the inducing inputs."""
 
     prior: OutputPrior
     constraint: object
@@ -34,7 +37,7 @@ class Parameters:
     the learned constants of the constraint and metric, then (optionally) the
     inducing inputs.
 
-    Unpacking never changes the objects it was built from: every point gets
+    Unpacking never changes the objects it was built from: every vector gets
     its own kernels and constraint/metric copies.
     """
 
@@ -102,6 +105,7 @@ class Parameters:
         return self.inducing is not None and vector.size == self.n_fixed_size + self.inducing.size
 
     def unpack(self, vector):
+        """The :class:`UnpackedParameters` that ``vector`` stands for."""
         n_theta, n_constants = self.n_kernel, len(self.constants)
         prior = self.prior.unpack(vector[:n_theta])
         constraint, metric = self.constraint, self.metric
@@ -115,7 +119,7 @@ class Parameters:
         inducing = self.inducing
         if self.includes_inducing(vector):
             inducing = vector[n_theta + n_constants :].reshape(self.inducing.shape)
-        return Point(prior, constraint, metric, inducing)
+        return UnpackedParameters(prior, constraint, metric, inducing)
 
     def restart(self, rng):
         """A random start: log-uniform hyperparameters and output scales and

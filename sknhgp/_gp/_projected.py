@@ -32,7 +32,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
     g ~ GP(0, k I_n), ambient noise. A subclass gives ``_make_model(data, parameters)``,
     an object with ``training`` (the targets in frames), ``objective(vector,
     eval_gradient)`` (the log marginal likelihood or its bound, and gradient)
-    and ``infer(vector)`` (the unpacked point, the latent posterior, its
+    and ``infer(vector)`` (the unpacked parameters, the latent posterior, its
     objective value, the training it used and attributes), and may extend
     ``_make_parameters``.
     """
@@ -141,50 +141,50 @@ class BaseProjectedGP(BaseNonholonomicGP):
                         self.verbose,
                         type(self).__name__,
                     )
-            point, latent, value, off_distribution, attributes = model.infer(vector)
+            unpacked, latent, value, off_distribution, attributes = model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(
                 factor_error(self, parameters.unpack(vector).kernel)
             ) from exc
         if self.optimizer is not None and vector.size > 0:
-            check_bounds(point.prior, parameters, vector)
+            check_bounds(unpacked.prior, parameters, vector)
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
             attributes["alpha_"] = attributes["alpha_"][:, 0]
-        check_off_distribution(*off_distribution, _contains_white(point.kernel))
+        check_off_distribution(*off_distribution, _contains_white(unpacked.kernel))
         posterior = FieldPosterior(
             latent,
-            point.constraint,
-            point.metric,
+            unpacked.constraint,
+            unpacked.metric,
             self.prior_mean,
             data.n_outputs,
             one_dimensional,
             data.offset,
             data.scale,
         )
-        owners = {"constraint": point.constraint, "metric": point.metric}
+        owners = {"constraint": unpacked.constraint, "metric": unpacked.metric}
         constants = {
             f"{role}__{name}": float(getattr(owners[role], name))
             for role, name, _ in parameters.constants
         }
-        noise = _per_output(white_noise(point.kernel)[0] * data.scale**2)
-        W = np.array(point.prior.matrices())
+        noise = _per_output(white_noise(unpacked.kernel)[0] * data.scale**2)
+        W = np.array(unpacked.prior.matrices())
         return posterior, {
-            "kernel_": point.kernel,
-            "kernels_": list(point.prior.kernels),
+            "kernel_": unpacked.kernel,
+            "kernels_": list(unpacked.prior.kernels),
             "output_covariance_": W[0] if len(W) == 1 else W,
-            "constraint_": point.constraint,
-            "metric_": point.metric,
+            "constraint_": unpacked.constraint,
+            "metric_": unpacked.metric,
             "constraint_params_": constants,
             "noise_variance_": noise,
             **_normalisation_attributes(data, one_dimensional and self.normalize_y),
             "hyperparameters_": {
-                **kernel_hyperparameters(point.kernel),
+                **kernel_hyperparameters(unpacked.kernel),
                 **{
                     f"term_{r}__{name}": value
-                    for r, kernel in enumerate(point.prior.kernels[1:], 1)
+                    for r, kernel in enumerate(unpacked.prior.kernels[1:], 1)
                     for name, value in kernel_hyperparameters(kernel).items()
                 },
-                **({} if point.prior.shared else point.prior.describe(data.scale, data.X)),
+                **({} if unpacked.prior.shared else unpacked.prior.describe(data.scale, data.X)),
                 "noise_variance": noise,
                 "target_scale": _per_output(data.scale),
                 **constants,
@@ -192,10 +192,10 @@ class BaseProjectedGP(BaseNonholonomicGP):
             "log_marginal_likelihood_value_": np.float64(value),
             "_model": model,
             "_packing": Parameters(
-                point.prior,
-                point.constraint,
-                point.metric,
-                point.inducing,
+                unpacked.prior,
+                unpacked.constraint,
+                unpacked.metric,
+                unpacked.inducing,
                 parameters.inducing_bounds,
             ),
             **attributes,

@@ -26,15 +26,15 @@ class SparseModel(Model):
         )
 
     def _bound(self, vector, eval_gradient):
-        point = self.parameters.unpack(vector)
+        unpacked = self.parameters.unpack(vector)
         fit = sparse_bound(
             self.rows,
-            point.kernel,
-            point.inducing,
+            unpacked.kernel,
+            unpacked.inducing,
             eval_gradient,
             inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
         )
-        return point, fit
+        return unpacked, fit
 
     def objective(self, vector, eval_gradient=False):
         """The bound at ``vector`` (and its gradient)."""
@@ -42,16 +42,18 @@ class SparseModel(Model):
         return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
 
     def infer(self, vector):
-        """The sparse posterior at ``vector``: (point, latent, bound, off-distribution
+        """The sparse posterior at ``vector``: (unpacked, latent, bound, off-distribution
         statistic, attributes)."""
-        point, fit = self._bound(vector, False)
+        unpacked, fit = self._bound(vector, False)
         if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
-        latent = SparsePosterior(point.kernel, point.inducing, fit.L_uu, fit.L_sigma, fit.beta)
+        latent = SparsePosterior(
+            unpacked.kernel, unpacked.inducing, fit.L_uu, fit.L_sigma, fit.beta
+        )
         return (
-            point,
+            unpacked,
             latent,
             fit.log_likelihood,
             fit.off_distribution,
-            {"inducing_points_": point.inducing, "_bound_sums": (fit.at, fit.sums)},
+            {"inducing_points_": unpacked.inducing, "_bound_sums": (fit.at, fit.sums)},
         )

@@ -22,7 +22,7 @@ from .._linalg._likelihood import exact_likelihood
 from .._linalg._noise import signal_kernel, white_noise
 from ._constant_gradient import constant_gradient, geometry_derivatives
 from ._exact_online import partial_fit_attributes
-from ._model import Model
+from ._model import Inference, Model
 from ._posterior import ExactPosterior
 from ._projected import BaseProjectedGP
 
@@ -109,8 +109,8 @@ class ExactModel(Model):
         )
 
     def infer(self, vector):
-        """The exact posterior at ``vector``: (unpacked, latent, lml, off-distribution
-        statistic, attributes)."""
+        """The :class:`~._model.Inference` of the exact posterior at ``vector``,
+        with ``L_`` and ``alpha_``."""
         unpacked, training, _, fit = self._evaluate(vector, False)
         latent = ExactPosterior(
             unpacked.prior.terms(), self.data.X, training.basis, fit.gram, fit.alpha
@@ -120,7 +120,7 @@ class ExactModel(Model):
         alpha = fit.alpha
         if unpacked.constraint is None:  # scikit-learn's layout: one column per output
             alpha = alpha.reshape(self.data.Y.shape)
-        return (
+        return Inference(
             unpacked,
             latent,
             fit.log_likelihood,

@@ -1,23 +1,67 @@
-"""The model: the objective of the training data as a function of the packed vector."""
+"""The model: the objective of the training data as a function of the packed vector.
+
+:class:`Model` is what the projected estimators' shell (:mod:`._projected`)
+asks of the exact and the sparse models; :class:`Inference` is what a model
+infers at one vector.
+"""
 
 import contextlib
+from abc import ABC, abstractmethod
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .._linalg._likelihood import unexplained
 from .._linalg._noise import white_noise
 from ._guards import off_distribution_statistic
+from ._parameters import UnpackedParameters
 
 
-class Model:
-    """The objective of ``data`` as a function of the packed ``parameters``; the
-    targets' frames at the initial constants (all of them without constants)."""
+class Inference(NamedTuple):
+    """What a model infers at one packed vector (see :meth:`Model.infer`)."""
+
+    unpacked: UnpackedParameters  # the prior, constraint, metric and inducing inputs
+    latent: Any  # the latent posterior: an ExactPosterior or a SparsePosterior
+    log_likelihood: float  # the log marginal likelihood (the sparse model: its bound)
+    off_distribution: tuple[float, int]  # :func:`off_distribution_statistic`'s
+    attributes: dict  # the fitted attributes only this model has (alpha_, inducing_points_)
+
+
+class Model(ABC):
+    """The objective of ``data`` as a function of the packed ``parameters``.
+
+    Parameters
+    ----------
+    data : TrainingData
+        The training data (normalised, when the estimator normalises).
+    parameters : Parameters
+        The packing of the vector the optimiser moves.
+    training : Training, default=None
+        The targets in the frames of the initial constraint and metric;
+        ``None`` computes them (:meth:`_frames`).
+    """
 
     def __init__(self, data, parameters, training=None):
         self.data, self.parameters = data, parameters
-        if training is None:  # else given: the targets in the frames of the initial constants
-            training = data.in_frames(parameters.constraint, parameters.metric)
-        self.training = training
+        self.training = self._frames() if training is None else training
+
+    def _frames(self):
+        """The targets' frames at the initial constants (all of them without constants)."""
+        return self.data.in_frames(self.parameters.constraint, self.parameters.metric)
+
+    @abstractmethod
+    def objective(self, vector, eval_gradient=False):
+        """The objective at the packed ``vector``: the log marginal likelihood
+        (or a bound of it), a float; with ``eval_gradient`` the pair (value,
+        gradient in ``vector``, an array of its shape). Raises
+        :class:`numpy.linalg.LinAlgError` where it is undefined."""
+
+    @abstractmethod
+    def infer(self, vector):
+        """The :class:`Inference` at the packed ``vector`` (the optimum): the
+        latent posterior, the objective and what the estimator reports of
+        them. Raises :class:`numpy.linalg.LinAlgError` where the posterior is
+        not finite."""
 
     def n_unexplained(self):
         """(How many samples have a part of y outside D_q that only noise explains,

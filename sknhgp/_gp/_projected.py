@@ -30,11 +30,8 @@ from ._shell import BaseNonholonomicGP, default_kernel
 class BaseProjectedGP(BaseNonholonomicGP):
     """The exact and sparse estimators: f = f_p + P (mu + offset) + scale * P g,
     g ~ GP(0, k I_n), ambient noise. A subclass gives ``_make_model(data, parameters)``,
-    an object with ``training`` (the targets in frames), ``objective(vector,
-    eval_gradient)`` (the log marginal likelihood or its bound, and gradient)
-    and ``infer(vector)`` (the unpacked parameters, the latent posterior, its
-    objective value, the training it used and attributes), and may extend
-    ``_make_parameters``.
+    its :class:`~._model.Model` (the objective and the posterior at a packed
+    vector), and may extend ``_make_parameters``.
     """
 
     _normalize_y_rescales = True
@@ -141,18 +138,20 @@ class BaseProjectedGP(BaseNonholonomicGP):
                         self.verbose,
                         type(self).__name__,
                     )
-            unpacked, latent, value, off_distribution, attributes = model.infer(vector)
+            inference = model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(
                 factor_error(self, parameters.unpack(vector).kernel)
             ) from exc
+        unpacked = inference.unpacked
         if self.optimizer is not None and vector.size > 0:
             check_bounds(unpacked.prior, parameters, vector)
+        attributes = inference.attributes
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
             attributes["alpha_"] = attributes["alpha_"][:, 0]
-        check_off_distribution(*off_distribution, _contains_white(unpacked.kernel))
+        check_off_distribution(*inference.off_distribution, _contains_white(unpacked.kernel))
         posterior = FieldPosterior(
-            latent,
+            inference.latent,
             unpacked.constraint,
             unpacked.metric,
             self.prior_mean,
@@ -189,7 +188,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                 "target_scale": _per_output(data.scale),
                 **constants,
             },
-            "log_marginal_likelihood_value_": np.float64(value),
+            "log_marginal_likelihood_value_": np.float64(inference.log_likelihood),
             "_model": model,
             "_packing": Parameters(
                 unpacked.prior,

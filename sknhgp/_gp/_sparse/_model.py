@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .._model import Model
+from .._model import Inference, Model
 from .._posterior import SparsePosterior
 from ._bound import sparse_bound
 from ._rows import InMemoryRows, block_rows
@@ -42,15 +42,15 @@ class SparseModel(Model):
         return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
 
     def infer(self, vector):
-        """The sparse posterior at ``vector``: (unpacked, latent, bound, off-distribution
-        statistic, attributes)."""
+        """The :class:`~.._model.Inference` of the sparse posterior at ``vector``
+        (its objective is the bound), with ``inducing_points_`` and the bound's sums."""
         unpacked, fit = self._bound(vector, False)
         if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
         latent = SparsePosterior(
             unpacked.kernel, unpacked.inducing, fit.L_uu, fit.L_sigma, fit.beta
         )
-        return (
+        return Inference(
             unpacked,
             latent,
             fit.log_likelihood,

@@ -39,6 +39,12 @@ class Model(ABC):
     training : Training, default=None
         The targets in the frames of the initial constraint and metric;
         ``None`` computes them (:meth:`_frames`).
+
+    Attributes
+    ----------
+    training : Training or None
+        The targets in frames; ``None`` where no process holds them all (the
+        distributed model's rows live on the workers).
     """
 
     def __init__(self, data, parameters, training=None):

@@ -40,7 +40,7 @@ from .._normalisation import (
 )
 from .._training import TrainingData
 from ._model import SparseModel
-from ._rows import BoundRows, InMemoryRows, add_statistics, block_rows, pair_entries, pair_mix
+from ._rows import BoundRows, InMemoryRows, add_statistics, pair_entries, pair_mix
 
 # Chunks' sums are added this many at a time (a tree: no task holds them all).
 _FAN_IN = 8
@@ -357,13 +357,21 @@ def distributed_rows(data, block=1024):
 
 
 class DistributedSparseModel(SparseModel):
-    """Titsias' bound of :class:`DistributedData` (see :class:`~._model.SparseModel`)."""
+    """Titsias' bound of :class:`DistributedData` (see :class:`~._model.SparseModel`).
 
-    def __init__(self, data, parameters):
-        self.data, self.parameters = data, parameters
-        self.rows = distributed_rows(data, block_rows(len(parameters.inducing)))
+    Constructed as every model is; only where its frames and rows come from differ.
+    """
+
+    def _frames(self):
+        """None: each chunk's frames are computed on a worker, never held here."""
+        return None
+
+    def _rows(self, block):
+        """The rows as dask chunks, built on the workers."""
+        return distributed_rows(self.data, block)
 
     def n_unexplained(self):
+        """The survey's count: no process holds every sample's frames."""
         return self.data.survey["n_unexplained"], self.data.X.shape[0]
 
     def optimising(self):

@@ -17,13 +17,17 @@ class SparseModel(Model):
     parameters : Parameters
         The packing: kernel theta, then (with ``optimize_inducing``) the
         inducing inputs; no constants.
+    training : Training, default=None
+        The targets in frames; ``None`` computes them.
     """
 
-    def __init__(self, data, parameters):
-        super().__init__(data, parameters)
-        self.rows = InMemoryRows.of(
-            data.X, self.training, data.noise_floor, block_rows(len(parameters.inducing))
-        )
+    def __init__(self, data, parameters, training=None):
+        super().__init__(data, parameters, training)
+        self.rows = self._rows(block_rows(len(parameters.inducing)))
+
+    def _rows(self, block):
+        """The row source the bound sums over, ``block`` rows at a time."""
+        return InMemoryRows.of(self.data.X, self.training, self.data.noise_floor, block)
 
     def _bound(self, vector, eval_gradient):
         unpacked = self.parameters.unpack(vector)

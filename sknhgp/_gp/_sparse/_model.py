@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .._model import Model
+from .._model import Inference, Model
 from .._posterior import SparsePosterior
 from ._bound import sparse_bound
 from ._rows import InMemoryRows, block_rows
@@ -17,24 +17,28 @@ class SparseModel(Model):
     parameters : Parameters
         The packing: kernel theta, then (with ``optimize_inducing``) the
         inducing inputs; no constants.
+    training : Training, default=None
+        The targets in frames; ``None`` computes them.
     """
 
-    def __init__(self, data, parameters):
-        super().__init__(data, parameters)
-        self.rows = InMemoryRows.of(
-            data.X, self.training, data.noise_floor, block_rows(len(parameters.inducing))
-        )
+    def __init__(self, data, parameters, training=None):
+        super().__init__(data, parameters, training)
+        self.rows = self._rows(block_rows(len(parameters.inducing)))
+
+    def _rows(self, block):
+        """The row source the bound sums over, ``block`` rows at a time."""
+        return InMemoryRows.of(self.data.X, self.training, self.data.noise_floor, block)
 
     def _bound(self, vector, eval_gradient):
-        point = self.parameters.unpack(vector)
+        unpacked = self.parameters.unpack(vector)
         fit = sparse_bound(
             self.rows,
-            point.kernel,
-            point.inducing,
+            unpacked.kernel,
+            unpacked.inducing,
             eval_gradient,
             inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
         )
-        return point, fit
+        return unpacked, fit
 
     def objective(self, vector, eval_gradient=False):
         """The bound at ``vector`` (and its gradient)."""
@@ -42,16 +46,18 @@ class SparseModel(Model):
         return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
 
     def infer(self, vector):
-        """The sparse posterior at ``vector``: (point, latent, bound, off-distribution
-        statistic, attributes)."""
-        point, fit = self._bound(vector, False)
+        """The :class:`~.._model.Inference` of the sparse posterior at ``vector``
+        (its objective is the bound), with ``inducing_points_`` and the bound's sums."""
+        unpacked, fit = self._bound(vector, False)
         if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
-        latent = SparsePosterior(point.kernel, point.inducing, fit.L_uu, fit.L_sigma, fit.beta)
-        return (
-            point,
+        latent = SparsePosterior(
+            unpacked.kernel, unpacked.inducing, fit.L_uu, fit.L_sigma, fit.beta
+        )
+        return Inference(
+            unpacked,
             latent,
             fit.log_likelihood,
             fit.off_distribution,
-            {"inducing_points_": point.inducing, "_bound_sums": (fit.at, fit.sums)},
+            {"inducing_points_": unpacked.inducing, "_bound_sums": (fit.at, fit.sums)},
         )

@@ -24,8 +24,7 @@ frame everywhere the offset is the residual's mean to the last bit.
 
 import numpy as np
 
-# The normalised targets' scale must square to a normal float (noise variances).
-SCALE_RANGE = (np.sqrt(np.finfo(float).tiny) * 1e3, np.sqrt(np.finfo(float).max) * 1e-3)
+from ._validation import checked_rms
 
 
 def one_frame(basis):
@@ -85,15 +84,3 @@ def normalisation(peak, frame, n_samples, summed_offsets, summed_squares, per_ou
         return offset, np.where(scale == 0, 1.0, scale)
     scale = checked_rms(unit * np.sqrt(squares.sum() / (n_samples * squares.size)))
     return offset, 1.0 if scale == 0 else scale
-
-
-def checked_rms(rms):
-    """``rms``, or a ValueError when its square is not a normal float."""
-    low, high = SCALE_RANGE
-    if not low <= rms <= high and rms != 0:
-        raise ValueError(
-            f"normalize_y=True: the targets' RMS is {rms:.3g}, whose square (a noise "
-            f"variance) is not a normal float64; rescale y to within [{low:.1g}, "
-            f"{high:.1g}] first."
-        )
-    return rms

@@ -27,10 +27,15 @@ from .._core._sklearn_compat import Interval, StrOptions, _fit_context, _num_sam
 from .._core._typing import Array, ArrayLike, RandomState
 from .._geometry._frames import gen_batches
 from .._linalg._noise import white_noise
-from ._normalisation import SCALE_RANGE
 from ._sample_paths import PosteriorSample
 from ._training import TrainingData
-from ._validation import _passes_as_it_is
+from ._validation import (
+    _passes_as_it_is,
+    check_alpha_shape,
+    check_alpha_values,
+    check_n_targets,
+    check_target_peak,
+)
 
 _Estimator = TypeVar("_Estimator", bound="BaseNonholonomicGP")
 
@@ -104,26 +109,11 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         X, y = self._validate_X(X, y, reset=reset)
         Y = np.array(y.reshape(y.shape[0], -1), dtype=np.float64, copy=True)
         n_samples = Y.shape[0]
-        if self.n_targets is not None and Y.shape[1] != self.n_targets:
-            raise ValueError(
-                "The number of targets seen in `y` is different from the parameter "
-                f"`n_targets`. Got {Y.shape[1]} != {self.n_targets}."
-            )
+        check_n_targets(self.n_targets, Y.shape[1])
         alpha = np.asarray(self.alpha, dtype=np.float64)
-        if alpha.ndim > 1 or (alpha.ndim == 1 and alpha.shape[0] not in (1, n_samples)):
-            raise ValueError(
-                "alpha must be a scalar or an array with one entry per sample "
-                f"({n_samples}); got shape {alpha.shape}"
-            )
-        if not np.all(np.isfinite(alpha)) or np.any(alpha < 0):
-            raise ValueError("alpha must be finite and non-negative")
-        peak = np.max(np.abs(Y), initial=0.0)
-        if peak > SCALE_RANGE[1] and not self._normalises_any_scale():
-            raise ValueError(
-                f"y has entries of magnitude {peak:.3g}, whose squares overflow float64: "
-                + ("set normalize_y=True or " if self._normalize_y_rescales else "")
-                + "rescale y."
-            )
+        check_alpha_shape(alpha.shape, n_samples)
+        check_alpha_values(alpha)
+        check_target_peak(self, np.max(np.abs(Y), initial=0.0))
         X_train = np.copy(X) if self.copy_X_train else X
         data = TrainingData(
             X_train,

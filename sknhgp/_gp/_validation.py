@@ -1,10 +1,14 @@
 """The estimators' checks of their input, each with its one message.
 
 Both the in-process fit (:mod:`._shell`) and the distributed one
-(:mod:`._distributed`) raise these.
+(:mod:`._distributed`) raise these, and the normalisation of either
+(:mod:`._normalisation`) checks its scale here.
 """
 
 import numpy as np
+
+# The normalised targets' scale must square to a normal float (noise variances).
+SCALE_RANGE = (np.sqrt(np.finfo(float).tiny) * 1e3, np.sqrt(np.finfo(float).max) * 1e-3)
 
 
 def _passes_as_it_is(estimator, X):
@@ -28,3 +32,57 @@ def _passes_as_it_is(estimator, X):
         and "feature_names_in_" not in state
         and bool(np.isfinite(X).all())
     )
+
+
+def check_finite(values, name):
+    """A ValueError, in scikit-learn's words, where ``values`` (X or y) are not all finite."""
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"Input {name} contains NaN or infinity.")
+
+
+def check_n_targets(n_targets, n_outputs):
+    """A ValueError, in scikit-learn's words, where y's ``n_outputs`` is not ``n_targets``."""
+    if n_targets is not None and n_outputs != n_targets:
+        raise ValueError(
+            "The number of targets seen in `y` is different from the parameter "
+            f"`n_targets`. Got {n_outputs} != {n_targets}."
+        )
+
+
+def check_alpha_shape(shape, n_samples, scalar_shapes=((), (1,))):
+    """A ValueError unless an alpha of this ``shape`` is one of ``scalar_shapes``
+    (one value for all samples) or has one entry per sample."""
+    if tuple(shape) not in (*scalar_shapes, (n_samples,)):
+        raise ValueError(
+            "alpha must be a scalar or an array with one entry per sample "
+            f"({n_samples}); got shape {shape}"
+        )
+
+
+def check_alpha_values(alpha):
+    """A ValueError unless every entry of ``alpha`` is finite and non-negative."""
+    if not np.all(np.isfinite(alpha)) or np.any(alpha < 0):
+        raise ValueError("alpha must be finite and non-negative")
+
+
+def check_target_peak(estimator, peak):
+    """A ValueError where targets of magnitude ``peak`` square past float64 and
+    ``estimator`` does not bring them to unit scale first (``normalize_y``)."""
+    if peak > SCALE_RANGE[1] and not estimator._normalises_any_scale():
+        raise ValueError(
+            f"y has entries of magnitude {peak:.3g}, whose squares overflow float64: "
+            + ("set normalize_y=True or " if estimator._normalize_y_rescales else "")
+            + "rescale y."
+        )
+
+
+def checked_rms(rms):
+    """``rms``, or a ValueError when its square is not a normal float."""
+    low, high = SCALE_RANGE
+    if not low <= rms <= high and rms != 0:
+        raise ValueError(
+            f"normalize_y=True: the targets' RMS is {rms:.3g}, whose square (a noise "
+            f"variance) is not a normal float64; rescale y to within [{low:.1g}, "
+            f"{high:.1g}] first."
+        )
+    return rms

@@ -30,15 +30,15 @@ import numpy as np
 from ..._core._callables import evaluate_prior_mean
 from ..._core._dask import as_dask, dask_modules, is_dask_array, known_chunks
 from ..._linalg._likelihood import unexplained
-from .._normalisation import (
-    SCALE_RANGE,
-    normalisation,
-    offset_sums,
-    one_frame,
-    same_frame,
-    square_sums,
-)
+from .._normalisation import normalisation, offset_sums, one_frame, same_frame, square_sums
 from .._training import TrainingData
+from .._validation import (
+    check_alpha_shape,
+    check_alpha_values,
+    check_finite,
+    check_n_targets,
+    check_target_peak,
+)
 from ._model import SparseModel
 from ._rows import BoundRows, InMemoryRows, add_statistics, block_rows, pair_entries, pair_mix
 
@@ -95,12 +95,10 @@ class ChunkSpec:
         """The chunk as float64 arrays, checked finite (errors name X or y)."""
         X = np.asarray(x, dtype=np.float64)
         Y = np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1)
-        for name, values in (("X", X), ("y", Y)):
-            if not np.all(np.isfinite(values)):
-                raise ValueError(f"Input {name} contains NaN or infinity.")
+        check_finite(X, "X")
+        check_finite(Y, "y")
         floor = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (X.shape[0],))
-        if not np.all(np.isfinite(floor) & (floor >= 0)):
-            raise ValueError("alpha must be finite and non-negative")
+        check_alpha_values(floor)
         return X, Y, np.array(floor)
 
     def training(self, X, Y, floor):
@@ -282,6 +280,17 @@ class DistributedData:
         return self.spec.scale
 
 
+def _alpha_chunks(alpha, X):
+    """alpha for each row chunk of X: the chunks of a dask array or of a 1-D array
+    of several entries (one per sample), else the one value, repeated."""
+    if is_dask_array(alpha) or np.ndim(alpha) == 1 and np.size(alpha) > 1:
+        check_alpha_shape(np.shape(alpha), X.shape[0], scalar_shapes=())
+        return list(as_dask(alpha, X.chunks[0], "alpha").to_delayed().ravel())
+    alpha = float(np.asarray(alpha, dtype=float).reshape(-1)[0])
+    check_alpha_values(alpha)
+    return [alpha] * len(X.chunks[0])
+
+
 def distributed_data(estimator, X, y):
     """X and Y (2-D) as dask arrays of the same row chunks, the (x, y, alpha)
     delayed chunks and whether y was 1-D; nothing is computed."""
@@ -306,25 +315,8 @@ def distributed_data(estimator, X, y):
     if X.shape[0] < 1 or X.shape[1] < 1:
         raise ValueError(f"X of shape {X.shape} has no samples or no features")
     Y = y.reshape(y.shape[0], -1) if y.ndim == 1 else y
-    if estimator.n_targets is not None and Y.shape[1] != estimator.n_targets:
-        raise ValueError(
-            "The number of targets seen in `y` is different from the parameter "
-            f"`n_targets`. Got {Y.shape[1]} != {estimator.n_targets}."
-        )
-    alpha = estimator.alpha
-    if is_dask_array(alpha) or np.ndim(alpha) == 1 and np.size(alpha) > 1:
-        if np.shape(alpha) != (X.shape[0],):
-            raise ValueError(
-                f"alpha must be a scalar or an array with one entry per sample ({X.shape[0]}); "
-                f"got shape {np.shape(alpha)}"
-            )
-        alpha = as_dask(alpha, X.chunks[0], "alpha")
-        alpha_chunks = list(alpha.to_delayed().ravel())
-    else:
-        alpha = float(np.asarray(alpha, dtype=float).reshape(-1)[0])
-        if not np.isfinite(alpha) or alpha < 0:
-            raise ValueError("alpha must be finite and non-negative")
-        alpha_chunks = [alpha] * len(X.chunks[0])
+    check_n_targets(estimator.n_targets, Y.shape[1])
+    alpha_chunks = _alpha_chunks(estimator.alpha, X)
     chunks = zip(X.to_delayed().ravel(), Y.to_delayed().ravel(), alpha_chunks)
     # an empty chunk (a boolean filter's) adds nothing to any sum: leave it out
     chunks = [chunk for chunk, rows in zip(chunks, X.chunks[0]) if rows]
@@ -336,11 +328,7 @@ def prepare(estimator, X, y, constraint, metric):
     X, Y, chunks, one_dimensional = distributed_data(estimator, X, y)
     spec = ChunkSpec(constraint, metric, estimator.prior_mean, Y.shape[1], one_dimensional)
     survey = _reduce_chunks(chunks, partial(_survey_chunk, spec), _combine_surveys)
-    if survey["peak"] > SCALE_RANGE[1] and not estimator.normalize_y:
-        raise ValueError(
-            f"y has entries of magnitude {survey['peak']:.3g}, whose squares overflow "
-            "float64: set normalize_y=True or rescale y."
-        )
+    check_target_peak(estimator, survey["peak"])
     if estimator.normalize_y:
         spec = _normalised(spec, chunks, survey, X.shape[0])
     return DistributedData(X, Y, spec, chunks, survey)

@@ -92,6 +92,11 @@ def smooth_commands(t, centre, amplitude, random_state=None):
 class _System:
     """The base of every system: the shared settings, ``training_data`` and ``test_trajectory``.
 
+    Every system takes these settings (its data protocol), with those of its
+    family and its own, in an explicit ``__init__`` signature, and stores each
+    of them as given under its name (:meth:`_store`); they are checked where
+    they are used.
+
     Parameters
     ----------
     initial_conditions : array-like of shape (n_trajectories, n)
@@ -114,23 +119,25 @@ class _System:
     coordinates: tuple[str, ...] = ()
     angles: tuple[int, ...] = ()
 
-    def __init__(
-        self,
-        initial_conditions,
-        dt,
-        train_horizon,
-        n_train,
-        noise,
-        test_initial_condition,
-        test_horizon,
-    ):
-        self.initial_conditions = initial_conditions
-        self.dt = dt
-        self.train_horizon = train_horizon
-        self.n_train = n_train
-        self.noise = noise
-        self.test_initial_condition = test_initial_condition
-        self.test_horizon = test_horizon
+    # the shared settings, as given
+    initial_conditions: ArrayLike
+    dt: float
+    train_horizon: float
+    n_train: int
+    noise: float
+    test_initial_condition: ArrayLike
+    test_horizon: float
+
+    def _store(self, arguments: dict) -> None:
+        """Store the arguments of ``__init__`` (its ``locals()``) under their names, as given.
+
+        It is the whole body of every system's ``__init__``: the explicit
+        signature names the settings, this keeps them (as an estimator keeps
+        its parameters).
+        """
+        for name, value in arguments.items():
+            if name not in ("self", "__class__"):
+                setattr(self, name, value)
 
     @property
     def n_coordinates(self) -> int:

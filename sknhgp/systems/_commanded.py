@@ -76,6 +76,8 @@ class CommandedSystem(_System):
     inputs: tuple[str, ...] = ()
     command_centre: tuple[float, ...] = ()
     command_amplitude: tuple[float, ...] = ()
+    gains: ArrayLike
+    epsilon: float
 
     def __init__(
         self,
@@ -89,17 +91,7 @@ class CommandedSystem(_System):
         test_initial_condition,
         test_horizon,
     ):
-        self.gains = gains
-        self.epsilon = epsilon
-        super().__init__(
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) of shape (n_samples, k, n), from the state columns of X."""
@@ -251,17 +243,7 @@ class CommandedUnicycle(CommandedSystem):
         test_initial_condition=(0, 0, 0.3),
         test_horizon=10.0,
     ):
-        super().__init__(
-            gains,
-            epsilon,
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) = [sin phi, -cos phi, 0] of shape (n_samples, 1, 3), from the state columns."""
@@ -323,6 +305,7 @@ class CommandedCar(CommandedSystem):
     angles = (2, 3)
     command_centre = (0.7, 0.0)
     command_amplitude = (0.5, 0.6)
+    length: float  # the setting the typed methods read, as __init__ stores it
 
     def __init__(
         self,
@@ -338,18 +321,7 @@ class CommandedCar(CommandedSystem):
         test_initial_condition=(0, 0, 0.3, 0),
         test_horizon=10.0,
     ):
-        self.length = length
-        super().__init__(
-            gains,
-            epsilon,
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     def _car(self):
         return KinematicCar(length=positive(self.length, "length"))

@@ -87,6 +87,8 @@ class NonholonomicSystem(_System):
     """
 
     perturbed: tuple[int, ...] = ()
+    state_noise: float
+    observe_at_perturbed: bool
 
     def __init__(
         self,
@@ -100,17 +102,7 @@ class NonholonomicSystem(_System):
         test_initial_condition,
         test_horizon,
     ):
-        self.state_noise = state_noise
-        self.observe_at_perturbed = observe_at_perturbed
-        super().__init__(
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     # -- to be provided by each system
     def constraint(self, X: Array) -> Array:
@@ -261,21 +253,7 @@ class VerticalRollingDisk(NonholonomicSystem):
         test_initial_condition=(0, 0, 0.2, 0.1),
         test_horizon=25.0,
     ):
-        self.radius = radius
-        self.Omega = Omega
-        self.omega = omega
-        self.epsilon = epsilon
-        super().__init__(
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            state_noise,
-            noise,
-            observe_at_perturbed,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     def constraint(self, X):
         phi = X[:, 2]

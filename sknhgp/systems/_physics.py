@@ -60,6 +60,9 @@ class _Simulated(_System):
     a field, so they give their own ``training_data`` and ``test_trajectory``.
     """
 
+    friction: float
+    timestep: float
+
     def __init__(
         self,
         friction,
@@ -72,17 +75,7 @@ class _Simulated(_System):
         test_initial_condition,
         test_horizon,
     ):
-        self.friction = friction
-        self.timestep = timestep
-        super().__init__(
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     def model(self):
         """The compiled ``mujoco.MjModel`` of this system."""
@@ -150,6 +143,8 @@ class PhysicsRollingDisk(_Simulated):
 
     coordinates = ("x", "y", "phi", "theta")
     angles = (2, 3)
+    radius: float  # the settings the typed methods read, as __init__ stores them
+    servo_gain: float
 
     def __init__(
         self,
@@ -169,22 +164,7 @@ class PhysicsRollingDisk(_Simulated):
         test_initial_condition=(0, 0, 0.2, 0.1),
         test_horizon=25.0,
     ):
-        self.radius = radius
-        self.Omega = Omega
-        self.omega = omega
-        self.epsilon = epsilon
-        self.servo_gain = servo_gain
-        super().__init__(
-            friction,
-            timestep,
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     @property
     def kinematic(self):

@@ -70,6 +70,10 @@ class PhysicsDifferentialDrive(_Simulated):
     angles = (2,)
     command_centre = (5.0, 5.0)
     command_amplitude = (4.0, 4.0)
+    wheel_radius: float  # the settings the typed methods read, as __init__ stores them
+    track: float
+    servo_gain: float
+    previous_command: bool
 
     def __init__(
         self,
@@ -88,21 +92,7 @@ class PhysicsDifferentialDrive(_Simulated):
         test_horizon=10.0,
         previous_command=False,
     ):
-        self.wheel_radius = wheel_radius
-        self.track = track
-        self.servo_gain = servo_gain
-        super().__init__(
-            friction,
-            timestep,
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
-        self.previous_command = previous_command
+        self._store(locals())
 
     def xml(self) -> str:
         """The MJCF model."""

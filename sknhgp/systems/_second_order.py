@@ -118,6 +118,8 @@ class SecondOrderSystem(_System):
     """
 
     perturbed: tuple[int, ...] = ()
+    state_noise: float
+    velocity_noise: float
 
     def __init__(
         self,
@@ -131,17 +133,7 @@ class SecondOrderSystem(_System):
         test_initial_condition,
         test_horizon,
     ):
-        self.state_noise = state_noise
-        self.velocity_noise = velocity_noise
-        super().__init__(
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     # -- to be provided by each system
     def constraint(self, X):

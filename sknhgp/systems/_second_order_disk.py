@@ -139,27 +139,7 @@ class SecondOrderRollingDisk(SecondOrderSystem):
         test_initial_condition=(0, 0, 0, 0, 0, 0, 0.35, 0),
         test_horizon=20.0,
     ):
-        self.radius = radius
-        self.mass = mass
-        self.vertical_inertia = vertical_inertia
-        self.axle_inertia = axle_inertia
-        self.drag = drag
-        self.turn_damping = turn_damping
-        self.rolling_resistance = rolling_resistance
-        self.Omega = Omega
-        self.omega = omega
-        self.gain = gain
-        super().__init__(
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            state_noise,
-            velocity_noise,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     def constraint(self, X):
         return _rolling_disk_constraint(X, self.radius)

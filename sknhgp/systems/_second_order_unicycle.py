@@ -110,25 +110,7 @@ class SecondOrderUnicycle(SecondOrderSystem):
         test_initial_condition=(0, 0, 0.7, 0, 0, 0.5),
         test_horizon=20.0,
     ):
-        self.mass = mass
-        self.inertia = inertia
-        self.skew = skew
-        self.drag = drag
-        self.turn_damping = turn_damping
-        self.speed = speed
-        self.omega = omega
-        self.gain = gain
-        super().__init__(
-            initial_conditions,
-            dt,
-            train_horizon,
-            n_train,
-            state_noise,
-            velocity_noise,
-            noise,
-            test_initial_condition,
-            test_horizon,
-        )
+        self._store(locals())
 
     def constraint(self, X):
         return _unicycle_constraint(X, self.skew)

@@ -10,6 +10,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils import check_random_state
 
 from .._core._callables import evaluate_basis, evaluate_prior_mean
+from .._core._parameters import store_parameters
 from .._core._sklearn_compat import gpr_mean
 from .._core._typing import ArrayLike, Field, Optimizer, RandomState
 from .._linalg._noise import _contains_white, white_noise
@@ -245,17 +246,7 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         random_state: RandomState = None,
         verbose: int = 0,
     ) -> None:
-        self.kernel = kernel
-        self.basis = basis
-        self.prior_mean = prior_mean
-        self.alpha = alpha
-        self.optimizer = optimizer
-        self.n_restarts_optimizer = n_restarts_optimizer
-        self.normalize_y = normalize_y
-        self.copy_X_train = copy_X_train
-        self.n_targets = n_targets
-        self.random_state = random_state
-        self.verbose = verbose
+        store_parameters(self, locals())
 
     def _coordinate_gp(self, random_state=None):
         return GaussianProcessRegressor(

@@ -3,19 +3,16 @@
 The model (GPflow's GPR for the nonholonomic kernel): the exact log marginal
 likelihood of the reduced targets (see _likelihood), its gradient in the
 kernel's hyperparameters and in the learned constants of the constraint and
-metric (see _constants), and the exact posterior (see _posterior).
+metric (see _constant_gradient), and the exact posterior (see _posterior).
 """
 
 from functools import partial
-from numbers import Integral
-from typing import Any
 
 import numpy as np
-from sklearn.gaussian_process.kernels import Kernel
 
 from .._core._commit import all_or_nothing
-from .._core._sklearn_compat import Interval, _fit_context
-from .._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
+from .._core._sklearn_compat import _fit_context
+from .._core._typing import ArrayLike
 from .._linalg._gram import dense_factor
 from .._linalg._kernel_gradient import contract
 from .._linalg._likelihood import exact_likelihood
@@ -360,46 +357,6 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     >>> bool(np.abs(violation).max() < 1e-12)
     True
     """
-
-    _parameter_constraints: dict = {
-        **BaseProjectedGP._parameter_constraints,
-        "refit_every": [Interval(Integral, 1, None, closed="left"), None],
-    }
-
-    def __init__(
-        self,
-        kernel: Kernel | None = None,
-        *,
-        constraint: Constraint | None = None,
-        metric: Field | None = None,
-        prior_mean: Field | None = None,
-        alpha: float | ArrayLike = 1e-10,
-        optimizer: Optimizer = "fmin_l_bfgs_b",
-        n_restarts_optimizer: int = 0,
-        normalize_y: bool = False,
-        copy_X_train: bool = True,
-        n_targets: int | None = None,
-        random_state: RandomState = None,
-        verbose: int = 0,
-        output_covariance: Any = "shared",
-        refit_every: int | None = None,
-    ) -> None:
-        super().__init__(
-            kernel,
-            constraint=constraint,
-            metric=metric,
-            prior_mean=prior_mean,
-            alpha=alpha,
-            optimizer=optimizer,
-            n_restarts_optimizer=n_restarts_optimizer,
-            normalize_y=normalize_y,
-            copy_X_train=copy_X_train,
-            n_targets=n_targets,
-            random_state=random_state,
-            verbose=verbose,
-            output_covariance=output_covariance,
-        )
-        self.refit_every = refit_every
 
     def _make_model(self, data, parameters):
         return ExactModel(data, parameters)

@@ -13,6 +13,7 @@ from sklearn.base import clone
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
+from .._core._parameters import store_parameters
 from .._core._sklearn_compat import Interval, StrOptions
 from .._core._typing import Array, ArrayLike, Constraint, Field, Optimizer, RandomState
 from .._core._warn import warn
@@ -47,6 +48,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
             list,
             tuple,
         ],
+        "refit_every": [Interval(Integral, 1, None, closed="left"), None],
     }
 
     def __init__(
@@ -65,20 +67,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
         random_state: RandomState = None,
         verbose: int = 0,
         output_covariance: Any = "shared",
+        refit_every: int | None = None,
     ) -> None:
-        self.kernel = kernel
-        self.constraint = constraint
-        self.metric = metric
-        self.output_covariance = output_covariance
-        self.prior_mean = prior_mean
-        self.alpha = alpha
-        self.optimizer = optimizer
-        self.n_restarts_optimizer = n_restarts_optimizer
-        self.normalize_y = normalize_y
-        self.copy_X_train = copy_X_train
-        self.n_targets = n_targets
-        self.random_state = random_state
-        self.verbose = verbose
+        store_parameters(self, locals())
 
     def _reads_X_as_numbers(self):
         return self.constraint is not None

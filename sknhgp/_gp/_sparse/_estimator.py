@@ -9,6 +9,7 @@ from sklearn.utils import check_random_state
 
 from ..._core._commit import all_or_nothing
 from ..._core._dask import check_not_dask_frame, is_dask_array
+from ..._core._parameters import store_parameters
 from ..._core._sklearn_compat import Interval, StrOptions, _fit_context
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 from ..._linalg._output import OutputPrior, describe_structure
@@ -119,7 +120,6 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         "n_inducing": [Interval(Integral, 1, None, closed="left")],
         "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
         "optimize_inducing": ["boolean"],
-        "refit_every": [Interval(Integral, 1, None, closed="left"), None],
     }
 
     def __init__(
@@ -143,25 +143,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         output_covariance: str = "shared",
         refit_every: int | None = None,
     ) -> None:
-        super().__init__(
-            kernel,
-            constraint=constraint,
-            metric=metric,
-            prior_mean=prior_mean,
-            alpha=alpha,
-            optimizer=optimizer,
-            n_restarts_optimizer=n_restarts_optimizer,
-            normalize_y=normalize_y,
-            copy_X_train=copy_X_train,
-            n_targets=n_targets,
-            random_state=random_state,
-            verbose=verbose,
-            output_covariance=output_covariance,
-        )
-        self.n_inducing = n_inducing
-        self.inducing_points = inducing_points
-        self.optimize_inducing = optimize_inducing
-        self.refit_every = refit_every
+        store_parameters(self, locals())
 
     def _reads_X_as_numbers(self):
         return True  # the inducing inputs live in the space of X

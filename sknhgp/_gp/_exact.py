@@ -145,7 +145,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     Inference is done in reduced coordinates: with an orthonormal basis
     :math:`U(q)` of :math:`D_q` (``n x m``), the Gram matrix has blocks
     :math:`k(q_i, q_j) U_i^T U_j` and size ``(N m) x (N m)``, never
-    ``(N n) x (N n)``. Where every unpacked shares one basis (``constraint=None``,
+    ``(N n) x (N n)``. Where every point shares one basis (``constraint=None``,
     or A constant in q) it is the Kronecker product ``K (x) I_m`` and a single
     ``N x N`` Cholesky serves all outputs.
 
@@ -259,7 +259,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         that its diagonal gives the outputs' relative scales; without a
         constraint each output is first scaled by its own std, as in
         scikit-learn. Learned constants of a Parametric constraint or metric
-        need ``"shared"``. Where every unpacked has one frame (no constraint, or
+        need ``"shared"``. Where every point has one frame (no constraint, or
         A constant) and there is one term, G = K (x) U^T W U + noise is factored
         along the eigenvectors of U^T W U: m Choleskys of N x N. Without a
         constraint the outputs are independent (scikit-learn's layouts) only

@@ -28,13 +28,7 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
         except np.linalg.LinAlgError:
             value = None
         if verbose >= 2:
-            shown = (
-                "undefined" if value is None else f"{(value[0] if eval_gradient else value):.6g}"
-            )
-            print(
-                f"[{name}]   evaluation {evaluations}: log marginal likelihood {shown}",
-                flush=True,
-            )
+            _print_evaluation(name, evaluations, value, eval_gradient)
         if value is None:
             return (np.inf, np.zeros_like(vector)) if eval_gradient else np.inf
         if eval_gradient:
@@ -48,34 +42,59 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
     for run, start in enumerate(starts, 1):
         evaluations = 0
         started = time.perf_counter()
-        if callable(optimizer):
-            vector, value = optimizer(obj_func, start, bounds=bounds)
-        else:
-            result = scipy.optimize.minimize(
-                obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds
-            )
-            if not result.success:
-                warn(
-                    "L-BFGS-B did not converge while fitting the kernel hyperparameters: "
-                    f"{result.message}",
-                    ConvergenceWarning,
-                )
-            vector, value = result.x, result.fun
-        vector = np.asarray(vector, dtype=np.float64)
-        if vector.shape != start.shape or not np.all(np.isfinite(vector)):
-            raise ValueError(
-                f"The optimizer returned parameters {vector!r}; expected a finite array "
-                f"of shape {start.shape}: check the 'optimizer' callable."
-            )
-        optima.append((float(value), vector))
+        vector, value = _minimise(obj_func, start, optimizer, bounds)
+        optima.append((float(value), _checked(vector, start.shape)))
         if verbose:
-            print(
-                f"[{name}] optimiser run {run}/{len(starts)}"
-                + (" (from the initial hyperparameters)" if run == 1 else " (random start)")
-                + f": log marginal likelihood {-float(value):.6g} after {evaluations} "
-                f"evaluations, {time.perf_counter() - started:.1f} s",
-                flush=True,
-            )
+            _print_run(name, run, len(starts), value, evaluations, started)
+    return _best(optima)
+
+
+def _print_evaluation(name, evaluations, value, eval_gradient):
+    """Shows one evaluation of the objective, for ``verbose`` 2."""
+    shown = "undefined" if value is None else f"{(value[0] if eval_gradient else value):.6g}"
+    print(
+        f"[{name}]   evaluation {evaluations}: log marginal likelihood {shown}",
+        flush=True,
+    )
+
+
+def _minimise(obj_func, start, optimizer, bounds):
+    """One run of the user's optimizer, or of L-BFGS-B warning where it does not converge."""
+    if callable(optimizer):
+        return optimizer(obj_func, start, bounds=bounds)
+    result = scipy.optimize.minimize(obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds)
+    if not result.success:
+        warn(
+            f"L-BFGS-B did not converge while fitting the kernel hyperparameters: {result.message}",
+            ConvergenceWarning,
+        )
+    return result.x, result.fun
+
+
+def _checked(vector, shape):
+    """The run's vector as floats, refused unless finite and of the start's shape."""
+    vector = np.asarray(vector, dtype=np.float64)
+    if vector.shape != shape or not np.all(np.isfinite(vector)):
+        raise ValueError(
+            f"The optimizer returned parameters {vector!r}; expected a finite array "
+            f"of shape {shape}: check the 'optimizer' callable."
+        )
+    return vector
+
+
+def _print_run(name, run, n_runs, value, evaluations, started):
+    """Shows one optimiser run's result, for ``verbose`` 1 and more."""
+    print(
+        f"[{name}] optimiser run {run}/{n_runs}"
+        + (" (from the initial hyperparameters)" if run == 1 else " (random start)")
+        + f": log marginal likelihood {-float(value):.6g} after {evaluations} "
+        f"evaluations, {time.perf_counter() - started:.1f} s",
+        flush=True,
+    )
+
+
+def _best(optima):
+    """The vector of the lowest finite minimum: the fit fails if no run found one."""
     finite = [optimum for optimum in optima if np.isfinite(optimum[0])]
     if not finite:
         raise np.linalg.LinAlgError(

@@ -117,34 +117,12 @@ class BaseProjectedGP(BaseNonholonomicGP):
         ``offset``, ``scale``); the samples are the model's.
         """
         if not _contains_white(parameters.kernel):
-            bad, total = model.n_unexplained()
-            if bad:
-                raise ValueError(
-                    f"{bad} of {total} samples have a part of y outside "
-                    "D_q, which only noise can explain, but alpha=0 and the kernel has no "
-                    "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
-                )
+            _check_explainable(model)
         vector = parameters.vector()
-        try:
-            if self.optimizer is not None and vector.size > 0:
-                rng = check_random_state(self.random_state)
-                with model.optimising():
-                    vector = maximise(
-                        model.objective,
-                        parameters,
-                        self.optimizer,
-                        self.n_restarts_optimizer,
-                        rng,
-                        self.verbose,
-                        type(self).__name__,
-                    )
-            inference = model.infer(vector)
-        except np.linalg.LinAlgError as exc:
-            raise np.linalg.LinAlgError(
-                factor_error(self, parameters.unpack(vector).kernel)
-            ) from exc
+        optimises = self.optimizer is not None and vector.size > 0
+        vector, inference = self._optimise(model, parameters, vector, optimises)
         unpacked = inference.unpacked
-        if self.optimizer is not None and vector.size > 0:
+        if optimises:
             check_bounds(unpacked.prior, parameters, vector)
         attributes = inference.attributes
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
@@ -160,45 +138,29 @@ class BaseProjectedGP(BaseNonholonomicGP):
             data.offset,
             data.scale,
         )
-        owners = {"constraint": unpacked.constraint, "metric": unpacked.metric}
-        constants = {
-            f"{role}__{name}": float(getattr(owners[role], name))
-            for role, name, _ in parameters.constants
-        }
-        noise = _per_output(white_noise(unpacked.kernel)[0] * data.scale**2)
-        W = np.array(unpacked.prior.matrices())
-        return posterior, {
-            "kernel_": unpacked.kernel,
-            "kernels_": list(unpacked.prior.kernels),
-            "output_covariance_": W[0] if len(W) == 1 else W,
-            "constraint_": unpacked.constraint,
-            "metric_": unpacked.metric,
-            "constraint_params_": constants,
-            "noise_variance_": noise,
-            **_normalisation_attributes(data, one_dimensional and self.normalize_y),
-            "hyperparameters_": {
-                **kernel_hyperparameters(unpacked.kernel),
-                **{
-                    f"term_{r}__{name}": value
-                    for r, kernel in enumerate(unpacked.prior.kernels[1:], 1)
-                    for name, value in kernel_hyperparameters(kernel).items()
-                },
-                **({} if unpacked.prior.shared else unpacked.prior.describe(data.scale, data.X)),
-                "noise_variance": noise,
-                "target_scale": _per_output(data.scale),
-                **constants,
-            },
-            "log_marginal_likelihood_value_": np.float64(inference.log_likelihood),
-            "_model": model,
-            "_packing": Parameters(
-                unpacked.prior,
-                unpacked.constraint,
-                unpacked.metric,
-                unpacked.inducing,
-                parameters.inducing_bounds,
-            ),
-            **attributes,
-        }
+        normalised = one_dimensional and self.normalize_y
+        return posterior, _fitted_attributes(model, data, parameters, inference, normalised)
+
+    def _optimise(self, model, parameters, vector, optimises):
+        """The optimum from ``vector`` and the inference there, a failed factorisation explained."""
+        try:
+            if optimises:
+                rng = check_random_state(self.random_state)
+                with model.optimising():
+                    vector = maximise(
+                        model.objective,
+                        parameters,
+                        self.optimizer,
+                        self.n_restarts_optimizer,
+                        rng,
+                        self.verbose,
+                        type(self).__name__,
+                    )
+            return vector, model.infer(vector)
+        except np.linalg.LinAlgError as exc:
+            raise np.linalg.LinAlgError(
+                factor_error(self, parameters.unpack(vector).kernel)
+            ) from exc
 
     def _prior(self):
         kernel = default_kernel() if self.kernel is None else self.kernel
@@ -264,3 +226,68 @@ class BaseProjectedGP(BaseNonholonomicGP):
         if eval_gradient:
             return np.float64(value[0]), value[1][:size]
         return np.float64(value)
+
+
+def _check_explainable(model):
+    """Refuses data whose part off D_q only noise explains when there is no noise to explain it."""
+    bad, total = model.n_unexplained()
+    if bad:
+        raise ValueError(
+            f"{bad} of {total} samples have a part of y outside "
+            "D_q, which only noise can explain, but alpha=0 and the kernel has no "
+            "WhiteKernel: raise 'alpha' or add a WhiteKernel to the kernel."
+        )
+
+
+def _fitted_attributes(model, data, parameters, inference, normalised):
+    """The fitted estimator's attributes, in the units of the data, from the inference."""
+    unpacked = inference.unpacked
+    constants = _fitted_constants(parameters, unpacked)
+    noise = _per_output(white_noise(unpacked.kernel)[0] * data.scale**2)
+    W = np.array(unpacked.prior.matrices())
+    return {
+        "kernel_": unpacked.kernel,
+        "kernels_": list(unpacked.prior.kernels),
+        "output_covariance_": W[0] if len(W) == 1 else W,
+        "constraint_": unpacked.constraint,
+        "metric_": unpacked.metric,
+        "constraint_params_": constants,
+        "noise_variance_": noise,
+        **_normalisation_attributes(data, normalised),
+        "hyperparameters_": _hyperparameters(unpacked, data, noise, constants),
+        "log_marginal_likelihood_value_": np.float64(inference.log_likelihood),
+        "_model": model,
+        "_packing": Parameters(
+            unpacked.prior,
+            unpacked.constraint,
+            unpacked.metric,
+            unpacked.inducing,
+            parameters.inducing_bounds,
+        ),
+        **inference.attributes,
+    }
+
+
+def _fitted_constants(parameters, unpacked):
+    """The learned constants of the fitted constraint and metric, named ``role__name``."""
+    owners = {"constraint": unpacked.constraint, "metric": unpacked.metric}
+    return {
+        f"{role}__{name}": float(getattr(owners[role], name))
+        for role, name, _ in parameters.constants
+    }
+
+
+def _hyperparameters(unpacked, data, noise, constants):
+    """``hyperparameters_``: every fitted hyperparameter by one flat name, for reading."""
+    return {
+        **kernel_hyperparameters(unpacked.kernel),
+        **{
+            f"term_{r}__{name}": value
+            for r, kernel in enumerate(unpacked.prior.kernels[1:], 1)
+            for name, value in kernel_hyperparameters(kernel).items()
+        },
+        **({} if unpacked.prior.shared else unpacked.prior.describe(data.scale, data.X)),
+        "noise_variance": noise,
+        "target_scale": _per_output(data.scale),
+        **constants,
+    }

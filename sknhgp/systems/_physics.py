@@ -43,6 +43,31 @@ def _mujoco():
     return mujoco
 
 
+def _mjcf(model, timestep, friction, body, height, parts, servos):
+    """The MJCF of a ``body`` at ``height`` on the floor, moving on x, y, z slides and
+    a vertical hinge phi, with ``parts`` (its MJCF lines) inside it and velocity
+    servos ``servos``, (name, joint, kv) each."""
+    actuators = "\n".join(
+        f'    <velocity name="{n}" joint="{j}" kv="{kv}"/>' for n, j, kv in servos
+    )
+    return f"""<mujoco model="{model}">
+  <option timestep="{timestep}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <worldbody>
+    {_FLOOR.format(friction=friction)}
+    <body name="{body}" pos="0 0 {height}">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="y" type="slide" axis="0 1 0"/>
+      <joint name="z" type="slide" axis="0 0 1"/>
+      <joint name="phi" type="hinge" axis="0 0 1"/>
+{parts}
+    </body>
+  </worldbody>
+  <actuator>
+{actuators}
+  </actuator>
+</mujoco>"""
+
+
 def _steps_per_sample(dt, timestep):
     """How many physics steps make one sample period; dt must be a multiple of timestep."""
     steps = int(round(dt / timestep))
@@ -92,6 +117,14 @@ class _Simulated(_System):
         X = np.atleast_2d(np.asarray(X, dtype=float))
         velocity = np.atleast_2d(np.asarray(velocity, dtype=float))
         return np.linalg.norm(np.einsum("ikn,in->ik", self.constraint(X), velocity), axis=-1)
+
+    def _new_simulation(self, horizon):
+        """(mujoco, model, data) of a fresh simulation, the sample times up to
+        ``horizon`` and the physics steps in one sample period."""
+        mujoco = _mujoco()
+        model = self.model()
+        steps = _steps_per_sample(self.dt, self.timestep)
+        return mujoco, model, mujoco.MjData(model), self.time_grid(horizon), steps
 
     def _sample(self, pool_X, pool_velocity, rng):
         """``n_train`` rows of the pool, drawn without replacement, with noisy velocities."""
@@ -174,28 +207,14 @@ class PhysicsRollingDisk(_Simulated):
     def xml(self) -> str:
         """The MJCF model."""
         R, kv = self.radius, self.servo_gain
-        return f"""<mujoco model="rolling disk">
-  <option timestep="{self.timestep}" integrator="implicitfast" cone="elliptic" impratio="10"/>
-  <worldbody>
-    {_FLOOR.format(friction=self.friction)}
-    <body name="frame" pos="0 0 {R}">
-      <joint name="x" type="slide" axis="1 0 0"/>
-      <joint name="y" type="slide" axis="0 1 0"/>
-      <joint name="z" type="slide" axis="0 0 1"/>
-      <joint name="phi" type="hinge" axis="0 0 1"/>
-      <inertial pos="0 0 0" mass="0.1" diaginertia="0.01 0.01 0.01"/>
+        parts = f"""      <inertial pos="0 0 0" mass="0.1" diaginertia="0.01 0.01 0.01"/>
       <body name="disk">
         <joint name="theta" type="hinge" axis="0 1 0"/>
         <geom type="cylinder" size="{R} 0.05" euler="90 0 0" mass="1"
               friction="{self.friction} 0.005 0.0001"/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator>
-    <velocity name="roll" joint="theta" kv="{kv}"/>
-    <velocity name="turn" joint="phi" kv="{kv}"/>
-  </actuator>
-</mujoco>"""
+      </body>"""
+        servos = (("roll", "theta", kv), ("turn", "phi", kv))
+        return _mjcf("rolling disk", self.timestep, self.friction, "frame", R, parts, servos)
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) of the rolling disk, shape (n_samples, 2, 4)."""
@@ -225,15 +244,11 @@ class PhysicsRollingDisk(_Simulated):
         velocity : ndarray of shape (n_times, 4)
             Their simulated time derivative q'.
         """
-        mujoco = _mujoco()
-        model = self.model()
-        data = mujoco.MjData(model)
+        mujoco, model, data, t, steps = self._new_simulation(horizon)
         x, y, phi, theta = np.asarray(start, dtype=float)
         data.qpos[:] = (x, y, 0.0, phi, theta)
         f = self.kinematic.true_field([[x, y, phi, theta]])[0]
         data.qvel[:] = (f[0], f[1], 0.0, f[2], f[3])  # rolling at the commanded rates
-        t = self.time_grid(horizon)
-        steps = _steps_per_sample(self.dt, self.timestep)
         q, velocity = np.empty((len(t), 4)), np.empty((len(t), 4))
         for k in range(len(t)):
             q[k], velocity[k] = data.qpos[[0, 1, 3, 4]], data.qvel[[0, 1, 3, 4]]

@@ -9,7 +9,7 @@ from sklearn.utils import check_random_state
 
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import TEST_SEED, Trajectory, smooth_commands
-from ._physics import _FLOOR, _mujoco, _Simulated, _steps_per_sample
+from ._physics import _mjcf, _Simulated
 from ._planar import _drive_and_turn, _no_side_slip
 
 
@@ -99,16 +99,7 @@ class PhysicsDifferentialDrive(_Simulated):
         r, half, kv = self.wheel_radius, self.track / 2, self.servo_gain
         wheel = f'type="sphere" size="{r}" mass="0.3" friction="{self.friction} 0.005 0.0001"'
         # the caster's priority makes its contact frictionless (condim 1) whatever the floor's
-        return f"""<mujoco model="differential drive">
-  <option timestep="{self.timestep}" integrator="implicitfast" cone="elliptic" impratio="10"/>
-  <worldbody>
-    {_FLOOR.format(friction=self.friction)}
-    <body name="chassis" pos="0 0 {r}">
-      <joint name="x" type="slide" axis="1 0 0"/>
-      <joint name="y" type="slide" axis="0 1 0"/>
-      <joint name="z" type="slide" axis="0 0 1"/>
-      <joint name="phi" type="hinge" axis="0 0 1"/>
-      <geom type="box" size="0.2 0.15 0.04" pos="0.1 0 0.05" mass="4" contype="0" conaffinity="0"/>
+        parts = f"""      <geom type="box" size="0.2 0.15 0.04" pos="0.1 0 0.05" mass="4" contype="0" conaffinity="0"/>
       <geom name="caster" type="sphere" size="{r / 2}" pos="0.25 0 {-r / 2}" mass="0.1"
             condim="1" priority="1"/>
       <body name="left" pos="0 {half} 0">
@@ -118,14 +109,11 @@ class PhysicsDifferentialDrive(_Simulated):
       <body name="right" pos="0 {-half} 0">
         <joint name="right" type="hinge" axis="0 1 0"/>
         <geom {wheel}/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator>
-    <velocity name="left" joint="left" kv="{kv}"/>
-    <velocity name="right" joint="right" kv="{kv}"/>
-  </actuator>
-</mujoco>"""
+      </body>"""
+        servos = (("left", "left", kv), ("right", "right", kv))
+        return _mjcf(
+            "differential drive", self.timestep, self.friction, "chassis", r, parts, servos
+        )
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) = [sin phi, -cos phi, 0] of shape (n_samples, 1, 3), from the state columns."""
@@ -165,11 +153,7 @@ class PhysicsDifferentialDrive(_Simulated):
         velocity : ndarray of shape (n_times, 3)
             Their simulated time derivative q'.
         """
-        mujoco = _mujoco()
-        model = self.model()
-        data = mujoco.MjData(model)
-        t = self.time_grid(horizon)
-        steps = _steps_per_sample(self.dt, self.timestep)
+        mujoco, model, data, t, steps = self._new_simulation(horizon)
         fine = np.arange(-steps, len(t) * steps) * self.timestep  # from t = -dt
         u = self.commands(fine, random_state)
         inputs = u[steps::steps]

@@ -40,7 +40,27 @@ def _library_terms(owner, X):
     return theta[:, columns]
 
 
-class DiscoveredConstraint(Parametric):
+class _LibraryCombination:
+    """What a discovered constraint and basis keep: coefficients of the functions
+    ``columns`` of ``library``, the equations they read as and the width of X
+    (see :class:`DiscoveredConstraint`'s parameters)."""
+
+    def __init__(
+        self,
+        coefficients: ArrayLike,
+        library: Any,
+        columns: Any,
+        equations: Any = (),
+        n_features: int | None = None,
+    ) -> None:
+        self.coefficients = coefficients
+        self.library = library
+        self.columns = columns
+        self.equations = equations
+        self.n_features = n_features
+
+
+class DiscoveredConstraint(_LibraryCombination, Parametric):
     """The constraint A(q) whose rows are coefficients @ library(q).
 
     Made by :class:`ConstraintDiscovery` (its ``constraint_``): a picklable and
@@ -94,11 +114,7 @@ class DiscoveredConstraint(Parametric):
         n_features: int | None = None,
         **constants: Any,
     ) -> None:
-        self.coefficients = coefficients
-        self.library = library
-        self.columns = columns
-        self.equations = equations
-        self.n_features = n_features
+        super().__init__(coefficients, library, columns, equations, n_features)
         for name, value in constants.items():
             setattr(self, name, value)
         self._constants = list(constants)
@@ -171,7 +187,7 @@ class DiscoveredConstraint(Parametric):
         return f"DiscoveredConstraint({list(self.equations)}{free})"
 
 
-class DiscoveredBasis(BaseEstimator):
+class DiscoveredBasis(_LibraryCombination, BaseEstimator):
     """A basis B(q) of the discovered D_q whose vectors are coefficients @ library(q).
 
     Made by :class:`ConstraintDiscovery` (its ``basis_``): sparse vector fields
@@ -185,15 +201,10 @@ class DiscoveredBasis(BaseEstimator):
     ----------
     coefficients : array-like of shape (m, n, L')
         Vector s is b_s(q)_j = sum_l coefficients[s, j, l] theta_l(q).
-    library : callable
-        theta(X) of shape (n_samples, L).
-    columns : array-like of int of shape (L',)
-        The library functions the vectors use.
-    equations : list of str, default=()
-        The vectors, readable.
-    n_features : int, default=None
-        The number of columns of X it was discovered on (X of another width is
-        refused); None accepts any X the library reads.
+    library, columns, equations, n_features
+        As :class:`DiscoveredConstraint`'s, for vectors instead of rows: the
+        library theta, the functions the vectors use, the vectors readable and
+        the width of X it was discovered on.
 
     Examples
     --------
@@ -207,20 +218,6 @@ class DiscoveredBasis(BaseEstimator):
            [0.479, 0.   ],
            [0.   , 1.   ]])
     """
-
-    def __init__(
-        self,
-        coefficients: ArrayLike,
-        library: Any,
-        columns: Any,
-        equations: Any = (),
-        n_features: int | None = None,
-    ) -> None:
-        self.coefficients = coefficients
-        self.library = library
-        self.columns = columns
-        self.equations = equations
-        self.n_features = n_features
 
     def __call__(self, X: ArrayLike) -> Array:
         theta = _library_terms(self, X)

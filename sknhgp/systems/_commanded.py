@@ -40,14 +40,9 @@ class CommandedSystem(_System):
         Gains of the actuators, one per input.
     epsilon : float
         Size of the drift.
-    initial_conditions : array-like of shape (n_trajectories, n)
-        Starts of the training trajectories.
-    dt, train_horizon, n_train, noise
-        Time step, length of each training trajectory, number of training
-        samples (drawn without replacement from all sampled states), std of
-        the observation noise on q'.
-    test_initial_condition, test_horizon
-        Start and length of the test trajectory.
+    initial_conditions, dt, train_horizon, n_train, noise, test_initial_condition, test_horizon
+        The data protocol's settings, those of :class:`~sknhgp.systems._base._System`
+        (the noise is on q').
 
     Examples
     --------

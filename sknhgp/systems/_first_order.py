@@ -40,26 +40,15 @@ class NonholonomicSystem(_System):
 
     Parameters
     ----------
-    initial_conditions : array-like of shape (n_trajectories, n)
-        Starts of the true trajectories along which training states are sampled.
-    dt : float
-        Time step of the sampled trajectories.
-    train_horizon : float
-        Length of each training trajectory.
-    n_train : int
-        Number of training states, drawn without replacement from all sampled
-        states of all training trajectories.
+    initial_conditions, dt, train_horizon, n_train, noise, test_initial_condition, test_horizon
+        The data protocol's settings, those of :class:`~sknhgp.systems._base._System`:
+        the training states are sampled along the true trajectories from
+        ``initial_conditions``.
     state_noise : float
         Std of the Gaussian perturbation added to the perturbed coordinates
         (``perturbed``) of every training state.
-    noise : float
-        Std of the ambient observation noise on y.
     observe_at_perturbed : bool
         y is f*(q) at the perturbed state (True) or at the sampled one.
-    test_initial_condition : array-like of shape (n,)
-        Start of the test trajectory.
-    test_horizon : float
-        Length of the test trajectory.
 
     Examples
     --------

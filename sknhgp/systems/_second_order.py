@@ -65,13 +65,11 @@ class SecondOrderSystem(_System):
     initial_conditions : array-like of shape (n_trajectories, 2n)
         Admissible states (q, v), A(q) v = 0, from which the true training
         trajectories start (:meth:`admissible_state` builds them).
-    dt : float
-        Time step of the sampled trajectories.
-    train_horizon : float
-        Length of each training trajectory.
-    n_train : int
-        Number of training states, drawn without replacement from all sampled
-        states of all training trajectories.
+    test_initial_condition : array-like of shape (2n,)
+        Admissible start of the test trajectory.
+    dt, train_horizon, n_train, noise, test_horizon
+        The data protocol's settings, those of :class:`~sknhgp.systems._base._System`
+        (the noise is on y = q'').
     state_noise : float
         Std of the Gaussian perturbation of the coordinates ``perturbed`` of
         q of every training state.
@@ -79,12 +77,6 @@ class SecondOrderSystem(_System):
         Std of the Gaussian perturbation of the velocity's coordinates nu in
         the basis B(q) of ker A(q): the training velocity is
         v = B(q) (nu + noise) at the perturbed q, admissible by construction.
-    noise : float
-        Std of the ambient observation noise on y = q''.
-    test_initial_condition : array-like of shape (2n,)
-        Admissible start of the test trajectory.
-    test_horizon : float
-        Length of the test trajectory.
 
     Examples
     --------

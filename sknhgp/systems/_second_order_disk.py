@@ -25,13 +25,12 @@ _COULOMB_SCALE = 0.2
 class SecondOrderRollingDisk(SecondOrderSystem):
     r"""The vertical rolling disk, driven and steered, at the acceleration level.
 
-    q = (x, y, phi, theta): contact point, heading and rolling angle. Rolling
-    without slipping, x' = R cos(phi) theta', y' = R sin(phi) theta':
+    The configuration q = (x, y, phi, theta) and the rolling constraint
+    A(q) are those of :class:`~sknhgp.systems.VerticalRollingDisk`;
+    differentiated, they give
 
     .. math::
-        A(q) = \begin{bmatrix} 1 & 0 & 0 & -R\cos\varphi \\
-                               0 & 1 & 0 & -R\sin\varphi \end{bmatrix},
-        \quad b(q, v) = R\, \dot\varphi\, \dot\theta
+        b(q, v) = R\, \dot\varphi\, \dot\theta
                \begin{bmatrix} -\sin\varphi \\ \cos\varphi \end{bmatrix},
 
     so that :math:`\ddot x = R (\cos\varphi\, \ddot\theta - \sin\varphi\,
@@ -80,14 +79,11 @@ class SecondOrderRollingDisk(SecondOrderSystem):
     gain : float, default=1.0
         Feedback gain k of both torques.
     **protocol
-        Keyword only; the defaults start three training trajectories and the
-        test trajectory (0, 0, 0, 0) not rolling (theta' = 0, admissible for
-        any R) and sample them for 20 s at dt = 0.05; ``n_train=120``,
-        ``state_noise=velocity_noise=0.05``, ``noise=0.03``.
-        ``initial_conditions``, ``dt``, ``train_horizon``, ``n_train``,
-        ``state_noise``, ``velocity_noise``, ``noise``,
-        ``test_initial_condition``, ``test_horizon``: see
-        :class:`SecondOrderSystem`.
+        Keyword only, the settings of :class:`SecondOrderSystem`. The defaults
+        start three training trajectories and the test trajectory (0, 0, 0, 0)
+        not rolling (theta' = 0, admissible for any R) and sample them for 20 s
+        at dt = 0.05; ``n_train=120``, ``state_noise=velocity_noise=0.05``,
+        ``noise=0.03``.
 
     Examples
     --------

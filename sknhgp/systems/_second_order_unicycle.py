@@ -59,14 +59,10 @@ class SecondOrderUnicycle(SecondOrderSystem):
     gain : float, default=1.0
         Feedback gain k of both inputs.
     **protocol
-        Keyword only; the defaults start three training trajectories and the
-        test trajectory (0, 0, 0.7) with zero speed (admissible for any skew)
-        and sample them for 20 s at dt = 0.05; ``n_train=120``,
-        ``state_noise=velocity_noise=0.05``, ``noise=0.03``.
-        ``initial_conditions``, ``dt``, ``train_horizon``, ``n_train``,
-        ``state_noise``, ``velocity_noise``, ``noise``,
-        ``test_initial_condition``, ``test_horizon``: see
-        :class:`SecondOrderSystem`.
+        Keyword only, the settings of :class:`SecondOrderSystem`, sampled as
+        :class:`SecondOrderRollingDisk`'s by default; three training
+        trajectories and the test trajectory (0, 0, 0.7) start with zero speed
+        (admissible for any skew).
 
     Examples
     --------

@@ -10,7 +10,7 @@ from sklearn.utils import check_random_state
 from .._core._typing import Array, ArrayLike, RandomState
 from .._rollout import rollout
 from ._base import _System, smooth_commands
-from ._planar import KinematicCar, _drive_and_turn, _no_side_slip
+from ._planar import UNICYCLE_STARTS, KinematicCar, _drive_and_turn, _no_side_slip
 from ._settings import check_protocol, missing, non_negative, positive, vector
 
 
@@ -230,7 +230,7 @@ class CommandedUnicycle(CommandedSystem):
         gains=(0.8, 1.3),
         epsilon=0.1,
         *,
-        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        initial_conditions=UNICYCLE_STARTS,
         dt=0.05,
         train_horizon=10.0,
         n_train=120,

@@ -23,6 +23,10 @@ from ._settings import check_protocol, missing
 
 _TEST_TRAJECTORY = "_test_trajectory"  # the attribute that keeps it
 
+# The paper's starts (x, y, phi, theta) of the disk's three training trajectories; the
+# test trajectory starts at the first. The simulated disk takes them too.
+PAPER_DISK_STARTS = ((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5))
+
 
 def _state_key(system, kept):
     """The class and pickled attributes of ``system`` (but ``kept``), which
@@ -232,14 +236,14 @@ class VerticalRollingDisk(NonholonomicSystem):
         omega=0.35,
         epsilon=0.18,
         *,
-        initial_conditions=((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5)),
+        initial_conditions=PAPER_DISK_STARTS,
         dt=0.05,
         train_horizon=10.0,
         n_train=120,
         state_noise=0.05,
         noise=0.03,
         observe_at_perturbed=True,
-        test_initial_condition=(0, 0, 0.2, 0.1),
+        test_initial_condition=PAPER_DISK_STARTS[0],
         test_horizon=25.0,
     ):
         self._store(locals())

@@ -25,7 +25,7 @@ from sklearn.utils import check_random_state
 
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import Trajectory, _System
-from ._first_order import VerticalRollingDisk
+from ._first_order import PAPER_DISK_STARTS, VerticalRollingDisk
 
 # one floor for both: sliding friction mu, MuJoCo's default torsional and rolling terms
 _FLOOR = '<geom name="floor" type="plane" size="0 0 1" friction="{friction} 0.005 0.0001"/>'
@@ -85,22 +85,8 @@ class _Simulated(_System):
     a field, so they give their own ``training_data`` and ``test_trajectory``.
     """
 
-    friction: float
+    friction: float  # with the shared settings, stored by each system's __init__
     timestep: float
-
-    def __init__(
-        self,
-        friction,
-        timestep,
-        initial_conditions,
-        dt,
-        train_horizon,
-        n_train,
-        noise,
-        test_initial_condition,
-        test_horizon,
-    ):
-        self._store(locals())
 
     def model(self):
         """The compiled ``mujoco.MjModel`` of this system."""
@@ -189,12 +175,12 @@ class PhysicsRollingDisk(_Simulated):
         friction=1.0,
         timestep=0.002,
         *,
-        initial_conditions=((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5)),
+        initial_conditions=PAPER_DISK_STARTS,
         dt=0.05,
         train_horizon=10.0,
         n_train=120,
         noise=0.03,
-        test_initial_condition=(0, 0, 0.2, 0.1),
+        test_initial_condition=PAPER_DISK_STARTS[0],
         test_horizon=25.0,
     ):
         self._store(locals())

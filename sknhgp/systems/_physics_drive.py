@@ -10,7 +10,7 @@ from sklearn.utils import check_random_state
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import TEST_SEED, Trajectory, smooth_commands
 from ._physics import _mjcf, _Simulated
-from ._planar import _drive_and_turn, _no_side_slip
+from ._planar import UNICYCLE_STARTS, _drive_and_turn, _no_side_slip
 
 
 class PhysicsDifferentialDrive(_Simulated):
@@ -83,7 +83,7 @@ class PhysicsDifferentialDrive(_Simulated):
         friction=1.0,
         timestep=0.002,
         *,
-        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        initial_conditions=UNICYCLE_STARTS,
         dt=0.05,
         train_horizon=10.0,
         n_train=150,

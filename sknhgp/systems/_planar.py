@@ -10,6 +10,10 @@ import numpy as np
 from ._first_order import NonholonomicSystem
 from ._settings import positive
 
+# The starts (x, y, phi) of the three training trajectories of the planar, commanded and
+# simulated unicycle-like robots.
+UNICYCLE_STARTS = ((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5))
+
 
 def _columns(*columns):
     """Stack per-sample columns (each (N, n)) into B of shape (N, n, m)."""
@@ -62,7 +66,7 @@ class _PlanarRobot(_Planar):
         self,
         epsilon=0.2,
         *,
-        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        initial_conditions=UNICYCLE_STARTS,
         test_initial_condition=(0, 0, 0.7),
         **protocol,
     ):

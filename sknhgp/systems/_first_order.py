@@ -170,7 +170,16 @@ class NonholonomicSystem(_System):
         return perturbed, y
 
 
-class VerticalRollingDisk(NonholonomicSystem):
+class _DiskLayout:
+    """The rolling disk's q = (x, y, phi, theta), its angles phi and theta the
+    perturbed coordinates: the first- and second-order disks share it."""
+
+    coordinates: tuple[str, ...] = ("x", "y", "phi", "theta")
+    angles: tuple[int, ...] = (2, 3)
+    perturbed: tuple[int, ...] = (2, 3)
+
+
+class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):
     r"""The vertical rolling disk of section V of the paper.
 
     q = (x, y, phi, theta): contact point, heading and rolling angle. Rolling
@@ -224,10 +233,6 @@ class VerticalRollingDisk(NonholonomicSystem):
     >>> bool(np.allclose(np.einsum("ikn,in->ik", disk.constraint(X), disk.true_field(X)), 0))
     True
     """
-
-    coordinates = ("x", "y", "phi", "theta")
-    angles = (2, 3)
-    perturbed = (2, 3)
 
     def __init__(
         self,

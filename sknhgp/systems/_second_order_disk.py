@@ -9,6 +9,7 @@ import numpy as np
 
 from .._rollout import rollout_second_order
 from ._base import smooth_commands
+from ._first_order import _DiskLayout
 from ._learnable import (
     RollingDiskConstraint,
     RollingDiskMassMatrix,
@@ -22,7 +23,7 @@ from ._settings import check_protocol, vector
 _COULOMB_SCALE = 0.2
 
 
-class SecondOrderRollingDisk(SecondOrderSystem):
+class SecondOrderRollingDisk(_DiskLayout, SecondOrderSystem):
     r"""The vertical rolling disk, driven and steered, at the acceleration level.
 
     The configuration q = (x, y, phi, theta) and the rolling constraint
@@ -103,10 +104,6 @@ class SecondOrderRollingDisk(SecondOrderSystem):
     ``disk.parametric_constraint()`` and ``disk.parametric_metric()`` to learn
     R and I / m.
     """
-
-    coordinates = ("x", "y", "phi", "theta")
-    angles = (2, 3)
-    perturbed = (2, 3)
 
     def __init__(
         self,

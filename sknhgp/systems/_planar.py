@@ -33,24 +33,26 @@ def _drive_and_turn(phi):
     )
 
 
+# The planar examples' protocol defaults but their starts (which each example gives).
+_PLANAR_PROTOCOL = {
+    "dt": 0.05,
+    "train_horizon": 20.0,
+    "n_train": 120,
+    "state_noise": 0.05,
+    "noise": 0.03,
+    "observe_at_perturbed": True,
+    "test_horizon": 20.0,
+}
+
+
 class _Planar(NonholonomicSystem):
     """Shared defaults of the planar examples: three starts, a 20 s test."""
 
     def __init__(self, initial_conditions, test_initial_condition, **protocol):
-        defaults = dict(
-            dt=0.05,
-            train_horizon=20.0,
-            n_train=120,
-            state_noise=0.05,
-            noise=0.03,
-            observe_at_perturbed=True,
-            test_horizon=20.0,
-        )
-        defaults.update(protocol)
         super().__init__(
             initial_conditions=initial_conditions,
             test_initial_condition=test_initial_condition,
-            **defaults,
+            **{**_PLANAR_PROTOCOL, **protocol},
         )
 
 

@@ -10,7 +10,7 @@ from sklearn.utils import check_random_state
 from .._core._typing import Array, ArrayLike, RandomState
 from .._rollout import rollout
 from ._base import _System, smooth_commands
-from ._planar import KinematicCar, _drive_and_turn, _no_side_slip
+from ._planar import UNICYCLE_STARTS, KinematicCar, _drive_and_turn, _no_side_slip
 from ._settings import check_protocol, missing, non_negative, positive, vector
 
 
@@ -40,14 +40,9 @@ class CommandedSystem(_System):
         Gains of the actuators, one per input.
     epsilon : float
         Size of the drift.
-    initial_conditions : array-like of shape (n_trajectories, n)
-        Starts of the training trajectories.
-    dt, train_horizon, n_train, noise
-        Time step, length of each training trajectory, number of training
-        samples (drawn without replacement from all sampled states), std of
-        the observation noise on q'.
-    test_initial_condition, test_horizon
-        Start and length of the test trajectory.
+    initial_conditions, dt, train_horizon, n_train, noise, test_initial_condition, test_horizon
+        The data protocol's settings, those of :class:`~sknhgp.systems._base._System`
+        (the noise is on q').
 
     Examples
     --------
@@ -235,7 +230,7 @@ class CommandedUnicycle(CommandedSystem):
         gains=(0.8, 1.3),
         epsilon=0.1,
         *,
-        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        initial_conditions=UNICYCLE_STARTS,
         dt=0.05,
         train_horizon=10.0,
         n_train=120,

@@ -23,6 +23,10 @@ from ._settings import check_protocol, missing
 
 _TEST_TRAJECTORY = "_test_trajectory"  # the attribute that keeps it
 
+# The paper's starts (x, y, phi, theta) of the disk's three training trajectories; the
+# test trajectory starts at the first. The simulated disk takes them too.
+PAPER_DISK_STARTS = ((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5))
+
 
 def _state_key(system, kept):
     """The class and pickled attributes of ``system`` (but ``kept``), which
@@ -40,26 +44,15 @@ class NonholonomicSystem(_System):
 
     Parameters
     ----------
-    initial_conditions : array-like of shape (n_trajectories, n)
-        Starts of the true trajectories along which training states are sampled.
-    dt : float
-        Time step of the sampled trajectories.
-    train_horizon : float
-        Length of each training trajectory.
-    n_train : int
-        Number of training states, drawn without replacement from all sampled
-        states of all training trajectories.
+    initial_conditions, dt, train_horizon, n_train, noise, test_initial_condition, test_horizon
+        The data protocol's settings, those of :class:`~sknhgp.systems._base._System`:
+        the training states are sampled along the true trajectories from
+        ``initial_conditions``.
     state_noise : float
         Std of the Gaussian perturbation added to the perturbed coordinates
         (``perturbed``) of every training state.
-    noise : float
-        Std of the ambient observation noise on y.
     observe_at_perturbed : bool
         y is f*(q) at the perturbed state (True) or at the sampled one.
-    test_initial_condition : array-like of shape (n,)
-        Start of the test trajectory.
-    test_horizon : float
-        Length of the test trajectory.
 
     Examples
     --------
@@ -177,7 +170,16 @@ class NonholonomicSystem(_System):
         return perturbed, y
 
 
-class VerticalRollingDisk(NonholonomicSystem):
+class _DiskLayout:
+    """The rolling disk's q = (x, y, phi, theta), its angles phi and theta the
+    perturbed coordinates: the first- and second-order disks share it."""
+
+    coordinates: tuple[str, ...] = ("x", "y", "phi", "theta")
+    angles: tuple[int, ...] = (2, 3)
+    perturbed: tuple[int, ...] = (2, 3)
+
+
+class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):
     r"""The vertical rolling disk of section V of the paper.
 
     q = (x, y, phi, theta): contact point, heading and rolling angle. Rolling
@@ -232,10 +234,6 @@ class VerticalRollingDisk(NonholonomicSystem):
     True
     """
 
-    coordinates = ("x", "y", "phi", "theta")
-    angles = (2, 3)
-    perturbed = (2, 3)
-
     def __init__(
         self,
         radius=1.0,
@@ -243,14 +241,14 @@ class VerticalRollingDisk(NonholonomicSystem):
         omega=0.35,
         epsilon=0.18,
         *,
-        initial_conditions=((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5)),
+        initial_conditions=PAPER_DISK_STARTS,
         dt=0.05,
         train_horizon=10.0,
         n_train=120,
         state_noise=0.05,
         noise=0.03,
         observe_at_perturbed=True,
-        test_initial_condition=(0, 0, 0.2, 0.1),
+        test_initial_condition=PAPER_DISK_STARTS[0],
         test_horizon=25.0,
     ):
         self._store(locals())

@@ -25,7 +25,7 @@ from sklearn.utils import check_random_state
 
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import Trajectory, _System
-from ._first_order import VerticalRollingDisk
+from ._first_order import PAPER_DISK_STARTS, VerticalRollingDisk
 
 # one floor for both: sliding friction mu, MuJoCo's default torsional and rolling terms
 _FLOOR = '<geom name="floor" type="plane" size="0 0 1" friction="{friction} 0.005 0.0001"/>'
@@ -41,6 +41,31 @@ def _mujoco():
             "pip install sknhgp[physics] (or pip install mujoco)"
         ) from error
     return mujoco
+
+
+def _mjcf(model, timestep, friction, body, height, parts, servos):
+    """The MJCF of a ``body`` at ``height`` on the floor, moving on x, y, z slides and
+    a vertical hinge phi, with ``parts`` (its MJCF lines) inside it and velocity
+    servos ``servos``, (name, joint, kv) each."""
+    actuators = "\n".join(
+        f'    <velocity name="{n}" joint="{j}" kv="{kv}"/>' for n, j, kv in servos
+    )
+    return f"""<mujoco model="{model}">
+  <option timestep="{timestep}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <worldbody>
+    {_FLOOR.format(friction=friction)}
+    <body name="{body}" pos="0 0 {height}">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="y" type="slide" axis="0 1 0"/>
+      <joint name="z" type="slide" axis="0 0 1"/>
+      <joint name="phi" type="hinge" axis="0 0 1"/>
+{parts}
+    </body>
+  </worldbody>
+  <actuator>
+{actuators}
+  </actuator>
+</mujoco>"""
 
 
 def _steps_per_sample(dt, timestep):
@@ -60,22 +85,8 @@ class _Simulated(_System):
     a field, so they give their own ``training_data`` and ``test_trajectory``.
     """
 
-    friction: float
+    friction: float  # with the shared settings, stored by each system's __init__
     timestep: float
-
-    def __init__(
-        self,
-        friction,
-        timestep,
-        initial_conditions,
-        dt,
-        train_horizon,
-        n_train,
-        noise,
-        test_initial_condition,
-        test_horizon,
-    ):
-        self._store(locals())
 
     def model(self):
         """The compiled ``mujoco.MjModel`` of this system."""
@@ -92,6 +103,14 @@ class _Simulated(_System):
         X = np.atleast_2d(np.asarray(X, dtype=float))
         velocity = np.atleast_2d(np.asarray(velocity, dtype=float))
         return np.linalg.norm(np.einsum("ikn,in->ik", self.constraint(X), velocity), axis=-1)
+
+    def _new_simulation(self, horizon):
+        """(mujoco, model, data) of a fresh simulation, the sample times up to
+        ``horizon`` and the physics steps in one sample period."""
+        mujoco = _mujoco()
+        model = self.model()
+        steps = _steps_per_sample(self.dt, self.timestep)
+        return mujoco, model, mujoco.MjData(model), self.time_grid(horizon), steps
 
     def _sample(self, pool_X, pool_velocity, rng):
         """``n_train`` rows of the pool, drawn without replacement, with noisy velocities."""
@@ -156,12 +175,12 @@ class PhysicsRollingDisk(_Simulated):
         friction=1.0,
         timestep=0.002,
         *,
-        initial_conditions=((0, 0, 0.2, 0.1), (0, 0, -0.6, 0.4), (0, 0, 0.8, -0.5)),
+        initial_conditions=PAPER_DISK_STARTS,
         dt=0.05,
         train_horizon=10.0,
         n_train=120,
         noise=0.03,
-        test_initial_condition=(0, 0, 0.2, 0.1),
+        test_initial_condition=PAPER_DISK_STARTS[0],
         test_horizon=25.0,
     ):
         self._store(locals())
@@ -174,28 +193,14 @@ class PhysicsRollingDisk(_Simulated):
     def xml(self) -> str:
         """The MJCF model."""
         R, kv = self.radius, self.servo_gain
-        return f"""<mujoco model="rolling disk">
-  <option timestep="{self.timestep}" integrator="implicitfast" cone="elliptic" impratio="10"/>
-  <worldbody>
-    {_FLOOR.format(friction=self.friction)}
-    <body name="frame" pos="0 0 {R}">
-      <joint name="x" type="slide" axis="1 0 0"/>
-      <joint name="y" type="slide" axis="0 1 0"/>
-      <joint name="z" type="slide" axis="0 0 1"/>
-      <joint name="phi" type="hinge" axis="0 0 1"/>
-      <inertial pos="0 0 0" mass="0.1" diaginertia="0.01 0.01 0.01"/>
+        parts = f"""      <inertial pos="0 0 0" mass="0.1" diaginertia="0.01 0.01 0.01"/>
       <body name="disk">
         <joint name="theta" type="hinge" axis="0 1 0"/>
         <geom type="cylinder" size="{R} 0.05" euler="90 0 0" mass="1"
               friction="{self.friction} 0.005 0.0001"/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator>
-    <velocity name="roll" joint="theta" kv="{kv}"/>
-    <velocity name="turn" joint="phi" kv="{kv}"/>
-  </actuator>
-</mujoco>"""
+      </body>"""
+        servos = (("roll", "theta", kv), ("turn", "phi", kv))
+        return _mjcf("rolling disk", self.timestep, self.friction, "frame", R, parts, servos)
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) of the rolling disk, shape (n_samples, 2, 4)."""
@@ -225,15 +230,11 @@ class PhysicsRollingDisk(_Simulated):
         velocity : ndarray of shape (n_times, 4)
             Their simulated time derivative q'.
         """
-        mujoco = _mujoco()
-        model = self.model()
-        data = mujoco.MjData(model)
+        mujoco, model, data, t, steps = self._new_simulation(horizon)
         x, y, phi, theta = np.asarray(start, dtype=float)
         data.qpos[:] = (x, y, 0.0, phi, theta)
         f = self.kinematic.true_field([[x, y, phi, theta]])[0]
         data.qvel[:] = (f[0], f[1], 0.0, f[2], f[3])  # rolling at the commanded rates
-        t = self.time_grid(horizon)
-        steps = _steps_per_sample(self.dt, self.timestep)
         q, velocity = np.empty((len(t), 4)), np.empty((len(t), 4))
         for k in range(len(t)):
             q[k], velocity[k] = data.qpos[[0, 1, 3, 4]], data.qvel[[0, 1, 3, 4]]

@@ -10,6 +10,10 @@ import numpy as np
 from ._first_order import NonholonomicSystem
 from ._settings import positive
 
+# The starts (x, y, phi) of the three training trajectories of the planar, commanded and
+# simulated unicycle-like robots.
+UNICYCLE_STARTS = ((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5))
+
 
 def _columns(*columns):
     """Stack per-sample columns (each (N, n)) into B of shape (N, n, m)."""
@@ -29,24 +33,26 @@ def _drive_and_turn(phi):
     )
 
 
+# The planar examples' protocol defaults but their starts (which each example gives).
+_PLANAR_PROTOCOL = {
+    "dt": 0.05,
+    "train_horizon": 20.0,
+    "n_train": 120,
+    "state_noise": 0.05,
+    "noise": 0.03,
+    "observe_at_perturbed": True,
+    "test_horizon": 20.0,
+}
+
+
 class _Planar(NonholonomicSystem):
     """Shared defaults of the planar examples: three starts, a 20 s test."""
 
     def __init__(self, initial_conditions, test_initial_condition, **protocol):
-        defaults = dict(
-            dt=0.05,
-            train_horizon=20.0,
-            n_train=120,
-            state_noise=0.05,
-            noise=0.03,
-            observe_at_perturbed=True,
-            test_horizon=20.0,
-        )
-        defaults.update(protocol)
         super().__init__(
             initial_conditions=initial_conditions,
             test_initial_condition=test_initial_condition,
-            **defaults,
+            **{**_PLANAR_PROTOCOL, **protocol},
         )
 
 
@@ -62,7 +68,7 @@ class _PlanarRobot(_Planar):
         self,
         epsilon=0.2,
         *,
-        initial_conditions=((0, 0, 0), (0.5, -0.5, 1.5), (-0.5, 0.5, -1.5)),
+        initial_conditions=UNICYCLE_STARTS,
         test_initial_condition=(0, 0, 0.7),
         **protocol,
     ):

@@ -94,8 +94,8 @@ class _System:
 
     Every system takes these settings (its data protocol), with those of its
     family and its own, in an explicit ``__init__`` signature, and stores each
-    of them as given under its name (:meth:`_store`); they are checked where
-    they are used.
+    of them as given under its name (``_core._parameters.store_parameters``);
+    they are checked where they are used.
 
     Parameters
     ----------
@@ -127,17 +127,6 @@ class _System:
     noise: float
     test_initial_condition: ArrayLike
     test_horizon: float
-
-    def _store(self, arguments: dict) -> None:
-        """Store the arguments of ``__init__`` (its ``locals()``) under their names, as given.
-
-        It is the whole body of every system's ``__init__``: the explicit
-        signature names the settings, this keeps them (as an estimator keeps
-        its parameters).
-        """
-        for name, value in arguments.items():
-            if name not in ("self", "__class__"):
-                setattr(self, name, value)
 
     @property
     def n_coordinates(self) -> int:

@@ -7,6 +7,7 @@ car, driven by smooth random commands (:func:`~._base.smooth_commands`).
 import numpy as np
 from sklearn.utils import check_random_state
 
+from .._core._parameters import store_parameters
 from .._core._typing import Array, ArrayLike, RandomState
 from .._rollout import rollout
 from ._base import _System, smooth_commands
@@ -86,7 +87,7 @@ class CommandedSystem(_System):
         test_initial_condition,
         test_horizon,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) of shape (n_samples, k, n), from the state columns of X."""
@@ -238,7 +239,7 @@ class CommandedUnicycle(CommandedSystem):
         test_initial_condition=(0, 0, 0.3),
         test_horizon=10.0,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) = [sin phi, -cos phi, 0] of shape (n_samples, 1, 3), from the state columns."""
@@ -316,7 +317,7 @@ class CommandedCar(CommandedSystem):
         test_initial_condition=(0, 0, 0.3, 0),
         test_horizon=10.0,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     def _car(self):
         return KinematicCar(length=positive(self.length, "length"))

@@ -16,6 +16,7 @@ import pickle
 
 import numpy as np
 
+from .._core._parameters import store_parameters
 from .._core._typing import Array, ArrayLike
 from .._rollout import rollout
 from ._base import Trajectory, _System
@@ -95,7 +96,7 @@ class NonholonomicSystem(_System):
         test_initial_condition,
         test_horizon,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     # -- to be provided by each system
     def constraint(self, X: Array) -> Array:
@@ -251,7 +252,7 @@ class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):
         test_initial_condition=PAPER_DISK_STARTS[0],
         test_horizon=25.0,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     def constraint(self, X):
         phi = X[:, 2]

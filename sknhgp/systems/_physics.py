@@ -23,6 +23,7 @@ import math
 import numpy as np
 from sklearn.utils import check_random_state
 
+from .._core._parameters import store_parameters
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import Trajectory, _System
 from ._first_order import PAPER_DISK_STARTS, VerticalRollingDisk
@@ -183,7 +184,7 @@ class PhysicsRollingDisk(_Simulated):
         test_initial_condition=PAPER_DISK_STARTS[0],
         test_horizon=25.0,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     @property
     def kinematic(self):

@@ -7,6 +7,7 @@ Commanded by its wheel rates, as a robot is, with the interface of
 import numpy as np
 from sklearn.utils import check_random_state
 
+from .._core._parameters import store_parameters
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import TEST_SEED, Trajectory, smooth_commands
 from ._physics import _mjcf, _Simulated
@@ -92,7 +93,7 @@ class PhysicsDifferentialDrive(_Simulated):
         test_horizon=10.0,
         previous_command=False,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     def xml(self) -> str:
         """The MJCF model."""

@@ -23,6 +23,7 @@ holds the base :class:`SecondOrderSystem`; the systems are
 
 import numpy as np
 
+from .._core._parameters import store_parameters
 from .._rollout import rollout_second_order
 from ._base import _System
 from ._settings import check_protocol, missing
@@ -125,7 +126,7 @@ class SecondOrderSystem(_System):
         test_initial_condition,
         test_horizon,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     # -- to be provided by each system
     def constraint(self, X):

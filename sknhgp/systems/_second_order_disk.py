@@ -7,6 +7,7 @@ the same disk driven by commanded torques, X = [q, v, u].
 
 import numpy as np
 
+from .._core._parameters import store_parameters
 from .._rollout import rollout_second_order
 from ._base import smooth_commands
 from ._first_order import _DiskLayout
@@ -132,7 +133,7 @@ class SecondOrderRollingDisk(_DiskLayout, SecondOrderSystem):
         test_initial_condition=(0, 0, 0, 0, 0, 0, 0.35, 0),
         test_horizon=20.0,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     def constraint(self, X):
         return _rolling_disk_constraint(X, self.radius)

@@ -2,6 +2,7 @@ r"""The second-order unicycle (knife edge), possibly skewed: :class:`SecondOrder
 
 import numpy as np
 
+from .._core._parameters import store_parameters
 from ._learnable import (
     UnicycleConstraint,
     UnicycleMassMatrix,
@@ -106,7 +107,7 @@ class SecondOrderUnicycle(SecondOrderSystem):
         test_initial_condition=(0, 0, 0.7, 0, 0, 0.5),
         test_horizon=20.0,
     ):
-        self._store(locals())
+        store_parameters(self, locals())
 
     def constraint(self, X):
         return _unicycle_constraint(X, self.skew)

@@ -34,7 +34,7 @@ from sklearn.gaussian_process.kernels import RBF
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor
-from sknhgp._geometry._frames import DistributionBasis
+from sknhgp._geometry._frames import Frames
 
 
 def rolling_disk_constraint(X):
@@ -90,7 +90,7 @@ def main():
     X, Y = data(N)
     kernel = C(0.8) * RBF([3.0, 3.0, 2.0, 2.0])
 
-    basis = DistributionBasis.from_constraint(rolling_disk_constraint(X))
+    basis = Frames.from_constraint(rolling_disk_constraint(X))
     reduced = basis.gram(kernel(X))
     reduced[np.diag_indices_from(reduced)] += noise
 

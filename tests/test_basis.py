@@ -6,7 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from _reference import constant_constraint, constraint_fields, nh_gram, projectors
-from sknhgp._geometry._frames import DistributionBasis
+from sknhgp._geometry._frames import Frames
 
 
 @st.composite
@@ -18,7 +18,7 @@ def constraint_matrices(draw):
 
 @given(constraint_matrices())
 def test_frames_are_orthonormal_bases_of_the_kernel_of_A(A):
-    basis = DistributionBasis.from_constraint(A)
+    basis = Frames.from_constraint(A)
     n = A.shape[2]
     P_ref = projectors(A)
     for i in range(A.shape[0]):
@@ -31,7 +31,7 @@ def test_frames_are_orthonormal_bases_of_the_kernel_of_A(A):
 
 @given(constraint_matrices())
 def test_rotation_splits_vectors_exactly(A):
-    basis = DistributionBasis.from_constraint(A)
+    basis = Frames.from_constraint(A)
     Y = np.random.default_rng(0).normal(size=(A.shape[0], A.shape[2]))
     P = projectors(A)
     projected = np.einsum("iab,ib->ia", P, Y)
@@ -46,7 +46,7 @@ def test_rotation_splits_vectors_exactly(A):
 
 @given(constraint_matrices())
 def test_reduced_gram_is_the_nh_gram_in_adapted_coordinates(A):
-    basis = DistributionBasis.from_constraint(A)
+    basis = Frames.from_constraint(A)
     rng = np.random.default_rng(2)
     Z = rng.normal(size=(A.shape[0], 2))
     K = np.exp(-0.5 * np.sum((Z[:, None] - Z[None]) ** 2, axis=-1))
@@ -67,7 +67,7 @@ def test_reduced_gram_is_the_nh_gram_in_adapted_coordinates(A):
 
 @given(constraint_matrices())
 def test_lift_energy_is_the_squared_norm_of_the_lift(A):
-    basis = DistributionBasis.from_constraint(A)
+    basis = Frames.from_constraint(A)
     H = np.random.default_rng(1).normal(size=(basis.n_reduced, 5))
     lifted = np.einsum("iak,ial->ikl", basis.rotation, _padded(basis, H))  # U_i h_i, by hand
     np.testing.assert_allclose(basis.lift_energy(H), np.sum(lifted**2, axis=2), atol=1e-12)
@@ -81,24 +81,24 @@ def _padded(basis, H):
 
 def test_constant_constraint_is_detected_as_shared():
     X = np.zeros((5, 3))
-    basis = DistributionBasis.from_constraint(constant_constraint(X))
+    basis = Frames.from_constraint(constant_constraint(X))
     assert basis.shared and basis.uniform_dim == 2
     varying = constant_constraint(X)
     varying[0, 1, 2] = 2.0
-    assert not DistributionBasis.from_constraint(varying).shared
+    assert not Frames.from_constraint(varying).shared
 
 
 def test_rank_tolerance_drops_rounding_level_rows():
     A = np.array([[[1.0, 0.0, 0.0], [1.0, 1e-17, 0.0]]])
-    assert DistributionBasis.from_constraint(A).rank[0] == 1
+    assert Frames.from_constraint(A).rank[0] == 1
     A = np.array([[[1.0, 0.0, 0.0], [1.0, 1e-6, 0.0]]])
-    assert DistributionBasis.from_constraint(A).rank[0] == 2
+    assert Frames.from_constraint(A).rank[0] == 2
 
 
 @pytest.mark.parametrize("k", [0, 3])
 def test_no_and_full_rank_constraints(k):
     A = np.zeros((4, k, 3)) if k == 0 else np.tile(np.eye(3), (4, 1, 1))
-    basis = DistributionBasis.from_constraint(A)
+    basis = Frames.from_constraint(A)
     assert basis.n_reduced == 4 * (3 - k)
 
 
@@ -109,7 +109,7 @@ def test_contract_over_several_panels_is_the_formula():
     rng = np.random.default_rng(0)
     phi = rng.uniform(-3, 3, 300)  # 300 points: three panels of 128
     A = np.stack([np.sin(phi), -np.cos(phi), 0 * phi], 1)[:, None, :]
-    basis = DistributionBasis.from_constraint(A)
+    basis = Frames.from_constraint(A)
     m = basis.uniform_dim
     W = rng.normal(size=(300 * m, 300 * m))
     W = W + W.T
@@ -128,11 +128,9 @@ def test_the_frames_of_one_point_are_its_frames_among_others():
     root = rng.normal(size=(6, 4, 4))
     M = root @ root.transpose(0, 2, 1) + 4 * np.eye(4)
     for args in ((A,), (A, b), (A, b, M), (A, None, M)):
-        batch = DistributionBasis.from_constraint(*args)
+        batch = Frames.from_constraint(*args)
         for i in range(len(A)):
-            one = DistributionBasis.from_constraint(
-                *(a if a is None else a[i : i + 1] for a in args)
-            )
+            one = Frames.from_constraint(*(a if a is None else a[i : i + 1] for a in args))
             assert one.shared
             for name in ("rotation", "rank", "particular", "coupling_frames"):
                 np.testing.assert_array_equal(getattr(one, name), getattr(batch, name)[i : i + 1])

@@ -187,9 +187,9 @@ def test_recovers_an_inertia_ratio_from_noise_free_data():
     truth = InertiaRatio(ratio=3.0)
     X = rng.normal(size=(150, 2))
     free = np.stack([np.sin(X[:, 0]), np.cos(X[:, 1]), X[:, 0] * X[:, 1], np.sin(X.sum(1))], 1)
-    from sknhgp._geometry._frames import DistributionBasis
+    from sknhgp._geometry._frames import Frames
 
-    basis = DistributionBasis.from_constraint(*constraint(X), truth(X))
+    basis = Frames.from_constraint(*constraint(X), truth(X))
     y = basis.particular + basis.project(free) + 1e-5 * rng.normal(size=free.shape)
     kernel = C(1.0) * RBF([1.0, 1.0], (1e-2, 1e3)) + WhiteKernel(1e-6, (1e-12, 1))
     gp = NonholonomicGPRegressor(

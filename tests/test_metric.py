@@ -21,7 +21,7 @@ from _reference import (
     sample_major,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
-from sknhgp._geometry._frames import DistributionBasis
+from sknhgp._geometry._frames import Frames
 
 
 @st.composite
@@ -48,7 +48,7 @@ def metric_problems(draw, affine=False):
 def test_projector_is_m_orthogonal_idempotent_and_annihilated_by_A(problem):
     constraint, metric, X, _, _ = problem
     (A, b), M = constraint(X), metric(X)
-    basis = DistributionBasis.from_constraint(A, b, M)
+    basis = Frames.from_constraint(A, b, M)
     P = basis.projector()
     scale = 1 + np.abs(P).max()
     np.testing.assert_allclose(P @ P, P, atol=1e-10 * scale**2)  # idempotent
@@ -71,7 +71,7 @@ def test_projector_minimises_the_kinetic_metric():
     A = rng.normal(size=(1, 2, 5))
     M = MetricField(1, 1, 5)(np.zeros((1, 1)))
     y = rng.normal(size=5)
-    P = DistributionBasis.from_constraint(A, None, M).projector()[0]
+    P = Frames.from_constraint(A, None, M).projector()[0]
     U = np.linalg.svd(A[0])[2][2:].T  # basis of ker A
     best = U @ np.linalg.solve(U.T @ M[0] @ U, U.T @ M[0] @ y)  # argmin ||U c - y||_M
     np.testing.assert_allclose(P @ y, best, atol=1e-12)
@@ -204,7 +204,7 @@ def test_constant_metric_and_constraint():
     gp = NonholonomicGPRegressor(
         signal, constraint=constant_constraint, metric=metric, alpha=0.1, optimizer=None
     ).fit(X, Y)
-    basis = gp._model.training.basis
+    basis = gp._model.training.frames
     assert basis.shared and not basis.kronecker
     mean_ref, cov_ref, lml_ref = naive_posterior(
         signal, constant_constraint, X, Y, X_test, 0.1, metric=metric

@@ -18,7 +18,7 @@ from _reference import (
     violation,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
-from sknhgp._geometry._frames import DistributionBasis
+from sknhgp._geometry._frames import Frames
 from sknhgp._gp._sparse._bound import sparse_bound
 from sknhgp._gp._sparse._rows import InMemoryRows, _pair_weights
 from sknhgp.kernels import ActiveDims
@@ -114,7 +114,7 @@ def test_pair_functions_span_the_projector_entries():
     disk = VerticalRollingDisk()
     X = np.random.default_rng(0).uniform(-3, 3, (200, 4))
     for A, n_functions in ((disk.constraint(X), 5), (CONSTRAINTS["varying rank"](X[:, :2]), 10)):
-        basis = DistributionBasis.from_constraint(A)
+        basis = Frames.from_constraint(A)
         first, second, mix, functions = _pair_weights(basis)
         entries = basis.coupling_gram()[:, first, second].T
         assert functions.shape == (n_functions, len(X))

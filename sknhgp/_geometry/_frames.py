@@ -66,7 +66,7 @@ def pseudo_inverse(A):
     return np.einsum("ikn,ik,ijk->inj", vt, inverse_singular_values(s, A.shape[1:]), u)
 
 
-class DistributionBasis:
+class Frames:
     """Orthonormal bases of D_q at a set of points, in sample-major order.
 
     Parameters
@@ -178,7 +178,7 @@ class DistributionBasis:
         coordinates C L g of a field P L g (see :mod:`._output`); ``self`` for None (L = I)."""
         if L is None:
             return self
-        mixed = DistributionBasis(
+        mixed = Frames(
             self.rotation, self.rank, self.shared, self.particular, self.coupling_frames @ L
         )
         mixed.unmixed = self
@@ -343,12 +343,12 @@ class DistributionBasis:
         return total
 
 
-def concatenate_bases(first, second):
+def concatenate_frames(first, second):
     """The frames of the points of ``first`` followed by those of ``second``."""
     coupling = None
     if first.weighted or second.weighted:
         coupling = np.concatenate([first.coupling_frames, second.coupling_frames])
-    return DistributionBasis(
+    return Frames(
         *(
             np.concatenate([a, b])
             for a, b in ((first.rotation, second.rotation), (first.rank, second.rank))
@@ -374,7 +374,7 @@ def _coupling(rotation, rank, M):
     return np.linalg.solve(block, rotated * inside[:, :, None]) @ rotation
 
 
-def frames(X, n_outputs, constraint, metric):
+def frames_at(X, n_outputs, constraint, metric):
     """The frames of D_q at the rows of X for ``constraint`` and ``metric``, and
     the values (A, b, M) they were built from (Nones without a constraint).
 
@@ -382,7 +382,7 @@ def frames(X, n_outputs, constraint, metric):
     must be given (D_q = R^n).
     """
     if constraint is None:
-        return DistributionBasis.unconstrained(X.shape[0], n_outputs), (None, None, None)
+        return Frames.unconstrained(X.shape[0], n_outputs), (None, None, None)
     A, b = evaluate_constraint(constraint, X, n_outputs)
     M = None if metric is None else evaluate_metric(metric, X, A.shape[2])
-    return DistributionBasis.from_constraint(A, b, M), (A, b, M)
+    return Frames.from_constraint(A, b, M), (A, b, M)

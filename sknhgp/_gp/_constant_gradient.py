@@ -68,13 +68,13 @@ def _checked(value, expected, what):
     return value
 
 
-def geometry_derivatives(constants, constraint, metric, X, A, b, M, basis):
+def geometry_derivatives(constants, constraint, metric, X, A, b, M, frames):
     """(dP_i, df_p,i) for every learned constant: arrays (N, n, n) and (N, n)."""
     n_points, _, n = A.shape
     eye = np.eye(n)
     A_pinv = pseudo_inverse(A)
     P_E = eye - A_pinv @ A
-    P = basis.projector()
+    P = frames.projector()
     P_Minv = P if M is None else P @ np.linalg.inv(M)
     Q = eye - P
     derivatives = []
@@ -115,12 +115,12 @@ def geometry_derivatives(constants, constraint, metric, X, A, b, M, basis):
     return derivatives
 
 
-def constant_gradient(basis, K, alpha, G_inverse, residual, mean, noise, derivatives):
+def constant_gradient(frames, K, alpha, G_inverse, residual, mean, noise, derivatives):
     """d log marginal likelihood / d constant for each (dP, df) in ``derivatives``.
 
     Parameters
     ----------
-    basis : DistributionBasis
+    frames : Frames
         Frames (and coupling) at the training points.
     K : ndarray of shape (N, N)
         Signal kernel matrix.
@@ -137,21 +137,21 @@ def constant_gradient(basis, K, alpha, G_inverse, residual, mean, noise, derivat
     derivatives : list of (dP, df)
         From :func:`geometry_derivatives`, in the units of ``residual``.
     """
-    lifted = basis.lift(alpha)
-    off = residual - basis.lift(basis.reduce(residual))  # (I - U U^T) r
+    lifted = frames.lift(alpha)
+    off = residual - frames.lift(frames.reduce(residual))  # (I - U U^T) r
     # s_i = 0 only where D_q = R^n, and there the off-distribution part is zero
     a = lifted + np.divide(off, noise[:, None], out=np.zeros_like(off), where=noise[:, None] > 0)
-    g = K @ basis.pullback(alpha) + mean
+    g = K @ frames.pullback(alpha) + mean
     # h_c = sum_j k(q_i(c), q_j) C_j^T (G^-1)_jc, in blocks of columns c
-    h = np.empty((basis.n_outputs, basis.n_reduced))
-    width = max(1, _BLOCK_BYTES // (8 * basis.n_points * basis.n_outputs))
-    for cols in gen_batches(basis.n_reduced, width):
-        pulled = basis.pullback(G_inverse[:, cols])  # (N, n, c)
-        h[:, cols] = np.einsum("cj,jac->ac", K[basis.owner[cols]], pulled)
-    u = basis.columns  # (M, n): u_c
+    h = np.empty((frames.n_outputs, frames.n_reduced))
+    width = max(1, _BLOCK_BYTES // (8 * frames.n_points * frames.n_outputs))
+    for cols in gen_batches(frames.n_reduced, width):
+        pulled = frames.pullback(G_inverse[:, cols])  # (N, n, c)
+        h[:, cols] = np.einsum("cj,jac->ac", K[frames.owner[cols]], pulled)
+    u = frames.columns  # (M, n): u_c
     gradient = []
     for dP, df in derivatives:
         data = np.einsum("ia,iab,ib->", a, dP, g) + np.sum(a * df)
-        spread = np.einsum("ca,cab,bc->", u, dP[basis.owner], h)
+        spread = np.einsum("ca,cab,bc->", u, dP[frames.owner], h)
         gradient.append(data - spread)
     return np.array(gradient)

@@ -43,7 +43,7 @@ class ExactModel(Model):
         X = self.data.X
         kernels = unpacked.prior.kernels
         terms = [
-            (training.basis.mixed(L), signal_kernel(kernel, X)[0])
+            (training.frames.mixed(L), signal_kernel(kernel, X)[0])
             for kernel, L in unpacked.prior.terms()
         ]
         learns_outputs = eval_gradient and not unpacked.prior.shared
@@ -68,8 +68,8 @@ class ExactModel(Model):
             return fit.log_likelihood
         # d lml / d L_r = Gamma_r L_r (see DenseGram.output_weights)
         factors = [
-            None if L is None else fit.gram.output_weights(fit.alpha, basis, fit.inverse, K) @ L
-            for (basis, K), L in zip(terms, unpacked.prior.factors())
+            None if L is None else fit.gram.output_weights(fit.alpha, frames, fit.inverse, K) @ L
+            for (frames, K), L in zip(terms, unpacked.prior.factors())
         ]
         sizes = np.cumsum([k.theta.size for k in unpacked.prior.kernels])[:-1]
         gradient = unpacked.prior.gradient(np.split(fit.gradient, sizes), factors)
@@ -90,12 +90,12 @@ class ExactModel(Model):
                 A,
                 b,
                 M,
-                training.basis,
+                training.frames,
             )
         ]
         noise = white_noise(unpacked.kernel)[0] + self.data.noise_floor
         return constant_gradient(
-            training.basis,
+            training.frames,
             fit.kernel_matrix,
             fit.alpha,
             fit.gram.expand(fit.inverse),
@@ -110,7 +110,7 @@ class ExactModel(Model):
         with ``L_`` and ``alpha_``."""
         unpacked, training, _, fit = self._evaluate(vector, False)
         latent = ExactPosterior(
-            unpacked.prior.terms(), self.data.X, training.basis, fit.gram, fit.alpha
+            unpacked.prior.terms(), self.data.X, training.frames, fit.gram, fit.alpha
         )
         if not all(np.all(np.isfinite(w)) for w in latent.weights if w is not None):
             raise np.linalg.LinAlgError("the posterior weights are not finite")

@@ -19,7 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .._geometry._frames import DistributionBasis, concatenate_bases
+from .._geometry._frames import Frames, concatenate_frames
 from .._linalg._gram import KroneckerGram, RotatedKroneckerGram, dense_gram
 from .._linalg._likelihood import log_likelihood, unexplained
 from .._linalg._noise import _contains_white, signal_kernel, white_noise
@@ -55,7 +55,7 @@ def joined(data, *batches):
     )
 
 
-def joined_basis(first, second):
+def joined_frames(first, second):
     """The frames of ``first``'s points followed by ``second``'s; one shared frame
     stays shared (a Kronecker Gram matrix stays one)."""
     same = (
@@ -67,9 +67,9 @@ def joined_basis(first, second):
         and np.array_equal(first.rotation[:1], second.rotation[:1])
     )
     if not same:
-        return concatenate_bases(first, second)
+        return concatenate_frames(first, second)
     n = first.n_points + second.n_points
-    return DistributionBasis(
+    return Frames(
         np.broadcast_to(first.rotation[:1], (n,) + first.rotation.shape[1:]),
         np.broadcast_to(first.rank[:1], (n,)),
         True,
@@ -84,7 +84,7 @@ def joined_training(first, second):
     """The targets in frames of ``first``'s samples followed by ``second``'s."""
     arrays = ("targets", "off_energy", "energy", "residual", "mean")
     return Training(
-        joined_basis(first.basis, second.basis),
+        joined_frames(first.frames, second.frames),
         *(np.concatenate([getattr(first, name), getattr(second, name)]) for name in arrays),
         tuple(
             None if a is None else np.concatenate([a, b])
@@ -113,14 +113,14 @@ def grown_gram(latent, X_new, new, all_basis, noise_new, noise_old):
         gram = gram.dense()
     elif isinstance(gram, RotatedKroneckerGram):  # no dense factor to read off: once, refactor
         terms = [
-            (latent.basis.mixed(L), signal_kernel(kernel, X_old)[0]) for kernel, L in latent.terms
+            (latent.frames.mixed(L), signal_kernel(kernel, X_old)[0]) for kernel, L in latent.terms
         ]
         gram = dense_gram(terms, noise_old)
-    new_basis = new.basis
-    cross = latent.prior_gram(X_old, latent.basis, X_new, new_basis)
-    corner = latent.prior_gram(X_new, new_basis, X_new, new_basis)
+    new_frames = new.frames
+    cross = latent.prior_gram(X_old, latent.frames, X_new, new_frames)
+    corner = latent.prior_gram(X_new, new_frames, X_new, new_frames)
     _check_finite(cross, corner)
-    return gram.append(cross, corner, noise_new[new_basis.owner], alpha, new.targets)
+    return gram.append(cross, corner, noise_new[new_frames.owner], alpha, new.targets)
 
 
 def _check_finite(*blocks):
@@ -132,7 +132,7 @@ def _check_explained(kernel, batch, new):
     """The ValueError of fit where a new sample's off-distribution residual has no noise."""
     if _contains_white(kernel):
         return
-    bad = unexplained(new.basis, batch.noise_floor, new.off_energy, new.energy)
+    bad = unexplained(new.frames, batch.noise_floor, new.off_energy, new.energy)
     if np.any(bad):
         raise ValueError(
             f"{np.count_nonzero(bad)} of {bad.size} new samples have a part of y outside "
@@ -154,13 +154,13 @@ def added_samples(estimator, batch, data, one_dimensional):
     training = joined_training(old, new)
     noise = white_noise(estimator.kernel_)[0] + data.noise_floor
     n_old = model.data.X.shape[0]
-    gram, alpha = grown_gram(latent, batch.X, new, training.basis, noise[n_old:], noise[:n_old])
+    gram, alpha = grown_gram(latent, batch.X, new, training.frames, noise[n_old:], noise[:n_old])
     z = training.targets
-    lml, _ = log_likelihood(gram, alpha, z, training.basis, noise, training.off_energy)
-    grown = ExactPosterior(latent.terms, data.X, training.basis, gram, alpha)
+    lml, _ = log_likelihood(gram, alpha, z, training.frames, noise, training.off_energy)
+    grown = ExactPosterior(latent.terms, data.X, training.frames, gram, alpha)
     if not np.isfinite(lml) or not all(np.all(np.isfinite(w)) for w in grown.weights):
         raise np.linalg.LinAlgError("the updated posterior is not finite")
-    statistic = off_distribution_statistic(training.basis.rank, training.off_energy, noise)
+    statistic = off_distribution_statistic(training.frames.rank, training.off_energy, noise)
     check_off_distribution(*statistic, _contains_white(estimator.kernel_))
     initial = model.parameters
     model_training = (

@@ -74,7 +74,7 @@ class Model(ABC):
         with no noise (alpha = 0 there), of how many); asked without a WhiteKernel."""
         training = self.training
         bad = unexplained(
-            training.basis, self.data.noise_floor, training.off_energy, training.energy
+            training.frames, self.data.noise_floor, training.off_energy, training.energy
         )
         return np.count_nonzero(bad), bad.size
 
@@ -86,4 +86,4 @@ class Model(ABC):
     def off_distribution(self, training, kernel):
         """:func:`off_distribution_statistic` of ``training`` under the noise of ``kernel``."""
         noise = white_noise(kernel)[0] + self.data.noise_floor
-        return off_distribution_statistic(training.basis.rank, training.off_energy, noise)
+        return off_distribution_statistic(training.frames.rank, training.off_energy, noise)

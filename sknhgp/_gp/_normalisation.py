@@ -27,12 +27,12 @@ import numpy as np
 from ._validation import checked_rms
 
 
-def one_frame(basis):
+def one_frame(frames):
     """P of every point where all points share one frame; False if they do not
     (None without points). Chunks combine with :func:`same_frame`."""
-    if basis.n_points == 0:
+    if frames.n_points == 0:
         return None
-    return basis.projector()[0] if basis.shared else False
+    return frames.projector()[0] if frames.shared else False
 
 
 def same_frame(first, second):
@@ -44,13 +44,13 @@ def same_frame(first, second):
     return first
 
 
-def offset_sums(basis, residual, unit, shared):
+def offset_sums(frames, residual, unit, shared):
     """The sums over these points that give the offset, in units of ``unit``:
     of the residual where every point shares one frame, else the normal equations."""
     residual = residual / unit
     if shared:
         return {"sum": residual.sum(axis=0)}
-    P = basis.projector()
+    P = frames.projector()
     return {
         "normal": np.einsum("ikn,ikl->nl", P, P),
         "right": np.einsum("ikn,ik->n", P, residual),

@@ -22,7 +22,7 @@ from scipy.linalg import solve_triangular
 
 from .._core._callables import _call, evaluate_prior_mean
 from .._core._warn import warn
-from .._geometry._frames import DistributionBasis, concatenate_bases, frames
+from .._geometry._frames import Frames, concatenate_frames, frames_at
 from .._linalg._gram import KroneckerGram
 from .._linalg._noise import signal_diag, signal_kernel
 
@@ -52,19 +52,19 @@ def _root(cov):
 class ReducedCovariance:
     """Cov(f) = U' Cov(h) U'^T for a dense covariance of the query's reduced coordinates."""
 
-    def __init__(self, cov, basis):
-        self.cov, self.basis = cov, basis
+    def __init__(self, cov, frames):
+        self.cov, self.frames = cov, frames
 
     def dense(self):
         """Sample-major (N' n, N' n) ambient covariance."""
-        size = self.basis.n_points * self.basis.n_outputs
-        rows = self.basis.lift(self.cov).reshape(size, self.basis.n_reduced)
-        return self.basis.lift(rows.T).reshape(size, size)
+        size = self.frames.n_points * self.frames.n_outputs
+        rows = self.frames.lift(self.cov).reshape(size, self.frames.n_reduced)
+        return self.frames.lift(rows.T).reshape(size, size)
 
     def sample(self, rng, n_samples):
         """Draws of shape (N', n, n_samples)."""
         noise = rng.standard_normal((self.cov.shape[0], n_samples))
-        return self.basis.lift(_root(self.cov) @ noise)
+        return self.frames.lift(_root(self.cov) @ noise)
 
 
 class KroneckerCovariance:
@@ -103,7 +103,7 @@ class KroneckerCovariance:
 
 @dataclass
 class PathTerms:
-    """What a sample path keeps of the points it has revealed (see :mod:`._paths`).
+    """What a sample path keeps of the points it has revealed (see :mod:`._sample_paths`).
 
     The reduced coordinates h of those points have the covariance
     ``posterior.path_cross(a, b)`` with those of another set, computed from
@@ -112,7 +112,7 @@ class PathTerms:
     """
 
     X: np.ndarray
-    basis: object  # DistributionBasis of the points (None for the adapted GPs)
+    frames: object  # Frames of the points (None for the adapted GPs)
     factors: tuple  # (scalar factor or None, reduced factor): see path_factors
     mean: np.ndarray  # (N', n), the units of y
     lift: np.ndarray  # (N' n, M'): f - mean = lift @ h, the units of y
@@ -125,7 +125,7 @@ class PathTerms:
         ]
         return PathTerms(
             np.concatenate([self.X, other.X]),
-            None if self.basis is None else concatenate_bases(self.basis, other.basis),
+            None if self.frames is None else concatenate_frames(self.frames, other.frames),
             tuple(join),
             None,  # only the newest points are lifted
             None,
@@ -156,17 +156,17 @@ class LatentPosterior:
         """Every W_r is diagonal: without a constraint the outputs are independent."""
         return all(L is None or _is_diagonal(L @ L.T) for _, L in self.terms)
 
-    def prior_gram(self, X, basis, Y, other):
+    def prior_gram(self, X, frames, Y, other):
         """Cov(h(X), h(Y)) under the prior: sum_r gram_r(k_r(X, Y)), (M, M')."""
         return sum(
-            basis.mixed(L).gram(_prior_kernel(kernel, X, Y), other.mixed(L))
+            frames.mixed(L).gram(_prior_kernel(kernel, X, Y), other.mixed(L))
             for kernel, L in self.terms
         )
 
-    def prior_diagonal(self, X, basis):
+    def prior_diagonal(self, X, frames):
         """Var f(x) under the prior, per output: sum_r k_r(x, x) diag(P L_r L_r^T P^T), (N', n)."""
         return sum(
-            signal_diag(kernel, X)[:, None] * basis.mixed(L).projector_diagonal()
+            signal_diag(kernel, X)[:, None] * frames.mixed(L).projector_diagonal()
             for kernel, L in self.terms
         )
 
@@ -176,17 +176,17 @@ class LatentPosterior:
         (scalar_a, reduced_a), (scalar_b, reduced_b) = a.factors, b.factors
         if scalar_a is not None:  # the sparse posterior: one term, W = I
             K = _cross(self.kernel, a.X, b.X) - scalar_a.T @ scalar_b
-            prior = a.basis.gram(K, b.basis)
+            prior = a.frames.gram(K, b.frames)
         else:
-            prior = self.prior_gram(a.X, a.basis, b.X, b.basis)
+            prior = self.prior_gram(a.X, a.frames, b.X, b.frames)
         return prior + self.explained_sign * (reduced_a.T @ reduced_b)
 
-    def mean(self, X, basis):
+    def mean(self, X, frames):
         """The projected posterior mean P(x) E[g(x)], (N', n), normalised units."""
         if self.support.shape[0] == 0:  # the prior
-            return np.zeros((X.shape[0], basis.n_outputs))
+            return np.zeros((X.shape[0], frames.n_outputs))
         return sum(
-            basis.mixed(L).project(_cross(kernel, X, self.support) @ weights)
+            frames.mixed(L).project(_cross(kernel, X, self.support) @ weights)
             for (kernel, L), weights in zip(self.terms, self.weights)
         )
 
@@ -199,7 +199,7 @@ class ExactPosterior(LatentPosterior):
     terms : list of (Kernel, ndarray or None)
         The prior's (k_r, L_r) (see :mod:`._output`).
     X_train : ndarray of shape (N, d)
-    basis : DistributionBasis
+    frames : Frames
         The training frames.
     gram : DenseGram or KroneckerGram
         The factored G.
@@ -207,11 +207,11 @@ class ExactPosterior(LatentPosterior):
         G^-1 z.
     """
 
-    def __init__(self, terms, X_train, basis, gram, alpha):
+    def __init__(self, terms, X_train, frames, gram, alpha):
         # no data (the prior): nothing to pull back, the mean is zero
-        weights = [basis.mixed(L).pullback(alpha) if len(X_train) else None for _, L in terms]
+        weights = [frames.mixed(L).pullback(alpha) if len(X_train) else None for _, L in terms]
         super().__init__(terms, X_train, weights)
-        self.basis, self.gram, self.alpha = basis, gram, alpha
+        self.frames, self.gram, self.alpha = frames, gram, alpha
         self.width = max(gram.size, X_train.shape[0])  # reduced targets, or kernel row
 
     @classmethod
@@ -221,7 +221,7 @@ class ExactPosterior(LatentPosterior):
         Its Gram matrix is an empty Kronecker product whose frame is that of
         every query (frame None): nothing is explained.
         """
-        empty = DistributionBasis.unconstrained(0, 0)
+        empty = Frames.unconstrained(0, 0)
         return cls(
             terms,
             np.zeros((0, n_features)),
@@ -230,50 +230,50 @@ class ExactPosterior(LatentPosterior):
             np.zeros(0),
         )
 
-    def _scalar_cross(self, basis):
+    def _scalar_cross(self, frames):
         """:meth:`KroneckerGram.scalar_cross` where the prior is the paper's P k P, else None."""
-        return self.gram.scalar_cross(basis) if self.shared else None
+        return self.gram.scalar_cross(frames) if self.shared else None
 
-    def _explained(self, X, basis, T):
+    def _explained(self, X, frames, T):
         """V = L^-1 Cov(z, h(X)): scalar (N, N') when T is not None, else (R, R')."""
         if self.support.shape[0] == 0:  # the prior
-            return np.zeros((0, X.shape[0] if T is not None else basis.n_reduced))
+            return np.zeros((0, X.shape[0] if T is not None else frames.n_reduced))
         if T is not None:
             return self.gram.whiten(_cross(self.kernel, X, self.support).T)
-        return self.gram.whiten(self.prior_gram(X, basis, self.support, self.basis).T)
+        return self.gram.whiten(self.prior_gram(X, frames, self.support, self.frames).T)
 
-    def _directions(self, basis, T):
+    def _directions(self, frames, T):
         """Directions w_j = U' q_j and the fractions lam_j of V^T V they lose."""
-        m = basis.uniform_dim
-        frame = basis.columns[:m]  # U'^T
+        m = frames.uniform_dim
+        frame = frames.columns[:m]  # U'^T
         TT = T @ T.T
         if np.allclose(TT, np.eye(m), rtol=0, atol=1e-12):  # D' in D: every direction alike
             return frame, np.ones(m)
         lam, Q = np.linalg.eigh(TT)
         return Q.T @ frame, lam
 
-    def path_factors(self, X, basis):
+    def path_factors(self, X, frames):
         """(None, V), V = L^-1 Cov(z, h(X)) in reduced form: Cov(h, h') = gram(k) - V^T V'."""
-        return None, self._explained(X, basis, None)
+        return None, self._explained(X, frames, None)
 
-    def variance(self, X, basis):
-        T = self._scalar_cross(basis)
-        V = self._explained(X, basis, T)
+    def variance(self, X, frames):
+        T = self._scalar_cross(frames)
+        V = self._explained(X, frames, T)
         if T is None:  # lift(V^T): the rows of Cov(f(x), z) L^-T
-            return self.prior_diagonal(X, basis) - basis.lift_energy(V.T)
-        directions, lam = self._directions(basis, T)
+            return self.prior_diagonal(X, frames) - frames.lift_energy(V.T)
+        directions, lam = self._directions(frames, T)
         # sum_j (k'' - lam_j |v|^2) w_j^2: the difference first, as it cancels
         k_diag = signal_diag(self.kernel, X)
         remaining = k_diag[:, None] - np.sum(V**2, axis=0)[:, None] * lam[None, :]
         return remaining @ directions**2
 
-    def covariance(self, X, basis):
-        T = self._scalar_cross(basis)
-        V = self._explained(X, basis, T)
+    def covariance(self, X, frames):
+        T = self._scalar_cross(frames)
+        V = self._explained(X, frames, T)
         if T is None:
-            return ReducedCovariance(self.prior_gram(X, basis, X, basis) - V.T @ V, basis)
+            return ReducedCovariance(self.prior_gram(X, frames, X, frames) - V.T @ V, frames)
         K = signal_kernel(self.kernel, X)[0]
-        directions, lam = self._directions(basis, T)
+        directions, lam = self._directions(frames, T)
         VtV = V.T @ V
         scalars, by_value = [], {}
         for value in lam:  # equal fractions share one matrix (and one root)
@@ -295,28 +295,28 @@ class SparsePosterior(LatentPosterior):
 
     explained_sign = 1.0
 
-    def path_factors(self, X, basis):
+    def path_factors(self, X, frames):
         """(R, E): Cov(h, h') = gram(k - R^T R') + E^T E'."""
-        return self._factors(X, basis)
+        return self._factors(X, frames)
 
-    def _factors(self, X, basis):
+    def _factors(self, X, frames):
         K_ux = _cross(self.kernel, self.support, X)
         R = solve_triangular(self.L_uu, K_ux, lower=True, check_finite=False)
         n_u, n = self.weights[0].shape
         # rows (p, a), columns: reduced coordinates b of the query points
-        H = K_ux[:, None, basis.owner] * basis.coupling.T[None, :, :]
+        H = K_ux[:, None, frames.owner] * frames.coupling.T[None, :, :]
         E = solve_triangular(self.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
         return R, E
 
-    def variance(self, X, basis):
-        R, E = self._factors(X, basis)
+    def variance(self, X, frames):
+        R, E = self._factors(X, frames)
         k_diag = signal_diag(self.kernel, X) - np.sum(R**2, axis=0)
-        return k_diag[:, None] * basis.projector_diagonal() + basis.lift_energy(E.T)
+        return k_diag[:, None] * frames.projector_diagonal() + frames.lift_energy(E.T)
 
-    def covariance(self, X, basis):
-        R, E = self._factors(X, basis)
+    def covariance(self, X, frames):
+        R, E = self._factors(X, frames)
         K = signal_kernel(self.kernel, X)[0]
-        return ReducedCovariance(basis.gram(K - R.T @ R) + E.T @ E, basis)
+        return ReducedCovariance(frames.gram(K - R.T @ R) + E.T @ E, frames)
 
 
 @dataclass
@@ -324,7 +324,7 @@ class Query:
     """What predicting at X needs once: X, the frames and the prior mean there."""
 
     X: np.ndarray
-    basis: DistributionBasis
+    frames: Frames
     prior_mean: np.ndarray  # mu(X), unprojected, (N', n)
     one_dimensional: bool  # y was 1-D: outputs are squeezed
 
@@ -362,14 +362,14 @@ class FieldPosterior:
                 else _call(self.prior_mean_func, "prior_mean", X).shape[1:]
             )
             n_outputs, one_dimensional = (1, True) if width in (1, ()) else (width[0], False)
-        basis = frames(X, n_outputs, self.constraint, self.metric)[0]
-        mu = evaluate_prior_mean(self.prior_mean_func, X, basis.n_outputs, one_dimensional)
-        return Query(X, basis, mu, one_dimensional)
+        frames = frames_at(X, n_outputs, self.constraint, self.metric)[0]
+        mu = evaluate_prior_mean(self.prior_mean_func, X, frames.n_outputs, one_dimensional)
+        return Query(X, frames, mu, one_dimensional)
 
     def mean(self, q):
-        basis = q.basis
-        fixed = basis.particular + basis.project(q.prior_mean + self.offset)
-        return fixed + self.scale * self.latent.mean(q.X, basis)
+        frames = q.frames
+        fixed = frames.particular + frames.project(q.prior_mean + self.offset)
+        return fixed + self.scale * self.latent.mean(q.X, frames)
 
     @property
     def width(self):
@@ -377,7 +377,7 @@ class FieldPosterior:
         return self.latent.width
 
     def variance(self, q):
-        return self.latent.variance(q.X, q.basis) * self.scale**2
+        return self.latent.variance(q.X, q.frames) * self.scale**2
 
     def std(self, q):
         var = self.variance(q)
@@ -389,27 +389,27 @@ class FieldPosterior:
 
     def covariance(self, q):
         """The joint covariance, sample-major (N' n, N' n), in the units of y."""
-        scales = np.tile(np.broadcast_to(self.scale, (q.basis.n_outputs,)), q.X.shape[0])
-        return self.latent.covariance(q.X, q.basis).dense() * np.outer(scales, scales)
+        scales = np.tile(np.broadcast_to(self.scale, (q.frames.n_outputs,)), q.X.shape[0])
+        return self.latent.covariance(q.X, q.frames).dense() * np.outer(scales, scales)
 
     def covariance_per_output(self, q):
         """Each output's covariance with itself, (N', N', n), in the units of y."""
-        cov = self.latent.covariance(q.X, q.basis)
+        cov = self.latent.covariance(q.X, q.frames)
         if isinstance(cov, KroneckerCovariance):
             blocks = cov.per_output()
         else:
-            n_points, n = q.X.shape[0], q.basis.n_outputs
+            n_points, n = q.X.shape[0], q.frames.n_outputs
             dense = cov.dense().reshape(n_points, n, n_points, n)
             blocks = np.stack([dense[:, a, :, a] for a in range(n)], axis=2)
-        return blocks * np.broadcast_to(self.scale, (q.basis.n_outputs,)) ** 2
+        return blocks * np.broadcast_to(self.scale, (q.frames.n_outputs,)) ** 2
 
     def path_terms(self, q):
         """The :class:`PathTerms` of the query points, for a sample path."""
-        basis = q.basis
-        lift = basis.lift(np.eye(basis.n_reduced)) * np.reshape(self.scale, (1, -1, 1))
-        factors = self.latent.path_factors(q.X, basis)
+        frames = q.frames
+        lift = frames.lift(np.eye(frames.n_reduced)) * np.reshape(self.scale, (1, -1, 1))
+        factors = self.latent.path_factors(q.X, frames)
         rows = lift.shape[0] * lift.shape[1]  # N' n, also when n_reduced = 0 (D_q = {0})
-        return PathTerms(q.X, basis, factors, self.mean(q), lift.reshape(rows, basis.n_reduced))
+        return PathTerms(q.X, frames, factors, self.mean(q), lift.reshape(rows, frames.n_reduced))
 
     def path_cross(self, a, b):
         return self.latent.path_cross(a, b)
@@ -425,4 +425,4 @@ class FieldPosterior:
     def draws(self, q, rng, n_samples):
         """Zero-mean draws of f, (N', n, n_samples), in the units of y."""
         scale = np.reshape(self.scale, (-1, 1))
-        return scale * self.latent.covariance(q.X, q.basis).sample(rng, n_samples)
+        return scale * self.latent.covariance(q.X, q.frames).sample(rng, n_samples)

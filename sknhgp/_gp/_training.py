@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .._geometry._frames import DistributionBasis, frames
+from .._geometry._frames import Frames, frames_at
 from ._normalisation import normalisation, offset_sums, one_frame, square_sums
 
 
@@ -18,7 +18,7 @@ from ._normalisation import normalisation, offset_sums, one_frame, square_sums
 class Training:
     """The training targets in the frames of one constraint and metric (normalised units)."""
 
-    basis: DistributionBasis
+    frames: Frames
     targets: np.ndarray  # reduced targets z, (R,)
     off_energy: np.ndarray  # ||(I - U U^T) r_i||^2, (N,)
     energy: np.ndarray  # ||r_i||^2, (N,): the scale of rounding in off_energy
@@ -44,13 +44,13 @@ class TrainingData:
 
     def in_frames(self, constraint, metric):
         """The targets in the frames of ``constraint`` and ``metric``."""
-        basis, values = frames(self.X, self.n_outputs, constraint, metric)
+        frames, values = frames_at(self.X, self.n_outputs, constraint, metric)
         mean = (self.mu + self.offset) / self.scale
-        residual = (self.Y - basis.particular) / self.scale - basis.project(mean)
+        residual = (self.Y - frames.particular) / self.scale - frames.project(mean)
         return Training(
-            basis,
-            basis.reduce(residual),
-            basis.off_distribution_energy(residual),
+            frames,
+            frames.reduce(residual),
+            frames.off_distribution_energy(residual),
             np.sum(residual**2, axis=1),
             residual,
             mean,
@@ -61,16 +61,16 @@ class TrainingData:
         """These data with the offset and scale of :mod:`._normalisation` (one chunk)."""
         with np.errstate(over="ignore"):  # the energies of huge targets are not used here
             training = self.in_frames(constraint, metric)
-        residual, basis = training.residual, training.basis
+        residual, frames = training.residual, training.frames
 
         def centred(offset):
-            return residual - basis.project(np.broadcast_to(offset, residual.shape))
+            return residual - frames.project(np.broadcast_to(offset, residual.shape))
 
         offset, scale = normalisation(
             float(np.max(np.abs(residual), initial=0.0)),
-            one_frame(basis),
+            one_frame(frames),
             len(residual),
-            lambda unit, shared: offset_sums(basis, residual, unit, shared),
+            lambda unit, shared: offset_sums(frames, residual, unit, shared),
             lambda offset, unit: square_sums(centred(offset), unit),
             per_output=constraint is None,
         )

@@ -26,7 +26,7 @@ def factor_gram(terms, noise):
     kernel matrix K_r (N x N)) and the noise variance s_i^2 of every point (N,).
 
     A term's frames carry its output covariance in their coupling (see
-    :meth:`~sknhgp._geometry._frames.DistributionBasis.mixed`); one term of Kronecker
+    :meth:`~sknhgp._geometry._frames.Frames.mixed`); one term of Kronecker
     frames is factored as (K + S) (x) I_m.
 
     Raises
@@ -34,23 +34,23 @@ def factor_gram(terms, noise):
     numpy.linalg.LinAlgError
         G is not positive definite.
     """
-    basis, K = terms[0]
-    if len(terms) == 1 and basis.kronecker:
+    frames, K = terms[0]
+    if len(terms) == 1 and frames.kronecker:
         G = K.copy()
         G[np.diag_indices_from(G)] += noise
-        return KroneckerGram(_cholesky(G), basis.uniform_dim, basis.columns[: basis.uniform_dim])
-    if len(terms) == 1 and basis.unmixed.kronecker:
-        return RotatedKroneckerGram.factor(basis, K, noise)
+        return KroneckerGram(_cholesky(G), frames.uniform_dim, frames.columns[: frames.uniform_dim])
+    if len(terms) == 1 and frames.unmixed.kronecker:
+        return RotatedKroneckerGram.factor(frames, K, noise)
     return dense_gram(terms, noise)
 
 
 def dense_gram(terms, noise):
     """:func:`factor_gram` as one Cholesky of the whole reduced Gram matrix, whatever the frames."""
-    basis, K = terms[0]
-    G = basis.gram(K)
+    frames, K = terms[0]
+    G = frames.gram(K)
     for other, K_other in terms[1:]:
         G += other.gram(K_other)
-    G[np.diag_indices_from(G)] += noise[basis.owner]
+    G[np.diag_indices_from(G)] += noise[frames.owner]
     return DenseGram(_cholesky(G))
 
 
@@ -188,7 +188,7 @@ class DenseGram:
         """G^-1 as a dense (R x R) matrix."""
         return self.expand(self.factor_inverse())
 
-    def gradient_weights(self, alpha, basis, inverse):
+    def gradient_weights(self, alpha, frames, inverse):
         """(S, t): d log N(z | 0, G) = 1/2 sum(S * dK) + 1/2 t ds^2 for a change dK
         of the signal kernel matrix and ds^2 of every noise variance.
 
@@ -199,30 +199,30 @@ class DenseGram:
         with the pullback g_i = C_i^T alpha_i, so no second R x R matrix is
         formed.
         """
-        g = basis.pullback(alpha)
+        g = frames.pullback(alpha)
         # the transpose of LAPACK's Fortran output is C-ordered, and its upper
         # triangle (the lower one of G^-1) is what the contraction reads
-        S = basis.contract(inverse.T)
+        S = frames.contract(inverse.T)
         S *= -1.0
         S += g @ g.T
         return S, alpha @ alpha - np.trace(inverse)
 
     @staticmethod
-    def needs_full_inverse(basis):
+    def needs_full_inverse(frames):
         """Whether :meth:`gradient_weights` reads both triangles of the inverse."""
-        return basis.uniform_dim is None
+        return frames.uniform_dim is None
 
-    def output_weights(self, alpha, basis, inverse, K):
+    def output_weights(self, alpha, frames, inverse, K):
         """Gamma = sum_ij K_ij C_i^T (alpha alpha^T - G^-1)_ij C_j, (n, n), over the
-        unmixed couplings C_i of ``basis``: d lml / dL = Gamma L for a term of
+        unmixed couplings C_i of ``frames``: d lml / dL = Gamma L for a term of
         output covariance L L^T (see :mod:`._output`). Its alpha part is
         g^T K g with the pullback g_i = C_i^T alpha_i; ``inverse`` is all of G^-1.
         """
-        plain = basis.unmixed
+        plain = frames.unmixed
         g = plain.pullback(alpha)
         return g.T @ (K @ g) - plain.contract_outputs(inverse, K)
 
-    def scalar_cross(self, basis):
+    def scalar_cross(self, frames):
         """None: with differing training frames the cross-covariance has no scalar form."""
         return None
 
@@ -272,25 +272,25 @@ class KroneckerGram(DenseGram):
         return np.kron(factor_inverse, np.eye(self.copies))
 
     @staticmethod
-    def needs_full_inverse(basis):
+    def needs_full_inverse(frames):
         return True
 
-    def gradient_weights(self, alpha, basis, inverse):
+    def gradient_weights(self, alpha, frames, inverse):
         a = alpha.reshape(len(inverse), self.copies)  # also m = 0, D_q = {0}
         W = a @ a.T
         W -= self.copies * inverse  # tr over the m copies of (K + S)^-1
         return W, np.trace(W)
 
-    def scalar_cross(self, basis):
-        """T = U'^T U when the query frames ``basis`` are one orthonormal U' for all points.
+    def scalar_cross(self, frames):
+        """T = U'^T U when the query frames ``frames`` are one orthonormal U' for all points.
 
         Then Cov(h', z) = k(X', X) (x) T and the posterior of the query's
         reduced coordinates is (K'' - lam V^T V) along the eigenvectors of
         T T^T (eigenvalues lam in [0, 1]), V = L^-1 k(X, X'). Else None.
         """
-        if not basis.kronecker:
+        if not frames.kronecker:
             return None
-        query_frame = basis.columns[: basis.uniform_dim]
+        query_frame = frames.columns[: frames.uniform_dim]
         if self.frame is None:  # the prior's empty Gram: T T^T = I
             return query_frame
         return query_frame @ self.frame.T
@@ -315,9 +315,9 @@ class RotatedKroneckerGram(DenseGram):
         self.L = None  # no single factor (L_ is not set for this structure)
 
     @classmethod
-    def factor(cls, basis, K, noise):
-        m = basis.uniform_dim
-        frame_mixing = basis.coupling[:m]  # U^T L, the same at every point
+    def factor(cls, frames, K, noise):
+        m = frames.uniform_dim
+        frame_mixing = frames.coupling[:m]  # U^T L, the same at every point
         lam, Q = np.linalg.eigh(frame_mixing @ frame_mixing.T)
         lam = np.maximum(lam, 0.0)
         factors, by_value = [], {}
@@ -391,10 +391,10 @@ class RotatedKroneckerGram(DenseGram):
         return dense.reshape(n_points * m, n_points * m)
 
     @staticmethod
-    def needs_full_inverse(basis):
+    def needs_full_inverse(frames):
         return True
 
-    def gradient_weights(self, alpha, basis, inverse):
+    def gradient_weights(self, alpha, frames, inverse):
         """(S, t) of :meth:`DenseGram.gradient_weights`: S = A B A^T - sum_j lam_j M_j
         with A the (N, m) reduced alpha and M_j = (lam_j K + S)^-1."""
         A = alpha.reshape(-1, len(self.lam))
@@ -403,12 +403,12 @@ class RotatedKroneckerGram(DenseGram):
         S -= np.einsum("j,jab->ab", self.lam, inverse)
         return S, alpha @ alpha - np.einsum("jaa->", inverse)
 
-    def output_weights(self, alpha, basis, inverse, K):
+    def output_weights(self, alpha, frames, inverse, K):
         """sum_ij K_ij C_i^T (alpha alpha^T - G^-1)_ij C_j, (n, n), C_i = U^T."""
         A = alpha.reshape(-1, len(self.lam))
         inner = A.T @ K @ A
         inner -= (self.Q * np.einsum("ab,jab->j", K, inverse)) @ self.Q.T
-        frame = basis.unmixed.columns[: len(self.lam)]  # U^T
+        frame = frames.unmixed.columns[: len(self.lam)]  # U^T
         return frame.T @ inner @ frame
 
 

@@ -25,9 +25,9 @@ LOG_2PI = np.log(2 * np.pi)
 OFF_TOLERANCE = (1e-12) ** 2
 
 
-def unexplained(basis, noise, off_energy, energy):
+def unexplained(frames, noise, off_energy, energy):
     """Points whose off-distribution residual is more than rounding but has no noise."""
-    return (basis.rank > 0) & (noise <= 0) & (off_energy > OFF_TOLERANCE * energy)
+    return (frames.rank > 0) & (noise <= 0) & (off_energy > OFF_TOLERANCE * energy)
 
 
 def off_distribution_term(rank, noise, off_energy):
@@ -43,11 +43,11 @@ def off_distribution_term(rank, noise, off_energy):
     return value, 0.5 * np.sum(energy / s2**2 - rank / s2)
 
 
-def log_likelihood(gram, alpha, z, basis, noise, off_energy):
+def log_likelihood(gram, alpha, z, frames, noise, off_energy):
     """log N(z | 0, G) plus the off-distribution term, for the factored ``gram``
     and alpha = G^-1 z; and the off-distribution term's d / d s^2."""
-    off_value, off_weight = off_distribution_term(basis.rank, noise, off_energy)
-    lml = -0.5 * z @ alpha - 0.5 * gram.logdet() - 0.5 * basis.n_reduced * LOG_2PI + off_value
+    off_value, off_weight = off_distribution_term(frames.rank, noise, off_energy)
+    lml = -0.5 * z @ alpha - 0.5 * gram.logdet() - 0.5 * frames.n_reduced * LOG_2PI + off_value
     return lml, off_weight
 
 
@@ -71,7 +71,7 @@ def exact_likelihood(
 
     Parameters
     ----------
-    terms : list of (DistributionBasis, ndarray of shape (N, N))
+    terms : list of (Frames, ndarray of shape (N, N))
         The prior's terms: the frames at the training points with the term's
         output covariance in their coupling, and the signal part of its
         scalar kernel matrix (without WhiteKernel noise). The paper's kernel
@@ -100,14 +100,14 @@ def exact_likelihood(
     """
     if not all(np.isfinite(K).all() for _, K in terms):
         raise np.linalg.LinAlgError("the kernel matrix has NaN or inf entries")
-    basis = terms[0][0]
+    frames = terms[0][0]
     gram = factor_gram(terms, noise)
     alpha = gram.solve(z)
-    lml, off_weight = log_likelihood(gram, alpha, z, basis, noise, off_energy)
+    lml, off_weight = log_likelihood(gram, alpha, z, frames, noise, off_energy)
     gradient = inverse = None
     if kernel_terms is not None:
         # d lml = 1/2 tr((alpha alpha^T - G^{-1}) dG) + the off-distribution term
-        full = full_inverse or gram.needs_full_inverse(basis)
+        full = full_inverse or gram.needs_full_inverse(frames)
         inverse = gram.factor_inverse(consume=True, full=full)
         parts = []
         for (term_basis, _), term in zip(terms, kernel_terms):

@@ -7,7 +7,7 @@ The multi-output nonholonomic kernel is
 the paper's P(q) k(q, q') P(q') being one term with W = I. Writing
 g = sum_r L_r g_r with independent g_r ~ GP(0, k_r I), the term r enters the
 reduced coordinates h = C(q) g through the coupling C(q) L_r in place of C(q)
-(see :meth:`~sknhgp._geometry._frames.DistributionBasis.mixed`), so its Gram blocks are
+(see :meth:`~sknhgp._geometry._frames.Frames.mixed`), so its Gram blocks are
 k_r(q_i, q_j) (C_i L_r)(C_j L_r)^T and nothing ambient is ever formed. With
 one term this is the intrinsic coregionalisation model (ICM), with several the
 linear model of coregionalisation (LMC) of GPflow and GPyTorch, here inside

@@ -8,7 +8,7 @@ data cannot tell from the chosen one are noted (:func:`close_sets`).
 
 import numpy as np
 
-from .._geometry._frames import frames
+from .._geometry._frames import frames_at
 from .._linalg._likelihood import exact_likelihood
 from .._linalg._noise import signal_kernel, white_noise
 from ._evidence import inexact, keeping_rank
@@ -78,10 +78,10 @@ def likelihood_at(kernel, alpha, X, y, constraint):
     noise = np.full(len(y), white_noise(kernel)[0] + alpha)
 
     def score(rows):
-        basis = frames(X, n, constraint(rows), None)[0]
-        energy = basis.off_distribution_energy(y)
+        frames = frames_at(X, n, constraint(rows), None)[0]
+        energy = frames.off_distribution_energy(y)
         try:
-            return exact_likelihood([(basis, K)], noise, basis.reduce(y), energy).log_likelihood
+            return exact_likelihood([(frames, K)], noise, frames.reduce(y), energy).log_likelihood
         except np.linalg.LinAlgError:
             return -np.inf
 

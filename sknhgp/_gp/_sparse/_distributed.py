@@ -110,7 +110,7 @@ class ChunkSpec:
 def _rows_of_chunk(spec, mix, x, y, alpha):
     X, Y, floor = spec.arrays(x, y, alpha)
     training = spec.training(X, Y, floor)
-    return BoundRows.from_training(X, training, floor, mix.T @ pair_entries(training.basis))
+    return BoundRows.from_training(X, training, floor, mix.T @ pair_entries(training.frames))
 
 
 def _chunk_total(statistics, block, rows):
@@ -195,15 +195,15 @@ def _survey_chunk(spec, x, y, alpha):
     """What the fit needs to know of one chunk before the optimiser starts."""
     X, Y, floor = spec.arrays(x, y, alpha)
     training = spec.training(X, Y, floor)
-    basis = training.basis
-    bad = unexplained(basis, floor, training.off_energy, training.energy)
+    frames = training.frames
+    bad = unexplained(frames, floor, training.off_energy, training.energy)
     return {
-        "R": np.linalg.qr(pair_entries(basis).T, mode="r"),
+        "R": np.linalg.qr(pair_entries(frames).T, mode="r"),
         "n_unexplained": int(np.count_nonzero(bad)),
         "min_noise_floor": float(np.min(floor, initial=np.inf)),
         "peak": float(np.max(np.abs(Y), initial=0.0)),
         "residual_peak": float(np.max(np.abs(training.residual), initial=0.0)),
-        "frame": one_frame(basis),
+        "frame": one_frame(frames),
     }
 
 
@@ -222,7 +222,7 @@ def _combine_surveys(first, second):
 def _offset_chunk(spec, unit, shared, x, y, alpha):
     X, Y, floor = spec.arrays(x, y, alpha)
     training = spec.training(X, Y, floor)
-    return offset_sums(training.basis, training.residual, unit, shared)
+    return offset_sums(training.frames, training.residual, unit, shared)
 
 
 def _square_chunk(spec, unit, x, y, alpha):

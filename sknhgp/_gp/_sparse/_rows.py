@@ -16,10 +16,10 @@ def block_rows(n_inducing):
     return max(1024, 2**20 // max(n_inducing, 1))
 
 
-def pair_entries(basis):
+def pair_entries(frames):
     """The entries P_i[a, b] (C_i^T C_i with a metric), a <= b, shape (pairs, N)."""
-    first, second = np.triu_indices(basis.n_outputs)
-    return basis.coupling_gram()[:, first, second].T
+    first, second = np.triu_indices(frames.n_outputs)
+    return frames.coupling_gram()[:, first, second].T
 
 
 def pair_mix(R, rtol=1e-13):
@@ -32,7 +32,7 @@ def pair_mix(R, rtol=1e-13):
     return Vt[:rank].T
 
 
-def _pair_weights(basis):
+def _pair_weights(frames):
     """The entries of P_i as mix @ functions: (first, second, mix, functions).
 
     ``functions`` has one row per independent function of i among the
@@ -42,8 +42,8 @@ def _pair_weights(basis):
     (M_u x N)(N x M_u) product, the bound's dominant cost, so this is the
     fewest products that give sum_i D_i (a_i a_i^T) P_i[a, b] for every pair.
     """
-    first, second = np.triu_indices(basis.n_outputs)
-    entries = pair_entries(basis)
+    first, second = np.triu_indices(frames.n_outputs)
+    entries = pair_entries(frames)
     mix = pair_mix(np.linalg.qr(entries.T, mode="r"))
     return first, second, mix, mix.T @ entries
 
@@ -71,15 +71,15 @@ class BoundRows:
     def from_training(cls, X, training, noise_floor, functions):
         """The rows of X and its :class:`~sknhgp._gp._training.Training`, with the
         ``functions`` of the entries of P_i there (see :func:`_pair_weights`)."""
-        basis, z = training.basis, training.targets
+        frames, z = training.frames, training.targets
         return cls(
             X,
             noise_floor,
-            basis.n_outputs - basis.rank,
-            basis.rank,
-            np.sum(basis.coupling_frames**2, axis=(1, 2)),
-            basis.pullback(z),
-            np.bincount(basis.owner, z**2, minlength=basis.n_points),
+            frames.n_outputs - frames.rank,
+            frames.rank,
+            np.sum(frames.coupling_frames**2, axis=(1, 2)),
+            frames.pullback(z),
+            np.bincount(frames.owner, z**2, minlength=frames.n_points),
             training.off_energy,
             functions,
         )
@@ -105,7 +105,7 @@ class InMemoryRows:
 
     @classmethod
     def of(cls, X, training, noise_floor, block=1024):
-        first, second, mix, functions = _pair_weights(training.basis)
+        first, second, mix, functions = _pair_weights(training.frames)
         return cls(
             BoundRows.from_training(X, training, noise_floor, functions),
             (first, second, mix),

@@ -93,17 +93,17 @@ def joined_training(first, second):
     )
 
 
-def grown_gram(latent, X_new, new, all_basis, noise_new, noise_old):
+def grown_gram(latent, X_new, new, all_frames, noise_new, noise_old):
     """The factored Gram matrix of ``latent``'s samples followed by the new ones,
     and its alpha: (gram, G^-1 z).
 
     ``new`` is the new samples' :class:`~sknhgp._gp._training.Training`,
-    ``all_basis`` the frames of every sample; ``noise_*`` the noise variance of
+    ``all_frames`` the frames of every sample; ``noise_*`` the noise variance of
     every sample (N,).
     """
     gram, X_old, alpha = latent.gram, latent.support, latent.alpha
     scalar = isinstance(gram, KroneckerGram | RotatedKroneckerGram)
-    if scalar and all_basis.kronecker:  # one frame still: the N x N factors grow
+    if scalar and all_frames.kronecker:  # one frame still: the N x N factors grow
         kernel = latent.kernel
         cross = _cross(kernel, X_old, X_new)
         corner = signal_kernel(kernel, X_new)[0]

@@ -110,8 +110,8 @@ def exact_likelihood(
         full = full_inverse or gram.needs_full_inverse(frames)
         inverse = gram.factor_inverse(consume=True, full=full)
         parts = []
-        for (term_basis, _), term in zip(terms, kernel_terms):
-            S, trace = gram.gradient_weights(alpha, term_basis, inverse)
+        for (term_frames, _), term in zip(terms, kernel_terms):
+            S, trace = gram.gradient_weights(alpha, term_frames, inverse)
             parts.append(0.5 * term(S))
         parts[0] += (0.5 * trace + off_weight) * noise_gradient
         gradient = np.concatenate(parts)

@@ -7,6 +7,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from .._core._callables import _call
+from .._core._parameters import store_parameters
 from .._core._typing import Array, ArrayLike
 from .._geometry._parametric import Parametric
 
@@ -53,11 +54,7 @@ class _LibraryCombination:
         equations: Any = (),
         n_features: int | None = None,
     ) -> None:
-        self.coefficients = coefficients
-        self.library = library
-        self.columns = columns
-        self.equations = equations
-        self.n_features = n_features
+        store_parameters(self, locals())
 
 
 class DiscoveredConstraint(_LibraryCombination, Parametric):

@@ -39,6 +39,7 @@ from sklearn.utils.validation import validate_data
 
 from .._core._callables import _call
 from .._core._commit import all_or_nothing
+from .._core._parameters import store_parameters
 from .._core._sklearn_compat import Interval
 from .._core._typing import Array, ArrayLike
 from .._core._warn import warn
@@ -189,13 +190,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         kernel: Any = None,
         coordinates: Any = None,
     ) -> None:
-        self.library = library
-        self.noise = noise
-        self.n_constraints = n_constraints
-        self.max_terms = max_terms
-        self.max_candidates = max_candidates
-        self.kernel = kernel
-        self.coordinates = coordinates
+        store_parameters(self, locals())
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()

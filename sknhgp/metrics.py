@@ -5,7 +5,6 @@ from typing import Any
 import numpy as np
 
 from ._core._callables import readable, real_array
-from ._core._parameters import store_parameters
 from ._core._typing import Array, ArrayLike, Constraint, Field
 from ._rollout import rollout
 
@@ -430,7 +429,12 @@ class RolloutErrorScorer:
         rtol: float = 1e-6,
         atol: float = 1e-8,
     ) -> None:
-        store_parameters(self, locals())
+        self.dt = dt
+        self.n_states = n_states
+        self.window = window
+        self.dims = dims
+        self.rtol = rtol
+        self.atol = atol
 
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
         X = _as_values(X, "X", min_ndim=2)

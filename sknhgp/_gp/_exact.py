@@ -11,8 +11,6 @@ from functools import partial
 import numpy as np
 
 from .._core._commit import all_or_nothing
-from .._core._sklearn_compat import _fit_context
-from .._core._typing import ArrayLike
 from .._linalg._gram import dense_factor
 from .._linalg._kernel_gradient import contract
 from .._linalg._likelihood import exact_likelihood
@@ -361,56 +359,10 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     def _make_model(self, data, parameters):
         return ExactModel(data, parameters)
 
-    @_fit_context(prefer_skip_nested_validation=True)
-    def partial_fit(self, X: ArrayLike, y: ArrayLike) -> "NonholonomicGPRegressor":
-        """Add samples to the model, updating it rather than refitting.
-
-        The first call (on an unfitted estimator) is :meth:`fit`. Later calls
-        add the samples at the current hyperparameters: the factor of the
-        reduced Gram matrix grows by a block Cholesky update, O(R^2 b) for b
-        new reduced rows where a refit costs O(R^3), and the result is the
-        posterior that :meth:`fit` with ``optimizer=None`` and the same
-        hyperparameters gives on all the samples, to rounding. With
-        ``refit_every`` the hyperparameters are re-optimised every so many
-        samples. With ``normalize_y`` the normalisation (offset and scale) is
-        the one of the first fit, kept: later samples are centred and scaled
-        as the first batch was.
-
-        Like :meth:`fit` the call is all-or-nothing: if it raises (bad input,
-        a Gram matrix that is no longer positive definite) the estimator is
-        left exactly as it was.
-
-        Parameters
-        ----------
-        X : array-like of shape (n_samples, n_features)
-            New configurations, of the fitted number of features.
-        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
-            Their observations, of the fitted shape.
-
-        Returns
-        -------
-        self : object
-            The updated estimator.
-
-        Examples
-        --------
-        >>> import numpy as np
-        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
-        >>> from sknhgp import NonholonomicGPRegressor
-        >>> rng = np.random.default_rng(0)
-        >>> X = rng.uniform(-2, 2, size=(40, 1))
-        >>> y = np.sin(X[:, 0]) + 0.1 * rng.normal(size=40)
-        >>> gp = NonholonomicGPRegressor(RBF() + WhiteKernel(1e-2), optimizer=None)
-        >>> gp = gp.partial_fit(X[:30], y[:30]).partial_fit(X[30:], y[30:])
-        >>> refit = NonholonomicGPRegressor(RBF() + WhiteKernel(1e-2), optimizer=None).fit(X, y)
-        >>> bool(np.allclose(gp.predict(X), refit.predict(X), rtol=1e-10, atol=0))
-        True
-        """
-        if "_posterior" not in self.__dict__:
-            return all_or_nothing(self, self._fit, X, y)
+    def _add_samples(self, X, y):
+        """partial_fit's step: grow the factor by a block Cholesky update."""
         all_or_nothing(self, partial_fit_attributes, self, X, y)
         self.__dict__.pop("L_", None)  # assembled from the grown factor when asked
-        return self
 
     def __getattr__(self, name):
         # L_ of a model grown by partial_fit: its factor is kept in blocks (see

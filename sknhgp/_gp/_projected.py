@@ -13,8 +13,9 @@ from sklearn.base import clone
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
+from .._core._commit import all_or_nothing
 from .._core._parameters import store_parameters
-from .._core._sklearn_compat import Interval, StrOptions
+from .._core._sklearn_compat import Interval, StrOptions, _fit_context
 from .._core._typing import Array, ArrayLike, Constraint, Field, Optimizer, RandomState
 from .._core._warn import warn
 from .._linalg._noise import _contains_white, white_noise
@@ -70,6 +71,75 @@ class BaseProjectedGP(BaseNonholonomicGP):
         refit_every: int | None = None,
     ) -> None:
         store_parameters(self, locals())
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def partial_fit(self, X: ArrayLike, y: ArrayLike) -> "BaseProjectedGP":
+        """Add samples to the model, updating it rather than refitting.
+
+        The first call (on an unfitted estimator) is :meth:`fit`. Later calls
+        add the samples at the current hyperparameters (and inducing inputs),
+        at a cost that does not grow with the samples already seen:
+
+        - the exact estimator grows the factor of its reduced Gram matrix by
+          a block Cholesky update, O(R^2 b) for b new reduced rows where a
+          refit costs O(R^3);
+        - the sparse estimator adds the new samples' terms to the sums that
+          Titsias' bound and the posterior of the inducing values are made
+          of, O(b r M_u^2), and factors the (M_u n) x (M_u n) matrix Sigma
+          again, O((M_u n)^3); the old samples are not read. A model fitted
+          on dask arrays takes no partial_fit.
+
+        The result is the model that :meth:`fit` with ``optimizer=None`` and
+        the same hyperparameters (for the sparse estimator also
+        ``inducing_points=inducing_points_``) gives on all the samples, to
+        rounding. With ``refit_every`` the hyperparameters (and, with
+        ``optimize_inducing``, the inducing inputs) are re-optimised every so
+        many samples, on all of them. With ``normalize_y`` the normalisation
+        (offset and scale) is the one of the first fit, kept: later samples
+        are centred and scaled as the first batch was.
+
+        Like :meth:`fit` the call is all-or-nothing: if it raises (bad input,
+        an exception in a callable, a matrix that does not factor) the
+        estimator is left exactly as it was.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            New configurations, of the fitted number of features.
+        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
+            Their observations, of the fitted shape.
+
+        Returns
+        -------
+        self : object
+            The updated estimator.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+        >>> from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+        >>> rng = np.random.default_rng(0)
+        >>> X = rng.uniform(-2, 2, size=(400, 1))
+        >>> y = np.sin(X[:, 0]) + 0.1 * rng.normal(size=400)
+        >>> kernel = RBF() + WhiteKernel(1e-2)
+        >>> gp = NonholonomicGPRegressor(kernel, optimizer=None)
+        >>> gp = gp.partial_fit(X[:30], y[:30]).partial_fit(X[30:40], y[30:40])
+        >>> refit = NonholonomicGPRegressor(kernel, optimizer=None).fit(X[:40], y[:40])
+        >>> bool(np.allclose(gp.predict(X), refit.predict(X), rtol=1e-10, atol=0))
+        True
+        >>> params = dict(kernel=kernel, n_inducing=20, optimizer=None)
+        >>> sparse = SparseNonholonomicGPRegressor(**params, random_state=0)
+        >>> sparse = sparse.partial_fit(X[:300], y[:300]).partial_fit(X[300:], y[300:])
+        >>> refit = SparseNonholonomicGPRegressor(
+        ...     **params, inducing_points=sparse.inducing_points_).fit(X, y)
+        >>> bool(np.allclose(sparse.predict(X), refit.predict(X), rtol=1e-10, atol=0))
+        True
+        """
+        if "_posterior" not in self.__dict__:
+            return all_or_nothing(self, self._fit, X, y)
+        self._add_samples(X, y)
+        return self
 
     def _reads_X_as_numbers(self):
         return self.constraint is not None

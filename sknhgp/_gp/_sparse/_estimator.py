@@ -10,7 +10,7 @@ from sklearn.utils import check_random_state
 from ..._core._commit import all_or_nothing
 from ..._core._dask import check_not_dask_frame, is_dask_array
 from ..._core._parameters import store_parameters
-from ..._core._sklearn_compat import Interval, StrOptions, _fit_context
+from ..._core._sklearn_compat import Interval, StrOptions
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 from ..._linalg._output import OutputPrior, describe_structure
 from .._parameters import Parameters
@@ -221,65 +221,12 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     def _make_model(self, data, parameters):
         return SparseModel(data, parameters)
 
-    @_fit_context(prefer_skip_nested_validation=True)
-    def partial_fit(self, X: ArrayLike, y: ArrayLike) -> "SparseNonholonomicGPRegressor":
-        """Add samples to the model, updating the bound's sums rather than refitting.
-
-        The first call (on an unfitted estimator) is :meth:`fit`. Later calls
-        add the samples at the current hyperparameters and inducing inputs:
-        Titsias' bound and the posterior of the inducing values are sums over
-        the samples, which a fit keeps, so b new samples add their own terms,
-        O(b r M_u^2) for the cross kernel's products, and the
-        (M_u n) x (M_u n) matrix Sigma is factored again, O((M_u n)^3): the
-        cost does not grow with N, and the old samples are not read. The
-        result is the model that :meth:`fit` with ``optimizer=None``, the
-        same kernel and ``inducing_points=inducing_points_`` gives on all the
-        samples, to rounding. With ``refit_every`` the hyperparameters (and,
-        with ``optimize_inducing``, the inducing inputs) are re-optimised
-        every so many samples, on all of them. With ``normalize_y`` the
-        normalisation (offset and scale) is the one of the first fit, kept:
-        later samples are centred and scaled as the first batch was.
-
-        Like :meth:`fit` the call is all-or-nothing: if it raises (bad input,
-        an exception in a callable, a matrix that does not factor) the
-        estimator is left exactly as it was. A model fitted on dask arrays
-        takes no partial_fit.
-
-        Parameters
-        ----------
-        X : array-like of shape (n_samples, n_features)
-            New configurations, of the fitted number of features.
-        y : array-like of shape (n_samples, n_outputs) or (n_samples,)
-            Their observations, of the fitted shape.
-
-        Returns
-        -------
-        self : object
-            The updated estimator.
-
-        Examples
-        --------
-        >>> import numpy as np
-        >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
-        >>> from sknhgp import SparseNonholonomicGPRegressor
-        >>> rng = np.random.default_rng(0)
-        >>> X = rng.uniform(-2, 2, size=(400, 1))
-        >>> y = np.sin(X[:, 0]) + 0.1 * rng.normal(size=400)
-        >>> params = dict(kernel=RBF() + WhiteKernel(1e-2), n_inducing=20, optimizer=None)
-        >>> gp = SparseNonholonomicGPRegressor(**params, random_state=0)
-        >>> gp = gp.partial_fit(X[:300], y[:300]).partial_fit(X[300:], y[300:])
-        >>> refit = SparseNonholonomicGPRegressor(
-        ...     **params, inducing_points=gp.inducing_points_).fit(X, y)
-        >>> bool(np.allclose(gp.predict(X), refit.predict(X), rtol=1e-10, atol=0))
-        True
-        """
-        if "_posterior" not in self.__dict__:
-            return all_or_nothing(self, self._fit, X, y)
+    def _add_samples(self, X, y):
+        """partial_fit's step: add the new samples' terms to the bound's sums."""
         all_or_nothing(self, sparse_partial_fit_attributes, self, X, y)
         if isinstance(self._model, GrownSparseModel):  # the samples are the model's batches
             self.__dict__.pop("X_train_", None)
             self.__dict__.pop("y_train_", None)
-        return self
 
     def __getattr__(self, name):
         # X_train_ and y_train_ of a model grown by partial_fit: joined from its

@@ -6,7 +6,7 @@ optimisation of a model and the attributes of its result.
 """
 
 from numbers import Integral
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from sklearn.base import clone
@@ -28,12 +28,15 @@ from ._parameters import Parameters
 from ._posterior import ExactPosterior, FieldPosterior
 from ._shell import BaseNonholonomicGP, default_kernel
 
+_Projected = TypeVar("_Projected", bound="BaseProjectedGP")
+
 
 class BaseProjectedGP(BaseNonholonomicGP):
     """The exact and sparse estimators: f = f_p + P (mu + offset) + scale * P g,
     g ~ GP(0, k I_n), ambient noise. A subclass gives ``_make_model(data, parameters)``,
     its :class:`~._model.Model` (the objective and the posterior at a packed
-    vector), and may extend ``_make_parameters``.
+    vector), and ``_add_samples(X, y)``, the step of :meth:`partial_fit` after
+    the first; it may extend ``_make_parameters``.
     """
 
     _normalize_y_rescales = True
@@ -73,7 +76,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         store_parameters(self, locals())
 
     @_fit_context(prefer_skip_nested_validation=True)
-    def partial_fit(self, X: ArrayLike, y: ArrayLike) -> "BaseProjectedGP":
+    def partial_fit(self: _Projected, X: ArrayLike, y: ArrayLike) -> _Projected:
         """Add samples to the model, updating it rather than refitting.
 
         The first call (on an unfitted estimator) is :meth:`fit`. Later calls

@@ -18,8 +18,11 @@ systems the control-affine kernel on [q, u]. It prints, per system, each
 model's mean error and its ratio to the best standard GP, and the NH GP with
 the recommended output covariance against that best.
 
+With ``--sparse M`` the sparse NH GP (M inducing points, k-means) joins, for
+the structures of one kernel (shared, diagonal, full).
+
 Usage: python benchmarks/bench_accuracy.py [--seeds 10] [--jobs 2]
-[--structures shared diagonal full lmc2 independent]
+[--structures shared diagonal full lmc2 independent] [--sparse M]
 """
 
 import argparse
@@ -33,7 +36,7 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.multioutput import MultiOutputRegressor
 
-from sknhgp import NonholonomicGPRegressor, rollout
+from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor, rollout
 from sknhgp.kernels import ActiveDims, control_affine_kernel, torus_kernel
 from sknhgp.metrics import evaluate_on_test_trajectory, field_error
 from sknhgp.systems import (
@@ -83,8 +86,9 @@ def systems():
     }
 
 
-def models(system, kernel, structures):
-    """name -> estimator."""
+def models(system, kernel, structures, n_inducing=None, seed=0):
+    """name -> estimator (with ``n_inducing``, the sparse NH GP too, for the
+    structures of one kernel)."""
     out = {
         "independent GPs": MultiOutputRegressor(
             GaussianProcessRegressor(kernel(), normalize_y=True)
@@ -99,6 +103,17 @@ def models(system, kernel, structures):
         spec = STRUCTURES[name]
         out[f"NH, {name}"] = NonholonomicGPRegressor(
             kernel(), constraint=system.constraint, normalize_y=True, output_covariance=spec
+        )
+    for name in structures if n_inducing else ():
+        if name in ("independent", "lmc2"):  # sums of kernels: the exact estimator's
+            continue
+        out[f"sparse NH, {name}"] = SparseNonholonomicGPRegressor(
+            kernel(),
+            constraint=system.constraint,
+            normalize_y=True,
+            output_covariance=STRUCTURES[name],
+            n_inducing=n_inducing,
+            random_state=seed,
         )
     return out
 
@@ -116,11 +131,11 @@ def errors(system, predict):
     return metrics["mean field error"], metrics["mean planar error"]
 
 
-def run(name, seed, structures):
+def run(name, seed, structures, n_inducing=None):
     system, kernel = systems()[name]
     X, y = system.training_data(random_state=seed)
     out = {}
-    for model_name, model in models(system, kernel, structures).items():
+    for model_name, model in models(system, kernel, structures, n_inducing, seed).items():
         start = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -136,11 +151,18 @@ def main():
     parser.add_argument("--systems", nargs="*", default=list(systems()))
     parser.add_argument("--structures", nargs="*", default=list(STRUCTURES))
     parser.add_argument("--recommended", default="diagonal")
+    parser.add_argument(
+        "--sparse",
+        type=int,
+        default=None,
+        metavar="M",
+        help="also the sparse NH GP with M inducing points",
+    )
     args = parser.parse_args()
     started = time.perf_counter()
     tasks = [(name, seed) for name in args.systems for seed in range(args.seeds)]
     results = Parallel(n_jobs=args.jobs, verbose=0)(
-        delayed(run)(name, seed, args.structures) for name, seed in tasks
+        delayed(run)(name, seed, args.structures, args.sparse) for name, seed in tasks
     )
     table = {}
     for name, _, out in results:
@@ -149,7 +171,7 @@ def main():
     verdicts = []
     for name in args.systems:
         rows = {m: np.mean(v, axis=0) for m, v in table[name].items()}
-        standard = [m for m in rows if not m.startswith("NH")]
+        standard = [m for m in rows if not m.startswith(("NH", "sparse NH"))]
         best_field = min(rows[m][0] for m in standard)
         best_rollout = min(rows[m][1] for m in standard)
         print(

@@ -13,7 +13,9 @@ hyperparameters and the noise (best of 5), float64, the inducing inputs given
 2. **The rolling disk** (4 outputs, k = 2): the NH bound with
    C * ActiveDims(RBF, angles) + WhiteKernel. Its dominant product is one
    (r M x N)(N x M) GEMM, r = 5 being the independent functions of the disk's
-   projector (1, cos, sin, cos 2 phi, sin 2 phi); its floor is that GEMM.
+   projector (1, cos, sin, cos 2 phi, sin 2 phi); its floor is that GEMM. Then
+   the same bound with a learned diagonal and full output covariance W, as a
+   ratio to the shared W's time: W enters after the pass over the rows.
 
 Times are measured in this process, side by side, so their ratios hold on a
 shared machine; the absolute times do not.
@@ -161,6 +163,21 @@ def disk(sizes, rng):
             f"GEMM floor ({r * M} x {N})({N} x {M}) of {1e3 * floor:6.1f} ms (r = {r})",
             flush=True,
         )
+        for structure in ("diagonal", "full"):  # W enters after the pass over the rows
+            learned = SparseNonholonomicGPRegressor(
+                kernel,
+                constraint=system.constraint,
+                inducing_points=Z,
+                optimizer=None,
+                output_covariance=structure,
+            ).fit(X, y)
+            vector = learned._packing.vector()
+            seconds, _ = best(lambda gp=learned, v=vector: gp.log_marginal_likelihood(v, True))
+            print(
+                f"      with output_covariance={structure!r}: {1e3 * seconds:7.1f} ms = "
+                f"{seconds / ours:4.2f}x the shared W's",
+                flush=True,
+            )
 
 
 def sizes(text):

@@ -309,9 +309,11 @@ def test_combinations_not_supported_say_so():
         NonholonomicGPRegressor(
             RBF() + WhiteKernel(), constraint=Wheel(), output_covariance="full"
         ).fit(X, Y)
-    with pytest.raises(ValueError, match="supports output_covariance='shared' only"):
+    with pytest.raises(ValueError, match="a sum of 4 kernels"):
         SparseNonholonomicGPRegressor(
-            RBF() + WhiteKernel(), constraint=rolling_disk_constraint, output_covariance="full"
+            RBF() + WhiteKernel(),
+            constraint=rolling_disk_constraint,
+            output_covariance="independent",
         ).fit(X, Y)
 
 

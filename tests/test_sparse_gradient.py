@@ -25,16 +25,19 @@ from _reference import SmoothConstraint, central_differences, constant_constrain
 from sknhgp import SparseNonholonomicGPRegressor
 from sknhgp._gp._sparse import _bound as _sparse
 from sknhgp._gp._sparse._bound import (
-    Whitening,
     _factor_inducing,
-    _functions_adjoint,
     _inverse_factor,
     bound_statistics,
     sparse_bound,
-    whitened_solution,
 )
 from sknhgp._gp._sparse._rows import InMemoryRows
 from sknhgp._gp._sparse._rows import add_statistics as add
+from sknhgp._gp._sparse._sigma import (
+    Whitening,
+    _functions_adjoint,
+    _sigma_adjoint,
+    whitened_solution,
+)
 from sknhgp._linalg._cross_gradient import (
     cross_kernel_gradient,
     cross_kernel_input_gradient,
@@ -102,7 +105,7 @@ def reference_gradient(rows, kernel, Z, inducing=False):
     sums = rows.total(partial(bound_statistics, at=at))
     solution = whitened_solution(sums, at, rows.pairs)
     beta_w, L_inv = solution.beta_w, at.L_inv
-    W_functions = _functions_adjoint(solution.L_w, beta_w, rows.pairs)
+    W_functions = _functions_adjoint(_sigma_adjoint(solution.L_w, beta_w), rows.pairs)
 
     def block(rows):
         K_uf, dK_uf = cross_kernel_gradient(kernel, Z, rows.X)

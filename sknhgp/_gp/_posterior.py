@@ -174,9 +174,10 @@ class LatentPosterior:
         """Cov(h(X_a), h(X_b)) of the reduced coordinates of two sets of points,
         from their :meth:`path_factors`: gram(k - S_a^T S_b) -/+ F_a^T F_b."""
         (scalar_a, reduced_a), (scalar_b, reduced_b) = a.factors, b.factors
-        if scalar_a is not None:  # the sparse posterior: one term, W = I
+        if scalar_a is not None:  # the sparse posterior: one term, W = L L^T
             K = _cross(self.kernel, a.X, b.X) - scalar_a.T @ scalar_b
-            prior = a.frames.gram(K, b.frames)
+            L = self.terms[0][1]
+            prior = a.frames.mixed(L).gram(K, b.frames.mixed(L))
         else:
             prior = self.prior_gram(a.X, a.frames, b.X, b.frames)
         return prior + self.explained_sign * (reduced_a.T @ reduced_b)
@@ -286,12 +287,14 @@ class SparsePosterior(LatentPosterior):
 
     Cov(h) = gram(K'' - Q'') + E^T E with the Nystrom part R = L_uu^-1 K_u'
     (Q'' = R^T R) and E = L_Sigma^-1 [k(Z, x) C(x)^T], the posterior of u.
+    With an output covariance W = L L^T (``factor``) g = L h', and u, Sigma
+    and beta are those of h'; the frames' coupling C(x) becomes C(x) L.
     """
 
-    def __init__(self, kernel, Z, L_uu, L_sigma, beta):
-        super().__init__([(kernel, None)], Z, [beta])
-        self.L_uu, self.L_sigma = L_uu, L_sigma
-        self.width = beta.size  # M_u n rows of L_Sigma
+    def __init__(self, kernel, Z, L_uu, L_sigma, beta, factor=None):
+        super().__init__([(kernel, factor)], Z, [beta])
+        self.L_uu, self.L_sigma, self.factor = L_uu, L_sigma, factor
+        self.width = beta.size  # M_u rho rows of L_Sigma
 
     explained_sign = 1.0
 
@@ -303,20 +306,23 @@ class SparsePosterior(LatentPosterior):
         K_ux = _cross(self.kernel, self.support, X)
         R = solve_triangular(self.L_uu, K_ux, lower=True, check_finite=False)
         n_u, n = self.weights[0].shape
+        coupling = frames.mixed(self.factor).coupling  # C(x) L, (M', rho)
         # rows (p, a), columns: reduced coordinates b of the query points
-        H = K_ux[:, None, frames.owner] * frames.coupling.T[None, :, :]
+        H = K_ux[:, None, frames.owner] * coupling.T[None, :, :]
         E = solve_triangular(self.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
         return R, E
 
     def variance(self, X, frames):
         R, E = self._factors(X, frames)
         k_diag = signal_diag(self.kernel, X) - np.sum(R**2, axis=0)
-        return k_diag[:, None] * frames.projector_diagonal() + frames.lift_energy(E.T)
+        projected = frames.mixed(self.factor).projector_diagonal()
+        return k_diag[:, None] * projected + frames.lift_energy(E.T)
 
     def covariance(self, X, frames):
         R, E = self._factors(X, frames)
         K = signal_kernel(self.kernel, X)[0]
-        return ReducedCovariance(frames.gram(K - R.T @ R) + E.T @ E, frames)
+        mixed = frames.mixed(self.factor)
+        return ReducedCovariance(mixed.gram(K - R.T @ R, mixed) + E.T @ E, frames)
 
 
 @dataclass

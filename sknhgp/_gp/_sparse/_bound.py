@@ -1,24 +1,23 @@
 """Titsias' collapsed bound of the sparse NH GP and its gradient, from sums over rows."""
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
-from scipy.linalg import cholesky, solve_triangular
+from scipy.linalg import cholesky
 from scipy.linalg.blas import dtrmm
 from scipy.linalg.lapack import dtrtri
-from sklearn.gaussian_process.kernels import Kernel
 
 from ..._linalg._cross_gradient import (
     cross_kernel,
     cross_kernel_input_gradient,
     diag_kernel_gradient,
 )
-from ..._linalg._gram import DenseGram
 from ..._linalg._kernel_gradient import contract, contract_inputs
 from ..._linalg._likelihood import LOG_2PI, off_distribution_term
 from ..._linalg._noise import signal_kernel, white_noise
 from .._guards import off_distribution_statistic
+from ._sigma import BoundSums, Whitening, whitened_solution
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)
@@ -57,24 +56,14 @@ class SparseFit:
     """What the bound at one theta leaves for prediction (and for adding rows)."""
 
     L_uu: np.ndarray  # Cholesky of K_uu + jitter
-    L_sigma: np.ndarray  # Cholesky of Sigma, (M_u n) x (M_u n)
-    beta: np.ndarray  # Sigma^{-1} c, shape (M_u, n)
+    L_sigma: np.ndarray  # Cholesky of Sigma, (M_u rho) x (M_u rho)
+    beta: np.ndarray  # Sigma^{-1} c, shape (M_u, rho): the inducing values of h (g = L h)
     log_likelihood: float
-    gradient: np.ndarray | None
+    gradient: np.ndarray | None  # in the kernel's theta (and Z)
     off_distribution: tuple  # (statistic, dof) of check_off_distribution
     at: "Whitening | None" = None  # the kernel, Z and L_uu^-1 the sums were taken with
     sums: "BoundSums | None" = None  # the rows' sums, to which more rows add
-
-
-@dataclass(frozen=True)
-class Whitening:
-    """What every block needs at one theta: the kernel, Z, L_uu^{-1} and the noise."""
-
-    kernel: Kernel
-    Z: np.ndarray
-    L_inv: np.ndarray
-    noise_var: float
-    noise_grad: np.ndarray
+    factor_gradient: np.ndarray | None = None  # d bound / d L, (n, rho), with a factor L
 
 
 def whitened_cross(rows, at):
@@ -143,10 +132,12 @@ def bound_statistics(rows, at, keep=None):
     if keep is not None:
         keep.keep(K, Kw)
     off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
+    prior = D * (at.kernel.diag(rows.X) - at.noise_var)  # D_i k(q_i, q_i)
     return {
         "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
         "c_w": (Kw * D) @ rows.V,
-        "prior_trace": np.sum(D * rows.traces * (at.kernel.diag(rows.X) - at.noise_var)),
+        "prior_trace": np.sum(rows.traces * prior),
+        "prior_functions": rows.functions @ prior,  # sum_i D_i k(q_i, q_i) functions[r, i]
         "data": np.sum(D * rows.z_energy),
         "log_noise": np.sum(rows.m * np.log(noise)),
         "n_reduced": np.sum(rows.m),
@@ -168,16 +159,11 @@ def _combined(products, functions):
     return total
 
 
-@dataclass(frozen=True)
-class Adjoint:
-    """What every block needs for the gradient: the bound's adjoint of the whitened
-    Sigma, in the forms that take one product per block (see :func:`gradient_statistics`)."""
-
-    at: Whitening
-    W_stacked: np.ndarray  # W'_r stacked, (r M_u, M_u)
-    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
-    H: np.ndarray  # sum_i adj_Kw[:, i] a_i^T, (M_u, M_u), from the first pass's sums
-    inducing: bool  # also d bound / d Z
+def _row_traces(rows, adjoint):
+    """tr(C_i W C_i^T) of each row: the reduced prior variance per unit of k."""
+    if adjoint.trace_weights is None:  # W = I
+        return rows.traces
+    return adjoint.trace_weights @ rows.functions
 
 
 def gradient_statistics(rows, solution, kept=None):
@@ -204,6 +190,7 @@ def gradient_statistics(rows, solution, kept=None):
     at = adjoint.at
     K, Kw = kept if kept is not None else whitened_cross(rows, at)
     D = 1.0 / (at.noise_var + rows.noise_floor)
+    traces = _row_traces(rows, adjoint)
     products = (adjoint.W_stacked @ Kw).reshape(len(rows.functions), len(at.Z), len(D))
     g = _combined(products, rows.functions)  # W'(i) a_i, column by column
     k_diag, dk_diag = diag_kernel_gradient(at.kernel, rows.X)
@@ -214,14 +201,14 @@ def gradient_statistics(rows, solution, kept=None):
         + np.einsum("pi,pi->i", g, Kw)
         - 0.5 * rows.z_energy
         + 0.5 * rows.m / D
-        - 0.5 * rows.traces * k_diag
+        - 0.5 * traces * k_diag
     )
     adj_Kw = adjoint.beta_w @ rows.V.T
     adj_Kw += 2.0 * g
     adj_Kw *= D
     adj_uf = unwhitened(at, adj_Kw)
     sums = {
-        "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * rows.traces) @ dk_diag,
+        "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * traces) @ dk_diag,
         "noise": -np.sum(adj_D * D**2),  # dD/ds^2 = -D^2
     }
     if adjoint.inducing:  # k(z_p, x_i) moves with z_p
@@ -229,7 +216,7 @@ def gradient_statistics(rows, solution, kept=None):
     return sums
 
 
-def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
+def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False, factor=None):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
     Parameters
@@ -244,14 +231,19 @@ def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False):
         The inducing inputs.
     eval_gradient : bool
         Also the gradient in the kernel's log-hyperparameters and, with
-        ``inducing_gradient``, in Z (raveled) after them.
+        ``inducing_gradient``, in Z (raveled) after them; with a ``factor``,
+        d bound / d factor in the fit's ``factor_gradient``.
+    factor : ndarray of shape (n, rho), default=None
+        L of a learned output covariance W = L L^T: g = L h, h ~ GP(0, k I_rho).
+        The rows' sums do not depend on it: it enters Sigma_w by the
+        congruence (I (x) L)^T S (I (x) L) (see :func:`solved`).
     """
     noise_var, noise_grad = white_noise(kernel)
     if noise_var + rows.min_noise_floor <= 0:
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
     K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
     L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
-    at = Whitening(kernel, Z, _inverse_factor(L_uu), noise_var, noise_grad)
+    at = Whitening(kernel, Z, _inverse_factor(L_uu), noise_var, noise_grad, factor)
     first = partial(bound_statistics, at=at)
     solve = partial(
         whitened_solution,
@@ -282,7 +274,7 @@ def finished_fit(L_uu, at, solution, gradient=None):
         + 0.5 * np.sum(solution.whitened**2)
         - np.log(np.diag(solution.L_w)).sum()
         - 0.5 * sums.log_noise
-        - 0.5 * sums.trace
+        - 0.5 * solution.trace
         - 0.5 * sums.n_reduced * LOG_2PI
         + sums.off_value
     )
@@ -300,112 +292,8 @@ def finished_fit(L_uu, at, solution, gradient=None):
         (float(statistic), int(dof)),
         at,
         sums,
+        solution.factor_gradient,
     )
-
-
-@dataclass(frozen=True)
-class BoundSums:
-    """The sums over training rows the bound is made of, at one theta and Z, in a
-    form that any rows add to: Sigma_w's part of the rows itself, where a pass
-    sums its parts in the functions of the rows' P (whose mix is of the rows at
-    hand, see :func:`_pair_weights`). ``a + b`` is the sums of both rows."""
-
-    sigma: np.ndarray  # sum_i D_i (a_i a_i^T) (x) P_i, (M_u n, M_u n): Sigma_w - I
-    c_w: np.ndarray  # sum_i D_i a_i v_i^T, (M_u, n)
-    trace: float  # sum_i D_i tr(C_i C_i^T) (k(q_i, q_i) - |a_i|^2)
-    data: float  # sum_i D_i |z_i|^2
-    log_noise: float  # sum_i m_i log s_i^2
-    n_reduced: float  # sum_i m_i
-    off_value: float  # the off-distribution term
-    off_distribution: np.ndarray  # (statistic, dof) of check_off_distribution
-
-    @classmethod
-    def of(cls, sums, pairs):
-        """The :class:`BoundSums` of a pass's ``sums`` (:func:`bound_statistics`)."""
-        first, second, mix = pairs
-        n_u, n = sums["c_w"].shape
-        terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]
-        diagonal = first == second
-        # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
-        trace = sums["prior_trace"] - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
-        sigma = np.zeros((n_u, n, n_u, n))
-        off = ~diagonal
-        sigma[:, first, :, second] += terms
-        sigma[:, second[off], :, first[off]] += terms[off]
-        return cls(
-            sigma.reshape(n_u * n, n_u * n),
-            sums["c_w"],
-            float(trace),
-            *(float(sums[key]) for key in ("data", "log_noise", "n_reduced", "off_value")),
-            np.asarray(sums["off_distribution"]),
-        )
-
-    def __add__(self, other):
-        return BoundSums(*(getattr(self, f.name) + getattr(other, f.name) for f in fields(self)))
-
-
-@dataclass
-class WhitenedSolution:
-    """Sigma_w factored, and what the bound and its gradient take from it."""
-
-    L_w: np.ndarray  # Cholesky of Sigma_w, (M_u n) x (M_u n)
-    whitened: np.ndarray  # L_w^{-1} c_w
-    beta_w: np.ndarray  # Sigma_w^{-1} c_w, (M_u, n)
-    sums: BoundSums  # of every row
-    adjoint: Adjoint | None  # for the gradient's pass
-
-
-def solved(sums):
-    """The :class:`WhitenedSolution` (without the adjoint) of :class:`BoundSums`."""
-    size = sums.sigma.shape[0]
-    sigma_w = sums.sigma + np.eye(size)
-    L_w = cholesky(sigma_w, lower=True, check_finite=False)
-    whitened = solve_triangular(L_w, sums.c_w.ravel(), lower=True, check_finite=False)
-    beta_w = solve_triangular(L_w, whitened, lower=True, trans="T", check_finite=False)
-    return WhitenedSolution(L_w, whitened, beta_w.reshape(sums.c_w.shape), sums, None)
-
-
-def whitened_solution(sums, at, pairs, inducing=None):
-    """Sigma_w from the first pass's ``sums``, factored and solved; with ``inducing``
-    (a bool: also the gradient in Z) the adjoint the gradient's pass needs.
-
-    Whitened: Sigma = (L_uu (x) I) Sigma_w (L_uu (x) I)^T with
-    Sigma_w = I + sum_i D_i (a_i a_i^T) (x) P_i, a_i = L_uu^{-1} k_i, which stays
-    well conditioned when K_uu is nearly singular or the noise is tiny.
-    """
-    solution = solved(BoundSums.of(sums, pairs))
-    if inducing is not None:
-        solution.adjoint = _adjoint(at, solution.L_w, solution.beta_w, sums, pairs, inducing)
-    return solution
-
-
-def _adjoint(at, L_w, beta_w, sums, pairs, inducing):
-    """The :class:`Adjoint` of the whitened solution.
-
-    W'_r = W_r + t_r I / 2 carries the trace term D_i tr(C_i C_i^T) a_i, since
-    tr(C_i C_i^T) = sum_r t_r f_r(i) with t_r the sum of ``mix`` over the
-    diagonal pairs; and H = sum_i adj_Kw[:, i] a_i^T = beta_w c_w^T +
-    2 sum_r W'_r parts_r is a sum of the first pass, not of another pass.
-    """
-    first, second, mix = pairs
-    W_functions = _functions_adjoint(L_w, beta_w, pairs)
-    W_functions += 0.5 * mix[first == second].sum(axis=0)[:, None, None] * np.eye(len(beta_w))
-    H = beta_w @ sums["c_w"].T + 2.0 * np.einsum("rpq,rqs->ps", W_functions, sums["parts"])
-    return Adjoint(at, W_functions.reshape(-1, len(beta_w)), beta_w, H, inducing)
-
-
-def _functions_adjoint(L_w, beta_w, pairs):
-    """W = -1/2 (beta_w beta_w^T + Sigma_w^{-1}), the bound's adjoint of Sigma_w,
-    contracted with the pairs (a, b) of P_i, then with their functions:
-    W_functions[r] = sum_{a <= b} mix[(a, b), r] (W[:, a, :, b] + W[:, b, :, a] off the diagonal)."""
-    n_u, n = beta_w.shape
-    sigma_w_inv = DenseGram(L_w).factor_inverse()
-    W = (-0.5 * (np.outer(beta_w.ravel(), beta_w.ravel()) + sigma_w_inv)).reshape(n_u, n, n_u, n)
-    first, second, mix = pairs
-    W_pairs = W[:, first, :, second] + np.where(
-        (first != second)[:, None, None], W[:, second, :, first], 0.0
-    )  # (pairs, p, q)
-    return np.einsum("kr,kpq->rpq", mix, W_pairs)
 
 
 def _bound_gradient(sums, adjoint, dK_uu, jitter=None):

@@ -65,9 +65,19 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     n_restarts_optimizer, normalize_y, copy_X_train, random_state, verbose
         As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
         the choice of the inducing inputs.
-    output_covariance : "shared", default="shared"
-        Only the paper's W = I for now: a learned output covariance is the
-        exact estimator's (fit raises a ValueError for any other value).
+    output_covariance : {"shared", "diagonal", "full"}, int or ndarray, default="shared"
+        The covariance W of the outputs of the latent field g, as in
+        :class:`NonholonomicGPRegressor`, for one scalar kernel:
+        :math:`K_{NH}(q, q') = P(q)\, k(q, q') W\, P(q')`. ``"shared"`` is
+        the paper's W = I; ``"diagonal"`` learns a scale per output,
+        ``"full"`` any positive definite W, an int r a W of rank r, all by the
+        bound with its closed-form gradient; an (n, n) array is a fixed W.
+        With W = L L^T the model is g = L h, h ~ GP(0, k I_r): the bound's
+        sums over the training rows do not depend on L, which enters the
+        (M_u r) x (M_u r) matrix Sigma by a congruence, so a learned W adds
+        no pass over the data (on dask arrays too). ``"independent"`` and
+        lists of terms (sums of several kernels) are the exact estimator's:
+        fit raises a ValueError for them.
     refit_every : int, default=None
         In :meth:`partial_fit`, re-optimise the hyperparameters (from their
         current values and the current inducing inputs, on all the samples so
@@ -197,13 +207,15 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         return KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
 
     def _make_parameters(self, data, kernel, constraint, metric):
-        if not (isinstance(self.output_covariance, str) and self.output_covariance == "shared"):
+        prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
+        if len(prior.kernels) > 1:
             raise ValueError(
-                f"{type(self).__name__} supports output_covariance='shared' only; got "
-                f"{describe_structure(self.output_covariance)}. Use NonholonomicGPRegressor (exact) for "
-                "a learned output covariance."
+                f"{type(self).__name__} learns one scalar kernel with an output covariance "
+                f"W ('shared', 'diagonal', 'full', a rank or a fixed W); got "
+                f"{describe_structure(self.output_covariance)}, a sum of "
+                f"{len(prior.kernels)} kernels. Use NonholonomicGPRegressor (exact) for "
+                "'independent' and for lists of terms."
             )
-        prior = OutputPrior.initial("shared", kernel, data.n_outputs)
         parameters = Parameters(prior, constraint, metric, self._inducing_inputs(data.X))
         if parameters.constants:
             raise ValueError(

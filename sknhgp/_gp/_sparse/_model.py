@@ -37,13 +37,20 @@ class SparseModel(Model):
             unpacked.inducing,
             eval_gradient,
             inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
+            factor=unpacked.prior.factors()[0],
         )
         return unpacked, fit
 
     def objective(self, vector, eval_gradient=False):
-        """The bound at ``vector`` (and its gradient)."""
-        _, fit = self._bound(vector, eval_gradient)
-        return (fit.log_likelihood, fit.gradient) if eval_gradient else fit.log_likelihood
+        """The bound at ``vector`` (and its gradient: the kernel's theta, the output
+        covariance's parameters, then the inducing inputs, as the vector packs them)."""
+        unpacked, fit = self._bound(vector, eval_gradient)
+        if not eval_gradient:
+            return fit.log_likelihood
+        prior, n_theta = unpacked.prior, unpacked.prior.n_theta
+        theta, inducing = fit.gradient[:n_theta], fit.gradient[n_theta:]
+        gradient = prior.gradient([theta], [fit.factor_gradient])
+        return fit.log_likelihood, np.concatenate([gradient, inducing])
 
     def infer(self, vector):
         """The :class:`~.._model.Inference` of the sparse posterior at ``vector``
@@ -52,7 +59,7 @@ class SparseModel(Model):
         if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
         latent = SparsePosterior(
-            unpacked.kernel, unpacked.inducing, fit.L_uu, fit.L_sigma, fit.beta
+            unpacked.kernel, unpacked.inducing, fit.L_uu, fit.L_sigma, fit.beta, fit.at.factor
         )
         return Inference(
             unpacked,

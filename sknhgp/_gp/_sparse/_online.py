@@ -31,10 +31,11 @@ from ..._linalg._noise import _contains_white
 from .._exact_online import _check_explained, batch_data, joined
 from .._guards import check_off_distribution, factor_error
 from .._posterior import SparsePosterior
-from ._bound import BoundSums, bound_statistics, finished_fit, solved
+from ._bound import bound_statistics, finished_fit
 from ._distributed import DistributedSparseModel
 from ._model import SparseModel
 from ._rows import InMemoryRows, block_rows
+from ._sigma import BoundSums, solved
 
 
 class Batches:
@@ -119,11 +120,11 @@ def added_rows(estimator, batch):
     rows = InMemoryRows.of(batch.X, new, batch.noise_floor, block_rows(len(at.Z)))
     grown = sums + BoundSums.of(rows.total(partial(bound_statistics, at=at)), rows.pairs)
     latent = estimator._posterior.latent
-    fit = finished_fit(latent.L_uu, at, solved(grown))
+    fit = finished_fit(latent.L_uu, at, solved(grown, at.factor))
     if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
         raise np.linalg.LinAlgError("the updated bound or posterior weights are not finite")
     check_off_distribution(*fit.off_distribution, _contains_white(estimator.kernel_))
-    posterior = SparsePosterior(at.kernel, at.Z, latent.L_uu, fit.L_sigma, fit.beta)
+    posterior = SparsePosterior(at.kernel, at.Z, latent.L_uu, fit.L_sigma, fit.beta, at.factor)
     return {
         "_posterior": replace(estimator._posterior, latent=posterior),
         "log_marginal_likelihood_value_": np.float64(fit.log_likelihood),

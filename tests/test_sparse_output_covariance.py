@@ -14,7 +14,13 @@ import pytest
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from _reference import relative_error, rolling_disk_constraint, rolling_disk_field, violation
+from _reference import (
+    central_differences,
+    relative_error,
+    rolling_disk_constraint,
+    rolling_disk_field,
+    violation,
+)
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 
 NOISE = 0.1
@@ -74,12 +80,7 @@ def test_the_gradient_in_w_and_the_inducing_inputs_matches_finite_differences(st
     theta = gp._packing.vector()  # theta, W's parameters, then Z
     theta[: gp._packing.n_kernel] += 0.3 * rng.normal(size=gp._packing.n_kernel)
     _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
-    h = 1e-6
-    numeric = [
-        (gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e))
-        / (2 * h)
-        for e in np.eye(theta.size)
-    ]
+    numeric = central_differences(gp.log_marginal_likelihood, theta, 1e-6)
     # central differences: O(h^2) truncation and O(eps |bound| / h) rounding
     np.testing.assert_allclose(gradient, numeric, atol=1e-5 * np.abs(gradient).max())
 

@@ -45,7 +45,7 @@ class BoundSums:
     """The sums over training rows the bound is made of, at one theta and Z, in a
     form that any rows add to: Sigma_w's part of the rows itself, where a pass
     sums its parts in the functions of the rows' P (whose mix is of the rows at
-    hand, see :func:`_pair_weights`). ``a + b`` is the sums of both rows."""
+    hand, see :func:`~._rows._pair_weights`). ``a + b`` is the sums of both rows."""
 
     sigma: np.ndarray  # sum_i D_i (a_i a_i^T) (x) P_i, (M_u n, M_u n): Sigma_w - I
     c_w: np.ndarray  # sum_i D_i a_i v_i^T, (M_u, n)
@@ -59,7 +59,7 @@ class BoundSums:
 
     @classmethod
     def of(cls, sums, pairs):
-        """The :class:`BoundSums` of a pass's ``sums`` (:func:`bound_statistics`)."""
+        """The :class:`BoundSums` of a pass's ``sums`` (:func:`~._bound.bound_statistics`)."""
         first, second, mix = pairs
         n_u, n = sums["c_w"].shape
         terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]

@@ -281,3 +281,23 @@ def test_the_online_example_improves_as_it_drives(tmp_path):
     assert namespace["violation"].max() < 1e-12
     assert (tmp_path / "online_learning.png").exists()
     assert "2 s rollout error" in printed and str(tmp_path) not in printed
+
+
+def test_the_physics_disk_example_learns_what_the_kinematic_model_misses(tmp_path):
+    """The gallery's MuJoCo example: every GP rolls out closer to the simulated
+    disk than the kinematic prior alone, the NH GPs' field error is below the
+    standard GP's, and the NH GP on the prior is admissible to rounding."""
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("mujoco")
+    namespace, printed = run_example(
+        "plot_physics_disk", "--output-dir", str(tmp_path), directory=tmp_path
+    )
+    errors = {name: (field, planar) for name, field, planar in namespace["rows"]}
+    prior = errors.pop("kinematic prior alone")
+    assert all(planar < 0.5 * prior[1] for _, planar in errors.values())
+    standard = errors["standard GP on the prior"][0]
+    assert errors["NH GP on the prior"][0] < 0.8 * standard
+    assert errors["NH GP alone"][0] < 0.8 * standard
+    assert namespace["violation"] < 1e-12
+    assert (tmp_path / "physics_disk.png").exists()
+    assert str(tmp_path) not in printed

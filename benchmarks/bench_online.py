@@ -10,6 +10,9 @@ are noise. Each update is undone before the next repeat (the estimator's
 attributes restored), so every repeat adds the same b samples to the same model.
 Two structures: the vertical rolling disk (n = 4, m = 2: a dense (2N)^2 factor)
 and the unconstrained field (n = 4: G = (K + S) (x) I_4, an N^2 factor).
+Beside each, the update's floor: the two triangular passes over the fit's
+factor that any update makes (the new rows whitened, alpha corrected), so
+that a refit over it bounds the ratio an update can reach.
 
 Sparse: a sparse model of the rolling disk with M_u = 64 fixed inducing inputs
 (the same at every N) and N = 1e4, 1e5, 1e6 samples gets b = 10 more. The
@@ -30,11 +33,12 @@ import time
 
 import numpy as np
 from bench_fit import data, rolling_disk_constraint  # the rolling disk's data and A(q)
-from scipy.linalg import cholesky
+from scipy.linalg import cholesky, solve_triangular
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+from sknhgp._linalg._gram import dense_factor
 
 
 def timed(func):
@@ -69,10 +73,33 @@ def compare(name, constraint, n_samples, batch, repeats):
         refit_times.append(timed(lambda: refit.fit(X, Y)))
     difference = np.abs(mean_online - refit.predict(X[:50])).max() / np.abs(mean_online).max()
     t_update, t_refit = statistics.median(update_times), statistics.median(refit_times)
+    t_floor = statistics.median(update_floor(gp, n_samples, batch) for _ in range(repeats))
     print(
         f"{name:<14} N = {n_samples}, b = {batch}: partial_fit {t_update * 1e3:8.1f} ms, "
         f"refit {t_refit * 1e3:8.1f} ms, ratio {t_refit / t_update:6.1f}x "
-        f"(goal >= 20x); means agree to {difference:.1e} relative"
+        f"(goal >= 20x); means agree to {difference:.1e} relative\n"
+        f"{'':<14} the update's floor, two triangular passes over the fit's factor: "
+        f"{t_floor * 1e3:.1f} ms (a refit / it = {t_refit / t_floor:.1f}x)"
+    )
+
+
+def update_floor(gp, n_samples, batch):
+    """The time of the two passes over the fit's R x R factor any update makes:
+    L^-1 of the new rows' cross block (R x b reduced columns) and L^-T of the
+    correction to alpha (its columns: the m outputs of a Kronecker factor, else one)."""
+    L = dense_factor(gp._posterior.latent.gram.L)
+    per_sample = L.shape[0] // n_samples
+    columns = gp._posterior.latent.gram.copies if per_sample == 1 else 1
+    rng = np.random.default_rng(0)
+    cross, correction = (
+        rng.normal(size=(L.shape[0], per_sample * batch)),
+        rng.normal(size=(L.shape[0], columns)),
+    )
+    return timed(
+        lambda: (
+            solve_triangular(L, cross, lower=True, check_finite=False),
+            solve_triangular(L, correction, lower=True, trans="T", check_finite=False),
+        )
     )
 
 

@@ -328,3 +328,15 @@ def assert_same_optimum(gp, other, tight=1e-6):
     )
     assert bound < tight
     assert np.linalg.norm(other_theta - theta) <= bound
+
+
+def parametrize_with_checks(estimators, **kwargs):
+    """scikit-learn's ``parametrize_with_checks`` with its checks in a list:
+    scikit-learn 1.6 (our minimum) gives pytest a generator, which pytest 9.2
+    deprecates and pytest 10 refuses; later versions give a list already."""
+    import pytest
+    from sklearn.utils import estimator_checks
+
+    mark = estimator_checks.parametrize_with_checks(estimators, **kwargs)
+    names, values = mark.args
+    return pytest.mark.parametrize(names, list(values), **mark.kwargs)

@@ -13,9 +13,9 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV, KFold, cross_val_score
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer
-from sklearn.utils.estimator_checks import check_param_validation, parametrize_with_checks
+from sklearn.utils.estimator_checks import check_param_validation
 
-from _reference import SmoothConstraint, unicycle_constraint, violation
+from _reference import SmoothConstraint, parametrize_with_checks, unicycle_constraint, violation
 from sknhgp import NonholonomicGPRegressor
 
 

@@ -4,15 +4,13 @@ import numpy as np
 import pytest
 from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
-from sklearn.utils.estimator_checks import (
-    check_param_validation,
-    parametrize_with_checks,
-)
+from sklearn.utils.estimator_checks import check_param_validation
 
 from _reference import (
     SmoothConstraint,
     central_differences,
     constant_constraint,
+    parametrize_with_checks,
     sample_major,
     unicycle_constraint,
     violation,

@@ -1,11 +1,16 @@
-"""WhiteKernel terms are read as the ambient noise variance, with its gradient."""
+"""WhiteKernel terms are read as the ambient noise variance, with its gradient; an
+optimum that explains y as noise is reported."""
+
+import warnings
 
 import numpy as np
 import pytest
 from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
+from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._linalg._noise import white_noise
+from sknhgp.systems import Unicycle
 
 KERNELS = [
     C(2.0) * RBF(1.5),
@@ -41,3 +46,38 @@ def test_noise_gradient_matches_finite_differences(kernel):
 def test_white_noise_in_other_positions_is_refused(kernel):
     with pytest.raises(ValueError, match="WhiteKernel may only appear"):
         white_noise(kernel)
+
+
+NOISE_ONLY = "the model explains y as noise"
+
+
+def _signal_warnings(record):
+    return [w for w in record if NOISE_ONLY in str(w.message)]
+
+
+def test_an_optimum_that_explains_y_as_noise_says_so():
+    """The sparse GP with 30 inducing inputs on the unicycle's states, unconstrained,
+    starts far from its data's length scales and ends with a signal variance of
+    1e-5 of its noise; the exact GP from the same start learns the field."""
+    X, y = Unicycle(n_train=300).training_data(random_state=0)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    params = dict(normalize_y=True, random_state=0)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        sparse = SparseNonholonomicGPRegressor(kernel, n_inducing=30, **params).fit(X, y)
+    assert len(_signal_warnings(record)) == 1
+    assert sparse.kernel_.k1.k1.constant_value < 1e-3 * sparse.kernel_.k2.noise_level
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        exact = NonholonomicGPRegressor(kernel, **params).fit(X, y)
+    assert not _signal_warnings(record)
+    assert exact.kernel_.k1.k1.constant_value > exact.kernel_.k2.noise_level
+
+
+def test_fixed_hyperparameters_are_the_users_and_not_warned_of():
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(20, 2)), rng.normal(size=20)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        NonholonomicGPRegressor(C(1e-6) * RBF() + WhiteKernel(1.0), optimizer=None).fit(X, y)
+    assert not _signal_warnings(record)

@@ -9,6 +9,8 @@ checked against the naive ambient formula (test_output_covariance.py), is the
 reference here.
 """
 
+import warnings
+
 import numpy as np
 import pytest
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
@@ -106,28 +108,28 @@ def test_the_posterior_with_a_w_is_the_exact_one_and_admissible(constraint):
         assert violation(A, path(X_test)) < ADMISSIBLE
 
 
-@pytest.mark.filterwarnings("ignore:The part of y outside D_q")  # the unoptimised start
 def test_a_learned_w_is_fitted_described_and_grows_with_partial_fit():
     X, Y = problem(N=60)
     params = dict(
         constraint=rolling_disk_constraint,
         output_covariance="diagonal",
-        n_inducing=10,
+        n_inducing=20,
         random_state=0,
-        normalize_y=True,
     )
-    gp = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
-    start = SparseNonholonomicGPRegressor(KERNEL, **{**params, "optimizer": None}).fit(X, Y)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        gp = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
+        start = SparseNonholonomicGPRegressor(KERNEL, **{**params, "optimizer": None}).fit(X, Y)
+    assert not [w for w in record if "explains y as noise" in str(w.message)]
     # the optimiser starts at W = I and the initial kernel, and never ends below its start
     assert gp.log_marginal_likelihood_value_ >= start.log_marginal_likelihood_value_
+    assert gp.kernel_.k2.noise_level < 0.1  # the data's noise is 0.1^2: a signal is learned
     scales = gp.hyperparameters_["output_scales"]
     assert scales.shape == (4,) and np.all(scales > 0)
     assert not np.allclose(scales, scales[0])
-    # partial_fit at the learned hyperparameters equals a fit of all the samples
-    # there (without normalize_y, which partial_fit keeps from the first batch)
+    # partial_fit at the learned hyperparameters equals a fit of all the samples there
     fixed = dict(
         params,
-        normalize_y=False,
         optimizer=None,
         inducing_points=gp.inducing_points_,
         output_covariance=gp.output_covariance_,

@@ -1,9 +1,10 @@
 """The guard rails of a fitted model: the errors and warnings that say what went wrong.
 
 A Gram matrix that does not factor (:func:`factor_error`), hyperparameters or
-learned constants at a bound (:func:`check_bounds`), and targets with far
-more energy outside D_q than the fitted noise explains
-(:func:`off_distribution_statistic`, :func:`check_off_distribution`).
+learned constants at a bound (:func:`check_bounds`), an optimum that explains
+the targets as noise (:func:`check_signal`), and targets with far more energy
+outside D_q than the fitted noise explains (:func:`off_distribution_statistic`,
+:func:`check_off_distribution`).
 """
 
 import warnings
@@ -14,9 +15,12 @@ from sklearn.exceptions import ConvergenceWarning
 
 from .._core._sklearn_compat import check_kernel_bounds
 from .._core._warn import warn
+from .._linalg._noise import signal_diag, white_noise
 
 # Warn when the off-distribution residual is this unlikely under the fitted noise.
 _OFF_DISTRIBUTION_P_VALUE = 1e-6
+# Warn when the optimum's signal variance is this small a fraction of its noise variance.
+_NOISE_ONLY = 1e-3
 
 
 def factor_error(estimator, kernel):
@@ -47,6 +51,48 @@ def check_bounds(prior, parameters, vector):
                 "likelihood does not determine it.",
                 ConvergenceWarning,
             )
+
+
+def signal_to_noise(prior, X):
+    """The prior signal variance (the mean over the outputs and the first
+    training inputs of k_r(x, x) W_r) over the WhiteKernel's noise variance;
+    None without a WhiteKernel."""
+    noise = white_noise(prior.kernel)[0]
+    X = np.asarray(X[:256])  # a stationary kernel's k(x, x) is one number; dask: one chunk
+    if noise <= 0 or len(X) == 0:
+        return None
+    signal = sum(
+        float(np.mean(signal_diag(kernel, X))) * float(np.mean(np.diag(W)))
+        for kernel, W in zip(prior.kernels, prior.matrices())
+    )
+    return signal / noise
+
+
+def check_signal(start, optimum, X, prior_mean=False):
+    """Warn where the optimiser went from a prior with a signal (``start``) to one
+    whose signal variance is a vanishing fraction of its noise (``optimum``):
+    the model explains y as noise, and its mean is the prior mean (a poor
+    start or, for the sparse GP, too few inducing inputs for the length scales
+    lead there). A start without a signal is the user's choice (a fixed zero
+    signal: the prior mean alone), not warned of; with a ``prior_mean`` the
+    optimum may be right (the data add nothing to it), and the message says so."""
+    before, after = signal_to_noise(start, X), signal_to_noise(optimum, X)
+    if before is None or after is None or before < _NOISE_ONLY or after >= _NOISE_ONLY:
+        return
+    warn(
+        f"The fitted signal variance is {after:.1e} of the fitted noise variance "
+        f"(it was {before:.2g} at the start): the model explains y as noise, and its "
+        "mean is the prior mean"
+        + (
+            " (which may be right: the data add nothing the prior_mean does not have)"
+            if prior_mean
+            else ""
+        )
+        + ". If y has a signal, start the kernel nearer it (a smaller WhiteKernel, "
+        "length scales of the inputs' spread), set n_restarts_optimizer, or, for a "
+        "sparse model, give it more inducing points.",
+        ConvergenceWarning,
+    )
 
 
 def off_distribution_statistic(rank, off_energy, noise):

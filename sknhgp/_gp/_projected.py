@@ -22,7 +22,7 @@ from .._linalg._noise import _contains_white, white_noise
 from .._linalg._output import OutputPrior, prior_terms
 from ._attributes import _normalisation_attributes, _per_output, kernel_hyperparameters
 from ._constant_gradient import fitted_copy
-from ._guards import check_bounds, check_off_distribution, factor_error
+from ._guards import check_bounds, check_off_distribution, check_signal, factor_error
 from ._optimiser import maximise
 from ._parameters import Parameters
 from ._posterior import ExactPosterior, FieldPosterior
@@ -188,6 +188,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
         unpacked = inference.unpacked
         if optimises:
             check_bounds(unpacked.prior, parameters, vector)
+            check_signal(
+                parameters.prior, unpacked.prior, model.data.X, self.prior_mean is not None
+            )
         attributes = inference.attributes
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)
             attributes["alpha_"] = attributes["alpha_"][:, 0]

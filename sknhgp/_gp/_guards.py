@@ -55,10 +55,9 @@ def check_bounds(prior, parameters, vector):
 
 def signal_to_noise(prior, X):
     """The prior signal variance (the mean over the outputs and the first
-    training inputs of k_r(x, x) W_r) over the WhiteKernel's noise variance;
-    None without a WhiteKernel."""
+    training inputs ``X`` of k_r(x, x) W_r) over the WhiteKernel's noise
+    variance; None without a WhiteKernel."""
     noise = white_noise(prior.kernel)[0]
-    X = np.asarray(X[:256])  # a stationary kernel's k(x, x) is one number; dask: one chunk
     if noise <= 0 or len(X) == 0:
         return None
     signal = sum(
@@ -76,6 +75,7 @@ def check_signal(start, optimum, X, prior_mean=False):
     lead there). A start without a signal is the user's choice (a fixed zero
     signal: the prior mean alone), not warned of; with a ``prior_mean`` the
     optimum may be right (the data add nothing to it), and the message says so."""
+    X = np.asarray(X[:256])  # a stationary kernel's k(x, x) is one number; dask: one chunk
     before, after = signal_to_noise(start, X), signal_to_noise(optimum, X)
     if before is None or after is None or before < _NOISE_ONLY or after >= _NOISE_ONLY:
         return

@@ -300,28 +300,28 @@ class SparsePosterior(LatentPosterior):
 
     def path_factors(self, X, frames):
         """(R, E): Cov(h, h') = gram(k - R^T R') + E^T E'."""
-        return self._factors(X, frames)
+        return self._factors(X, frames.mixed(self.factor))
 
-    def _factors(self, X, frames):
+    def _factors(self, X, mixed):
+        """(R, E) at X, whose ``mixed`` frames have the coupling C(x) L, (M', rho)."""
         K_ux = _cross(self.kernel, self.support, X)
         R = solve_triangular(self.L_uu, K_ux, lower=True, check_finite=False)
         n_u, n = self.weights[0].shape
-        coupling = frames.mixed(self.factor).coupling  # C(x) L, (M', rho)
         # rows (p, a), columns: reduced coordinates b of the query points
-        H = K_ux[:, None, frames.owner] * coupling.T[None, :, :]
+        H = K_ux[:, None, mixed.owner] * mixed.coupling.T[None, :, :]
         E = solve_triangular(self.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
         return R, E
 
     def variance(self, X, frames):
-        R, E = self._factors(X, frames)
+        mixed = frames.mixed(self.factor)
+        R, E = self._factors(X, mixed)
         k_diag = signal_diag(self.kernel, X) - np.sum(R**2, axis=0)
-        projected = frames.mixed(self.factor).projector_diagonal()
-        return k_diag[:, None] * projected + frames.lift_energy(E.T)
+        return k_diag[:, None] * mixed.projector_diagonal() + frames.lift_energy(E.T)
 
     def covariance(self, X, frames):
-        R, E = self._factors(X, frames)
-        K = signal_kernel(self.kernel, X)[0]
         mixed = frames.mixed(self.factor)
+        R, E = self._factors(X, mixed)
+        K = signal_kernel(self.kernel, X)[0]
         return ReducedCovariance(mixed.gram(K - R.T @ R, mixed) + E.T @ E, frames)
 
 

@@ -136,7 +136,6 @@ def bound_statistics(rows, at, keep=None):
     return {
         "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
         "c_w": (Kw * D) @ rows.V,
-        "prior_trace": np.sum(rows.traces * prior),
         "prior_functions": rows.functions @ prior,  # sum_i D_i k(q_i, q_i) functions[r, i]
         "data": np.sum(D * rows.z_energy),
         "log_noise": np.sum(rows.m * np.log(noise)),
@@ -160,8 +159,9 @@ def _combined(products, functions):
 
 
 def _row_traces(rows, adjoint):
-    """tr(C_i W C_i^T) of each row: the reduced prior variance per unit of k."""
-    if adjoint.trace_weights is None:  # W = I
+    """tr(C_i W C_i^T) of each row: the reduced prior variance per unit of k
+    (``rows.traces`` exactly, for W = I)."""
+    if adjoint.at.factor is None:
         return rows.traces
     return adjoint.trace_weights @ rows.functions
 

@@ -37,7 +37,7 @@ class Adjoint:
     beta_w: np.ndarray  # the adjoint of c_w: Sigma_w^{-1} c_w (L^T from h's coordinates), (M_u, n)
     H: np.ndarray  # sum_i adj_Kw[:, i] a_i^T, (M_u, M_u), from the first pass's sums
     inducing: bool  # also d bound / d Z
-    trace_weights: np.ndarray | None = None  # tr(W P_i) = trace_weights @ functions[:, i]
+    trace_weights: np.ndarray  # tr(W P_i) = trace_weights @ functions[:, i]
 
 
 @dataclass(frozen=True)
@@ -49,8 +49,7 @@ class BoundSums:
 
     sigma: np.ndarray  # sum_i D_i (a_i a_i^T) (x) P_i, (M_u n, M_u n): Sigma_w - I
     c_w: np.ndarray  # sum_i D_i a_i v_i^T, (M_u, n)
-    trace: float  # sum_i D_i tr(C_i C_i^T) (k(q_i, q_i) - |a_i|^2)
-    trace_matrix: np.ndarray  # sum_i D_i P_i (k(q_i, q_i) - |a_i|^2), (n, n): trace = tr(it)
+    trace_matrix: np.ndarray  # sum_i D_i P_i (k(q_i, q_i) - |a_i|^2), (n, n): trace tr(W it)
     data: float  # sum_i D_i |z_i|^2
     log_noise: float  # sum_i m_i log s_i^2
     n_reduced: float  # sum_i m_i
@@ -64,8 +63,7 @@ class BoundSums:
         n_u, n = sums["c_w"].shape
         terms = np.einsum("kr,rpq->kpq", mix, sums["parts"])  # sum_i D_i a_i a_i^T P_i[a, b]
         diagonal = first == second
-        # sum_i D_i tr(C_i C_i^T) |a_i|^2: the trace of the diagonal pairs' terms
-        trace = sums["prior_trace"] - np.trace(terms[diagonal], axis1=1, axis2=2).sum()
+        # sum_i D_i (k(q_i, q_i) - |a_i|^2) P_i[a, b], |a_i|^2 the trace of a pair's term
         pair_traces = mix @ sums["prior_functions"] - np.trace(terms, axis1=1, axis2=2)
         trace_matrix = np.zeros((n, n))
         trace_matrix[first, second] = trace_matrix[second, first] = pair_traces
@@ -76,7 +74,6 @@ class BoundSums:
         return cls(
             sigma.reshape(n_u * n, n_u * n),
             sums["c_w"],
-            float(trace),
             trace_matrix,
             *(float(sums[key]) for key in ("data", "log_noise", "n_reduced", "off_value")),
             np.asarray(sums["off_distribution"]),
@@ -108,7 +105,8 @@ class WhitenedSolution:
 def solved(sums, factor=None):
     """The :class:`WhitenedSolution` (without the adjoint) of :class:`BoundSums`,
     for the output covariance W = L L^T of ``factor`` (None: W = I)."""
-    sigma, c_w, trace = sums.sigma, sums.c_w, sums.trace
+    sigma, c_w = sums.sigma, sums.c_w
+    trace = float(np.trace(sums.trace_matrix))
     if factor is not None:  # the sums are of g = L h: the same sums of h by congruence
         n_u, n = c_w.shape
         S = sigma.reshape(n_u, n, n_u, n)
@@ -177,12 +175,10 @@ def _adjoint(at, W, beta_w, sums, pairs, inducing):
     """
     first, second, mix = pairs
     W_functions = _functions_adjoint(W, pairs)
-    if at.factor is None:
-        trace_weights = None
-        W_functions += 0.5 * mix[first == second].sum(axis=0)[:, None, None] * np.eye(len(beta_w))
-    else:
-        trace_weights = _trace_weights(mix, first, second, at.factor @ at.factor.T)
-        W_functions += 0.5 * trace_weights[:, None, None] * np.eye(len(beta_w))
+    n = beta_w.shape[1]  # the outputs of g
+    output_covariance = np.eye(n) if at.factor is None else at.factor @ at.factor.T
+    trace_weights = _trace_weights(mix, first, second, output_covariance)
+    W_functions += 0.5 * trace_weights[:, None, None] * np.eye(len(beta_w))
     H = beta_w @ sums["c_w"].T + 2.0 * np.einsum("rpq,rqs->ps", W_functions, sums["parts"])
     return Adjoint(at, W_functions.reshape(-1, len(beta_w)), beta_w, H, inducing, trace_weights)
 

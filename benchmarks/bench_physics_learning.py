@@ -17,6 +17,19 @@ configuration: the NH GP on the prior whose kernel is chosen by
 training trajectories (``GroupKFold``, one trajectory held out per fold), the
 candidates including a kernel of zero signal variance, the prior alone.
 
+For the robot also the GPs of the robot's frame on the prior, linear in its
+``actuator_features`` (the command rates, for the servos' lag, and the
+commanded v w, for the load of turning): the NH GP in adapted coordinates
+(``basis``, drive and turn) and, as its standard counterpart, the same GP with
+the full frame R(phi) as basis (drive, side and turn: no constraint); and the
+recommended configuration for the robot, that NH GP or the prior alone,
+chosen by rollout CV as above.
+
+Every model also rolls out on five more test trajectories (other starts, and
+for the robot other commands): one trajectory says little about a rollout.
+The table gives the mean error over them ("on 5 more"), and for how many seeds
+it is no worse than the prior's.
+
 Run ``python benchmarks/bench_physics_learning.py [n_seeds] [disk|robot|both]``
 (needs ``pip install sknhgp[physics]``; 20 s to 2 min a seed on a shared
 2-core machine). The table is printed again after every seed.
@@ -28,22 +41,43 @@ from collections import Counter
 
 import numpy as np
 from sklearn.base import clone
-from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import RBF, DotProduct, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import FunctionTransformer
 from sklearn.utils import check_random_state
 
-from sknhgp import NonholonomicGPRegressor, rollout
-from sknhgp.kernels import circle_kernel, control_affine_kernel, torus_kernel
+from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor, rollout
+from sknhgp.kernels import ActiveDims, circle_kernel, control_affine_kernel, torus_kernel
 from sknhgp.metrics import RolloutErrorScorer
 from sknhgp.systems import PhysicsDifferentialDrive, PhysicsRollingDisk
 
 NOISE = 0.03
+# the robot's further test trajectories start here (x, y, phi)
+DISK_STARTS = [
+    (0, 0, 1.5, 0.3),
+    (0, 0, -1.2, -0.2),
+    (0, 0, 2.5, 0.6),
+    (0, 0, -2.2, 0.0),
+    (0, 0, 0.0, -0.7),
+]
+MORE_STARTS = [(0, 0, 0.3), (1, -1, 2.0), (-2, 1, -1.0), (0.5, 0.5, 3.0), (2, 2, -2.5)]
 
 
 def zero_signal():
     """The prior alone as a kernel: no signal, only the noise."""
     return C(0.0, "fixed") * RBF(1.0, "fixed") + WhiteKernel(1e-3)
+
+
+def body_frame(X):
+    """R(phi), (n, 3, 3): drive, side and turn, a basis of all of R^3. As an
+    adapted basis it gives the standard GP in the robot's frame (no constraint)."""
+    phi = np.asarray(X)[:, 2]
+    R = np.zeros((len(phi), 3, 3))
+    R[:, 0, 0] = R[:, 1, 1] = np.cos(phi)
+    R[:, 1, 0], R[:, 0, 1], R[:, 2, 2] = np.sin(phi), -np.sin(phi), 1.0
+    return R
 
 
 class Disk:
@@ -58,6 +92,24 @@ class Disk:
         """[(X, velocity)] of the training trajectories, at every sample."""
         runs = [self.system.simulate(s, self.system.train_horizon) for s in self._starts()]
         return [(q, velocity) for _, q, velocity in runs]
+
+    def extra(self, X, y, groups):
+        """More variants, fitted: none for the disk."""
+        return {}
+
+    def candidates(self, model):
+        """The names of a search's candidate kernels."""
+        return ["zero signal (prior alone)", *self.kernels()]
+
+    def more_tests(self):
+        """Five more test trajectories from starts that no training trajectory
+        has (the test trajectory continues the first training one: the paper's
+        protocol)."""
+        tests = []
+        for start in DISK_STARTS:
+            t, q, velocity = self.system.simulate(start, self.system.test_horizon)
+            tests.append((t, q, q, velocity, None))
+        return tests
 
     def _starts(self):
         return np.atleast_2d(np.asarray(self.system.initial_conditions, dtype=float))
@@ -90,6 +142,56 @@ class Robot(Disk):
             self.system.test_initial_condition, self.system.test_horizon, 12345
         )
         return t, np.hstack([q, u]), q, velocity, u
+
+    def extra(self, X, y, groups):
+        """The GPs of the robot's frame on the prior, linear in the actuator features
+        (``actuator_features``: the command rates and v w), and the recommended one:
+        the NH GP (adapted coordinates), or the prior alone if held-out rollouts say so."""
+        system = self.system
+
+        def frame_gp(basis, kernel):
+            return make_pipeline(
+                FunctionTransformer(system.actuator_features),
+                AdaptedCoordinatesGPRegressor(kernel, basis=basis, prior_mean=system.nominal_field),
+            )
+
+        def linear(columns):
+            return C(1e-2, (1e-8, 1e3)) * ActiveDims(DotProduct(0.0, "fixed"), columns)
+
+        actuator = linear([7, 8]) + linear([9]) + WhiteKernel(1e-3)
+        search = GridSearchCV(
+            frame_gp(system.basis, actuator),
+            {"adaptedcoordinatesgpregressor__kernel": [zero_signal(), actuator]},
+            scoring=RolloutErrorScorer(dt=self.stride * system.dt, n_states=self.n_states),
+            cv=GroupKFold(n_splits=3),
+        )
+        return {
+            "standard GP (robot's frame) on prior, actuator features": frame_gp(
+                body_frame, actuator
+            ).fit(X, y),
+            "NH GP (adapted) on prior, actuator features": frame_gp(system.basis, actuator).fit(
+                X, y
+            ),
+            "recommended: the same, or the prior alone by rollout CV": search.fit(
+                X, y, groups=groups
+            ),
+        }
+
+    def more_tests(self):
+        """Five more test trajectories, other starts and commands (seeds 1000 to
+        1004): one test trajectory says little about a rollout (the prior's error
+        on these is 0.03 to 0.18)."""
+        tests = []
+        for k, start in enumerate(MORE_STARTS):
+            t, u, q, velocity = self.system.simulate(start, self.system.test_horizon, 1000 + k)
+            tests.append((t, np.hstack([q, u]), q, velocity, u))
+        return tests
+
+    def candidates(self, model):
+        """The names of a search's candidate kernels."""
+        if "adaptedcoordinatesgpregressor__kernel" in model.param_grid:
+            return ["zero signal (prior alone)", "actuator features"]
+        return super().candidates(model)
 
     def kernels(self):
         """Signal kernels on phi and the commands (the robot is translation invariant)."""
@@ -131,8 +233,9 @@ def variants(case, X, y, groups):
     fitted = {"prior alone": Prior(system.nominal_field)}
     fitted.update({label: model.fit(X, y) for label, model in models.items()})
     search = select(case, X, y, groups)
-    fitted["recommended: NH GP on prior, kernel by rollout CV"] = search
+    fitted["NH GP on prior, kernel by rollout CV"] = search
     fitted["strict: as above, the prior unless better in every fold"] = strict(search, X, y)
+    fitted.update(case.extra(X, y, groups))
     return fitted
 
 
@@ -143,7 +246,7 @@ def strict(search, X, y):
     folds = [results[f"split{i}_test_score"] for i in range(search.n_splits_)]
     better = all(fold[best] > fold[0] for fold in folds)
     model = clone(search.estimator).set_params(**results["params"][best if better else 0])
-    model.best_index_ = best if better else 0  # for chosen()
+    model.best_index_, model.search = best if better else 0, search  # for chosen()
     return model.fit(X, y)
 
 
@@ -172,25 +275,34 @@ def chosen(case, model):
     """Which candidate the search chose."""
     if not hasattr(model, "best_index_"):
         return None
-    names = ["zero signal (prior alone)", *case.kernels()]
-    return names[model.best_index_]
+    search = getattr(model, "search", model)  # strict() keeps its search
+    return case.candidates(search)[model.best_index_]
 
 
-def evaluate(case, model, test):
-    t, X, q, velocity, u = test
-    field = np.linalg.norm(model.predict(X) - velocity, axis=1).mean()
+def rollout_error(model, test):
+    """The mean planar distance of the model's rollout from the test trajectory."""
+    t, _, q, _, u = test
     states = rollout(model.predict, q[0], t, control=u, rtol=1e-6, atol=1e-8)
-    return field, np.linalg.norm(states[:, :2] - q[:, :2], axis=1).mean()
+    return np.linalg.norm(states[:, :2] - q[:, :2], axis=1).mean()
+
+
+def evaluate(case, model, test, more_tests):
+    """Field and rollout error on the test trajectory, and the mean rollout
+    error over ``more_tests``."""
+    _, X, _, velocity, _ = test
+    field = np.linalg.norm(model.predict(X) - velocity, axis=1).mean()
+    more = np.mean([rollout_error(model, other) for other in more_tests])
+    return field, rollout_error(model, test), more
 
 
 def run(case, seeds):
-    test = case.test()
+    test, more_tests = case.test(), case.more_tests()
     results, choices = {}, Counter()
     for count, seed in enumerate(seeds, 1):
         start = time.perf_counter()
         X, y, groups = data(case, seed)
         for label, model in variants(case, X, y, groups).items():
-            results.setdefault(label, []).append(evaluate(case, model, test))
+            results.setdefault(label, []).append(evaluate(case, model, test, more_tests))
             if chosen(case, model):
                 choices.update([f"{label[:11]}: {chosen(case, model)}"])
         print(f"  seed {seed} ({time.perf_counter() - start:.0f} s)", file=sys.stderr)
@@ -199,15 +311,16 @@ def run(case, seeds):
 
 def table(case, results, choices, n_seeds, n_samples):
     print(f"{case.name}, {n_seeds} seeds, {n_samples} samples: mean (std) over seeds")
-    prior = np.array(results["prior alone"])[:, 1]
+    prior = np.array(results["prior alone"])[:, 1:]
     for label, values in results.items():
         values = np.array(values)
         mean, std = values.mean(0), values.std(0)
         # 1e-3: the prior alone as a zero-signal GP rolls out to the integrator's tolerance
-        no_worse = np.sum(values[:, 1] <= prior * (1 + 1e-3))
+        no_worse = np.sum(values[:, 1:] <= prior * (1 + 1e-3), axis=0)
         print(
             f"  {label:60s} field {mean[0]:.4f} ({std[0]:.4f})  rollout {mean[1]:.4f} "
-            f"({std[1]:.4f})  no worse than the prior in {no_worse}/{n_seeds}"
+            f"({std[1]:.4f}), on 5 more {mean[2]:.4f} ({std[2]:.4f})  no worse than the "
+            f"prior in {no_worse[0]}/{n_seeds}, on 5 more in {no_worse[1]}/{n_seeds}"
         )
     print(f"  kernels chosen by rollout CV: {dict(choices)}", flush=True)
 

@@ -1,11 +1,18 @@
 """The MuJoCo-simulated systems: deterministic, the kinematic systems' interface, small slip."""
 
+import pickle
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from sklearn.gaussian_process.kernels import ConstantKernel as C
+from sklearn.gaussian_process.kernels import DotProduct, WhiteKernel
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import FunctionTransformer
 
+from sknhgp import AdaptedCoordinatesGPRegressor
+from sknhgp.kernels import ActiveDims
 from sknhgp.systems import CommandedUnicycle, PhysicsDifferentialDrive, PhysicsRollingDisk, _physics
 
 pytest.importorskip("mujoco")
@@ -105,3 +112,53 @@ def test_robot_follows_its_kinematic_model_closely():
 def test_dt_must_be_a_multiple_of_the_timestep():
     with pytest.raises(ValueError, match="dt must be a positive multiple of timestep"):
         _physics._steps_per_sample(0.05, 0.003)
+
+
+def test_actuator_features_are_the_command_rates_and_the_commanded_v_w():
+    system = robot(previous_command=True)
+    X, _ = system.training_data(random_state=0)
+    features = system.actuator_features(X)
+    assert features.shape == (30, 10)
+    np.testing.assert_array_equal(features[:, :7], X)
+    np.testing.assert_allclose(features[:, 7:9], (X[:, 3:5] - X[:, 5:7]) / system.dt, rtol=1e-14)
+    r, b = system.wheel_radius, system.track
+    v, turn = r * (X[:, 3] + X[:, 4]) / 2, r * (X[:, 4] - X[:, 3]) / b
+    np.testing.assert_allclose(features[:, 9], v * turn, rtol=1e-14)
+
+
+def test_actuator_features_need_the_previous_command():
+    system = robot()
+    X, _ = system.training_data(random_state=0)
+    with pytest.raises(ValueError, match=r"7 columns \[q, u, u\(t - dt\)\].*shape \(30, 5\)"):
+        system.actuator_features(X)
+
+
+def _actuator_model(system):
+    """The user guide's model of the robot: linear in the actuator features, in its frame."""
+
+    def linear(columns):
+        return C(1e-2, (1e-8, 1e3)) * ActiveDims(DotProduct(0.0, "fixed"), columns)
+
+    kernel = linear([7, 8]) + linear([9]) + WhiteKernel(1e-3)
+    return make_pipeline(
+        FunctionTransformer(system.actuator_features),
+        AdaptedCoordinatesGPRegressor(kernel, basis=system.basis, prior_mean=system.nominal_field),
+    )
+
+
+def test_a_model_linear_in_the_actuator_features_learns_what_the_kinematic_model_misses():
+    """The robot's kinematic error is the servos' lag and the load of turning
+    (docs/user_guide.rst): from nearly noise-free samples, the NH GP on the
+    prior linear in the actuator features has a small fraction of the prior's
+    velocity error along the test trajectory (0.09 to 0.11 of it for seeds 0
+    to 3), and its field is admissible."""
+    system = robot(previous_command=True, train_horizon=4.0, n_train=120, noise=1e-3)
+    X, y = system.training_data(random_state=0)
+    model = pickle.loads(pickle.dumps(_actuator_model(system).fit(X, y)))
+    t, u, q = system.test_trajectory()
+    X_test, velocity = np.hstack([q, u]), system.test_velocities()
+    learned = np.linalg.norm(model.predict(X_test) - velocity, axis=1).mean()
+    prior = np.linalg.norm(system.nominal_field(X_test) - velocity, axis=1).mean()
+    assert learned < 0.3 * prior
+    violation = np.einsum("ikn,in->ik", system.constraint(X_test), model.predict(X_test))
+    assert np.abs(violation).max() < 1e-12

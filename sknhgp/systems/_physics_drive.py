@@ -56,6 +56,7 @@ class PhysicsDifferentialDrive(_Simulated):
         the inputs (X = [q, u, u(t - dt)], and the test commands have four
         columns): the servos lag, so q' depends on how the command changes,
         not only on its value, and a model that sees only u cannot learn it.
+        :meth:`actuator_features` turns these inputs into the command rates.
 
     Examples
     --------
@@ -127,10 +128,47 @@ class PhysicsDifferentialDrive(_Simulated):
     def nominal_field(self, X: ArrayLike) -> Array:
         """The kinematic model at X = [q, u] (exact r and b, no lag, no slip)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
+        return np.einsum("inm,im->in", self.basis(X), self._commanded_motion(X))
+
+    def _commanded_motion(self, X):
+        """(v, turn rate) of the kinematic model at the commands X[:, 3:5], (n, 2)."""
         left, right = X[:, 3], X[:, 4]
         v = self.wheel_radius * (left + right) / 2
-        turn = self.wheel_radius * (right - left) / self.track
-        return np.einsum("inm,im->in", self.basis(X), np.stack([v, turn], axis=1))
+        return np.stack([v, self.wheel_radius * (right - left) / self.track], axis=1)
+
+    def actuator_features(self, X: ArrayLike) -> Array:
+        """X = [q, u, u(t - dt)] with what the actuators do to the motion appended.
+
+        The servos lag, so q' departs from the kinematic model by about the
+        command's rate, and turning loads the wheels, by about the commanded
+        lateral acceleration v w. Both are zero while the robot drives
+        straight at a steady command, where the kinematic model is right: a
+        model linear in them (on top of ``nominal_field``) cannot bias a
+        steady drive. Use it as the first step of a pipeline (a
+        :class:`~sklearn.preprocessing.FunctionTransformer`); see the user
+        guide's section on learning a real robot.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, 7)
+            [x, y, phi, left, right, left(t - dt), right(t - dt)], the inputs of
+            ``previous_command=True``.
+
+        Returns
+        -------
+        ndarray of shape (n_samples, 10)
+            X followed by the command rates (u - u(t - dt)) / dt (columns 7
+            and 8) and v w of the commanded motion (column 9).
+        """
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if X.ndim != 2 or X.shape[1] != 7:
+            raise ValueError(
+                f"X must have the 7 columns [q, u, u(t - dt)] of previous_command=True, "
+                f"got shape {X.shape}."
+            )
+        rates = (X[:, 3:5] - X[:, 5:7]) / self.dt
+        v, turn = self._commanded_motion(X).T
+        return np.hstack([X, rates, (v * turn)[:, None]])
 
     def commands(self, t: ArrayLike, random_state: RandomState = None) -> Array:
         """Smooth random wheel-rate commands on the times t, shape (n_times, 2)."""

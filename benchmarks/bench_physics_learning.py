@@ -54,7 +54,7 @@ from sknhgp.metrics import RolloutErrorScorer
 from sknhgp.systems import PhysicsDifferentialDrive, PhysicsRollingDisk
 
 NOISE = 0.03
-# the robot's further test trajectories start here (x, y, phi)
+# the five more test trajectories start here: the disk's (x, y, phi, theta), the robot's (x, y, phi)
 DISK_STARTS = [
     (0, 0, 1.5, 0.3),
     (0, 0, -1.2, -0.2),
@@ -62,7 +62,7 @@ DISK_STARTS = [
     (0, 0, -2.2, 0.0),
     (0, 0, 0.0, -0.7),
 ]
-MORE_STARTS = [(0, 0, 0.3), (1, -1, 2.0), (-2, 1, -1.0), (0.5, 0.5, 3.0), (2, 2, -2.5)]
+ROBOT_STARTS = [(0, 0, 0.3), (1, -1, 2.0), (-2, 1, -1.0), (0.5, 0.5, 3.0), (2, 2, -2.5)]
 
 
 def zero_signal():
@@ -182,7 +182,7 @@ class Robot(Disk):
         1004): one test trajectory says little about a rollout (the prior's error
         on these is 0.03 to 0.18)."""
         tests = []
-        for k, start in enumerate(MORE_STARTS):
+        for k, start in enumerate(ROBOT_STARTS):
             t, u, q, velocity = self.system.simulate(start, self.system.test_horizon, 1000 + k)
             tests.append((t, np.hstack([q, u]), q, velocity, u))
         return tests

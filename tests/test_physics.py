@@ -157,8 +157,9 @@ def test_a_model_linear_in_the_actuator_features_learns_what_the_kinematic_model
     model = pickle.loads(pickle.dumps(_actuator_model(system).fit(X, y)))
     t, u, q = system.test_trajectory()
     X_test, velocity = np.hstack([q, u]), system.test_velocities()
-    learned = np.linalg.norm(model.predict(X_test) - velocity, axis=1).mean()
+    mean = model.predict(X_test)
+    learned = np.linalg.norm(mean - velocity, axis=1).mean()
     prior = np.linalg.norm(system.nominal_field(X_test) - velocity, axis=1).mean()
     assert learned < 0.3 * prior
-    violation = np.einsum("ikn,in->ik", system.constraint(X_test), model.predict(X_test))
+    violation = np.einsum("ikn,in->ik", system.constraint(X_test), mean)
     assert np.abs(violation).max() < 1e-12

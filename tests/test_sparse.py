@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils.estimator_checks import check_param_validation
@@ -10,6 +12,7 @@ from _reference import (
     SmoothConstraint,
     central_differences,
     constant_constraint,
+    constraint_fields,
     parametrize_with_checks,
     sample_major,
     unicycle_constraint,
@@ -116,8 +119,24 @@ def test_pair_functions_span_the_projector_entries():
         first, second, mix, functions = _pair_weights(basis)
         entries = basis.coupling_gram()[:, first, second].T
         assert functions.shape == (n_functions, len(X))
-        np.testing.assert_allclose(mix @ functions, entries, rtol=0, atol=1e-14)
-        np.testing.assert_allclose(mix.T @ mix, np.eye(n_functions), atol=1e-14)
+        np.testing.assert_allclose(mix @ functions, entries, rtol=0, atol=1e-13)
+
+
+@settings(max_examples=40, deadline=None)
+@given(constraint_fields(), st.integers(0, 2**32 - 1))
+def test_pair_functions_are_nonnegative_so_every_gram_is_symmetric(field, seed):
+    """The functions of P's entries are the trace (dim D_q) and f_r + 2 tr P, f_r
+    of an orthonormal basis: nonnegative at every point, whatever the field, so
+    the bound's weighted Grams are all symmetric products; they still give P."""
+    constraint, d = field
+    X = np.random.default_rng(seed).normal(size=(60, d))
+    basis = Frames.from_constraint(constraint(X))
+    first, second, mix, functions = _pair_weights(basis)
+    entries = basis.coupling_gram()[:, first, second].T
+    np.testing.assert_allclose(mix @ functions, entries, rtol=0, atol=1e-12)
+    assert np.all(functions >= 0)
+    # one of them is tr P_i = dim D_q
+    assert np.any(np.all(np.abs(functions - basis.n_outputs + basis.rank) < 1e-12, axis=1))
 
 
 def test_on_the_rolling_disk_with_all_points_inducing_it_is_the_exact_gp():

@@ -29,7 +29,8 @@ from ..kernels import ActiveDims
 def cross_kernel(kernel, X, Y):
     """k(X, Y), as ``kernel(X, Y)``, with fewer temporaries for the common kernels:
     a WhiteKernel term is skipped (zero between distinct argument sets), a
-    constant factor scales in place, and an RBF is exponentiated in place."""
+    constant factor scales in place, ActiveDims passes its columns on, and an
+    RBF is exponentiated in place."""
     if isinstance(kernel, Sum):
         if isinstance(kernel.k2, WhiteKernel):
             return cross_kernel(kernel.k1, X, Y)
@@ -41,6 +42,8 @@ def cross_kernel(kernel, X, Y):
                 K = cross_kernel(other, X, Y)
                 K *= constant.constant_value
                 return K
+    if isinstance(kernel, ActiveDims):
+        return cross_kernel(kernel.kernel, kernel._select(X), kernel._select(Y))
     if type(kernel) is RBF:
         scale = np.asarray(kernel.length_scale, dtype=float)
         K = cdist(X / scale, Y / scale, metric="sqeuclidean")

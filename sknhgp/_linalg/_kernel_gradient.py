@@ -100,7 +100,7 @@ def contract(kernel, X, S, K=None, Y=None):
         return np.array([np.einsum("ij,ij->", S, K)])
     if type(kernel) is RBF:
         K = _matrix(kernel, X, Y) if K is None else K
-        return _rbf_terms(kernel, X, S * K, Y)
+        return _rbf_terms(kernel, X, S * K, Y)[1]
     if isinstance(kernel, DotProduct):  # its only parameter is sigma_0
         return np.array([2.0 * kernel.sigma_0**2 * S.sum()])
     if _is_circle(kernel, X) and not _free(kernel, "periodicity"):
@@ -171,12 +171,13 @@ def _angles(kernel, X):
 
 
 def _rbf_terms(kernel, X, M, Y=None):
-    """The RBF's terms from M = weights * K_rbf."""
+    """sum(M) and the RBF's terms, from M = weights * K_rbf."""
     scales = np.broadcast_to(np.asarray(kernel.length_scale, dtype=float), (X.shape[1],))
-    terms = _squared_differences(M, X, Y) / scales**2
+    total, squares = _squared_differences(M, X, Y)
+    terms = squares / scales**2
     if np.ndim(kernel.length_scale) == 0 or len(np.atleast_1d(kernel.length_scale)) == 1:
-        return np.array([terms.sum()])  # isotropic: one length scale for all columns
-    return terms
+        return total, np.array([terms.sum()])  # isotropic: one length scale for all columns
+    return total, terms
 
 
 def _scaled(product, X, S, K, Y=None):
@@ -190,10 +191,11 @@ def _scaled(product, X, S, K, Y=None):
         return None
     for constant, other, first in ((product.k1, product.k2, True), (product.k2, product.k1, False)):
         if isinstance(constant, ConstantKernel) and constant.constant_value > 0:
-            if type(other) is RBF:  # S * K once, for both
-                M = S * K
-                own = np.array([M.sum()]) if constant.theta.size else np.zeros(0)
-                rest = _rbf_terms(other, X, M, Y) if other.theta.size else np.zeros(0)
+            rbf, X_rbf, Y_rbf = _as_rbf(other, X, Y)
+            if rbf is not None:  # S * K once, for both
+                total, rest = _rbf_terms(rbf, X_rbf, S * K, Y_rbf)
+                own = np.array([total]) if constant.theta.size else np.zeros(0)
+                rest = rest if rbf.theta.size else np.zeros(0)
             else:
                 own = np.array([np.einsum("ij,ij->", S, K)]) if constant.theta.size else np.zeros(0)
                 c = float(constant.constant_value)
@@ -202,10 +204,18 @@ def _scaled(product, X, S, K, Y=None):
     return None
 
 
+def _as_rbf(kernel, X, Y):
+    """(the RBF, X, Y) of an RBF or of ActiveDims around one, on its columns;
+    (None, X, Y) for any other kernel."""
+    if isinstance(kernel, ActiveDims) and type(kernel.kernel) is RBF:
+        return kernel.kernel, kernel._select(X), kernel._select(Y)
+    return (kernel if type(kernel) is RBF else None), X, Y
+
+
 def _squared_differences(M, X, Y=None):
-    """sum_ij M_ij (x_id - y_jd)^2 for every column d, in O(N N' d), without the
-    matrices of differences: x_d^2 . M 1 + y_d^2 . M^T 1 - 2 x_d^T M y_d (Y = X
-    when None).
+    """sum(M) and sum_ij M_ij (x_id - y_jd)^2 for every column d, in O(N N' d),
+    without the matrices of differences: x_d^2 . M 1 + 1^T M y_d^2 - 2 x_d^T M y_d
+    (Y = X when None), all from one product M [Y, Y^2, 1] (M is read once).
 
     The columns are centred first, both by the same shift: the sums depend on
     differences only, and centring keeps the expansion from cancelling.
@@ -213,4 +223,8 @@ def _squared_differences(M, X, Y=None):
     Y = X if Y is None else Y
     shift = Y.mean(axis=0)
     X, Y = X - shift, Y - shift
-    return M.sum(axis=1) @ X**2 + M.sum(axis=0) @ Y**2 - 2.0 * np.einsum("id,id->d", X, M @ Y)
+    d = X.shape[1]
+    moments = M @ np.hstack([Y, Y**2, np.ones((len(Y), 1))])
+    rows = moments[:, -1]  # M 1
+    squares = rows @ X**2 + moments[:, d:-1].sum(axis=0)
+    return rows.sum(), squares - 2.0 * np.einsum("id,id->d", X, moments[:, :d])

@@ -5,7 +5,7 @@ from functools import partial
 
 import numpy as np
 from scipy.linalg import cholesky
-from scipy.linalg.blas import dtrmm
+from scipy.linalg.blas import dgemm, dtrmm
 from scipy.linalg.lapack import dtrtri
 
 from ..._linalg._cross_gradient import (
@@ -91,8 +91,9 @@ def weighted_grams(A, weights):
     grams = np.empty((len(weights), len(A), len(A)))
     positive, negative = np.all(weights >= 0, axis=1), np.all(weights <= 0, axis=1)
     for r in np.flatnonzero(positive | negative):
-        if np.all(weights[r] == weights[r, 0]):  # one weight: A A^T, scaled
-            grams[r] = weights[r, 0] * (A @ A.T)
+        # one weight (to rounding: the trace of P at constant rank): A A^T, scaled
+        if np.ptp(weights[r]) <= 1e-14 * np.abs(weights[r, 0]):
+            grams[r] = weights[r].mean() * (A @ A.T)
             continue
         half = A * np.sqrt(np.abs(weights[r]))
         grams[r] = half @ half.T if positive[r] else -(half @ half.T)
@@ -123,6 +124,21 @@ class Kept:
         return arrays
 
 
+class Scratch:
+    """The gradient pass's largest temporary, one block's (r M_u, B) products,
+    reused by the next block: a fresh array of tens of MB costs its page faults
+    at every block, a sixth of the product that fills it."""
+
+    def __init__(self):
+        self.array = np.empty(0)
+
+    def __call__(self, shape):
+        size = int(np.prod(shape))
+        if self.array.size < size:
+            self.array = np.empty(size)
+        return self.array[:size].reshape(shape)
+
+
 def bound_statistics(rows, at, keep=None):
     """One block's sums of the bound: the whitened Sigma's parts, c_w and the
     scalars; ``keep`` (a :class:`Kept`) receives the block's cross kernel."""
@@ -135,7 +151,7 @@ def bound_statistics(rows, at, keep=None):
     prior = D * (at.kernel.diag(rows.X) - at.noise_var)  # D_i k(q_i, q_i)
     return {
         "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
-        "c_w": (Kw * D) @ rows.V,
+        "c_w": Kw @ (D[:, None] * rows.V),
         "prior_functions": rows.functions @ prior,  # sum_i D_i k(q_i, q_i) functions[r, i]
         "data": np.sum(D * rows.z_energy),
         "log_noise": np.sum(rows.m * np.log(noise)),
@@ -166,10 +182,10 @@ def _row_traces(rows, adjoint):
     return adjoint.trace_weights @ rows.functions
 
 
-def gradient_statistics(rows, solution, kept=None):
+def gradient_statistics(rows, solution, kept=None, scratch=None):
     """One block's sums of the gradient (see :func:`_bound_gradient`), given the
     :class:`WhitenedSolution` of the first pass (and the block's ``kept``
-    (K_uf, Kw) from it, if at hand).
+    (K_uf, Kw) from it, and a :class:`Scratch` for its products, if at hand).
 
     The bound's adjoint of Kw is adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i),
     W'(i) = sum_r f_r(i) W'_r: one stacked product of the block. The
@@ -191,7 +207,9 @@ def gradient_statistics(rows, solution, kept=None):
     K, Kw = kept if kept is not None else whitened_cross(rows, at)
     D = 1.0 / (at.noise_var + rows.noise_floor)
     traces = _row_traces(rows, adjoint)
-    products = (adjoint.W_stacked @ Kw).reshape(len(rows.functions), len(at.Z), len(D))
+    shape = (len(adjoint.W_stacked), len(D))
+    products = np.matmul(adjoint.W_stacked, Kw, out=None if scratch is None else scratch(shape))
+    products = products.reshape(len(rows.functions), len(at.Z), len(D))
     g = _combined(products, rows.functions)  # W'(i) a_i, column by column
     k_diag, dk_diag = diag_kernel_gradient(at.kernel, rows.X)
     k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
@@ -203,8 +221,9 @@ def gradient_statistics(rows, solution, kept=None):
         + 0.5 * rows.m / D
         - 0.5 * traces * k_diag
     )
-    adj_Kw = adjoint.beta_w @ rows.V.T
-    adj_Kw += 2.0 * g
+    # D (beta_w V^T + 2 g) in g's memory: one product accumulated in place (by the
+    # transposes, so that BLAS reads g in its order)
+    adj_Kw = dgemm(1.0, rows.V, adjoint.beta_w, beta=2.0, c=g.T, trans_b=True, overwrite_c=1).T
     adj_Kw *= D
     adj_uf = unwhitened(at, adj_Kw)
     sums = {

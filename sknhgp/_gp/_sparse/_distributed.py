@@ -40,7 +40,14 @@ from .._validation import (
     check_target_peak,
 )
 from ._model import SparseModel
-from ._rows import BoundRows, InMemoryRows, add_statistics, pair_entries, pair_mix
+from ._rows import (
+    BoundRows,
+    InMemoryRows,
+    add_statistics,
+    pair_entries,
+    pair_functions,
+    pair_mix,
+)
 
 # Chunks' sums are added this many at a time (a tree: no task holds them all).
 _FAN_IN = 8
@@ -110,7 +117,9 @@ class ChunkSpec:
 def _rows_of_chunk(spec, mix, x, y, alpha):
     X, Y, floor = spec.arrays(x, y, alpha)
     training = spec.training(X, Y, floor)
-    return BoundRows.from_training(X, training, floor, mix.T @ pair_entries(training.frames))
+    return BoundRows.from_training(
+        X, training, floor, pair_functions(mix, pair_entries(training.frames))
+    )
 
 
 def _chunk_total(statistics, block, rows):
@@ -338,7 +347,7 @@ def distributed_rows(data, block=1024):
     """The row source of ``data`` for :func:`~._bound.sparse_bound`."""
     n = data.n_outputs
     first, second = np.triu_indices(n)
-    mix = pair_mix(data.survey["R"])
+    mix = pair_mix(data.survey["R"], first == second)
     return DistributedRows(
         data.chunks, data.spec, (first, second, mix), data.survey["min_noise_floor"], block
     )

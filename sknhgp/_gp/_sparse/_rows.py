@@ -6,7 +6,7 @@ from functools import reduce
 import numpy as np
 from sklearn.utils import gen_batches
 
-from ._bound import Kept
+from ._bound import Kept, Scratch
 
 
 def block_rows(n_inducing):
@@ -22,30 +22,53 @@ def pair_entries(frames):
     return frames.coupling_gram()[:, first, second].T
 
 
-def pair_mix(R, rtol=1e-13):
-    """An orthonormal (pairs, r) basis of the row space of the pairs' entries,
-    from the R factor of any QR of ``pair_entries(basis).T`` (of all points, or
-    stacked from blocks: a tall-skinny QR); the dropped singular values are
-    below ``rtol`` of the largest."""
+def pair_mix(R, diagonal, rtol=1e-13):
+    """The (pairs, r) mix of the pairs' entries: entries = mix @ functions, the
+    r functions nonnegative, from the R factor of any QR of
+    ``pair_entries(basis).T`` (of all points, or stacked from blocks: a
+    tall-skinny QR); ``diagonal`` marks the pairs (a, a). The dropped singular
+    values are below ``rtol`` of the largest.
+
+    An orthonormal basis Q of the row space has functions f = Q^T e_i of either
+    sign. Among them is the trace tr P_i = t . f (t = Q^T diagonal), which is
+    dim D_q = m_i, and |f_r| <= |e_i| <= |P_i|_F = sqrt(m_i) <= m_i for a
+    projector: so the trace and f_r + 2 tr P_i >= m_i (the largest |t_r|
+    replaced by the trace; 2 keeps rounding from changing a sign) are
+    nonnegative functions, and every weighted Gram of the bound is a
+    symmetric product (see :func:`~._bound.weighted_grams`), half the
+    multiply-adds of the general one. (With a metric the entries need not
+    keep this bound; the Grams of functions that change sign stay general.)
+    """
     _, s, Vt = np.linalg.svd(R)
     rank = int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
-    return Vt[:rank].T
+    Q = Vt[:rank].T
+    if rank == 0:
+        return Q
+    t = Q.T @ diagonal
+    T = np.eye(rank) + 2.0 * t  # row r: f_r + 2 tr P
+    T[np.argmax(np.abs(t))] = t  # and the trace itself: T stays invertible
+    return Q @ np.linalg.inv(T)
+
+
+def pair_functions(mix, entries):
+    """The functions of :func:`pair_mix` at the points of ``entries``: mix^+ entries."""
+    return np.linalg.pinv(mix) @ entries
 
 
 def _pair_weights(frames):
     """The entries of P_i as mix @ functions: (first, second, mix, functions).
 
     ``functions`` has one row per independent function of i among the
-    n (n + 1) / 2 pairs (a, b) = (first, second), a <= b, and ``mix`` is
-    orthonormal: the rolling disk's P(q) has 7 nonzero pairs spanned by 5
-    functions of phi (1, cos, sin, cos 2phi, sin 2phi). Each row costs one
-    (M_u x N)(N x M_u) product, the bound's dominant cost, so this is the
-    fewest products that give sum_i D_i (a_i a_i^T) P_i[a, b] for every pair.
+    n (n + 1) / 2 pairs (a, b) = (first, second), a <= b, each nonnegative
+    (see :func:`pair_mix`): the rolling disk's P(q) has 7 nonzero pairs spanned
+    by 5 functions of phi (1, cos, sin, cos 2phi, sin 2phi). Each row costs one
+    symmetric (M_u x N)(N x M_u) product, the bound's dominant cost, so this is
+    the fewest products that give sum_i D_i (a_i a_i^T) P_i[a, b] for every pair.
     """
     first, second = np.triu_indices(frames.n_outputs)
     entries = pair_entries(frames)
-    mix = pair_mix(np.linalg.qr(entries.T, mode="r"))
-    return first, second, mix, mix.T @ entries
+    mix = pair_mix(np.linalg.qr(entries.T, mode="r"), first == second)
+    return first, second, mix, pair_functions(mix, entries)
 
 
 @dataclass
@@ -125,11 +148,11 @@ class InMemoryRows:
         """(sums of ``first``, ``solve(those sums)``, sums of ``second(rows, solved)``);
         what ``first`` keeps of a block (see :class:`Kept`) goes to ``second``."""
         blocks = list(gen_batches(len(self.rows.X), self.block))
-        kept = Kept()
+        kept, scratch = Kept(), Scratch()
         sums = reduce(add_statistics, (first(self.rows[rows], keep=kept) for rows in blocks))
         solved = solve(sums)
         seconds = (
-            second(self.rows[rows], solution=solved, kept=kept.take(index))
+            second(self.rows[rows], solution=solved, kept=kept.take(index), scratch=scratch)
             for index, rows in enumerate(blocks)
         )
         return sums, solved, reduce(add_statistics, seconds)

@@ -678,6 +678,55 @@ def test_callable_writing_into_X_corrupts_nothing(kind, role, style):
         np.testing.assert_allclose(std, ref_std, rtol=1e-10, atol=1e-12)
 
 
+class Buffered:
+    """A callable that writes its output into one buffer it keeps and returns a
+    view of it: its next call overwrites what it returned before."""
+
+    def __init__(self, func):
+        self.func, self.buffer = func, None
+
+    def __call__(self, X):
+        value = np.asarray(self.func(X), dtype=float)
+        if self.buffer is None or self.buffer.shape[1:] != value.shape[1:]:
+            self.buffer = np.empty((1000,) + value.shape[1:])
+        out = self.buffer[: len(X)]
+        out[...] = value
+        return out
+
+
+@pytest.mark.parametrize("kind, role", ROLES)
+def test_a_callable_reusing_its_output_buffer_corrupts_nothing(kind, role):
+    """What a callable returns is copied: its next call (for a new batch, or a
+    predict) cannot change the training data the model keeps and refits on."""
+    system, X, y, X_test = unicycle_data()
+    clean = dict(constraint=system.constraint, basis=system.basis, prior_mean=sine_prior_mean)
+    if role == "metric":
+        clean["metric"] = identity_metric
+    buffered = dict(clean)
+    buffered[role] = Buffered(clean[role])
+    common = dict(kernel=unicycle_kernel(), optimizer=None)
+    if kind != "adapted":  # partial_fit refits from the kept data, its prior means included
+        common["refit_every"] = 1
+    models = []
+    for params in (clean, buffered):
+        gp = make(kind, **params, **common).fit(X[:20], y[:20])
+        gp.predict(X_test)  # the callable's next call, on other points
+        if kind != "adapted":
+            gp.partial_fit(X[20:], y[20:])
+            gp.predict(X_test[::-1])
+        models.append(gp)
+    reference, gp = models
+    for mean, ref in zip(
+        gp.predict(X_test, return_std=True), reference.predict(X_test, return_std=True)
+    ):
+        np.testing.assert_allclose(mean, ref, rtol=1e-12, atol=1e-14)
+    if kind != "adapted":
+        theta = reference.kernel_.theta
+        assert gp.log_marginal_likelihood(theta) == pytest.approx(
+            reference.log_marginal_likelihood(theta), rel=1e-12
+        )
+
+
 # ------------------------------------------------------------------- rollout (item 6)
 def run_with_timeout(func, timeout=10.0):
     """Run func in a daemon thread: (finished, outcome). A hung run is stopped

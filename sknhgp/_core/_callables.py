@@ -39,7 +39,11 @@ def real_array(value: Any, requirement: str, error: type = TypeError, shape: Any
 
 
 def _as_array(value, name):
-    return real_array(value, f"{name}(X) must return")
+    """The callable's output as an array of our own: one it may still hold (its
+    buffer, or a view of it) is copied, so that its next call cannot change
+    the training data we keep."""
+    array = real_array(value, f"{name}(X) must return")
+    return array.copy() if array is value or array.base is not None else array
 
 
 def _check_finite(value, name):

@@ -329,6 +329,51 @@ def test_partial_fit_returns_self_and_validates_refit_every():
         clone(gp).set_params(refit_every=0).partial_fit(X, y)
 
 
+def _sine_mean(X):
+    return 0.1 * np.sin(X[:, :3])
+
+
+@pytest.mark.parametrize(
+    "change, error, match",
+    [
+        (dict(refit_every=0), ValueError, "refit_every"),
+        (dict(refit_every=1, optimizer="bogus"), ValueError, "optimizer"),
+        (dict(refit_every=1, verbose="loud"), ValueError, "verbose"),
+        (dict(prior_mean=_sine_mean), ValueError, "prior_mean changed since the fit"),
+        (dict(kernel=_unicycle_kernel() * 2.0), ValueError, "kernel changed"),
+        (dict(constraint=None), ValueError, "constraint changed"),
+        (dict(output_covariance="diagonal"), ValueError, "output_covariance changed"),
+        (dict(normalize_y=True), ValueError, "normalize_y changed"),
+    ],
+    ids=lambda value: "-".join(value) if isinstance(value, dict) else None,
+)
+def test_parameters_set_after_the_fit_are_checked_by_partial_fit(change, error, match):
+    """scikit-learn validates the parameters in a first call only: a later partial_fit
+    checks them itself, and refuses a change to the model it would add samples to
+    (the kept samples were fitted with the old one); the estimator stays as it was."""
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    gp = NonholonomicGPRegressor(**params, optimizer=None).fit(X[:12], y[:12])
+    snapshot = _snapshot(gp.set_params(**change), X)
+    with pytest.raises(error, match=match):
+        gp.partial_fit(X[12:], y[12:])
+    _assert_unchanged(gp, snapshot, X)
+
+
+def test_partial_fit_takes_new_refit_settings_and_an_equal_kernel():
+    """How later refits run may change between calls, and an equal copy of the
+    kernel is no change; a kernel changed in place is one."""
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    gp = NonholonomicGPRegressor(**params, optimizer=None).fit(X[:12], y[:12])
+    gp.set_params(kernel=clone(gp.kernel), refit_every=100, verbose=0, random_state=3)
+    gp.partial_fit(X[12:20], y[12:20])
+    _assert_same_model(gp, NonholonomicGPRegressor(**params, optimizer=None).fit(X[:20], y[:20]), X)
+    gp.kernel.set_params(k2__noise_level=0.5)
+    with pytest.raises(ValueError, match="kernel changed"):
+        gp.partial_fit(X[20:], y[20:])
+
+
 def test_partial_fit_continues_a_model_fitted_with_fit():
     params, d, n, _ = CASES["unicycle"]
     X, y = _data(d, n, constraint=params.get("constraint"))

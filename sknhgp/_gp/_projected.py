@@ -27,6 +27,7 @@ from ._optimiser import maximise
 from ._parameters import Parameters
 from ._posterior import ExactPosterior, FieldPosterior
 from ._shell import BaseNonholonomicGP, default_kernel
+from ._validation import check_unchanged_since_fit
 
 _Projected = TypeVar("_Projected", bound="BaseProjectedGP")
 
@@ -101,6 +102,13 @@ class BaseProjectedGP(BaseNonholonomicGP):
         (offset and scale) is the one of the first fit, kept: later samples
         are centred and scaled as the first batch was.
 
+        The samples are added to the fitted model: between calls ``set_params``
+        may change ``alpha`` (the new samples' noise floor) and how refits run
+        (``refit_every``, ``optimizer``, ``n_restarts_optimizer``,
+        ``random_state``, ``verbose``, ``copy_X_train``, ``optimize_inducing``);
+        a change to anything else (the kernel, the constraint, the prior mean,
+        ...) raises a ValueError naming it: call :meth:`fit` to start again.
+
         Like :meth:`fit` the call is all-or-nothing: if it raises (bad input,
         an exception in a callable, a matrix that does not factor) the
         estimator is left exactly as it was.
@@ -141,6 +149,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
         """
         if "_posterior" not in self.__dict__:
             return all_or_nothing(self, self._fit, X, y)
+        self._validate_params()  # scikit-learn's fit context checks them in a first call only
+        check_unchanged_since_fit(self)
         self._add_samples(X, y)
         return self
 

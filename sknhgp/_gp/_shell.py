@@ -35,6 +35,7 @@ from ._validation import (
     check_alpha_values,
     check_n_targets,
     check_target_peak,
+    fit_settings,
 )
 
 _Estimator = TypeVar("_Estimator", bound="BaseNonholonomicGP")
@@ -96,6 +97,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
             "y_train_": np.copy(y) if self.copy_X_train else y,
             "n_outputs_": data.n_outputs,
             "_posterior": posterior,
+            "_fit_settings": fit_settings(self),
             **attributes,
         }
 

@@ -5,7 +5,25 @@ Both the in-process fit (:mod:`._shell`) and the distributed one
 (:mod:`._normalisation`) checks its scale here.
 """
 
+import copy
+
 import numpy as np
+from sklearn.gaussian_process.kernels import Kernel
+
+# What partial_fit may find changed since the fit: how later refits run, and
+# alpha (the noise floor of the batch it adds), not the model.
+BATCH_SETTINGS = frozenset(
+    {
+        "alpha",
+        "optimizer",
+        "n_restarts_optimizer",
+        "random_state",
+        "verbose",
+        "refit_every",
+        "copy_X_train",
+        "optimize_inducing",
+    }
+)
 
 # The normalised targets' scale must square to a normal float (noise variances).
 SCALE_RANGE = (np.sqrt(np.finfo(float).tiny) * 1e3, np.sqrt(np.finfo(float).max) * 1e-3)
@@ -86,3 +104,40 @@ def checked_rms(rms):
             f"{high:.1g}] first."
         )
     return rms
+
+
+def fit_settings(estimator):
+    """The parameters of the model a fit makes, for :func:`check_unchanged_since_fit`
+    (a kernel copied: one changed in place is seen too)."""
+    return {
+        name: copy.deepcopy(value) if isinstance(value, Kernel) else value
+        for name, value in estimator.get_params(deep=False).items()
+        if name not in BATCH_SETTINGS
+    }
+
+
+def _same(a, b):
+    if a is b:
+        return True
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.shape(a) == np.shape(b) and bool(np.array_equal(a, b))
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):  # e.g. a list holding arrays: not known to be equal
+        return False
+
+
+def check_unchanged_since_fit(estimator):
+    """A ValueError naming the model's parameters that set_params changed since
+    the fit: partial_fit adds samples to the fitted model, it cannot change it."""
+    settings = estimator.__dict__.get("_fit_settings", {})
+    changed = [
+        name for name, value in settings.items() if not _same(value, getattr(estimator, name))
+    ]
+    if changed:
+        allowed = ", ".join(sorted(BATCH_SETTINGS & set(estimator.get_params(deep=False))))
+        raise ValueError(
+            f"partial_fit adds samples to the fitted model, but {', '.join(changed)} "
+            f"changed since the fit (set_params). Call fit to start from the new "
+            f"parameters; between partial_fit calls only {allowed} may change."
+        )

@@ -148,6 +148,19 @@ def rollout(
     )
 
 
+def _check_options(options, rtol, atol):
+    """The integrator's options: none that rollout sets itself, tolerances that
+    are numbers (rtol > 0, atol >= 0), or a clear error."""
+    for reserved in ("t_eval", "vectorized", "t_span", "y0"):
+        if reserved in options:
+            raise TypeError(f"rollout sets {reserved!r} itself; do not pass it as an option")
+    for name, value, low in (("rtol", rtol, 0.0), ("atol", atol, None)):
+        real = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+        if not (real and np.isfinite(value) and (value > low if low is not None else value >= 0)):
+            kind = "a positive number" if low is not None else "a non-negative number"
+            raise ValueError(f"{name} must be {kind}; got {value!r}")
+
+
 def _rollout(
     field,
     q0,
@@ -164,9 +177,7 @@ def _rollout(
     """:func:`rollout`, its errors naming the user's callable and initial states."""
     if not callable(field):
         raise TypeError(f"{name} must be callable, X -> F; got {type(field).__name__}")
-    for reserved in ("t_eval", "vectorized", "t_span", "y0"):
-        if reserved in options:
-            raise TypeError(f"rollout sets {reserved!r} itself; do not pass it as an option")
+    _check_options(options, rtol, atol)
     q0 = _check_starts(q0, start_name)
     starts = np.atleast_2d(q0)
     n_traj, n = starts.shape

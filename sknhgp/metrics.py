@@ -371,6 +371,10 @@ class ConstraintViolationScorer:
         return f"ConstraintViolationScorer({readable(self.constraint)!r})"
 
 
+def _is_int(value):
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
 class RolloutErrorScorer:
     """Scorer of the rollout error on logged trajectories: ``-mean_t Delta(t)``.
 
@@ -451,19 +455,27 @@ class RolloutErrorScorer:
 
     def _check(self, X: Array) -> tuple[int, int]:
         """(n_states, window) checked against X, or a clear error."""
-        if not (np.ndim(self.dt) == 0 and np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be a positive number of seconds; got {self.dt!r}")
+        dt = self.dt  # rollout checks rtol and atol
+        if not (isinstance(dt, (int, float, np.number)) and not isinstance(dt, bool)) or not (
+            np.isfinite(dt) and dt > 0
+        ):
+            raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
+        if len(X) < 2:
+            raise ValueError(f"X must hold at least 2 rows to roll out; got {len(X)}")
+        if (bad := ~np.isfinite(X).all(axis=1)).any():
+            raise ValueError(
+                f"X has NaN or inf in {bad.sum()} of {len(X)} rows (first at row "
+                f"{np.flatnonzero(bad)[0]}): they are the rollout's reference; drop or fill them"
+            )
         n_states = X.shape[1] if self.n_states is None else self.n_states
-        if not isinstance(n_states, (int, np.integer)) or not 1 <= n_states <= X.shape[1]:
+        if not _is_int(n_states) or not 1 <= n_states <= X.shape[1]:
             raise ValueError(
                 f"n_states must be an integer from 1 to the {X.shape[1]} columns of X; "
                 f"got {self.n_states!r}"
             )
         window = len(X) if self.window is None else self.window
-        if not isinstance(window, (int, np.integer)) or window < 2:
+        if not _is_int(window) or window < 2:
             raise ValueError(f"window must be an integer of at least 2 rows; got {self.window!r}")
-        if len(X) < 2:
-            raise ValueError(f"X must hold at least 2 rows to roll out; got {len(X)}")
         return int(n_states), int(window)
 
     def _errors(self, estimator: Any, logs: Array, n_states: int) -> Array:

@@ -185,3 +185,18 @@ def test_the_disks_heading_coordinate_is_the_standard_gp_of_its_heading_rate():
                 np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
         else:
             assert_same_optimum(heading, standard)
+
+
+def test_a_basis_whose_number_of_columns_changes_is_named():
+    """One GP per coordinate of nu: a basis with another m at predict is an error
+    that names basis, not numpy's broadcasting."""
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(12, 2)), rng.normal(size=(12, 3))
+
+    def basis(X):
+        m = 2 if len(X) == 12 else 1  # two columns on the training points only
+        return np.tile(np.eye(3)[:, :m], (len(X), 1, 1))
+
+    gp = AdaptedCoordinatesGPRegressor(basis=basis, optimizer=None).fit(X, y)
+    with pytest.raises(ValueError, match=r"basis\(X\) returned B of shape \(3, 3, 1\)"):
+        gp.predict(X[:3])

@@ -138,6 +138,7 @@ def test_velocities_do_not_depend_on_the_unit_of_time():
         ([1.5], ValueError, "angles must be columns of Q"),
         ([True], ValueError, "angles must be columns of Q"),
         (["2"], ValueError, "angles must be columns of Q"),
+        (None, TypeError, r"angles must be a sequence of columns of Q, e.g. \[2\] or \(\)"),
     ],
 )
 def test_angles_that_are_not_a_sequence_of_columns_are_named(angles, error, match):

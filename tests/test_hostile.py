@@ -851,6 +851,23 @@ def test_rollout_rejects_fields_of_the_wrong_shape(field):
         rollout(field, [0.1, 0.2, 0.3], np.linspace(0.0, 1.0, 4))
 
 
+@pytest.mark.parametrize(
+    "tolerances, match",
+    [
+        (dict(rtol=0.0, atol=0.0), "rtol must be a positive number"),
+        (dict(rtol=np.nan), "rtol must be a positive number"),
+        (dict(rtol=True), "rtol must be a positive number"),
+        (dict(atol=-1e-9), "atol must be a non-negative number"),
+        (dict(atol="small"), "atol must be a non-negative number"),
+    ],
+    ids=str,
+)
+def test_rollout_rejects_bad_tolerances(tolerances, match):
+    # scipy would take rtol = 0 as 100 eps with a warning, and a NaN as a field's failure
+    with pytest.raises(ValueError, match=match):
+        rollout(lambda X: -X, [0.1, 0.2, 0.3], np.linspace(0, 1, 5), **tolerances)
+
+
 @pytest.mark.parametrize("t_eval", [np.array([]), np.array([0.0])], ids=["empty", "one-time"])
 def test_rollout_rejects_short_t_eval(t_eval):
     with pytest.raises(ValueError, match="t_eval"):

@@ -8,7 +8,7 @@ import pickle
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from sklearn.base import clone
 from sklearn.gaussian_process.kernels import RBF, ExpSineSquared, Matern, WhiteKernel
@@ -18,6 +18,7 @@ from sklearn.model_selection import GridSearchCV
 from _reference import (
     AffineConstraint,
     MetricField,
+    SmoothConstraint,
     constraint_fields,
     nh_gram,
     projectors,
@@ -289,7 +290,25 @@ def test_cross_gram_is_the_off_diagonal_block_of_the_joint_one(problem):
     assert violation(constraint(Y), blocks(G, N, n, N2).transpose(2, 3, 0, 1)) < 1e-10
 
 
+# found by hypothesis: A(q_3) has condition 1.5e3, A M^-1 A^T 2.6e7
+_ILL_CONDITIONED = (
+    SmoothConstraint(1656495, 3, 6, 5, 5),
+    np.array(
+        [
+            [-0.80418365, -0.58116881, 1.43295582],
+            [0.641099, 0.4073666, 1.45892445],
+            [1.64666315, -1.28362247, 0.11599777],
+            [-0.12219873, -1.43280655, 0.94514516],
+        ]
+    ),
+    np.array([[-0.77884735, 1.20064904, -0.51105365]]),
+    C(1.0) * RBF(1.0),
+    1,
+)
+
+
 @given(gram_problems())
+@example(_ILL_CONDITIONED)
 def test_metric_gram_uses_the_m_orthogonal_projector(problem):
     constraint, X, Y, kernel, seed = problem
     A = constraint(X)
@@ -300,9 +319,13 @@ def test_metric_gram_uses_the_m_orthogonal_projector(problem):
     assert np.linalg.eigvalsh(G).min() >= -1e-10 * _max(G)
     P_M = projectors(A, metric(X))
     assert np.abs(G - nh_gram(kernel(X), P_M, P_M)).max() <= 1e-10 * _max(G)
-    # P_M is idempotent, so applying it again from either side changes nothing
+    # P_M is idempotent, so applying it again from either side changes nothing: to
+    # rounding times the condition of A M^-1 A^T, which P_M inverts (2.6e7 at a
+    # point where A's smallest singular value is 3e-3 of its largest: 3e-10)
     again = np.einsum("iac,icjb->iajb", P_M, blocks(G, N, n))
-    assert np.abs(again - blocks(G, N, n)).max() <= 1e-10 * _max(G)
+    M_inv_At = np.linalg.solve(metric(X), A.transpose(0, 2, 1))
+    tolerance = 1e-10 + 100 * np.finfo(float).eps * condition(A @ M_inv_At)
+    assert np.abs(again - blocks(G, N, n)).max() <= tolerance * _max(G)
     assert violation(A, blocks(G, N, n)) < 1e-10
     # the cross Gram matrix has P_M(y_j)^T on the right
     P_MY = projectors(constraint(Y), metric(Y))

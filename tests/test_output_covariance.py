@@ -7,12 +7,14 @@ constraint fields and random W, and for scikit-learn's contracts.
 """
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.base import clone
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
@@ -288,6 +290,8 @@ class Wheel(Parametric):
         (["full", ("full", RBF() + WhiteKernel())], ValueError, "first term's kernel only"),
         ([["full"]], ValueError, "output_covariance must be"),
         (["full", "independent"], ValueError, r"output_covariance\[1\]: 'independent' is one"),
+        ([("diagonal", RBF())], ValueError, r"output_covariance\[0\] has a kernel of its own"),
+        (np.eye(4) + 0.5j * (np.eye(4, k=1) - np.eye(4, k=-1)), ValueError, "real array"),
     ],
     ids=str,
 )
@@ -345,6 +349,61 @@ def test_the_unfitted_prior_uses_a_fixed_w():
     _, cov = gp.predict(X, return_cov=True)
     np.testing.assert_allclose(cov[:, 0, :, 1], RBF()(X) * 0.5, atol=1e-12)
     np.testing.assert_allclose(cov[:, 0, :, 0], RBF()(X) * 2.0, atol=1e-12)
+
+
+def _no_side_slip(X):
+    phi = X[:, 2]
+    return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], axis=1)[:, None, :]
+
+
+@pytest.mark.parametrize(
+    "structure, match",
+    [
+        ("diagnal", "output_covariance"),
+        (0, "output_covariance"),
+        (None, "output_covariance"),
+        (2.5, "output_covariance"),
+        (True, "output_covariance"),
+        (np.ones(3), r"shape \(n_outputs, n_outputs\)"),
+        (np.eye(3)[None], r"shape \(n_outputs, n_outputs\)"),
+        (np.eye(2), "W is 2 x 2, but the field has 3 outputs"),
+        (["full", np.eye(4)], "W is 4 x 4, but the field has 3 outputs"),
+        (["full", "diagnal"], "output_covariance must be"),
+    ],
+    ids=repr,
+)
+def test_the_unfitted_prior_checks_its_output_covariance(structure, match):
+    """The unfitted estimator predicts with its prior: a bad output covariance is
+    an error there as in a fit, not the shared prior (W = I) in silence."""
+    X = np.random.default_rng(0).uniform(-2, 2, size=(3, 3))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2),
+        constraint=_no_side_slip,
+        output_covariance=structure,
+    )
+    for call in (lambda: gp.predict(X, return_std=True), lambda: gp.sample_y(X, 2)):
+        with pytest.raises(ValueError, match=match):
+            call()
+
+
+def test_a_learned_w_at_a_bound_is_warned_of():
+    """A rank-2 W on 20 samples of three outputs ends with W[0, 0] at its lower bound
+    (its factor's log-diagonal at log 1e-5 / 2): a ConvergenceWarning names the
+    parameter, as scikit-learn does for a kernel's; a 'full' W on the same data is
+    inside its bounds and is not warned of."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(40, 3))
+    speed = 1.0 + 0.3 * np.sin(X[:, 0])
+    y = np.stack([speed * np.cos(X[:, 2]), speed * np.sin(X[:, 2]), 0.3 * X[:, 0]], axis=1)
+    y += 0.01 * rng.normal(size=y.shape)
+    kernel = 1.0 * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    params = dict(constraint=_no_side_slip, random_state=0)
+    with pytest.warns(ConvergenceWarning, match=r"W is at a bound: log L\[0, 0\]"):
+        gp = NonholonomicGPRegressor(kernel, output_covariance=2, **params).fit(X[:20], y[:20])
+    assert gp.output_covariance_[0, 0] == pytest.approx(1e-5, rel=1e-4)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="The learned output covariance")
+        NonholonomicGPRegressor(kernel, output_covariance="full", **params).fit(X[:20], y[:20])
 
 
 def _three_outputs(seed, N=40):

@@ -163,3 +163,40 @@ def test_a_model_linear_in_the_actuator_features_learns_what_the_kinematic_model
     assert learned < 0.3 * prior
     violation = np.einsum("ikn,in->ik", system.constraint(X_test), mean)
     assert np.abs(violation).max() < 1e-12
+
+
+@pytest.mark.parametrize(
+    "system, settings, call, match",
+    [
+        (PhysicsDifferentialDrive, dict(n_train=0), "training_data", "n_train must be a positive"),
+        (PhysicsRollingDisk, dict(n_train=10**6), "training_data", "is above the"),
+        (PhysicsDifferentialDrive, dict(noise=np.nan), "training_data", "noise must be"),
+        (PhysicsRollingDisk, dict(noise=np.nan), "training_data", "noise must be"),
+        (PhysicsDifferentialDrive, dict(train_horizon=-1.0), "training_data", "train_horizon"),
+        (PhysicsRollingDisk, dict(test_horizon=np.nan), "test_trajectory", "test_horizon must"),
+        (PhysicsDifferentialDrive, dict(timestep=0.0), "model", "timestep must be"),
+        (PhysicsDifferentialDrive, dict(track=0.0), "model", "track must be"),
+        (PhysicsRollingDisk, dict(friction=-1.0), "model", "friction must be"),
+        (PhysicsRollingDisk, dict(radius=0.0), "model", "radius must be"),
+    ],
+    ids=lambda value: value.__name__ if isinstance(value, type) else str(value),
+)
+def test_bad_settings_of_a_physics_system_are_named(system, settings, call, match):
+    """As for the kinematic systems: a bad setting is named where it is read, not
+    simulated into an empty, NaN or numpy-error result."""
+    with pytest.raises(ValueError, match=match):
+        getattr(system(**settings), call)()
+
+
+def test_bad_arguments_of_a_physics_system_are_named():
+    drive = PhysicsDifferentialDrive()
+    with pytest.raises(ValueError, match=r"X must be \[q, u\]"):
+        drive.nominal_field(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="start must be 3 finite"):
+        drive.simulate([0.0, 0.0], 1.0)
+    with pytest.raises(ValueError, match="start must be 4 finite"):
+        PhysicsRollingDisk().simulate([0.0, 0.0, 0.0], 1.0)
+    with pytest.raises(ValueError, match="horizon must be"):
+        drive.simulate([0.0, 0.0, 0.0], -1.0)
+    with pytest.raises(ValueError, match="dt must be"):
+        PhysicsDifferentialDrive(dt=0.0, previous_command=True).actuator_features(np.zeros((2, 7)))

@@ -144,6 +144,12 @@ def test_grid_search_chooses_the_model_that_rolls_out_best():
         ({"dt": DT, "n_states": 5}, "n_states must be an integer from 1 to the 4"),
         ({"dt": DT, "n_states": 2.0}, "n_states must be an integer"),
         ({"dt": DT, "window": 1}, "window must be an integer of at least 2"),
+        ({"dt": True}, "dt must be a positive"),
+        ({"dt": DT, "n_states": True}, "n_states must be an integer"),
+        ({"dt": DT, "window": True}, "window must be an integer"),
+        ({"dt": DT, "rtol": 0.0, "atol": 0.0}, "rtol must be a positive number"),
+        ({"dt": DT, "rtol": np.nan}, "rtol must be a positive number"),
+        ({"dt": DT, "atol": -1.0}, "atol must be a non-negative number"),
     ],
 )
 def test_bad_parameters_are_named(params, message):
@@ -154,3 +160,10 @@ def test_bad_parameters_are_named(params, message):
 def test_a_single_row_cannot_be_rolled_out():
     with pytest.raises(ValueError, match="at least 2 rows"):
         RolloutErrorScorer(DT, n_states=2)(Field(), integrator_log(1))
+
+
+def test_a_log_with_nan_is_refused_not_scored_nan():
+    log = integrator_log(10)
+    log[3, 0] = np.nan
+    with pytest.raises(ValueError, match=r"X has NaN or inf in 1 of 10 rows \(first at row 3\)"):
+        RolloutErrorScorer(DT, n_states=2, window=5)(Field(), log)

@@ -224,6 +224,10 @@ def test_the_command_at_each_pose_is_the_last_one_stamped_before(pose_steps, com
             with pytest.raises(ValueError, match="precedes the first command"):
                 read_rosbag(bag)
             return
+        if len(command_ns) > 1 and command_ns[-1] < pose_ns[0]:  # all held the last one
+            with pytest.raises(ValueError, match="precedes the first pose"):
+                read_rosbag(bag)
+            return
         q_read, u_read, t = read_rosbag(bag)
     np.testing.assert_array_equal(q_read, q[kept])
     np.testing.assert_array_equal(u_read, expected)
@@ -399,6 +403,15 @@ def test_commands_after_every_pose_are_refused(tmp_path, log):
     late = command_ns + (t_ns[-1] - t_ns[0]) + 1
     with pytest.raises(ValueError, match=r"every pose of '/odom' .* precedes the first command"):
         read_rosbag(bag_of(tmp_path, "mcap", (t_ns, q, late, u)))
+
+
+def test_commands_before_every_pose_are_refused(tmp_path, log):
+    """A pose clock ahead of the command clock: every pose would hold the last
+    command, the others lost; refused as the mirror case is."""
+    t_ns, q, command_ns, u = log
+    early = command_ns - (command_ns[-1] - t_ns[0]) - 1
+    with pytest.raises(ValueError, match=r"every command of '/cmd_vel' .* precedes the first pose"):
+        read_rosbag(bag_of(tmp_path, "mcap", (t_ns, q, early, u)))
 
 
 def test_poses_before_the_first_command_are_dropped(tmp_path, log):

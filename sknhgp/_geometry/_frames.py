@@ -178,6 +178,11 @@ class Frames:
         coordinates C L g of a field P L g (see :mod:`._output`); ``self`` for None (L = I)."""
         if L is None:
             return self
+        if L.shape[0] != self.n_outputs:
+            raise ValueError(
+                f"output_covariance: W is {L.shape[0]} x {L.shape[0]}, but the field has "
+                f"{self.n_outputs} outputs; give an (n_outputs, n_outputs) W."
+            )
         mixed = Frames(
             self.rotation, self.rank, self.shared, self.particular, self.coupling_frames @ L
         )

@@ -88,6 +88,12 @@ class _AdaptedPosterior:
 
     def at(self, X):
         B = evaluate_basis(self.basis, X, self.n_outputs)
+        if self.gps is not None and B.shape[2] != len(self.gps):
+            raise ValueError(
+                f"basis(X) returned B of shape {B.shape}: {B.shape[2]} columns, but the "
+                f"model was fitted with {len(self.gps)} (one GP per coordinate of nu); "
+                "the basis must have the same number of columns at every q"
+            )
         n = B.shape[1]
         mu = evaluate_prior_mean(self.prior_mean_func, X, n, self.one_dimensional)
         return _AdaptedQuery(

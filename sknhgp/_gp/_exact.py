@@ -250,7 +250,8 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         ``(structure, kernel)`` with a scalar kernel of its own; terms without
         one get a copy of ``kernel`` without its WhiteKernel, the r-th with its
         length scales multiplied by 3**r (so that the terms differ). The
-        noise belongs to the first term's kernel. W's overall scale trades off
+        noise belongs to the first term's kernel, ``kernel`` (a first entry
+        with a kernel of its own needs ``kernel=None``). W's overall scale trades off
         with a ConstantKernel's: ``hyperparameters_`` reports both. With
         ``normalize_y`` W is learned in the units of the normalised targets
         (centred by the least-squares offset, divided by one RMS scale), so

@@ -33,7 +33,8 @@ def factor_error(estimator, kernel):
 
 
 def check_bounds(prior, parameters, vector):
-    """Warn of hyperparameters and learned constants at a bound (as scikit-learn)."""
+    """Warn of hyperparameters, output covariances and learned constants at a
+    bound (as scikit-learn does of a kernel's)."""
     for r, kernel in enumerate(prior.kernels):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -42,6 +43,8 @@ def check_bounds(prior, parameters, vector):
         term = f" (In kernels_[{r}], the term {r} of output_covariance.)" if r else ""
         for w in caught:
             warn(str(w.message) + term, w.category)
+    for r, (covariance, values) in enumerate(zip(prior.covariances, prior.values)):
+        _check_covariance_bounds(covariance, values, r if len(prior.kernels) > 1 else None)
     n_theta = parameters.n_kernel
     for (role, name, (low, high)), value in zip(parameters.constants, vector[n_theta:]):
         if min(value - low, high - value) <= 1e-5 * max(high - low, abs(value)):
@@ -51,6 +54,29 @@ def check_bounds(prior, parameters, vector):
                 "likelihood does not determine it.",
                 ConvergenceWarning,
             )
+
+
+def _check_covariance_bounds(covariance, values, term):
+    """Warn of a learned output covariance's parameters at a bound (with
+    scikit-learn's closeness, on the packed log-scale values)."""
+    if not covariance.n_params:
+        return
+    low, high = covariance.bounds().T
+    at = np.isclose(values, low) | np.isclose(values, high)
+    if not at.any():
+        return
+    names = covariance.parameter_names()
+    where = ", ".join(
+        f"{names[j]} = {values[j]:.4g} in ({low[j]:.4g}, {high[j]:.4g})" for j in np.flatnonzero(at)
+    )
+    which = "" if term is None else f" of the term {term} of output_covariance"
+    warn(
+        f"The learned output covariance W{which} is at a bound: {where}. The likelihood "
+        "does not determine W there (its scale trades off with the kernel's "
+        "ConstantKernel, and a low rank may not fit the data): try "
+        "output_covariance='diagonal' or 'full', more data, or a fixed ConstantKernel.",
+        ConvergenceWarning,
+    )
 
 
 def signal_to_noise(prior, X):

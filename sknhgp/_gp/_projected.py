@@ -19,7 +19,7 @@ from .._core._sklearn_compat import Interval, StrOptions, _fit_context
 from .._core._typing import Array, ArrayLike, Constraint, Field, Optimizer, RandomState
 from .._core._warn import warn
 from .._linalg._noise import _contains_white, white_noise
-from .._linalg._output import OutputPrior, prior_terms
+from .._linalg._output import OutputPrior, check_one_first_kernel, prior_terms
 from ._attributes import _normalisation_attributes, _per_output, kernel_hyperparameters
 from ._constant_gradient import fitted_copy
 from ._guards import check_bounds, check_off_distribution, check_signal, factor_error
@@ -169,6 +169,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
 
     def _initial_objects(self):
         """Fresh copies of the kernel, constraint and metric to fit."""
+        check_one_first_kernel(self.output_covariance, self.kernel)
         kernel = default_kernel() if self.kernel is None else clone(self.kernel)
         if self.metric is not None and self.constraint is None:
             warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
@@ -240,6 +241,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
             ) from exc
 
     def _prior(self):
+        self._validate_params()  # as a fit would: the unfitted estimator predicts with them
+        check_one_first_kernel(self.output_covariance, self.kernel)
         kernel = default_kernel() if self.kernel is None else self.kernel
         n_features = getattr(self, "n_features_in_", 0)
         latent = ExactPosterior.prior(prior_terms(self.output_covariance, kernel), n_features)

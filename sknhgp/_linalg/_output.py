@@ -23,6 +23,7 @@ import numpy as np
 from sklearn.base import clone
 from sklearn.gaussian_process.kernels import Kernel
 
+from .._core._callables import real_array
 from ._noise import _contains_white, signal_diag, signal_part
 
 STRUCTURES = ("shared", "diagonal", "full")
@@ -82,7 +83,7 @@ class OutputCovariance:
         elif isinstance(structure, str) and structure in STRUCTURES:
             self.kind = "triangular" if structure == "full" else structure
             rank = n
-        elif isinstance(structure, Integral) and not isinstance(structure, bool):
+        elif _is_rank(structure):
             self.kind = "triangular"
             if not 1 <= structure <= n:
                 raise ValueError(
@@ -91,10 +92,7 @@ class OutputCovariance:
                 )
             rank = int(structure)
         else:
-            raise ValueError(
-                f"output_covariance must be 'shared', 'diagonal', 'full', 'independent', "
-                f"a rank (int), an (n, n) array or a list of these; got {structure!r}."
-            )
+            raise _unknown(structure)
         self.rank = rank
         rows, cols = np.tril_indices(n, m=rank) if self._triangular else (None, None)
         self._rows, self._cols = rows, cols
@@ -143,6 +141,18 @@ class OutputCovariance:
             start[diagonal] = rng.uniform(low[diagonal], high[diagonal])
         return start
 
+    def parameter_names(self):
+        """What each packed parameter is, for messages: log W[a, a], log L[i, i] or L[i, j]."""
+        if self.kind == "diagonal":
+            return [f"log W[{a}, {a}]" for a in range(self.n)]
+        if self.kind == "axis":
+            return [f"log W[{self.axis}, {self.axis}]"]
+        if not self._triangular:
+            return []
+        return [
+            f"log L[{i}, {j}]" if i == j else f"L[{i}, {j}]" for i, j in zip(self._rows, self._cols)
+        ]
+
     def _diagonal_mask(self):
         if self.kind in ("diagonal", "axis"):
             return np.ones(self.n_params, dtype=bool)
@@ -177,9 +187,20 @@ class OutputCovariance:
         return np.where(self._diagonal_mask(), entries * np.exp(params), entries)
 
 
+def _is_rank(structure):
+    return isinstance(structure, Integral) and not isinstance(structure, bool)
+
+
+def _unknown(structure):
+    return ValueError(
+        f"output_covariance must be 'shared', 'diagonal', 'full', 'independent', "
+        f"a rank (int), an (n, n) array or a list of these; got {structure!r}."
+    )
+
+
 def _factor_of_fixed(W, n):
     """L with L L^T = W for a fixed symmetric positive semidefinite W, or a clear error."""
-    W = np.asarray(W, dtype=np.float64)
+    W = real_array(W, "output_covariance: a fixed W must be", ValueError)
     if W.shape != (n, n):
         raise ValueError(
             f"output_covariance: a fixed W must have shape (n_outputs, n_outputs) = "
@@ -264,19 +285,42 @@ def _entries(spec, kernel, n):
     return terms
 
 
+def check_one_first_kernel(spec, kernel):
+    """A ValueError if both ``kernel`` (the estimator's, None if not given) and the
+    first term of ``spec`` give the first term's kernel: one of them would be
+    ignored (with its WhiteKernel, the noise)."""
+    first = spec[0] if isinstance(spec, list) and spec else None
+    if (
+        kernel is not None
+        and isinstance(first, tuple)
+        and len(first) == 2
+        and isinstance(first[1], Kernel)
+    ):
+        raise ValueError(
+            "output_covariance[0] has a kernel of its own and kernel is given too: the "
+            "first term's kernel is the estimator's kernel (with the WhiteKernel of the "
+            "noise). Give it once: as kernel, with output_covariance[0] a structure alone."
+        )
+
+
 def prior_terms(spec, kernel):
     """The (k_r, L_r) of the unfitted prior: a fixed W as given, W = I where learned
     (``"independent"``'s identical copies of ``kernel`` sum to k I: the shared prior)."""
     if _is_independent(spec):
         return [(clone(kernel), None)]
-    return [
-        (own, _factor_of_fixed(structure, structure.shape[0]) if _is_array(structure) else None)
-        for structure, own in _entries(spec, kernel, None)
-    ]
-
-
-def _is_array(structure):
-    return isinstance(structure, np.ndarray) and structure.ndim == 2
+    terms = []
+    for structure, own in _entries(spec, kernel, None):
+        if isinstance(structure, np.ndarray):  # checked as in a fit (its n: its own rows)
+            terms.append(
+                (own, _factor_of_fixed(structure, len(structure) if structure.ndim else 0))
+            )
+        elif (isinstance(structure, str) and structure in STRUCTURES) or (
+            _is_rank(structure) and structure >= 1
+        ):
+            terms.append((own, None))
+        else:
+            raise _unknown(structure)
+    return terms
 
 
 class OutputPrior:

@@ -71,7 +71,12 @@ def _angle_columns(angles, n):
         raise TypeError(
             f"angles must be a sequence of columns, e.g. [{angles}]; got the int {angles}"
         )
-    columns = list(angles)
+    try:
+        columns = list(angles)
+    except TypeError:
+        raise TypeError(
+            f"angles must be a sequence of columns of Q, e.g. [2] or () for none; got {angles!r}"
+        ) from None
     if any(
         isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 0 <= c < n
         for c in columns

@@ -161,6 +161,14 @@ def _held(
             f"command of {command_topic!r} (at {command_times[0]} ns): are both topics "
             "stamped on one clock? Try stamps='receive'"
         )
+    if len(command_times) > 1 and command_times[-1] < pose_times[0]:
+        # every pose would hold the last command: the others are lost
+        raise ValueError(
+            f"every command of {command_topic!r} (up to {command_times[-1]} ns) precedes "
+            f"the first pose of {pose_topic!r} (at {pose_times[0]} ns), so every pose "
+            "would hold the last one: are both topics stamped on one clock? Try "
+            "stamps='receive'"
+        )
     return latest
 
 
@@ -236,7 +244,8 @@ def read_rosbag(
         If the bag cannot be read, has no messages, lacks the topic (or has
         another type there, or several candidates), or if a topic's stamps
         are not strictly increasing, a pose or command is NaN or inf, an
-        orientation quaternion is zero, or every pose precedes every command.
+        orientation quaternion is zero, or every pose precedes every command, or every
+        command (more than one) precedes every pose: the clocks of the topics disagree.
         The message lists the bag's topics and types.
     ImportError
         If ``rosbags`` is not installed.

@@ -27,6 +27,7 @@ from .._core._parameters import store_parameters
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import Trajectory, _System
 from ._first_order import PAPER_DISK_STARTS, VerticalRollingDisk
+from ._settings import draw_rows, positive, vector
 
 # one floor for both: sliding friction mu, MuJoCo's default torsional and rolling terms
 _FLOOR = '<geom name="floor" type="plane" size="0 0 1" friction="{friction} 0.005 0.0001"/>'
@@ -88,9 +89,13 @@ class _Simulated(_System):
 
     friction: float  # with the shared settings, stored by each system's __init__
     timestep: float
+    # the settings of the model that must be positive: each system's geometry and these
+    _positive: tuple[str, ...] = ("servo_gain", "friction", "timestep")
 
     def model(self):
         """The compiled ``mujoco.MjModel`` of this system."""
+        for name in self._positive:
+            positive(getattr(self, name), name)
         return _mujoco().MjModel.from_xml_string(self.xml())
 
     def xml(self) -> str:
@@ -110,12 +115,14 @@ class _Simulated(_System):
         ``horizon`` and the physics steps in one sample period."""
         mujoco = _mujoco()
         model = self.model()
+        if positive(horizon, "horizon") < positive(self.dt, "dt"):
+            raise ValueError(f"horizon = {horizon!r} is shorter than dt = {self.dt!r}")
         steps = _steps_per_sample(self.dt, self.timestep)
         return mujoco, model, mujoco.MjData(model), self.time_grid(horizon), steps
 
     def _sample(self, pool_X, pool_velocity, rng):
         """``n_train`` rows of the pool, drawn without replacement, with noisy velocities."""
-        rows = rng.choice(len(pool_X), self.n_train, replace=False)
+        rows = draw_rows(rng, np.arange(len(pool_X)), self.n_train)
         noise = self.noise * rng.standard_normal((self.n_train, self.n_coordinates))
         return pool_X[rows], pool_velocity[rows] + noise
 
@@ -186,6 +193,8 @@ class PhysicsRollingDisk(_Simulated):
     ):
         store_parameters(self, locals())
 
+    _positive = ("radius", *_Simulated._positive)
+
     @property
     def kinematic(self):
         """The :class:`~sknhgp.systems.VerticalRollingDisk` whose rates the servos track."""
@@ -232,7 +241,7 @@ class PhysicsRollingDisk(_Simulated):
             Their simulated time derivative q'.
         """
         mujoco, model, data, t, steps = self._new_simulation(horizon)
-        x, y, phi, theta = np.asarray(start, dtype=float)
+        x, y, phi, theta = vector(start, 4, "start", "coordinate (x, y, phi, theta)")
         data.qpos[:] = (x, y, 0.0, phi, theta)
         f = self.kinematic.true_field([[x, y, phi, theta]])[0]
         data.qvel[:] = (f[0], f[1], 0.0, f[2], f[3])  # rolling at the commanded rates
@@ -272,6 +281,7 @@ class PhysicsRollingDisk(_Simulated):
         y : ndarray of shape (n_train, 4)
             q' + eta, eta ~ N(0, noise^2 I).
         """
+        self._check_training()
         rng = check_random_state(random_state)
         _, trajectories = self.logs()
         pool_q, pool_velocity = (np.concatenate(part) for part in zip(*trajectories))
@@ -286,6 +296,7 @@ class PhysicsRollingDisk(_Simulated):
             Its times ``t`` and ``states`` q (n_times, 4); ``commands`` is
             None. It unpacks as ``t, states``.
         """
+        self._check_test()
         t, q, _ = self.simulate(self.test_initial_condition, self.test_horizon)
         return Trajectory(t, q)
 

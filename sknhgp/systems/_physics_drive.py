@@ -12,6 +12,7 @@ from .._core._typing import Array, ArrayLike, RandomState
 from ._base import TEST_SEED, Trajectory, smooth_commands
 from ._physics import _mjcf, _Simulated
 from ._planar import UNICYCLE_STARTS, _drive_and_turn, _no_side_slip
+from ._settings import positive, vector
 
 
 class PhysicsDifferentialDrive(_Simulated):
@@ -96,6 +97,8 @@ class PhysicsDifferentialDrive(_Simulated):
     ):
         store_parameters(self, locals())
 
+    _positive = ("wheel_radius", "track", *_Simulated._positive)
+
     def xml(self) -> str:
         """The MJCF model."""
         r, half, kv = self.wheel_radius, self.track / 2, self.servo_gain
@@ -132,6 +135,13 @@ class PhysicsDifferentialDrive(_Simulated):
 
     def _commanded_motion(self, X):
         """(v, turn rate) of the kinematic model at the commands X[:, 3:5], (n, 2)."""
+        if X.ndim != 2 or X.shape[1] < 5:
+            raise ValueError(
+                "X must be [q, u]: x, y, phi and the wheel rates left, right (and, with "
+                f"previous_command, their previous values); got shape {X.shape}"
+            )
+        positive(self.wheel_radius, "wheel_radius")
+        positive(self.track, "track")
         left, right = X[:, 3], X[:, 4]
         v = self.wheel_radius * (left + right) / 2
         return np.stack([v, self.wheel_radius * (right - left) / self.track], axis=1)
@@ -166,7 +176,7 @@ class PhysicsDifferentialDrive(_Simulated):
                 f"X must have the 7 columns [q, u, u(t - dt)] of previous_command=True, "
                 f"got shape {X.shape}."
             )
-        rates = (X[:, 3:5] - X[:, 5:7]) / self.dt
+        rates = (X[:, 3:5] - X[:, 5:7]) / positive(self.dt, "dt")
         v, turn = self._commanded_motion(X).T
         return np.hstack([X, rates, (v * turn)[:, None]])
 
@@ -199,7 +209,7 @@ class PhysicsDifferentialDrive(_Simulated):
         if self.previous_command:
             inputs = np.hstack([inputs, u[:-steps:steps]])
         u = u[steps:]
-        x, y, phi = np.asarray(start, dtype=float)
+        x, y, phi = vector(start, 3, "start", "coordinate (x, y, phi)")
         data.qpos[:] = (x, y, 0.0, phi, 0.0, 0.0)
         f = self.nominal_field([[x, y, phi, *u[0]]])[0]
         data.qvel[:] = (f[0], f[1], 0.0, f[2], *u[0])  # rolling at the first command
@@ -242,6 +252,7 @@ class PhysicsDifferentialDrive(_Simulated):
         y : ndarray of shape (n_train, 3)
             Simulated velocities plus noise.
         """
+        self._check_training()
         rng = check_random_state(random_state)
         _, runs = self._runs(rng)
         pool_X = np.concatenate([np.hstack([q, u]) for q, u, _ in runs])
@@ -258,6 +269,7 @@ class PhysicsDifferentialDrive(_Simulated):
             (n_times, 2), or (n_times, 4) with ``previous_command``. It
             unpacks as ``t, commands, states``.
         """
+        self._check_test()
         t, u, q, _ = self.simulate(self.test_initial_condition, self.test_horizon, TEST_SEED)
         return Trajectory(t, q, u)
 

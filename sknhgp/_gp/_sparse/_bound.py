@@ -148,7 +148,7 @@ def bound_statistics(rows, at, keep=None):
     if keep is not None:
         keep.keep(K, Kw)
     off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
-    prior = D * (at.kernel.diag(rows.X) - at.noise_var)  # D_i k(q_i, q_i)
+    prior = D * (_diag_gradient(at, rows.X)[0] - at.noise_var)  # D_i k(q_i, q_i)
     return {
         "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
         "c_w": Kw @ (D[:, None] * rows.V),
@@ -182,6 +182,15 @@ def _row_traces(rows, adjoint):
     return adjoint.trace_weights @ rows.functions
 
 
+def _diag_gradient(at, X):
+    """k(x_i, x_i) and its gradient in theta, shapes (B,) and (B, p) (for a
+    stationary kernel the one point's of ``at``, the same at every x)."""
+    if at.stationary_diag is None:
+        return diag_kernel_gradient(at.kernel, X)
+    k, dk = at.stationary_diag
+    return np.broadcast_to(k, (len(X),)), np.broadcast_to(dk, (len(X), dk.shape[1]))
+
+
 def gradient_statistics(rows, solution, kept=None, scratch=None):
     """One block's sums of the gradient (see :func:`_bound_gradient`), given the
     :class:`WhitenedSolution` of the first pass (and the block's ``kept``
@@ -211,19 +220,19 @@ def gradient_statistics(rows, solution, kept=None, scratch=None):
     products = np.matmul(adjoint.W_stacked, Kw, out=None if scratch is None else scratch(shape))
     products = products.reshape(len(rows.functions), len(at.Z), len(D))
     g = _combined(products, rows.functions)  # W'(i) a_i, column by column
-    k_diag, dk_diag = diag_kernel_gradient(at.kernel, rows.X)
+    k_diag, dk_diag = _diag_gradient(at, rows.X)
     k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
-    # the adjoint of D_i
+    # u = beta_w V^T + g, in g's memory: products accumulated in place (by the
+    # transposes, so that BLAS reads g in its order); the adjoint of D_i reads a_i^T u_i
+    u = dgemm(1.0, rows.V, adjoint.beta_w, beta=1.0, c=g.T, trans_b=True, overwrite_c=1).T
     adj_D = (
-        np.sum((Kw.T @ adjoint.beta_w) * rows.V, axis=1)
-        + np.einsum("pi,pi->i", g, Kw)
+        np.einsum("pi,pi->i", u, Kw)
         - 0.5 * rows.z_energy
         + 0.5 * rows.m / D
         - 0.5 * traces * k_diag
     )
-    # D (beta_w V^T + 2 g) in g's memory: one product accumulated in place (by the
-    # transposes, so that BLAS reads g in its order)
-    adj_Kw = dgemm(1.0, rows.V, adjoint.beta_w, beta=2.0, c=g.T, trans_b=True, overwrite_c=1).T
+    # adj_Kw = D (beta_w V^T + 2 g) = D (2 u - beta_w V^T), in u's memory
+    adj_Kw = dgemm(-1.0, rows.V, adjoint.beta_w, beta=2.0, c=u.T, trans_b=True, overwrite_c=1).T
     adj_Kw *= D
     adj_uf = unwhitened(at, adj_Kw)
     sums = {

@@ -7,11 +7,13 @@ Sigma_w, c_w and the trace term are those of h, by a congruence of the sums
 """
 
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 from sklearn.gaussian_process.kernels import Kernel
 
+from ..._linalg._cross_gradient import diag_kernel_gradient
 from ..._linalg._gram import DenseGram
 
 
@@ -25,6 +27,14 @@ class Whitening:
     noise_var: float
     noise_grad: np.ndarray
     factor: np.ndarray | None = None  # L of the output covariance W = L L^T (None: W = I)
+
+    @cached_property
+    def stationary_diag(self):
+        """(k(x, x), its gradient in theta) of one point, shapes (1,) and (1, p), for
+        a stationary kernel, the same at every x; None for any other."""
+        return (
+            diag_kernel_gradient(self.kernel, self.Z[:1]) if self.kernel.is_stationary() else None
+        )
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,11 @@ hyperparameters and the noise (best of 5), float64, the inducing inputs given
    two bounds are printed side by side. The floor is one GEMM of the same
    N M^2 multiply-adds, (M x N)(N x M), on the same machine.
 2. **The rolling disk** (4 outputs, k = 2): the NH bound with
-   C * ActiveDims(RBF, angles) + WhiteKernel. Its dominant product is one
-   (r M x N)(N x M) GEMM, r = 5 being the independent functions of the disk's
-   projector (1, cos, sin, cos 2 phi, sin 2 phi); its floor is that GEMM. Then
+   C * ActiveDims(RBF, angles) + WhiteKernel. Its dominant product is the
+   gradient's (r M x M)(M x N), r = 5 being the independent functions of the
+   disk's projector (1, cos, sin, cos 2 phi, sin 2 phi; its r weighted Grams,
+   symmetric products of nonnegative weights, are half as many multiply-adds);
+   its floor is one GEMM of that size, (r M x N)(N x M). Then
    the same bound with a learned diagonal and full output covariance W, as a
    ratio to the shared W's time: W enters after the pass over the rows.
 

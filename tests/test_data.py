@@ -4,12 +4,14 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor, rollout
-from sknhgp.data import velocities_from_positions
+from sknhgp.data import command_rates, velocities_from_positions
 from sknhgp.kernels import ActiveDims
 from sknhgp.metrics import field_error
 from sknhgp.systems import Unicycle
@@ -145,3 +147,34 @@ def test_angles_that_are_not_a_sequence_of_columns_are_named(angles, error, matc
     t = np.linspace(0, 1, 10)
     with pytest.raises(error, match=match):
         velocities_from_positions(t, np.zeros((10, 3)), angles=angles)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.integers(1, 3))
+def test_command_rates_sum_back_to_the_commands(seed, n_times, n_inputs):
+    """Irregular stamps and held commands: rate_k (t_k - t_(k-1)) adds up to
+    u_k - u_0, the first rate is 0, and 1-D commands stay 1-D."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.01, 1.0, n_times))
+    u = np.repeat(rng.normal(size=(n_times, n_inputs)), rng.integers(1, 3), axis=0)[:n_times]
+    rates = command_rates(t, u)
+    assert rates.shape == u.shape
+    np.testing.assert_array_equal(rates[0], 0.0)
+    steps = rates[1:] * np.diff(t)[:, None]
+    np.testing.assert_allclose(np.cumsum(steps, axis=0), u[1:] - u[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(command_rates(t, u[:, 0]), rates[:, 0])
+
+
+@pytest.mark.parametrize(
+    "t, u, match",
+    [
+        ([0.0, 1.0, 1.0], np.zeros((3, 2)), "strictly increasing"),
+        ([0.0, 1.0, 2.0], np.zeros((2, 2)), r"u must have shape \(n_times,\) or \(n_times, p\)"),
+        ([0.0, 1.0, 2.0], [[0.0], [np.nan], [1.0]], "finite"),
+        ([[0.0, 1.0]], np.zeros(2), "t must be 1-D"),
+        ([0.0, 1.0], ["a", "b"], "u must be a numeric array"),
+    ],
+)
+def test_bad_logs_of_command_rates_are_named(t, u, match):
+    with pytest.raises(ValueError, match=match):
+        command_rates(t, u)

@@ -34,6 +34,7 @@ from _bags import (  # noqa: E402
 
 from sknhgp import NonholonomicGPRegressor, rollout  # noqa: E402
 from sknhgp.data import (  # noqa: E402
+    command_rates,
     read_rosbag,
     training_pairs_from_rosbag,
     velocities_from_positions,
@@ -131,6 +132,9 @@ def test_a_model_learned_from_the_bag_is_the_model_learned_from_the_arrays(tmp_p
     X, y = np.hstack([q_hat, u_read[3:-3]]), velocity
     np.testing.assert_array_equal(X_bag, X)
     np.testing.assert_array_equal(y_bag, y)
+    X_rates, _ = training_pairs_from_rosbag(bag, trim=3, rates=True)
+    np.testing.assert_array_equal(X_rates[:, :5], X)
+    np.testing.assert_array_equal(X_rates[:, 5:], command_rates(t_read, u_read)[3:-3])
     state_kernel = C(1.0) * ActiveDims(RBF([1.0, 1.0]), [0, 1]) * circle_kernel(2)
     kernel = control_affine_kernel(state_kernel, [3, 4]) + WhiteKernel(1e-4)
     fitted = [

@@ -26,7 +26,8 @@ there, against 0.00015 from the true velocities).
 Logs as robots record them: :func:`read_rosbag` reads the poses and the
 commands of a ROS 1 or ROS 2 bag (SQLite or MCAP) as (q, u, t), and
 :func:`training_pairs_from_rosbag` turns a bag into training pairs (X, y) in
-one call (``pip install sknhgp[ros]``).
+one call (``pip install sknhgp[ros]``). :func:`command_rates` gives how fast
+the commands changed, the input a GP needs to learn the lag of a robot's servos.
 """
 
 from typing import Any
@@ -38,7 +39,12 @@ from .._core._callables import real_array
 from .._core._typing import Array, ArrayLike
 from ._rosbag import read_rosbag
 
-__all__ = ["velocities_from_positions", "read_rosbag", "training_pairs_from_rosbag"]
+__all__ = [
+    "velocities_from_positions",
+    "command_rates",
+    "read_rosbag",
+    "training_pairs_from_rosbag",
+]
 
 # The log's duration in the unit of time the spline is fitted in (measured: on
 # 200 samples of sines of 1 to 16 periods and noise 0.001 to 0.1, a duration
@@ -165,6 +171,62 @@ def velocities_from_positions(
     return smoothed[kept], velocity[kept], noise
 
 
+def command_rates(t: ArrayLike, u: ArrayLike) -> Array:
+    """How fast the commands changed: (u_k - u_{k-1}) / (t_k - t_{k-1}) at every sample.
+
+    A robot's servos lag its commands, so its velocity at t_k depends on how
+    the command changed, not on u_k alone. These rates, as input columns
+    beside [q, u], let a GP learn the lag (the user guide's "Learning a real
+    robot on top of its kinematic model" has a kernel linear in them). With
+    commands held between samples (zero-order hold, as :func:`read_rosbag`
+    gives them) a rate is the command's jump over the sample interval, which
+    need not be regular. The first sample's rate is 0: the command before the
+    log is not known, and is taken as held.
+
+    Parameters
+    ----------
+    t : array-like of shape (n_times,)
+        Strictly increasing time stamps, in any unit (the rates are per that
+        unit); two closer than 1e-9 of the log's duration are refused, as in
+        :func:`velocities_from_positions`.
+    u : array-like of shape (n_times, p) or (n_times,)
+        The commands at those times.
+
+    Returns
+    -------
+    rates : ndarray of the shape of u
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sknhgp.data import command_rates
+    >>> t = np.array([0.0, 0.1, 0.3, 0.4])
+    >>> u = np.array([[1.0, 0.0], [1.0, 0.0], [2.0, 0.5], [2.0, 0.5]])
+    >>> command_rates(t, u)
+    array([[0. , 0. ],
+           [0. , 0. ],
+           [5. , 2.5],
+           [0. , 0. ]])
+    """
+    times = np.asarray(real_array(t, "t must be", ValueError))
+    commands = np.asarray(real_array(u, "u must be", ValueError))
+    if times.ndim != 1 or times.size < 1:
+        raise ValueError(f"t must be 1-D with at least one time stamp; got shape {times.shape}")
+    if commands.ndim not in (1, 2) or commands.shape[0] != times.size:
+        raise ValueError(
+            f"u must have shape (n_times,) or (n_times, p) with n_times = {times.size}; "
+            f"got shape {commands.shape}"
+        )
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(commands))):
+        raise ValueError("t and u must be finite; drop or interpolate the missing samples first")
+    if times.size > 1:
+        _check_stamps(times)
+    rates = np.zeros(commands.shape)
+    gaps = np.diff(times).reshape((-1,) + (1,) * (commands.ndim - 1))
+    rates[1:] = np.diff(commands, axis=0) / gaps
+    return rates
+
+
 def training_pairs_from_rosbag(
     path: Any,
     pose_topic: str | None = None,
@@ -173,6 +235,7 @@ def training_pairs_from_rosbag(
     stamps: str = "header",
     command_fields: Any = ("linear.x", "angular.z"),
     trim: int = 0,
+    rates: bool = False,
 ) -> tuple[Array, Array]:
     """The training pairs X = [q, u], y = q' of a robot's ROS bag, in one call.
 
@@ -189,11 +252,15 @@ def training_pairs_from_rosbag(
     trim : int, default=0
         Samples dropped at each end of the log, as in
         :func:`velocities_from_positions`.
+    rates : bool, default=False
+        Also the :func:`command_rates` (over the whole log, then trimmed):
+        X = [x, y, heading, u, u'], for a model of the servos' lag.
 
     Returns
     -------
-    X : ndarray of shape (n_times - 2 trim, 3 + len(command_fields))
-        The smoothed poses and the command applied there, [x, y, heading, u].
+    X : ndarray of shape (n_times - 2 trim, 3 + len(command_fields)), or (..., 3 + 2 len(command_fields))
+        The smoothed poses and the command applied there, [x, y, heading, u]
+        (and its rate, with ``rates``).
     y : ndarray of shape (n_times - 2 trim, 3)
         The velocities (x', y', heading').
 
@@ -244,4 +311,5 @@ def training_pairs_from_rosbag(
             f"the bag has {len(t)} poses from the first command on; velocities need at least 5"
         )
     smoothed, velocity, _ = velocities_from_positions(t, q, angles=[2], trim=trim)
-    return np.hstack([smoothed, u[trim : len(u) - trim]]), velocity
+    inputs = np.hstack([u, command_rates(t, u)]) if rates else u
+    return np.hstack([smoothed, inputs[trim : len(u) - trim]]), velocity

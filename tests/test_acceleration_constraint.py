@@ -32,6 +32,44 @@ def test_equals_the_hand_derived_constraint(name):
     np.testing.assert_allclose(b_derived, b, rtol=0, atol=1e-8 * np.abs(b).max())
 
 
+@pytest.mark.parametrize("name", PAIRS)
+@pytest.mark.parametrize("offset", [1e3, 1e5, 5e6])
+def test_positions_far_from_the_origin_keep_the_derivative_accurate(name, offset):
+    """A map frame's positions (1e5 m) beside an angle: each coordinate has its
+    own step, so b is as accurate as at the origin (one step along q' sized by
+    |q| was 1.7e-2 wrong at 1e5 and 100% at 5e6)."""
+    first, second = PAIRS[name]
+    X, _ = second.training_data(random_state=0)
+    X[:, :2] += offset  # both systems' x, y: the constraint does not read them
+    _, b = second.constraint(X)
+    _, b_derived = AccelerationConstraint(first.constraint)(X)
+    np.testing.assert_allclose(b_derived, b, rtol=0, atol=1e-8 * np.abs(b).max())
+
+
+class Buffered:
+    """A velocity constraint writing A into one buffer it keeps and returns."""
+
+    def __init__(self, constraint):
+        self.constraint, self.buffer = constraint, None
+
+    def __call__(self, q):
+        A = self.constraint(q)
+        if self.buffer is None or self.buffer.shape[1:] != A.shape[1:]:
+            self.buffer = np.empty((10**4,) + A.shape[1:])
+        self.buffer[: len(q)] = A
+        return self.buffer[: len(q)]
+
+
+@pytest.mark.parametrize("name", PAIRS)
+def test_a_constraint_reusing_its_buffer_gives_the_same_a_and_b(name):
+    first, second = PAIRS[name]
+    X, _ = second.training_data(random_state=0)
+    A, b = AccelerationConstraint(first.constraint)(X)
+    A_buffered, b_buffered = AccelerationConstraint(Buffered(first.constraint))(X)
+    np.testing.assert_array_equal(A_buffered, A)
+    np.testing.assert_array_equal(b_buffered, b)
+
+
 def test_an_exact_derivative_is_used_as_given():
     def no_side_slip(q):
         phi = q[:, 2]

@@ -318,3 +318,30 @@ def test_the_finite_difference_stays_inside_the_bounds():
     assert np.all(np.isfinite(at_bound)) and abs(at_bound[0, 0, 1]) < 1e-2
     inside = RootConstraint(c=1.0).derivative(X, "c")
     assert inside[0, 0, 1] == pytest.approx(1.5, rel=1e-8)
+
+
+class BufferedRadius(DiskRadius):
+    """DiskRadius writing A into one buffer it keeps and returns: the next call
+    overwrites what it returned before."""
+
+    def __call__(self, X):
+        A = super().__call__(X)
+        if getattr(self, "_buffer", None) is None or self._buffer.shape != A.shape:
+            self._buffer = np.empty_like(A)
+        self._buffer[...] = A
+        return self._buffer
+
+
+def test_a_constraint_reusing_its_buffer_has_the_derivative_of_a_fresh_one():
+    # the central difference kept the first call's value: it became 0, and a
+    # learned constant stayed at its start
+    X = np.random.default_rng(0).uniform(-2, 2, (20, 4))
+    exact = DiskRadius(0.8).derivative(X, "radius")  # A is linear in the radius
+    central = Parametric.derivative(BufferedRadius(0.8), X, "radius")  # the default one
+    np.testing.assert_allclose(central, exact, rtol=0, atol=1e-9)
+    assert np.abs(exact).max() > 0.1
+
+
+def test_bounds_that_are_not_a_pair_are_named():
+    with pytest.raises(ValueError, match=r"radius_bounds must be \(low, high\) or 'fixed'"):
+        DiskRadius(1.0, radius_bounds=(0.3, 1.0, 3.0)).free_parameters()

@@ -382,7 +382,9 @@ def test_the_likelihood_of_each_k_pays_log_n_over_2_per_fitted_coefficient():
     the same start), so they repeat it to the bit: rel=1e-9 is no stopping rule's."""
     disk = VerticalRollingDisk(radius=1.3, noise=0.003)
     discovery, X, y = discover(disk, 0)
-    kernel = C(1.0) * RBF(np.ones(4), (1e-2, 1e3)) + WhiteKernel(1e-3, (1e-8, 1e1))
+    v = np.mean(y**2)  # the default kernel's variances are in the units of y
+    kernel = C(v, (1e-5 * v, 1e5 * v)) * RBF(np.ones(4), (1e-2, 1e3))
+    kernel += WhiteKernel(1e-3 * v, (1e-8 * v, 1e1 * v))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         base = NonholonomicGPRegressor(kernel, normalize_y=False).fit(X, y)
@@ -613,3 +615,42 @@ def test_weak_errors_of_the_discovery_name_the_argument():
         DiscoveredBasis(vectors, library, [0, 1])(X)
     with pytest.raises(ValueError, match=r"columns \[0, 1, 5\] must index the functions"):
         DiscoveredConstraint(rows, library, [0, 1, 5])(X)
+
+
+@pytest.mark.parametrize("unit", [1e-2, 1e2, 1e4])
+def test_the_discovery_does_not_depend_on_the_unit_of_y(unit):
+    """The unicycle's velocities in m/s or cm/s: the same equation, the noise in
+    the new unit (the default kernel's variances and bounds follow y's mean
+    square; with fixed bounds, cm/s found no constraint)."""
+    X, y = Unicycle().training_data(random_state=0)
+    X, y = X[:80], y[:80]
+    library = TrigonometricLibrary(angles=[2])
+    reference = ConstraintDiscovery(library).fit(X, y)
+    scaled = ConstraintDiscovery(library).fit(X, unit * y)
+    assert scaled.equations_ == reference.equations_ == ["sin(q2)*q0' - cos(q2)*q1' = 0"]
+    # two optimiser runs agree to their stopping rule, not to rounding
+    assert scaled.noise_ == pytest.approx(unit * reference.noise_, rel=1e-3)
+
+
+@pytest.mark.parametrize(
+    "settings, error, match",
+    [
+        (dict(angles=[2], degree=1.9), ValueError, "degree must be an integer >= 0"),
+        (dict(angles=[2], degree=-1), ValueError, "degree must be an integer >= 0"),
+        (dict(angles=2), TypeError, r"angles must be a sequence of columns, e.g. \[2\]"),
+        (dict(angles=[2.0]), ValueError, "angles must be column indices"),
+        (dict(polynomial=[-1]), ValueError, "polynomial must be column indices"),
+    ],
+)
+def test_bad_settings_of_the_library_are_named_and_its_repr_holds(settings, error, match):
+    library = TrigonometricLibrary(**settings)
+    assert repr(library).startswith("TrigonometricLibrary(")  # printing never raises
+    with pytest.raises(error, match=match):
+        library(np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("cls", [DiscoveredConstraint, DiscoveredBasis])
+def test_coefficients_of_the_wrong_rank_are_named(cls):
+    discovered = cls(np.ones((3, 3)), TrigonometricLibrary(angles=[2]), [0, 1, 2])
+    with pytest.raises(ValueError, match=r"coefficients must have shape \(rows, n, L\)"):
+        discovered(np.zeros((2, 3)))

@@ -472,3 +472,36 @@ def test_the_kept_columns_follow_active_dims_and_select_fresh_copies():
             np.testing.assert_array_equal(kernel._select(Z), expected)
     copy = pickle.loads(pickle.dumps(ActiveDims(RBF([0.7, 1.3]), [2, 3])))
     np.testing.assert_array_equal(copy(X), RBF([0.7, 1.3])(X[:, [2, 3]]))
+
+
+@pytest.mark.parametrize(
+    "make, error, match",
+    [
+        (lambda: torus_kernel([]), ValueError, "dims must be a non-empty sequence"),
+        (lambda: torus_kernel(2), ValueError, "dims must be a non-empty sequence"),
+        (lambda: torus_kernel([2, 3], [1.0, 2.0, 3.0]), ValueError, "one per angle"),
+        (lambda: circle_kernel(0, 0.0), ValueError, "length_scale must be a positive"),
+        (lambda: circle_kernel(0, -1.0), ValueError, "length_scale must be a positive"),
+        (lambda: circle_kernel(-1), ValueError, "dim must be a column index"),
+        (lambda: ActiveDims(None, [0]).theta, TypeError, "ActiveDims needs a scikit-learn Kernel"),
+    ],
+)
+def test_bad_arguments_of_the_kernel_helpers_are_named(make, error, match):
+    with pytest.raises(error, match=match):
+        make()
+
+
+@pytest.mark.parametrize(
+    "kernel, error, match",
+    [
+        (RBF(-1.0) + WhiteKernel(1e-3), ValueError, "k1__length_scale = -1.0 must be positive"),
+        (ActiveDims(None, [0]) + WhiteKernel(1e-3), TypeError, "not a valid scikit-learn kernel"),
+    ],
+)
+def test_a_kernel_a_fit_cannot_start_from_is_named(kernel, error, match):
+    # a negative length scale's log is NaN: the optimiser's start, blamed on it before
+    X = np.random.default_rng(0).normal(size=(10, 3))
+    gp = NonholonomicGPRegressor(kernel)
+    with pytest.raises(error, match=match):
+        gp.fit(X, X[:, 0])
+    assert not hasattr(gp, "kernel_")

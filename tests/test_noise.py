@@ -9,7 +9,9 @@ from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+from sknhgp._gp._guards import check_signal
 from sknhgp._linalg._noise import white_noise
+from sknhgp._linalg._output import OutputPrior
 from sknhgp.systems import Unicycle
 
 KERNELS = [
@@ -81,3 +83,23 @@ def test_fixed_hyperparameters_are_the_users_and_not_warned_of():
         warnings.simplefilter("always")
         NonholonomicGPRegressor(C(1e-6) * RBF() + WhiteKernel(1.0), optimizer=None).fit(X, y)
     assert not _signal_warnings(record)
+
+
+def test_an_optimum_of_a_constant_field_explains_y_as_noise_too():
+    """The signal variance may stay while every length scale runs to its upper
+    bound: a constant field, y explained as noise (found where a learned constant
+    started far from its value). The guard reads how much the prior varies over
+    the training inputs, so it says so; a field that varies is not warned of."""
+    X = np.random.default_rng(0).uniform(-2, 2, (40, 3))
+
+    def prior(kernel):
+        return OutputPrior.initial("shared", kernel, 3)
+
+    start = prior(C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2))
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        check_signal(start, prior(C(1.0) * RBF([1e5] * 3) + WhiteKernel(0.33)), X)
+        assert len(_signal_warnings(record)) == 1
+        check_signal(start, prior(C(1.0) * RBF([7.5, 11.2, 1.6]) + WhiteKernel(3e-4)), X)
+        check_signal(start, prior(C(1.0) * RBF([1e5, 1e5, 1.6]) + WhiteKernel(3e-4)), X)
+    assert len(_signal_warnings(record)) == 1

@@ -38,12 +38,15 @@ def real_array(value: Any, requirement: str, error: type = TypeError, shape: Any
     )
 
 
-def _as_array(value, name):
-    """The callable's output as an array of our own: one it may still hold (its
-    buffer, or a view of it) is copied, so that its next call cannot change
-    the training data we keep."""
-    array = real_array(value, f"{name}(X) must return")
+def owned(array, value):
+    """``array`` (converted from a callable's output ``value``) as one of our own:
+    copied if the callable may still hold it (its buffer, or a view of it), so
+    that its next call cannot change what we keep."""
     return array.copy() if array is value or array.base is not None else array
+
+
+def _as_array(value, name):
+    return owned(real_array(value, f"{name}(X) must return"), value)
 
 
 def _check_finite(value, name):

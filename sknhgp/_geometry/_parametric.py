@@ -61,6 +61,8 @@ class Parametric(BaseEstimator):
                         f"{name}_bounds must be (low, high) or 'fixed'; got {bounds!r}"
                     )
                 continue
+            if np.shape(bounds) != (2,):
+                raise ValueError(f"{name}_bounds must be (low, high) or 'fixed'; got {bounds!r}")
             low, high = (float(b) for b in bounds)
             if not (np.isfinite(low) and np.isfinite(high) and low < high):
                 raise ValueError(f"{name}_bounds must be finite with low < high; got {bounds!r}")
@@ -79,16 +81,14 @@ class Parametric(BaseEstimator):
         low, high = (-np.inf, np.inf) if isinstance(bounds, str) else bounds
         # stay inside the bounds, where the value may be undefined beyond them
         upper, lower = min(value + step, high), max(value - step, low)
-        try:
-            plus = self.set_params(**{name: upper})(X)
-            minus = self.set_params(**{name: lower})(X)
+        try:  # each call on its own X, its value copied: the next call may reuse a buffer
+            plus = _copied(self.set_params(**{name: upper})(np.array(X, copy=True)))
+            minus = _copied(self.set_params(**{name: lower})(np.array(X, copy=True)))
         finally:
             self.set_params(**{name: value})
         if isinstance(plus, tuple):
-            return tuple(
-                (np.asarray(p) - np.asarray(m)) / (upper - lower) for p, m in zip(plus, minus)
-            )
-        return (np.asarray(plus) - np.asarray(minus)) / (upper - lower)
+            return tuple((p - m) / (upper - lower) for p, m in zip(plus, minus))
+        return (plus - minus) / (upper - lower)
 
 
 class LiveConstraint:
@@ -103,3 +103,10 @@ class LiveConstraint:
     def discovered(self) -> Any:
         """The constraint found so far, frozen."""
         raise NotImplementedError(f"{type(self).__name__} must define discovered()")
+
+
+def _copied(value):
+    """A constraint's value (A, or the pair (A, b)) as arrays of our own."""
+    if isinstance(value, tuple):
+        return tuple(np.array(part, dtype=float, copy=True) for part in value)
+    return np.array(value, dtype=float, copy=True)

@@ -15,7 +15,7 @@ from sklearn.exceptions import ConvergenceWarning
 
 from .._core._sklearn_compat import check_kernel_bounds
 from .._core._warn import warn
-from .._linalg._noise import signal_diag, white_noise
+from .._linalg._noise import signal_kernel, white_noise
 
 # Warn when the off-distribution residual is this unlikely under the fitted noise.
 _OFF_DISTRIBUTION_P_VALUE = 1e-6
@@ -80,16 +80,19 @@ def _check_covariance_bounds(covariance, values, term):
 
 
 def signal_to_noise(prior, X):
-    """The prior signal variance (the mean over the outputs and the first
-    training inputs ``X`` of k_r(x, x) W_r) over the WhiteKernel's noise
-    variance; None without a WhiteKernel."""
+    """How much the prior's signal varies over the first training inputs ``X``,
+    over the WhiteKernel's noise variance (None without one): per term, the
+    spread of k_r over X, mean k(x_i, x_i) - mean k(x_i, x_j) (a draw's variance
+    about its own mean over X), times the mean of W_r's diagonal. A vanishing
+    signal variance has no spread, and neither has a constant field (every
+    length scale at infinity): either way the model explains y as noise."""
     noise = white_noise(prior.kernel)[0]
-    if noise <= 0 or len(X) == 0:
+    if noise <= 0 or len(X) < 2:
         return None
-    signal = sum(
-        float(np.mean(signal_diag(kernel, X))) * float(np.mean(np.diag(W)))
-        for kernel, W in zip(prior.kernels, prior.matrices())
-    )
+    signal = 0.0
+    for kernel, W in zip(prior.kernels, prior.matrices()):
+        K = signal_kernel(kernel, X)[0]
+        signal += float(np.mean(np.diag(K)) - np.mean(K)) * float(np.mean(np.diag(W)))
     return signal / noise
 
 
@@ -101,14 +104,14 @@ def check_signal(start, optimum, X, prior_mean=False):
     lead there). A start without a signal is the user's choice (a fixed zero
     signal: the prior mean alone), not warned of; with a ``prior_mean`` the
     optimum may be right (the data add nothing to it), and the message says so."""
-    X = np.asarray(X[:256])  # a stationary kernel's k(x, x) is one number; dask: one chunk
+    X = np.asarray(X[:256])  # enough for the spread; dask: one chunk
     before, after = signal_to_noise(start, X), signal_to_noise(optimum, X)
     if before is None or after is None or before < _NOISE_ONLY or after >= _NOISE_ONLY:
         return
     warn(
-        f"The fitted signal variance is {after:.1e} of the fitted noise variance "
-        f"(it was {before:.2g} at the start): the model explains y as noise, and its "
-        "mean is the prior mean"
+        f"The fitted signal varies over the training inputs by {after:.1e} of the fitted "
+        f"noise variance (it was {before:.2g} at the start): the model explains y as "
+        "noise, and its mean is the prior mean"
         + (
             " (which may be right: the data add nothing the prior_mean does not have)"
             if prior_mean

@@ -27,7 +27,7 @@ from ._optimiser import maximise
 from ._parameters import Parameters
 from ._posterior import ExactPosterior, FieldPosterior
 from ._shell import BaseNonholonomicGP, default_kernel
-from ._validation import check_unchanged_since_fit
+from ._validation import check_kernel, check_unchanged_since_fit
 
 _Projected = TypeVar("_Projected", bound="BaseProjectedGP")
 
@@ -171,6 +171,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         """Fresh copies of the kernel, constraint and metric to fit."""
         check_one_first_kernel(self.output_covariance, self.kernel)
         kernel = default_kernel() if self.kernel is None else clone(self.kernel)
+        check_kernel(kernel, optimised=self.optimizer is not None)
         if self.metric is not None and self.constraint is None:
             warn("metric is ignored without a constraint: D_q = R^n and P_M = I.")
         constraint = fitted_copy(self.constraint)

@@ -141,3 +141,27 @@ def check_unchanged_since_fit(estimator):
             f"changed since the fit (set_params). Call fit to start from the new "
             f"parameters; between partial_fit calls only {allowed} may change."
         )
+
+
+def check_kernel(kernel, optimised):
+    """A clear error for a kernel a fit cannot start from: a part that is not a
+    kernel (``ActiveDims(None, ...)``), or, if ``optimised``, a free
+    hyperparameter that is not a positive number (the optimiser moves its log,
+    theta, which is then NaN or infinite; fixed at 0, a DotProduct's sigma_0 is
+    the user's choice)."""
+    try:
+        theta = kernel.theta
+        free = [h for h in kernel.hyperparameters if not h.fixed]
+    except (AttributeError, TypeError) as exc:
+        raise TypeError(f"kernel {kernel!r} is not a valid scikit-learn kernel: {exc}") from exc
+    names = [h.name for h in free for _ in range(h.n_elements)]
+    bad = np.flatnonzero(~np.isfinite(theta)) if optimised else np.zeros(0, dtype=int)
+    if bad.size and len(names) == theta.size:
+        name = names[bad[0]]
+        value = kernel.get_params().get(name)
+        raise ValueError(
+            f"kernel: the hyperparameter {name} = {value!r} must be positive and finite "
+            "(the optimiser moves its log)"
+        )
+    if bad.size:
+        raise ValueError(f"kernel {kernel!r} has hyperparameters whose log (theta) is not finite")

@@ -4,7 +4,7 @@ from typing import Any
 
 import numpy as np
 
-from .._core._callables import readable, real_array
+from .._core._callables import owned, readable, real_array
 from .._core._typing import Array, ArrayLike, Field
 
 
@@ -68,28 +68,33 @@ class AccelerationConstraint:
         q, v = states[:, :n], states[:, n:]
         A = self._matrix(q)
         if self.derivative is not None:
-            dA = real_array(
-                self.derivative(q.copy(), v.copy()),
-                "derivative(q, v) must return",
-                ValueError,
-                shape=A.shape,
-            )
+            raw = self.derivative(q.copy(), v.copy())
+            dA = real_array(raw, "derivative(q, v) must return", ValueError, shape=A.shape)
             if dA.shape != A.shape:
                 raise ValueError(
                     f"derivative(q, v) must return the shape of A, {A.shape}; got {dA.shape}"
                 )
         else:
-            # central difference along v: a step of cbrt(eps) relative to |q|, per |v|
-            size = np.maximum(np.abs(q).max(axis=1), 1.0)
-            speed = np.maximum(np.abs(v).max(axis=1), 1e-300)  # v = 0: q +- h v = q, dA = 0
-            h = (np.cbrt(np.finfo(float).eps) * size / speed)[:, None]
-            dA = (self._matrix(q + h * v) - self._matrix(q - h * v)) / (2 * h[:, :, None])
+            dA = np.einsum("jikn,ij->ikn", self._partials(q), v)
         return A, -np.einsum("ikn,in->ik", dA, v)
 
+    def _partials(self, q):
+        """dA / dq_j at every sample, shape (n, N, k, n), by central differences of
+        a step cbrt(eps) max(|q_j|, 1) in each coordinate: one step along v would
+        be sized by the largest coordinate (a position in a map frame) and be far
+        too long in the others (an angle). All 2 n shifted copies in one call."""
+        N, n = q.shape
+        h = np.cbrt(np.finfo(float).eps) * np.maximum(np.abs(q), 1.0)
+        steps = np.eye(n)[:, None, :] * h[None]  # (n, N, n): h_ij e_j
+        plus, minus = q[None] + steps, q[None] - steps
+        actual = np.einsum("jij->ji", plus - minus)  # the steps as rounded, (n, N)
+        values = self._matrix(np.concatenate([plus, minus]).reshape(-1, n))
+        values = values.reshape((2, n, N) + values.shape[1:])
+        return (values[0] - values[1]) / actual[:, :, None, None]
+
     def _matrix(self, q):
-        A = real_array(
-            self.velocity_constraint(q.copy()), "velocity_constraint(q) must return", ValueError
-        )
+        raw = self.velocity_constraint(q.copy())
+        A = owned(real_array(raw, "velocity_constraint(q) must return", ValueError), raw)
         if A.ndim != 3 or A.shape[0] != q.shape[0] or A.shape[2] != q.shape[1]:
             raise ValueError(
                 f"velocity_constraint(q) must return A of shape (n_samples, k, {q.shape[1]}) "

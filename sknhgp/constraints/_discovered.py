@@ -15,9 +15,14 @@ from .._geometry._parametric import Parametric
 def _library_terms(owner, X):
     """library(X) restricted to ``owner.columns`` (a DiscoveredConstraint or a
     DiscoveredBasis), with errors that name the argument and the fix."""
+    name = type(owner).__name__
+    if np.ndim(owner.coefficients) != 3:
+        raise ValueError(
+            f"{name}: coefficients must have shape (rows, n, L), L library coefficients per "
+            f"output for each relation or basis vector; got shape {np.shape(owner.coefficients)}"
+        )
     L = np.shape(owner.coefficients)[-1]
     columns = np.asarray(owner.columns)
-    name = type(owner).__name__
     if columns.ndim != 1 or len(columns) != L or not np.issubdtype(columns.dtype, np.integer):
         raise ValueError(
             f"{name}: columns must be {L} integers, one library function per coefficient "

@@ -105,7 +105,9 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         The candidate relations kept for the search (lowest energy first).
     kernel : Kernel, default=None
         Kernel of the GPs that estimate the noise and judge the candidate
-        sets; None is ``C * RBF(ARD) + WhiteKernel``.
+        sets, in the units of y; None is ``C * RBF(ARD) + WhiteKernel`` with
+        its signal and noise variances (and their bounds) scaled by y's mean
+        square, so that the result does not depend on y's unit.
     coordinates : sequence of str, default=None
         Names of the coordinates for the equations; None is q0, q1, ...
 
@@ -338,10 +340,15 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
             return list(self.coordinates)
         return [f"q{i}" for i in range(count)]
 
-    def _kernel(self, d):
+    def _kernel(self, d, y):
+        """The given kernel, or the default one in the units of y: its signal and
+        noise start and bounds scale with y's mean square, so that the result
+        does not depend on y's unit (m/s or cm/s)."""
         if self.kernel is not None:
             return self.kernel
-        return C(1.0) * RBF(np.ones(d), (1e-2, 1e3)) + WhiteKernel(1e-3, (1e-8, 1e1))
+        v = float(np.mean(y**2)) or 1.0
+        signal = C(v, (1e-5 * v, 1e5 * v))
+        return signal * RBF(np.ones(d), (1e-2, 1e3)) + WhiteKernel(1e-3 * v, (1e-8 * v, 1e1 * v))
 
     def _gp(self, kernel, constraint, optimizer="fmin_l_bfgs_b"):
         # no centring nor scaling: likelihoods under different constraints compare
@@ -352,7 +359,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
     def _base_gp(self, X, y):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return self._gp(self._kernel(X.shape[1]), None).fit(X, y)
+            return self._gp(self._kernel(X.shape[1], y), None).fit(X, y)
 
     def _select(self, X, y, base, candidates, terms, theta_domain, notes):
         """The set of candidate rows (and k) of largest NH GP marginal likelihood,

@@ -60,18 +60,25 @@ class TrigonometricLibrary:
 
     def _factors(self, X):
         columns, names = [], []
-        for p in self.polynomial:
+        for p in _columns(self.polynomial, "polynomial"):
             columns.append(lambda X, p=p: X[:, p])
             names.append(lambda c, p=p: c[p])
-        for a in self.angles:
+        for a in _columns(self.angles, "angles"):
             columns += [lambda X, a=a: np.cos(X[:, a]), lambda X, a=a: np.sin(X[:, a])]
             names += [lambda c, a=a: f"cos({c[a]})", lambda c, a=a: f"sin({c[a]})"]
         return columns, names
 
     def _products(self):
-        count = len(self.polynomial) + 2 * len(self.angles)
+        degree = self.degree
+        if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 0:
+            raise ValueError(
+                f"degree must be an integer >= 0 (factors per product); got {degree!r}"
+            )
+        count = len(_columns(self.polynomial, "polynomial")) + 2 * len(
+            _columns(self.angles, "angles")
+        )
         terms = [()]
-        for d in range(1, int(self.degree) + 1):
+        for d in range(1, int(degree) + 1):
             terms += list(combinations_with_replacement(range(count), d))
         return terms
 
@@ -97,10 +104,31 @@ class TrigonometricLibrary:
         return ["*".join(names[i](coordinates) for i in term) or "1" for term in self._products()]
 
     def __repr__(self) -> str:
-        return (
-            f"TrigonometricLibrary(angles={tuple(self.angles)}, "
-            f"polynomial={tuple(self.polynomial)}, degree={self.degree})"
+        angles, polynomial = (_shown(v) for v in (self.angles, self.polynomial))
+        return f"TrigonometricLibrary(angles={angles}, polynomial={polynomial}, degree={self.degree!r})"
+
+
+def _shown(value):
+    """A sequence of columns as a tuple, anything else as it is (a repr never raises)."""
+    try:
+        return tuple(value)
+    except TypeError:
+        return repr(value)
+
+
+def _columns(value, name):
+    """``value`` as a list of column indices, or a clear error naming ``name``."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        raise TypeError(
+            f"{name} must be a sequence of columns, e.g. [{value}]; got the int {value}"
         )
+    try:
+        columns = list(value)
+    except TypeError:
+        raise TypeError(f"{name} must be a sequence of columns of X; got {value!r}") from None
+    if any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0 for c in columns):
+        raise ValueError(f"{name} must be column indices (integers >= 0); got {value!r}")
+    return [int(c) for c in columns]
 
 
 def _degrees(library, L):

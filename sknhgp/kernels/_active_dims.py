@@ -138,36 +138,45 @@ class ActiveDims(Kernel):
             )
         return values
 
+    @property
+    def _inner(self):
+        """The wrapped kernel, or a TypeError that says it must be one."""
+        if not isinstance(self.kernel, Kernel):
+            raise TypeError(
+                f"ActiveDims needs a scikit-learn Kernel as kernel; got {self.kernel!r}"
+            )
+        return self.kernel
+
     def get_params(self, deep=True):
         params = dict(kernel=self.kernel, active_dims=self.active_dims)
         if deep:
-            params.update(("kernel__" + k, v) for k, v in self.kernel.get_params().items())
+            params.update(("kernel__" + k, v) for k, v in self._inner.get_params().items())
         return params
 
     @property
     def hyperparameters(self):
         return [
             Hyperparameter("kernel__" + h.name, h.value_type, h.bounds, h.n_elements)
-            for h in self.kernel.hyperparameters
+            for h in self._inner.hyperparameters
         ]
 
     @property
     def theta(self):
-        return self.kernel.theta
+        return self._inner.theta
 
     @theta.setter
     def theta(self, theta):
-        self.kernel.theta = theta
+        self._inner.theta = theta
 
     @property
     def bounds(self):
-        return self.kernel.bounds
+        return self._inner.bounds
 
     def __call__(self, X, Y=None, eval_gradient=False):
-        return self.kernel(self._select(X), self._select(Y), eval_gradient=eval_gradient)
+        return self._inner(self._select(X), self._select(Y), eval_gradient=eval_gradient)
 
     def diag(self, X):
-        return self.kernel.diag(self._select(X))
+        return self._inner.diag(self._select(X))
 
     def is_stationary(self):
         return self.kernel.is_stationary()

@@ -45,6 +45,10 @@ def circle_kernel(
     >>> bool(np.allclose(k(a), 1.0))
     True
     """
+    if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 0:
+        raise ValueError(f"dim must be a column index (an integer >= 0); got {dim!r}")
+    if not (np.ndim(length_scale) == 0 and np.isfinite(length_scale) and length_scale > 0):
+        raise ValueError(f"length_scale must be a positive number; got {length_scale!r}")
     periodic = ExpSineSquared(
         length_scale,
         2 * np.pi,
@@ -90,6 +94,16 @@ def torus_kernel(
     >>> bool(np.allclose(k(q), 1.0))
     True
     """
+    if (
+        isinstance(dims, (str, bytes))
+        or not isinstance(dims, Sequence | np.ndarray)
+        or not len(dims)
+    ):
+        raise ValueError(f"dims must be a non-empty sequence of columns; got {dims!r}")
+    if np.ndim(length_scales) not in (0, 1) or np.size(length_scales) not in (1, len(dims)):
+        raise ValueError(
+            f"length_scales must be one number or one per angle ({len(dims)}); got {length_scales!r}"
+        )
     scales = np.broadcast_to(length_scales, (len(dims),))
     kernel = circle_kernel(dims[0], scales[0], length_scale_bounds)
     for dim, scale in zip(dims[1:], scales[1:]):

@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from sknhgp import NonholonomicGPRegressor, rollout, rollout_second_order
-from sknhgp.metrics import constraint_violation, field_error, paper_metrics, planar_error
-from sknhgp.systems import Unicycle, VerticalRollingDisk
+from sknhgp.metrics import (
+    constraint_violation,
+    evaluate_on_test_trajectory,
+    field_error,
+    paper_metrics,
+    planar_error,
+)
+from sknhgp.systems import CommandedUnicycle, SecondOrderUnicycle, Unicycle, VerticalRollingDisk
 
 
 def rotation(X):
@@ -328,3 +334,13 @@ def test_no_constraint_as_k_zero_is_measured_as_no_violation():
     for empty in (np.zeros((0, 1, 2)), np.zeros((12, 1, 0)), np.zeros((12, 0, 0))):
         with pytest.raises(ValueError, match="A is empty"):
             constraint_violation(empty, X)
+
+
+@pytest.mark.parametrize(
+    "system", [SecondOrderUnicycle(), CommandedUnicycle()], ids=lambda s: type(s).__name__
+)
+def test_evaluate_on_test_trajectory_names_the_systems_it_does_not_take(system):
+    """It rolls out a first-order field without inputs; a second-order or a
+    commanded system is named, not unpacked into a shape error."""
+    with pytest.raises(TypeError, match=f"not {type(system).__name__}: roll its model out"):
+        evaluate_on_test_trajectory(system, lambda X: np.zeros_like(X))

@@ -148,7 +148,8 @@ def bound_statistics(rows, at, keep=None):
     if keep is not None:
         keep.keep(K, Kw)
     off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
-    prior = D * (_diag_gradient(at, rows.X)[0] - at.noise_var)  # D_i k(q_i, q_i)
+    k_diag = at.kernel.diag(rows.X) if at.stationary_diag is None else at.stationary_diag[0]
+    prior = D * (k_diag - at.noise_var)  # D_i k(q_i, q_i)
     return {
         "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
         "c_w": Kw @ (D[:, None] * rows.V),

@@ -27,7 +27,7 @@ def test_nan_and_inf_in_data(data, where, bad):
 
 def test_y_width_must_match_the_constraint(data):
     X, Y = data
-    with pytest.raises(ValueError, match=r"y has 2 output\(s\).*last axis"):
+    with pytest.raises(ValueError, match=r"has 2 output\(s\) \(the columns of y.*last axis"):
         NonholonomicGPRegressor(constraint=unicycle_constraint).fit(X, Y[:, :2])
 
 

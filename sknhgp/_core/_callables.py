@@ -75,8 +75,9 @@ def evaluate_constraint(constraint, X, n_outputs=None):
         )
     if n_outputs is not None and A.shape[2] != n_outputs:
         raise ValueError(
-            f"y has {n_outputs} output(s) but constraint(X) returned A of shape "
-            f"{A.shape}, whose last axis must equal the number of outputs"
+            f"the model has {n_outputs} output(s) (the columns of y, or n_targets before a "
+            f"fit) but constraint(X) returned A of shape {A.shape}, whose last axis must "
+            "equal the number of outputs"
         )
     _check_finite(A, "constraint")
     if b is not None:

@@ -151,9 +151,12 @@ def rollout(
 def _check_options(options, rtol, atol):
     """The integrator's options: none that rollout sets itself, tolerances that
     are numbers (rtol > 0, atol >= 0), or a clear error."""
-    for reserved in ("t_eval", "vectorized", "t_span", "y0"):
+    for reserved in ("t_eval", "vectorized", "t_span", "y0", "args", "events"):
         if reserved in options:
-            raise TypeError(f"rollout sets {reserved!r} itself; do not pass it as an option")
+            raise TypeError(
+                f"rollout sets {reserved!r} itself (it returns the states at every t_eval, "
+                "for all trajectories at once); do not pass it as an option"
+            )
     for name, value, low in (("rtol", rtol, 0.0), ("atol", atol, None)):
         real = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
         if not (real and np.isfinite(value) and (value > low if low is not None else value >= 0)):

@@ -5,6 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
@@ -200,3 +201,17 @@ def test_a_basis_whose_number_of_columns_changes_is_named():
     gp = AdaptedCoordinatesGPRegressor(basis=basis, optimizer=None).fit(X, y)
     with pytest.raises(ValueError, match=r"basis\(X\) returned B of shape \(3, 3, 1\)"):
         gp.predict(X[:3])
+
+
+def test_an_adapted_fit_that_explains_y_as_noise_says_so():
+    """The disk's velocities in km/s, without normalize_y: every coordinate's GP
+    ends at a constant field, as the NH GP does, and says so as it does."""
+    system = VerticalRollingDisk(n_train=80)
+    X, y = system.training_data(random_state=0)
+    kernel = 1.0 * RBF([1.0] * 4) + WhiteKernel(1e-2)
+    gp = AdaptedCoordinatesGPRegressor(kernel, basis=system.basis, random_state=0)
+    with pytest.warns(ConvergenceWarning, match="the model explains y as noise"):
+        gp.fit(X, 1e-3 * y)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*explains y as noise")
+        gp.set_params(normalize_y=True).fit(X, 1e-3 * y)

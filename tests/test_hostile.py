@@ -868,6 +868,30 @@ def test_rollout_rejects_bad_tolerances(tolerances, match):
         rollout(lambda X: -X, [0.1, 0.2, 0.3], np.linspace(0, 1, 5), **tolerances)
 
 
+@pytest.mark.parametrize("option", ["events", "args"])
+def test_rollout_refuses_options_that_would_cut_or_break_it(option):
+    # a terminal event returned fewer rows than t_eval (and stopped every trajectory
+    # of a batch); args reached rollout's own right-hand side
+    value = (lambda t, y: y[0] - 0.5) if option == "events" else (1.0,)
+    with pytest.raises(TypeError, match=f"rollout sets '{option}' itself"):
+        rollout(lambda X: -X, [1.0, 0.2], np.linspace(0, 2, 7), **{option: value})
+
+
+def test_log_marginal_likelihood_refuses_theta_it_cannot_use():
+    # a NaN theta with clone_kernel=False made every later predict NaN, in silence
+    system, X, y, X_test = unicycle_data()
+    for kind in ("exact", "sparse"):
+        gp = make(kind, constraint=system.constraint, kernel=unicycle_kernel()).fit(X, y)
+        theta, before = gp.kernel_.theta, gp.predict(X_test)
+        for bad in (np.full_like(theta, np.nan), theta + 1j):
+            with pytest.raises(ValueError, match="theta must be"):
+                gp.log_marginal_likelihood(bad, clone_kernel=False)
+        np.testing.assert_array_equal(gp.kernel_.theta, theta)
+        np.testing.assert_array_equal(gp.predict(X_test), before)
+        with pytest.raises(NotFittedError):
+            make(kind, constraint=system.constraint).log_marginal_likelihood(theta)
+
+
 @pytest.mark.parametrize("t_eval", [np.array([]), np.array([0.0])], ids=["empty", "one-time"])
 def test_rollout_rejects_short_t_eval(t_eval):
     with pytest.raises(ValueError, match="t_eval"):

@@ -490,3 +490,18 @@ def test_a_grown_model_samples_pickles_and_gives_the_covariance_of_a_fit(name):
     assert np.all(np.isfinite(draws))
     path = online.sample_path(random_state=0)
     assert np.all(np.isfinite(path(X_test)))
+
+
+def test_a_fit_starts_partial_fits_count_again():
+    """fit forgets the samples partial_fit added since the last optimisation: a
+    refitted estimator re-optimises when a fresh one does (it did 30 samples early)."""
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    used = NonholonomicGPRegressor(**params, refit_every=15).fit(X[:5], y[:5])
+    used.partial_fit(X[5:15], y[5:15])  # 10 counted
+    used.fit(X[:10], y[:10])
+    fresh = NonholonomicGPRegressor(**params, refit_every=15).fit(X[:10], y[:10])
+    for gp in (used, fresh):
+        gp.partial_fit(X[10:20], y[10:20])  # 10 < 15: no re-optimisation for either
+    np.testing.assert_array_equal(used.kernel_.theta, fresh.kernel_.theta)
+    np.testing.assert_array_equal(used.predict(X), fresh.predict(X))

@@ -287,3 +287,18 @@ def test_optimising_the_inducing_inputs_raises_the_bound():
     assert np.all(moved.inducing_points_ <= X.max(axis=0) + span + 1e-9)
     A = CONSTRAINTS["varying rank"](X_test)
     assert violation(A, moved.predict(X_test)) < 1e-10
+
+
+@pytest.mark.parametrize(
+    "Z, match",
+    [
+        (np.zeros((0, 2)), r"n >= 1; got shape \(0, 2\)"),
+        (np.ones((3, 2)) + 0j, "inducing_points must be a real array"),
+        (np.full((3, 2), "a"), "inducing_points must be a numeric array"),
+    ],
+    ids=["empty", "complex", "strings"],
+)
+def test_bad_inducing_points_are_named(Z, match):
+    X, Y, _ = problem()
+    with pytest.raises(ValueError, match=match):
+        SparseNonholonomicGPRegressor(KERNEL, inducing_points=Z).fit(X, Y)

@@ -291,3 +291,40 @@ def test_the_rolling_disks_basis_is_its_two_columns():
         B = disk.basis(Z)
         assert B.dtype == np.float64 and B.flags.c_contiguous
         np.testing.assert_array_equal(B, np.stack([roll, turn], axis=2))
+
+
+@pytest.mark.parametrize(
+    "make, call, match",
+    [
+        (
+            lambda: VerticalRollingDisk(initial_conditions=[(0, 0, 0.2)]),
+            "training_data",
+            "initial_conditions must hold states of 4 coordinates",
+        ),
+        (
+            lambda: Unicycle(test_initial_condition=(0, 0)),
+            "test_trajectory",
+            "test_initial_condition must hold states of 3 coordinates",
+        ),
+        (
+            lambda: Unicycle(initial_conditions=[(0, np.nan, 0)]),
+            "training_data",
+            "initial_conditions must be finite",
+        ),
+        (
+            lambda: CommandedUnicycle(initial_conditions=[(0, 0)]),
+            "training_data",
+            "initial_conditions must hold states of 3 coordinates",
+        ),
+        (
+            lambda: Unicycle(test_initial_condition=[(0, 0, 0), (1, 1, 1)]),
+            "test_trajectory",
+            "test_initial_condition must be one state",
+        ),
+    ],
+    ids=lambda value: value if isinstance(value, str) else None,
+)
+def test_starts_of_the_wrong_width_are_named(make, call, match):
+    # they were an IndexError, or an error of the field or of the control
+    with pytest.raises(ValueError, match=match):
+        getattr(make(), call)()

@@ -14,8 +14,9 @@ from .._core._parameters import store_parameters
 from .._core._sklearn_compat import gpr_mean
 from .._core._typing import ArrayLike, Field, Optimizer, RandomState
 from .._linalg._noise import _contains_white, white_noise
+from .._linalg._output import OutputPrior
 from ._attributes import kernel_hyperparameters
-from ._guards import check_off_distribution, off_distribution_statistic
+from ._guards import check_off_distribution, check_signal, off_distribution_statistic
 from ._posterior import PathTerms, _root
 from ._shell import BaseNonholonomicGP, default_kernel
 
@@ -288,6 +289,12 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
                 "A coordinate's GP has a non-finite log marginal likelihood or weights: "
                 "check the kernel, or raise 'alpha'."
             )
+        if self.optimizer is not None and self.kernel is not None:  # y as noise is said
+            for gp in estimators:
+                start, optimum = (
+                    OutputPrior.initial("shared", k, 1) for k in (gp.kernel, gp.kernel_)
+                )
+                check_signal(start, optimum, data.X, self.prior_mean is not None)
         noise = self._ambient_noise(B_pinv, estimators)
         self._check_off_distribution(data, B, B_pinv, noise + data.noise_floor)
         posterior = _AdaptedPosterior(

@@ -10,9 +10,11 @@ from typing import Any, TypeVar
 
 import numpy as np
 from sklearn.base import clone
+from sklearn.exceptions import NotFittedError
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
+from .._core._callables import real_array
 from .._core._commit import all_or_nothing
 from .._core._parameters import store_parameters
 from .._core._sklearn_compat import Interval, StrOptions, _fit_context
@@ -294,9 +296,15 @@ class BaseProjectedGP(BaseNonholonomicGP):
             if eval_gradient:
                 raise ValueError("Gradient can only be evaluated for theta!=None")
             return self.log_marginal_likelihood_value_
-        parameters = self._packing
-        full = parameters.complete(theta)
-        size = np.asarray(theta).size
+        if "_packing" not in self.__dict__:  # the unfitted estimator predicts, it has no data
+            raise NotFittedError(
+                f"This {type(self).__name__} is not fitted: the likelihood needs training data."
+            )
+        theta = np.asarray(real_array(theta, "theta must be", ValueError))
+        if not np.all(np.isfinite(theta)):
+            raise ValueError(f"theta must be finite log-hyperparameters; got {theta}")
+        full = self._packing.complete(theta)
+        size = theta.size
         if not clone_kernel:
             self.kernel_.theta = full[: self.kernel_.theta.size]
         try:

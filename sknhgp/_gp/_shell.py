@@ -98,6 +98,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
             "n_outputs_": data.n_outputs,
             "_posterior": posterior,
             "_fit_settings": fit_settings(self),
+            "_added_since_optimised": 0,  # partial_fit's count starts again
             **attributes,
         }
 

@@ -17,7 +17,7 @@ from sklearn.utils import check_random_state
 
 from .._core._typing import Array, ArrayLike, RandomState
 from .._rollout import time_grid
-from ._settings import check_protocol, draw_rows
+from ._settings import check_protocol, draw_rows, starts
 
 # The seed of the commands along the test trajectory: the same for every call.
 TEST_SEED = 12345
@@ -193,7 +193,10 @@ class _System:
         check_protocol(self, "test_horizon")
 
     def _test_start(self) -> Array:
-        return np.asarray(self.test_initial_condition, dtype=float)
+        start = starts(self.test_initial_condition, self.n_coordinates, "test_initial_condition")
+        if start.ndim != 1:
+            raise ValueError(f"test_initial_condition must be one state; got shape {start.shape}")
+        return start
 
     def _run(self, start: ArrayLike, t: Array, random_state: RandomState):
         """One true trajectory (or a batch) from ``start`` on the times ``t``:

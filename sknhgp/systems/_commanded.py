@@ -12,7 +12,7 @@ from .._core._typing import Array, ArrayLike, RandomState
 from .._rollout import rollout
 from ._base import _System, smooth_commands
 from ._planar import UNICYCLE_STARTS, KinematicCar, _drive_and_turn, _no_side_slip
-from ._settings import check_protocol, missing, non_negative, positive, vector
+from ._settings import check_protocol, missing, non_negative, positive, starts, vector
 
 
 class CommandedSystem(_System):
@@ -157,8 +157,8 @@ class CommandedSystem(_System):
         check_protocol(self, "train_horizon")
         rng = check_random_state(random_state)
         t = self.time_grid(self.train_horizon)
-        starts = np.atleast_2d(np.asarray(self.initial_conditions, dtype=float))
-        return t, [self._run(start, t, rng) for start in starts]
+        rows = starts(self.initial_conditions, self.n_coordinates, "initial_conditions")
+        return t, [self._run(start, t, rng) for start in np.atleast_2d(rows)]
 
     # -- the steps of the shared training_data and test_trajectory
     def _check_training(self):

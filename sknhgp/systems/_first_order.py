@@ -21,6 +21,7 @@ from .._core._typing import Array, ArrayLike
 from .._rollout import rollout
 from ._base import Trajectory, _System
 from ._settings import check_protocol, missing
+from ._settings import starts as checked_starts
 
 _TEST_TRAJECTORY = "_test_trajectory"  # the attribute that keeps it
 
@@ -157,7 +158,7 @@ class NonholonomicSystem(_System):
         return rollout(self.true_field, start, t), None
 
     def _training_pool(self, rng):
-        starts = np.asarray(self.initial_conditions, dtype=float)
+        starts = checked_starts(self.initial_conditions, self.n_coordinates, "initial_conditions")
         t = self.time_grid(self.train_horizon)
         return self._run(starts, t, rng)[0].reshape(-1, self.n_coordinates)
 

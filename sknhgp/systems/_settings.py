@@ -32,6 +32,19 @@ def vector(value, length, name, what):
     return array
 
 
+def starts(value, width, name):
+    """``value`` as finite start states of ``width`` coordinates, one or a row each,
+    or a ValueError naming the setting ``name``."""
+    array = np.asarray(value, dtype=float) if _numeric(value) else None
+    if array is None or array.ndim not in (1, 2) or array.shape[-1] != width:
+        raise ValueError(
+            f"{name} must hold states of {width} coordinates (one, or one per row); got {value!r}"
+        )
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must be finite; got {value!r}")
+    return array
+
+
 def _numeric(value):
     try:
         np.asarray(value, dtype=float)

@@ -7,6 +7,7 @@ from sklearn.cluster import KMeans
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
+from ..._core._callables import real_array
 from ..._core._commit import all_or_nothing
 from ..._core._dask import check_not_dask_frame, is_dask_array
 from ..._core._parameters import store_parameters
@@ -182,11 +183,11 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     def _inducing_inputs(self, X):
         """Z: given, all of X, a random subset or k-means centres."""
         if not isinstance(self.inducing_points, str):
-            Z = np.asarray(self.inducing_points, dtype=np.float64)
-            if Z.ndim != 2 or Z.shape[1] != X.shape[1] or not np.all(np.isfinite(Z)):
+            Z = np.asarray(real_array(self.inducing_points, "inducing_points must be", ValueError))
+            if Z.ndim != 2 or len(Z) == 0 or Z.shape[1] != X.shape[1] or not np.isfinite(Z).all():
                 raise ValueError(
-                    f"inducing_points must be a finite array of shape (n, {X.shape[1]}); "
-                    f"got shape {Z.shape}"
+                    f"inducing_points must be a finite array of shape (n, {X.shape[1]}), "
+                    f"n >= 1; got shape {Z.shape}"
                 )
             return Z.copy()
         # np.asarray: X may be a dask array, of which only these rows are computed

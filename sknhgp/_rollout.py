@@ -6,6 +6,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ._core._callables import real_array
+from ._core._checks import non_negative, positive
 from ._core._typing import Array, ArrayLike, Field
 
 
@@ -157,11 +158,8 @@ def _check_options(options, rtol, atol):
                 f"rollout sets {reserved!r} itself (it returns the states at every t_eval, "
                 "for all trajectories at once); do not pass it as an option"
             )
-    for name, value, low in (("rtol", rtol, 0.0), ("atol", atol, None)):
-        real = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
-        if not (real and np.isfinite(value) and (value > low if low is not None else value >= 0)):
-            kind = "a positive number" if low is not None else "a non-negative number"
-            raise ValueError(f"{name} must be {kind}; got {value!r}")
+    positive(rtol, "rtol")
+    non_negative(atol, "atol")
 
 
 def _rollout(

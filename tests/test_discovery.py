@@ -638,8 +638,8 @@ def test_the_discovery_does_not_depend_on_the_unit_of_y(unit):
         (dict(angles=[2], degree=1.9), ValueError, "degree must be an integer >= 0"),
         (dict(angles=[2], degree=-1), ValueError, "degree must be an integer >= 0"),
         (dict(angles=2), TypeError, r"angles must be a sequence of columns, e.g. \[2\]"),
-        (dict(angles=[2.0]), ValueError, "angles must be column indices"),
-        (dict(polynomial=[-1]), ValueError, "polynomial must be column indices"),
+        (dict(angles=[2.0]), ValueError, "angles must be columns of X"),
+        (dict(polynomial=[-1]), ValueError, "polynomial must be columns of X"),
     ],
 )
 def test_bad_settings_of_the_library_are_named_and_its_repr_holds(settings, error, match):

@@ -854,11 +854,11 @@ def test_rollout_rejects_fields_of_the_wrong_shape(field):
 @pytest.mark.parametrize(
     "tolerances, match",
     [
-        (dict(rtol=0.0, atol=0.0), "rtol must be a positive number"),
-        (dict(rtol=np.nan), "rtol must be a positive number"),
-        (dict(rtol=True), "rtol must be a positive number"),
-        (dict(atol=-1e-9), "atol must be a non-negative number"),
-        (dict(atol="small"), "atol must be a non-negative number"),
+        (dict(rtol=0.0, atol=0.0), "rtol must be a positive finite number"),
+        (dict(rtol=np.nan), "rtol must be a positive finite number"),
+        (dict(rtol=True), "rtol must be a positive finite number"),
+        (dict(atol=-1e-9), "atol must be a finite number >= 0"),
+        (dict(atol="small"), "atol must be a finite number >= 0"),
     ],
     ids=str,
 )

@@ -147,9 +147,9 @@ def test_grid_search_chooses_the_model_that_rolls_out_best():
         ({"dt": True}, "dt must be a positive"),
         ({"dt": DT, "n_states": True}, "n_states must be an integer"),
         ({"dt": DT, "window": True}, "window must be an integer"),
-        ({"dt": DT, "rtol": 0.0, "atol": 0.0}, "rtol must be a positive number"),
-        ({"dt": DT, "rtol": np.nan}, "rtol must be a positive number"),
-        ({"dt": DT, "atol": -1.0}, "atol must be a non-negative number"),
+        ({"dt": DT, "rtol": 0.0, "atol": 0.0}, "rtol must be a positive finite number"),
+        ({"dt": DT, "rtol": np.nan}, "rtol must be a positive finite number"),
+        ({"dt": DT, "atol": -1.0}, "atol must be a finite number >= 0"),
     ],
 )
 def test_bad_parameters_are_named(params, message):

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.linalg import qr
 
 from .._core._callables import _call
+from .._core._checks import columns as checked_columns
 from .._core._typing import Array, ArrayLike
 from ._discovered import DiscoveredConstraint
 from ._formatting import _format
@@ -60,10 +61,10 @@ class TrigonometricLibrary:
 
     def _factors(self, X):
         columns, names = [], []
-        for p in _columns(self.polynomial, "polynomial"):
+        for p in checked_columns(self.polynomial, "polynomial"):
             columns.append(lambda X, p=p: X[:, p])
             names.append(lambda c, p=p: c[p])
-        for a in _columns(self.angles, "angles"):
+        for a in checked_columns(self.angles, "angles"):
             columns += [lambda X, a=a: np.cos(X[:, a]), lambda X, a=a: np.sin(X[:, a])]
             names += [lambda c, a=a: f"cos({c[a]})", lambda c, a=a: f"sin({c[a]})"]
         return columns, names
@@ -74,8 +75,8 @@ class TrigonometricLibrary:
             raise ValueError(
                 f"degree must be an integer >= 0 (factors per product); got {degree!r}"
             )
-        count = len(_columns(self.polynomial, "polynomial")) + 2 * len(
-            _columns(self.angles, "angles")
+        count = len(checked_columns(self.polynomial, "polynomial")) + 2 * len(
+            checked_columns(self.angles, "angles")
         )
         terms = [()]
         for d in range(1, int(degree) + 1):
@@ -114,21 +115,6 @@ def _shown(value):
         return tuple(value)
     except TypeError:
         return repr(value)
-
-
-def _columns(value, name):
-    """``value`` as a list of column indices, or a clear error naming ``name``."""
-    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
-        raise TypeError(
-            f"{name} must be a sequence of columns, e.g. [{value}]; got the int {value}"
-        )
-    try:
-        columns = list(value)
-    except TypeError:
-        raise TypeError(f"{name} must be a sequence of columns of X; got {value!r}") from None
-    if any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0 for c in columns):
-        raise ValueError(f"{name} must be column indices (integers >= 0); got {value!r}")
-    return [int(c) for c in columns]
 
 
 def _degrees(library, L):

@@ -36,6 +36,7 @@ import numpy as np
 from scipy.interpolate import make_smoothing_spline
 
 from .._core._callables import real_array
+from .._core._checks import columns as checked_columns
 from .._core._typing import Array, ArrayLike
 from ._rosbag import read_rosbag
 
@@ -69,26 +70,6 @@ def _check_stamps(times):
             "logged twice, to rounding, which breaks the smoothing spline. Merge such samples "
             "(average their Q) or drop the repeats."
         )
-
-
-def _angle_columns(angles, n):
-    """The columns of Q given as angles, as a list of ints in [0, n)."""
-    if isinstance(angles, (int, np.integer)):
-        raise TypeError(
-            f"angles must be a sequence of columns, e.g. [{angles}]; got the int {angles}"
-        )
-    try:
-        columns = list(angles)
-    except TypeError:
-        raise TypeError(
-            f"angles must be a sequence of columns of Q, e.g. [2] or () for none; got {angles!r}"
-        ) from None
-    if any(
-        isinstance(c, bool) or not isinstance(c, (int, np.integer)) or not 0 <= c < n
-        for c in columns
-    ):
-        raise ValueError(f"angles must be columns of Q (integers 0 to {n - 1}); got {angles}")
-    return [int(c) for c in columns]
 
 
 def velocities_from_positions(
@@ -155,7 +136,7 @@ def velocities_from_positions(
         or not (0 <= trim and 2 * trim < times.size - 1)
     ):
         raise ValueError(f"trim must be an integer in [0, {(times.size - 2) // 2}]; got {trim!r}")
-    columns = _angle_columns(angles, values.shape[1])
+    columns = checked_columns(angles, "angles", values.shape[1], of="Q")
     values[:, columns] = np.unwrap(values[:, columns], axis=0)
     # scipy searches the smoothing weight (units time^3) in a fixed interval:
     # in a fixed unit of time the search, and the velocities, do not depend on

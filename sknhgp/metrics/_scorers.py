@@ -6,6 +6,7 @@ from typing import Any
 import numpy as np
 
 from .._core._callables import readable, real_array
+from .._core._checks import positive
 from .._core._typing import Array, ArrayLike, Constraint
 from .._rollout import rollout
 from ._errors import _as_values, field_error, planar_error
@@ -186,11 +187,7 @@ class RolloutErrorScorer:
 
     def _check(self, X: Array) -> tuple[int, int]:
         """(n_states, window) checked against X, or a clear error."""
-        dt = self.dt  # rollout checks rtol and atol
-        if not (isinstance(dt, (int, float, np.number)) and not isinstance(dt, bool)) or not (
-            np.isfinite(dt) and dt > 0
-        ):
-            raise ValueError(f"dt must be a positive number of seconds; got {dt!r}")
+        positive(self.dt, "dt")  # the sample period, s; rollout checks rtol and atol
         if len(X) < 2:
             raise ValueError(f"X must hold at least 2 rows to roll out; got {len(X)}")
         if (bad := ~np.isfinite(X).all(axis=1)).any():

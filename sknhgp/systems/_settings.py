@@ -5,23 +5,11 @@ where the settings are used (``training_data``, ``logs``, ``test_trajectory``,
 the fields), and name the setting, what is wrong and the fix.
 """
 
-from numbers import Integral, Real
+from numbers import Integral
 
 import numpy as np
 
-
-def positive(value, name):
-    """``value`` as a positive finite float, or a ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, Real) or not 0 < value < np.inf:
-        raise ValueError(f"{name} must be a positive finite number; got {value!r}")
-    return float(value)
-
-
-def non_negative(value, name):
-    """``value`` as a non-negative finite float (a noise std), or a ValueError."""
-    if isinstance(value, bool) or not isinstance(value, Real) or not 0 <= value < np.inf:
-        raise ValueError(f"{name} must be a finite number >= 0 (a std); got {value!r}")
-    return float(value)
+from .._core._checks import non_negative, positive
 
 
 def vector(value, length, name, what):

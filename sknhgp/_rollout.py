@@ -229,6 +229,7 @@ class _Inputs:
 
     def __init__(self, control, t_eval, n_traj):
         self.control, self.t_eval, self.sequence = control, t_eval, None
+        self.evaluated = False  # the field has taken X once: its width is not the problem
         if control is None or callable(control):
             return
         sequence = real_array(control, "control must be callable or", ValueError)
@@ -245,20 +246,27 @@ class _Inputs:
         self.sequence = sequence
 
     def evaluate(self, field, t, points, name):
-        """``field`` at X = [points, u(t)]; a failure names ``control`` when inputs are
-        appended, since their number is the likeliest reason a field rejects X."""
+        """``field`` at X = [points, u(t)]. Its first failure names ``control`` when
+        inputs are appended, since their number is the likeliest reason a field
+        rejects X; any failure says at which time of the rollout it came."""
         X = self.append(t, points)
-        if self.control is None:
-            return field(X)
         try:
-            return field(X)
-        except (ValueError, IndexError) as exc:
-            n, p = points.shape[1], X.shape[1] - points.shape[1]
-            raise ValueError(
-                f"{name}(X) failed on X = [q, u] of {n} state and {p} input column(s), the "
-                f"inputs from control: {str(exc).rstrip('.')}. If {name} expects another number of inputs, "
-                "control must give them (shape (n_times, p), or control(t, Q) -> (n_points, p))"
-            ) from exc
+            value = field(X)
+        except Exception as exc:
+            if self.control is not None and not self.evaluated:
+                if isinstance(exc, (ValueError, IndexError)):
+                    n, p = points.shape[1], X.shape[1] - points.shape[1]
+                    raise ValueError(
+                        f"{name}(X) failed on X = [q, u] of {n} state and {p} input column(s), "
+                        f"the inputs from control: {str(exc).rstrip('.')}. If {name} expects "
+                        "another number of inputs, control must give them (shape "
+                        "(n_times, p), or control(t, Q) -> (n_points, p))"
+                    ) from exc
+            if hasattr(exc, "add_note"):  # Python 3.11: the field's own error, with where
+                exc.add_note(f"(raised by {name}(X) at t = {t:.6g} of the rollout)")
+            raise
+        self.evaluated = True
+        return value
 
     def append(self, t, points):
         """X = [points, u(t)] for points (n_traj * k, n) in trajectory-major order."""

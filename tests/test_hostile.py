@@ -23,6 +23,7 @@ import functools
 import inspect
 import os
 import re
+import sys
 import threading
 import warnings
 
@@ -866,6 +867,26 @@ def test_rollout_rejects_bad_tolerances(tolerances, match):
     # scipy would take rtol = 0 as 100 eps with a warning, and a NaN as a field's failure
     with pytest.raises(ValueError, match=match):
         rollout(lambda X: -X, [0.1, 0.2, 0.3], np.linspace(0, 1, 5), **tolerances)
+
+
+class SingularBeyond:
+    """A field that raises its own error once the state passes 1.5."""
+
+    def __call__(self, X):
+        if np.any(X[:, 0] > 1.5):
+            raise ValueError("singular configuration")
+        return np.ones((len(X), 1))
+
+
+@pytest.mark.parametrize("control", [None, np.zeros((7, 1))], ids=["no control", "control"])
+def test_a_field_failing_mid_rollout_keeps_its_error_and_says_when(control):
+    """The field's own error reaches the caller as it is, with a note of the time
+    (Python 3.11+); after a first evaluation that took X, the number of inputs is not
+    blamed (it was, with control)."""
+    with pytest.raises(ValueError, match="^singular configuration") as info:
+        rollout(SingularBeyond(), [0.0], np.linspace(0, 3, 7), control=control)
+    if sys.version_info >= (3, 11):
+        assert any("at t = " in note for note in info.value.__notes__)
 
 
 @pytest.mark.parametrize("option", ["events", "args"])

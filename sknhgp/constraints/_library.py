@@ -14,6 +14,7 @@ from scipy.linalg import qr
 
 from .._core._callables import _call
 from .._core._checks import columns as checked_columns
+from .._core._checks import is_integer
 from .._core._typing import Array, ArrayLike
 from ._discovered import DiscoveredConstraint
 from ._formatting import _format
@@ -71,13 +72,11 @@ class TrigonometricLibrary:
 
     def _products(self):
         degree = self.degree
-        if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 0:
+        if not is_integer(degree) or degree < 0:
             raise ValueError(
                 f"degree must be an integer >= 0 (factors per product); got {degree!r}"
             )
-        count = len(checked_columns(self.polynomial, "polynomial")) + 2 * len(
-            checked_columns(self.angles, "angles")
-        )
+        count = len(self._factors(None)[0])  # the factors' columns, checked there
         terms = [()]
         for d in range(1, int(degree) + 1):
             terms += list(combinations_with_replacement(range(count), d))

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 from sklearn.gaussian_process.kernels import ExpSineSquared, Kernel
 
+from .._core._checks import is_integer
 from ._active_dims import ActiveDims
 
 
@@ -45,7 +46,7 @@ def circle_kernel(
     >>> bool(np.allclose(k(a), 1.0))
     True
     """
-    if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 0:
+    if not is_integer(dim) or dim < 0:
         raise ValueError(f"dim must be a column index (an integer >= 0); got {dim!r}")
     if not (np.ndim(length_scale) == 0 and np.isfinite(length_scale) and length_scale > 0):
         raise ValueError(f"length_scale must be a positive number; got {length_scale!r}")

@@ -6,7 +6,7 @@ from typing import Any
 import numpy as np
 
 from .._core._callables import readable, real_array
-from .._core._checks import positive
+from .._core._checks import is_integer, positive
 from .._core._typing import Array, ArrayLike, Constraint
 from .._rollout import rollout
 from ._errors import _as_values, field_error, planar_error
@@ -103,10 +103,6 @@ class ConstraintViolationScorer:
         return f"ConstraintViolationScorer({readable(self.constraint)!r})"
 
 
-def _is_int(value):
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
 class RolloutErrorScorer:
     """Scorer of the rollout error on logged trajectories: ``-mean_t Delta(t)``.
 
@@ -196,13 +192,13 @@ class RolloutErrorScorer:
                 f"{np.flatnonzero(bad)[0]}): they are the rollout's reference; drop or fill them"
             )
         n_states = X.shape[1] if self.n_states is None else self.n_states
-        if not _is_int(n_states) or not 1 <= n_states <= X.shape[1]:
+        if not is_integer(n_states) or not 1 <= n_states <= X.shape[1]:
             raise ValueError(
                 f"n_states must be an integer from 1 to the {X.shape[1]} columns of X; "
                 f"got {self.n_states!r}"
             )
         window = len(X) if self.window is None else self.window
-        if not _is_int(window) or window < 2:
+        if not is_integer(window) or window < 2:
             raise ValueError(f"window must be an integer of at least 2 rows; got {self.window!r}")
         return int(n_states), int(window)
 

@@ -133,6 +133,30 @@ def test_velocities_do_not_depend_on_the_unit_of_time():
     assert np.sqrt(np.mean((np.delete(velocity, 91, axis=0) - truth) ** 2)) < 0.02
 
 
+@settings(max_examples=15, deadline=None)
+@given(exponent=st.integers(-300, 300))
+def test_velocities_do_not_depend_on_the_unit_of_length(exponent):
+    """Positions in any unit from 1e-300 to 1e300: the same velocities and noise in
+    that unit (to the smoothing weight's search, as for the unit of time), with no
+    overflow or underflow on the way (warnings are errors here)."""
+    t, _, measured = log(0, (0.0, 0.0, 0.0))
+    planar = measured[:, :2]
+    _, reference, reference_noise = velocities_from_positions(t, planar, trim=10)
+    scale = 10.0**exponent
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, velocity, noise = velocities_from_positions(t, planar * scale, trim=10)
+    np.testing.assert_allclose(velocity / scale, reference, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(noise / scale, reference_noise, rtol=1e-3)
+
+
+def test_a_constant_coordinate_has_zero_velocity_and_noise():
+    t, _, measured = log(0, (0.0, 0.0, 0.0))
+    Q = np.c_[measured[:, 0], np.full(t.size, 1e8)]
+    _, velocity, noise = velocities_from_positions(t, Q)
+    assert np.all(velocity[:, 1] == 0) and noise[1] == 0
+
+
 @pytest.mark.parametrize(
     "angles, error, match",
     [

@@ -85,7 +85,8 @@ def velocities_from_positions(
         than 1e-9 of the log's duration are one sample logged twice and are
         refused: merge them first.
     Q : array-like of shape (n_times, n)
-        Measured configurations.
+        Measured configurations, in any unit (each coordinate is smoothed in
+        its own scale, so the result does not depend on it).
     angles : sequence of int, default=()
         Columns of Q that are angles, wrapped (to (-pi, pi] or any interval
         of length 2 pi); they are unwrapped before smoothing and returned
@@ -143,11 +144,19 @@ def velocities_from_positions(
     # whether t is in seconds or minutes
     unit = (times[-1] - times[0]) / _SPAN
     scaled = (times - times[0]) / unit
-    smoothed, velocity = np.empty_like(values), np.empty_like(values)
+    # and each coordinate in its own unit: the spline's search and sums
+    # neither overflow at positions of 1e200 nor lose the residual at 1e-200
+    centre = values.mean(axis=0)
+    spread = np.abs(values - centre).max(axis=0)
+    spread[spread == 0] = 1.0  # a constant coordinate: its spline is the constant
+    smoothed, velocity, noise = np.empty_like(values), np.empty_like(values), np.empty(len(centre))
     for j in range(values.shape[1]):
-        spline = make_smoothing_spline(scaled, values[:, j])
-        smoothed[:, j], velocity[:, j] = spline(scaled), spline.derivative()(scaled) / unit
-    noise = np.sqrt(np.mean((values - smoothed) ** 2, axis=0))
+        measured = (values[:, j] - centre[j]) / spread[j]
+        spline = make_smoothing_spline(scaled, measured)
+        fitted = spline(scaled)
+        smoothed[:, j] = centre[j] + spread[j] * fitted
+        velocity[:, j] = spline.derivative()(scaled) * (spread[j] / unit)
+        noise[j] = spread[j] * np.sqrt(np.mean((measured - fitted) ** 2))
     kept = slice(trim, times.size - trim)
     return smoothed[kept], velocity[kept], noise
 

@@ -228,6 +228,15 @@ def test_discovered_coefficients_are_refined_by_the_marginal_likelihood():
     assert f"free={list(free.learnable)}" in repr(wrong)
 
 
+def test_an_unknown_parameter_of_a_discovered_constraint_lists_its_coefficients():
+    rows = np.array([[[0.0, 0.0, 1.0], [0.0, -0.9, 0.0], [0.0, 0.0, 0.0]]])
+    library = TrigonometricLibrary(angles=[2])
+    free = DiscoveredConstraint(rows, library, [0, 1, 2]).with_free_coefficients()
+    with pytest.raises(ValueError, match=r"Invalid parameter 'c2'.*'c1', 'c1_bounds'"):
+        free.set_params(c2=1.0)
+    assert free.set_params(c1=-0.8).c1 == -0.8 and free(np.zeros((1, 3)))[0, 0, 1] == -0.8
+
+
 def test_coefficients_the_data_cannot_tell_from_one_are_fixed_by_bic():
     """A relation c1 x + c2 z with c2 = -1 fitted as -0.99 is fixed at -1 (one
     parameter less for a chi^2 increase below log N); one with c2 = -0.7 keeps

@@ -261,6 +261,25 @@ def test_empty_inputs_are_named_rather_than_giving_nan(call, name):
         call()
 
 
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (
+            lambda: field_error([[1.0, np.nan]], [[1.0, 2.0]]),
+            r"^F_pred has 1 NaN .* index \[0, 1\]",
+        ),
+        (lambda: field_error([[1.0, 2.0]], [[np.inf, 2.0]]), r"^F_true has 1 NaN"),
+        (lambda: constraint_violation(np.full((1, 1, 2), np.nan), [[1.0, 2.0]]), r"^A has 2 NaN"),
+        (lambda: planar_error([[0, 0], [np.nan, 0]], [[0, 0], [0, 0]]), r"^states_pred has 1"),
+        (lambda: paper_metrics(field_errors=np.nan), r"^field_errors has 1 NaN .* index \[\]"),
+        (lambda: paper_metrics(planar_errors=[0.0, 1.0, np.inf]), r"^planar_errors.* index \[2\]"),
+    ],
+)
+def test_nan_inputs_are_named_rather_than_summarised_as_nan(call, message):
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
 Z, O = np.zeros, np.ones
 
 

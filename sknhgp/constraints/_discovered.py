@@ -130,6 +130,17 @@ class DiscoveredConstraint(_LibraryCombination, Parametric):
         params.update({name: getattr(self, name) for name in self._constants})
         return params
 
+    def set_params(self, **params: Any) -> "DiscoveredConstraint":
+        # scikit-learn's message lists the signature's parameters, not c1, c2, ...
+        valid = self.get_params(deep=False)
+        for name in params:
+            if name.partition("__")[0] not in valid:
+                raise ValueError(
+                    f"Invalid parameter {name!r} for {self!r}. Valid parameters are: "
+                    f"{sorted(valid)}."
+                )
+        return super().set_params(**params)
+
     def _free_entries(self):
         """The (row, output, function) entries the constants c1, c2, ... stand for:
         the fitted ones (neither a row's largest, 1 by normalisation, nor +-1,

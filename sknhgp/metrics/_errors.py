@@ -10,7 +10,7 @@ from .._rollout import rollout
 
 
 def _as_values(value: Any, name: str, min_ndim: int = 1, constraints_axis: int = -1) -> Array:
-    """``value`` as a non-empty float array of at least ``min_ndim`` axes, or a clear error.
+    """``value`` as a non-empty, finite float array of at least ``min_ndim`` axes, or a clear error.
 
     Only the axis ``constraints_axis`` may be of length 0: k = 0 constraints
     (A of shape (N, 0, n), b of shape (N, 0)) is a valid constraint, met by every field.
@@ -24,6 +24,13 @@ def _as_values(value: Any, name: str, min_ndim: int = 1, constraints_axis: int =
     if array.size == 0 and (0 in shape or not 0 <= constraints_axis < array.ndim):
         # a mean over nothing is NaN with a RuntimeWarning: say so instead
         raise ValueError(f"{name} is empty (shape {array.shape}); it needs at least one value")
+    bad = ~np.isfinite(array)
+    if bad.any():  # an error of NaN would be a NaN score, not a failure reported
+        raise ValueError(
+            f"{name} has {int(bad.sum())} NaN or infinite value(s) of {array.size} (the first "
+            f"at index {np.argwhere(bad)[0].tolist()}): a prediction or rollout that failed "
+            "there has no error to summarise"
+        )
     return array
 
 
@@ -50,7 +57,7 @@ def field_error(F_pred: ArrayLike, F_true: ArrayLike) -> Array:
     Raises
     ------
     ValueError
-        If an input is empty or not numeric, or if their shapes differ
+        If an input is empty, not numeric or not finite, or if their shapes differ
         (no broadcasting: (n_points,) against (n_points, 1) is an error).
 
     Examples
@@ -83,7 +90,7 @@ def constraint_violation(A: ArrayLike, F: ArrayLike) -> Array:
     Raises
     ------
     ValueError
-        If an input is empty or not numeric, or if the shapes of A and F do
+        If an input is empty, not numeric or not finite, or if the shapes of A and F do
         not match.
 
     Examples
@@ -125,7 +132,7 @@ def planar_error(
     Raises
     ------
     ValueError
-        If a trajectory is empty or not numeric, if their shapes differ, or if
+        If a trajectory is empty, not numeric or not finite, if their shapes differ, or if
         ``dims`` is not a non-empty sequence of column indices in range.
     TypeError
         If ``dims`` holds something else than integers.
@@ -188,7 +195,7 @@ def paper_metrics(
     Raises
     ------
     ValueError
-        If a given input is empty or not numeric, or if ``planar_errors`` is
+        If a given input is empty, not numeric or not finite, or if ``planar_errors`` is
         not 1-D (its last value is the final time's).
 
     Examples

@@ -212,6 +212,15 @@ def test_one_dimensional_y_and_per_sample_alpha():
     local = SparseNonholonomicGPRegressor(local.kernel_, **params).fit(X, y)
     spread = SparseNonholonomicGPRegressor(local.kernel, **params).fit(*chunked(X, y, rows=90))
     np.testing.assert_allclose(spread.predict(X[:5]), local.predict(X[:5]), atol=1e-10)
+    # alpha itself as a dask array of the samples' chunks
+    params["alpha"] = da.from_array(alpha, chunks=90)
+    spread_alpha = SparseNonholonomicGPRegressor(local.kernel, **params).fit(
+        *chunked(X, y, rows=90)
+    )
+    np.testing.assert_allclose(spread_alpha.predict(X[:5]), local.predict(X[:5]), atol=1e-10)
+    assert spread_alpha.log_marginal_likelihood_value_ == pytest.approx(
+        local.log_marginal_likelihood_value_, rel=1e-12
+    )
 
 
 def fitted_estimators():

@@ -8,7 +8,7 @@ minimum-versions CI run (scikit-learn 1.6) check these still work.
 
 import numpy as np
 from sklearn.base import _fit_context
-from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils._param_validation import HasMethods, Interval, StrOptions
 from sklearn.utils.validation import _num_samples
 
 
@@ -34,6 +34,7 @@ def check_kernel_bounds(kernel):
 
 
 __all__ = [
+    "HasMethods",
     "Interval",
     "StrOptions",
     "_fit_context",

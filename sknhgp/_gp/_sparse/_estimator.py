@@ -11,7 +11,7 @@ from ..._core._callables import real_array
 from ..._core._commit import all_or_nothing
 from ..._core._dask import check_not_dask_frame, is_dask_array
 from ..._core._parameters import store_parameters
-from ..._core._sklearn_compat import Interval, StrOptions
+from ..._core._sklearn_compat import HasMethods, Interval, StrOptions
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 from ..._linalg._output import OutputPrior, describe_structure
 from .._parameters import Parameters
@@ -128,6 +128,8 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
 
     _parameter_constraints: dict = {
         **BaseProjectedGP._parameter_constraints,
+        # a dask array of per-sample alpha, for a fit on dask arrays
+        "alpha": [*BaseProjectedGP._parameter_constraints["alpha"], HasMethods(["to_delayed"])],
         "n_inducing": [Interval(Integral, 1, None, closed="left")],
         "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
         "optimize_inducing": ["boolean"],

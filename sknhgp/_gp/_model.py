@@ -6,6 +6,7 @@ infers at one vector.
 """
 
 import contextlib
+import copy
 from abc import ABC, abstractmethod
 from typing import Any, NamedTuple
 
@@ -77,6 +78,13 @@ class Model(ABC):
             training.frames, self.data.noise_floor, training.off_energy, training.energy
         )
         return np.count_nonzero(bad), bad.size
+
+    def with_parameters(self, parameters):
+        """This model of the same data (its frames and rows, not computed again)
+        under another packing ``parameters``."""
+        other = copy.copy(self)
+        other.parameters = parameters
+        return other
 
     def optimising(self):
         """A context for the optimiser's many evaluations (a distributed model

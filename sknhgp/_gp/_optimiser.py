@@ -9,9 +9,20 @@ from sklearn.exceptions import ConvergenceWarning
 from .._core._warn import warn
 
 
-def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name="fit"):
-    """The vector of the highest objective over the optimiser runs from the
-    current vector and ``n_restarts`` random starts.
+def maximise(
+    objective,
+    parameters,
+    optimizer,
+    n_restarts,
+    rng,
+    verbose=0,
+    name="fit",
+    start=None,
+    start_name="the initial hyperparameters",
+):
+    """The vector of the highest objective over the optimiser runs from
+    ``start`` (default: the current vector; ``start_name`` says what it is, for
+    ``verbose``) and ``n_restarts`` random starts.
 
     ``objective(vector, eval_gradient)`` returns the value (and gradient) and
     raises :class:`numpy.linalg.LinAlgError` where it is undefined, which the
@@ -36,7 +47,7 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
         return -value
 
     bounds = parameters.bounds()
-    starts = [parameters.vector()]
+    starts = [parameters.vector() if start is None else start]
     starts += [parameters.restart(rng) for _ in range(n_restarts)]
     optima = []
     for run, start in enumerate(starts, 1):
@@ -45,7 +56,7 @@ def maximise(objective, parameters, optimizer, n_restarts, rng, verbose=0, name=
         vector, value = _minimise(obj_func, start, optimizer, bounds)
         optima.append((float(value), _checked(vector, start.shape)))
         if verbose:
-            _print_run(name, run, len(starts), value, evaluations, started)
+            _print_run(name, run, len(starts), value, evaluations, started, start_name)
     return _best(optima)
 
 
@@ -82,11 +93,11 @@ def _checked(vector, shape):
     return vector
 
 
-def _print_run(name, run, n_runs, value, evaluations, started):
+def _print_run(name, run, n_runs, value, evaluations, started, start_name):
     """Shows one optimiser run's result, for ``verbose`` 1 and more."""
     print(
         f"[{name}] optimiser run {run}/{n_runs}"
-        + (" (from the initial hyperparameters)" if run == 1 else " (random start)")
+        + (f" (from {start_name})" if run == 1 else " (random start)")
         + f": log marginal likelihood {-float(value):.6g} after {evaluations} "
         f"evaluations, {time.perf_counter() - started:.1f} s",
         flush=True,

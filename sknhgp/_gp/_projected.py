@@ -21,7 +21,7 @@ from .._core._sklearn_compat import Interval, StrOptions, _fit_context
 from .._core._typing import Array, ArrayLike, Constraint, Field, Optimizer, RandomState
 from .._core._warn import warn
 from .._linalg._noise import _contains_white, white_noise
-from .._linalg._output import OutputPrior, check_one_first_kernel, prior_terms
+from .._linalg._output import OutputPrior, check_one_first_kernel, is_independent, prior_terms
 from ._attributes import _normalisation_attributes, _per_output, kernel_hyperparameters
 from ._constant_gradient import fitted_copy
 from ._guards import check_bounds, check_off_distribution, check_signal, factor_error
@@ -236,12 +236,42 @@ class BaseProjectedGP(BaseNonholonomicGP):
                         rng,
                         self.verbose,
                         type(self).__name__,
+                        *self._start(model, parameters, rng),
                     )
             return vector, model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(
                 factor_error(self, parameters.unpack(vector).kernel)
             ) from exc
+
+    def _start(self, model, parameters, rng):
+        """The first run's start and what it is: the given hyperparameters,
+        except for ``"independent"``, whose n copies of the kernel start at the
+        optimum of the shared model (one kernel, W = I, fitted from the given
+        one), the point of the per-output model that is the shared one. From
+        the given copies the run can end in a poorer optimum than the shared
+        model's (the control-affine kernel's many constants do); from there
+        L-BFGS-B can only rise above it."""
+        if not is_independent(self.output_covariance):
+            return None, "the initial hyperparameters"
+        n = parameters.prior.covariances[0].n
+        shared = Parameters(
+            OutputPrior.initial("shared", parameters.kernel, n),
+            parameters.constraint,
+            parameters.metric,
+        )
+        optimum = maximise(
+            model.with_parameters(shared).objective,
+            shared,
+            self.optimizer,
+            0,
+            rng,
+            self.verbose,
+            f"{type(self).__name__}, the shared start",
+        )
+        kernel = shared.unpack(optimum).kernel
+        start = OutputPrior.initial(self.output_covariance, kernel, n).vector()
+        return start, "the shared model's optimum"
 
     def _prior(self):
         self._validate_params()  # as a fit would: the unfitted estimator predicts with them

@@ -243,7 +243,7 @@ def _independent_entries(kernel, n):
     return [(_Axis(a), clone(kernel if a == 0 else signal_part(kernel))) for a in range(n)]
 
 
-def _is_independent(spec):
+def is_independent(spec):
     return isinstance(spec, str) and spec == INDEPENDENT
 
 
@@ -256,7 +256,7 @@ def _entries(spec, kernel, n):
     multiplied by 3**r. The observation noise (a WhiteKernel) belongs to the
     first term's kernel only.
     """
-    if _is_independent(spec):
+    if is_independent(spec):
         return _independent_entries(kernel, n)
     entries = list(spec) if isinstance(spec, list) else [spec]
     if not entries:
@@ -264,7 +264,7 @@ def _entries(spec, kernel, n):
     terms = []
     for r, entry in enumerate(entries):
         structure, own = entry if isinstance(entry, tuple) and len(entry) == 2 else (entry, None)
-        if _is_independent(structure):
+        if is_independent(structure):
             raise ValueError(
                 f"output_covariance[{r}]: 'independent' is one term per output by itself; "
                 "give it alone, not in a list."
@@ -306,7 +306,7 @@ def check_one_first_kernel(spec, kernel):
 def prior_terms(spec, kernel):
     """The (k_r, L_r) of the unfitted prior: a fixed W as given, W = I where learned
     (``"independent"``'s identical copies of ``kernel`` sum to k I: the shared prior)."""
-    if _is_independent(spec):
+    if is_independent(spec):
         return [(clone(kernel), None)]
     terms = []
     for structure, own in _entries(spec, kernel, None):

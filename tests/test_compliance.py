@@ -7,7 +7,7 @@ import pickle
 import joblib
 import numpy as np
 import pytest
-from sklearn.base import clone
+from sklearn.base import BaseEstimator, clone
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV, KFold, cross_val_score
@@ -16,7 +16,11 @@ from sklearn.preprocessing import FunctionTransformer
 from sklearn.utils.estimator_checks import check_param_validation
 
 from _reference import SmoothConstraint, parametrize_with_checks, unicycle_constraint, violation
-from sknhgp import NonholonomicGPRegressor
+from sknhgp import (
+    AdaptedCoordinatesGPRegressor,
+    NonholonomicGPRegressor,
+    SparseNonholonomicGPRegressor,
+)
 
 
 class PlanarHeading:
@@ -322,3 +326,52 @@ def test_gpr_mean_is_predict_bit_for_bit(unicycle, normalize_y, outputs):
         mean = gpr_mean(gp, Z)
         assert mean.shape == expected.shape
         np.testing.assert_array_equal(mean, expected)
+
+
+class _Gained(BaseEstimator):
+    """A callable with parameters (a nested set_params reaches it): gain * field(X)."""
+
+    def __init__(self, field, gain=1.0):
+        self.field, self.gain = field, gain
+
+    def __call__(self, X):
+        return self.gain * self.field(X)
+
+
+def _unicycle_field(X):
+    return np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 0]], axis=1)
+
+
+def _unicycle_basis(X):
+    B = np.zeros((len(X), 3, 2))
+    B[:, 0, 0], B[:, 1, 0], B[:, 2, 1] = np.cos(X[:, 2]), np.sin(X[:, 2]), 1.0
+    return B
+
+
+@pytest.mark.parametrize("kind", ["exact", "sparse", "adapted"])
+def test_set_params_after_fit_leaves_the_fitted_model_as_it_was(unicycle, kind):
+    """A nested set_params (prior_mean__gain, constraint__gain, basis__gain) changes
+    the estimator's parameter, not the fitted model: the fit keeps copies of the
+    callables with parameters, as scikit-learn keeps kernel_ apart from kernel."""
+    X, Y, X_test = unicycle
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3)
+    common = dict(prior_mean=_Gained(_unicycle_field, 0.5), optimizer=None)
+    if kind == "adapted":
+        gp = AdaptedCoordinatesGPRegressor(kernel, basis=_Gained(_unicycle_basis), **common)
+        changes = dict(prior_mean__gain=50.0, basis__gain=-3.0)
+    else:
+        estimator = NonholonomicGPRegressor
+        if kind == "sparse":
+            estimator = functools.partial(SparseNonholonomicGPRegressor, n_inducing=10)
+        gp = estimator(kernel, constraint=_Gained(unicycle_constraint), **common)
+        changes = dict(prior_mean__gain=50.0, constraint__gain=-3.0)
+    gp.fit(X, Y)
+    mean, std = gp.predict(X_test, return_std=True)
+    samples = gp.sample_y(X_test, 2, random_state=0)
+    for name, value in changes.items():
+        gp.set_params(**{name: value})
+        after, after_std = gp.predict(X_test, return_std=True)
+        np.testing.assert_array_equal(after, mean)
+        np.testing.assert_array_equal(after_std, std)
+        np.testing.assert_array_equal(gp.sample_y(X_test, 2, random_state=0), samples)
+    assert gp.get_params()["prior_mean"].gain == 50.0  # the parameter did change

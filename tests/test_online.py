@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sklearn.base import clone
+from sklearn.base import BaseEstimator, clone
 from sklearn.gaussian_process.kernels import RBF, DotProduct, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from test_constants import DiskRadius
@@ -243,7 +243,8 @@ def test_refit_every_reoptimises_from_the_current_hyperparameters():
 
 
 def _snapshot(gp, X_test):
-    return dict(gp.__dict__), gp.predict(X_test, return_std=True), gp.L_.copy()
+    L = gp.L_.copy()  # first: a grown model assembles (and keeps) L_ when it is read
+    return dict(gp.__dict__), gp.predict(X_test, return_std=True), L
 
 
 def _assert_unchanged(gp, snapshot, X_test):
@@ -372,6 +373,28 @@ def test_partial_fit_takes_new_refit_settings_and_an_equal_kernel():
     gp.kernel.set_params(k2__noise_level=0.5)
     with pytest.raises(ValueError, match="kernel changed"):
         gp.partial_fit(X[20:], y[20:])
+
+
+class _ScaledSine(BaseEstimator):
+    """A prior mean with parameters, that a nested set_params reaches."""
+
+    def __init__(self, gain=0.1):
+        self.gain = gain
+
+    def __call__(self, X):
+        return self.gain * np.sin(X[:, :3])
+
+
+def test_partial_fit_sees_a_nested_change_of_a_prior_mean_and_not_an_equal_one():
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    gp = NonholonomicGPRegressor(**params, prior_mean=_ScaledSine(), optimizer=None)
+    gp.fit(X[:8], y[:8]).partial_fit(X[8:12], y[8:12])  # unchanged: accepted
+    gp.set_params(prior_mean__gain=0.1).partial_fit(X[12:16], y[12:16])  # equal: accepted
+    snapshot = _snapshot(gp.set_params(prior_mean__gain=5.0), X)
+    with pytest.raises(ValueError, match="prior_mean changed since the fit"):
+        gp.partial_fit(X[16:], y[16:])
+    _assert_unchanged(gp, snapshot, X)
 
 
 def test_partial_fit_continues_a_model_fitted_with_fit():

@@ -16,6 +16,7 @@ from .._core._typing import ArrayLike, Field, Optimizer, RandomState
 from .._linalg._noise import _contains_white, white_noise
 from .._linalg._output import OutputPrior
 from ._attributes import kernel_hyperparameters
+from ._constant_gradient import fitted_copy
 from ._guards import check_off_distribution, check_signal, off_distribution_statistic
 from ._posterior import PathTerms, _root
 from ._shell import BaseNonholonomicGP, default_kernel
@@ -298,7 +299,12 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         noise = self._ambient_noise(B_pinv, estimators)
         self._check_off_distribution(data, B, B_pinv, noise + data.noise_floor)
         posterior = _AdaptedPosterior(
-            estimators, None, self.basis, self.prior_mean, data.n_outputs, one_dimensional
+            estimators,
+            None,
+            fitted_copy(self.basis),
+            fitted_copy(self.prior_mean),
+            data.n_outputs,
+            one_dimensional,
         )
         return posterior, {
             "estimators_": estimators,

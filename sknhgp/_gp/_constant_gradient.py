@@ -20,6 +20,8 @@ derivative of the Euclidean projector and P_Minv = P_M M^-1,
     df_p = -dP_M A^+ b + (I - P_M) (A^+ db - A^+ dA A^+ b + A^+ A^+T dA^T (I - A A^+) b).
 """
 
+import copy
+
 import numpy as np
 from sklearn.base import clone
 from sklearn.utils import gen_batches
@@ -32,14 +34,21 @@ _BLOCK_BYTES = 64 * 2**20
 
 
 def fitted_copy(func):
-    """A copy whose constants the fit may change (the user's object stays as given).
+    """The fit's own copy of a callable parameter (constraint, metric, prior
+    mean, basis): one whose constants the fit may change, and that the user's
+    object no longer reaches.
 
     A :class:`LiveConstraint` (a discovery) is replaced by the constraint it has
     discovered: refitting the discovery must not change an estimator already
-    fitted with it."""
+    fitted with it. An object with ``get_params`` is copied too, as scikit-learn
+    copies ``kernel`` into ``kernel_``: ``set_params(prior_mean__gain=...)``
+    reaches the estimator's parameter, never the fitted model. A function or
+    partial is kept as it is."""
     if isinstance(func, LiveConstraint):
         func = func.discovered()
-    return clone(func) if isinstance(func, Parametric) else func
+    if isinstance(func, Parametric):
+        return clone(func)
+    return copy.deepcopy(func) if hasattr(func, "get_params") else func
 
 
 def free_constants(constraint, metric):

@@ -213,7 +213,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
             inference.latent,
             unpacked.constraint,
             unpacked.metric,
-            self.prior_mean,
+            fitted_copy(self.prior_mean),
             data.n_outputs,
             one_dimensional,
             data.offset,

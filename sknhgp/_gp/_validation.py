@@ -108,9 +108,10 @@ def checked_rms(rms):
 
 def fit_settings(estimator):
     """The parameters of the model a fit makes, for :func:`check_unchanged_since_fit`
-    (a kernel copied: one changed in place is seen too)."""
+    (a kernel, or any object with parameters, copied: one changed in place or
+    by a nested ``set_params`` is seen too)."""
     return {
-        name: copy.deepcopy(value) if isinstance(value, Kernel) else value
+        name: copy.deepcopy(value) if hasattr(value, "get_params") else value
         for name, value in estimator.get_params(deep=False).items()
         if name not in BATCH_SETTINGS
     }
@@ -119,6 +120,13 @@ def fit_settings(estimator):
 def _same(a, b):
     if a is b:
         return True
+    if hasattr(a, "get_params") and not isinstance(a, Kernel):  # equal if their parameters are
+        if type(a) is not type(b):
+            return False
+        params_a, params_b = a.get_params(deep=False), b.get_params(deep=False)
+        return params_a.keys() == params_b.keys() and all(
+            _same(params_a[name], params_b[name]) for name in params_a
+        )
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return np.shape(a) == np.shape(b) and bool(np.array_equal(a, b))
     try:

@@ -76,6 +76,26 @@ def test_an_optimum_that_explains_y_as_noise_says_so():
     assert exact.kernel_.k1.k1.constant_value > exact.kernel_.k2.noise_level
 
 
+def test_an_optimum_that_explains_y_as_noise_without_a_white_kernel_says_so():
+    """With the noise in alpha alone (no WhiteKernel), the sparse GP on a linear
+    10-feature problem ends with no signal (predictions 0): alpha is the noise the
+    guard compares the signal with. The exact GP learns the field."""
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, 10))
+    y = X @ rng.normal(size=10)
+    y = (y - y.mean()) / y.std()
+    params = dict(alpha=0.01, random_state=0)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        sparse = SparseNonholonomicGPRegressor(n_inducing=20, **params).fit(X, y)
+    assert np.abs(sparse.predict(X)).max() < 1e-3  # the collapse itself
+    assert len(_signal_warnings(record)) == 1
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        exact = NonholonomicGPRegressor(**params).fit(X, y)
+    assert exact.score(X, y) > 0.9 and not _signal_warnings(record)
+
+
 def test_fixed_hyperparameters_are_the_users_and_not_warned_of():
     rng = np.random.default_rng(0)
     X, y = rng.normal(size=(20, 2)), rng.normal(size=20)

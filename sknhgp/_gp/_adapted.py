@@ -295,7 +295,9 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
                 start, optimum = (
                     OutputPrior.initial("shared", k, 1) for k in (gp.kernel, gp.kernel_)
                 )
-                check_signal(start, optimum, data.X, self.prior_mean is not None)
+                check_signal(
+                    start, optimum, data.X, self.prior_mean is not None, data.mean_noise_floor
+                )
         noise = self._ambient_noise(B_pinv, estimators)
         self._check_off_distribution(data, B, B_pinv, noise + data.noise_floor)
         posterior = _AdaptedPosterior(

@@ -79,14 +79,15 @@ def _check_covariance_bounds(covariance, values, term):
     )
 
 
-def signal_to_noise(prior, X):
+def signal_to_noise(prior, X, floor=0.0):
     """How much the prior's signal varies over the first training inputs ``X``,
-    over the WhiteKernel's noise variance (None without one): per term, the
+    over the noise variance, the WhiteKernel's plus the mean ``floor`` (alpha;
+    None without either noise): per term, the
     spread of k_r over X, mean k(x_i, x_i) - mean k(x_i, x_j) (a draw's variance
     about its own mean over X), times the mean of W_r's diagonal. A vanishing
     signal variance has no spread, and neither has a constant field (every
     length scale at infinity): either way the model explains y as noise."""
-    noise = white_noise(prior.kernel)[0]
+    noise = white_noise(prior.kernel)[0] + floor
     if noise <= 0 or len(X) < 2:
         return None
     signal = 0.0
@@ -96,16 +97,17 @@ def signal_to_noise(prior, X):
     return signal / noise
 
 
-def check_signal(start, optimum, X, prior_mean=False):
+def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
     """Warn where the optimiser went from a prior with a signal (``start``) to one
-    whose signal variance is a vanishing fraction of its noise (``optimum``):
+    whose signal variance is a vanishing fraction of its noise (``optimum``;
+    the noise is the WhiteKernel's plus the mean ``floor``, alpha):
     the model explains y as noise, and its mean is the prior mean (a poor
     start or, for the sparse GP, too few inducing inputs for the length scales
     lead there). A start without a signal is the user's choice (a fixed zero
     signal: the prior mean alone), not warned of; with a ``prior_mean`` the
     optimum may be right (the data add nothing to it), and the message says so."""
     X = np.asarray(X[:256])  # enough for the spread; dask: one chunk
-    before, after = signal_to_noise(start, X), signal_to_noise(optimum, X)
+    before, after = signal_to_noise(start, X, floor), signal_to_noise(optimum, X, floor)
     if before is None or after is None or before < _NOISE_ONLY or after >= _NOISE_ONLY:
         return
     warn(

@@ -203,7 +203,11 @@ class BaseProjectedGP(BaseNonholonomicGP):
         if optimises:
             check_bounds(unpacked.prior, parameters, vector)
             check_signal(
-                parameters.prior, unpacked.prior, model.data.X, self.prior_mean is not None
+                parameters.prior,
+                unpacked.prior,
+                model.data.X,
+                self.prior_mean is not None,
+                model.data.mean_noise_floor,
             )
         attributes = inference.attributes
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)

@@ -42,6 +42,10 @@ class TrainingData:
     def n_outputs(self):
         return self.Y.shape[1]
 
+    @property
+    def mean_noise_floor(self):
+        return float(np.mean(self.noise_floor)) if self.noise_floor.size else 0.0
+
     def in_frames(self, constraint, metric):
         """The targets in the frames of ``constraint`` and ``metric``."""
         frames, values = frames_at(self.X, self.n_outputs, constraint, metric)

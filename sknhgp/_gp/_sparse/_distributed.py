@@ -210,6 +210,7 @@ def _survey_chunk(spec, x, y, alpha):
         "R": np.linalg.qr(pair_entries(frames).T, mode="r"),
         "n_unexplained": int(np.count_nonzero(bad)),
         "min_noise_floor": float(np.min(floor, initial=np.inf)),
+        "noise_floor_sum": float(np.sum(floor)),
         "peak": float(np.max(np.abs(Y), initial=0.0)),
         "residual_peak": float(np.max(np.abs(training.residual), initial=0.0)),
         "frame": one_frame(frames),
@@ -221,6 +222,7 @@ def _combine_surveys(first, second):
         "R": np.linalg.qr(np.vstack([first["R"], second["R"]]), mode="r"),
         "n_unexplained": first["n_unexplained"] + second["n_unexplained"],
         "min_noise_floor": min(first["min_noise_floor"], second["min_noise_floor"]),
+        "noise_floor_sum": first["noise_floor_sum"] + second["noise_floor_sum"],
         "peak": max(first["peak"], second["peak"]),
         "residual_peak": max(first["residual_peak"], second["residual_peak"]),
         "frame": same_frame(first["frame"], second["frame"]),
@@ -287,6 +289,10 @@ class DistributedData:
     @property
     def scale(self):
         return self.spec.scale
+
+    @property
+    def mean_noise_floor(self):
+        return self.survey["noise_floor_sum"] / max(self.X.shape[0], 1)
 
 
 def _alpha_chunks(alpha, X):

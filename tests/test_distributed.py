@@ -371,3 +371,14 @@ def test_empty_chunks_of_a_boolean_filter_add_nothing(name):
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
     mean = spread.predict(lazy_X)  # and a prediction on the filtered rows
     np.testing.assert_allclose(mean.compute(), local.predict(X[keep]), rtol=1e-9, atol=1e-12)
+
+
+def _no_direction(X):
+    return np.tile(np.eye(4), (len(X), 1, 1))
+
+
+def test_a_constraint_that_leaves_no_direction_anywhere_is_warned_of():
+    X, Y = disk_problem(150)
+    gp = SparseNonholonomicGPRegressor(KERNEL, constraint=_no_direction, n_inducing=8)
+    with pytest.warns(UserWarning, match="no admissible direction at any training sample"):
+        gp.fit(*chunked(X, Y))

@@ -1117,3 +1117,39 @@ def test_a_constraint_of_full_rank_gives_the_zero_field_and_the_noise_likelihood
     s2 = 0.3 + gp.alpha
     expected = -0.5 * np.sum(y**2) / s2 - 0.5 * y.size * np.log(2 * np.pi * s2)
     assert gp.log_marginal_likelihood_value_ == pytest.approx(expected, rel=1e-10)
+
+
+def _no_direction(X):
+    """A(q) = I: D_q = {0} at every q, nothing admissible but f = 0."""
+    return np.tile(np.eye(3), (len(X), 1, 1))
+
+
+def _no_direction_with_zero_b(X):
+    return _no_direction(X), np.zeros((len(X), 3))
+
+
+@pytest.mark.parametrize("constraint", [_no_direction, _no_direction_with_zero_b])
+@pytest.mark.parametrize("kind", ["exact", "sparse"])
+def test_a_constraint_that_leaves_no_direction_anywhere_is_warned_of(kind, constraint):
+    """With D_q = {0} at every sample and no b, f = 0 and all of y is noise: exact
+    (test_a_constraint_of_full_rank_gives_the_zero_field_and_the_noise_likelihood),
+    but it was silent (the off-distribution statistic equals its degrees of freedom
+    by construction). A nonzero b fixes a field: test_affine's fully determined
+    fields, not warned of."""
+    _, X, y, _ = unicycle_data()
+    gp = make(kind, constraint=constraint, kernel=unicycle_kernel())
+    with pytest.warns(UserWarning, match=r"no admissible direction at any training sample"):
+        gp.fit(X, y)
+    np.testing.assert_array_equal(gp.predict(X), 0)
+    # at some samples only (the rank of A changing with q) is a model
+    some = functools.partial(_rank_where_positive, full=_no_direction)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="constraint.X. leaves no admissible")
+        fitted = make(kind, constraint=some, kernel=unicycle_kernel()).fit(X, y)
+    assert np.all(np.isfinite(fitted.predict(X)))
+
+
+def _rank_where_positive(X, full):
+    A = full(X)
+    A[X[:, 0] <= 0] = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    return A

@@ -86,6 +86,12 @@ class Model(ABC):
         other.parameters = parameters
         return other
 
+    def constrained_to_zero(self):
+        """Whether the constraint fixes f = 0 at every sample: D_q = {0} and no b
+        (no reduced coordinate, a zero particular solution)."""
+        frames = self.training.frames
+        return frames.n_reduced == 0 and not np.any(frames.particular)
+
     def optimising(self):
         """A context for the optimiser's many evaluations (a distributed model
         keeps its rows in memory meanwhile)."""

@@ -194,8 +194,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         ``data`` gives the outputs' number and normalisation (``n_outputs``,
         ``offset``, ``scale``); the samples are the model's.
         """
-        if not _contains_white(parameters.kernel):
-            _check_explainable(model)
+        _check_explainable(model, _contains_white(parameters.kernel))
         vector = parameters.vector()
         optimises = self.optimizer is not None and vector.size > 0
         vector, inference = self._optimise(model, parameters, vector, optimises)
@@ -351,9 +350,17 @@ class BaseProjectedGP(BaseNonholonomicGP):
         return np.float64(value)
 
 
-def _check_explainable(model):
-    """Refuses data whose part off D_q only noise explains when there is no noise to explain it."""
-    bad, total = model.n_unexplained()
+def _check_explainable(model, has_white):
+    """Warns of a constraint that leaves nothing to learn, and refuses data whose
+    part off D_q only noise explains when there is no noise to explain it."""
+    if model.constrained_to_zero():  # exact, but rarely what was meant
+        warn(
+            "constraint(X) leaves no admissible direction at any training sample (A(q) has "
+            "rank n, D_q = {0}) and has no b: it fixes f = 0 there, and the model "
+            "explains all of y as noise. Check that A has shape (n_samples, "
+            "n_constraints, n_outputs) with one row per constraint."
+        )
+    bad, total = (0, 0) if has_white else model.n_unexplained()
     if bad:
         raise ValueError(
             f"{bad} of {total} samples have a part of y outside "

@@ -9,8 +9,11 @@ from .._core._typing import Array, ArrayLike, Field
 from .._rollout import rollout
 
 
-def _as_values(value: Any, name: str, min_ndim: int = 1, constraints_axis: int = -1) -> Array:
-    """``value`` as a non-empty, finite float array of at least ``min_ndim`` axes, or a clear error.
+def _as_values(
+    value: Any, name: str, min_ndim: int = 1, constraints_axis: int = -1, finite: bool = True
+) -> Array:
+    """``value`` as a non-empty float array of at least ``min_ndim`` axes (finite
+    unless ``finite=False``: the caller checks that itself), or a clear error.
 
     Only the axis ``constraints_axis`` may be of length 0: k = 0 constraints
     (A of shape (N, 0, n), b of shape (N, 0)) is a valid constraint, met by every field.
@@ -24,7 +27,7 @@ def _as_values(value: Any, name: str, min_ndim: int = 1, constraints_axis: int =
     if array.size == 0 and (0 in shape or not 0 <= constraints_axis < array.ndim):
         # a mean over nothing is NaN with a RuntimeWarning: say so instead
         raise ValueError(f"{name} is empty (shape {array.shape}); it needs at least one value")
-    bad = ~np.isfinite(array)
+    bad = ~np.isfinite(array) if finite else np.zeros(0, dtype=bool)
     if bad.any():  # an error of NaN would be a NaN score, not a failure reported
         raise ValueError(
             f"{name} has {int(bad.sum())} NaN or infinite value(s) of {array.size} (the first "

@@ -85,8 +85,9 @@ class ConstraintViolationScorer:
         if F.ndim == 1:
             F = F[:, None]
         value = self.constraint(np.array(X, dtype=float))
-        A = _as_values(value[0] if isinstance(value, tuple) else value, "constraint(X)", 3, 1)
-        b = _as_values(value[1], "b of constraint(X)", 1, 1) if isinstance(value, tuple) else None
+        A, b = value if isinstance(value, tuple) else (value, None)
+        A = _as_values(A, "constraint(X)", 3, 1, finite=False)  # checked below, with b
+        b = None if b is None else _as_values(b, "b of constraint(X)", 1, 1, finite=False)
         b = np.zeros(A.shape[:2]) if b is None else b
         if A.shape[0::2] != F.shape or b.shape != A.shape[:2]:
             raise ValueError(
@@ -169,7 +170,7 @@ class RolloutErrorScorer:
         self.atol = atol
 
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
-        X = _as_values(X, "X", min_ndim=2)
+        X = _as_values(X, "X", min_ndim=2, finite=False)  # _check names the rows
         n_states, window = self._check(X)
         full = len(X) // window * window
         batches = [X[:full].reshape(-1, window, X.shape[1]), X[None, full:]]

@@ -209,6 +209,8 @@ def _survey_chunk(spec, x, y, alpha):
     return {
         "R": np.linalg.qr(pair_entries(frames).T, mode="r"),
         "n_unexplained": int(np.count_nonzero(bad)),
+        "n_reduced": int(frames.n_reduced),
+        "particular": bool(np.any(frames.particular)),
         "min_noise_floor": float(np.min(floor, initial=np.inf)),
         "noise_floor_sum": float(np.sum(floor)),
         "peak": float(np.max(np.abs(Y), initial=0.0)),
@@ -221,6 +223,8 @@ def _combine_surveys(first, second):
     return {
         "R": np.linalg.qr(np.vstack([first["R"], second["R"]]), mode="r"),
         "n_unexplained": first["n_unexplained"] + second["n_unexplained"],
+        "n_reduced": first["n_reduced"] + second["n_reduced"],
+        "particular": first["particular"] or second["particular"],
         "min_noise_floor": min(first["min_noise_floor"], second["min_noise_floor"]),
         "noise_floor_sum": first["noise_floor_sum"] + second["noise_floor_sum"],
         "peak": max(first["peak"], second["peak"]),
@@ -376,6 +380,10 @@ class DistributedSparseModel(SparseModel):
     def n_unexplained(self):
         """The survey's count: no process holds every sample's frames."""
         return self.data.survey["n_unexplained"], self.data.X.shape[0]
+
+    def constrained_to_zero(self):
+        survey = self.data.survey
+        return survey["n_reduced"] == 0 and not survey["particular"]
 
     def optimising(self):
         """The optimiser evaluates the bound many times: keep the rows meanwhile."""

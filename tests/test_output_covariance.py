@@ -473,3 +473,48 @@ def test_the_unfitted_independent_prior_is_the_shared_prior():
     np.testing.assert_array_equal(
         independent.predict(X, return_cov=True)[1], shared.predict(X, return_cov=True)[1]
     )
+
+
+class _LowFirstRun:
+    """L-BFGS-B, except that the run from the given hyperparameters stops at its
+    start: a first run that ends below the shared model's optimum."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, obj_func, initial_theta, bounds):
+        import scipy.optimize
+
+        self.calls += 1
+        if self.calls == 2:  # the per-output model's run from the given copies
+            return initial_theta, obj_func(initial_theta, eval_gradient=False)
+        result = scipy.optimize.minimize(
+            obj_func, initial_theta, method="L-BFGS-B", jac=True, bounds=bounds
+        )
+        return result.x, result.fun
+
+
+@pytest.mark.parametrize("constraint", [None, _no_side_slip])
+def test_independent_outputs_end_no_lower_than_the_shared_model(constraint, capsys):
+    """'independent' also starts from the shared model's optimum (its point of the
+    per-output model): its optimum's likelihood is at least the shared model's,
+    even where the run from the given kernel's copies ends lower (here one that
+    stops at its start); verbose says which run is which."""
+    X, Y = _three_outputs(0, N=30)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    shared = NonholonomicGPRegressor(kernel, constraint=constraint).fit(X, Y)
+    optimizer = _LowFirstRun()
+    gp = NonholonomicGPRegressor(
+        kernel, constraint=constraint, output_covariance="independent", optimizer=optimizer
+    )
+    gp.set_params(verbose=1).fit(X, Y)
+    assert optimizer.calls == 3  # the shared model, then the two runs
+    stopped = NonholonomicGPRegressor(
+        kernel, constraint=constraint, output_covariance="independent", optimizer=None
+    ).fit(X, Y)
+    assert stopped.log_marginal_likelihood_value_ < shared.log_marginal_likelihood_value_
+    # the stopping rule of two L-BFGS-B runs (shared alone, and inside the fit) apart
+    assert gp.log_marginal_likelihood_value_ >= shared.log_marginal_likelihood_value_ - 1e-6
+    out = capsys.readouterr().out
+    assert "the shared model] optimiser run 1/1" in out
+    assert "run 2/2 (from the shared model's optimum)" in out

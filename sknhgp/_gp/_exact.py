@@ -245,6 +245,10 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         :math:`k_a(q, q')\, w_a e_a e_a^T`, each copy of ``kernel`` with its own
         length scales and w_a learned (without a constraint: one GP per
         output, as independent scikit-learn GPs but with one shared noise).
+        Its optimiser runs from the given kernel's copies and from the
+        optimum of the shared model (fitted first, from ``kernel``), the
+        per-output model's point that is the shared one, and keeps the
+        better: with L-BFGS-B its likelihood is never below the shared model's.
         An (n, n) array is a fixed W. A list gives one term each (the linear model of
         coregionalisation): an entry is one of the above, or a pair
         ``(structure, kernel)`` with a scalar kernel of its own; terms without

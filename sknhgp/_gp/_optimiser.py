@@ -17,12 +17,11 @@ def maximise(
     rng,
     verbose=0,
     name="fit",
-    start=None,
-    start_name="the initial hyperparameters",
+    extra_starts=(),
 ):
-    """The vector of the highest objective over the optimiser runs from
-    ``start`` (default: the current vector; ``start_name`` says what it is, for
-    ``verbose``) and ``n_restarts`` random starts.
+    """The vector of the highest objective over the optimiser runs from the
+    current vector, from each of ``extra_starts`` ((vector, what it is) pairs,
+    for ``verbose``) and from ``n_restarts`` random starts.
 
     ``objective(vector, eval_gradient)`` returns the value (and gradient) and
     raises :class:`numpy.linalg.LinAlgError` where it is undefined, which the
@@ -47,10 +46,10 @@ def maximise(
         return -value
 
     bounds = parameters.bounds()
-    starts = [parameters.vector() if start is None else start]
-    starts += [parameters.restart(rng) for _ in range(n_restarts)]
+    starts = [(parameters.vector(), "from the initial hyperparameters"), *extra_starts]
+    starts += [(parameters.restart(rng), "random start") for _ in range(n_restarts)]
     optima = []
-    for run, start in enumerate(starts, 1):
+    for run, (start, start_name) in enumerate(starts, 1):
         evaluations = 0
         started = time.perf_counter()
         vector, value = _minimise(obj_func, start, optimizer, bounds)
@@ -96,8 +95,7 @@ def _checked(vector, shape):
 def _print_run(name, run, n_runs, value, evaluations, started, start_name):
     """Shows one optimiser run's result, for ``verbose`` 1 and more."""
     print(
-        f"[{name}] optimiser run {run}/{n_runs}"
-        + (f" (from {start_name})" if run == 1 else " (random start)")
+        f"[{name}] optimiser run {run}/{n_runs} ({start_name})"
         + f": log marginal likelihood {-float(value):.6g} after {evaluations} "
         f"evaluations, {time.perf_counter() - started:.1f} s",
         flush=True,

@@ -239,7 +239,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                         rng,
                         self.verbose,
                         type(self).__name__,
-                        *self._start(model, parameters, rng),
+                        extra_starts=self._extra_starts(model, parameters, rng),
                     )
             return vector, model.infer(vector)
         except np.linalg.LinAlgError as exc:
@@ -247,16 +247,16 @@ class BaseProjectedGP(BaseNonholonomicGP):
                 factor_error(self, parameters.unpack(vector).kernel)
             ) from exc
 
-    def _start(self, model, parameters, rng):
-        """The first run's start and what it is: the given hyperparameters,
-        except for ``"independent"``, whose n copies of the kernel start at the
-        optimum of the shared model (one kernel, W = I, fitted from the given
-        one), the point of the per-output model that is the shared one. From
-        the given copies the run can end in a poorer optimum than the shared
-        model's (the control-affine kernel's many constants do); from there
-        L-BFGS-B can only rise above it."""
+    def _extra_starts(self, model, parameters, rng):
+        """Starts beside the given hyperparameters, as (vector, what it is): for
+        ``"independent"``, the optimum of the shared model (one kernel, W = I,
+        fitted from the given one) in each of the n copies of the kernel, the
+        point of the per-output model that is the shared one. The run from the
+        given copies can end below the shared model's optimum (on the
+        commanded car: log marginal likelihood 364 against 380), the run from
+        it cannot, and the better of the two is kept."""
         if not is_independent(self.output_covariance):
-            return None, "the initial hyperparameters"
+            return []
         n = parameters.prior.covariances[0].n
         shared = Parameters(
             OutputPrior.initial("shared", parameters.kernel, n),
@@ -270,11 +270,11 @@ class BaseProjectedGP(BaseNonholonomicGP):
             0,
             rng,
             self.verbose,
-            f"{type(self).__name__}, the shared start",
+            f"{type(self).__name__}, the shared model",
         )
         kernel = shared.unpack(optimum).kernel
         start = OutputPrior.initial(self.output_covariance, kernel, n).vector()
-        return start, "the shared model's optimum"
+        return [(start, "from the shared model's optimum")]
 
     def _prior(self):
         self._validate_params()  # as a fit would: the unfitted estimator predicts with them

@@ -148,6 +148,15 @@ def test_scorers_measure_the_field_and_the_constraint(data):
     scorer = ConstraintViolationScorer(UNICYCLE.constraint)
     assert scorer(nh, X_test) > -1e-12
     assert scorer(standard, X_test) < -1e-3
+    # y of another shape is not reshaped into the predictions' (transposed: scrambled)
+    for wrong in (truth.T, truth.ravel(), truth[:-1], truth[:, :2], truth[None]):
+        with pytest.raises(ValueError, match=r"y must have the shape of the predictions"):
+            field_error_scorer(nh, X_test, wrong)
+    one = NonholonomicGPRegressor(KERNEL).fit(X, y[:, 0])
+    for column in (truth[:, 0], truth[:, :1]):  # (n,) and (n, 1): one output
+        assert field_error_scorer(one, X_test, column) == pytest.approx(
+            -np.abs(one.predict(X_test) - truth[:, 0]).mean()
+        )
     # affine constraints score |A f - b|
     affine = AffineConstraint(unicycle_constraint, 3)
     fitted = NonholonomicGPRegressor(KERNEL, constraint=affine).fit(X, y)

@@ -36,9 +36,15 @@ class FieldErrorScorer:
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike) -> float:
         F = np.asarray(estimator.predict(X))
         targets = np.asarray(real_array(y, "y must be", ValueError))
-        if F.ndim == 1:
-            F = F[:, None]
-        return -float(np.mean(field_error(F, targets.reshape(F.shape[0], -1))))
+        F = F.reshape(len(F), -1)
+        # (n,) and (n, 1) are one output; nothing else is reshaped (a transposed y
+        # would be scrambled)
+        if targets.ndim not in (1, 2) or targets.reshape(len(targets), -1).shape != F.shape:
+            raise ValueError(
+                f"y must have the shape of the predictions, (n_samples, n_outputs) = "
+                f"{F.shape} (or (n_samples,) for one output); got shape {targets.shape}"
+            )
+        return -float(np.mean(field_error(F, targets.reshape(F.shape))))
 
     def __repr__(self):
         return "field_error_scorer"

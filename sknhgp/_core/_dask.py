@@ -76,6 +76,11 @@ def predict_distributed(estimator, X, return_std, predict_block):
     dask, da = dask_modules()
     if X.ndim != 2:
         raise ValueError(f"Expected a 2-D dask array for X; got {X.ndim} dimensions")
+    if X.dtype.kind not in "biuf":  # a cast to float64 would drop an imaginary part
+        raise ValueError(
+            f"X must be a real numeric array for a distributed prediction; got dtype {X.dtype}"
+            + (" (Complex data not supported)" if X.dtype.kind == "c" else "")
+        )
     expected = getattr(estimator, "n_features_in_", None)
     if expected is not None and X.shape[1] != expected:
         raise ValueError(

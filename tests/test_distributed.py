@@ -291,7 +291,7 @@ def test_bad_dask_input_gets_clear_errors_and_the_estimator_is_unchanged():
         gp.predict(lazy_X, return_cov=True)
     with pytest.raises(ValueError, match="X has 3 features"):
         gp.predict(da.zeros((10, 3), chunks=5))
-    with pytest.raises(ValueError, match="real numeric array .* Complex data not supported"):
+    with pytest.raises(ValueError, match=r"real numeric array .*\(Complex data not supported\)"):
         gp.predict(lazy_X.astype(complex) + 1j, return_std=True)  # not its real part
     nan_query = gp.predict(chunked(bad_X)[0])  # lazy: the error comes with the values
     with pytest.raises(ValueError, match="Input X contains NaN"):

@@ -127,9 +127,13 @@ def test_prior_and_posterior_paths_are_admissible_for_random_constraints(field, 
         assert violation(constraint(p), path(p)) < 1e-10
 
 
-def test_one_dimensional_targets_give_one_dimensional_paths():
+@pytest.mark.parametrize("column", [False, True])
+def test_one_output_gives_paths_of_predicts_shape(column):
+    """One output, y of shape (n,) or (n, 1): predict's (n_points,), as scikit-learn's."""
     x = np.linspace(0, 1, 12)[:, None]
-    gp = NonholonomicGPRegressor(KERNEL).fit(x, np.sin(3 * x[:, 0]))
+    y = np.sin(3 * x[:, :1]) if column else np.sin(3 * x[:, 0])
+    gp = NonholonomicGPRegressor(KERNEL).fit(x, y)
+    assert gp.predict(x[:3]).shape == (3,)
     assert gp.sample_path(0)(x[:3]).shape == (3,)
     assert pickle.loads(pickle.dumps(gp.sample_path(0)))(x[:3]).shape == (3,)
 

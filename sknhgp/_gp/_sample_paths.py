@@ -155,7 +155,7 @@ class PosteriorSample:
         self._revealed = terms if self._revealed is None else self._revealed.concat(terms)
         self.n_revealed_ += query.X.shape[0]
         values = terms.mean + (terms.lift @ h).reshape(terms.mean.shape)
-        return values[:, 0] if query.one_dimensional else values
+        return values[:, 0] if values.shape[1] == 1 else values  # predict's shape
 
 
 def _runge_kutta(field, starts, t_eval, inputs, substeps):

@@ -507,6 +507,21 @@ def test_optimizer_returning_nan_theta_raises_clear_error(kind):
         gp.fit(X, y)
 
 
+def nan_minimum_optimizer(obj_func, initial_theta, bounds):
+    return initial_theta, np.nan  # a fine theta, a minimum that is not a number
+
+
+@pytest.mark.parametrize("kind", ["exact", "sparse"])
+def test_optimizer_returning_a_nan_minimum_is_named(kind):
+    """Not put down to the Gram matrix (as 'undefined at every optimum' was, with
+    advice to raise alpha): the kernel is fine, the optimizer's answer is not."""
+    system, X, y, _ = unicycle_data()
+    gp = make(kind, constraint=system.constraint, kernel=unicycle_kernel())
+    with pytest.raises(ValueError, match=r"minimum of the objective that is not a number"):
+        gp.set_params(optimizer=nan_minimum_optimizer).fit(X, y)
+    assert np.isfinite(gp.set_params(optimizer=None).fit(X, y).log_marginal_likelihood_value_)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_normalize_y_overflow_raises_or_is_exact(kind):
     """y ~ 1e300: a clear error naming the fault, or a finite model that scales.

@@ -53,7 +53,7 @@ def maximise(
         evaluations = 0
         started = time.perf_counter()
         vector, value = _minimise(obj_func, start, optimizer, bounds)
-        optima.append((float(value), _checked(vector, start.shape)))
+        optima.append(_checked(vector, value, start.shape))
         if verbose:
             _print_run(name, run, len(starts), value, evaluations, started, start_name)
     return _best(optima)
@@ -81,15 +81,25 @@ def _minimise(obj_func, start, optimizer, bounds):
     return result.x, result.fun
 
 
-def _checked(vector, shape):
-    """The run's vector as floats, refused unless finite and of the start's shape."""
+def _checked(vector, value, shape):
+    """The run's (minimum, vector) as floats, refused unless the vector is finite
+    and of the start's shape and the minimum a number (+inf: undefined there)."""
     vector = np.asarray(vector, dtype=np.float64)
     if vector.shape != shape or not np.all(np.isfinite(vector)):
         raise ValueError(
             f"The optimizer returned parameters {vector!r}; expected a finite array "
             f"of shape {shape}: check the 'optimizer' callable."
         )
-    return vector
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        value = np.nan
+    if np.isnan(value):  # the objective itself is never NaN (undefined is +inf)
+        raise ValueError(
+            "The optimizer returned a minimum of the objective that is not a number "
+            "(func_min of the (theta_opt, func_min) pair): check the 'optimizer' callable."
+        )
+    return value, vector
 
 
 def _print_run(name, run, n_runs, value, evaluations, started, start_name):

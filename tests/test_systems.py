@@ -328,3 +328,33 @@ def test_starts_of_the_wrong_width_are_named(make, call, match):
     # they were an IndexError, or an error of the field or of the control
     with pytest.raises(ValueError, match=match):
         getattr(make(), call)()
+
+
+@pytest.mark.parametrize("name", [*SYSTEMS, "second-order unicycle"])
+def test_a_single_configuration_is_one_sample_and_missing_columns_are_named(name):
+    """A 1-D q is one configuration in every method, as in true_field (it was read
+    as n samples by some, an IndexError in others); X without a column of the
+    state is refused by name (it was read past its end or accepted); further
+    columns (inputs) are ignored."""
+    if name == "second-order unicycle":
+        system = SecondOrderUnicycle()
+        width = 2 * system.n_coordinates
+        methods = ["constraint", "mass_matrix", "basis", "friction"]
+    else:
+        system, _ = SYSTEMS[name]
+        width = system.n_coordinates
+        methods = ["constraint", "basis", "nominal_field", "true_field"]
+    X = np.random.default_rng(0).uniform(-1, 1, size=(4, width))
+    for method in methods:
+        call = getattr(system, method)
+        batched = call(X)
+        batched = batched[0] if isinstance(batched, tuple) else batched
+        single = call(X[1])
+        single = single[0] if isinstance(single, tuple) else single
+        assert single.shape == (1, *batched.shape[1:])
+        np.testing.assert_array_equal(single[0], batched[1])
+        wider = call(np.hstack([X, np.ones((4, 2))]))
+        np.testing.assert_array_equal(wider[0] if isinstance(wider, tuple) else wider, batched)
+        needed = system.n_coordinates if method in ("basis", "mass_matrix") else width
+        with pytest.raises(ValueError, match=rf"must have shape \(n_samples, {needed}\)"):
+            call(X[:, : needed - 1])

@@ -23,6 +23,19 @@ from ._settings import check_protocol, draw_rows, starts
 TEST_SEED = 12345
 
 
+def rows_of(X: ArrayLike, width: int, name: str = "X") -> Array:
+    """X as float rows of at least ``width`` columns (a 1-D X is one row), or a
+    ValueError that names it: a system's methods read their columns by index."""
+    rows = np.atleast_2d(np.asarray(X, dtype=float))
+    if rows.ndim != 2 or rows.shape[1] < width:
+        raise ValueError(
+            f"{name} must have shape (n_samples, {width}) (or ({width},) for one "
+            f"configuration; further columns, such as inputs, are ignored); got shape "
+            f"{np.shape(X)}"
+        )
+    return rows
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """A test trajectory: its times, states and, if the system is commanded, commands.
@@ -137,8 +150,9 @@ class _System:
         return time_grid(horizon, self.dt)
 
     def _states(self, X: ArrayLike) -> Array:
-        """The state columns of X (q of X = [q, u])."""
-        return np.atleast_2d(np.asarray(X, dtype=float))[:, : self.n_coordinates]
+        """The state columns of X (q of X = [q, u]); a 1-D X is one configuration,
+        and X without a column of q is refused by name."""
+        return rows_of(X, self.n_coordinates)[:, : self.n_coordinates]
 
     def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:
         """Noisy observations at states sampled along true training trajectories.

@@ -256,6 +256,7 @@ class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):
         store_parameters(self, locals())
 
     def constraint(self, X):
+        X = self._states(X)
         phi = X[:, 2]
         A = np.zeros((X.shape[0], 2, 4))
         A[:, 0, 0] = A[:, 1, 1] = 1.0
@@ -264,6 +265,7 @@ class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):
         return A
 
     def basis(self, X):
+        X = self._states(X)
         # columns roll = (R cos phi, R sin phi, 0, 1) and turn = (0, 0, 1, 0), written
         # into zeros: a quarter of the time of stacking them (true_field, and the
         # adapted GP's predict, ask for B at every step of a rollout)
@@ -275,6 +277,7 @@ class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):
         return B
 
     def nominal_velocity(self, X):
+        X = self._states(X)
         phi, theta = X[:, 2], X[:, 3]
         return np.stack(
             [
@@ -285,6 +288,7 @@ class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):
         )
 
     def disturbance(self, X):
+        X = self._states(X)
         phi, theta = X[:, 2], X[:, 3]
         return self.epsilon * np.stack(
             [

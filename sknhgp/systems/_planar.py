@@ -91,16 +91,20 @@ class Unicycle(_PlanarRobot):
     """
 
     def constraint(self, X):
+        X = self._states(X)
         return _no_side_slip(X[:, 2])
 
     def basis(self, X):
+        X = self._states(X)
         return _drive_and_turn(X[:, 2])
 
     def nominal_velocity(self, X):
+        X = self._states(X)
         phi = X[:, 2]
         return np.stack([1 + 0.1 * np.cos(phi), 0.4 + 0.1 * np.sin(phi)], 1)
 
     def disturbance(self, X):
+        X = self._states(X)
         x, y, phi = X.T
         return self.epsilon * np.stack(
             [np.sin(0.8 * x) * np.cos(phi), 0.5 * np.cos(0.6 * y) + 0.3 * np.sin(2 * phi)], 1
@@ -143,12 +147,14 @@ class ChaplyginSleigh(_Planar):
         super().__init__(initial_conditions, test_initial_condition, **protocol)
 
     def constraint(self, X):
+        X = self._states(X)
         theta = X[:, 2]
         return np.stack([-np.sin(theta), np.cos(theta), np.full_like(theta, -self.a)], 1)[
             :, None, :
         ]
 
     def basis(self, X):
+        X = self._states(X)
         theta, zero = X[:, 2], np.zeros(len(X))
         return _columns(
             np.stack([np.cos(theta), np.sin(theta), zero], 1),
@@ -156,10 +162,12 @@ class ChaplyginSleigh(_Planar):
         )
 
     def nominal_velocity(self, X):
+        X = self._states(X)
         theta = X[:, 2]
         return np.stack([0.8 + 0.1 * np.sin(theta), 0.3 * np.cos(theta)], 1)
 
     def disturbance(self, X):
+        X = self._states(X)
         x, y, theta = X.T
         return self.epsilon * np.stack([np.cos(0.5 * x + theta), 0.5 * np.sin(0.7 * y - theta)], 1)
 
@@ -202,6 +210,7 @@ class KinematicCar(_Planar):
         super().__init__(initial_conditions, test_initial_condition, **protocol)
 
     def constraint(self, X):
+        X = self._states(X)
         theta, psi = X[:, 2], X[:, 3]
         A = np.zeros((X.shape[0], 2, 4))
         A[:, 0, 0], A[:, 0, 1] = np.sin(theta), -np.cos(theta)
@@ -214,6 +223,7 @@ class KinematicCar(_Planar):
         return positive(self.length, "length")
 
     def basis(self, X):
+        X = self._states(X)
         theta, psi, zero = X[:, 2], X[:, 3], np.zeros(len(X))
         L = self._wheelbase()
         drive = np.stack(
@@ -222,10 +232,12 @@ class KinematicCar(_Planar):
         return _columns(drive, np.stack([zero, zero, zero, zero + 1], 1))
 
     def nominal_velocity(self, X):
+        X = self._states(X)
         theta, psi = X[:, 2], X[:, 3]
         return np.stack([1.0 + 0.1 * np.cos(theta), -0.5 * psi + 0.2 * np.sin(theta)], 1)
 
     def disturbance(self, X):
+        X = self._states(X)
         theta, psi = X[:, 2], X[:, 3]
         return self.epsilon * np.stack(
             [0.5 * np.sin(theta + 2 * psi), 0.4 * np.cos(theta) - 0.3 * np.sin(3 * psi)], 1
@@ -265,18 +277,22 @@ class NonholonomicIntegrator(_Planar):
         super().__init__(initial_conditions, test_initial_condition, **protocol)
 
     def constraint(self, X):
+        X = self._states(X)
         x, y = X[:, 0], X[:, 1]
         return np.stack([y, -x, np.ones_like(x)], 1)[:, None, :]
 
     def basis(self, X):
+        X = self._states(X)
         x, y, zero = X[:, 0], X[:, 1], np.zeros(len(X))
         return _columns(np.stack([zero + 1, zero, -y], 1), np.stack([zero, zero + 1, x], 1))
 
     def nominal_velocity(self, X):
+        X = self._states(X)
         x, y = X[:, 0], X[:, 1]
         return np.stack([-y, x], 1) * 0.8  # a rotation in the plane
 
     def disturbance(self, X):
+        X = self._states(X)
         x, y = X[:, 0], X[:, 1]
         return self.epsilon * np.stack([np.sin(y) - 0.3 * x, np.cos(x) * 0.5 - 0.3 * y], 1)
 
@@ -304,9 +320,11 @@ class OmnidirectionalRobot(_PlanarRobot):
     """
 
     def constraint(self, X):
+        X = self._states(X)
         return np.zeros((len(X), 1, 3))
 
     def basis(self, X):
+        X = self._states(X)
         c, s = np.cos(X[:, 2]), np.sin(X[:, 2])
         zero, one = np.zeros_like(c), np.ones_like(c)
         return _columns(
@@ -314,10 +332,12 @@ class OmnidirectionalRobot(_PlanarRobot):
         )
 
     def nominal_velocity(self, X):
+        X = self._states(X)
         phi = X[:, 2]
         return np.stack([0.8 + 0.1 * np.cos(phi), 0.3 * np.sin(phi), 0.4 + 0 * phi], 1)
 
     def disturbance(self, X):
+        X = self._states(X)
         x, y, phi = X.T
         return self.epsilon * np.stack(
             [0.5 * np.sin(0.7 * y), 0.4 * np.cos(0.5 * x + phi), 0.3 * np.sin(x - 0.5 * y)], 1

@@ -144,13 +144,22 @@ def run(name, seed, structures, n_inducing=None):
     return name, seed, out
 
 
+def _paired(results, model, reference, k):
+    """mean(model) / mean(reference) of error k over the seeds, and the standard
+    error of the seeds' paired differences over mean(reference): how far the
+    ratio is from 1 in units of the seeds' spread."""
+    a, b = (np.array([seed[k] for seed in results[m]]) for m in (model, reference))
+    spread = np.std(a - b, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else np.nan
+    return a.mean() / b.mean(), spread / b.mean()
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--systems", nargs="*", default=list(systems()))
     parser.add_argument("--structures", nargs="*", default=list(STRUCTURES))
-    parser.add_argument("--recommended", default="diagonal")
+    parser.add_argument("--recommended", default="independent")
     parser.add_argument(
         "--sparse",
         type=int,
@@ -174,6 +183,7 @@ def main():
         standard = [m for m in rows if not m.startswith(("NH", "sparse NH"))]
         best_field = min(rows[m][0] for m in standard)
         best_rollout = min(rows[m][1] for m in standard)
+        best = [min(standard, key=lambda m, k=k: rows[m][k]) for k in (0, 1)]
         print(
             f"\n{name} ({args.seeds} seeds): field error, rollout error, ratios to the best standard GP"
         )
@@ -182,13 +192,21 @@ def main():
                 f"  {model:24s} {field:8.4f} {planar:8.4f}   x{field / best_field:5.2f} "
                 f"x{planar / best_rollout:5.2f}   ({seconds:.1f} s per fit)"
             )
-        nh = rows.get(f"NH, {args.recommended}")
-        if nh is not None:
-            verdicts.append((name, nh[0] / best_field, nh[1] / best_rollout))
-    print(f"\nNH GP with output_covariance={args.recommended!r} / best standard GP:")
-    for name, field, planar in verdicts:
+        recommended = f"NH, {args.recommended}"
+        if recommended in rows:
+            verdicts.append(
+                (name, *(_paired(table[name], recommended, best[k], k) for k in (0, 1)))
+            )
+    print(
+        f"\nNH GP with output_covariance={args.recommended!r} / best standard GP "
+        "(+- the standard error of the seeds' paired differences, over the best's mean):"
+    )
+    for name, (field, field_se), (planar, planar_se) in verdicts:
         mark = "" if field <= 1.0 and planar <= 1.0 else "   <- above 1.0"
-        print(f"  {name:20s} field x{field:.2f}  rollout x{planar:.2f}{mark}")
+        print(
+            f"  {name:20s} field x{field:.2f} +- {field_se:.2f}  "
+            f"rollout x{planar:.2f} +- {planar_se:.2f}{mark}"
+        )
     print(f"\n{time.perf_counter() - started:.0f} s in all")
 
 

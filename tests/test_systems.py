@@ -285,7 +285,8 @@ def test_the_rolling_disks_basis_is_its_two_columns():
     disk = VerticalRollingDisk(radius=0.7)
     X = np.random.default_rng(0).uniform(-4, 4, size=(20, 4))
     for Z in (X, X.astype(np.float32), np.round(X).astype(int), X[:1], X[:0]):
-        phi, zero, one = Z[:, 2], np.zeros(len(Z)), np.ones(len(Z))
+        # in float64 whatever Z's dtype (float32 angles are not cosined in float32)
+        phi, zero, one = Z[:, 2].astype(np.float64), np.zeros(len(Z)), np.ones(len(Z))
         roll = np.stack([0.7 * np.cos(phi), 0.7 * np.sin(phi), zero, one], 1)
         turn = np.stack([zero, zero, one, zero], 1)
         B = disk.basis(Z)

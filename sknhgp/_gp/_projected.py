@@ -252,9 +252,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
         ``"independent"``, the optimum of the shared model (one kernel, W = I,
         fitted from the given one) in each of the n copies of the kernel, the
         point of the per-output model that is the shared one. The run from the
-        given copies can end below the shared model's optimum (on the
-        commanded car: log marginal likelihood 364 against 380), the run from
-        it cannot, and the better of the two is kept."""
+        given copies can end below the shared model's optimum (the
+        control-affine kernel's many constants lead there), the run from it
+        cannot, and the better of the two is kept."""
         if not is_independent(self.output_covariance):
             return []
         n = parameters.prior.covariances[0].n

@@ -27,8 +27,8 @@ def _as_values(
     if array.size == 0 and (0 in shape or not 0 <= constraints_axis < array.ndim):
         # a mean over nothing is NaN with a RuntimeWarning: say so instead
         raise ValueError(f"{name} is empty (shape {array.shape}); it needs at least one value")
-    bad = ~np.isfinite(array) if finite else np.zeros(0, dtype=bool)
-    if bad.any():  # an error of NaN would be a NaN score, not a failure reported
+    if finite and not np.all(np.isfinite(array)):  # else a NaN score, not a failure reported
+        bad = ~np.isfinite(array)
         raise ValueError(
             f"{name} has {int(bad.sum())} NaN or infinite value(s) of {array.size} (the first "
             f"at index {np.argwhere(bad)[0].tolist()}): a prediction or rollout that failed "

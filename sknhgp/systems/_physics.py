@@ -214,11 +214,11 @@ class PhysicsRollingDisk(_Simulated):
 
     def constraint(self, X: ArrayLike) -> Array:
         """A(q) of the rolling disk, shape (n_samples, 2, 4)."""
-        return self.kinematic.constraint(np.atleast_2d(np.asarray(X, dtype=float)))
+        return self.kinematic.constraint(X)  # which reads X as rows, checked
 
     def basis(self, X: ArrayLike) -> Array:
         """B(q) of the rolling disk, shape (n_samples, 4, 2)."""
-        return self.kinematic.basis(np.atleast_2d(np.asarray(X, dtype=float)))
+        return self.kinematic.basis(X)  # which reads X as rows, checked
 
     def nominal_field(self, X: ArrayLike) -> Array:
         """The kinematic nominal model B(q) nu_nom(q), shape (n_samples, 4)."""

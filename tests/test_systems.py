@@ -353,7 +353,9 @@ def test_a_single_configuration_is_one_sample_and_missing_columns_are_named(name
         single = call(X[1])
         single = single[0] if isinstance(single, tuple) else single
         assert single.shape == (1, *batched.shape[1:])
-        np.testing.assert_array_equal(single[0], batched[1])
+        # one row and four may take different SIMD paths of cos/sin: an ulp apart
+        ulps = 4 * np.finfo(float).eps * max(np.abs(batched).max(), 1.0)
+        np.testing.assert_allclose(single[0], batched[1], rtol=0, atol=ulps)
         wider = call(np.hstack([X, np.ones((4, 2))]))
         np.testing.assert_array_equal(wider[0] if isinstance(wider, tuple) else wider, batched)
         needed = system.n_coordinates if method in ("basis", "mass_matrix") else width

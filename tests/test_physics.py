@@ -178,6 +178,40 @@ def test_a_model_linear_in_the_actuator_features_learns_what_the_kinematic_model
         (PhysicsDifferentialDrive, dict(track=0.0), "model", "track must be"),
         (PhysicsRollingDisk, dict(friction=-1.0), "model", "friction must be"),
         (PhysicsRollingDisk, dict(radius=0.0), "model", "radius must be"),
+        (PhysicsRollingDisk, dict(train_horizon=-1.0), "logs", "train_horizon must be"),
+        (PhysicsDifferentialDrive, dict(train_horizon=0.01), "logs", "train_horizon = 0.01"),
+        (PhysicsRollingDisk, dict(initial_conditions=[(0, 0, 0)]), "logs", "initial_conditions"),
+        (PhysicsDifferentialDrive, dict(initial_conditions=[0, 0]), "logs", "initial_conditions"),
+        (
+            PhysicsDifferentialDrive,
+            dict(test_initial_condition=(0, 0, 0, 0)),
+            "test_trajectory",
+            "test_initial_condition",
+        ),
+        (
+            PhysicsRollingDisk,
+            dict(test_initial_condition=(0, 0)),
+            "test_velocities",
+            "test_initial_condition",
+        ),
+        (
+            PhysicsDifferentialDrive,
+            dict(previous_command="no"),
+            "training_data",
+            "previous_command must be True or False",
+        ),
+        (
+            PhysicsRollingDisk,
+            dict(dt=0.5, test_horizon=1.7),
+            "test_trajectory",
+            "test_horizon = 1.7 must be a multiple of dt",
+        ),
+        (
+            PhysicsDifferentialDrive,
+            dict(dt=0.5, train_horizon=1.7),
+            "logs",
+            "train_horizon = 1.7 must be a multiple of dt",
+        ),
     ],
     ids=lambda value: value.__name__ if isinstance(value, type) else str(value),
 )
@@ -200,3 +234,23 @@ def test_bad_arguments_of_a_physics_system_are_named():
         drive.simulate([0.0, 0.0, 0.0], -1.0)
     with pytest.raises(ValueError, match="dt must be"):
         PhysicsDifferentialDrive(dt=0.0, previous_command=True).actuator_features(np.zeros((2, 7)))
+
+
+@pytest.mark.parametrize("make", [disk, robot])
+def test_the_times_are_those_of_the_simulated_states(make):
+    """MuJoCo steps by dt: the sample times are multiples of dt, and a horizon that is
+    not one is refused rather than given a grid whose step is not the simulation's."""
+    system = make(dt=0.1)
+    t = system.test_trajectory().t
+    np.testing.assert_allclose(np.diff(t), 0.1, rtol=1e-12)
+    assert t[-1] == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="horizon = 0.25 must be a multiple of dt"):
+        system.simulate(np.zeros(system.n_coordinates), 0.25)
+
+
+@pytest.mark.parametrize("make", [disk, robot])
+def test_a_diverged_simulation_is_refused(make):
+    """A servo too stiff for the time step blows the simulation up (slip of the order
+    of the speed); that is no rolling robot's data."""
+    with pytest.raises(ValueError, match="simulation diverged.*servo_gain"):
+        make(servo_gain=1e9).test_trajectory()

@@ -27,7 +27,7 @@ from .._core._parameters import store_parameters
 from .._core._typing import Array, ArrayLike, RandomState
 from ._base import Trajectory, _System
 from ._first_order import PAPER_DISK_STARTS, VerticalRollingDisk
-from ._settings import draw_rows, positive, vector
+from ._settings import draw_rows, positive, starts, vector
 
 # one floor for both: sliding friction mu, MuJoCo's default torsional and rolling terms
 _FLOOR = '<geom name="floor" type="plane" size="0 0 1" friction="{friction} 0.005 0.0001"/>'
@@ -110,15 +110,55 @@ class _Simulated(_System):
         velocity = np.atleast_2d(np.asarray(velocity, dtype=float))
         return np.linalg.norm(np.einsum("ikn,in->ik", self.constraint(X), velocity), axis=-1)
 
+    def time_grid(self, horizon: float, name: str = "horizon") -> Array:
+        """Times 0, dt, ..., horizon: the states MuJoCo reaches by steps of dt, so
+        ``horizon`` (the setting or argument ``name``) must be a multiple of dt."""
+        if positive(horizon, name) < positive(self.dt, "dt"):
+            raise ValueError(f"{name} = {horizon!r} is shorter than dt = {self.dt!r}")
+        samples = int(round(horizon / self.dt))
+        if not np.isclose(samples * self.dt, horizon, rtol=1e-9, atol=0.0):
+            raise ValueError(
+                f"{name} = {horizon!r} must be a multiple of dt = {self.dt!r}: the simulation "
+                f"samples its state every dt (e.g. {name} = {samples * self.dt:g})"
+            )
+        return self.dt * np.arange(samples + 1)
+
+    def _check_training(self):
+        super()._check_training()
+        self.time_grid(self.train_horizon, "train_horizon")
+        starts(self.initial_conditions, self.n_coordinates, "initial_conditions")
+
+    def _check_test(self):
+        super()._check_test()
+        self.time_grid(self.test_horizon, "test_horizon")
+        self._test_start()
+
     def _new_simulation(self, horizon):
         """(mujoco, model, data) of a fresh simulation, the sample times up to
         ``horizon`` and the physics steps in one sample period."""
         mujoco = _mujoco()
         model = self.model()
-        if positive(horizon, "horizon") < positive(self.dt, "dt"):
-            raise ValueError(f"horizon = {horizon!r} is shorter than dt = {self.dt!r}")
+        t = self.time_grid(horizon)
         steps = _steps_per_sample(self.dt, self.timestep)
-        return mujoco, model, mujoco.MjData(model), self.time_grid(horizon), steps
+        return mujoco, model, mujoco.MjData(model), t, steps
+
+    def _checked(self, q, velocity, commanded):
+        """(q, velocity), refused where the simulation diverged: servos track the
+        ``commanded`` velocities (along q), so no rate is ten times theirs."""
+        largest, allowed = np.max(np.abs(velocity)), 10 * np.max(np.abs(commanded))
+        if not (np.all(np.isfinite(q)) and largest <= allowed):
+            raise ValueError(
+                f"the MuJoCo simulation diverged (rates up to {largest:.3g}, commanded up to "
+                f"{allowed / 10:.3g}): lower servo_gain = {self.servo_gain!r} or timestep = "
+                f"{self.timestep!r}"
+            )
+        return q, velocity
+
+    def _starts(self):
+        """The training trajectories' starts, one a row."""
+        return np.atleast_2d(
+            starts(self.initial_conditions, self.n_coordinates, "initial_conditions")
+        )
 
     def _sample(self, pool_X, pool_velocity, rng):
         """``n_train`` rows of the pool, drawn without replacement, with noisy velocities."""
@@ -251,7 +291,7 @@ class PhysicsRollingDisk(_Simulated):
             for _ in range(steps):
                 data.ctrl[:] = self._rates(float(data.qpos[3]), float(data.qpos[4]))
                 mujoco.mj_step(model, data)
-        return t, q, velocity
+        return (t, *self._checked(q, velocity, self.commanded_field(q)))
 
     def _rates(self, phi, theta):
         """nu(q) = nu_nom + delta of the kinematic disk, in scalars (it runs every step)."""
@@ -268,9 +308,9 @@ class PhysicsRollingDisk(_Simulated):
         ``random_state`` is accepted for the interface: the disk's rates are a
         function of its state, so its trajectories have nothing random.
         """
+        self._check_training()
         t = self.time_grid(self.train_horizon)
-        starts = np.atleast_2d(np.asarray(self.initial_conditions, dtype=float))
-        return t, [self.simulate(start, self.train_horizon)[1:] for start in starts]
+        return t, [self.simulate(start, self.train_horizon)[1:] for start in self._starts()]
 
     def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:
         """``n_train`` simulated states and their velocities plus noise.
@@ -281,7 +321,6 @@ class PhysicsRollingDisk(_Simulated):
         y : ndarray of shape (n_train, 4)
             q' + eta, eta ~ N(0, noise^2 I).
         """
-        self._check_training()
         rng = check_random_state(random_state)
         _, trajectories = self.logs()
         pool_q, pool_velocity = (np.concatenate(part) for part in zip(*trajectories))
@@ -302,4 +341,5 @@ class PhysicsRollingDisk(_Simulated):
 
     def test_velocities(self) -> Array:
         """The simulated q' along :meth:`test_trajectory`, shape (n_times, 4)."""
+        self._check_test()
         return self.simulate(self.test_initial_condition, self.test_horizon)[2]

@@ -146,6 +146,14 @@ class PhysicsDifferentialDrive(_Simulated):
         v = self.wheel_radius * (left + right) / 2
         return np.stack([v, self.wheel_radius * (right - left) / self.track], axis=1)
 
+    def _lagged(self):
+        """``previous_command``, checked: a bool."""
+        if not isinstance(self.previous_command, bool | np.bool_):
+            raise ValueError(
+                f"previous_command must be True or False; got {self.previous_command!r}"
+            )
+        return bool(self.previous_command)
+
     def actuator_features(self, X: ArrayLike) -> Array:
         """X = [q, u, u(t - dt)] with what the actuators do to the motion appended.
 
@@ -206,7 +214,7 @@ class PhysicsDifferentialDrive(_Simulated):
         fine = np.arange(-steps, len(t) * steps) * self.timestep  # from t = -dt
         u = self.commands(fine, random_state)
         inputs = u[steps::steps]
-        if self.previous_command:
+        if self._lagged():
             inputs = np.hstack([inputs, u[:-steps:steps]])
         u = u[steps:]
         x, y, phi = vector(start, 3, "start", "coordinate (x, y, phi)")
@@ -219,12 +227,14 @@ class PhysicsDifferentialDrive(_Simulated):
             for j in range(k * steps, (k + 1) * steps):
                 data.ctrl[:] = u[j]
                 mujoco.mj_step(model, data)
-        return t, inputs, q, velocity
+        commanded = self.nominal_field(np.hstack([q, inputs[:, :2]]))
+        return (t, inputs, *self._checked(q, velocity, commanded))
 
     def _runs(self, rng):
         """The training trajectories: (t, [(q, u, velocity), ...])."""
         runs = []
-        for start in np.atleast_2d(np.asarray(self.initial_conditions, dtype=float)):
+        self._check_training()
+        for start in self._starts():
             t, u, q, velocity = self.simulate(start, self.train_horizon, rng)
             runs.append((q, u, velocity))
         return t, runs
@@ -252,7 +262,6 @@ class PhysicsDifferentialDrive(_Simulated):
         y : ndarray of shape (n_train, 3)
             Simulated velocities plus noise.
         """
-        self._check_training()
         rng = check_random_state(random_state)
         _, runs = self._runs(rng)
         pool_X = np.concatenate([np.hstack([q, u]) for q, u, _ in runs])
@@ -275,4 +284,5 @@ class PhysicsDifferentialDrive(_Simulated):
 
     def test_velocities(self) -> Array:
         """The simulated q' along :meth:`test_trajectory`, shape (n_times, 3)."""
+        self._check_test()
         return self.simulate(self.test_initial_condition, self.test_horizon, TEST_SEED)[3]

@@ -225,3 +225,12 @@ def test_the_violation_scorer_refuses_what_it_cannot_score(data):
         ConstraintViolationScorer(nan_constraint)(gp, X_test)
     with pytest.raises(ValueError, match="must return A of shape"):
         ConstraintViolationScorer(narrow)(gp, X_test)
+
+    class Failing:  # a model whose prediction failed at one point
+        def predict(self, Z):
+            F = gp.predict(Z)
+            F[3, 0] = np.nan
+            return F
+
+    with pytest.raises(ValueError, match=r"predict\(X\) has 1 NaN"):
+        ConstraintViolationScorer(UNICYCLE.constraint)(Failing(), X_test)

@@ -91,7 +91,9 @@ def test_survives_pickle_and_says_what_it_is():
     again = pickle.loads(pickle.dumps(scorer))
     X = integrator_log(10)
     assert again(Field((0.3, 0.0)), X) == scorer(Field((0.3, 0.0)), X)
-    assert repr(again) == "RolloutErrorScorer(dt=0.1, n_states=2, window=5, dims=(0, 1))"
+    assert repr(again) == (
+        "RolloutErrorScorer(dt=0.1, n_states=2, window=5, dims=(0, 1), rtol=1e-06, atol=1e-08)"
+    )
 
 
 def exact_prior(X):

@@ -87,7 +87,7 @@ class ConstraintViolationScorer:
         self.constraint = constraint
 
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
-        F = np.asarray(estimator.predict(X))
+        F = _as_values(estimator.predict(X), "estimator.predict(X)")
         if F.ndim == 1:
             F = F[:, None]
         value = self.constraint(np.array(X, dtype=float))
@@ -227,5 +227,5 @@ class RolloutErrorScorer:
     def __repr__(self):
         return (
             f"RolloutErrorScorer(dt={self.dt!r}, n_states={self.n_states!r}, "
-            f"window={self.window!r}, dims={self.dims!r})"
+            f"window={self.window!r}, dims={self.dims!r}, rtol={self.rtol!r}, atol={self.atol!r})"
         )

@@ -122,7 +122,8 @@ def test_what_the_data_cannot_decide_is_reported():
     y = y.copy()
     y[:, 2] = 0.01 * np.random.default_rng(0).normal(size=len(y))  # phi' never excited
     library = TrigonometricLibrary(angles=[2], degree=2)  # cos^2 + sin^2 = 1: dependent
-    discovery = ConstraintDiscovery(library, coordinates=UNICYCLE.coordinates).fit(X, y)
+    with pytest.warns(UserWarning, match="involves phi'"):  # the row phi' = 0 reads it
+        discovery = ConstraintDiscovery(library, coordinates=UNICYCLE.coordinates).fit(X, y)
     notes = " ".join(discovery.identifiability_)
     assert "phi' stays within the noise" in notes
     assert "were dropped" in notes  # one of 1, cos^2, sin^2
@@ -639,6 +640,21 @@ def test_the_discovery_does_not_depend_on_the_unit_of_y(unit):
     assert scaled.equations_ == reference.equations_ == ["sin(q2)*q0' - cos(q2)*q1' = 0"]
     # two optimiser runs agree to their stopping rule, not to rounding
     assert scaled.noise_ == pytest.approx(unit * reference.noise_, rel=1e-3)
+
+
+def test_a_row_on_a_component_within_the_noise_is_warned():
+    """Positions in mm beside a heading in rad: one noise level (dominated by the
+    mm/s components) hides the turn rate, and the only row the data then give,
+    phi' = 0, is no constraint of the robot. It is not returned silently."""
+    X, y = Unicycle(n_train=80).training_data(random_state=0)
+    scale = np.array([1e3, 1e3, 1.0])
+    library = TrigonometricLibrary(angles=[2])
+    with pytest.warns(UserWarning, match=r"involves phi'.*comparable units"):
+        ConstraintDiscovery(library, coordinates=["x", "y", "phi"]).fit(X * scale, y * scale)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # in metres: the true row, no warning
+        found = ConstraintDiscovery(library, coordinates=["x", "y", "phi"]).fit(X, y)
+    assert found.equations_ == ["sin(phi)*x' - cos(phi)*y' = 0"]
 
 
 @pytest.mark.parametrize(

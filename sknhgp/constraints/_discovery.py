@@ -227,7 +227,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         notes: list[str] = []
         terms = library_terms(self._library(), X, y.shape[1], self._coordinates, notes)
         self._check_size(len(y), *terms.shape)
-        base, sigma = self._noise_model(X, y, terms, notes)
+        base, sigma, quiet = self._noise_model(X, y, terms, notes)
         spectrum, edge, candidates = relations(
             y, terms.theta, sigma, terms.degree, self.max_terms, self.max_candidates, notes
         )
@@ -240,6 +240,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
             notes.append(rank_note)
             warn(rank_note)
         coefficients = np.array(rows).reshape(len(rows), *terms.shape)  # (k, n, L')
+        _warn_quiet_rows(coefficients, quiet, y, sigma, terms.velocity_names)
         equations = [terms.equation(row) for row in coefficients]
         fitted = {
             "coefficients_": coefficients,
@@ -300,8 +301,8 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         check_supports(n * L, self.max_terms)
 
     def _noise_model(self, X, y, terms, notes):
-        """(base GP, sigma): the unconstrained GP on the data and the noise, given or
-        its estimate; velocity components within the noise are noted."""
+        """(base GP, sigma, quiet): the unconstrained GP on the data, the noise (given
+        or its estimate) and the velocity components within it (noted)."""
         base = self._base_gp(X, y)
         sigma = float(self.noise) if self.noise is not None else np.sqrt(base.noise_variance_)
         if not sigma > 0:
@@ -309,12 +310,13 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
                 "the estimated noise is 0: the velocities are interpolated exactly; give the "
                 "noise level with noise="
             )
-        for j in np.flatnonzero(np.sqrt(np.mean(y**2, axis=0)) < 2 * sigma):
+        quiet = np.flatnonzero(np.sqrt(np.mean(y**2, axis=0)) < 2 * sigma)
+        for j in quiet:
             notes.append(
                 f"{terms.velocity_names[j]} stays within the noise (RMS below 2 sigma): "
                 "relations involving it cannot be told from its not being excited"
             )
-        return base, sigma
+        return base, sigma, quiet
 
     def _basis_of(self, coefficients, terms, notes):
         """``basis_`` and ``basis_equations_`` of the rows; None (noted) if the library has none."""
@@ -452,3 +454,22 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         )
         lines += [f"note: {note}" for note in self.identifiability_]
         return "\n".join(lines)
+
+
+def _warn_quiet_rows(coefficients, quiet, y, sigma, names):
+    """Warn where a found row reads a velocity component within the noise: the data
+    cannot tell such a relation from the component's not being excited, and one
+    noise level for components of different units (mm/s beside rad/s) makes a
+    moving component look quiet."""
+    involved = [j for j in quiet if np.any(coefficients[:, j] != 0)]
+    if not involved:
+        return
+    rms = np.sqrt(np.mean(y**2, axis=0))
+    warn(
+        f"the discovered constraint involves {', '.join(names[j] for j in involved)}, whose "
+        f"RMS ({', '.join(f'{rms[j]:.3g}' for j in involved)}) is within the noise "
+        f"(sigma = {sigma:.3g}; the components' RMS range from {rms.min():.3g} to "
+        f"{rms.max():.3g}): the data cannot tell it from that component's not being "
+        "excited. If y's components are in different units (e.g. mm/s beside rad/s), "
+        "give them in comparable units: the noise model has one level for all."
+    )

@@ -397,6 +397,32 @@ def test_partial_fit_sees_a_nested_change_of_a_prior_mean_and_not_an_equal_one()
     _assert_unchanged(gp, snapshot, X)
 
 
+class _Offset:
+    """A prior mean without parameters: compared by identity, as a function is."""
+
+    def __call__(self, X):
+        return np.zeros((len(X), 3))
+
+
+def test_partial_fit_sees_arrays_and_lists_changed_in_place():
+    """A fixed W, or a list of them, changed in place is a change of the model
+    (get_params would report one W while the model used another); unchanged, and
+    with a callable compared by identity, the samples are added."""
+    params, d, n, _ = CASES["unicycle"]
+    X, y = _data(d, n, constraint=params.get("constraint"))
+    for covariance in (np.eye(3), [np.eye(3), np.diag([1.0, 2.0, 3.0])]):
+        gp = NonholonomicGPRegressor(
+            **params, output_covariance=covariance, prior_mean=_Offset(), optimizer=None
+        )
+        gp.fit(X[:8], y[:8]).partial_fit(X[8:12], y[8:12])  # unchanged: accepted
+        W = covariance if isinstance(covariance, np.ndarray) else covariance[1]
+        W[0, 0] = 5.0
+        snapshot = _snapshot(gp, X)
+        with pytest.raises(ValueError, match="output_covariance changed since the fit"):
+            gp.partial_fit(X[12:], y[12:])
+        _assert_unchanged(gp, snapshot, X)
+
+
 def test_partial_fit_continues_a_model_fitted_with_fit():
     params, d, n, _ = CASES["unicycle"]
     X, y = _data(d, n, constraint=params.get("constraint"))

@@ -372,3 +372,13 @@ def test_a_grown_model_samples_and_gives_the_covariance_of_a_fit():
     assert draws.shape == refit.sample_y(X_test, 3, random_state=0).shape
     assert np.all(np.isfinite(draws))
     assert np.all(np.isfinite(online.sample_path(random_state=0)(X_test)))
+
+
+def test_inducing_points_changed_in_place_are_a_change_of_the_model():
+    params, X, y, _ = _problem("unicycle")
+    Z = X[:12].copy()
+    gp = SparseNonholonomicGPRegressor(**params, inducing_points=Z, optimizer=None)
+    gp.fit(X[:25], y[:25]).partial_fit(X[25:38], y[25:38])  # unchanged: accepted
+    Z += 1.0
+    with pytest.raises(ValueError, match="inducing_points changed since the fit"):
+        gp.partial_fit(X[38:], y[38:])

@@ -107,14 +107,29 @@ def checked_rms(rms):
 
 
 def fit_settings(estimator):
-    """The parameters of the model a fit makes, for :func:`check_unchanged_since_fit`
-    (a kernel, or any object with parameters, copied: one changed in place or
-    by a nested ``set_params`` is seen too)."""
+    """The parameters of the model a fit makes, for :func:`check_unchanged_since_fit`,
+    copied: a kernel, an array (a fixed W, the inducing points), a list or any
+    object with parameters changed in place or by a nested ``set_params`` is seen
+    too (what cannot be copied is kept as it is)."""
     return {
-        name: copy.deepcopy(value) if hasattr(value, "get_params") else value
+        name: _copied(value)
         for name, value in estimator.get_params(deep=False).items()
         if name not in BATCH_SETTINGS
     }
+
+
+def _copied(value):
+    """A copy of what can change in place and be compared (arrays, objects with
+    parameters, containers of them); anything else, e.g. a callable compared by
+    identity, as it is."""
+    if isinstance(value, list | tuple):
+        return type(value)(_copied(item) for item in value)
+    if isinstance(value, np.ndarray) or hasattr(value, "get_params"):
+        try:
+            return copy.deepcopy(value)
+        except Exception:  # e.g. an object holding a lock or a connection
+            return value
+    return value
 
 
 def _same(a, b):
@@ -127,6 +142,8 @@ def _same(a, b):
         return params_a.keys() == params_b.keys() and all(
             _same(params_a[name], params_b[name]) for name in params_a
         )
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return np.shape(a) == np.shape(b) and bool(np.array_equal(a, b))
     try:

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import tempfile
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -31,6 +32,7 @@ from _bags import (  # noqa: E402
     robot_topics,
     write_bag,
 )
+from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
 
 from sknhgp import NonholonomicGPRegressor, rollout  # noqa: E402
 from sknhgp.data import (  # noqa: E402
@@ -253,7 +255,8 @@ def single_pose_bag(tmp_path, quaternion):
 
 @pytest.mark.parametrize(
     "yaw, pitch, roll, scale",
-    [(np.pi / 2, 0.0, 0.0, 1.0), (0.7, 0.2, -0.1, 1.0), (-2.5, -0.3, 0.4, 3.0), (3.0, 0, 0, 1e-3)],
+    [(np.pi / 2, 0.0, 0.0, 1.0), (0.7, 0.2, -0.1, 1.0), (-2.5, -0.3, 0.4, 3.0), (3.0, 0, 0, 1e-3)]
+    + [(-1.2, 0.1, 0.2, scale) for scale in (1e-170, 1e-160, 1e160)],  # squares under/overflow
 )
 def test_the_heading_is_the_yaw_of_the_quaternion(tmp_path, yaw, pitch, roll, scale):
     """scipy's intrinsic z-y'-x'' rotation: its first angle is the heading, and a
@@ -360,7 +363,8 @@ def test_non_monotone_header_stamps_are_refused(tmp_path, log):
     with pytest.raises(
         ValueError,
         match=rf"header stamps of '/odom' are not strictly increasing: message 6 at "
-        rf"{t_ns[5]} ns follows message 5 at {t_ns[6]} ns .*stamps='receive'",
+        rf"{t_ns[5]} ns follows message 5 at {t_ns[6]} ns \(a clock that jumped, or several "
+        r"sources\? stamps='receive'",
     ):
         read_rosbag(bag)
     q_read, _, _ = read_rosbag(bag, stamps="receive")  # the receive times are in order
@@ -434,6 +438,39 @@ def test_other_command_components(mcap_bag, log):
     np.testing.assert_array_equal(turn[:, 0], u[:, 2])
 
 
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_two_sources_on_one_pose_topic_are_refused(tmp_path, fmt, log):
+    """Two robots' odometry on one topic (frames, or in ROS 1 publishers, that
+    differ) would be read as one zig-zagging trajectory."""
+    t_ns, q, command_ns, u = log
+    messages = Messages(fmt)
+    topics = robot_topics(fmt, t_ns, q, command_ns, u)
+    poses = topics["/odom"][1]
+    for k in range(1, len(poses), 2):  # every other pose from a second robot
+        ns, pose = poses[k]
+        other = replace(messages.pose_message(ODOMETRY, ns, 100.0, 0.0, 0.0))
+        poses[k] = (ns, replace(other, child_frame_id="robot2/base_link"))
+    bag = write_bag(tmp_path, fmt, topics)
+    with pytest.raises(
+        ValueError, match=r"'/odom' are in 2 frames \('odom' -> 'base_link', 'odom' -> 'robot2"
+    ):
+        read_rosbag(bag)
+    if fmt == "ros1":
+        path = tmp_path / "publishers.bag"
+        with Writer1(path) as writer:
+            first, second = (
+                writer.add_connection("/odom", ODOMETRY, typestore=messages.store, callerid=name)
+                for name in ("/robot1", "/robot2")
+            )
+            command = writer.add_connection("/cmd_vel", TWIST, typestore=messages.store)
+            writer.write(command, 0, messages.serialize(messages.twist(1.0, 0.0), TWIST))
+            for k, ns in enumerate(t_ns[:10]):
+                pose = messages.pose_message(ODOMETRY, ns, *q[k])
+                writer.write((first, second)[k % 2], int(ns), messages.serialize(pose, ODOMETRY))
+        with pytest.raises(ValueError, match=r"'/odom' has 2 publishers \(/robot1, /robot2\)"):
+            read_rosbag(path)
+
+
 @pytest.mark.parametrize(
     "options, message",
     [
@@ -445,6 +482,13 @@ def test_other_command_components(mcap_bag, log):
 def test_bad_options_are_refused(mcap_bag, options, message):
     with pytest.raises(ValueError, match=message):
         read_rosbag(mcap_bag, **options)
+
+
+def test_options_of_the_wrong_type_are_named(mcap_bag):
+    with pytest.raises(TypeError, match="command_fields must be a sequence .* got 5"):
+        read_rosbag(mcap_bag, command_fields=5)
+    with pytest.raises(TypeError, match="path must be a str or path-like .* got None"):
+        read_rosbag(None)
 
 
 def test_paths_that_are_not_bags(tmp_path):

@@ -83,6 +83,12 @@ def _choose(topics: dict[str, Any], topic: str | None, types: dict, argument: st
 def _read(reader: Any, topic: str, stamps: str) -> tuple[Array, list]:
     """Time stamps (int nanoseconds) and messages of one topic, in the bag's order."""
     connections = [c for c in reader.connections if c.topic == topic]
+    publishers = {getattr(c.ext, "callerid", None) for c in connections} - {None}
+    if len(publishers) > 1:
+        raise ValueError(
+            f"topic {topic!r} has {len(publishers)} publishers ({', '.join(sorted(publishers))}): "
+            "their messages would be read as one robot's; record or filter one source"
+        )
     times, messages = [], []
     for connection, received, raw in reader.messages(connections=connections):
         message = reader.deserialize(raw, connection.msgtype)
@@ -103,11 +109,15 @@ def _check_stamps(times: Array, topic: str, stamps: str, has_header: bool) -> No
         return
     k = int(np.flatnonzero(steps <= 0)[0]) + 1
     used = "header stamps" if stamps == "header" and has_header else "receive times"
-    hint = (
-        "unset header stamps are 0: read the receive times with stamps='receive'"
-        if used == "header stamps"
-        else "sort the messages and drop repeated ones"
-    )
+    if used == "receive times":
+        hint = "sort the messages and drop repeated ones"
+    elif times[k] == 0 or times[k - 1] == 0:
+        hint = "unset header stamps are 0: read the receive times with stamps='receive'"
+    else:
+        hint = (
+            "a clock that jumped, or several sources? stamps='receive' reads the "
+            "recorder's clock instead"
+        )
     raise ValueError(
         f"the {used} of {topic!r} are not strictly increasing: message {k} at "
         f"{times[k]} ns follows message {k - 1} at {times[k - 1]} ns ({hint})"
@@ -123,6 +133,20 @@ def _check_finite(values: Array, times: Array, topic: str, what: str) -> None:
         )
 
 
+def _check_frames(messages: list, topic: str) -> None:
+    """One frame for every pose of the topic (and one body, for odometry): poses in
+    several frames are several sources, e.g. two robots' odometry on one topic."""
+    frames = {(m.header.frame_id, getattr(m, "child_frame_id", None)): None for m in messages}
+    if len(frames) > 1:
+        listed = ", ".join(
+            repr(frame) if child is None else f"{frame!r} -> {child!r}" for frame, child in frames
+        )
+        raise ValueError(
+            f"the poses of {topic!r} are in {len(frames)} frames ({listed}): their messages "
+            "would be read as one robot's trajectory; record or filter one source"
+        )
+
+
 def _planar_poses(messages: list, path: str, topic: str, times: Array) -> Array:
     """(x, y, heading) of each pose, the heading from the quaternion, unwrapped."""
     poses = [attrgetter(path)(m) for m in messages]
@@ -132,13 +156,16 @@ def _planar_poses(messages: list, path: str, topic: str, times: Array) -> Array:
         dtype=float,
     ).T
     _check_finite(np.c_[position, x, y, z, w], times, topic, "poses")
-    zero = np.flatnonzero(x * x + y * y + z * z + w * w == 0)
+    largest = np.max(np.abs([x, y, z, w]), axis=0)
+    zero = np.flatnonzero(largest == 0)
     if zero.size:
         raise ValueError(
             f"{topic!r} has an all-zero orientation quaternion (heading undefined) in "
             f"{zero.size} messages (first: message {zero[0]}, at {times[zero[0]]} ns)"
         )
-    # the yaw of the rotation; this form needs no unit quaternion
+    # the yaw of the rotation; this form needs no unit quaternion, and the
+    # quaternion over its largest component neither overflows nor underflows
+    x, y, z, w = (part / largest for part in (x, y, z, w))
     heading = np.arctan2(2 * (w * z + x * y), w * w + x * x - y * y - z * z)
     return np.c_[position, np.unwrap(heading)]
 
@@ -175,7 +202,16 @@ def _held(
 def _check_options(stamps: Any, command_fields: Any) -> tuple:
     if stamps not in ("header", "receive"):
         raise ValueError(f"stamps must be 'header' or 'receive'; got {stamps!r}")
-    fields = (command_fields,) if isinstance(command_fields, str) else tuple(command_fields)
+    if isinstance(command_fields, str):
+        fields = (command_fields,)
+    else:
+        try:
+            fields = tuple(command_fields)
+        except TypeError:
+            raise TypeError(
+                "command_fields must be a sequence of twist components such as "
+                f"('linear.x', 'angular.z'); got {command_fields!r}"
+            ) from None
     if not fields or any(f not in TWIST_FIELDS for f in fields):
         raise ValueError(
             f"command_fields must be a non-empty sequence of {', '.join(TWIST_FIELDS)}; "
@@ -216,7 +252,8 @@ def read_rosbag(
         (command) type; a bag with several (several robots, or odometry and
         a localisation) must name one, and the error lists the candidates.
     stamps : {'header', 'receive'}, default='header'
-        Which time orders and aligns the messages. ``'header'``: the
+        Which time stamps the messages (each topic's must increase strictly)
+        and aligns the commands to the poses. ``'header'``: the
         ``header.stamp`` of messages that have one (the time the pose was
         measured or the command issued), the receive time for plain
         ``Twist``, which has no header. ``'receive'``: the time the recorder
@@ -244,7 +281,8 @@ def read_rosbag(
         If the bag cannot be read, has no messages, lacks the topic (or has
         another type there, or several candidates), or if a topic's stamps
         are not strictly increasing, a pose or command is NaN or inf, an
-        orientation quaternion is zero, or every pose precedes every command, or every
+        orientation quaternion is zero, the pose topic has several publishers or frames
+        (several sources on one topic), or every pose precedes every command, or every
         command (more than one) precedes every pose: the clocks of the topics disagree.
         The message lists the bag's topics and types.
     ImportError
@@ -295,6 +333,8 @@ def read_rosbag(
     """
     fields = _check_options(stamps, command_fields)
     AnyReader, AnyReaderError, default_types = _rosbags()
+    if not isinstance(path, str | PathLike):
+        raise TypeError(f"path must be a str or path-like (a ROS bag); got {path!r}")
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"path {str(path)!r} does not exist (a ROS bag file or directory)")
@@ -314,6 +354,7 @@ def read_rosbag(
     command_type = _short(topics[command_topic].msgtype)
     _check_stamps(pose_times, pose_topic, stamps, True)
     _check_stamps(command_times, command_topic, stamps, command_type.endswith("Stamped"))
+    _check_frames(poses, pose_topic)
     q = _planar_poses(poses, POSE_TYPES[pose_type], pose_topic, pose_times)
     u = _commands(commands, COMMAND_TYPES[command_type], fields, command_topic, command_times)
     latest = _held(pose_times, command_times, pose_topic, command_topic)

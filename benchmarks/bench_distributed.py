@@ -24,7 +24,7 @@ The peak resident memory of every worker process since it started
 of X). The worker peaks of part 2 include the kept rows of the smaller N.
 
 Usage: python benchmarks/bench_distributed.py [--max-n 10000000] [--n-inducing 64]
-       [--equality-only]
+       [--equality-only | --scaling-only]
 """
 
 import argparse
@@ -238,6 +238,7 @@ def main():
     parser.add_argument("--n-inducing", type=int, default=64)
     parser.add_argument("--equality-inducing", type=int, default=32)
     parser.add_argument("--equality-only", action="store_true")
+    parser.add_argument("--scaling-only", action="store_true")
     args = parser.parse_args()
     sizes = [N for N in (10**5, 3 * 10**5, 10**6, 3 * 10**6, 10**7) if N <= args.max_n]
     with (
@@ -247,8 +248,9 @@ def main():
         distributed.Client(cluster) as client,
     ):
         print(f"LocalCluster: {len(client.scheduler_info()['workers'])} workers x 1 thread")
-        equality(args.equality_inducing)
-        print(f"   worker peaks {', '.join(f'{m:.0f}' for m in peak_memory(client))} MiB")
+        if not args.scaling_only:
+            equality(args.equality_inducing)
+            print(f"   worker peaks {', '.join(f'{m:.0f}' for m in peak_memory(client))} MiB")
         if not args.equality_only:
             scaling(sizes, args.n_inducing, client)
 

@@ -83,7 +83,7 @@ def _choose(topics: dict[str, Any], topic: str | None, types: dict, argument: st
 def _read(reader: Any, topic: str, stamps: str) -> tuple[Array, list]:
     """Time stamps (int nanoseconds) and messages of one topic, in the bag's order."""
     connections = [c for c in reader.connections if c.topic == topic]
-    publishers = {getattr(c.ext, "callerid", None) for c in connections} - {None}
+    publishers = {str(c.ext.callerid) for c in connections if getattr(c.ext, "callerid", None)}
     if len(publishers) > 1:
         raise ValueError(
             f"topic {topic!r} has {len(publishers)} publishers ({', '.join(sorted(publishers))}): "

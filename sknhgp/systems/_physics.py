@@ -87,7 +87,8 @@ class _Simulated(_System):
     a field, so they give their own ``training_data`` and ``test_trajectory``.
     """
 
-    friction: float  # with the shared settings, stored by each system's __init__
+    servo_gain: float  # with the shared settings, stored by each system's __init__
+    friction: float
     timestep: float
     # the settings of the model that must be positive: each system's geometry and these
     _positive: tuple[str, ...] = ("servo_gain", "friction", "timestep")
@@ -121,7 +122,7 @@ class _Simulated(_System):
                 f"{name} = {horizon!r} must be a multiple of dt = {self.dt!r}: the simulation "
                 f"samples its state every dt (e.g. {name} = {samples * self.dt:g})"
             )
-        return self.dt * np.arange(samples + 1)
+        return np.asarray(self.dt * np.arange(samples + 1), dtype=np.float64)
 
     def _check_training(self):
         super()._check_training()
@@ -142,7 +143,7 @@ class _Simulated(_System):
         steps = _steps_per_sample(self.dt, self.timestep)
         return mujoco, model, mujoco.MjData(model), t, steps
 
-    def _checked(self, q, velocity, commanded):
+    def _checked(self, q: Array, velocity: Array, commanded: Array) -> tuple[Array, Array]:
         """(q, velocity), refused where the simulation diverged: servos track the
         ``commanded`` velocities (along q), so no rate is ten times theirs."""
         largest, allowed = np.max(np.abs(velocity)), 10 * np.max(np.abs(commanded))
@@ -291,7 +292,8 @@ class PhysicsRollingDisk(_Simulated):
             for _ in range(steps):
                 data.ctrl[:] = self._rates(float(data.qpos[3]), float(data.qpos[4]))
                 mujoco.mj_step(model, data)
-        return (t, *self._checked(q, velocity, self.commanded_field(q)))
+        q, velocity = self._checked(q, velocity, self.commanded_field(q))
+        return t, q, velocity
 
     def _rates(self, phi, theta):
         """nu(q) = nu_nom + delta of the kinematic disk, in scalars (it runs every step)."""

@@ -228,7 +228,8 @@ class PhysicsDifferentialDrive(_Simulated):
                 data.ctrl[:] = u[j]
                 mujoco.mj_step(model, data)
         commanded = self.nominal_field(np.hstack([q, inputs[:, :2]]))
-        return (t, inputs, *self._checked(q, velocity, commanded))
+        q, velocity = self._checked(q, velocity, commanded)
+        return t, inputs, q, velocity
 
     def _runs(self, rng):
         """The training trajectories: (t, [(q, u, velocity), ...])."""

@@ -464,6 +464,21 @@ class NaNKernel(RBF):
         return np.full(np.asarray(X).shape[0], np.nan)
 
 
+class FarNaNKernel(RBF):
+    """An RBF kernel that is NaN at points beyond 50 in any coordinate."""
+
+    def __call__(self, X, Y=None, eval_gradient=False):
+        out = super().__call__(X, Y, eval_gradient)
+        K = out[0] if eval_gradient else out
+        far_X = np.any(np.abs(X) > 50, axis=1)
+        far_Y = far_X if Y is None else np.any(np.abs(Y) > 50, axis=1)
+        K[far_X[:, None] | far_Y[None, :]] = np.nan
+        return out
+
+    def diag(self, X):
+        return np.where(np.any(np.abs(X) > 50, axis=1), np.nan, super().diag(X))
+
+
 def fit_must_raise_or_predict_finite(gp, X, y, X_test, pattern):
     """A fit that raises must name what to change; a fit that returns must predict finite."""
     try:
@@ -1168,3 +1183,93 @@ def _rank_where_positive(X, full):
     A = full(X)
     A[X[:, 0] <= 0] = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     return A
+
+
+# ------------------------------------------------ values at the edge of float64 (probe 5)
+def _scaled_unicycle(scale_where_negative):
+    """The unicycle's constraint (A, b = 0), scaled by a subnormal factor where x < 0:
+    the same D_q, an A whose singular values have no finite reciprocal."""
+
+    def constraint(X):
+        A = Unicycle().constraint(X)
+        return A * np.where(X[:, 0] < 0, scale_where_negative, 1.0)[:, None, None]
+
+    return constraint
+
+
+@pytest.mark.parametrize("kind", ["exact", "sparse"])
+@pytest.mark.parametrize("scale", [1e-310, 1e-300, 1e300])  # subnormal: 13 digits left
+def test_a_constraint_of_any_magnitude_gives_the_same_model(kind, scale):
+    """Only ker A(q) matters: A and c A give the same model, even where c A is
+    subnormal (1 / s overflowed: NaN predictions, or a fit blaming the noise)."""
+    system, X, y, X_test = unicycle_data()
+    X_test = np.r_[X_test, -np.abs(X_test)]  # query points on both sides
+    kw = dict(kernel=unicycle_kernel(), optimizer=None)
+    reference = make(kind, constraint=system.constraint, **kw).fit(X, y)
+    scaled = make(kind, constraint=_scaled_unicycle(scale), **kw).fit(X, y)
+    for a, b in zip(
+        reference.predict(X_test, return_std=True), scaled.predict(X_test, return_std=True)
+    ):
+        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12)
+    draws = scaled.sample_y(X_test, 3, random_state=0)  # in another frame of D_q: admissible
+    assert np.abs(np.einsum("ikn,ins->iks", system.constraint(X_test), draws)).max() < 1e-10
+
+
+def test_a_metric_of_any_magnitude_gives_the_same_model():
+    system, X, y, X_test = unicycle_data()
+    X_test = np.r_[X_test, -np.abs(X_test)]
+
+    def metric(scale):
+        def M(Z):
+            weights = np.diag([1.0, 2.0, 0.5])
+            return weights[None] * np.where(Z[:, 0] < 0, scale, 1.0)[:, None, None]
+
+        return M
+
+    kw = dict(constraint=system.constraint, kernel=unicycle_kernel(), optimizer=None)
+    reference = NonholonomicGPRegressor(metric=metric(1.0), **kw).fit(X, y)
+    tiny = NonholonomicGPRegressor(metric=metric(1e-310), **kw).fit(X, y)
+    for a, b in zip(reference.predict(X_test, return_std=True), tiny.predict(X_test, True)):
+        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12)
+
+
+def test_an_adapted_basis_whose_coordinates_overflow_is_refused():
+    system, X, y, X_test = unicycle_data()
+
+    def basis(Z):
+        return system.basis(Z) * np.where(Z[:, 0] < 0, 1e-310, 1.0)[:, None, None]
+
+    gp = make("adapted", basis=basis, kernel=unicycle_kernel(), optimizer=None)
+    with pytest.raises(ValueError, match=r"basis\(X\) has no finite pseudo-inverse"):
+        gp.fit(np.r_[X, -np.abs(X[:1])], np.r_[y, y[:1]])
+    gp.fit(np.abs(X), y)
+    with pytest.raises(ValueError, match=r"basis\(X\) has no finite pseudo-inverse"):
+        gp.predict(-np.abs(X_test))
+
+
+def test_adapted_normalize_y_refuses_coordinates_it_would_lose():
+    """scikit-learn divides each coordinate by its std: at 1e-160 its square is
+    subnormal (a std of exactly 0 came back). The exact estimators refuse too."""
+    system, X, y, _ = unicycle_data()
+    gp = make("adapted", basis=system.basis, kernel=unicycle_kernel(), normalize_y=True)
+    with pytest.raises(ValueError, match="adapted coordinate nu_0 has std"):
+        gp.fit(X, y * 1e-160)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_prediction_that_is_not_finite_is_an_error(kind):
+    """A kernel that is NaN only away from the data: the fit is sound, the
+    prediction there is no result to return."""
+    system, X, y, X_test = unicycle_data()
+    gp = make(
+        kind,
+        constraint=system.constraint,
+        basis=system.basis,
+        kernel=FarNaNKernel(1.0) + WhiteKernel(1e-2),
+        optimizer=None,
+    ).fit(X, y)
+    far = X_test + 100.0
+    with pytest.raises(ValueError, match="posterior mean is NaN or inf at 6 of 6"):
+        gp.predict(far)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        gp.sample_y(far)

@@ -118,6 +118,10 @@ class Frames:
         shared = n_points == 1 or (n_points > 0 and bool(np.all(A == A[:1])))
         if M is not None and n_points > 1:
             shared = shared and bool(np.all(M == M[:1]))
+        # each point's (A, b) and M over their largest entry: the same D_q, particular
+        # solution and P_M, and no reciprocal of a subnormal singular value (A of 1e-310)
+        A, b = _scaled(A, b)
+        M = None if M is None else _scaled(M)[0]
         u, s, vt = np.linalg.svd(A[:1] if shared else A, full_matrices=True)
         rank = np.sum(s > rank_tolerance(s, (k, n))[:, None], axis=1)
         particular = None
@@ -362,6 +366,13 @@ def concatenate_frames(first, second):
         particular=np.concatenate([first.particular, second.particular]),
         coupling=coupling,
     )
+
+
+def _scaled(A, b=None):
+    """(A_i / a_i, b_i / a_i), point by point, a_i the power of 2 nearest max |A_i|
+    from above (1 where A_i = 0): exact divisions, entries within [1/2, 1]."""
+    scale = np.ldexp(1.0, np.frexp(np.max(np.abs(A), axis=(1, 2), initial=0.0))[1])
+    return A / scale[:, None, None], None if b is None else b / scale[:, None]
 
 
 def _coupling(rotation, rank, M):

@@ -22,6 +22,36 @@ from ._posterior import PathTerms, _root
 from ._shell import BaseNonholonomicGP, default_kernel
 
 
+def coordinates_map(B):
+    """B^+ at every point, nu = B^+ f: refused where it is not finite (a basis of
+    entries near 1e-310, whose reciprocals overflow), since the adapted GPs learn
+    nu in the basis' own units."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        B_pinv = np.linalg.pinv(B)
+    bad = ~np.all(np.isfinite(B_pinv), axis=(1, 2))
+    if np.any(bad):
+        first = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"basis(X) has no finite pseudo-inverse at {int(bad.sum())} of {len(B)} points "
+            f"(first: row {first}, largest |entry| {np.abs(B[first]).max():.3g}): the "
+            "coordinates nu = B^+ f would overflow; scale the basis' columns to order 1"
+        )
+    return B_pinv
+
+
+def _check_coordinate_scales(stds):
+    """A ValueError where scikit-learn's normalisation of a coordinate nu_j would
+    lose it: its std squared (the variances' unit) not a normal float64."""
+    low, high = np.sqrt(np.finfo(float).tiny), np.sqrt(np.finfo(float).max)
+    for j, std in enumerate(stds):
+        if std != 0 and not low <= std <= high:
+            raise ValueError(
+                f"normalize_y=True: the adapted coordinate nu_{j} has std {std:.3g}, whose "
+                "square (the unit of its variances) is not a normal float64; rescale y (or "
+                "the basis)."
+            )
+
+
 @dataclass
 class _AdaptedQuery:
     X: np.ndarray
@@ -99,7 +129,7 @@ class _AdaptedPosterior:
         n = B.shape[1]
         mu = evaluate_prior_mean(self.prior_mean_func, X, n, self.one_dimensional)
         return _AdaptedQuery(
-            X, B, np.einsum("imn,in->im", np.linalg.pinv(B), mu), self.one_dimensional
+            X, B, np.einsum("imn,in->im", coordinates_map(B), mu), self.one_dimensional
         )
 
     def _gps(self, q):
@@ -270,8 +300,10 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
     def _build(self, data, one_dimensional):
         """One GP per adapted coordinate nu_j = (B^+ (y - mu))_j."""
         B = evaluate_basis(self.basis, data.X, data.n_outputs)
-        B_pinv = np.linalg.pinv(B)
+        B_pinv = coordinates_map(B)
         nu = np.einsum("imn,in->im", B_pinv, data.Y - data.mu)
+        if self.normalize_y:  # scikit-learn divides each coordinate by its std
+            _check_coordinate_scales(np.std(nu, axis=0))
         rng = check_random_state(self.random_state)
         estimators = []
         for j in range(nu.shape[1]):

@@ -230,9 +230,11 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         if return_cov:
             query = posterior.at(points)
             mean = posterior.mean(query)
-            return _single(mean), _covariance_layout(posterior, query, mean.shape[1])
+            cov = _covariance_layout(posterior, query, mean.shape[1])
+            return _finite(_single(mean), "mean"), _finite(cov, "covariance")
         outputs = predict_in_blocks(posterior, points, return_std, self._block_size())
-        return (outputs[0], outputs[1]) if return_std else outputs[0]
+        _finite(outputs[0], "mean")
+        return (outputs[0], _finite(outputs[1], "std")) if return_std else outputs[0]
 
     def predict_y(
         self, X: ArrayLike, return_std: bool = False, return_cov: bool = False
@@ -340,7 +342,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         X = self._validate_X(X)
         posterior = self._posterior_or_prior()
         query = posterior.at(X)
-        mean = posterior.mean(query)
+        mean = _finite(posterior.mean(query), "mean")
         if posterior.independent:  # scikit-learn's draws, target by target
             blocks = posterior.covariance_per_output(query)
             samples = np.stack(
@@ -352,6 +354,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
             )
         else:
             samples = mean[:, :, None] + posterior.draws(query, rng, int(n_samples))
+        _finite(samples, "draws")
         return samples[:, 0, :] if samples.shape[1] == 1 else samples
 
     def sample_path(self, random_state: RandomState = None) -> PosteriorSample:
@@ -451,6 +454,20 @@ def predict_in_blocks(posterior, points, return_std, block_size):
         query = posterior.at(points)
         outputs = [posterior.mean(query)] * (2 if return_std else 1)
     return [_single(out) for out in outputs]
+
+
+def _finite(values, what):
+    """``values``, or a ValueError where the posterior ``what`` is NaN or inf (a
+    result, not a failure to report)."""
+    if not np.all(np.isfinite(values)):
+        bad = ~np.isfinite(values)
+        rows = np.flatnonzero(bad.reshape(len(bad), -1).any(axis=1))
+        raise ValueError(
+            f"the posterior {what} is NaN or inf at {len(rows)} of {len(bad)} query points "
+            f"(first: row {rows[0]}): the kernel, constraint, metric, basis or prior mean "
+            "there give values outside float64's range"
+        )
+    return values
 
 
 def _single(values):

@@ -369,8 +369,8 @@ def concatenate_frames(first, second):
 
 
 def _scaled(A, b=None):
-    """(A_i / a_i, b_i / a_i), point by point, a_i the power of 2 nearest max |A_i|
-    from above (1 where A_i = 0): exact divisions, entries within [1/2, 1]."""
+    """(A_i / a_i, b_i / a_i), point by point, a_i the least power of 2 above
+    max |A_i| (1 where A_i = 0): exact divisions, the largest entry in [1/2, 1)."""
     scale = np.ldexp(1.0, np.frexp(np.max(np.abs(A), axis=(1, 2), initial=0.0))[1])
     return A / scale[:, None, None], None if b is None else b / scale[:, None]
 

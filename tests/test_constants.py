@@ -139,6 +139,27 @@ def test_gradient_matches_finite_differences(case, normalize_y):
     )
 
 
+@pytest.mark.parametrize("case", ["disk radius", "skew, affine, metric", "inertia ratio"])
+@pytest.mark.parametrize("output_covariance", ["diagonal", "full", 1, "independent"])
+def test_gradient_with_a_learned_output_covariance(case, output_covariance):
+    """K_NH = P [sum_r k_r W_r] P: a constant moves P, and each term contributes
+    through its W_r. The gradient in the constants, the kernels and W at once
+    equals the likelihood's finite differences."""
+    X, Y = _smooth_data(d=4 if case == "disk radius" else 2)
+    kernel = C(1.0) * RBF(1.5) + WhiteKernel(0.05)
+    gp = NonholonomicGPRegressor(
+        kernel, optimizer=None, output_covariance=output_covariance, **CASES[case]
+    ).fit(X, Y)
+    vector = gp._packing.vector()
+    point = vector + 0.05 * np.random.default_rng(0).uniform(-1, 1, vector.size)
+    value, gradient = gp.log_marginal_likelihood(point, eval_gradient=True)
+    assert value == gp.log_marginal_likelihood(point)
+    numeric = approx_fprime(point, gp.log_marginal_likelihood, 1e-6)
+    np.testing.assert_allclose(
+        gradient, numeric, rtol=2e-5, atol=2e-5 * (1 + np.abs(numeric).max())
+    )
+
+
 def test_evaluating_the_likelihood_leaves_the_model_alone():
     X, Y = _smooth_data()
     gp = NonholonomicGPRegressor(
@@ -163,11 +184,14 @@ def _disk_data(radius, n_samples=120, noise=1e-4, seed=0):
     return X, F + noise * rng.normal(size=F.shape)
 
 
-def test_recovers_the_wheel_radius_from_noise_free_data():
+@pytest.mark.parametrize("output_covariance", ["shared", "diagonal"])
+def test_recovers_the_wheel_radius_from_noise_free_data(output_covariance):
     X, y = _disk_data(radius=1.3)
     kernel = C(1.0) * RBF([1.0] * 4, (1e-2, 1e3)) + WhiteKernel(1e-6, (1e-10, 1))
     constraint = DiskRadius(radius=1.0, radius_bounds=(0.5, 2.0))
-    gp = NonholonomicGPRegressor(kernel, constraint=constraint).fit(X, y)
+    gp = NonholonomicGPRegressor(
+        kernel, constraint=constraint, output_covariance=output_covariance
+    ).fit(X, y)
     assert abs(gp.constraint_params_["constraint__radius"] / 1.3 - 1) < 0.01
     assert constraint.radius == 1.0  # the user's object is not changed
     assert gp.constraint_.radius == gp.constraint_params_["constraint__radius"]

@@ -30,7 +30,6 @@ from _reference import (
     violation,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
-from sknhgp.constraints import Parametric
 
 ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
 EQUAL = 1e-8  # relative agreement with the naive reference
@@ -265,16 +264,6 @@ def test_normalize_y_makes_the_model_equivariant_to_the_units_of_y():
         np.testing.assert_allclose(1e3 * a, b, rtol=1e-9, atol=1e-9)
 
 
-class Wheel(Parametric):
-    learnable = ("radius",)
-
-    def __init__(self, radius=1.0, radius_bounds=(0.1, 10.0)):
-        self.radius, self.radius_bounds = radius, radius_bounds
-
-    def __call__(self, X):
-        return rolling_disk_constraint(X, self.radius)
-
-
 @pytest.mark.parametrize(
     "structure, error, match",
     [
@@ -309,10 +298,6 @@ def test_bad_output_covariances_are_named(structure, error, match):
 def test_combinations_not_supported_say_so():
     rng = np.random.default_rng(0)
     X, Y = rng.normal(size=(10, 4)), rng.normal(size=(10, 4))
-    with pytest.raises(ValueError, match="output_covariance='shared'"):
-        NonholonomicGPRegressor(
-            RBF() + WhiteKernel(), constraint=Wheel(), output_covariance="full"
-        ).fit(X, Y)
     with pytest.raises(ValueError, match="a sum of 4 kernels"):
         SparseNonholonomicGPRegressor(
             RBF() + WhiteKernel(),

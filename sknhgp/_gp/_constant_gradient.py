@@ -124,15 +124,19 @@ def geometry_derivatives(constants, constraint, metric, X, A, b, M, frames):
     return derivatives
 
 
-def constant_gradient(frames, K, alpha, G_inverse, residual, mean, noise, derivatives):
+def constant_gradient(frames, terms, alpha, G_inverse, residual, mean, noise, derivatives):
     """d log marginal likelihood / d constant for each (dP, df) in ``derivatives``.
+
+    The ambient covariance of y is P_i [sum_r k_r(q_i, q_j) W_r] P_j^T plus the
+    noise; a constant moves P (and the particular solution), so each term
+    contributes through W_r times what k_r would with W = I.
 
     Parameters
     ----------
     frames : Frames
-        Frames (and coupling) at the training points.
-    K : ndarray of shape (N, N)
-        Signal kernel matrix.
+        Frames (and coupling) at the training points, without the output covariance.
+    terms : list of (ndarray of shape (N, N), ndarray of shape (n, n) or None)
+        Each term's signal kernel matrix K_r and its W_r (None: the identity).
     alpha : ndarray of shape (M,)
         G^-1 z.
     G_inverse : ndarray of shape (M, M)
@@ -150,13 +154,16 @@ def constant_gradient(frames, K, alpha, G_inverse, residual, mean, noise, deriva
     off = residual - frames.lift(frames.reduce(residual))  # (I - U U^T) r
     # s_i = 0 only where D_q = R^n, and there the off-distribution part is zero
     a = lifted + np.divide(off, noise[:, None], out=np.zeros_like(off), where=noise[:, None] > 0)
-    g = K @ frames.pullback(alpha) + mean
-    # h_c = sum_j k(q_i(c), q_j) C_j^T (G^-1)_jc, in blocks of columns c
-    h = np.empty((frames.n_outputs, frames.n_reduced))
+    pulled_alpha = frames.pullback(alpha)
+    g = mean + sum(_outputs(W, K @ pulled_alpha) for K, W in terms)
+    # h_c = sum_r W_r sum_j k_r(q_i(c), q_j) C_j^T (G^-1)_jc, in blocks of columns c
+    h = np.zeros((frames.n_outputs, frames.n_reduced))
     width = max(1, _BLOCK_BYTES // (8 * frames.n_points * frames.n_outputs))
     for cols in gen_batches(frames.n_reduced, width):
         pulled = frames.pullback(G_inverse[:, cols])  # (N, n, c)
-        h[:, cols] = np.einsum("cj,jac->ac", K[frames.owner[cols]], pulled)
+        for K, W in terms:
+            spread = np.einsum("cj,jac->ac", K[frames.owner[cols]], pulled)
+            h[:, cols] += spread if W is None else W @ spread
     u = frames.columns  # (M, n): u_c
     gradient = []
     for dP, df in derivatives:
@@ -164,3 +171,8 @@ def constant_gradient(frames, K, alpha, G_inverse, residual, mean, noise, deriva
         spread = np.einsum("ca,cab,bc->", u, dP[frames.owner], h)
         gradient.append(data - spread)
     return np.array(gradient)
+
+
+def _outputs(W, V):
+    """V (N, n) with W applied to every row (W symmetric; None: the identity)."""
+    return V if W is None else V @ W

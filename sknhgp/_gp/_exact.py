@@ -72,10 +72,11 @@ class ExactModel(Model):
         sizes = np.cumsum([k.theta.size for k in unpacked.prior.kernels])[:-1]
         gradient = unpacked.prior.gradient(np.split(fit.gradient, sizes), factors)
         if self.parameters.constants:
-            gradient = np.concatenate([gradient, self._constant_gradient(unpacked, training, fit)])
+            constants = self._constant_gradient(unpacked, training, fit, terms)
+            gradient = np.concatenate([gradient, constants])
         return fit.log_likelihood, gradient
 
-    def _constant_gradient(self, unpacked, training, fit):
+    def _constant_gradient(self, unpacked, training, fit, terms):
         """d log marginal likelihood / d constants (see _constants)."""
         A, b, M = training.values
         derivatives = [
@@ -92,9 +93,10 @@ class ExactModel(Model):
             )
         ]
         noise = white_noise(unpacked.kernel)[0] + self.data.noise_floor
+        W = [None if L is None else L @ L.T for L in unpacked.prior.factors()]
         return constant_gradient(
             training.frames,
-            fit.kernel_matrix,
+            [(K, W_r) for (_, K), W_r in zip(terms, W)],
             fit.alpha,
             fit.gram.expand(fit.inverse),
             training.residual,

@@ -161,13 +161,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
 
     def _make_parameters(self, data, kernel, constraint, metric):
         prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
-        parameters = Parameters(prior, constraint, metric)
-        if parameters.constants and not prior.shared:
-            raise ValueError(
-                "Learned constants of a Parametric constraint or metric need "
-                "output_covariance='shared'; fix the constants or the output covariance."
-            )
-        return parameters
+        return Parameters(prior, constraint, metric)
 
     def _initial_objects(self):
         """Fresh copies of the kernel, constraint and metric to fit."""

@@ -5,6 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
+from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
@@ -215,3 +216,37 @@ def test_an_adapted_fit_that_explains_y_as_noise_says_so():
     with warnings.catch_warnings():
         warnings.filterwarnings("error", message=".*explains y as noise")
         gp.set_params(normalize_y=True).fit(X, 1e-3 * y)
+
+
+def test_a_coordinates_warning_points_at_the_users_line_and_names_it():
+    """The coordinate GPs are scikit-learn's: their ConvergenceWarnings are issued
+    again at the caller's line, naming the coordinate."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, (50, 2))
+    y = np.sin(X[:, 0]) + 0.01 * rng.normal(size=50)  # does not depend on column 1
+    kernel = C(1.0) * RBF([1.0, 1.0], length_scale_bounds=(1e-2, 10.0)) + WhiteKernel(1e-3)
+    gp = AdaptedCoordinatesGPRegressor(kernel, basis=lambda Z: np.ones((len(Z), 1, 1)))
+    with pytest.warns(ConvergenceWarning, match="adapted coordinate nu_0") as caught:
+        gp.fit(X, y)
+    assert {w.filename for w in caught} == {__file__}
+
+
+def test_a_one_dimensional_prior_mean_for_one_output_of_either_shape():
+    """y of shape (n,) and (n, 1) are one output (scikit-learn's rule), and a prior
+    mean of shape (n,) serves both."""
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-2, 2, (20, 2))
+    y = np.sin(X[:, 0])
+
+    def prior(Z):
+        return 0.5 * Z[:, 0]
+
+    for estimator in (
+        NonholonomicGPRegressor(prior_mean=prior, optimizer=None),
+        AdaptedCoordinatesGPRegressor(
+            basis=lambda Z: np.ones((len(Z), 1, 1)), prior_mean=prior, optimizer=None
+        ),
+    ):
+        flat = clone(estimator).fit(X, y).predict(X[:5])
+        column = clone(estimator).fit(X, y[:, None]).predict(X[:5])
+        np.testing.assert_allclose(column, flat, rtol=1e-12, atol=1e-14)

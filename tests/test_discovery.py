@@ -679,3 +679,38 @@ def test_coefficients_of_the_wrong_rank_are_named(cls):
     discovered = cls(np.ones((3, 3)), TrigonometricLibrary(angles=[2]), [0, 1, 2])
     with pytest.raises(ValueError, match=r"coefficients must have shape \(rows, n, L\)"):
         discovered(np.zeros((2, 3)))
+
+
+def test_scikit_learns_contracts_on_velocities_of_several_coordinates():
+    """scikit-learn's own checks give y of one column, which has no constraint to
+    find (the tags say single_output=False); the contracts they test, on the
+    unicycle: fit returns self, leaves its parameters and data alone, is
+    idempotent and pickles; a DataFrame's columns must come in the fitted order;
+    too few samples for the library is named even at 1 or 2."""
+    pandas = pytest.importorskip("pandas")
+    X, y = UNICYCLE.training_data(random_state=0)
+    X, y = X[:60], y[:60]
+    library = TrigonometricLibrary(angles=[2])
+    discovery = ConstraintDiscovery(library, coordinates=UNICYCLE.coordinates)
+    params = discovery.get_params(deep=False)
+    X_copy, y_copy = X.copy(), y.copy()
+    assert discovery.fit(X, y) is discovery
+    np.testing.assert_array_equal(X, X_copy)
+    np.testing.assert_array_equal(y, y_copy)
+    assert discovery.get_params(deep=False).keys() == params.keys()
+    assert all(value is params[k] for k, value in discovery.get_params(deep=False).items())
+    assert repr(discovery.library) == repr(library)  # the library object is not changed
+    first = discovery.coefficients_.copy()
+    np.testing.assert_array_equal(discovery.fit(X, y).coefficients_, first)
+    restored = pickle.loads(pickle.dumps(discovery))
+    np.testing.assert_array_equal(restored(X), discovery(X))
+    assert not ConstraintDiscovery().__sklearn_tags__().target_tags.single_output
+
+    frame = pandas.DataFrame(X, columns=list(UNICYCLE.coordinates))
+    fitted = clone(discovery).fit(frame, y)
+    np.testing.assert_array_equal(fitted(frame), fitted(X))
+    with pytest.raises(ValueError, match=r"columns \['phi', 'x', 'y'\].*fitted on"):
+        fitted(frame[["phi", "x", "y"]])
+    for n in (1, 2):
+        with pytest.raises(ValueError, match="too few samples for the library"):
+            clone(discovery).fit(X[:n], y[:n])

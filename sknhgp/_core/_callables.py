@@ -91,13 +91,13 @@ def evaluate_constraint(constraint, X, n_outputs=None):
     return A, b
 
 
-def evaluate_prior_mean(prior_mean, X, n_outputs, one_dimensional):
+def evaluate_prior_mean(prior_mean, X, n_outputs):
     """mu = prior_mean(X), checked to have shape (n_samples, n_outputs); zeros for None."""
     if prior_mean is None:
         return np.zeros((X.shape[0], n_outputs))
     mean = _call(prior_mean, "prior_mean", X)
     expected = (X.shape[0], n_outputs)
-    if one_dimensional and mean.shape == (X.shape[0],):
+    if n_outputs == 1 and mean.shape == (X.shape[0],):  # y of shape (n,) or (n, 1)
         mean = mean[:, None]
     if mean.shape != expected:
         raise ValueError(

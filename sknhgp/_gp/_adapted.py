@@ -1,5 +1,6 @@
 """The paper's adapted-coordinates variant: independent GPs on nu = B(q)^+ y."""
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,6 +14,7 @@ from .._core._callables import evaluate_basis, evaluate_prior_mean
 from .._core._parameters import store_parameters
 from .._core._sklearn_compat import gpr_mean
 from .._core._typing import ArrayLike, Field, Optimizer, RandomState
+from .._core._warn import warn
 from .._linalg._noise import _contains_white, white_noise
 from .._linalg._output import OutputPrior
 from ._attributes import kernel_hyperparameters
@@ -127,7 +129,7 @@ class _AdaptedPosterior:
                 "the basis must have the same number of columns at every q"
             )
         n = B.shape[1]
-        mu = evaluate_prior_mean(self.prior_mean_func, X, n, self.one_dimensional)
+        mu = evaluate_prior_mean(self.prior_mean_func, X, n)
         return _AdaptedQuery(
             X, B, np.einsum("imn,in->im", coordinates_map(B), mu), self.one_dimensional
         )
@@ -308,7 +310,11 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         estimators = []
         for j in range(nu.shape[1]):
             estimators.append(self._coordinate_gp(rng.randint(np.iinfo(np.int32).max)))
-            estimators[-1].fit(data.X, nu[:, j])
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                estimators[-1].fit(data.X, nu[:, j])
+            for w in caught:  # re-issued at the user's line, naming the coordinate
+                warn(f"{w.message} (In the GP of the adapted coordinate nu_{j}.)", w.category)
             if self.verbose:
                 print(
                     f"[{type(self).__name__}] coordinate {j + 1}/{nu.shape[1]}: log marginal "

@@ -369,7 +369,7 @@ class FieldPosterior:
             )
             n_outputs, one_dimensional = (1, True) if width in (1, ()) else (width[0], False)
         frames = frames_at(X, n_outputs, self.constraint, self.metric)[0]
-        mu = evaluate_prior_mean(self.prior_mean_func, X, frames.n_outputs, one_dimensional)
+        mu = evaluate_prior_mean(self.prior_mean_func, X, frames.n_outputs)
         return Query(X, frames, mu, one_dimensional)
 
     def mean(self, q):

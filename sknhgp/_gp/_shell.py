@@ -121,7 +121,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         data = TrainingData(
             X_train,
             Y,
-            evaluate_prior_mean(self.prior_mean, X_train, Y.shape[1], y.ndim == 1),
+            evaluate_prior_mean(self.prior_mean, X_train, Y.shape[1]),
             np.array(np.broadcast_to(alpha, (n_samples,))),
         )
         return X_train, y, data

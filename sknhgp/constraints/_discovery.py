@@ -198,6 +198,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         tags = super().__sklearn_tags__()
         tags.target_tags.required = True
         tags.target_tags.multi_output = True
+        tags.target_tags.single_output = False  # velocities of n >= 2 coordinates
         return tags
 
     # ------------------------------------------------------------------ fit
@@ -428,6 +429,13 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
     def __call__(self, X: ArrayLike) -> Array:
         """A(X) of the discovered constraint, shape (n_samples, k, n)."""
         constraint = self.discovered()
+        names = getattr(self, "feature_names_in_", None)
+        columns = getattr(X, "columns", None)
+        if names is not None and columns is not None and list(columns) != list(names):
+            raise ValueError(
+                f"X has the columns {list(columns)}, but the discovery was fitted on "
+                f"{list(names)}: give them in that order"
+            )
         width = np.shape(X)[1] if np.ndim(X) == 2 else None
         if width != self.n_features_in_:
             raise ValueError(

@@ -151,7 +151,10 @@ def independent_columns(theta, degrees):
     if usable.size == 0:
         return usable
     R = qr(theta[:, usable] / norms[usable], mode="r")[0]
-    return np.sort(usable[np.abs(np.diag(R)) > _DEPENDENT])
+    # with fewer samples than columns R has fewer rows: the columns past them depend
+    independent = np.zeros(usable.size, dtype=bool)
+    independent[: min(R.shape)] = np.abs(np.diag(R)) > _DEPENDENT
+    return np.sort(usable[independent])
 
 
 class LibraryTerms(NamedTuple):

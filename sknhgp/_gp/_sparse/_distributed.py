@@ -109,7 +109,7 @@ class ChunkSpec:
         return X, Y, np.array(floor)
 
     def training(self, X, Y, floor):
-        mean = evaluate_prior_mean(self.prior_mean, X, self.n_outputs, self.one_dimensional)
+        mean = evaluate_prior_mean(self.prior_mean, X, self.n_outputs)
         data = TrainingData(X, Y, mean, floor, self.offset, self.scale)
         return data.in_frames(self.constraint, self.metric)
 

@@ -61,7 +61,6 @@ class ExactFit:
     gradient: np.ndarray | None
     inverse: np.ndarray | None = None  # G^-1 (of K + S when Kronecker), with the gradient
     # (its lower triangle only unless full_inverse)
-    kernel_matrix: np.ndarray | None = None  # the signal K it was computed from
 
 
 def exact_likelihood(
@@ -117,4 +116,4 @@ def exact_likelihood(
         gradient = np.concatenate(parts)
     if not np.isfinite(lml):
         raise np.linalg.LinAlgError("the log marginal likelihood is not finite")
-    return ExactFit(gram, alpha, float(lml), gradient, inverse, terms[0][1])
+    return ExactFit(gram, alpha, float(lml), gradient, inverse)

@@ -35,6 +35,7 @@ Run ``python benchmarks/bench_physics_learning.py [n_seeds] [disk|robot|both]``
 2-core machine). The table is printed again after every seed.
 """
 
+import argparse
 import sys
 import time
 from collections import Counter
@@ -326,8 +327,10 @@ def table(case, results, choices, n_seeds, n_samples):
 
 
 if __name__ == "__main__":
-    n_seeds = int(sys.argv[1]) if len(sys.argv) > 1 else 10
-    which = sys.argv[2] if len(sys.argv) > 2 else "both"
-    cases = {"disk": [Disk()], "robot": [Robot()], "both": [Disk(), Robot()]}[which]
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("seeds", type=int, nargs="?", default=10, help="number of seeds")
+    parser.add_argument("which", nargs="?", default="both", choices=["disk", "robot", "both"])
+    args = parser.parse_args()
+    cases = {"disk": [Disk()], "robot": [Robot()], "both": [Disk(), Robot()]}[args.which]
     for case in cases:
-        run(case, range(n_seeds))
+        run(case, range(args.seeds))

@@ -77,6 +77,12 @@ print(
     f"{nominal['mean planar error']:.6f}, final {nominal['final planar error']:.6f} "
     "(paper: 0.449343, 1.302615)"
 )
+origin = VerticalRollingDisk(test_initial_condition=(0.0, 0.0, 0.0, 0.0))
+elsewhere, _ = evaluate_on_test_trajectory(origin, origin.nominal_field)
+print(
+    f"from (0, 0, 0, 0) instead: {elsewhere['mean planar error']:.3f}, final "
+    f"{elsewhere['final planar error']:.3f}"
+)
 
 # %%
 # The models
@@ -347,6 +353,16 @@ for model, runs in learned.items():
         f"{model}: correlation over seeds of the planar error with |heading-rate bias| "
         f"{np.corrcoef(planar, bias)[0, 1]:.2f}"
     )
+
+# %%
+# The paper's squared exponential at 10 s
+# ---------------------------------------
+# The same protocol with the squared exponential in the chart (phi, theta): the
+# test trajectory runs 15 s past the data, and this kernel extrapolates worse.
+
+print(f"\n10 s training horizon, squared exponential in the chart, {len(seeds)} seeds\n")
+chart, _ = compare(disk, chart_kernel(), seeds, hybrids=False, verbose=False, n_jobs=args.n_jobs)
+print(table(chart, paper=False))
 
 # %%
 # A 25 s training horizon

@@ -1,6 +1,9 @@
 """Every Python snippet of the README and the documentation runs as written."""
 
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -29,6 +32,14 @@ def test_the_documentation_has_snippets():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("code", snippets())
-def test_snippet_runs(code, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    exec(compile(code, "<snippet>", "exec"), {"__name__": "__snippet__"})
+def test_snippet_runs(code, tmp_path):
+    """As a user runs it: saved as a file, ``python snippet.py`` (a LocalCluster's
+    worker processes re-import the main module, so a snippet that starts one
+    needs its ``if __name__ == "__main__":``; exec inside pytest did not see that)."""
+    script = tmp_path / "snippet.py"
+    script.write_text(code)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    done = subprocess.run(
+        [sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-3000:]

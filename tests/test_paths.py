@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
+from sklearn.base import BaseEstimator
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
@@ -256,3 +257,47 @@ def test_a_prior_path_stays_the_prior_after_a_fit_or_a_change_of_kernel():
     np.testing.assert_allclose(path(SECOND), reference(SECOND), rtol=1e-12, atol=1e-12)
     gp.set_params(optimizer=None).fit(np.hstack([X, X]), Y)
     np.testing.assert_allclose(path(FIRST - 0.5), reference(FIRST - 0.5), rtol=1e-12, atol=1e-12)
+
+
+class _SkewedUnicycle(BaseEstimator):
+    """The unicycle's constraint turned by a skew: a parameter a nested set_params reaches."""
+
+    def __init__(self, skew=0.0):
+        self.skew = skew
+
+    def __call__(self, Z):
+        A = UNICYCLE.constraint(Z)
+        A[:, 0, 2] += self.skew
+        return A
+
+
+def test_a_prior_path_keeps_its_constraint_through_a_nested_set_params():
+    """The path samples the prior of its making: a nested change of the constraint
+    afterwards changed values it had revealed and broke the path's constraint."""
+    gp = NonholonomicGPRegressor(KERNEL, constraint=_SkewedUnicycle())
+    path = gp.sample_path(0)
+    reference = NonholonomicGPRegressor(KERNEL, constraint=_SkewedUnicycle()).sample_path(0)
+    np.testing.assert_array_equal(path(FIRST), reference(FIRST))
+    gp.set_params(constraint__skew=0.4)
+    values = path(SECOND)
+    np.testing.assert_allclose(values, reference(SECOND), rtol=1e-12, atol=1e-12)
+    assert np.abs(np.einsum("ikn,in->ik", UNICYCLE.constraint(SECOND), values)).max() < 1e-10
+
+
+def test_the_fitted_posterior_keeps_its_kernel_when_kernel_is_changed():
+    """log_marginal_likelihood(theta, clone_kernel=False) sets kernel_.theta; the
+    posterior (predict, and a path drawn before) keeps the kernel it was computed
+    with instead of mixing the new kernel with the old weights."""
+    gp = NonholonomicGPRegressor(KERNEL, constraint=UNICYCLE.constraint).fit(X, Y)
+    untouched = copy.deepcopy(gp)
+    path, reference = gp.sample_path(5), untouched.sample_path(5)
+    np.testing.assert_allclose(path(FIRST), reference(FIRST), rtol=1e-12, atol=1e-12)
+    theta = gp.kernel_.theta + 0.4
+    gp.log_marginal_likelihood(theta, clone_kernel=False)
+    np.testing.assert_allclose(gp.kernel_.theta, theta, rtol=1e-14)  # through exp and log
+    # a copy's arrays may take other SIMD paths: equal to rounding, not bitwise
+    np.testing.assert_allclose(gp.predict(SECOND), untouched.predict(SECOND), rtol=1e-12)
+    np.testing.assert_allclose(path(SECOND), reference(SECOND), rtol=1e-12, atol=1e-12)
+    gp.partial_fit(X[:5] + 0.1, Y[:5])  # at the posterior's hyperparameters
+    untouched.partial_fit(X[:5] + 0.1, Y[:5])
+    np.testing.assert_allclose(gp.predict(SECOND), untouched.predict(SECOND), rtol=1e-12)

@@ -146,13 +146,14 @@ def added_samples(estimator, batch, data, one_dimensional):
     added at its hyperparameters (``data``: all the samples); ``estimator`` is not changed."""
     model, posterior = estimator._model, estimator._posterior
     latent = posterior.latent
+    kernel = estimator._packing.kernel  # the posterior's (kernel_ is the user's copy)
     constraint, metric = estimator.constraint_, estimator.metric_
     new = batch.in_frames(constraint, metric)
-    _check_explained(estimator.kernel_, batch, new)
+    _check_explained(kernel, batch, new)
     learned = bool(model.parameters.constants)  # the model's frames are the initial constants'
     old = model.data.in_frames(constraint, metric) if learned else model.training
     training = joined_training(old, new)
-    noise = white_noise(estimator.kernel_)[0] + data.noise_floor
+    noise = white_noise(kernel)[0] + data.noise_floor
     n_old = model.data.X.shape[0]
     gram, alpha = grown_gram(latent, batch.X, new, training.frames, noise[n_old:], noise[:n_old])
     z = training.targets
@@ -161,7 +162,7 @@ def added_samples(estimator, batch, data, one_dimensional):
     if not np.isfinite(lml) or not all(np.all(np.isfinite(w)) for w in grown.weights):
         raise np.linalg.LinAlgError("the updated posterior is not finite")
     statistic = off_distribution_statistic(training.frames.rank, training.off_energy, noise)
-    check_off_distribution(*statistic, _contains_white(estimator.kernel_))
+    check_off_distribution(*statistic, _contains_white(kernel))
     initial = model.parameters
     model_training = (
         joined_training(model.training, batch.in_frames(initial.constraint, initial.metric))
@@ -202,7 +203,7 @@ def partial_fit_attributes(estimator, X, y):
         try:
             attributes = added_samples(estimator, batch, data, y.ndim == 1)
         except np.linalg.LinAlgError as exc:
-            raise np.linalg.LinAlgError(factor_error(estimator, estimator.kernel_)) from exc
+            raise np.linalg.LinAlgError(factor_error(estimator, estimator._packing.kernel)) from exc
     return {
         **attributes,
         "X_train_": data.X,

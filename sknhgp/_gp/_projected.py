@@ -309,7 +309,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
             Also return the gradient with respect to theta (needs theta).
         clone_kernel : bool, default=True
             False also sets ``kernel_.theta`` to theta's kernel part, as
-            scikit-learn does (the fitted posterior is not recomputed).
+            scikit-learn does. The fitted posterior is not recomputed, and
+            it keeps its own kernel: ``predict`` and sample paths do not change
+            (scikit-learn's would mix the new kernel with the old weights).
 
         Returns
         -------
@@ -369,9 +371,12 @@ def _fitted_attributes(model, data, parameters, inference, normalised):
     constants = _fitted_constants(parameters, unpacked)
     noise = _per_output(white_noise(unpacked.kernel)[0] * data.scale**2)
     W = np.array(unpacked.prior.matrices())
+    # the posterior keeps the kernels it was computed with: kernel_ is the user's to
+    # change (log_marginal_likelihood(clone_kernel=False) sets its theta)
+    kernels = [clone(kernel) for kernel in unpacked.prior.kernels]
     return {
-        "kernel_": unpacked.kernel,
-        "kernels_": list(unpacked.prior.kernels),
+        "kernel_": kernels[0],
+        "kernels_": kernels,
         "output_covariance_": W[0] if len(W) == 1 else W,
         "constraint_": unpacked.constraint,
         "metric_": unpacked.metric,

@@ -19,12 +19,11 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import LinAlgError, cholesky, solve_triangular
-from sklearn.base import clone
-from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
 from .._core._typing import Array, ArrayLike, RandomState
 from .._rollout import _check_starts, _check_t_eval, _check_velocity, _Inputs
+from ._validation import _copied
 
 # Nuggets, relative to the prior variance: the first is always added, the
 # others only if it does not make the block positive definite.
@@ -53,16 +52,17 @@ def _jittered_cholesky(cov, scale):
 
 
 def _frozen(estimator):
-    """A shallow copy of the estimator as it is now, with a copy of its kernel.
+    """A shallow copy of the estimator as it is now, with copies of its parameters.
 
-    A path draws one posterior: refitting the estimator (or setting its kernel's
-    parameters in place) afterwards must not change how the path validates X
-    (width, feature names) nor, unfitted, the prior it samples.
+    A path draws one posterior: refitting the estimator, or setting its
+    parameters afterwards (in place, or nested: ``constraint__skew=...``), must
+    not change how the path validates X (width, feature names) nor, unfitted,
+    the prior it samples (kernel, constraint, metric, basis, prior mean).
     """
     frozen = object.__new__(type(estimator))
     frozen.__dict__.update(vars(estimator))
-    if isinstance(getattr(frozen, "kernel", None), Kernel):
-        frozen.kernel = clone(frozen.kernel)
+    for name, value in estimator.get_params(deep=False).items():
+        setattr(frozen, name, _copied(value))
     return frozen
 
 

@@ -114,7 +114,7 @@ def added_rows(estimator, batch):
     added at its hyperparameters and inducing inputs; ``estimator`` is not changed."""
     at, sums = estimator._bound_sums
     new = batch.in_frames(estimator.constraint_, estimator.metric_)
-    _check_explained(estimator.kernel_, batch, new)
+    _check_explained(estimator._packing.kernel, batch, new)
     if at.noise_var + np.min(batch.noise_floor) <= 0:
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
     rows = InMemoryRows.of(batch.X, new, batch.noise_floor, block_rows(len(at.Z)))
@@ -123,7 +123,7 @@ def added_rows(estimator, batch):
     fit = finished_fit(latent.L_uu, at, solved(grown, at.factor))
     if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
         raise np.linalg.LinAlgError("the updated bound or posterior weights are not finite")
-    check_off_distribution(*fit.off_distribution, _contains_white(estimator.kernel_))
+    check_off_distribution(*fit.off_distribution, _contains_white(estimator._packing.kernel))
     posterior = SparsePosterior(at.kernel, at.Z, latent.L_uu, fit.L_sigma, fit.beta, at.factor)
     return {
         "_posterior": replace(estimator._posterior, latent=posterior),
@@ -160,5 +160,5 @@ def sparse_partial_fit_attributes(estimator, X, y):
     try:
         attributes = added_rows(estimator, batch)
     except np.linalg.LinAlgError as exc:
-        raise np.linalg.LinAlgError(factor_error(estimator, estimator.kernel_)) from exc
+        raise np.linalg.LinAlgError(factor_error(estimator, estimator._packing.kernel)) from exc
     return {**attributes, "_model": model, "_added_since_optimised": added}

@@ -46,6 +46,19 @@ def test_positions_far_from_the_origin_keep_the_derivative_accurate(name, offset
     np.testing.assert_allclose(b_derived, b, rtol=0, atol=1e-8 * np.abs(b).max())
 
 
+@pytest.mark.parametrize("name", PAIRS)
+@pytest.mark.parametrize("turns", [0, 100, 10**4])
+def test_an_unwrapped_heading_keeps_the_derivative_accurate(name, turns):
+    """A long log's unwrapped heading (1e4 rad and more) varies A on a scale of 1:
+    a step growing with |phi| lost digits there (6e-4 relative at 1e4 rad)."""
+    first, second = PAIRS[name]
+    X, _ = second.training_data(random_state=0)
+    X[:, 2] += 2 * np.pi * turns  # the heading: A depends on it periodically
+    _, b = second.constraint(X)
+    _, b_derived = AccelerationConstraint(first.constraint)(X)
+    np.testing.assert_allclose(b_derived, b, rtol=0, atol=1e-8 * np.abs(b).max())
+
+
 class Buffered:
     """A velocity constraint writing A into one buffer it keeps and returns."""
 
@@ -112,3 +125,20 @@ def test_bad_states_and_constraints_are_named():
         AccelerationConstraint(Unicycle().constraint, lambda q, v: np.zeros((1, 1, 3)))(
             np.zeros((3, 6))
         )
+
+
+def test_a_velocity_constraint_or_derivative_returning_nan_is_named():
+    q = np.zeros((2, 3))
+    X = np.hstack([q, np.ones((2, 3))])
+
+    def nan_constraint(q):
+        A = Unicycle().constraint(q)
+        A[0] = np.nan
+        return A
+
+    with pytest.raises(ValueError, match=r"velocity_constraint\(q\) returned NaN or inf at 1 of"):
+        AccelerationConstraint(nan_constraint)(X)
+    with pytest.raises(ValueError, match=r"derivative\(q, v\) returned NaN or inf at 2 of 2"):
+        AccelerationConstraint(
+            Unicycle().constraint, derivative=lambda q, v: np.full((len(q), 1, 3), np.nan)
+        )(X)

@@ -180,7 +180,8 @@ def test_bad_input_is_named():
     ConstraintDiscovery(library, max_terms=9).fit(X, y)  # 9 terms: 511 supports, allowed
     big = TrigonometricLibrary(angles=[0, 1, 2], degree=2)  # 28 functions, 84 terms
     with pytest.raises(ValueError, match="supports to try"):
-        ConstraintDiscovery(big, max_terms=5).fit(np.tile(X, (2, 1)), np.tile(y, (2, 1)))
+        # twice the samples, moved a little (exact repeats would be dropped)
+        ConstraintDiscovery(big, max_terms=5).fit(np.vstack([X, X + 1e-3]), np.vstack([y, y]))
 
 
 def test_a_failed_refit_leaves_the_discovery_as_it_was():
@@ -714,3 +715,16 @@ def test_scikit_learns_contracts_on_velocities_of_several_coordinates():
     for n in (1, 2):
         with pytest.raises(ValueError, match="too few samples for the library"):
             clone(discovery).fit(X[:n], y[:n])
+
+
+def test_a_log_given_twice_is_the_log_given_once():
+    """Exact repeats (a log concatenated with itself) read as noise-free data: the
+    noise estimate collapsed and no constraint was found. They are dropped, said."""
+    X, y = UNICYCLE.training_data(random_state=0)
+    X, y = X[:60], y[:60]
+    library = TrigonometricLibrary(angles=[2])
+    once = ConstraintDiscovery(library).fit(X, y)
+    with pytest.warns(UserWarning, match="60 of 120 samples repeat an earlier one"):
+        twice = ConstraintDiscovery(library).fit(np.vstack([X, X]), np.vstack([y, y]))
+    assert twice.equations_ == once.equations_ == ["sin(q2)*q0' - cos(q2)*q1' = 0"]
+    assert twice.noise_ == pytest.approx(once.noise_, rel=1e-6)

@@ -16,6 +16,7 @@ from _reference import constraint_fields, sample_major, violation
 from sknhgp import (
     AdaptedCoordinatesGPRegressor,
     NonholonomicGPRegressor,
+    PosteriorSample,
     SparseNonholonomicGPRegressor,
     rollout_samples,
 )
@@ -301,3 +302,8 @@ def test_the_fitted_posterior_keeps_its_kernel_when_kernel_is_changed():
     gp.partial_fit(X[:5] + 0.1, Y[:5])  # at the posterior's hyperparameters
     untouched.partial_fit(X[:5] + 0.1, Y[:5])
     np.testing.assert_allclose(gp.predict(SECOND), untouched.predict(SECOND), rtol=1e-12)
+
+
+def test_a_path_of_something_else_is_named():
+    with pytest.raises(TypeError, match="estimator must be an sknhgp estimator"):
+        PosteriorSample(object())

@@ -386,3 +386,9 @@ def test_estimator_learns_the_constant_of_the_parametric_constraint(system, star
     # the predictions obey the learned constraint
     A, b = model.constraint_(X)
     assert np.abs(np.einsum("ikn,in->ik", A, model.predict(X)) - b).max() < 1e-8
+
+
+def test_admissible_state_names_nu_of_the_wrong_width():
+    system = SecondOrderUnicycle()
+    with pytest.raises(ValueError, match="nu must hold 2 coordinates of D_q"):
+        system.admissible_state([0.0, 0.0, 0.0], np.ones(5))

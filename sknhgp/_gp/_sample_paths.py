@@ -116,6 +116,12 @@ class PosteriorSample:
     """
 
     def __init__(self, estimator, random_state=None):
+        if not hasattr(estimator, "_posterior_or_prior"):
+            raise TypeError(
+                "estimator must be an sknhgp estimator (NonholonomicGPRegressor, "
+                "SparseNonholonomicGPRegressor or AdaptedCoordinatesGPRegressor); got "
+                f"{type(estimator).__name__}"
+            )
         self._estimator = _frozen(estimator)
         self._posterior = self._estimator._posterior_or_prior()
         self._rng = check_random_state(random_state)

@@ -74,17 +74,21 @@ class AccelerationConstraint:
                 raise ValueError(
                     f"derivative(q, v) must return the shape of A, {A.shape}; got {dA.shape}"
                 )
+            _finite(dA, "derivative(q, v)")
         else:
             dA = np.einsum("jikn,ij->ikn", self._partials(q), v)
         return A, -np.einsum("ikn,in->ik", dA, v)
 
     def _partials(self, q):
         """dA / dq_j at every sample, shape (n, N, k, n), by central differences of
-        a step cbrt(eps) max(|q_j|, 1) in each coordinate: one step along v would
-        be sized by the largest coordinate (a position in a map frame) and be far
-        too long in the others (an angle). All 2 n shifted copies in one call."""
+        a step cbrt(eps) in each coordinate (A taken to vary on a scale of 1, as
+        it does in an angle: a step growing with |q_j| lost digits on an unwrapped
+        heading of 1e4, 6e-4 relative), widened to 1e5 ulp(q_j) where |q_j| is so
+        large that the step's own rounding would show; one step along v would be
+        sized by the largest coordinate. All 2 n shifted copies in one call."""
         N, n = q.shape
-        h = np.cbrt(np.finfo(float).eps) * np.maximum(np.abs(q), 1.0)
+        eps = np.finfo(float).eps
+        h = np.maximum(np.cbrt(eps), 1e5 * eps * np.abs(q))
         steps = np.eye(n)[:, None, :] * h[None]  # (n, N, n): h_ij e_j
         plus, minus = q[None] + steps, q[None] - steps
         actual = np.einsum("jij->ji", plus - minus)  # the steps as rounded, (n, N)
@@ -100,6 +104,7 @@ class AccelerationConstraint:
                 f"velocity_constraint(q) must return A of shape (n_samples, k, {q.shape[1]}) "
                 f"for q of shape {q.shape}; got {A.shape}"
             )
+        _finite(A, "velocity_constraint(q)")
         return A
 
     def __eq__(self, other):
@@ -112,3 +117,12 @@ class AccelerationConstraint:
     def __repr__(self):
         extra = "" if self.derivative is None else f", derivative={readable(self.derivative)!r}"
         return f"AccelerationConstraint({readable(self.velocity_constraint)!r}{extra})"
+
+
+def _finite(values, what):
+    bad = ~np.all(np.isfinite(values), axis=tuple(range(1, values.ndim)))
+    if np.any(bad):
+        raise ValueError(
+            f"{what} returned NaN or inf at {int(bad.sum())} of {len(bad)} samples (first: "
+            f"row {int(np.flatnonzero(bad)[0])})"
+        )

@@ -226,6 +226,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         (but for validate_data's n_features_in_, restored by fit on failure)."""
         X, y = self._validated(X, y)
         notes: list[str] = []
+        X, y = _without_repeats(X, y, notes)
         terms = library_terms(self._library(), X, y.shape[1], self._coordinates, notes)
         self._check_size(len(y), *terms.shape)
         base, sigma, quiet = self._noise_model(X, y, terms, notes)
@@ -481,3 +482,21 @@ def _warn_quiet_rows(coefficients, quiet, y, sigma, names):
         "excited. If y's components are in different units (e.g. mm/s beside rad/s), "
         "give them in comparable units: the noise model has one level for all."
     )
+
+
+def _without_repeats(X, y, notes):
+    """X and y without the samples that repeat an earlier one exactly (state and
+    velocity: a log given twice, a message recorded twice), noted and warned.
+    Two noisy measurements are never equal; kept, the repeats read as noise-free
+    data, the noise estimate collapses and no relation passes its test."""
+    _, first = np.unique(np.hstack([X, y]), axis=0, return_index=True)
+    if len(first) == len(X):
+        return X, y
+    kept = np.sort(first)
+    note = (
+        f"{len(X) - len(kept)} of {len(X)} samples repeat an earlier one exactly (state "
+        "and velocity) and were dropped: repeats would read as noise-free data"
+    )
+    notes.append(note)
+    warn(note)
+    return X[kept], y[kept]

@@ -171,7 +171,13 @@ class SecondOrderSystem(_System):
         """The state X = (q, B(q) nu), shape (N, 2n): admissible for any nu (N, m)."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
         nu = np.atleast_2d(np.asarray(nu, dtype=float))
-        return np.hstack([q, _matvec(self.basis(q), nu)])
+        B = self.basis(q)
+        if nu.shape[-1] != B.shape[2] or len(nu) not in (1, len(q)):
+            raise ValueError(
+                f"nu must hold {B.shape[2]} coordinates of D_q (one row, or one per q); "
+                f"got shape {nu.shape} for {len(q)} configuration(s)"
+            )
+        return np.hstack([q, _matvec(B, nu)])
 
     def free_acceleration(self, X, friction=True):
         """a_free = M^{-1} (tau + F - c), shape (N, n); without F if not ``friction``."""

@@ -207,6 +207,15 @@ def main():
             f"  {name:20s} field x{field:.2f} +- {field_se:.2f}  "
             f"rollout x{planar:.2f} +- {planar_se:.2f}{mark}"
         )
+    recommended = f"NH, {args.recommended}"
+    if recommended != "NH, shared" and "shared" in args.structures:
+        print(
+            f"\nSeeds where the NH GP with {args.recommended!r} has the lower error than NH, shared:"
+        )
+        for name in args.systems:
+            ours, shared = (np.array(table[name][m]) for m in (recommended, "NH, shared"))
+            lower = (ours[:, :2] < shared[:, :2]).sum(axis=0)
+            print(f"  {name:20s} field {lower[0]}/{len(ours)}, rollout {lower[1]}/{len(ours)}")
     print(f"\n{time.perf_counter() - started:.0f} s in all")
 
 

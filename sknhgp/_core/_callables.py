@@ -49,12 +49,12 @@ def _as_array(value, name):
     return owned(real_array(value, f"{name}(X) must return"), value)
 
 
-def _check_finite(value, name):
+def _check_finite(value, name, arguments="(X)"):
     bad = ~np.isfinite(value.reshape(value.shape[0], -1)).all(axis=1)
     if np.any(bad):
         rows = np.flatnonzero(bad)
         raise ValueError(
-            f"{name}(X) returned NaN or inf at {rows.size} of {value.shape[0]} "
+            f"{name}{arguments} returned NaN or inf at {rows.size} of {value.shape[0]} "
             f"samples (first at row {rows[0]})"
         )
 

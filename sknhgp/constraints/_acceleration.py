@@ -4,7 +4,7 @@ from typing import Any
 
 import numpy as np
 
-from .._core._callables import owned, readable, real_array
+from .._core._callables import _check_finite, owned, readable, real_array
 from .._core._typing import Array, ArrayLike, Field
 
 
@@ -74,7 +74,7 @@ class AccelerationConstraint:
                 raise ValueError(
                     f"derivative(q, v) must return the shape of A, {A.shape}; got {dA.shape}"
                 )
-            _finite(dA, "derivative(q, v)")
+            _check_finite(dA, "derivative", "(q, v)")
         else:
             dA = np.einsum("jikn,ij->ikn", self._partials(q), v)
         return A, -np.einsum("ikn,in->ik", dA, v)
@@ -104,7 +104,7 @@ class AccelerationConstraint:
                 f"velocity_constraint(q) must return A of shape (n_samples, k, {q.shape[1]}) "
                 f"for q of shape {q.shape}; got {A.shape}"
             )
-        _finite(A, "velocity_constraint(q)")
+        _check_finite(A, "velocity_constraint", "(q)")
         return A
 
     def __eq__(self, other):
@@ -117,12 +117,3 @@ class AccelerationConstraint:
     def __repr__(self):
         extra = "" if self.derivative is None else f", derivative={readable(self.derivative)!r}"
         return f"AccelerationConstraint({readable(self.velocity_constraint)!r}{extra})"
-
-
-def _finite(values, what):
-    bad = ~np.all(np.isfinite(values), axis=tuple(range(1, values.ndim)))
-    if np.any(bad):
-        raise ValueError(
-            f"{what} returned NaN or inf at {int(bad.sum())} of {len(bad)} samples (first: "
-            f"row {int(np.flatnonzero(bad)[0])})"
-        )

@@ -45,6 +45,7 @@ from .._core._typing import Array, ArrayLike
 from .._core._warn import warn
 from .._geometry._parametric import LiveConstraint
 from .._gp._exact import NonholonomicGPRegressor
+from ._data_checks import warn_quiet_rows, without_repeats
 from ._discovered import DiscoveredBasis, DiscoveredConstraint
 from ._evidence import domain_points, rank_drop
 from ._formatting import _format_vector
@@ -226,7 +227,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         (but for validate_data's n_features_in_, restored by fit on failure)."""
         X, y = self._validated(X, y)
         notes: list[str] = []
-        X, y = _without_repeats(X, y, notes)
+        X, y = without_repeats(X, y, notes)
         terms = library_terms(self._library(), X, y.shape[1], self._coordinates, notes)
         self._check_size(len(y), *terms.shape)
         base, sigma, quiet = self._noise_model(X, y, terms, notes)
@@ -242,7 +243,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
             notes.append(rank_note)
             warn(rank_note)
         coefficients = np.array(rows).reshape(len(rows), *terms.shape)  # (k, n, L')
-        _warn_quiet_rows(coefficients, quiet, y, sigma, terms.velocity_names)
+        warn_quiet_rows(coefficients, quiet, y, sigma, terms.velocity_names)
         equations = [terms.equation(row) for row in coefficients]
         fitted = {
             "coefficients_": coefficients,
@@ -463,40 +464,3 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         )
         lines += [f"note: {note}" for note in self.identifiability_]
         return "\n".join(lines)
-
-
-def _warn_quiet_rows(coefficients, quiet, y, sigma, names):
-    """Warn where a found row reads a velocity component within the noise: the data
-    cannot tell such a relation from the component's not being excited, and one
-    noise level for components of different units (mm/s beside rad/s) makes a
-    moving component look quiet."""
-    involved = [j for j in quiet if np.any(coefficients[:, j] != 0)]
-    if not involved:
-        return
-    rms = np.sqrt(np.mean(y**2, axis=0))
-    warn(
-        f"the discovered constraint involves {', '.join(names[j] for j in involved)}, whose "
-        f"RMS ({', '.join(f'{rms[j]:.3g}' for j in involved)}) is within the noise "
-        f"(sigma = {sigma:.3g}; the components' RMS range from {rms.min():.3g} to "
-        f"{rms.max():.3g}): the data cannot tell it from that component's not being "
-        "excited. If y's components are in different units (e.g. mm/s beside rad/s), "
-        "give them in comparable units: the noise model has one level for all."
-    )
-
-
-def _without_repeats(X, y, notes):
-    """X and y without the samples that repeat an earlier one exactly (state and
-    velocity: a log given twice, a message recorded twice), noted and warned.
-    Two noisy measurements are never equal; kept, the repeats read as noise-free
-    data, the noise estimate collapses and no relation passes its test."""
-    _, first = np.unique(np.hstack([X, y]), axis=0, return_index=True)
-    if len(first) == len(X):
-        return X, y
-    kept = np.sort(first)
-    note = (
-        f"{len(X) - len(kept)} of {len(X)} samples repeat an earlier one exactly (state "
-        "and velocity) and were dropped: repeats would read as noise-free data"
-    )
-    notes.append(note)
-    warn(note)
-    return X[kept], y[kept]

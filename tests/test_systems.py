@@ -126,6 +126,8 @@ def test_from_basis_gives_the_same_distribution(name):
     A_true = system.constraint(X)
     P_true = np.eye(system.n_coordinates) - np.linalg.pinv(A_true) @ A_true
     np.testing.assert_allclose(P_from_basis, P_true, atol=1e-12)
+    # no samples: no rows, of the right width (a reshape error before)
+    assert FromBasis(system.basis)(X[:0]).shape[::2] == (0, system.n_coordinates)
 
 
 def test_from_basis_with_changing_rank():

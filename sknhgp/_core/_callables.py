@@ -50,6 +50,8 @@ def _as_array(value, name):
 
 
 def _check_finite(value, name, arguments="(X)"):
+    if value.size == 0:  # no samples: nothing to check (and no rows to reshape into)
+        return
     bad = ~np.isfinite(value.reshape(value.shape[0], -1)).all(axis=1)
     if np.any(bad):
         rows = np.flatnonzero(bad)

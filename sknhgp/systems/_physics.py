@@ -127,7 +127,7 @@ class _Simulated(_System):
     def _check_training(self):
         super()._check_training()
         self.time_grid(self.train_horizon, "train_horizon")
-        starts(self.initial_conditions, self.n_coordinates, "initial_conditions")
+        self._starts()
 
     def _check_test(self):
         super()._check_test()

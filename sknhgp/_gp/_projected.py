@@ -267,7 +267,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
             f"{type(self).__name__}, the shared model",
         )
         kernel = shared.unpack(optimum).kernel
-        start = OutputPrior.initial(self.output_covariance, kernel, n).vector()
+        prior = OutputPrior.initial(self.output_covariance, kernel, n).vector()
+        # the learned constants (and inducing inputs) where the shared model left them
+        start = np.concatenate([prior, optimum[shared.n_kernel :]])
         return [(start, "from the shared model's optimum")]
 
     def _prior(self):

@@ -247,3 +247,42 @@ def test_normalisation_with_a_constraint_has_one_scale(data):
     assert np.ptp(tied._y_train_std) == 0
     mean = tied.predict(X)
     np.testing.assert_allclose(mean[:, 0], mean[:, 1], atol=1e-12)
+
+
+@pytest.mark.parametrize("value", [0.7648421872844885, 0.1, 1e6 + 0.3])
+def test_a_constant_target_is_scaled_by_one_as_in_scikit_learn(data, value):
+    """A constant column's std comes out at a few ulps, not 0: scikit-learn
+    treats it as zero (scale 1), and dividing by it would turn that rounding
+    into an O(1) signal with a std of 1e-16."""
+    X, Y, X_test = data
+    Y = np.tile([0.5, value, -2.0], (len(X), 1))  # every output constant
+    kernel = C(1.0) * RBF(1.0)  # noise in alpha: the std of f, which both describe
+    params = dict(alpha=1e-2, normalize_y=True, optimizer=None)
+    ours = NonholonomicGPRegressor(kernel, **params).fit(X, Y)
+    theirs = GaussianProcessRegressor(kernel, **params).fit(X, Y)
+    assert ours._y_train_std[1] == theirs._y_train_std[1] == 1.0
+    mean, std = ours.predict(X_test, return_std=True)
+    mean_ref, std_ref = theirs.predict(X_test, return_std=True)
+    np.testing.assert_allclose(mean, mean_ref, rtol=1e-9)
+    np.testing.assert_allclose(std, std_ref, rtol=1e-9)
+
+
+def test_a_constant_first_batch_keeps_an_honest_scale_with_a_constraint(data):
+    """partial_fit normalises by the first batch: one at rest (every output
+    constant) has a residual at the rounding of the offset, and the later
+    batches' std must stay at the data's scale, not 1e-20."""
+    X, Y, _ = data
+
+    def equal(X):  # outputs 0 and 1 equal
+        return np.tile([[1.0, -1.0, 0.0]], (len(X), 1, 1))
+
+    Y = Y.copy()
+    Y[:, 1] = Y[:, 0]
+    Y[:10] = [0.1, 0.1, 0.3]
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF(1.0) + WhiteKernel(1e-2), constraint=equal, normalize_y=True
+    ).partial_fit(X[:10], Y[:10])
+    assert gp._y_train_std[0] == 1.0
+    gp.partial_fit(X[10:], Y[10:])
+    _, std = gp.predict(X[10:], return_std=True)
+    assert std.min() > 1e-6

@@ -12,7 +12,9 @@ scikit-learn's centring; where the frames turn with q (the disk's P(q) turns
 with phi) the mean of r is not: for the disk it halves the prior rolling rate.
 A single scale, the RMS of the centred residual over all outputs, divides every
 output (a per-output scale would rotate D_q); without a constraint each output
-has its own, its std, as in scikit-learn.
+has its own, its std, as in scikit-learn. A scale at the rounding of the
+centring (at most 256 eps of the residual's peak: a constant's std comes out at
+a few ulps, not 0) is 1, as scikit-learn's zero scale is.
 
 Both are functions of sums over the samples (:func:`offset_sums`,
 :func:`square_sums`), so :func:`normalisation` is one rule for the in-memory
@@ -25,6 +27,9 @@ frame everywhere the offset is the residual's mean to the last bit.
 import numpy as np
 
 from ._validation import checked_rms
+
+# spreads up to this fraction of the residual's peak are rounding: no scale
+_ROUNDING = 256 * np.finfo(float).eps
 
 
 def one_frame(frames):
@@ -79,8 +84,11 @@ def normalisation(peak, frame, n_samples, summed_offsets, summed_squares, per_ou
     else:
         offset = unit * np.linalg.lstsq(sums["normal"], sums["right"], rcond=None)[0]
     squares = summed_squares(offset, unit)
+    # a spread at the rounding of the centring (a constant's mean is off by a few
+    # ulps) is no spread: dividing by it would blow that rounding up to O(1)
+    rounding = _ROUNDING * peak if finite else 0.0
     if per_output:  # scikit-learn's scale per output
         scale = np.array([checked_rms(unit * np.sqrt(s / n_samples)) for s in squares])
-        return offset, np.where(scale == 0, 1.0, scale)
+        return offset, np.where(scale <= rounding, 1.0, scale)
     scale = checked_rms(unit * np.sqrt(squares.sum() / (n_samples * squares.size)))
-    return offset, 1.0 if scale == 0 else scale
+    return offset, 1.0 if scale <= rounding else scale

@@ -280,6 +280,7 @@ def test_normalize_y_makes_the_model_equivariant_to_the_units_of_y():
         ([["full"]], ValueError, "output_covariance must be"),
         (["full", "independent"], ValueError, r"output_covariance\[1\]: 'independent' is one"),
         ([("diagonal", RBF())], ValueError, r"output_covariance\[0\] has a kernel of its own"),
+        (("full", RBF([2.0] * 4)), ValueError, "'output_covariance' parameter"),  # not a list
         (np.eye(4) + 0.5j * (np.eye(4, k=1) - np.eye(4, k=-1)), ValueError, "real array"),
     ],
     ids=str,
@@ -503,3 +504,33 @@ def test_independent_outputs_end_no_lower_than_the_shared_model(constraint, caps
     out = capsys.readouterr().out
     assert "the shared model] optimiser run 1/1" in out
     assert "run 2/2 (from the shared model's optimum)" in out
+
+
+def test_independent_outputs_of_a_fixed_kernel_learn_their_scales():
+    """A kernel with every hyperparameter fixed leaves the shared model nothing to
+    optimise: the per-output scales are still learned (scipy refused the empty start)."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(30, 3))
+    y = np.c_[np.cos(X[:, 2]), np.sin(X[:, 2]), 0.1 * X[:, 1]]
+    kernel = C(1.0, "fixed") * RBF([1.0] * 3, "fixed") + WhiteKernel(1e-2, "fixed")
+    gp = NonholonomicGPRegressor(kernel, output_covariance="independent").fit(X, y)
+    scales = gp.hyperparameters_["output_scales"]
+    assert scales[2] < 0.5 * min(scales[:2])  # the small third output has the small scale
+
+
+@pytest.mark.parametrize("structure", ["diagonal", "full", 2])
+def test_the_likelihood_takes_scikit_learns_kernel_theta(structure):
+    """gp.log_marginal_likelihood(gp.kernel_.theta): W keeps its fitted value, as
+    the learned constants do when theta leaves them out."""
+    rng = np.random.default_rng(1)
+    X, y = rng.normal(size=(25, 4)), rng.normal(size=(25, 4))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-1),
+        constraint=rolling_disk_constraint,
+        output_covariance=structure,
+    ).fit(X, y)
+    value, gradient = gp.log_marginal_likelihood(gp.kernel_.theta, eval_gradient=True)
+    assert value == pytest.approx(gp.log_marginal_likelihood_value_, rel=1e-12)
+    assert gradient.shape == gp.kernel_.theta.shape
+    with pytest.raises(ValueError, match="kernels' 6 log-hyperparameters.*followed by W's"):
+        gp.log_marginal_likelihood(gp.kernel_.theta[:-1])

@@ -263,8 +263,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         (centred by the least-squares offset, divided by one RMS scale), so
         that its diagonal gives the outputs' relative scales; without a
         constraint each output is first scaled by its own std, as in
-        scikit-learn. Learned constants of a Parametric constraint or metric
-        need ``"shared"``. Where every point has one frame (no constraint, or
+        scikit-learn. Where every point has one frame (no constraint, or
         A constant) and there is one term, G = K (x) U^T W U + noise is factored
         along the eigenvectors of U^T W U: m Choleskys of N x N. Without a
         constraint the outputs are independent (scikit-learn's layouts) only

@@ -78,18 +78,22 @@ class Parameters:
         return self.n_kernel + len(self.constants)
 
     def complete(self, theta):
-        """The vector from theta: the kernel's part alone (the rest at the
-        current values), with the constants, or with the inducing inputs too."""
+        """The vector from theta: the kernels' thetas alone (scikit-learn's
+        ``kernel_.theta`` for one term), with W's parameters, with the
+        constants, or with the inducing inputs too; the rest at the current values."""
         theta = np.asarray(theta, dtype=np.float64)
-        sizes = [self.n_kernel, self.n_fixed_size]
+        sizes = [self.prior.n_theta, self.n_kernel, self.n_fixed_size]
         if self.inducing is not None:
             sizes.append(self.n_fixed_size + self.inducing.size)
         if theta.ndim != 1 or theta.size not in sizes:
+            n_w = self.n_kernel - self.prior.n_theta
             raise ValueError(
-                f"theta must have {self.n_kernel} kernel hyperparameters, optionally "
-                f"followed by {len(self.constants)} constants"
+                f"theta must have the kernels' {self.prior.n_theta} log-hyperparameters "
+                f"(kernels_' thetas, concatenated)"
+                + (f", optionally followed by W's {n_w} parameters" if n_w else "")
+                + (f", then {len(self.constants)} constants" if self.constants else "")
                 + (
-                    f" and {self.inducing.size} inducing inputs"
+                    f", then {self.inducing.size} inducing inputs"
                     if self.inducing is not None
                     else ""
                 )

@@ -53,7 +53,6 @@ class BaseProjectedGP(BaseNonholonomicGP):
             Interval(Integral, 1, None, closed="left"),
             np.ndarray,
             list,
-            tuple,
         ],
         "refit_every": [Interval(Integral, 1, None, closed="left"), None],
     }
@@ -257,6 +256,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
             parameters.constraint,
             parameters.metric,
         )
+        if shared.vector().size == 0:  # a fixed kernel: the shared model is its start
+            return []
         optimum = maximise(
             model.with_parameters(shared).objective,
             shared,
@@ -299,10 +300,11 @@ class BaseProjectedGP(BaseNonholonomicGP):
         Parameters
         ----------
         theta : array-like of shape (n_kernel_params,) or (n_parameters,), default=None
-            Log-hyperparameters of the kernel (of every term's kernel, then
-            the parameters of each learned output covariance, as in
-            ``output_covariance``), optionally followed by the
-            other parameters the fit optimises: the learned constants of the
+            Log-hyperparameters of the kernel (of every term's kernel: with
+            one term, scikit-learn's ``kernel_.theta``), optionally followed
+            by the parameters of each learned output covariance (as in
+            ``output_covariance``) and then by the other parameters the fit
+            optimises: the learned constants of the
             constraint and metric (in the order of ``constraint_params_``) or,
             for the sparse estimator with ``optimize_inducing``, the inducing
             inputs, raveled; left out, they keep their fitted values. ``None``

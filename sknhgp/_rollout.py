@@ -74,7 +74,7 @@ def rollout(
     control: Any = None,
     method: str = "RK45",
     rtol: float = 1e-8,
-    atol: float = 1e-10,
+    atol: float | ArrayLike = 1e-10,
     **options: Any,
 ) -> Array:
     """Trajectories of q' = field(q), or q' = field(q, u) with inputs, from one
@@ -108,7 +108,9 @@ def rollout(
         ``t_eval``, linear in between.
     method, rtol, atol, **options
         Passed to :func:`scipy.integrate.solve_ivp` (not ``t_eval`` nor
-        ``vectorized``, which ``rollout`` sets).
+        ``vectorized``, which ``rollout`` sets). ``atol`` is a number or one
+        per state component, shape (n,) (positions and angles in their own
+        units), the same for every trajectory.
 
     Returns
     -------
@@ -159,7 +161,22 @@ def _check_options(options, rtol, atol):
                 "for all trajectories at once); do not pass it as an option"
             )
     positive(rtol, "rtol")
-    non_negative(atol, "atol")
+    if np.ndim(atol) == 0:
+        non_negative(atol, "atol")
+
+
+def _absolute_tolerance(atol, n, n_traj):
+    """``atol``, a number or one per state component (shape (n,)), for the
+    integrator's state of every trajectory stacked; or a clear error."""
+    if np.ndim(atol) == 0:
+        return atol
+    atol = real_array(atol, "atol must be a number or an array of shape (n,) of", ValueError)
+    if atol.shape != (n,) or not np.all((atol >= 0) & np.isfinite(atol)):
+        raise ValueError(
+            f"atol must be a finite number >= 0 or such numbers of shape (n,) = ({n},), one "
+            f"per state component; got {np.array2string(atol, threshold=10)} of shape {atol.shape}"
+        )
+    return np.tile(atol, n_traj)
 
 
 def _rollout(
@@ -182,6 +199,7 @@ def _rollout(
     q0 = _check_starts(q0, start_name)
     starts = np.atleast_2d(q0)
     n_traj, n = starts.shape
+    atol = _absolute_tolerance(atol, n, n_traj)
     t_eval = _check_t_eval(t_eval)
     inputs = _Inputs(control, t_eval, n_traj)
 

@@ -329,6 +329,7 @@ def test_metrics_accept_their_documented_variants():
     # a single-output model predicts shape (n_points,)
     violations = constraint_violation(2 * np.ones((2, 1, 1)), [1.0, -3.0])
     np.testing.assert_allclose(violations, [2.0, 6.0])
+    np.testing.assert_array_equal(field_error([1.0, -2.0, 2.0], [0.0, 0.0, 1.0]), [1.0, 2.0, 1.0])
     # negative columns, NumPy integers, several trajectories at once
     states = np.arange(24.0).reshape(2, 4, 3)
     np.testing.assert_allclose(
@@ -363,3 +364,15 @@ def test_evaluate_on_test_trajectory_names_the_systems_it_does_not_take(system):
     commanded system is named, not unpacked into a shape error."""
     with pytest.raises(TypeError, match=f"not {type(system).__name__}: roll its model out"):
         evaluate_on_test_trajectory(system, lambda X: np.zeros_like(X))
+
+
+def test_atol_may_be_one_per_state_component():
+    """solve_ivp's per-component atol, the same for every trajectory."""
+    t = np.linspace(0.0, 1.0, 5)
+    starts = np.array([[1.0, 0.5], [2.0, -1.0]])
+    tight = rollout(lambda X: -X, starts, t, atol=[1e-12, 1e-12], rtol=1e-10)
+    np.testing.assert_allclose(tight, starts[:, None, :] * np.exp(-t)[None, :, None], rtol=1e-8)
+    with pytest.raises(ValueError, match=r"atol must be .* shape \(n,\) = \(2,\)"):
+        rollout(lambda X: -X, starts, t, atol=[1e-8, 1e-8, 1e-8])
+    with pytest.raises(ValueError, match="atol"):
+        rollout(lambda X: -X, starts, t, atol=[1e-8, -1.0])

@@ -169,3 +169,18 @@ def test_a_log_with_nan_is_refused_not_scored_nan():
     log[3, 0] = np.nan
     with pytest.raises(ValueError, match=r"X has NaN or inf in 1 of 10 rows \(first at row 3\)"):
         RolloutErrorScorer(DT, n_states=2, window=5)(Field(), log)
+
+
+def test_a_pipeline_selecting_columns_by_name_sees_dataframes():
+    """The rolled-out states reach predict with X's column names (state and inputs)."""
+    pd = pytest.importorskip("pandas")
+    from sklearn.compose import ColumnTransformer
+    from sklearn.linear_model import LinearRegression
+    from sklearn.pipeline import make_pipeline
+
+    X = pd.DataFrame(integrator_log(20), columns=["q0", "q1", "u0", "u1"])
+    y = X[["u0", "u1"]].to_numpy()
+    model = make_pipeline(
+        ColumnTransformer([("u", "passthrough", ["u0", "u1"])]), LinearRegression()
+    ).fit(X, y)
+    assert -1e-9 < RolloutErrorScorer(DT, n_states=2, window=5)(model, X) <= 0

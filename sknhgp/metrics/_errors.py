@@ -49,8 +49,9 @@ def field_error(F_pred: ArrayLike, F_true: ArrayLike) -> Array:
 
     Parameters
     ----------
-    F_pred, F_true : array-like of shape (n_points, n)
-        Predicted and true field values at the same points.
+    F_pred, F_true : array-like of shape (n_points, n) or (n_points,)
+        Predicted and true field values at the same points; 1-D arrays are one
+        output (a 1-D single-output model's prediction).
 
     Returns
     -------
@@ -71,6 +72,8 @@ def field_error(F_pred: ArrayLike, F_true: ArrayLike) -> Array:
     """
     F_pred, F_true = _as_values(F_pred, "F_pred"), _as_values(F_true, "F_true")
     _same_shape(F_pred, F_true, "F_pred", "F_true")
+    if F_pred.ndim == 1:  # one output: not the norm over the points
+        return np.abs(F_pred - F_true)
     return np.linalg.norm(F_pred - F_true, axis=-1)
 
 

@@ -176,13 +176,14 @@ class RolloutErrorScorer:
         self.atol = atol
 
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
+        predict = _predict_as_fitted(estimator, X)
         X = _as_values(X, "X", min_ndim=2, finite=False)  # _check names the rows
         n_states, window = self._check(X)
         full = len(X) // window * window
         batches = [X[:full].reshape(-1, window, X.shape[1]), X[None, full:]]
         # the full windows in one rollout call (one predict per stage for all)
         errors = [
-            self._errors(estimator, batch, n_states).ravel()
+            self._errors(predict, batch, n_states).ravel()
             for batch in batches
             if len(batch) and batch.shape[1] >= 2
         ]
@@ -209,13 +210,13 @@ class RolloutErrorScorer:
             raise ValueError(f"window must be an integer of at least 2 rows; got {self.window!r}")
         return int(n_states), int(window)
 
-    def _errors(self, estimator: Any, logs: Array, n_states: int) -> Array:
+    def _errors(self, predict: Any, logs: Array, n_states: int) -> Array:
         """Delta(t) of the rollouts from the first state of each log of ``logs``
         (n_logs, n_times, n_columns), shape (n_logs, n_times)."""
         t = self.dt * np.arange(logs.shape[1])
         inputs = logs[:, :, n_states:] if n_states < logs.shape[2] else None
         states = rollout(
-            estimator.predict,
+            predict,
             logs[:, 0, :n_states],
             t,
             control=inputs,
@@ -229,3 +230,17 @@ class RolloutErrorScorer:
             f"RolloutErrorScorer(dt={self.dt!r}, n_states={self.n_states!r}, "
             f"window={self.window!r}, dims={self.dims!r}, rtol={self.rtol!r}, atol={self.atol!r})"
         )
+
+
+def _predict_as_fitted(estimator, X):
+    """``estimator.predict``, given DataFrames with X's columns where X is one: the
+    rollout's states are arrays, and a Pipeline may select its columns by name."""
+    columns = getattr(X, "columns", None)
+    if columns is None or not hasattr(X, "iloc"):  # a pandas DataFrame
+        return estimator.predict
+    frame = type(X)
+
+    def predict(states):
+        return estimator.predict(frame(states, columns=columns[: states.shape[1]]))
+
+    return predict

@@ -363,3 +363,19 @@ def test_a_single_configuration_is_one_sample_and_missing_columns_are_named(name
         needed = system.n_coordinates if method in ("basis", "mass_matrix") else width
         with pytest.raises(ValueError, match=rf"must have shape \(n_samples, {needed}\)"):
             call(X[:, : needed - 1])
+
+
+@pytest.mark.parametrize(
+    "system, call, name",
+    [
+        (Unicycle(dt=0.4, test_horizon=1.0), "test_trajectory", "test_horizon"),
+        (ChaplyginSleigh(dt=0.05, train_horizon=0.12), "training_data", "train_horizon"),
+        (CommandedUnicycle(dt=0.3, train_horizon=1.0), "training_data", "train_horizon"),
+    ],
+    ids=["test", "train", "commanded"],
+)
+def test_a_horizon_off_the_grid_of_dt_is_refused(system, call, name):
+    """The samples are dt apart (a RolloutErrorScorer given system.dt assumes it):
+    a grid rounded to end at the horizon would have another step."""
+    with pytest.raises(ValueError, match=f"{name} = .* must be a multiple of dt"):
+        getattr(system, call)()

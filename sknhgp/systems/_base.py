@@ -16,8 +16,7 @@ import numpy as np
 from sklearn.utils import check_random_state
 
 from .._core._typing import Array, ArrayLike, RandomState
-from .._rollout import time_grid
-from ._settings import check_protocol, draw_rows, starts
+from ._settings import check_protocol, draw_rows, positive, starts
 
 # The seed of the commands along the test trajectory: the same for every call.
 TEST_SEED = 12345
@@ -145,9 +144,19 @@ class _System:
     def n_coordinates(self) -> int:
         return len(self.coordinates)
 
-    def time_grid(self, horizon: float) -> Array:
-        """Times 0, dt, ..., horizon of a sampled trajectory."""
-        return time_grid(horizon, self.dt)
+    def time_grid(self, horizon: float, name: str = "horizon") -> Array:
+        """Times 0, dt, ..., horizon of a sampled trajectory: ``horizon`` (the
+        setting or argument ``name``) must be a multiple of dt, the step the
+        samples are taken at (and a scorer given ``dt`` assumes)."""
+        if positive(horizon, name) < positive(self.dt, "dt"):
+            raise ValueError(f"{name} = {horizon!r} is shorter than dt = {self.dt!r}")
+        samples = int(round(horizon / self.dt))
+        if not np.isclose(samples * self.dt, horizon, rtol=1e-9, atol=0.0):
+            raise ValueError(
+                f"{name} = {horizon!r} must be a multiple of dt = {self.dt!r}: the "
+                f"trajectories are sampled every dt (e.g. {name} = {samples * self.dt:g})"
+            )
+        return np.asarray(self.dt * np.arange(samples + 1), dtype=np.float64)
 
     def _states(self, X: ArrayLike) -> Array:
         """The state columns of X (q of X = [q, u]); a 1-D X is one configuration,
@@ -193,7 +202,7 @@ class _System:
         """
         self._check_test()
         start = self._test_start()
-        t = self.time_grid(self.test_horizon)
+        t = self.time_grid(self.test_horizon, "test_horizon")
         states, commands = self._run(start, t, TEST_SEED)
         return Trajectory(t, states, commands)
 

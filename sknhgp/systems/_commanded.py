@@ -156,7 +156,7 @@ class CommandedSystem(_System):
         self._check_design()
         check_protocol(self, "train_horizon")
         rng = check_random_state(random_state)
-        t = self.time_grid(self.train_horizon)
+        t = self.time_grid(self.train_horizon, "train_horizon")
         rows = starts(self.initial_conditions, self.n_coordinates, "initial_conditions")
         return t, [self._run(start, t, rng) for start in np.atleast_2d(rows)]
 

@@ -159,7 +159,7 @@ class NonholonomicSystem(_System):
 
     def _training_pool(self, rng):
         starts = checked_starts(self.initial_conditions, self.n_coordinates, "initial_conditions")
-        t = self.time_grid(self.train_horizon)
+        t = self.time_grid(self.train_horizon, "train_horizon")
         return self._run(starts, t, rng)[0].reshape(-1, self.n_coordinates)
 
     def _observe(self, sampled, rng):

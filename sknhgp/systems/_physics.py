@@ -111,19 +111,6 @@ class _Simulated(_System):
         velocity = np.atleast_2d(np.asarray(velocity, dtype=float))
         return np.linalg.norm(np.einsum("ikn,in->ik", self.constraint(X), velocity), axis=-1)
 
-    def time_grid(self, horizon: float, name: str = "horizon") -> Array:
-        """Times 0, dt, ..., horizon: the states MuJoCo reaches by steps of dt, so
-        ``horizon`` (the setting or argument ``name``) must be a multiple of dt."""
-        if positive(horizon, name) < positive(self.dt, "dt"):
-            raise ValueError(f"{name} = {horizon!r} is shorter than dt = {self.dt!r}")
-        samples = int(round(horizon / self.dt))
-        if not np.isclose(samples * self.dt, horizon, rtol=1e-9, atol=0.0):
-            raise ValueError(
-                f"{name} = {horizon!r} must be a multiple of dt = {self.dt!r}: the simulation "
-                f"samples its state every dt (e.g. {name} = {samples * self.dt:g})"
-            )
-        return np.asarray(self.dt * np.arange(samples + 1), dtype=np.float64)
-
     def _check_training(self):
         super()._check_training()
         self.time_grid(self.train_horizon, "train_horizon")
@@ -311,7 +298,7 @@ class PhysicsRollingDisk(_Simulated):
         function of its state, so its trajectories have nothing random.
         """
         self._check_training()
-        t = self.time_grid(self.train_horizon)
+        t = self.time_grid(self.train_horizon, "train_horizon")
         return t, [self.simulate(start, self.train_horizon)[1:] for start in self._starts()]
 
     def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:

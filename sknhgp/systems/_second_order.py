@@ -239,7 +239,7 @@ class SecondOrderSystem(_System):
         return self._admissible(np.atleast_2d(self.initial_conditions), "initial_conditions")
 
     def _training_pool(self, rng):
-        t = self.time_grid(self.train_horizon)
+        t = self.time_grid(self.train_horizon, "train_horizon")
         return self._run(self._starts(), t, rng)[0].reshape(-1, 2 * self.n_coordinates)
 
     def _observe(self, sampled, rng):

@@ -297,7 +297,7 @@ class TorqueDrivenRollingDisk(SecondOrderRollingDisk):
         return rollout_second_order(self.acceleration, start, t, control=u), u
 
     def _training_pool(self, rng):
-        t = self.time_grid(self.train_horizon)
+        t = self.time_grid(self.train_horizon, "train_horizon")
         return np.concatenate([np.hstack(self._run(start, t, rng)) for start in self._starts()])
 
     def _observe(self, sampled, rng):

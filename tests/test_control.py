@@ -226,6 +226,8 @@ STATE_KERNEL = C(1.0) * ActiveDims(RBF([1.0] * 3), [0, 1, 2])
         (STATE_KERNEL, 3, TypeError, r"input_dims must be a sequence of columns, e.g. \[3\]"),
         ("rbf", [3], TypeError, "kernel must be a scikit-learn Kernel"),
         (ActiveDims(RBF(), [0.5]), [3], TypeError, "active_dims must hold integer"),
+        (STATE_KERNEL + WhiteKernel(), [3], ValueError, "holds a WhiteKernel.*add it to the"),
+        (ActiveDims(WhiteKernel(), [0]), [3], ValueError, "holds a WhiteKernel"),
     ],
 )
 def test_a_control_affine_kernel_refuses_what_would_not_be_affine_in_u(

@@ -62,6 +62,12 @@ def control_affine_kernel(kernel: Kernel, input_dims: Sequence[int]) -> Kernel:
             "kernel must be a scikit-learn Kernel on the state columns, e.g. "
             f"ActiveDims(RBF(), [0, 1, 2]); got {type(kernel).__name__}"
         )
+    if any(isinstance(k, WhiteKernel) for k in [kernel, *kernel.get_params().values()]):
+        raise ValueError(
+            f"kernel {kernel} holds a WhiteKernel: it would be copied into every input's "
+            "term as a gain, and the noise is not one; add it to the result instead, "
+            "control_affine_kernel(kernel, input_dims) + WhiteKernel()"
+        )
     input_dims = _input_columns(input_dims)
     read = _columns_read(kernel)
     if read is None:

@@ -379,3 +379,23 @@ def test_a_horizon_off_the_grid_of_dt_is_refused(system, call, name):
     a grid rounded to end at the horizon would have another step."""
     with pytest.raises(ValueError, match=f"{name} = .* must be a multiple of dt"):
         getattr(system, call)()
+
+
+@pytest.mark.parametrize(
+    "system, match",
+    [
+        (SecondOrderUnicycle(mass=0.0), "mass must be a positive"),
+        (SecondOrderUnicycle(inertia=-1.0), "inertia must be a positive"),
+        (VerticalRollingDisk(radius=np.nan), "radius must be a finite number"),
+        (VerticalRollingDisk(Omega=[1.0, 2.0]), "Omega must be a finite number"),
+        (ChaplyginSleigh(a="0.5"), "a must be a finite number"),
+        (KinematicCar(length=0.0), "length must be a positive"),
+    ],
+    ids=["mass", "inertia", "radius", "Omega", "a", "length"],
+)
+def test_physical_constants_are_checked_by_name(system, match):
+    """Not a singular matrix, a broadcast error or accelerations of 1e8 later on."""
+    with pytest.raises(ValueError, match=match):
+        system.training_data(random_state=0)
+    with pytest.raises(ValueError, match=match):
+        system.test_trajectory()

@@ -130,6 +130,7 @@ class _System:
 
     coordinates: tuple[str, ...] = ()
     angles: tuple[int, ...] = ()
+    _positive: tuple[str, ...] = ()  # the constants that must be above 0 (a radius, a mass)
 
     # the shared settings, as given
     initial_conditions: ArrayLike

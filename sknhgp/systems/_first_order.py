@@ -179,6 +179,7 @@ class _DiskLayout:
     coordinates: tuple[str, ...] = ("x", "y", "phi", "theta")
     angles: tuple[int, ...] = (2, 3)
     perturbed: tuple[int, ...] = (2, 3)
+    _positive: tuple[str, ...] = ("radius",)
 
 
 class VerticalRollingDisk(_DiskLayout, NonholonomicSystem):

@@ -196,6 +196,8 @@ class KinematicCar(_Planar):
     angles = (2, 3)
     perturbed = (2, 3)
 
+    _positive = ("length",)
+
     def __init__(
         self,
         length=1.0,

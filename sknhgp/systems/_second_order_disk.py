@@ -106,6 +106,8 @@ class SecondOrderRollingDisk(_DiskLayout, SecondOrderSystem):
     R and I / m.
     """
 
+    _positive = ("radius", "mass", "vertical_inertia", "axle_inertia")
+
     def __init__(
         self,
         radius=1.0,

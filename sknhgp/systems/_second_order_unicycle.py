@@ -83,6 +83,8 @@ class SecondOrderUnicycle(SecondOrderSystem):
     angles = (2,)
     perturbed = (0, 1, 2)
 
+    _positive = ("mass", "inertia")
+
     def __init__(
         self,
         mass=1.0,

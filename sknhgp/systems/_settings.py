@@ -5,7 +5,8 @@ where the settings are used (``training_data``, ``logs``, ``test_trajectory``,
 the fields), and name the setting, what is wrong and the fix.
 """
 
-from numbers import Integral
+import inspect
+from numbers import Integral, Real
 
 import numpy as np
 
@@ -41,8 +42,24 @@ def _numeric(value):
     return True
 
 
+def check_constants(system):
+    """Every setting whose default is a number is one, finite (a radius of NaN, a
+    mass given as a list); those the class names in ``_positive`` are above 0
+    (a mass of 0 or -1)."""
+    for name, parameter in inspect.signature(type(system).__init__).parameters.items():
+        default = parameter.default
+        if isinstance(default, Real) and not isinstance(default, bool) and hasattr(system, name):
+            value = getattr(system, name)
+            if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(value):
+                raise ValueError(f"{name} must be a finite number; got {value!r}")
+    for name in system._positive:
+        positive(getattr(system, name), name)
+
+
 def check_protocol(system, horizon, *noises):
-    """``dt``, the horizon named ``horizon`` and the noise stds named ``noises``."""
+    """The constants (:func:`check_constants`), ``dt``, the horizon named
+    ``horizon`` and the noise stds named ``noises``."""
+    check_constants(system)
     positive(system.dt, "dt")
     if positive(getattr(system, horizon), horizon) < system.dt:
         raise ValueError(

@@ -170,7 +170,8 @@ def test_evaluating_the_likelihood_leaves_the_model_alone():
     assert gp.constraint_.angle == 0.3
     np.testing.assert_array_equal(gp.predict(X[:4]), before)
     with pytest.raises(
-        ValueError, match="theta must have 3 kernel hyperparameters, optionally followed by 1"
+        ValueError,
+        match="theta must have the kernels' 3 log-hyperparameters.*optionally followed by 1",
     ):
         gp.log_marginal_likelihood(np.zeros(5))
 

@@ -87,16 +87,16 @@ class Parameters:
             sizes.append(self.n_fixed_size + self.inducing.size)
         if theta.ndim != 1 or theta.size not in sizes:
             n_w = self.n_kernel - self.prior.n_theta
+            optional = [
+                f"W's {n_w} parameters" if n_w else "",
+                f"{len(self.constants)} constants" if self.constants else "",
+                f"{self.inducing.size} inducing inputs" if self.inducing is not None else "",
+            ]
+            optional = [part for part in optional if part]
             raise ValueError(
                 f"theta must have the kernels' {self.prior.n_theta} log-hyperparameters "
-                f"(kernels_' thetas, concatenated)"
-                + (f", optionally followed by W's {n_w} parameters" if n_w else "")
-                + (f", then {len(self.constants)} constants" if self.constants else "")
-                + (
-                    f", then {self.inducing.size} inducing inputs"
-                    if self.inducing is not None
-                    else ""
-                )
+                "(kernels_' thetas, concatenated)"
+                + (", optionally followed by " + ", then ".join(optional) if optional else "")
                 + f"; got shape {theta.shape}"
             )
         if theta.size >= self.n_fixed_size:

@@ -12,8 +12,9 @@ weight alone. For every system, over ``--seeds`` data seeds, the field and
 rollout errors (as in bench_accuracy.py) of the NH GP with "independent" and:
 
 * M = I (the paper's P);
-* angles kept: M = diag(1, ..., 1e3 on the system's angle coordinates), so the
-  constraint corrects the positions' rates, never an angle's;
+* angles kept: ``DiagonalMetric`` with 1 on the positions and 1e3 on the
+  system's angle coordinates, so the constraint corrects the positions'
+  rates, never an angle's;
 * data scale: M = diag(1 / var(y_j)), the outputs of small spread kept;
 * prior: M = (sum_r W_r)^-1 from a first fit with M = I, then a second fit
   (the metric of conditioning the prior on A g = 0 at each point);
@@ -38,7 +39,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.multioutput import MultiOutputRegressor
 
 from sknhgp import NonholonomicGPRegressor
-from sknhgp.constraints import Parametric
+from sknhgp.constraints import DiagonalMetric, Parametric
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_accuracy import errors, systems  # noqa: E402
@@ -98,8 +99,8 @@ def run(name, seed):
         ),
         "standard, W = I": NonholonomicGPRegressor(kernel(), normalize_y=True),
         "NH, M = I": nh(system, kernel, None),
-        "NH, angles kept": nh(system, kernel, FixedMetric(np.diag(kept))),
-        "NH, data scale": nh(system, kernel, FixedMetric(np.diag(1 / np.var(y, axis=0)))),
+        "NH, angles kept": nh(system, kernel, DiagonalMetric(kept)),
+        "NH, data scale": nh(system, kernel, DiagonalMetric(1 / np.var(y, axis=0))),
         "NH, learned": nh(system, kernel, LearnedDiagonalMetric(n)),
     }
     out = {}

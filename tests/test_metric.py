@@ -235,3 +235,29 @@ def test_bad_metric_is_a_clear_error(case):
     gp = NonholonomicGPRegressor(constraint=constraint, metric=metric)
     with pytest.raises(ValueError, match=f"metric.*{message}|{message}.*metric"):
         gp.fit(X, Y)
+
+
+def test_a_diagonal_metric_keeps_its_heavy_output_and_survives_clone_and_pickle():
+    """P_M = I - M^-1 A^T (A M^-1 A^T)^-1 A: an output of large weight keeps its
+    latent value, the others take the correction (the sleigh's A couples all three)."""
+    import pickle
+
+    from sklearn.base import clone
+
+    from sknhgp.constraints import DiagonalMetric
+    from sknhgp.systems import ChaplyginSleigh
+
+    sleigh = ChaplyginSleigh()
+    X = np.random.default_rng(0).normal(size=(5, 3))
+    metric = DiagonalMetric([1.0, 1.0, 1e6])
+    A, M = sleigh.constraint(X), metric(X)
+    P = Frames.from_constraint(A, None, M).projector()
+    M_inv = np.linalg.inv(M)
+    inner = np.linalg.inv(A @ M_inv @ A.transpose(0, 2, 1))
+    reference = np.eye(3) - M_inv @ A.transpose(0, 2, 1) @ inner @ A
+    np.testing.assert_allclose(P, reference, atol=1e-12)
+    np.testing.assert_allclose(P[:, 2], [[0.0, 0.0, 1.0]] * 5, atol=1e-5)  # theta' kept
+    for copy in (clone(metric), pickle.loads(pickle.dumps(metric))):
+        np.testing.assert_array_equal(copy(X), M)
+    with pytest.raises(ValueError, match="weights must be positive finite numbers"):
+        DiagonalMetric([1.0, -1.0, 1.0])(X)

@@ -9,6 +9,8 @@ A constraint (or a ``metric``) whose constants are not known exactly, a wheel
 radius or an inertia, subclasses :class:`Parametric`: the estimator then learns
 those constants by the marginal likelihood with the kernel hyperparameters,
 and GridSearchCV can tune them as nested parameters (``constraint__radius``).
+:class:`DiagonalMetric` is a constant metric: which outputs the constraint
+corrects.
 """
 
 # FromBasis in _from_basis, AccelerationConstraint in _acceleration; the
@@ -21,11 +23,13 @@ from ._discovered import DiscoveredBasis, DiscoveredConstraint
 from ._discovery import ConstraintDiscovery
 from ._from_basis import FromBasis
 from ._library import TrigonometricLibrary
+from ._metric import DiagonalMetric
 
 __all__ = [
     "AccelerationConstraint",
     "ConstraintDiscovery",
     "DiscoveredBasis",
+    "DiagonalMetric",
     "DiscoveredConstraint",
     "FromBasis",
     "Parametric",

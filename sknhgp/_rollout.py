@@ -151,9 +151,9 @@ def rollout(
     )
 
 
-def _check_options(options, rtol, atol):
-    """The integrator's options: none that rollout sets itself, tolerances that
-    are numbers (rtol > 0, atol >= 0), or a clear error."""
+def _check_options(options, rtol):
+    """The integrator's options: none that rollout sets itself, rtol a number
+    above 0 (atol: :func:`_absolute_tolerance`), or a clear error."""
     for reserved in ("t_eval", "vectorized", "t_span", "y0", "args", "events"):
         if reserved in options:
             raise TypeError(
@@ -161,15 +161,13 @@ def _check_options(options, rtol, atol):
                 "for all trajectories at once); do not pass it as an option"
             )
     positive(rtol, "rtol")
-    if np.ndim(atol) == 0:
-        non_negative(atol, "atol")
 
 
 def _absolute_tolerance(atol, n, n_traj):
     """``atol``, a number or one per state component (shape (n,)), for the
     integrator's state of every trajectory stacked; or a clear error."""
     if np.ndim(atol) == 0:
-        return atol
+        return non_negative(atol, "atol")
     atol = real_array(atol, "atol must be a number or an array of shape (n,) of", ValueError)
     if atol.shape != (n,) or not np.all((atol >= 0) & np.isfinite(atol)):
         raise ValueError(
@@ -195,7 +193,7 @@ def _rollout(
     """:func:`rollout`, its errors naming the user's callable and initial states."""
     if not callable(field):
         raise TypeError(f"{name} must be callable, X -> F; got {type(field).__name__}")
-    _check_options(options, rtol, atol)
+    _check_options(options, rtol)
     q0 = _check_starts(q0, start_name)
     starts = np.atleast_2d(q0)
     n_traj, n = starts.shape

@@ -46,7 +46,7 @@ from bench_accuracy import errors, systems  # noqa: E402
 
 
 class FixedMetric:
-    """M(X) = M at every point."""
+    """M(X) = M at every point (a full M: the prior's)."""
 
     def __init__(self, M):
         self.M = np.asarray(M, dtype=float)
@@ -73,8 +73,7 @@ class LearnedDiagonalMetric(Parametric):
         return self.w1_bounds if self.n > 3 else "fixed"
 
     def __call__(self, X):
-        weights = 10.0 ** np.array([0.0, self.w1, self.w2, self.w3])[: self.n]
-        return FixedMetric(np.diag(weights))(X)
+        return DiagonalMetric(10.0 ** np.array([0.0, self.w1, self.w2, self.w3])[: self.n])(X)
 
 
 def nh(system, kernel, metric):

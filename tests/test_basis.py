@@ -6,6 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from _reference import constant_constraint, constraint_fields, nh_gram, projectors
+from sknhgp._geometry import _frames
 from sknhgp._geometry._frames import Frames
 
 
@@ -57,12 +58,14 @@ def test_reduced_gram_is_the_nh_gram_in_adapted_coordinates(A):
     ambient = lifted.reshape(P.shape[0] * P.shape[1], -1)
     np.testing.assert_allclose(ambient, nh_gram(K, P, P), atol=1e-12)
     assert np.linalg.eigvalsh(G).min(initial=0) >= -1e-12  # Prop. 2: PSD
-    # contract is the adjoint of gram: sum(S * K') = sum(W * gram(K'))
+    # contract is the adjoint of gram at a a^T - W: sum(S * K') = sum((a a^T - W) * gram(K'))
     W = rng.normal(size=G.shape)
     W = W + W.T
+    a = rng.normal(size=G.shape[0])
     K2 = rng.normal(size=K.shape)
     K2 = K2 + K2.T
-    assert np.isclose(np.sum(basis.contract(W) * K2), np.sum(W * basis.gram(K2)))
+    S = basis.contract(W, basis.pullback(a))
+    assert np.isclose(np.sum(S * K2), np.sum((np.outer(a, a) - W) * basis.gram(K2)))
 
 
 @given(constraint_matrices())
@@ -102,22 +105,27 @@ def test_no_and_full_rank_constraints(k):
     assert basis.n_reduced == 4 * (3 - k)
 
 
-def test_contract_over_several_panels_is_the_formula():
-    """S_ij = sum_ab (C_i C_j^T)_ab W_(ia),(jb) for a symmetric W, across panels of rows;
-    only W's upper triangle is read (the transpose of LAPACK's lower inverse), so
-    NaN below its diagonal, within the points' blocks too, must change nothing."""
+@pytest.mark.parametrize("tile", [(64, 1 << 17), (7, 60)])  # one column tile; many, ragged
+def test_contract_over_several_tiles_is_the_formula(monkeypatch, tile):
+    """S_ij = g_i . g_j - sum_ab (C_i C_j^T)_ab W_(ia),(jb) for a symmetric W, across
+    tiles of rows and columns; only W's upper triangle is read (the transpose of
+    LAPACK's lower inverse), so NaN below its diagonal, within the points' blocks
+    too, must change nothing."""
+    monkeypatch.setattr(_frames, "_TILE_ROWS", tile[0])
+    monkeypatch.setattr(_frames, "_TILE_ENTRIES", tile[1])
     rng = np.random.default_rng(0)
-    phi = rng.uniform(-3, 3, 300)  # 300 points: three panels of 128
+    phi = rng.uniform(-3, 3, 300)  # 300 points: five rows of tiles of 64
     A = np.stack([np.sin(phi), -np.cos(phi), 0 * phi], 1)[:, None, :]
     basis = Frames.from_constraint(A)
     m = basis.uniform_dim
     W = rng.normal(size=(300 * m, 300 * m))
     W = W + W.T
+    g = rng.normal(size=(300, 3))
     C = basis.coupling.reshape(300, m, 3)
-    expected = np.einsum("iak,jbk,iajb->ij", C, C, W.reshape(300, m, 300, m))
-    np.testing.assert_allclose(basis.contract(W), expected, rtol=1e-12, atol=1e-10)
+    expected = g @ g.T - np.einsum("iak,jbk,iajb->ij", C, C, W.reshape(300, m, 300, m))
+    np.testing.assert_allclose(basis.contract(W, g), expected, rtol=1e-12, atol=1e-10)
     upper = np.where(np.tri(300 * m, k=-1, dtype=bool), np.nan, W)
-    np.testing.assert_allclose(basis.contract(upper), expected, rtol=1e-12, atol=1e-10)
+    np.testing.assert_allclose(basis.contract(upper, g), expected, rtol=1e-12, atol=1e-10)
 
 
 def test_the_frames_of_one_point_are_its_frames_among_others():

@@ -1,6 +1,7 @@
 """The kernel term of the likelihood gradient, contracted without the (N, N, p) tensor."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import (
@@ -12,7 +13,8 @@ from sklearn.gaussian_process.kernels import (
 )
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
-from sknhgp._linalg._kernel_gradient import contract
+from sknhgp._linalg import _kernel_gradient
+from sknhgp._linalg._kernel_gradient import contract, hadamard_product
 from sknhgp._linalg._noise import signal_kernel
 from sknhgp.kernels import ActiveDims, control_affine_kernel, torus_kernel
 
@@ -66,7 +68,9 @@ def test_the_contraction_is_scikit_learns_gradient_contracted(data, seed, noisy)
     )
 
 
-def test_the_package_kernels():
+@pytest.mark.parametrize("block", [1 << 17, 40])  # S * K in one block; in ragged ones of 2 rows
+def test_the_package_kernels(monkeypatch, block):
+    monkeypatch.setattr(_kernel_gradient, "_BLOCK_ENTRIES", block)
     rng = np.random.default_rng(0)
     X = rng.normal(size=(15, 5))
     S = rng.normal(size=(15, 15))
@@ -80,3 +84,11 @@ def test_the_package_kernels():
         np.testing.assert_allclose(contract(kernel, X, S), expected, rtol=1e-10)
         K, _ = signal_kernel(kernel, X)
         np.testing.assert_allclose(contract(kernel, X, S, K), expected, rtol=1e-10)
+
+
+@pytest.mark.parametrize("shape", [(7, 5), (1, 9), (40, 3), (0, 4)])
+def test_the_blocked_hadamard_product_is_the_product(monkeypatch, shape):
+    monkeypatch.setattr(_kernel_gradient, "_BLOCK_ENTRIES", 12)  # blocks of 12 // columns rows
+    rng = np.random.default_rng(1)
+    S, K, H = rng.normal(size=shape), rng.normal(size=shape), rng.normal(size=(shape[1], 3))
+    np.testing.assert_allclose(hadamard_product(S, K, H), (S * K) @ H, rtol=1e-12, atol=1e-12)

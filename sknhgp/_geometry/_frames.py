@@ -30,7 +30,8 @@ def _symmetric_from_upper(a):
     return a
 
 
-_PANEL = 128  # points per panel of rows in gram and contract
+_PANEL = 128  # points per panel of rows in gram
+_TILE_ROWS, _TILE_ENTRIES = 64, 1 << 17  # points per row of tiles, entries per tile in contract
 _EPS = np.finfo(float).eps
 
 
@@ -299,42 +300,58 @@ class Frames:
             target = None if out is None else out[reduced]
             yield rows, reduced, np.matmul(self.coupling[reduced], other.coupling.T, out=target)
 
-    def contract(self, W):
-        """Adjoint of :meth:`gram`: the N x N matrix S with sum(S * K) = sum(W * gram(K)).
+    def contract(self, W, g):
+        """Adjoint of :meth:`gram` at a a^T - W: the N x N matrix S with
+        sum(S * K) = sum((a a^T - W) * gram(K)) for every K.
 
-        Used for the likelihood gradient, which is linear in the kernel matrix.
-        W is symmetric there, and so is S: with a uniform dimension only the
-        entries of W on and above its diagonal are read (half the work), so
-        that the transpose of a lower triangle from LAPACK serves as W.
+        ``g`` is the pullback of a (:meth:`pullback`, shape (N, n)): the
+        adjoint of the rank-one part is g g^T, so that a a^T - W, the
+        likelihood's weights, is never formed. W is symmetric there, and so is
+        S: with a uniform dimension only the entries of W on and above its
+        diagonal are read (half the work), so that the transpose of a lower
+        triangle from LAPACK serves as W. S is made tile by tile in one
+        reused buffer of about 1 MB: no R x R or N x N temporary, each tile's
+        product and sums done while it is in cache.
         """
         m = self.uniform_dim
-        if m is not None:
-            N = self.n_points
-            S = np.empty((N, N))
-            for rows in gen_batches(N, _PANEL):
-                start, count = rows.start * m, (rows.stop - rows.start) * m
-                coupling = self.coupling[start : start + count]
-                # the points rows.start .. N - 1: this panel's diagonal block and those right of it
-                panel = coupling @ self.coupling[start:].T
-                panel *= W[start : start + count, start:]
-                square = W[start : start + count, start : start + count]
-                panel[:, :count] = (coupling @ coupling.T) * (
-                    np.triu(square) + np.triu(square, 1).T
-                )
-                blocks = panel.reshape(rows.stop - rows.start, m, N - rows.start, m)
-                # sums of strided slices: far faster than a reduction over axes (1, 3)
-                total = S[rows, rows.start :]
-                total[...] = 0.0
+        if m is None:
+            weighted = W * (self.coupling @ self.coupling.T)
+            members = sparse.csr_array(
+                (np.ones(self.n_reduced), (self.owner, np.arange(self.n_reduced))),
+                shape=(self.n_points, self.n_reduced),
+            )
+            S = g @ g.T
+            S -= members @ (members @ weighted).T
+            return S
+        N, C = self.n_points, self.coupling
+        rows_per_tile = min(N, _TILE_ROWS)
+        columns_per_tile = max(rows_per_tile, _TILE_ENTRIES // (rows_per_tile * max(m, 1) ** 2))
+        S = np.empty((N, N))
+        buffer = np.empty(rows_per_tile * m * columns_per_tile * m)
+        for rows in gen_batches(N, rows_per_tile):
+            first, count = rows.start * m, (rows.stop - rows.start) * m
+            coupling = C[first : first + count]
+            # this row panel's diagonal block and the blocks right of it, by tiles
+            for columns in gen_batches(N - rows.start, columns_per_tile):
+                columns = slice(rows.start + columns.start, rows.start + columns.stop)
+                left, width = columns.start * m, (columns.stop - columns.start) * m
+                tile = buffer[: count * width].reshape(count, width)
+                np.matmul(coupling, C[left : left + width].T, out=tile)
+                weights = W[first : first + count, left : left + width]
+                if columns.start == rows.start:  # the diagonal block: its upper triangle mirrored
+                    square = weights[:, :count]
+                    tile[:, :count] *= np.triu(square) + np.triu(square, 1).T
+                    tile[:, count:] *= weights[:, count:]
+                else:
+                    tile *= weights
+                total = S[rows, columns]
+                np.matmul(g[rows], g[columns].T, out=total)
+                blocks = tile.reshape(rows.stop - rows.start, m, columns.stop - columns.start, m)
+                # differences of strided slices: far faster than a reduction over axes (1, 3)
                 for a in range(m):
                     for b in range(m):
-                        total += blocks[:, a, :, b]
-            return _symmetric_from_upper(S)
-        weighted = W * (self.coupling @ self.coupling.T)
-        members = sparse.csr_array(
-            (np.ones(self.n_reduced), (self.owner, np.arange(self.n_reduced))),
-            shape=(self.n_points, self.n_reduced),
-        )
-        return members @ (members @ weighted).T
+                        total -= blocks[:, a, :, b]
+        return _symmetric_from_upper(S)
 
     def contract_outputs(self, W, K):
         """The n x n matrix sum_bc W_bc K(b, c) c_b^T c_c, c_b the coupling rows.

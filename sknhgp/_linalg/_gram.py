@@ -199,12 +199,9 @@ class DenseGram:
         with the pullback g_i = C_i^T alpha_i, so no second R x R matrix is
         formed.
         """
-        g = frames.pullback(alpha)
         # the transpose of LAPACK's Fortran output is C-ordered, and its upper
         # triangle (the lower one of G^-1) is what the contraction reads
-        S = frames.contract(inverse.T)
-        S *= -1.0
-        S += g @ g.T
+        S = frames.contract(inverse.T, frames.pullback(alpha))
         return S, alpha @ alpha - np.trace(inverse)
 
     @staticmethod

@@ -43,6 +43,8 @@ from ..kernels import ActiveDims
 from ._cross_gradient import cross_kernel_gradient, cross_kernel_input_gradient
 from ._noise import is_noise, signal_kernel
 
+_BLOCK_ENTRIES = 1 << 17  # entries of S * K made at once by hadamard_product
+
 
 def _free(kernel, name):
     """Whether the hyperparameter ``name`` of ``kernel`` is in its theta."""
@@ -100,16 +102,18 @@ def contract(kernel, X, S, K=None, Y=None):
         return np.array([np.einsum("ij,ij->", S, K)])
     if type(kernel) is RBF:
         K = _matrix(kernel, X, Y) if K is None else K
-        return _rbf_terms(kernel, X, S * K, Y)[1]
+        return _rbf_terms(kernel, X, S, K, Y)[1]
     if isinstance(kernel, DotProduct):  # its only parameter is sigma_0
         return np.array([2.0 * kernel.sigma_0**2 * S.sum()])
     if _is_circle(kernel, X) and not _free(kernel, "periodicity"):
         K = _matrix(kernel, X, Y) if K is None else K
         cos, sin = _angles(kernel, X)
         cos_y, sin_y = (cos, sin) if Y is None else _angles(kernel, Y)
-        M = S * K
-        # sum M (1 - cos(w x - w y)), cos(a - b) = cos a cos b + sin a sin b
-        same = M.sum() - cos @ M @ cos_y - sin @ M @ sin_y
+        # sum M (1 - cos(w x - w y)), M = S * K, cos(a - b) = cos a cos b + sin a sin b
+        at_cos, at_sin, rows = hadamard_product(
+            S, K, np.stack([cos_y, sin_y, np.ones_like(cos_y)], 1)
+        ).T
+        same = rows.sum() - cos @ at_cos - sin @ at_sin
         return np.array([2.0 * same / kernel.length_scale**2])
     # any other kernel: its own gradient tensor, contracted
     if Y is None:
@@ -143,17 +147,17 @@ def contract_inputs(kernel, X, Y, S, K=None):
         return np.zeros(X.shape)
     if type(kernel) is RBF:  # d k / d x_i = -k (x_i - y_j) / l^2
         K = kernel(X, Y) if K is None else K
-        M = S * K
+        moments = hadamard_product(S, K, np.hstack([Y, np.ones((len(Y), 1))]))  # M [Y, 1]
         scales = np.broadcast_to(np.asarray(kernel.length_scale, dtype=float), (X.shape[1],))
-        return (M @ Y - M.sum(axis=1)[:, None] * X) / scales**2
+        return (moments[:, :-1] - moments[:, -1:] * X) / scales**2
     if isinstance(kernel, DotProduct):  # d (sigma_0^2 + x . y) / d x = y
         return S @ Y
     if _is_circle(kernel, X):  # d k / d x = -k w sin(w x - w y) / l^2, w = 2 pi / p
         K = kernel(X, Y) if K is None else K
-        M = S * K
         cos, sin = _angles(kernel, X)
         cos_y, sin_y = _angles(kernel, Y)
-        sines = sin * (M @ cos_y) - cos * (M @ sin_y)  # sum_j M_ij sin(w x_i - w y_j)
+        at_cos, at_sin = hadamard_product(S, K, np.stack([cos_y, sin_y], 1)).T  # M = S * K
+        sines = sin * at_cos - cos * at_sin  # sum_j M_ij sin(w x_i - w y_j)
         w = 2.0 * np.pi / kernel.periodicity
         return (-w / kernel.length_scale**2 * sines)[:, None]
     return np.einsum("ij,ijd->id", S, cross_kernel_input_gradient(kernel, X, Y))
@@ -170,10 +174,11 @@ def _angles(kernel, X):
     return np.cos(angle), np.sin(angle)
 
 
-def _rbf_terms(kernel, X, M, Y=None):
-    """sum(M) and the RBF's terms, from M = weights * K_rbf."""
+def _rbf_terms(kernel, X, S, K, Y=None):
+    """sum(S * K) and the RBF's terms, from the weights S and K = K_rbf (or c K_rbf
+    with the weights S / c)."""
     scales = np.broadcast_to(np.asarray(kernel.length_scale, dtype=float), (X.shape[1],))
-    total, squares = _squared_differences(M, X, Y)
+    total, squares = _squared_differences(S, K, X, Y)
     terms = squares / scales**2
     if np.ndim(kernel.length_scale) == 0 or len(np.atleast_1d(kernel.length_scale)) == 1:
         return total, np.array([terms.sum()])  # isotropic: one length scale for all columns
@@ -192,8 +197,8 @@ def _scaled(product, X, S, K, Y=None):
     for constant, other, first in ((product.k1, product.k2, True), (product.k2, product.k1, False)):
         if isinstance(constant, ConstantKernel) and constant.constant_value > 0:
             rbf, X_rbf, Y_rbf = _as_rbf(other, X, Y)
-            if rbf is not None:  # S * K once, for both
-                total, rest = _rbf_terms(rbf, X_rbf, S * K, Y_rbf)
+            if rbf is not None:  # the moments of S * K once, for both
+                total, rest = _rbf_terms(rbf, X_rbf, S, K, Y_rbf)
                 own = np.array([total]) if constant.theta.size else np.zeros(0)
                 rest = rest if rbf.theta.size else np.zeros(0)
             else:
@@ -212,10 +217,25 @@ def _as_rbf(kernel, X, Y):
     return (kernel if type(kernel) is RBF else None), X, Y
 
 
-def _squared_differences(M, X, Y=None):
-    """sum(M) and sum_ij M_ij (x_id - y_jd)^2 for every column d, in O(N N' d),
-    without the matrices of differences: x_d^2 . M 1 + 1^T M y_d^2 - 2 x_d^T M y_d
-    (Y = X when None), all from one product M [Y, Y^2, 1] (M is read once).
+def hadamard_product(S, K, H):
+    """(S * K) @ H, by blocks of rows of about 1 MB in one reused buffer: the
+    N x N' product S * K, a temporary as large as the weights, is never made."""
+    out = np.empty((S.shape[0], H.shape[1]))
+    rows = max(1, _BLOCK_ENTRIES // max(S.shape[1], 1))
+    buffer = np.empty(min(rows, S.shape[0]) * S.shape[1])
+    for start in range(0, S.shape[0], rows):
+        block = slice(start, min(start + rows, S.shape[0]))
+        M = buffer[: (block.stop - block.start) * S.shape[1]].reshape(-1, S.shape[1])
+        np.multiply(S[block], K[block], out=M)
+        np.matmul(M, H, out=out[block])
+    return out
+
+
+def _squared_differences(S, K, X, Y=None):
+    """sum(M) and sum_ij M_ij (x_id - y_jd)^2 for every column d, M = S * K, in
+    O(N N' d), without the matrices of differences: x_d^2 . M 1 + 1^T M y_d^2 -
+    2 x_d^T M y_d (Y = X when None), all from one product M [Y, Y^2, 1], made by
+    blocks of rows (M is never formed whole).
 
     The columns are centred first, both by the same shift: the sums depend on
     differences only, and centring keeps the expansion from cancelling.
@@ -224,7 +244,7 @@ def _squared_differences(M, X, Y=None):
     shift = Y.mean(axis=0)
     X, Y = X - shift, Y - shift
     d = X.shape[1]
-    moments = M @ np.hstack([Y, Y**2, np.ones((len(Y), 1))])
+    moments = hadamard_product(S, K, np.hstack([Y, Y**2, np.ones((len(Y), 1))]))
     rows = moments[:, -1]  # M 1
     squares = rows @ X**2 + moments[:, d:-1].sum(axis=0)
     return rows.sum(), squares - 2.0 * np.einsum("id,id->d", X, moments[:, :d])

@@ -68,7 +68,7 @@ def test_the_contraction_is_scikit_learns_gradient_contracted(data, seed, noisy)
     )
 
 
-@pytest.mark.parametrize("block", [1 << 17, 40])  # S * K in one block; in ragged ones of 2 rows
+@pytest.mark.parametrize("block", [1 << 20, 40])  # S * K in one block; in ragged ones of 2 rows
 def test_the_package_kernels(monkeypatch, block):
     monkeypatch.setattr(_kernel_gradient, "_BLOCK_ENTRIES", block)
     rng = np.random.default_rng(0)

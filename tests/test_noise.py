@@ -5,13 +5,14 @@ import warnings
 
 import numpy as np
 import pytest
-from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
+from sklearn.gaussian_process.kernels import RBF, DotProduct, Kernel, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._gp._guards import check_signal
-from sknhgp._linalg._noise import white_noise
+from sknhgp._linalg._noise import signal_kernel, white_noise
 from sknhgp._linalg._output import OutputPrior
+from sknhgp.kernels import ActiveDims
 from sknhgp.systems import Unicycle
 
 KERNELS = [
@@ -30,6 +31,46 @@ def test_noise_is_what_the_kernel_adds_to_the_diagonal(kernel):
     variance, _ = white_noise(kernel)
     # k(X) - k(X, X): only WhiteKernel depends on whether Y is given
     np.testing.assert_allclose(kernel(X) - kernel(X, X.copy()), variance * np.eye(5))
+
+
+class KeptGram(Kernel):
+    """A kernel that returns an array it keeps (a precomputed Gram matrix)."""
+
+    def __init__(self, gram=None):
+        self.gram = gram
+
+    def __call__(self, X, Y=None, eval_gradient=False):
+        return self.gram
+
+    def diag(self, X):
+        return np.diag(self.gram).copy()
+
+    def is_stationary(self):
+        return False
+
+
+SIGNALS = KERNELS + [
+    WhiteKernel(0.3),
+    C(0.5) * WhiteKernel(0.2) + WhiteKernel(0.1),
+    RBF(1.0) * Matern(0.5) + C(0.3) * DotProduct(0.5) + WhiteKernel(0.2),
+    C(2.0) * ActiveDims(RBF(0.7) + WhiteKernel(0.2), [1]) + ActiveDims(Matern(1.0), [0]) * RBF(),
+]
+
+
+@pytest.mark.parametrize("kernel", SIGNALS, ids=repr)
+def test_the_signal_matrix_is_the_kernel_without_its_noise(kernel):
+    # k(X, X') with X' a copy of X is k(X) without WhiteKernel's part
+    X = np.random.default_rng(0).normal(size=(6, 2))
+    np.testing.assert_allclose(signal_kernel(kernel, X)[0], kernel(X, X.copy()), rtol=1e-14)
+
+
+def test_the_signal_matrix_leaves_a_kernels_own_array_alone():
+    gram = np.random.default_rng(0).normal(size=(4, 4))
+    gram = gram @ gram.T
+    kept = gram.copy()
+    kernel = C(3.0) * KeptGram(gram) + WhiteKernel(0.1)
+    np.testing.assert_allclose(signal_kernel(kernel, np.zeros((4, 1)))[0], 3.0 * kept)
+    np.testing.assert_array_equal(gram, kept)
 
 
 @pytest.mark.parametrize("kernel", KERNELS, ids=repr)

@@ -43,7 +43,7 @@ from ..kernels import ActiveDims
 from ._cross_gradient import cross_kernel_gradient, cross_kernel_input_gradient
 from ._noise import is_noise, signal_kernel
 
-_BLOCK_ENTRIES = 1 << 17  # entries of S * K made at once by hadamard_product
+_BLOCK_ENTRIES = 1 << 20  # entries of S * K made at once (8 MB): a sparse block in one
 
 
 def _free(kernel, name):
@@ -218,7 +218,7 @@ def _as_rbf(kernel, X, Y):
 
 
 def hadamard_product(S, K, H):
-    """(S * K) @ H, by blocks of rows of about 1 MB in one reused buffer: the
+    """(S * K) @ H, by blocks of rows of at most 8 MB in one reused buffer: the
     N x N' product S * K, a temporary as large as the weights, is never made."""
     out = np.empty((S.shape[0], H.shape[1]))
     rows = max(1, _BLOCK_ENTRIES // max(S.shape[1], 1))

@@ -9,15 +9,23 @@ sigma^2 and its gradient apart from the signal part of the kernel.
 
 import numpy as np
 from sklearn.gaussian_process.kernels import (
+    RBF,
     ConstantKernel,
+    DotProduct,
     Exponentiation,
+    ExpSineSquared,
     KernelOperator,
+    Matern,
     Product,
+    RationalQuadratic,
     Sum,
     WhiteKernel,
 )
 
 from ..kernels import ActiveDims
+
+# scikit-learn's kernels whose k(X) is a new array each call
+_FRESH = (RBF, Matern, RationalQuadratic, ExpSineSquared, DotProduct, ConstantKernel)
 
 
 def _contains_white(kernel):
@@ -85,15 +93,46 @@ def signal_kernel(kernel, X, eval_gradient=False):
 
     Returns (K, K_gradient); K_gradient is None unless ``eval_gradient``.
     """
-    noise_var, noise_grad = white_noise(kernel)
+    noise_var, noise_grad = white_noise(kernel)  # also: a ValueError for misplaced noise
+    if not eval_gradient:
+        return _signal_matrix(kernel, X), None
     diagonal = np.diag_indices(X.shape[0])
-    if eval_gradient:
-        K, K_gradient = kernel(X, eval_gradient=True)
-        K_gradient[diagonal] -= noise_grad
-    else:
-        K, K_gradient = kernel(X), None
+    K, K_gradient = kernel(X, eval_gradient=True)
+    K_gradient[diagonal] -= noise_grad
     K[diagonal] -= noise_var
     return K, K_gradient
+
+
+def _signal_matrix(kernel, X):
+    """k(X) without its WhiteKernel part, sums and scalings done in place in the
+    array of their first part: scikit-learn's ``kernel(X)`` makes an N x N array
+    for every constant, product and sum (for C * RBF + WhiteKernel four beside
+    the RBF's), and the noise it adds would only be taken off again."""
+    if is_noise(kernel):
+        return np.zeros((X.shape[0], X.shape[0]))
+    if isinstance(kernel, Sum):
+        if is_noise(kernel.k1) or is_noise(kernel.k2):
+            return _signal_matrix(kernel.k2 if is_noise(kernel.k1) else kernel.k1, X)
+        K = _signal_matrix(kernel.k1, X)
+        K += _signal_matrix(kernel.k2, X)
+        return K
+    if isinstance(kernel, Product):
+        for scale, other in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1)):
+            if isinstance(scale, ConstantKernel):
+                K = _signal_matrix(other, X)
+                K *= scale.constant_value
+                return K
+        K = _signal_matrix(kernel.k1, X)  # noise in neither factor (white_noise checked)
+        K *= _signal_matrix(kernel.k2, X)
+        return K
+    if isinstance(kernel, ActiveDims):
+        return _signal_matrix(kernel._inner, kernel._select(X))
+    K = kernel(X)
+    # written in place from here: a kernel we do not know may return an array it keeps
+    K = K if type(kernel) in _FRESH else np.array(K, dtype=float)
+    if _contains_white(kernel):
+        K[np.diag_indices(X.shape[0])] -= white_noise(kernel)[0]
+    return K
 
 
 def signal_diag(kernel, X):

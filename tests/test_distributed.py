@@ -96,6 +96,49 @@ def test_the_bound_and_its_gradient_are_the_in_process_ones(name):
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
 
 
+@pytest.mark.parametrize("name", CASES)
+def test_partial_fit_of_a_fit_on_dask_arrays_is_the_in_process_one(name):
+    # in-memory batches become row chunks: the model equals the in-process
+    # partial_fit (whose equality with fit tests/test_sparse_online.py shows)
+    X, Y = problem(N=180)
+    X_test = problem(seed=1, N=9)[0]
+    params = dict(n_inducing=12, random_state=0, optimizer=None, alpha=1e-3, **CASES[name])
+    local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X[:120], Y[:120])
+    spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(*chunked(X[:120], Y[:120]))
+    for start, stop in ((120, 150), (150, 151), (151, 180)):
+        local.partial_fit(X[start:stop], Y[start:stop])
+        assert spread.partial_fit(X[start:stop], Y[start:stop]) is spread
+    assert isinstance(spread.X_train_, da.Array) and isinstance(spread.y_train_, da.Array)
+    np.testing.assert_array_equal(spread.X_train_.compute(), X)
+    np.testing.assert_array_equal(spread.y_train_.compute(), Y)
+    # sums over the rows in another order: the rounding of the fits' comparison
+    for got, expected in zip(spread.predict(X_test, return_std=True), local.predict(X_test, True)):
+        np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12 * np.abs(expected).max())
+    assert spread.log_marginal_likelihood_value_ == pytest.approx(
+        local.log_marginal_likelihood_value_, rel=1e-12
+    )
+    theta = local.kernel_.theta + 0.3  # the bound of every sample, at other hyperparameters
+    value, gradient = local.log_marginal_likelihood(theta, eval_gradient=True)
+    spread_value, spread_gradient = spread.log_marginal_likelihood(theta, eval_gradient=True)
+    assert spread_value == pytest.approx(value, rel=1e-12)
+    np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
+
+
+def test_refit_every_of_a_fit_on_dask_arrays_refits_on_dask():
+    X, Y = problem(N=160)
+    params = dict(n_inducing=12, random_state=0, alpha=1e-3, refit_every=20, optimizer=converged)
+    local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X[:120], Y[:120])
+    spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(*chunked(X[:120], Y[:120]))
+    for batch in (slice(120, 130), slice(130, 160)):  # 10 added: kept; 40: re-optimised
+        local.partial_fit(X[batch], Y[batch])
+        spread.partial_fit(X[batch], Y[batch])
+        assert spread._added_since_optimised == local._added_since_optimised
+    assert spread._added_since_optimised == 0 and isinstance(spread.X_train_, da.Array)
+    # both re-optimised on all 160 from the same point, the inducing inputs kept
+    np.testing.assert_array_equal(spread.inducing_points_, local.inducing_points_)
+    assert_same_optimum(local, spread)
+
+
 def test_an_optimiser_evaluation_of_the_bound_and_gradient_is_one_graph():
     # the gradient's pass needs Sigma of the first: a worker solves it inside the
     # same graph, so the client submits one computation per evaluation

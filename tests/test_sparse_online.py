@@ -321,7 +321,7 @@ def test_a_batch_that_only_noise_could_explain_without_noise_is_rejected():
     _assert_unchanged(gp, snapshot, X_test)
 
 
-def test_partial_fit_returns_self_validates_and_refuses_dask():
+def test_partial_fit_returns_self_validates_and_refuses_dask_batches():
     params, X, y, _ = _problem("unconstrained-1d")
     gp = SparseNonholonomicGPRegressor(**params, **SPARSE, optimizer=None)
     assert gp.partial_fit(X[:20], y[:20]) is gp
@@ -332,8 +332,8 @@ def test_partial_fit_returns_self_validates_and_refuses_dask():
     with pytest.raises(TypeError, match="dask"):
         gp.partial_fit(da.from_array(X[:5]), y[:5])
     on_dask = clone(gp).fit(da.from_array(X, chunks=20), da.from_array(y, chunks=20))
-    with pytest.raises(TypeError, match="dask"):
-        on_dask.partial_fit(X[:5], y[:5])
+    with pytest.raises(TypeError, match="compute a dask batch first"):
+        on_dask.partial_fit(X[:5], da.from_array(y[:5]))
 
 
 def test_partial_fit_checks_feature_names():

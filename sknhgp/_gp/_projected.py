@@ -91,8 +91,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
         - the sparse estimator adds the new samples' terms to the sums that
           Titsias' bound and the posterior of the inducing values are made
           of, O(b r M_u^2), and factors the (M_u n) x (M_u n) matrix Sigma
-          again, O((M_u n)^3); the old samples are not read. A model fitted
-          on dask arrays takes no partial_fit.
+          again, O((M_u n)^3); the old samples are not read. On a model
+          fitted on dask arrays the batch (in memory) becomes one more row
+          chunk: ``X_train_`` and ``y_train_`` stay dask arrays.
 
         The result is the model that :meth:`fit` with ``optimizer=None`` and
         the same hyperparameters (for the sparse estimator also

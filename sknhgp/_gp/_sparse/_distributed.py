@@ -200,7 +200,7 @@ class DistributedRows:
 
 
 # ------------------------------------------------------------------ the survey
-def _survey_chunk(spec, x, y, alpha):
+def survey_chunk(spec, x, y, alpha):
     """What the fit needs to know of one chunk before the optimiser starts."""
     X, Y, floor = spec.arrays(x, y, alpha)
     training = spec.training(X, Y, floor)
@@ -219,7 +219,7 @@ def _survey_chunk(spec, x, y, alpha):
     }
 
 
-def _combine_surveys(first, second):
+def combine_surveys(first, second):
     return {
         "R": np.linalg.qr(np.vstack([first["R"], second["R"]]), mode="r"),
         "n_unexplained": first["n_unexplained"] + second["n_unexplained"],
@@ -346,7 +346,7 @@ def prepare(estimator, X, y, constraint, metric):
     """The validated, surveyed (and, with ``normalize_y``, normalised) dask data."""
     X, Y, chunks, one_dimensional = distributed_data(estimator, X, y)
     spec = ChunkSpec(constraint, metric, estimator.prior_mean, Y.shape[1], one_dimensional)
-    survey = _reduce_chunks(chunks, partial(_survey_chunk, spec), _combine_surveys)
+    survey = _reduce_chunks(chunks, partial(survey_chunk, spec), combine_surveys)
     check_target_peak(estimator, survey["peak"])
     if estimator.normalize_y:
         spec = _normalised(spec, chunks, survey, X.shape[0])

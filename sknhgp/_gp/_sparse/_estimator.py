@@ -104,9 +104,10 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     kernel_, noise_variance_, X_train_, y_train_, n_outputs_, n_features_in_
         As in :class:`NonholonomicGPRegressor` (and ``feature_names_in_``);
         ``X_train_`` and ``y_train_`` are the dask arrays themselves after a
-        fit on dask arrays. After :meth:`partial_fit` the samples are kept as
-        the batches they came in, and ``X_train_`` and ``y_train_`` are
-        joined when first read.
+        fit on dask arrays (and after its :meth:`partial_fit`, with the
+        batches appended as row chunks). After :meth:`partial_fit` in
+        memory the samples are kept as the batches they came in, and
+        ``X_train_`` and ``y_train_`` are joined when first read.
 
     Examples
     --------

@@ -17,6 +17,10 @@ hyperparameters, which needs every row), as the batches they came in
 (:class:`GrownSparseModel`), joined when first read, so that an update copies
 nothing of size N. ``refit_every`` joins them and refits: O(N), as a fit.
 
+On a model fitted on dask arrays, a batch (in memory) becomes one more row
+chunk of its dask arrays: X_train_ and y_train_ stay dask arrays and the bound
+at other hyperparameters (and ``refit_every``'s fit) runs on dask, as the fit did.
+
 The targets' normalisation is the one of the first fit, kept, as in
 :mod:`._online`.
 """
@@ -26,13 +30,18 @@ from functools import cached_property, partial
 
 import numpy as np
 
-from ..._core._dask import is_dask_array
+from ..._core._dask import dask_modules, is_dask_array
 from ..._linalg._noise import _contains_white
 from .._exact_online import _check_explained, batch_data, joined
 from .._guards import check_off_distribution, factor_error
 from .._posterior import SparsePosterior
 from ._bound import bound_statistics, finished_fit
-from ._distributed import DistributedSparseModel
+from ._distributed import (
+    DistributedData,
+    DistributedSparseModel,
+    combine_surveys,
+    survey_chunk,
+)
 from ._model import SparseModel
 from ._rows import InMemoryRows, block_rows
 from ._sigma import BoundSums, solved
@@ -132,24 +141,46 @@ def added_rows(estimator, batch):
     }
 
 
+def on_dask_arrays(estimator, batch):
+    """The model of a fit on dask arrays with ``batch`` as one more row chunk, and
+    its X_train_ and y_train_ (dask arrays): nothing of the old rows is computed.
+    The survey that the bound at other hyperparameters reads (the functions of P,
+    the noise floors) is the fit's combined with the batch's."""
+    _, da = dask_modules()
+    data = estimator._model.data
+    chunk = (batch.X, batch.Y, batch.noise_floor)
+    survey = combine_surveys(data.survey, survey_chunk(data.spec, *chunk))
+    X = da.concatenate([data.X, da.from_array(batch.X, chunks=batch.X.shape)])
+    Y = da.concatenate([data.Y, da.from_array(batch.Y, chunks=batch.Y.shape)])
+    grown = DistributedData(X, Y, data.spec, [*data.chunks, chunk], survey)
+    model = DistributedSparseModel(grown, estimator._model.parameters)
+    return model, X, Y[:, 0] if data.spec.one_dimensional else Y
+
+
 def sparse_partial_fit_attributes(estimator, X, y):
     """Everything :meth:`SparseNonholonomicGPRegressor.partial_fit` sets, as a dict;
-    ``X_train_`` and ``y_train_`` are left to the model, but after a refit."""
-    if is_dask_array(X) or is_dask_array(y) or isinstance(estimator._model, DistributedSparseModel):
+    in memory ``X_train_`` and ``y_train_`` are left to the model, but after a refit."""
+    if is_dask_array(X) or is_dask_array(y):
         raise TypeError(
-            "partial_fit takes in-memory batches on a model fitted in memory; for dask "
-            "arrays, fit on all of them."
+            "partial_fit takes in-memory batches (arrays, lists, data frames), also on a "
+            "model fitted on dask arrays: compute a dask batch first, or fit on all the "
+            "dask arrays."
         )
     X, y, batch = batch_data(estimator, X, y)
-    model = GrownSparseModel.of(estimator).appended(X, y, batch)
+    distributed = isinstance(estimator._model, DistributedSparseModel)
+    if distributed:
+        model, X_train, y_train = on_dask_arrays(estimator, batch)
+    else:
+        model = GrownSparseModel.of(estimator).appended(X, y, batch)
     added = estimator.__dict__.get("_added_since_optimised", 0) + len(y)
     every = estimator.refit_every
     if every is not None and added >= every and estimator.optimizer is not None:
-        X_train, y_train, data = model.joined
+        if not distributed:
+            X_train, y_train, _ = model.joined
         packing = estimator._packing  # from the current hyperparameters and inducing inputs
         one_dimensional = estimator._posterior.one_dimensional
-        refit = SparseModel(data, packing)
-        posterior, attributes = estimator._infer(refit, data, packing, one_dimensional)
+        refit = (DistributedSparseModel if distributed else SparseModel)(model.data, packing)
+        posterior, attributes = estimator._infer(refit, model.data, packing, one_dimensional)
         return {
             "_posterior": posterior,
             **attributes,
@@ -161,4 +192,6 @@ def sparse_partial_fit_attributes(estimator, X, y):
         attributes = added_rows(estimator, batch)
     except np.linalg.LinAlgError as exc:
         raise np.linalg.LinAlgError(factor_error(estimator, estimator._packing.kernel)) from exc
-    return {**attributes, "_model": model, "_added_since_optimised": added}
+    # in memory the model joins the batches when X_train_ is read (see _add_samples)
+    samples = {"X_train_": X_train, "y_train_": y_train} if distributed else {}
+    return {**attributes, **samples, "_model": model, "_added_since_optimised": added}

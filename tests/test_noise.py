@@ -54,6 +54,10 @@ SIGNALS = KERNELS + [
     C(0.5) * WhiteKernel(0.2) + WhiteKernel(0.1),
     RBF(1.0) * Matern(0.5) + C(0.3) * DotProduct(0.5) + WhiteKernel(0.2),
     C(2.0) * ActiveDims(RBF(0.7) + WhiteKernel(0.2), [1]) + ActiveDims(Matern(1.0), [0]) * RBF(),
+    C(1) + RBF(1.0) + WhiteKernel(0.1),  # scikit-learn's k(X) of C(1) is an int array
+    C(np.float32(0.3)) + RBF(0.5),  # ... and of a float32 constant a float32 one
+    C(0.5) * C(2) + RBF(0.5) + WhiteKernel(0.1),
+    C(1e-22) * RBF(0.5) + WhiteKernel(1e-2),  # (c k + s^2) - s^2 would lose c k
 ]
 
 
@@ -61,7 +65,20 @@ SIGNALS = KERNELS + [
 def test_the_signal_matrix_is_the_kernel_without_its_noise(kernel):
     # k(X, X') with X' a copy of X is k(X) without WhiteKernel's part
     X = np.random.default_rng(0).normal(size=(6, 2))
-    np.testing.assert_allclose(signal_kernel(kernel, X)[0], kernel(X, X.copy()), rtol=1e-14)
+    K = signal_kernel(kernel, X)[0]
+    assert K.dtype == np.float64
+    np.testing.assert_allclose(K, kernel(X, X.copy()), rtol=1e-14)
+    np.testing.assert_array_equal(signal_kernel(kernel, X, eval_gradient=True)[0], K)
+
+
+def test_an_integer_constant_fits_as_its_float():
+    X = np.random.default_rng(0).normal(size=(20, 2))
+    y = np.sin(X)
+    fits = [
+        NonholonomicGPRegressor(constant + RBF() + WhiteKernel(1e-2), optimizer=None).fit(X, y)
+        for constant in (C(1), C(1.0))
+    ]
+    np.testing.assert_array_equal(fits[0].predict(X), fits[1].predict(X))
 
 
 def test_the_signal_matrix_leaves_a_kernels_own_array_alone():

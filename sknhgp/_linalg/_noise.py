@@ -24,7 +24,8 @@ from sklearn.gaussian_process.kernels import (
 
 from ..kernels import ActiveDims
 
-# scikit-learn's kernels whose k(X) is a new array each call
+# scikit-learn's kernels whose k(X) is a new array each call (of the value's dtype for
+# ConstantKernel: an int or float32 constant is converted)
 _FRESH = (RBF, Matern, RationalQuadratic, ExpSineSquared, DotProduct, ConstantKernel)
 
 
@@ -93,14 +94,12 @@ def signal_kernel(kernel, X, eval_gradient=False):
 
     Returns (K, K_gradient); K_gradient is None unless ``eval_gradient``.
     """
-    noise_var, noise_grad = white_noise(kernel)  # also: a ValueError for misplaced noise
-    if not eval_gradient:
-        return _signal_matrix(kernel, X), None
-    diagonal = np.diag_indices(X.shape[0])
-    K, K_gradient = kernel(X, eval_gradient=True)
-    K_gradient[diagonal] -= noise_grad
-    K[diagonal] -= noise_var
-    return K, K_gradient
+    _, noise_grad = white_noise(kernel)  # also: a ValueError for misplaced noise
+    K_gradient = None
+    if eval_gradient:  # K itself as without the gradient: (k + s^2) - s^2 would lose k
+        K_gradient = np.asarray(kernel(X, eval_gradient=True)[1], dtype=float)
+        K_gradient[np.diag_indices(X.shape[0])] -= noise_grad
+    return _signal_matrix(kernel, X), K_gradient
 
 
 def _signal_matrix(kernel, X):
@@ -129,7 +128,7 @@ def _signal_matrix(kernel, X):
         return _signal_matrix(kernel._inner, kernel._select(X))
     K = kernel(X)
     # written in place from here: a kernel we do not know may return an array it keeps
-    K = K if type(kernel) in _FRESH else np.array(K, dtype=float)
+    K = K if type(kernel) in _FRESH and K.dtype == np.float64 else np.array(K, dtype=float)
     if _contains_white(kernel):
         K[np.diag_indices(X.shape[0])] -= white_noise(kernel)[0]
     return K

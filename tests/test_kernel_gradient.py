@@ -86,7 +86,7 @@ def test_the_package_kernels(monkeypatch, block):
         np.testing.assert_allclose(contract(kernel, X, S, K), expected, rtol=1e-10)
 
 
-@pytest.mark.parametrize("shape", [(7, 5), (1, 9), (40, 3), (0, 4)])
+@pytest.mark.parametrize("shape", [(7, 5), (1, 9), (40, 3), (0, 4), (3, 0)])
 def test_the_blocked_hadamard_product_is_the_product(monkeypatch, shape):
     monkeypatch.setattr(_kernel_gradient, "_BLOCK_ENTRIES", 12)  # blocks of 12 // columns rows
     rng = np.random.default_rng(1)

@@ -225,7 +225,8 @@ def hadamard_product(S, K, H):
     buffer = np.empty(min(rows, S.shape[0]) * S.shape[1])
     for start in range(0, S.shape[0], rows):
         block = slice(start, min(start + rows, S.shape[0]))
-        M = buffer[: (block.stop - block.start) * S.shape[1]].reshape(-1, S.shape[1])
+        count = block.stop - block.start
+        M = buffer[: count * S.shape[1]].reshape(count, S.shape[1])
         np.multiply(S[block], K[block], out=M)
         np.matmul(M, H, out=out[block])
     return out

@@ -124,6 +124,20 @@ def test_partial_fit_of_a_fit_on_dask_arrays_is_the_in_process_one(name):
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
 
 
+def test_partial_fit_of_a_fit_on_dask_arrays_refuses_changed_parameters():
+    X, Y = problem(N=100)
+    gp = SparseNonholonomicGPRegressor(KERNEL, n_inducing=8, random_state=0, optimizer=None)
+    gp.fit(*chunked(X[:80], Y[:80]))
+    before = gp.predict(X[:5])
+    gp.set_params(constraint=constant_constraint)
+    with pytest.raises(ValueError, match="constraint changed since the fit"):
+        gp.partial_fit(X[80:], Y[80:])
+    np.testing.assert_array_equal(gp.predict(X[:5]), before)
+    gp.set_params(constraint=None, alpha=1e-3)  # the new samples' noise floor may change
+    gp.partial_fit(X[80:], Y[80:])
+    assert gp.X_train_.shape == (100, 2)
+
+
 def test_refit_every_of_a_fit_on_dask_arrays_refits_on_dask():
     X, Y = problem(N=160)
     params = dict(n_inducing=12, random_state=0, alpha=1e-3, refit_every=20, optimizer=converged)

@@ -16,6 +16,7 @@ from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomStat
 from ..._linalg._output import OutputPrior, describe_structure
 from .._parameters import Parameters
 from .._projected import BaseProjectedGP
+from .._validation import fit_settings
 from ._distributed import DistributedSparseModel, prepare
 from ._model import SparseModel
 from ._online import GrownSparseModel, sparse_partial_fit_attributes
@@ -180,6 +181,8 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
             "n_outputs_": data.n_outputs,
             "n_features_in_": data.X.shape[1],
             "_posterior": posterior,
+            "_fit_settings": fit_settings(self),  # what partial_fit checks, as in memory
+            "_added_since_optimised": 0,
             **attributes,
         }
 

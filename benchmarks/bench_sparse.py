@@ -19,8 +19,10 @@ hyperparameters and the noise (best of 5), float64, the inducing inputs given
    the same bound with a learned diagonal and full output covariance W, as a
    ratio to the shared W's time: W enters after the pass over the rows.
 
-Times are measured in this process, side by side, so their ratios hold on a
-shared machine; the absolute times do not.
+Each evaluation is timed as the optimiser makes it, inside the model's
+``optimising()`` context, where the blocks' arrays are reused from one
+evaluation to the next. Times are measured in this process, side by side, so
+their ratios hold on a shared machine; the absolute times do not.
 
 ``--threads T`` limits both libraries to T threads (OpenBLAS through
 threadpoolctl, XLA through its flags): on a loaded machine, BLAS threads that
@@ -77,9 +79,10 @@ def sknhgp_time(X, y, Z):
     gp = SparseNonholonomicGPRegressor(
         kernel, constraint=None, inducing_points=Z, optimizer=None
     ).fit(X, y)
-    seconds, (value, _) = best(
-        lambda: gp.log_marginal_likelihood(gp.kernel_.theta, eval_gradient=True)
-    )
+    with gp._model.optimising():  # as the optimiser evaluates it: into the same arrays
+        seconds, (value, _) = best(
+            lambda: gp.log_marginal_likelihood(gp.kernel_.theta, eval_gradient=True)
+        )
     return seconds, value
 
 
@@ -159,7 +162,8 @@ def disk(sizes, rng):
         ).fit(X, y)
         r = gp._model.rows.rows.functions.shape[0]
         floor = gemm_floor(r * M, N, M, rng)
-        ours, _ = best(lambda gp=gp: gp.log_marginal_likelihood(gp.kernel_.theta, True))
+        with gp._model.optimising():
+            ours, _ = best(lambda gp=gp: gp.log_marginal_likelihood(gp.kernel_.theta, True))
         print(
             f"   N = {N:>6}, M = {M:>3}: sknhgp {1e3 * ours:7.1f} ms = {ours / floor:4.2f}x the "
             f"GEMM floor ({r * M} x {N})({N} x {M}) of {1e3 * floor:6.1f} ms (r = {r})",
@@ -174,7 +178,8 @@ def disk(sizes, rng):
                 output_covariance=structure,
             ).fit(X, y)
             vector = learned._packing.vector()
-            seconds, _ = best(lambda gp=learned, v=vector: gp.log_marginal_likelihood(v, True))
+            with learned._model.optimising():
+                seconds, _ = best(lambda gp=learned, v=vector: gp.log_marginal_likelihood(v, True))
             print(
                 f"      with output_covariance={structure!r}: {1e3 * seconds:7.1f} ms = "
                 f"{seconds / ours:4.2f}x the shared W's",

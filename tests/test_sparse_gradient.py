@@ -222,19 +222,33 @@ def test_the_bound_gradient_is_its_finite_differences(kernel, name):
     np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
 
 
-@pytest.mark.parametrize("budget", [0, 2 * 16 * 7 * 8, 2**28])
-def test_keeping_the_cross_kernels_changes_nothing(budget, monkeypatch):
+BLOCK = 16 * 7 * 8  # bytes of one block's K_uf (or Kw): 16 rows, 7 inducing points
+
+
+@pytest.mark.parametrize(
+    "budget, whitened, kernels",
+    # blocks of 16, 16, 16, 2 rows; each keeps (Kw, K_uf), Kw alone or nothing:
+    # Kw first, for as many blocks as fit, then K_uf
+    [(0, 8, 8), (2 * BLOCK, 6, 8), (3 * BLOCK, 5, 8), (6 * BLOCK, 4, 6), (2**28, 4, 4)],
+)
+def test_keeping_the_cross_kernels_changes_nothing(budget, whitened, kernels, monkeypatch):
     # none, some or all of the blocks' K_uf and Kw kept from the bound's pass
     kernel = C(1.0) * RBF([1.0, 1.5]) + WhiteKernel(0.05)
     gp, X = fitted(kernel, CONSTRAINTS["varying rank"], N=50, n_inducing=7)
     model = gp._model
     rows = InMemoryRows.of(X, model.training, model.data.noise_floor, block=16)
     monkeypatch.setattr(_sparse, "_KEPT_BYTES", budget)
-    evaluations = []
-    cross = _sparse.whitened_cross
-    monkeypatch.setattr(_sparse, "whitened_cross", lambda *a: evaluations.append(1) or cross(*a))
-    fit = sparse_bound(rows, gp.kernel_, gp.inducing_points_, True, inducing_gradient=True)
-    kept = {0: 0, 2 * 16 * 7 * 8: 1, 2**28: 4}[budget]  # blocks of 16, 16, 16, 2 rows
-    assert len(evaluations) == 4 + 4 - kept
+    calls = {"whitened": 0, "kernel": 0}
+
+    def counted(name, function):
+        return lambda *a, **k: calls.__setitem__(name, calls[name] + 1) or function(*a, **k)
+
+    monkeypatch.setattr(_sparse, "whitened_cross", counted("whitened", _sparse.whitened_cross))
+    monkeypatch.setattr(_sparse, "cross_kernel", counted("kernel", _sparse.cross_kernel))
+    with rows.reusing():  # twice, in the same arrays
+        fits = [sparse_bound(rows, gp.kernel_, gp.inducing_points_, True, True) for _ in "ab"]
+    assert calls == {"whitened": 2 * whitened, "kernel": 2 * kernels}
+    np.testing.assert_array_equal(fits[0].gradient, fits[1].gradient)
+    fit = fits[0]
     expected = reference_gradient(rows, gp.kernel_, gp.inducing_points_, inducing=True)
     np.testing.assert_allclose(fit.gradient, expected, rtol=1e-9, atol=1e-12)

@@ -26,30 +26,33 @@ from sklearn.gaussian_process.kernels import (
 from ..kernels import ActiveDims
 
 
-def cross_kernel(kernel, X, Y):
+def cross_kernel(kernel, X, Y, out=None):
     """k(X, Y), as ``kernel(X, Y)``, with fewer temporaries for the common kernels:
     a WhiteKernel term is skipped (zero between distinct argument sets), a
     constant factor scales in place, ActiveDims passes its columns on, and an
-    RBF is exponentiated in place."""
+    RBF is exponentiated in place; in ``out`` (C-ordered, of its shape) if given."""
     if isinstance(kernel, Sum):
         if isinstance(kernel.k2, WhiteKernel):
-            return cross_kernel(kernel.k1, X, Y)
+            return cross_kernel(kernel.k1, X, Y, out)
         if isinstance(kernel.k1, WhiteKernel):
-            return cross_kernel(kernel.k2, X, Y)
+            return cross_kernel(kernel.k2, X, Y, out)
     if isinstance(kernel, Product):
         for constant, other in ((kernel.k1, kernel.k2), (kernel.k2, kernel.k1)):
             if isinstance(constant, ConstantKernel):
-                K = cross_kernel(other, X, Y)
+                K = cross_kernel(other, X, Y, out)
                 K *= constant.constant_value
                 return K
     if isinstance(kernel, ActiveDims):
-        return cross_kernel(kernel.kernel, kernel._select(X), kernel._select(Y))
+        return cross_kernel(kernel.kernel, kernel._select(X), kernel._select(Y), out)
     if type(kernel) is RBF:
         scale = np.asarray(kernel.length_scale, dtype=float)
-        K = cdist(X / scale, Y / scale, metric="sqeuclidean")
+        K = cdist(X / scale, Y / scale, metric="sqeuclidean", out=out)
         K *= -0.5
         return np.exp(K, out=K)
-    return kernel(X, Y)
+    if out is None:
+        return kernel(X, Y)
+    out[...] = kernel(X, Y)
+    return out
 
 
 def cross_kernel_gradient(kernel, X, Y):

@@ -66,14 +66,25 @@ class SparseFit:
     factor_gradient: np.ndarray | None = None  # d bound / d L, (n, rho), with a factor L
 
 
-def whitened_cross(rows, at):
+def whitened_cross(rows, at, whitened=None, kernel=None):
     """The block's cross kernel K_uf = k(Z, X) and Kw = L_uu^{-1} K_uf (columns a_i).
 
     Kw is one triangular product (half a general one), by the transposes so
-    that BLAS reads K_uf in place.
+    that BLAS reads K_uf in place. ``whitened`` and ``kernel`` are arrays of
+    their shape to fill; given Kw's alone, K_uf is made in it and overwritten
+    (None is returned for it).
     """
-    K = cross_kernel(at.kernel, at.Z, rows.X)
-    return K, dtrmm(1.0, at.L_inv, K.T, side=1, lower=1, trans_a=1).T
+    if whitened is None:
+        K = cross_kernel(at.kernel, at.Z, rows.X, out=kernel)
+        return K, dtrmm(1.0, at.L_inv, K.T, side=1, lower=1, trans_a=1).T
+    if kernel is None:
+        K = None
+        cross_kernel(at.kernel, at.Z, rows.X, out=whitened)
+    else:
+        K = cross_kernel(at.kernel, at.Z, rows.X, out=kernel)
+        np.copyto(whitened, K)
+    dtrmm(1.0, at.L_inv, whitened.T, side=1, lower=1, trans_a=1, overwrite_b=1)
+    return K, whitened
 
 
 def unwhitened(at, adj_Kw):
@@ -90,12 +101,13 @@ def weighted_grams(A, weights):
     """
     grams = np.empty((len(weights), len(A), len(A)))
     positive, negative = np.all(weights >= 0, axis=1), np.all(weights <= 0, axis=1)
+    half = None  # one buffer for every row's B: a fresh one costs its page faults
     for r in np.flatnonzero(positive | negative):
         # one weight (to rounding: the trace of P at constant rank): A A^T, scaled
         if np.ptp(weights[r]) <= 1e-14 * np.abs(weights[r, 0]):
             grams[r] = weights[r].mean() * (A @ A.T)
             continue
-        half = A * np.sqrt(np.abs(weights[r]))
+        half = np.multiply(A, np.sqrt(np.abs(weights[r])), out=half)
         grams[r] = half @ half.T if positive[r] else -(half @ half.T)
     mixed = ~(positive | negative)
     if mixed.any():
@@ -104,49 +116,72 @@ def weighted_grams(A, weights):
     return grams
 
 
+class Arena:
+    """Arrays reused by name: a fresh array of tens of MB costs its page faults
+    at every use, so the blocks of a pass, and inside
+    :meth:`~._rows.InMemoryRows.reusing` the optimiser's evaluations, fill the
+    same memory."""
+
+    def __init__(self):
+        self.held = {}
+
+    def __call__(self, name, shape):
+        """An uninitialised C-ordered array of ``shape`` in the memory of ``name``."""
+        size = int(np.prod(shape))
+        if name not in self.held or self.held[name].size < size:
+            self.held[name] = np.empty(size)
+        return self.held[name][:size].reshape(shape)
+
+
 class Kept:
-    """Each block's (K_uf, Kw) from the bound's pass, for the gradient's, while
+    """Each block's Kw and K_uf from the bound's pass, for the gradient's, while
     they fit in ``budget`` bytes: the gradient's pass then evaluates neither
-    the kernel nor the whitening again (the data are read once)."""
+    the whitening nor the kernel again (the data are read once). Kw is kept
+    first, for as many blocks as fit, then K_uf: evaluating the kernel again
+    costs O(M_u d) a row, the whitening O(M_u^2). ``widths`` are the blocks'
+    numbers of rows."""
 
-    def __init__(self, budget=None):
-        self.budget, self.blocks = _KEPT_BYTES if budget is None else budget, []
+    def __init__(self, widths, arena, budget=None):
+        self.widths, self.arena = widths, arena
+        self.budget = _KEPT_BYTES if budget is None else budget
+        self.blocks, self.n_kept = [None] * len(widths), None
 
-    def keep(self, *arrays):
-        size = sum(a.nbytes for a in arrays)
-        fits = size <= self.budget
-        self.budget -= size if fits else 0
-        self.blocks.append(arrays if fits else None)
+    def _plan(self, n_inducing):
+        """(blocks that keep Kw, blocks that keep K_uf too): leading ones."""
+        sizes = np.cumsum([8 * n_inducing * width for width in self.widths])
+        n_whitened = int(np.searchsorted(sizes, self.budget, side="right"))
+        spare = self.budget - (sizes[n_whitened - 1] if n_whitened else 0)
+        return n_whitened, int(np.searchsorted(sizes, spare, side="right"))
+
+    def room(self, block, n_inducing):
+        """Arrays for the ``block``-th block's Kw and K_uf (None: not kept; for Kw
+        then a scratch array the next block reuses)."""
+        if self.n_kept is None:
+            self.n_kept = self._plan(n_inducing)
+        shape = (n_inducing, self.widths[block])
+        if block >= self.n_kept[0]:
+            return self.arena("Kw", shape), None
+        kernel = self.arena(("K", block), shape) if block < self.n_kept[1] else None
+        return self.arena(("Kw", block), shape), kernel
+
+    def keep(self, block, K, Kw):
+        if block < self.n_kept[0]:
+            self.blocks[block] = (K if block < self.n_kept[1] else None, Kw)
 
     def take(self, block):
-        """The arrays of the ``block``-th block (None if not kept), released."""
+        """The (K_uf or None, Kw) of the ``block``-th block (None if not kept), released."""
         arrays, self.blocks[block] = self.blocks[block], None
         return arrays
 
 
-class Scratch:
-    """The gradient pass's largest temporary, one block's (r M_u, B) products,
-    reused by the next block: a fresh array of tens of MB costs its page faults
-    at every block, a sixth of the product that fills it."""
-
-    def __init__(self):
-        self.array = np.empty(0)
-
-    def __call__(self, shape):
-        size = int(np.prod(shape))
-        if self.array.size < size:
-            self.array = np.empty(size)
-        return self.array[:size].reshape(shape)
-
-
-def bound_statistics(rows, at, keep=None):
+def bound_statistics(rows, at, keep=None, block=None):
     """One block's sums of the bound: the whitened Sigma's parts, c_w and the
-    scalars; ``keep`` (a :class:`Kept`) receives the block's cross kernel."""
+    scalars; ``keep`` (a :class:`Kept`) receives the ``block``-th block's cross kernel."""
     noise = at.noise_var + rows.noise_floor
     D = 1.0 / noise
-    K, Kw = whitened_cross(rows, at)
+    K, Kw = whitened_cross(rows, at, *(() if keep is None else keep.room(block, len(at.Z))))
     if keep is not None:
-        keep.keep(K, Kw)
+        keep.keep(block, K, Kw)
     off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
     k_diag = at.kernel.diag(rows.X) if at.stationary_diag is None else at.stationary_diag[0]
     prior = D * (k_diag - at.noise_var)  # D_i k(q_i, q_i)
@@ -192,10 +227,10 @@ def _diag_gradient(at, X):
     return np.broadcast_to(k, (len(X),)), np.broadcast_to(dk, (len(X), dk.shape[1]))
 
 
-def gradient_statistics(rows, solution, kept=None, scratch=None):
+def gradient_statistics(rows, solution, kept=None, arena=None):
     """One block's sums of the gradient (see :func:`_bound_gradient`), given the
     :class:`WhitenedSolution` of the first pass (and the block's ``kept``
-    (K_uf, Kw) from it, and a :class:`Scratch` for its products, if at hand).
+    (K_uf or None, Kw) from it, and an :class:`Arena` for its products, if at hand).
 
     The bound's adjoint of Kw is adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i),
     W'(i) = sum_r f_r(i) W'_r: one stacked product of the block. The
@@ -214,11 +249,17 @@ def gradient_statistics(rows, solution, kept=None, scratch=None):
     """
     adjoint = solution.adjoint
     at = adjoint.at
-    K, Kw = kept if kept is not None else whitened_cross(rows, at)
+    arena = Arena() if arena is None else arena
+    shape = (len(at.Z), len(rows.X))
+    if kept is None:
+        K, Kw = whitened_cross(rows, at, arena("Kw", shape), arena("K", shape))
+    else:
+        K, Kw = kept
+        K = cross_kernel(at.kernel, at.Z, rows.X, out=arena("K", shape)) if K is None else K
     D = 1.0 / (at.noise_var + rows.noise_floor)
     traces = _row_traces(rows, adjoint)
     shape = (len(adjoint.W_stacked), len(D))
-    products = np.matmul(adjoint.W_stacked, Kw, out=None if scratch is None else scratch(shape))
+    products = np.matmul(adjoint.W_stacked, Kw, out=arena("products", shape))
     products = products.reshape(len(rows.functions), len(at.Z), len(D))
     g = _combined(products, rows.functions)  # W'(i) a_i, column by column
     k_diag, dk_diag = _diag_gradient(at, rows.X)

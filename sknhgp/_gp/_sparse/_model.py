@@ -29,6 +29,10 @@ class SparseModel(Model):
         """The row source the bound sums over, ``block`` rows at a time."""
         return InMemoryRows.of(self.data.X, self.training, self.data.noise_floor, block)
 
+    def optimising(self):
+        """The optimiser evaluates the bound many times: into the same arrays."""
+        return self.rows.reusing()
+
     def _bound(self, vector, eval_gradient):
         unpacked = self.parameters.unpack(vector)
         fit = sparse_bound(

@@ -1,12 +1,13 @@
 """The training rows of the sparse bound: what it reads of each point, summed in blocks."""
 
+from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from functools import reduce
 
 import numpy as np
 from sklearn.utils import gen_batches
 
-from ._bound import Kept, Scratch
+from ._bound import Arena, Kept
 
 
 def block_rows(n_inducing):
@@ -125,6 +126,7 @@ class InMemoryRows:
 
     def __init__(self, rows, pairs, block=1024):
         self.rows, self.pairs, self.block = rows, pairs, block
+        self._arena = None  # the blocks' arrays, inside reusing()
 
     @classmethod
     def of(cls, X, training, noise_floor, block=1024):
@@ -139,6 +141,16 @@ class InMemoryRows:
     def min_noise_floor(self):
         return float(np.min(self.rows.noise_floor, initial=np.inf))
 
+    @contextmanager
+    def reusing(self):
+        """Every evaluation meanwhile fills the same arrays (see :class:`Arena`);
+        they are released when it ends."""
+        self._arena = Arena()
+        try:
+            yield
+        finally:
+            self._arena = None
+
     def total(self, statistics):
         """sum over blocks of rows of ``statistics(rows)`` (a dict of arrays)."""
         blocks = gen_batches(len(self.rows.X), self.block)
@@ -148,11 +160,14 @@ class InMemoryRows:
         """(sums of ``first``, ``solve(those sums)``, sums of ``second(rows, solved)``);
         what ``first`` keeps of a block (see :class:`Kept`) goes to ``second``."""
         blocks = list(gen_batches(len(self.rows.X), self.block))
-        kept, scratch = Kept(), Scratch()
-        sums = reduce(add_statistics, (first(self.rows[rows], keep=kept) for rows in blocks))
+        arena = Arena() if self._arena is None else self._arena
+        widths = [rows.stop - rows.start for rows in blocks]
+        kept = Kept(widths, arena)
+        firsts = (first(self.rows[rows], keep=kept, block=i) for i, rows in enumerate(blocks))
+        sums = reduce(add_statistics, firsts)
         solved = solve(sums)
         seconds = (
-            second(self.rows[rows], solution=solved, kept=kept.take(index), scratch=scratch)
+            second(self.rows[rows], solution=solved, kept=kept.take(index), arena=arena)
             for index, rows in enumerate(blocks)
         )
         return sums, solved, reduce(add_statistics, seconds)

@@ -10,6 +10,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
+import sknhgp.data as _data
 from sknhgp import NonholonomicGPRegressor, rollout
 from sknhgp.data import command_rates, velocities_from_positions
 from sknhgp.kernels import ActiveDims
@@ -202,3 +203,34 @@ def test_command_rates_sum_back_to_the_commands(seed, n_times, n_inputs):
 def test_bad_logs_of_command_rates_are_named(t, u, match):
     with pytest.raises(ValueError, match=match):
         command_rates(t, u)
+
+
+def sine_log(t, seed=0, sigma=0.01):
+    """q = sin t measured with noise sigma at the stamps t (q' = cos t)."""
+    return np.sin(t)[:, None] + sigma * np.random.default_rng(seed).normal(size=(len(t), 1))
+
+
+@pytest.mark.parametrize(
+    "t",
+    [
+        np.arange(0, 300, 0.1),  # 48 periods: a 5-minute log
+        np.r_[np.linspace(0, 10, 100), np.linspace(1010, 1020, 100)],  # a 1000 s pause
+    ],
+    ids=["long log", "a pause"],
+)
+def test_motion_faster_than_the_logs_duration_resolves_is_not_smoothed_away(t):
+    # in the log's duration / 100 as the unit, scipy's search of the smoothing
+    # weight ends at 1e-5 of its interval: the spline was nearly flat, the
+    # velocities 0 and the "noise" the whole signal (median error 0.707)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # and without a warning: it is found and fixed
+        _, velocity, noise = velocities_from_positions(t, sine_log(t), trim=5)
+    assert np.median(np.abs(velocity[:, 0] - np.cos(t[5:-5]))) < 0.02  # sigma 0.01
+    np.testing.assert_allclose(noise, 0.01, rtol=0.3)
+
+
+def test_a_spline_that_still_misses_the_motion_is_warned_of(monkeypatch):
+    monkeypatch.setattr(_data, "_REFINEMENTS", 0)  # the duration / 100 only, as before
+    t = np.arange(0, 300, 0.1)
+    with pytest.warns(UserWarning, match="column 0 of Q still misses motion"):
+        velocities_from_positions(t, sine_log(t))

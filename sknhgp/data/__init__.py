@@ -30,6 +30,7 @@ one call (``pip install sknhgp[ros]``). :func:`command_rates` gives how fast
 the commands changed, the input a GP needs to learn the lag of a robot's servos.
 """
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -51,6 +52,15 @@ __all__ = [
 # 200 samples of sines of 1 to 16 periods and noise 0.001 to 0.1, a duration
 # of 10 misses the fastest, 1000 smooths the slowest too little).
 _SPAN = 100.0
+# scipy searches the smoothing weight on a linear scale to an absolute 1e-5
+# (units time^3): motion faster than the unit resolves (a long log, a log with
+# a pause) wants a weight below that, and the spline misses it, its residual
+# then the motion itself, correlated from sample to sample (lag-1
+# autocorrelation 0.99 on a 300 s log of a 1 rad/s sine; -0.4 to 0 where the
+# spline is right). Such a coordinate is fitted again in a 10 times finer
+# unit, whose weight is 1000 times larger, up to this many times.
+_REFINEMENTS = 5
+_CORRELATED = 0.5
 # Stamps closer than this fraction of the duration are one sample logged twice
 # to the spline (whose weights go as 1 / gap^3): its velocities break near 1e-12.
 _MIN_GAP = 1e-9
@@ -106,6 +116,16 @@ def velocities_from_positions(
         estimate of the position noise (slightly low, since the spline fits
         part of it).
 
+    Notes
+    -----
+    scipy chooses the smoothing weight by generalised cross-validation in a
+    fixed interval, so the spline is fitted in a unit of time in which the log
+    lasts 100. Motion faster than that unit resolves (a log of many minutes,
+    or one with a long pause) would be smoothed away; its sign is a residual
+    Q - q correlated from one sample to the next, and such a coordinate is
+    fitted again in a unit 10 times finer (up to 1e5 times), with a
+    UserWarning if none resolves it.
+
     Examples
     --------
     >>> import numpy as np
@@ -139,11 +159,6 @@ def velocities_from_positions(
         raise ValueError(f"trim must be an integer in [0, {(times.size - 2) // 2}]; got {trim!r}")
     columns = checked_columns(angles, "angles", values.shape[1], of="Q")
     values[:, columns] = np.unwrap(values[:, columns], axis=0)
-    # scipy searches the smoothing weight (units time^3) in a fixed interval:
-    # in a fixed unit of time the search, and the velocities, do not depend on
-    # whether t is in seconds or minutes
-    unit = (times[-1] - times[0]) / _SPAN
-    scaled = (times - times[0]) / unit
     # and each coordinate in its own unit: the spline's search and sums
     # neither overflow at positions of 1e200 nor lose the residual at 1e-200
     centre = values.mean(axis=0)
@@ -152,13 +167,48 @@ def velocities_from_positions(
     smoothed, velocity, noise = np.empty_like(values), np.empty_like(values), np.empty(len(centre))
     for j in range(values.shape[1]):
         measured = (values[:, j] - centre[j]) / spread[j]
-        spline = make_smoothing_spline(scaled, measured)
-        fitted = spline(scaled)
+        fitted, rate = _smoothed(times, measured, j)
         smoothed[:, j] = centre[j] + spread[j] * fitted
-        velocity[:, j] = spline.derivative()(scaled) * (spread[j] / unit)
+        velocity[:, j] = spread[j] * rate
         noise[j] = spread[j] * np.sqrt(np.mean((measured - fitted) ** 2))
     kept = slice(trim, times.size - trim)
     return smoothed[kept], velocity[kept], noise
+
+
+def _smoothed(times, measured, column):
+    """The smoothing spline's values and derivative (per unit of ``times``) at
+    ``times``, fitted in a unit of time in which the log lasts ``_SPAN`` or, if
+    its residual shows that the spline missed the motion, a finer one."""
+    # scipy searches the smoothing weight (units time^3) in a fixed interval:
+    # in a fixed unit of time the search, and the velocities, do not depend on
+    # whether t is in seconds or minutes
+    span = _SPAN
+    for _ in range(_REFINEMENTS + 1):
+        unit = (times[-1] - times[0]) / span
+        scaled = (times - times[0]) / unit
+        spline = make_smoothing_spline(scaled, measured)
+        fitted = spline(scaled)
+        if _lag_correlation(measured - fitted) <= _CORRELATED:
+            break
+        span *= 10.0
+    else:
+        warnings.warn(
+            f"the smoothed column {column} of Q still misses motion (its residual is "
+            f"correlated from sample to sample, {_lag_correlation(measured - fitted):.2f}) "
+            f"in a unit of time {10**_REFINEMENTS:g} times finer than the log's duration "
+            "/ 100: its velocities may be too smooth. Split the log at its pauses, or "
+            "check Q for jumps.",
+            UserWarning,
+            stacklevel=3,
+        )
+    return fitted, spline.derivative()(scaled) / unit
+
+
+def _lag_correlation(residual):
+    """The lag-1 autocorrelation of ``residual`` along the samples (0 if it is 0)."""
+    centred = residual - residual.mean()
+    energy = centred @ centred
+    return float(centred[1:] @ centred[:-1] / energy) if energy > 0 else 0.0
 
 
 def command_rates(t: ArrayLike, u: ArrayLike) -> Array:

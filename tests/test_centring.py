@@ -126,6 +126,57 @@ def test_centred_posterior_equals_the_naive_reference(problem):
     )
 
 
+class Constant:
+    """The same matrix at every q, moved by ``nudge`` at the first (a constant
+    constraint or metric: one frame at every point, or all but one)."""
+
+    def __init__(self, matrix, nudge=0.0):
+        self.matrix, self.nudge = matrix, nudge
+
+    def __call__(self, X):
+        field = np.broadcast_to(self.matrix, (len(X),) + self.matrix.shape).copy()
+        field[0] += self.nudge
+        return field
+
+
+@given(
+    st.integers(0, 2**32 - 1), st.integers(2, 5), st.integers(1, 12), st.booleans(), st.booleans()
+)
+def test_one_frame_everywhere_centres_on_the_minimum_norm_least_squares_constant(
+    seed, n, N, with_metric, biased
+):
+    """With one frame P the normal equations are P^T P c = P^T mean(r): mean(r) is
+    a solution only for an orthogonal P, and never the minimum-norm one outside
+    D; an oblique P_M (a constant metric) is solved by neither. A frame moved by
+    1e-12 at one point (the equations summed over points) changes nothing."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(rng.integers(1, n), n))
+    L = rng.normal(size=(n, n))
+    metric = L @ L.T + 0.2 * np.eye(n) if with_metric else None
+    X = rng.normal(size=(N, 1))
+    Y = rng.normal(size=(N, n)) + 3.0 * biased * rng.normal(size=n)
+    c_ref, _, P, residual = reference_centring(
+        Constant(A), X, Y, metric=None if metric is None else Constant(metric)
+    )
+    for nudge in (0.0, 1e-12):
+        for estimator in (NonholonomicGPRegressor, SparseNonholonomicGPRegressor):
+            extra = {"n_inducing": N} if estimator is SparseNonholonomicGPRegressor else {}
+            gp = estimator(
+                C(1.0) * RBF(1.0),
+                constraint=Constant(A, nudge),
+                metric=None if metric is None else Constant(metric),
+                alpha=0.1,
+                normalize_y=True,
+                optimizer=None,
+                **extra,
+            ).fit(X, Y)
+            # P^T P has singular values 0 and >= 1 (P_M is a projector): the
+            # minimum-norm solution is well-conditioned
+            np.testing.assert_allclose(
+                gp._posterior.offset, c_ref, atol=1e-9 * max(1.0, np.abs(c_ref).max())
+            )
+
+
 def test_without_a_constraint_the_centring_is_the_mean():
     rng = np.random.default_rng(0)
     X, Y = rng.normal(size=(20, 2)), rng.normal(size=(20, 3)) + [1.0, -2.0, 3.0]

@@ -7,9 +7,12 @@ r = y - f_p - P mu in least squares,
 
 (P_i = P(q_i), or P_M(q_i) with a metric; the minimum-norm solution where D_q
 never spans a direction). It joins the prior mean, so the prior mean of f is
-P(q) c. Where every point shares one frame this is the per-output mean of r,
-scikit-learn's centring; where the frames turn with q (the disk's P(q) turns
-with phi) the mean of r is not: for the disk it halves the prior rolling rate.
+P(q) c. Where every point shares one frame P the equations are
+P^T P c = P^T mean(r): without a constraint (P = I) c is the per-output mean of
+r, scikit-learn's centring; for an orthogonal P it is P mean(r), and for an
+oblique P_M (a constant metric) not the mean at all. Where the frames turn
+with q (the disk's P(q) turns with phi) the mean of r is not the offset
+either: for the disk it halves the prior rolling rate.
 A single scale, the RMS of the centred residual over all outputs, divides every
 output (a per-output scale would rotate D_q); without a constraint each output
 has its own, its std, as in scikit-learn. A scale at the rounding of the
@@ -81,6 +84,9 @@ def normalisation(peak, frame, n_samples, summed_offsets, summed_squares, per_ou
     sums = summed_offsets(unit, frame is not False or not finite)
     if "sum" in sums:
         offset = unit * (sums["sum"] / n_samples)
+        if finite and frame is not None and not np.array_equal(frame, np.eye(len(frame))):
+            # one frame P: P^T P c = P^T mean(r), minimum norm
+            offset = np.linalg.lstsq(frame.T @ frame, frame.T @ offset, rcond=None)[0]
     else:
         offset = unit * np.linalg.lstsq(sums["normal"], sums["right"], rcond=None)[0]
     squares = summed_squares(offset, unit)

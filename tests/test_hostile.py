@@ -508,6 +508,28 @@ def test_nan_kernel_raises_clear_error(kind):
         gp.fit(X, y)
 
 
+class OneColumnKernel(RBF):
+    """An RBF kernel whose k(X, Y) between two sets is one column wide."""
+
+    def __call__(self, X, Y=None, eval_gradient=False):
+        out = super().__call__(X, Y, eval_gradient)
+        return out if Y is None else out[:, :1]
+
+
+@pytest.mark.parametrize("optimizer", [None, "fmin_l_bfgs_b"])
+def test_a_kernel_of_the_wrong_shape_between_two_sets_is_named(optimizer):
+    # the sparse bound's k(Z, X): never broadcast into the block's array
+    system, X, y, _ = unicycle_data()
+    gp = make(
+        "sparse",
+        constraint=system.constraint,
+        kernel=OneColumnKernel(1.0) + WhiteKernel(1e-2),
+        optimizer=optimizer,
+    )
+    with pytest.raises(ValueError, match=r"returned shape \(\d+, 1\) for k\(X, Y\)"):
+        gp.fit(X, y)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_optimizer_returning_nan_theta_raises_clear_error(kind):
     system, X, y, X_test = unicycle_data()

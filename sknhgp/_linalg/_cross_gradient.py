@@ -49,9 +49,15 @@ def cross_kernel(kernel, X, Y, out=None):
         K = cdist(X / scale, Y / scale, metric="sqeuclidean", out=out)
         K *= -0.5
         return np.exp(K, out=K)
+    values = kernel(X, Y)
+    if np.shape(values) != (len(X), len(Y)):  # nor broadcast into out
+        raise ValueError(
+            f"the kernel {kernel!r} returned shape {np.shape(values)} for k(X, Y) of "
+            f"{len(X)} and {len(Y)} points; expected {(len(X), len(Y))}"
+        )
     if out is None:
-        return kernel(X, Y)
-    out[...] = kernel(X, Y)
+        return values
+    out[...] = values
     return out
 
 

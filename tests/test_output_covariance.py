@@ -367,7 +367,8 @@ def test_the_unfitted_prior_checks_its_output_covariance(structure, match):
         constraint=_no_side_slip,
         output_covariance=structure,
     )
-    for call in (lambda: gp.predict(X, return_std=True), lambda: gp.sample_y(X, 2)):
+    calls = (lambda: gp.predict(X), lambda: gp.predict(X, return_std=True), lambda: gp.sample_y(X))
+    for call in calls:  # the mean too, though the prior's is 0 whatever W is
         with pytest.raises(ValueError, match=match):
             call()
 

@@ -184,7 +184,9 @@ class LatentPosterior:
 
     def mean(self, X, frames):
         """The projected posterior mean P(x) E[g(x)], (N', n), normalised units."""
-        if self.support.shape[0] == 0:  # the prior
+        if self.support.shape[0] == 0:  # the prior (a fixed W checked as by its variance)
+            for _, L in self.terms:
+                frames.mixed(L)
             return np.zeros((X.shape[0], frames.n_outputs))
         return sum(
             frames.mixed(L).project(_cross(kernel, X, self.support) @ weights)

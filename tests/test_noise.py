@@ -181,3 +181,29 @@ def test_an_optimum_of_a_constant_field_explains_y_as_noise_too():
         check_signal(start, prior(C(1.0) * RBF([7.5, 11.2, 1.6]) + WhiteKernel(3e-4)), X)
         check_signal(start, prior(C(1.0) * RBF([1e5, 1e5, 1.6]) + WhiteKernel(3e-4)), X)
     assert len(_signal_warnings(record)) == 1
+
+
+def test_the_signal_check_does_not_depend_on_the_order_of_the_rows():
+    """A robot's log starts at rest: 300 rows at one configuration. The check's
+    256 rows were the first ones, where no prior varies: an all-noise optimum went
+    unwarned, and a good one, with the rest rows jittered by 1e-4, was warned of
+    (found by an outside probe). They are spread over all rows, in any order."""
+    rng = np.random.default_rng(0)
+    moving = rng.uniform(-2, 2, (300, 3))
+    still = np.array([0.3, -0.5, 0.7]) + 1e-4 * rng.normal(size=(300, 3))
+    X = np.vstack([still, moving])
+
+    def prior(kernel):
+        return OutputPrior.initial("shared", kernel, 3)
+
+    start = prior(C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2))
+    cases = {
+        "all noise": (C(1.0) * RBF([1e5] * 3) + WhiteKernel(0.33), 1),
+        "a field": (C(0.27) * RBF([2.8, 0.47, 0.26]) + WhiteKernel(1e-4), 0),
+    }
+    for order in (np.arange(len(X)), rng.permutation(len(X)), np.arange(len(X))[::-1]):
+        for kernel, warned in cases.values():
+            with warnings.catch_warnings(record=True) as record:
+                warnings.simplefilter("always")
+                check_signal(start, prior(kernel), X[order])
+            assert len(_signal_warnings(record)) == warned

@@ -80,7 +80,7 @@ def _check_covariance_bounds(covariance, values, term):
 
 
 def signal_to_noise(prior, X, floor=0.0):
-    """How much the prior's signal varies over the first training inputs ``X``,
+    """How much the prior's signal varies over the training inputs ``X``,
     over the noise variance, the WhiteKernel's plus the mean ``floor`` (alpha;
     None without either noise): per term, the
     spread of k_r over X, mean k(x_i, x_i) - mean k(x_i, x_j) (a draw's variance
@@ -97,6 +97,17 @@ def signal_to_noise(prior, X, floor=0.0):
     return signal / noise
 
 
+def spread_rows(X, count):
+    """At most ``count`` rows of X, evenly spaced over all of them, and the same
+    for any order of the rows (a robot's log starts at rest: its first rows are
+    one point), taken in X's rows sorted lexicographically (a dask array: in its order)."""
+    n = X.shape[0]
+    picks = np.arange(min(n, count)) * (n - 1) // max(count - 1, 1) if n > count else np.arange(n)
+    if isinstance(X, np.ndarray):
+        return X[np.lexsort(X.T[::-1])[picks]]
+    return np.asarray(X[picks])
+
+
 def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
     """Warn where the optimiser went from a prior with a signal (``start``) to one
     whose signal variance is a vanishing fraction of its noise (``optimum``;
@@ -106,7 +117,7 @@ def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
     lead there). A start without a signal is the user's choice (a fixed zero
     signal: the prior mean alone), not warned of; with a ``prior_mean`` the
     optimum may be right (the data add nothing to it), and the message says so."""
-    X = np.asarray(X[:256])  # enough for the spread; dask: one chunk
+    X = spread_rows(X, 256)  # enough for the spread
     before, after = signal_to_noise(start, X, floor), signal_to_noise(optimum, X, floor)
     if before is None or after is None or before < _NOISE_ONLY or after >= _NOISE_ONLY:
         return

@@ -234,3 +234,34 @@ def test_a_spline_that_still_misses_the_motion_is_warned_of(monkeypatch):
     t = np.arange(0, 300, 0.1)
     with pytest.warns(UserWarning, match="column 0 of Q still misses motion"):
         velocities_from_positions(t, sine_log(t))
+
+
+def test_a_log_whose_gaps_no_spline_can_span_is_refused_with_where_to_split_it():
+    # two 30 s sessions at 50 Hz a day apart: scipy's banded factor fails
+    session = np.arange(1500) * 0.02
+    t = np.r_[session, session + 86400.0]
+    with pytest.raises(ValueError, match=r"t\[1499\] = 29.98 to t\[1500\] = 86400.0.*Split"):
+        velocities_from_positions(t, sine_log(t))
+    for part in (slice(0, 1500), slice(1500, None)):  # as it says: each session alone
+        _, velocity, _ = velocities_from_positions(t[part], sine_log(t[part]), trim=5)
+        assert np.median(np.abs(velocity[:, 0] - np.cos(t[part][5:-5]))) < 0.02
+
+
+def test_a_finer_unit_that_cannot_be_fitted_keeps_the_last_units_spline(monkeypatch):
+    t = np.arange(0, 300, 0.1)  # needs a finer unit than the duration / 100
+    with pytest.warns(UserWarning, match="still misses motion"):
+        monkeypatch.setattr(_data, "_REFINEMENTS", 0)
+        expected = velocities_from_positions(t, sine_log(t))
+    monkeypatch.undo()
+    fit = _data.make_smoothing_spline
+
+    def only_the_first_unit(x, y, *args, **kwargs):
+        if x[-1] > 100.0 * (1 + 1e-12):
+            raise ValueError("Seems like the problem is ill-posed")  # scipy's message
+        return fit(x, y, *args, **kwargs)
+
+    monkeypatch.setattr(_data, "make_smoothing_spline", only_the_first_unit)
+    with pytest.warns(UserWarning, match="unit of time of 0.01 of the log's duration"):
+        result = velocities_from_positions(t, sine_log(t))
+    for got, want in zip(result, expected):
+        np.testing.assert_array_equal(got, want)

@@ -124,7 +124,9 @@ def velocities_from_positions(
     or one with a long pause) would be smoothed away; its sign is a residual
     Q - q correlated from one sample to the next, and such a coordinate is
     fitted again in a unit 10 times finer (up to 1e5 times), with a
-    UserWarning if none resolves it.
+    UserWarning if none resolves it. Sessions hours apart in one log (gaps a
+    million times the closest stamps) no spline can span: a ValueError names
+    the gap; smooth each session alone.
 
     Examples
     --------
@@ -182,26 +184,46 @@ def _smoothed(times, measured, column):
     # scipy searches the smoothing weight (units time^3) in a fixed interval:
     # in a fixed unit of time the search, and the velocities, do not depend on
     # whether t is in seconds or minutes
-    span = _SPAN
-    for _ in range(_REFINEMENTS + 1):
-        unit = (times[-1] - times[0]) / span
+    best = None  # (spline, unit, values at the stamps) of the finest unit fitted
+    for refinement in range(_REFINEMENTS + 1):
+        unit = (times[-1] - times[0]) / (_SPAN * 10.0**refinement)
         scaled = (times - times[0]) / unit
-        spline = make_smoothing_spline(scaled, measured)
-        fitted = spline(scaled)
-        if _lag_correlation(measured - fitted) <= _CORRELATED:
+        try:
+            spline = make_smoothing_spline(scaled, measured)
+        except ValueError as exc:  # scipy's "ill-posed": its banded factor failed
+            if best is None:
+                raise ValueError(_ill_posed(times, column)) from exc
+            break  # a finer unit cannot be fitted: keep the last one's spline
+        best = spline, unit, spline(scaled)
+        missed = _lag_correlation(measured - best[2])
+        if missed <= _CORRELATED:
             break
-        span *= 10.0
     else:
+        refinement += 1
+    spline, unit, fitted = best
+    if missed > _CORRELATED:
         warnings.warn(
             f"the smoothed column {column} of Q still misses motion (its residual is "
-            f"correlated from sample to sample, {_lag_correlation(measured - fitted):.2f}) "
-            f"in a unit of time {10**_REFINEMENTS:g} times finer than the log's duration "
-            "/ 100: its velocities may be too smooth. Split the log at its pauses, or "
-            "check Q for jumps.",
+            f"correlated from sample to sample, {missed:.2f}) in a unit of time of "
+            f"{1 / (_SPAN * 10.0 ** (refinement - 1)):g} of the log's duration, the finest "
+            "it could be fitted in: its velocities may be too smooth. Split the log at its "
+            "pauses, or check Q for jumps.",
             UserWarning,
             stacklevel=3,
         )
-    return fitted, spline.derivative()(scaled) / unit
+    return fitted, spline.derivative()((times - times[0]) / unit) / unit
+
+
+def _ill_posed(times, column):
+    """Why the spline of column ``column`` could not be fitted: the stamps' gaps."""
+    gaps = np.diff(times)
+    k = int(np.argmax(gaps))
+    return (
+        f"the smoothing spline of column {column} of Q cannot be fitted: its time stamps' "
+        f"gaps range from {gaps.min():.3g} to {gaps[k]:.3g} (t[{k}] = {float(times[k])!r} to "
+        f"t[{k + 1}] = {float(times[k + 1])!r}), {gaps[k] / gaps.min():.2g} times the closest "
+        "stamps. Split the log at its long pauses and smooth each part."
+    )
 
 
 def _lag_correlation(residual):

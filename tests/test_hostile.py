@@ -530,6 +530,22 @@ def test_a_kernel_of_the_wrong_shape_between_two_sets_is_named(optimizer):
         gp.fit(X, y)
 
 
+@pytest.mark.parametrize("kind", ["exact", "sparse"])
+def test_the_likelihood_at_an_overflowing_theta_is_minus_infinity_not_nan(kind):
+    # signal variance e^700 (finite), or a length scale e^-800 (0): the sparse
+    # bound's sums overflow to NaN; scikit-learn's answer for a likelihood that
+    # cannot be evaluated is -inf, with a zero gradient
+    system, X, y, _ = unicycle_data()
+    gp = make(kind, constraint=system.constraint, kernel=unicycle_kernel()).fit(X, y)
+    theta = gp.kernel_.theta
+    for index, value in ((0, 700.0), (1, -800.0)):
+        extreme = theta.copy()
+        extreme[index] = value
+        lml, gradient = gp.log_marginal_likelihood(extreme, eval_gradient=True)
+        assert not np.isnan(lml) and np.all(np.isfinite(gradient))
+        assert lml == gp.log_marginal_likelihood(extreme)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_optimizer_returning_nan_theta_raises_clear_error(kind):
     system, X, y, X_test = unicycle_data()

@@ -322,7 +322,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         -------
         log_likelihood : numpy.float64
             The log marginal likelihood (``-inf`` where the Gram matrix cannot
-            be factored).
+            be factored, or the value overflows to NaN).
         log_likelihood_gradient : ndarray of the shape of theta
             Its gradient; only returned when ``eval_gradient`` is True.
         """
@@ -341,10 +341,13 @@ class BaseProjectedGP(BaseNonholonomicGP):
         size = theta.size
         if not clone_kernel:
             self.kernel_.theta = full[: self.kernel_.theta.size]
+        undefined = np.float64(-np.inf)
         try:
-            value = self._model.objective(full, eval_gradient)
+            with np.errstate(all="ignore"):  # an overflow is -inf below, not a warning
+                value = self._model.objective(full, eval_gradient)
         except np.linalg.LinAlgError:
-            undefined = np.float64(-np.inf)
+            return (undefined, np.zeros(size)) if eval_gradient else undefined
+        if np.isnan(value[0] if eval_gradient else value):  # overflowed: as undefined
             return (undefined, np.zeros(size)) if eval_gradient else undefined
         if eval_gradient:
             return np.float64(value[0]), value[1][:size]

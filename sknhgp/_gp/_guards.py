@@ -101,11 +101,13 @@ def spread_rows(X, count):
     """At most ``count`` rows of X, evenly spaced over all of them, and the same
     for any order of the rows (a robot's log starts at rest: its first rows are
     one point), taken in X's rows sorted lexicographically (a dask array: in its order)."""
-    n = X.shape[0]
-    picks = np.arange(min(n, count)) * (n - 1) // max(count - 1, 1) if n > count else np.arange(n)
-    if isinstance(X, np.ndarray):
+    n = len(X)
+    if n <= count:
+        return np.asarray(X)
+    picks = np.arange(count) * (n - 1) // (count - 1)
+    if isinstance(X, np.ndarray) and X.ndim == 2 and X.dtype.kind in "biuf":
         return X[np.lexsort(X.T[::-1])[picks]]
-    return np.asarray(X[picks])
+    return np.asarray(X[picks] if hasattr(X, "shape") else [X[i] for i in picks])
 
 
 def check_signal(start, optimum, X, prior_mean=False, floor=0.0):

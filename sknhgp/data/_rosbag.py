@@ -116,7 +116,9 @@ def _check_stamps(times: Array, topic: str, stamps: str, has_header: bool) -> No
     else:
         hint = (
             "a clock that jumped, or several sources? stamps='receive' reads the "
-            "recorder's clock instead"
+            "recorder's clock instead; a message received late is not sorted into place "
+            "either, as a jump would scramble the trajectory: reorder the bag by header "
+            "stamp if that is what happened"
         )
     raise ValueError(
         f"the {used} of {topic!r} are not strictly increasing: message {k} at "

@@ -252,3 +252,15 @@ def test_keeping_the_cross_kernels_changes_nothing(budget, whitened, kernels, mo
     fit = fits[0]
     expected = reference_gradient(rows, gp.kernel_, gp.inducing_points_, inducing=True)
     np.testing.assert_allclose(fit.gradient, expected, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("entries", [1, 2 * 7 * 5, 2**18])  # chunks of 1, a few, all columns
+def test_the_gradient_does_not_depend_on_the_chunks_of_its_products(entries, monkeypatch):
+    kernel = C(1.0) * RBF([1.0, 1.5]) + WhiteKernel(0.05)
+    gp, X = fitted(kernel, CONSTRAINTS["varying rank"], N=50, n_inducing=7)
+    model = gp._model
+    rows = InMemoryRows.of(X, model.training, model.data.noise_floor, block=16)
+    monkeypatch.setattr(_sparse, "_CHUNK_ENTRIES", entries)
+    fit = sparse_bound(rows, gp.kernel_, gp.inducing_points_, True, inducing_gradient=True)
+    expected = reference_gradient(rows, gp.kernel_, gp.inducing_points_, inducing=True)
+    np.testing.assert_allclose(fit.gradient, expected, rtol=1e-9, atol=1e-12)

@@ -23,6 +23,9 @@ from ._sigma import BoundSums, Whitening, whitened_solution
 _JITTERS = (1e-10, 1e-8, 1e-6)
 # The cross kernels the bound's pass keeps for the gradient's, at most (bytes).
 _KEPT_BYTES = 2**28
+# The gradient's products W'_r a_i are combined by chunks of columns of this
+# many entries (2 MB), which the combination reads back from cache.
+_CHUNK_ENTRIES = 2**18
 
 
 def _factor_inducing(K_uu, dK_uu):
@@ -198,16 +201,26 @@ def bound_statistics(rows, at, keep=None, block=None):
     }
 
 
-def _combined(products, functions):
-    """sum_r functions[r] * products[r] (columns scaled), in place in ``products``."""
-    if len(products) == 0:  # D_q = {0} everywhere: no function of P, nothing to sum
-        return np.zeros(products.shape[1:])
-    total = products[0]
-    total *= functions[0] if np.ptp(functions[0]) else functions[0, 0]
-    for product, function in zip(products[1:], functions[1:]):
-        product *= function
-        total += product
-    return total
+def _combined_products(W_stacked, Kw, functions, arena):
+    """g[:, i] = W'(i) a_i = sum_r functions[r, i] W'_r a_i, for every column a_i
+    of Kw, by chunks of columns: a chunk's r products are combined while they
+    are in cache (a block's would be r times the size of Kw, read back from memory)."""
+    n_functions, (n_u, width) = len(functions), Kw.shape
+    g = arena("g", Kw.shape)
+    if n_functions == 0:  # D_q = {0} everywhere: no function of P, nothing to sum
+        g[...] = 0.0
+        return g
+    step = max(1, _CHUNK_ENTRIES // (n_functions * n_u))
+    for start in range(0, width, step):
+        columns = slice(start, min(start + step, width))
+        shape = (n_functions * n_u, columns.stop - columns.start)
+        products = np.matmul(W_stacked, Kw[:, columns], out=arena("products", shape))
+        products = products.reshape(n_functions, n_u, -1)
+        total = np.multiply(products[0], functions[0, columns], out=g[:, columns])
+        for product, function in zip(products[1:], functions[1:, columns]):
+            product *= function
+            total += product
+    return g
 
 
 def _row_traces(rows, adjoint):
@@ -233,7 +246,7 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
     (K_uf or None, Kw) from it, and an :class:`Arena` for its products, if at hand).
 
     The bound's adjoint of Kw is adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i),
-    W'(i) = sum_r f_r(i) W'_r: one stacked product of the block. The
+    W'(i) = sum_r f_r(i) W'_r: stacked products by chunks of the block. The
     kernel's parameters see adj_uf = L^-T adj_Kw, one triangular product,
     contracted in closed form with the kernel's derivatives
     (:func:`~sknhgp._linalg._kernel_gradient.contract`), never a (M_u, B, p) tensor.
@@ -258,10 +271,7 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
         K = cross_kernel(at.kernel, at.Z, rows.X, out=arena("K", shape)) if K is None else K
     D = 1.0 / (at.noise_var + rows.noise_floor)
     traces = _row_traces(rows, adjoint)
-    shape = (len(adjoint.W_stacked), len(D))
-    products = np.matmul(adjoint.W_stacked, Kw, out=arena("products", shape))
-    products = products.reshape(len(rows.functions), len(at.Z), len(D))
-    g = _combined(products, rows.functions)  # W'(i) a_i, column by column
+    g = _combined_products(adjoint.W_stacked, Kw, rows.functions, arena)  # W'(i) a_i
     k_diag, dk_diag = _diag_gradient(at, rows.X)
     k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
     # u = beta_w V^T + g, in g's memory: products accumulated in place (by the

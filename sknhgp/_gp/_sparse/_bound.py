@@ -96,15 +96,15 @@ def unwhitened(at, adj_Kw):
     return dtrmm(1.0, at.L_inv, adj_Kw.T, side=1, lower=1, overwrite_b=1).T
 
 
-def weighted_grams(A, weights):
+def weighted_grams(A, weights, half=None):
     """A diag(w_r) A^T for every row w_r of ``weights``, shape (r, M, M).
 
     A row of one sign is a symmetric product (B^T B, B = A sqrt|w_r|: half the
-    multiply-adds); the rows that change sign are one stacked product.
+    multiply-adds, B in ``half`` if given, an array of A's shape); the rows
+    that change sign are one stacked product.
     """
     grams = np.empty((len(weights), len(A), len(A)))
     positive, negative = np.all(weights >= 0, axis=1), np.all(weights <= 0, axis=1)
-    half = None  # one buffer for every row's B: a fresh one costs its page faults
     for r in np.flatnonzero(positive | negative):
         # one weight (to rounding: the trace of P at constant rank): A A^T, scaled
         if np.ptp(weights[r]) <= 1e-14 * np.abs(weights[r, 0]):
@@ -183,13 +183,15 @@ def bound_statistics(rows, at, keep=None, block=None):
     noise = at.noise_var + rows.noise_floor
     D = 1.0 / noise
     K, Kw = whitened_cross(rows, at, *(() if keep is None else keep.room(block, len(at.Z))))
+    half = None
     if keep is not None:
         keep.keep(block, K, Kw)
+        half = keep.arena("half", Kw.shape)
     off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
     k_diag = at.kernel.diag(rows.X) if at.stationary_diag is None else at.stationary_diag[0]
     prior = D * (k_diag - at.noise_var)  # D_i k(q_i, q_i)
     return {
-        "parts": weighted_grams(Kw, rows.functions * D),  # sum_i D_i a_i a_i^T functions[r, i]
+        "parts": weighted_grams(Kw, rows.functions * D, half),  # sum_i D_i f_r(i) a_i a_i^T
         "c_w": Kw @ (D[:, None] * rows.V),
         "prior_functions": rows.functions @ prior,  # sum_i D_i k(q_i, q_i) functions[r, i]
         "data": np.sum(D * rows.z_energy),

@@ -184,9 +184,7 @@ class LatentPosterior:
 
     def mean(self, X, frames):
         """The projected posterior mean P(x) E[g(x)], (N', n), normalised units."""
-        if self.support.shape[0] == 0:  # the prior (a fixed W checked as by its variance)
-            for _, L in self.terms:
-                frames.mixed(L)
+        if self.support.shape[0] == 0:  # the prior
             return np.zeros((X.shape[0], frames.n_outputs))
         return sum(
             frames.mixed(L).project(_cross(kernel, X, self.support) @ weights)
@@ -353,6 +351,9 @@ class FieldPosterior:
     one_dimensional: bool
     offset: np.ndarray | float = 0.0  # y_mean, normalised targets' mean (joins the prior mean)
     scale: np.ndarray | float = 1.0  # one per output without a constraint
+    # the unfitted prior's: check(n_outputs) refuses its output covariance for a
+    # query's number of outputs as a fit would (a rank above it, a W of another size)
+    check: object = None
 
     @property
     def independent(self):
@@ -371,6 +372,8 @@ class FieldPosterior:
             )
             n_outputs, one_dimensional = (1, True) if width in (1, ()) else (width[0], False)
         frames = frames_at(X, n_outputs, self.constraint, self.metric)[0]
+        if self.check is not None:
+            self.check(frames.n_outputs)
         mu = evaluate_prior_mean(self.prior_mean_func, X, frames.n_outputs)
         return Query(X, frames, mu, one_dimensional)
 

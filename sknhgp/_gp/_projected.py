@@ -5,6 +5,7 @@ constraint, metric and output covariance, the packed parameters, the
 optimisation of a model and the attributes of its result.
 """
 
+from functools import partial
 from numbers import Integral
 from typing import Any, TypeVar
 
@@ -287,6 +288,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
             self.prior_mean,
             self.n_targets,
             self.n_targets == 1,
+            check=partial(OutputPrior.initial, self.output_covariance, kernel),
         )
 
     def log_marginal_likelihood(

@@ -6,6 +6,8 @@ d K_uf / d Z as an (M, B, d) one, contracted with the adjoint of Kw, and H
 summed over the rows. The new code shares only the first pass and the solve.
 """
 
+import warnings
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial, reduce
 
 import numpy as np
@@ -264,3 +266,33 @@ def test_the_gradient_does_not_depend_on_the_chunks_of_its_products(entries, mon
     fit = sparse_bound(rows, gp.kernel_, gp.inducing_points_, True, inducing_gradient=True)
     expected = reference_gradient(rows, gp.kernel_, gp.inducing_points_, inducing=True)
     np.testing.assert_allclose(fit.gradient, expected, rtol=1e-9, atol=1e-12)
+
+
+def test_an_optimiser_that_evaluates_in_threads_gets_each_evaluation_right():
+    """Inside the fit the evaluations fill the same arrays: an optimiser evaluating
+    from several threads at once (a parallel multi-start) got values off by 6% and
+    gradients by 2e7, without an error (found by an outside probe). Other threads
+    get arrays of their own."""
+    rng = np.random.default_rng(6)
+    X, Y, Z = rng.uniform(-2, 2, (3000, 2)), rng.normal(size=(3000, 4)), rng.uniform(-2, 2, (40, 2))
+    seen = []
+
+    def threaded_optimizer(obj_func, initial_theta, bounds):
+        starts = [initial_theta + rng.normal(scale=0.3, size=initial_theta.size) for _ in range(4)]
+        with ThreadPoolExecutor(4) as pool:
+            seen.extend(zip(starts * 3, pool.map(obj_func, starts * 3)))
+        return initial_theta, obj_func(initial_theta)[0]
+
+    gp = SparseNonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 2) + WhiteKernel(0.1),
+        constraint=CONSTRAINTS["varying rank"],
+        inducing_points=Z,
+        optimizer=threaded_optimizer,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # random targets: off the distribution
+        gp.fit(X, Y)
+        for theta, (value, gradient) in seen:
+            expected, expected_gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
+            assert -value == expected
+            np.testing.assert_array_equal(-gradient, expected_gradient)

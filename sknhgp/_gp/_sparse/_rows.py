@@ -1,5 +1,6 @@
 """The training rows of the sparse bound: what it reads of each point, summed in blocks."""
 
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from functools import reduce
@@ -126,7 +127,7 @@ class InMemoryRows:
 
     def __init__(self, rows, pairs, block=1024):
         self.rows, self.pairs, self.block = rows, pairs, block
-        self._arena = None  # the blocks' arrays, inside reusing()
+        self._arena = None  # (thread, the blocks' arrays), inside reusing()
 
     @classmethod
     def of(cls, X, training, noise_floor, block=1024):
@@ -143,13 +144,18 @@ class InMemoryRows:
 
     @contextmanager
     def reusing(self):
-        """Every evaluation meanwhile fills the same arrays (see :class:`Arena`);
-        they are released when it ends."""
-        self._arena = Arena()
+        """Every evaluation meanwhile, in this thread, fills the same arrays (see
+        :class:`Arena`); they are released when it ends. An optimiser that
+        evaluates in other threads too gets fresh arrays there."""
+        self._arena = (threading.get_ident(), Arena())
         try:
             yield
         finally:
             self._arena = None
+
+    def _arena_of_this_thread(self):
+        owner, arena = self._arena or (None, None)
+        return arena if owner == threading.get_ident() else Arena()
 
     def total(self, statistics):
         """sum over blocks of rows of ``statistics(rows)`` (a dict of arrays)."""
@@ -160,7 +166,7 @@ class InMemoryRows:
         """(sums of ``first``, ``solve(those sums)``, sums of ``second(rows, solved)``);
         what ``first`` keeps of a block (see :class:`Kept`) goes to ``second``."""
         blocks = list(gen_batches(len(self.rows.X), self.block))
-        arena = Arena() if self._arena is None else self._arena
+        arena = self._arena_of_this_thread()
         widths = [rows.stop - rows.start for rows in blocks]
         kept = Kept(widths, arena)
         firsts = (first(self.rows[rows], keep=kept, block=i) for i, rows in enumerate(blocks))

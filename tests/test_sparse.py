@@ -302,3 +302,36 @@ def test_bad_inducing_points_are_named(Z, match):
     X, Y, _ = problem()
     with pytest.raises(ValueError, match=match):
         SparseNonholonomicGPRegressor(KERNEL, inducing_points=Z).fit(X, Y)
+
+
+def _side_slip(X):
+    phi = X[:, 2]
+    return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], axis=1)[:, None, :]
+
+
+def test_the_likelihood_at_kernel_theta_keeps_the_fitted_inducing_inputs():
+    """log_marginal_likelihood(kernel_.theta) after optimising the inducing inputs:
+    they keep their fitted values, as documented (it used the inputs the fit
+    started from: -2158 against the fit's 175; found by an outside probe), and
+    after partial_fit too."""
+    rng = np.random.default_rng(10)
+    X = rng.uniform(-2, 2, (80, 3))
+    Y = np.c_[np.cos(X[:, 2]), np.sin(X[:, 2]), np.sin(X[:, 0])] + 0.05 * rng.normal(size=(80, 3))
+    start = np.full((4, 3), 1.9) + 0.01 * np.arange(4)[:, None]  # a corner: the fit moves them
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(0.01)
+    gp = SparseNonholonomicGPRegressor(
+        kernel, constraint=_side_slip, inducing_points=start, optimize_inducing=True
+    ).fit(X, Y)
+    assert np.abs(gp.inducing_points_ - start).max() > 1.0
+    theta, Z = gp.kernel_.theta, gp.inducing_points_
+    value, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
+    full_value, full_gradient = gp.log_marginal_likelihood(np.r_[theta, Z.ravel()], True)
+    assert value == full_value == pytest.approx(gp.log_marginal_likelihood_value_, rel=1e-12)
+    np.testing.assert_array_equal(gradient, full_gradient[: theta.size])
+    gp.partial_fit(X[:5] + 0.01, Y[:5])
+    refit = SparseNonholonomicGPRegressor(
+        gp.kernel_, constraint=_side_slip, inducing_points=Z, optimizer=None
+    ).fit(np.r_[X, X[:5] + 0.01], np.r_[Y, Y[:5]])
+    assert gp.log_marginal_likelihood(theta) == pytest.approx(
+        refit.log_marginal_likelihood(theta), rel=1e-10
+    )

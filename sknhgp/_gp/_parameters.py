@@ -99,9 +99,9 @@ class Parameters:
                 + (", optionally followed by " + ", then ".join(optional) if optional else "")
                 + f"; got shape {theta.shape}"
             )
-        if theta.size >= self.n_fixed_size:
+        full = self.vector()  # the inducing inputs too where they were optimised
+        if theta.size >= full.size:
             return theta
-        full = self.vector()[: self.n_fixed_size]
         full[: theta.size] = theta
         return full
 

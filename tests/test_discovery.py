@@ -393,14 +393,14 @@ def test_the_likelihood_of_each_k_pays_log_n_over_2_per_fitted_coefficient():
     the same start), so they repeat it to the bit: rel=1e-9 is no stopping rule's."""
     disk = VerticalRollingDisk(radius=1.3, noise=0.003)
     discovery, X, y = discover(disk, 0)
-    v = np.mean(y**2)  # the default kernel's variances are in the units of y
+    v = np.mean(y**2)  # the default kernel's variances and alpha are in the units of y
     kernel = C(v, (1e-5 * v, 1e5 * v)) * RBF(np.ones(4), (1e-2, 1e3))
     kernel += WhiteKernel(1e-3 * v, (1e-8 * v, 1e1 * v))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        base = NonholonomicGPRegressor(kernel, normalize_y=False).fit(X, y)
+        base = NonholonomicGPRegressor(kernel, alpha=1e-10 * v, normalize_y=False).fit(X, y)
         nh = NonholonomicGPRegressor(
-            base.kernel_, constraint=discovery.constraint_, normalize_y=False
+            base.kernel_, constraint=discovery.constraint_, alpha=1e-10 * v, normalize_y=False
         ).fit(X, y)
     fitted = len(discovery.constraint_.with_free_coefficients().learnable)
     assert fitted >= 1
@@ -628,11 +628,12 @@ def test_weak_errors_of_the_discovery_name_the_argument():
         DiscoveredConstraint(rows, library, [0, 1, 5])(X)
 
 
-@pytest.mark.parametrize("unit", [1e-2, 1e2, 1e4])
+@pytest.mark.parametrize("unit", [1e-6, 1e-4, 1e-2, 1e2, 1e4])
 def test_the_discovery_does_not_depend_on_the_unit_of_y(unit):
     """The unicycle's velocities in m/s or cm/s: the same equation, the noise in
     the new unit (the default kernel's variances and bounds follow y's mean
-    square; with fixed bounds, cm/s found no constraint)."""
+    square; with fixed bounds, cm/s found no constraint; so does the GPs'
+    jitter alpha: a fixed 1e-10, the noise variance at 1e-4, found none there)."""
     X, y = Unicycle().training_data(random_state=0)
     X, y = X[:80], y[:80]
     library = TrigonometricLibrary(angles=[2])

@@ -108,7 +108,8 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         Kernel of the GPs that estimate the noise and judge the candidate
         sets, in the units of y; None is ``C * RBF(ARD) + WhiteKernel`` with
         its signal and noise variances (and their bounds) scaled by y's mean
-        square, so that the result does not depend on y's unit.
+        square, so that the result does not depend on y's unit (the GPs'
+        jitter ``alpha``, 1e-10 of y's mean square, follows it with any kernel).
     coordinates : sequence of str, default=None
         Names of the coordinates for the equations; None is q0, q1, ...
 
@@ -355,16 +356,19 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         signal = C(v, (1e-5 * v, 1e5 * v))
         return signal * RBF(np.ones(d), (1e-2, 1e3)) + WhiteKernel(1e-3 * v, (1e-8 * v, 1e1 * v))
 
-    def _gp(self, kernel, constraint, optimizer="fmin_l_bfgs_b"):
+    def _gp(self, kernel, constraint, alpha, optimizer="fmin_l_bfgs_b"):
         # no centring nor scaling: likelihoods under different constraints compare
         return NonholonomicGPRegressor(
-            kernel, constraint=constraint, normalize_y=False, optimizer=optimizer
+            kernel, constraint=constraint, alpha=alpha, normalize_y=False, optimizer=optimizer
         )
 
     def _base_gp(self, X, y):
+        # scikit-learn's jitter 1e-10 in the units of y: a fixed 1e-10 is the noise
+        # itself for velocities of 1e-4 (it hid the unicycle's constraint there)
+        alpha = 1e-10 * (float(np.mean(y**2)) or 1.0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return self._gp(self._kernel(X.shape[1], y), None).fit(X, y)
+            return self._gp(self._kernel(X.shape[1], y), None, alpha).fit(X, y)
 
     def _select(self, X, y, base, candidates, terms, theta_domain, notes):
         """The set of candidate rows (and k) of largest NH GP marginal likelihood,
@@ -389,7 +393,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
             )
 
         def refitted(rows):
-            gp = self._gp(fixed, terms.constraint(rows)).fit(X, y)
+            gp = self._gp(fixed, terms.constraint(rows), base.alpha).fit(X, y)
             return float(gp.log_marginal_likelihood_value_)
 
         with warnings.catch_warnings():

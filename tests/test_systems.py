@@ -394,8 +394,17 @@ def test_a_horizon_off_the_grid_of_dt_is_refused(system, call, name):
     ids=["mass", "inertia", "radius", "Omega", "a", "length"],
 )
 def test_physical_constants_are_checked_by_name(system, match):
-    """Not a singular matrix, a broadcast error or accelerations of 1e8 later on."""
+    """Not a singular matrix, a broadcast error or accelerations of 1e8 later on;
+    by the fields too (a disk of radius -1 rolled backwards in silence: found by
+    an outside probe)."""
     with pytest.raises(ValueError, match=match):
         system.training_data(random_state=0)
     with pytest.raises(ValueError, match=match):
         system.test_trajectory()
+    X = np.zeros((3, 2 * len(system.coordinates)))  # wide enough for (q, q') and for q
+    fields = ("true_field", "nominal_field", "constraint", "acceleration", "nominal_acceleration")
+    for name in (field for field in fields if hasattr(system, field)):
+        with pytest.raises(ValueError, match=match):
+            getattr(system, name)(X[:, : len(system.coordinates)] if "field" in name else X)
+    with pytest.raises(ValueError, match=match):
+        system.basis(X[:, : len(system.coordinates)])

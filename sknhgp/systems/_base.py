@@ -16,7 +16,7 @@ import numpy as np
 from sklearn.utils import check_random_state
 
 from .._core._typing import Array, ArrayLike, RandomState
-from ._settings import check_protocol, draw_rows, positive, starts
+from ._settings import check_constants, check_protocol, draw_rows, positive, starts
 
 # The seed of the commands along the test trajectory: the same for every call.
 TEST_SEED = 12345
@@ -161,7 +161,9 @@ class _System:
 
     def _states(self, X: ArrayLike) -> Array:
         """The state columns of X (q of X = [q, u]); a 1-D X is one configuration,
-        and X without a column of q is refused by name."""
+        and X without a column of q is refused by name; and the system's constants
+        checked (:func:`check_constants`): a field never computes with a radius of -1."""
+        check_constants(self)
         return rows_of(X, self.n_coordinates)[:, : self.n_coordinates]
 
     def training_data(self, random_state: RandomState = None) -> tuple[Array, Array]:

@@ -25,8 +25,8 @@ import numpy as np
 
 from .._core._parameters import store_parameters
 from .._rollout import rollout_second_order
-from ._base import _System
-from ._settings import check_protocol, missing
+from ._base import _System, rows_of
+from ._settings import check_constants, check_protocol, missing
 
 
 def _matvec(A, x):
@@ -113,6 +113,12 @@ class SecondOrderSystem(_System):
     perturbed: tuple[int, ...] = ()
     state_noise: float
     velocity_noise: float
+
+    def _rows(self, X, width, name="X"):
+        """The rows of X of ``width`` columns (:func:`rows_of`), the constants checked
+        (:func:`check_constants`): a field never computes with a mass of -1."""
+        check_constants(self)
+        return rows_of(X, width, name)
 
     def __init__(
         self,

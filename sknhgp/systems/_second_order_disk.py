@@ -9,7 +9,7 @@ import numpy as np
 
 from .._core._parameters import store_parameters
 from .._rollout import rollout_second_order
-from ._base import rows_of, smooth_commands
+from ._base import smooth_commands
 from ._first_order import _DiskLayout
 from ._learnable import (
     RollingDiskConstraint,
@@ -138,23 +138,23 @@ class SecondOrderRollingDisk(_DiskLayout, SecondOrderSystem):
         store_parameters(self, locals())
 
     def constraint(self, X):
-        X = rows_of(X, 2 * self.n_coordinates)
+        X = self._rows(X, 2 * self.n_coordinates)
         return _rolling_disk_constraint(X, self.radius)
 
     def basis(self, q):
-        q = rows_of(q, self.n_coordinates, "q")
+        q = self._rows(q, self.n_coordinates, "q")
         phi, zero, one = q[:, 2], np.zeros(len(q)), np.ones(len(q))
         roll = np.stack([self.radius * np.cos(phi), self.radius * np.sin(phi), zero, one], 1)
         turn = np.stack([zero, zero, one, zero], 1)
         return np.stack([roll, turn], axis=2)
 
     def mass_matrix(self, X):
-        X = rows_of(X, self.n_coordinates)
+        X = self._rows(X, self.n_coordinates)
         m = self.mass
         return _constant_diagonal(X, (m, m, self.vertical_inertia, self.axle_inertia))
 
     def actuation(self, X):
-        X = rows_of(X, 2 * self.n_coordinates)
+        X = self._rows(X, 2 * self.n_coordinates)
         theta, phi_dot, theta_dot = X[:, 3], X[:, 6], X[:, 7]
         zero = np.zeros(len(X))
         steer = self.gain * (self.omega * (1 + 0.5 * np.sin(theta)) - phi_dot)
@@ -162,7 +162,7 @@ class SecondOrderRollingDisk(_DiskLayout, SecondOrderSystem):
         return np.stack([zero, zero, steer, drive], axis=1)
 
     def friction(self, X):
-        X = rows_of(X, 2 * self.n_coordinates)
+        X = self._rows(X, 2 * self.n_coordinates)
         return -np.stack(
             [
                 self.drag * X[:, 4],
@@ -277,7 +277,7 @@ class TorqueDrivenRollingDisk(SecondOrderRollingDisk):
         return np.stack([zero, zero, gains[0] * u[:, 0], gains[1] * u[:, 1]], axis=1)
 
     def actuation(self, X):
-        X = rows_of(X, 2 * self.n_coordinates)
+        X = self._rows(X, 2 * self.n_coordinates)
         return self._torques(X, self.gains)
 
     def nominal_free_acceleration(self, X):

@@ -3,7 +3,6 @@ r"""The second-order unicycle (knife edge), possibly skewed: :class:`SecondOrder
 import numpy as np
 
 from .._core._parameters import store_parameters
-from ._base import rows_of
 from ._learnable import (
     UnicycleConstraint,
     UnicycleMassMatrix,
@@ -113,21 +112,21 @@ class SecondOrderUnicycle(SecondOrderSystem):
         store_parameters(self, locals())
 
     def constraint(self, X):
-        X = rows_of(X, 2 * self.n_coordinates)
+        X = self._rows(X, 2 * self.n_coordinates)
         return _unicycle_constraint(X, self.skew)
 
     def basis(self, q):
-        q = rows_of(q, self.n_coordinates, "q")
+        q = self._rows(q, self.n_coordinates, "q")
         psi, zero = q[:, 2] + self.skew, np.zeros(len(q))
         roll = np.stack([np.cos(psi), np.sin(psi), zero], 1)
         return np.stack([roll, np.stack([zero, zero, zero + 1], 1)], axis=2)
 
     def mass_matrix(self, X):
-        X = rows_of(X, self.n_coordinates)
+        X = self._rows(X, self.n_coordinates)
         return _constant_diagonal(X, (self.mass, self.mass, self.inertia))
 
     def actuation(self, X):
-        X = rows_of(X, 2 * self.n_coordinates)
+        X = self._rows(X, 2 * self.n_coordinates)
         phi, v = X[:, 2], X[:, 3:6]
         psi = phi + self.skew
         speed = np.cos(psi) * v[:, 0] + np.sin(psi) * v[:, 1]
@@ -136,7 +135,7 @@ class SecondOrderUnicycle(SecondOrderSystem):
         return np.stack([u1 * np.cos(phi), u1 * np.sin(phi), u2], axis=1)
 
     def friction(self, X):
-        X = rows_of(X, 2 * self.n_coordinates)
+        X = self._rows(X, 2 * self.n_coordinates)
         return -X[:, 3:6] * np.array([self.drag, self.drag, self.turn_damping])
 
     def parametric_constraint(self, **params):

@@ -5,6 +5,7 @@ where the settings are used (``training_data``, ``logs``, ``test_trajectory``,
 the fields), and name the setting, what is wrong and the fix.
 """
 
+import functools
 import inspect
 from numbers import Integral, Real
 
@@ -42,16 +43,25 @@ def _numeric(value):
     return True
 
 
+@functools.cache
+def _numeric_settings(cls):
+    """The settings of ``cls`` whose default is a number (read once per class)."""
+    return tuple(
+        name
+        for name, parameter in inspect.signature(cls.__init__).parameters.items()
+        if isinstance(parameter.default, Real) and not isinstance(parameter.default, bool)
+    )
+
+
 def check_constants(system):
     """Every setting whose default is a number is one, finite (a radius of NaN, a
     mass given as a list); those the class names in ``_positive`` are above 0
-    (a mass of 0 or -1)."""
-    for name, parameter in inspect.signature(type(system).__init__).parameters.items():
-        default = parameter.default
-        if isinstance(default, Real) and not isinstance(default, bool) and hasattr(system, name):
-            value = getattr(system, name)
-            if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(value):
-                raise ValueError(f"{name} must be a finite number; got {value!r}")
+    (a mass of 0 or -1). Run by the fields too, at every call: the settings are
+    public attributes, and set_params changes them."""
+    for name in _numeric_settings(type(system)):
+        value = getattr(system, name, 0.0)
+        if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(value):
+            raise ValueError(f"{name} must be a finite number; got {value!r}")
     for name in system._positive:
         positive(getattr(system, name), name)
 

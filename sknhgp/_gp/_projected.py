@@ -343,17 +343,15 @@ class BaseProjectedGP(BaseNonholonomicGP):
         size = theta.size
         if not clone_kernel:
             self.kernel_.theta = full[: self.kernel_.theta.size]
-        undefined = np.float64(-np.inf)
         try:
             with np.errstate(all="ignore"):  # an overflow is -inf below, not a warning
                 value = self._model.objective(full, eval_gradient)
         except np.linalg.LinAlgError:
-            return (undefined, np.zeros(size)) if eval_gradient else undefined
-        if np.isnan(value[0] if eval_gradient else value):  # overflowed: as undefined
-            return (undefined, np.zeros(size)) if eval_gradient else undefined
-        if eval_gradient:
-            return np.float64(value[0]), value[1][:size]
-        return np.float64(value)
+            value = (np.nan, np.zeros(0)) if eval_gradient else np.nan
+        lml, gradient = value if eval_gradient else (value, np.zeros(0))
+        if np.isnan(lml):  # not factored, or overflowed: undefined
+            lml, gradient = -np.inf, np.zeros(size)
+        return (np.float64(lml), gradient[:size]) if eval_gradient else np.float64(lml)
 
 
 def _check_explainable(model, has_white):

@@ -198,16 +198,14 @@ def _smoothed(times, measured, column):
         missed = _lag_correlation(measured - best[2])
         if missed <= _CORRELATED:
             break
-    else:
-        refinement += 1
     spline, unit, fitted = best
     if missed > _CORRELATED:
         warnings.warn(
             f"the smoothed column {column} of Q still misses motion (its residual is "
             f"correlated from sample to sample, {missed:.2f}) in a unit of time of "
-            f"{1 / (_SPAN * 10.0 ** (refinement - 1)):g} of the log's duration, the finest "
-            "it could be fitted in: its velocities may be too smooth. Split the log at its "
-            "pauses, or check Q for jumps.",
+            f"{unit / (times[-1] - times[0]):g} of the log's duration, the finest it could "
+            "be fitted in: its velocities may be too smooth. Split the log at its pauses, "
+            "or check Q for jumps.",
             UserWarning,
             stacklevel=3,
         )

@@ -155,9 +155,9 @@ def test_one_frame_everywhere_centres_on_the_minimum_norm_least_squares_constant
     metric = L @ L.T + 0.2 * np.eye(n) if with_metric else None
     X = rng.normal(size=(N, 1))
     Y = rng.normal(size=(N, n)) + 3.0 * biased * rng.normal(size=n)
-    c_ref, _, P, residual = reference_centring(
+    c_ref = reference_centring(
         Constant(A), X, Y, metric=None if metric is None else Constant(metric)
-    )
+    )[0]
     for nudge in (0.0, 1e-12):
         for estimator in (NonholonomicGPRegressor, SparseNonholonomicGPRegressor):
             extra = {"n_inducing": N} if estimator is SparseNonholonomicGPRegressor else {}

@@ -392,3 +392,17 @@ def test_admissible_state_names_nu_of_the_wrong_width():
     system = SecondOrderUnicycle()
     with pytest.raises(ValueError, match="nu must hold 2 coordinates of D_q"):
         system.admissible_state([0.0, 0.0, 0.0], np.ones(5))
+
+
+@pytest.mark.parametrize("name", list(SYSTEMS))
+def test_an_admissible_state_from_a_state_replaces_its_velocity(name):
+    """admissible_state takes q, or a state (q, v) as basis does: from a state it
+    gave 3n columns, whose first 2n, the old velocity, the fields read (found by
+    an outside probe)."""
+    system = SYSTEMS[name]
+    X = admissible_states(system, n=5, seed=4)
+    X[:, system.n_coordinates :] += 0.3  # a velocity off D_q
+    nu = np.random.default_rng(5).normal(size=(5, system.basis(X).shape[2]))
+    state = system.admissible_state(X, nu)
+    np.testing.assert_array_equal(state, system.admissible_state(X[:, : system.n_coordinates], nu))
+    assert state.shape == X.shape and velocity_violation(system, state) < 1e-12

@@ -174,8 +174,9 @@ class SecondOrderSystem(_System):
         return self.constraint(np.hstack([q, np.zeros_like(q)]))[0]
 
     def admissible_state(self, q, nu):
-        """The state X = (q, B(q) nu), shape (N, 2n): admissible for any nu (N, m)."""
-        q = np.atleast_2d(np.asarray(q, dtype=float))
+        """The state X = (q, B(q) nu), shape (N, 2n): admissible for any nu (N, m).
+        ``q`` has n columns, or 2n (a state, whose velocity is replaced)."""
+        q = self._rows(q, self.n_coordinates, "q")[:, : self.n_coordinates]
         nu = np.atleast_2d(np.asarray(nu, dtype=float))
         B = self.basis(q)
         if nu.shape[-1] != B.shape[2] or len(nu) not in (1, len(q)):

@@ -18,8 +18,10 @@ class AccelerationConstraint:
     2n it returns the pair (A(q), b): the affine constraint a second-order
     estimator takes, with no hand derivation. :math:`\dot A` is ``derivative(q,
     v)`` when given, else a central difference of A along v, accurate to about
-    1e-10 relative for a smooth A. It pickles and clones whenever its callables
-    do.
+    1e-10 relative for an A that varies on a scale of 1 in q, as in an angle
+    (its step is fixed in q's units: on a scale of 0.01 or 1e4 the error is
+    about 5e-8; give ``derivative`` there). It pickles and clones whenever its
+    callables do.
 
     To learn a constant of the constraint (a wheel radius) it must be a
     :class:`Parametric` itself; see :class:`sknhgp.systems.RollingDiskConstraint`.

@@ -142,3 +142,12 @@ def test_a_velocity_constraint_or_derivative_returning_nan_is_named():
         AccelerationConstraint(
             Unicycle().constraint, derivative=lambda q, v: np.full((len(q), 1, 3), np.nan)
         )(X)
+
+
+def test_configurations_given_for_states_are_named_as_such():
+    # the disk's q (width 4) taken as states (q, q') of n = 2: its constraint
+    # raised on q of width 2, and the message spoke of a shape X did not have
+    constraint = AccelerationConstraint(VerticalRollingDisk().constraint)
+    q = np.zeros((5, 4))
+    with pytest.raises(ValueError, match=r"reads X as states \(q, q'\), q its first half"):
+        constraint(q)

@@ -99,7 +99,14 @@ class AccelerationConstraint:
         return (values[0] - values[1]) / actual[:, :, None, None]
 
     def _matrix(self, q):
-        raw = self.velocity_constraint(q.copy())
+        try:
+            raw = self.velocity_constraint(q.copy())
+        except (ValueError, IndexError) as exc:  # q too narrow: X was not (q, q')
+            raise ValueError(
+                f"AccelerationConstraint reads X as states (q, q'), q its first half (here "
+                f"{q.shape[1]} of {2 * q.shape[1]} columns), and velocity_constraint(q) "
+                f"raised on it: is X the states, of width 2n? ({exc})"
+            ) from exc
         A = owned(real_array(raw, "velocity_constraint(q) must return", ValueError), raw)
         if A.ndim != 3 or A.shape[0] != q.shape[0] or A.shape[2] != q.shape[1]:
             raise ValueError(

@@ -344,7 +344,10 @@ def rollout_second_order(
         (n_points, n): a second-order system's ``acceleration`` or a fitted
         estimator's ``predict`` (trained on states X and accelerations y).
     X0 : array-like of shape (2n,) or (n_trajectories, 2n)
-        Initial states (q, v), finite.
+        Initial states (q, v), finite. They are integrated as given: a v off
+        the velocity constraint (A(q) v != 0) keeps its violation along the
+        motion, since an acceleration with A q'' = b preserves A v (a
+        system's ``admissible_state(q, nu)`` makes admissible ones).
     t_eval : array-like of shape (n_times,)
         At least two finite, strictly increasing times, starting at the
         initial time.

@@ -7,6 +7,7 @@ the fields), and name the setting, what is wrong and the fix.
 
 import functools
 import inspect
+import math
 from numbers import Integral, Real
 
 import numpy as np
@@ -43,6 +44,11 @@ def _numeric(value):
     return True
 
 
+# the types of settings checked without an abstract-class test (the fields run
+# the check at every call)
+_PLAIN = (float, int, np.float64)
+
+
 @functools.cache
 def _numeric_settings(cls):
     """The settings of ``cls`` whose default is a number (read once per class)."""
@@ -60,10 +66,14 @@ def check_constants(system):
     public attributes, and set_params changes them."""
     for name in _numeric_settings(type(system)):
         value = getattr(system, name, 0.0)
-        if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(value):
+        if type(value) not in _PLAIN and (isinstance(value, bool) or not isinstance(value, Real)):
+            raise ValueError(f"{name} must be a finite number; got {value!r}")
+        if not math.isfinite(value):
             raise ValueError(f"{name} must be a finite number; got {value!r}")
     for name in system._positive:
-        positive(getattr(system, name), name)
+        value = getattr(system, name)
+        if not (type(value) in _PLAIN and 0 < value < math.inf):
+            positive(value, name)
 
 
 def check_protocol(system, horizon, *noises):

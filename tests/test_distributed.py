@@ -346,6 +346,11 @@ def test_bad_dask_input_gets_clear_errors_and_the_estimator_is_unchanged():
         no_noise.set_params(constraint=constant_constraint).fit(lazy_X, lazy_Y)
     with pytest.raises(ValueError, match="return_cov=True is not available for a dask array"):
         gp.predict(lazy_X, return_cov=True)
+    # as documented: they gathered every chunk (found by an outside probe)
+    with pytest.raises(ValueError, match="sample_y is not available for a dask array X"):
+        gp.sample_y(lazy_X)
+    with pytest.raises(ValueError, match="a sample path is not available for a dask array X"):
+        gp.sample_path(random_state=0)(lazy_X)
     with pytest.raises(ValueError, match="X has 3 features"):
         gp.predict(da.zeros((10, 3), chunks=5))
     with pytest.raises(ValueError, match=r"real numeric array .*\(Complex data not supported\)"):
@@ -441,3 +446,22 @@ def test_a_constraint_that_leaves_no_direction_anywhere_is_warned_of():
     gp = SparseNonholonomicGPRegressor(KERNEL, constraint=_no_direction, n_inducing=8)
     with pytest.warns(UserWarning, match="no admissible direction at any training sample"):
         gp.fit(*chunked(X, Y))
+
+
+def _transposed(block):
+    return np.ascontiguousarray(block.T)
+
+
+def test_a_chunk_not_of_its_declared_shape_is_refused_not_reshaped():
+    # its last block of y computes transposed, (4, 25) for (25, 4): reshaped into
+    # place, it gave a wrong model (found by an outside probe); dask refuses it too
+    X, Y = disk_problem(100)
+    parts = [da.from_array(Y[:75], chunks=25)]
+    late = dask.delayed(_transposed)(Y[75:])
+    parts.append(da.from_delayed(late, shape=(25, 4), dtype=float))
+    lazy_Y = da.concatenate(parts)
+    gp = SparseNonholonomicGPRegressor(
+        KERNEL, constraint=rolling_disk_constraint, n_inducing=8, optimizer=None
+    )
+    with pytest.raises(ValueError, match=r"a chunk of y computed to shape \(4, 25\) beside 25"):
+        gp.fit(da.from_array(X, chunks=25), lazy_Y)

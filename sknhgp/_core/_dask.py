@@ -27,6 +27,17 @@ def check_not_dask_frame(value, name):
         )
 
 
+def check_not_dask(value, what):
+    """A ValueError for a dask array given to ``what``, whose draws are joint over
+    all its points: computed, it would gather every chunk into this process."""
+    if is_dask_array(value):
+        raise ValueError(
+            f"{what} is not available for a dask array X: its draws are joint over all "
+            "the query points, so every chunk would be gathered here. Compute a NumPy "
+            "array of the points you need (predict takes dask arrays, with return_std)."
+        )
+
+
 def dask_modules():
     try:
         import dask

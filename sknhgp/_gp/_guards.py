@@ -100,14 +100,15 @@ def signal_to_noise(prior, X, floor=0.0):
 def spread_rows(X, count):
     """At most ``count`` rows of X, evenly spaced over all of them, and the same
     for any order of the rows (a robot's log starts at rest: its first rows are
-    one point), taken in X's rows sorted lexicographically (a dask array: in its order)."""
+    one point), taken in X's rows sorted lexicographically. Of a dask array, its
+    first rows: spread ones would read every chunk once more."""
     n = len(X)
-    if n <= count:
-        return np.asarray(X)
+    if n <= count or not isinstance(X, np.ndarray | list):
+        return np.asarray(X[:count])
     picks = np.arange(count) * (n - 1) // (count - 1)
     if isinstance(X, np.ndarray) and X.ndim == 2 and X.dtype.kind in "biuf":
         return X[np.lexsort(X.T[::-1])[picks]]
-    return np.asarray(X[picks] if hasattr(X, "shape") else [X[i] for i in picks])
+    return np.asarray([X[i] for i in picks])
 
 
 def check_signal(start, optimum, X, prior_mean=False, floor=0.0):

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.linalg import LinAlgError, cholesky, solve_triangular
 from sklearn.utils import check_random_state
 
+from .._core._dask import check_not_dask
 from .._core._typing import Array, ArrayLike, RandomState
 from .._rollout import _check_starts, _check_t_eval, _check_velocity, _Inputs
 from ._validation import _copied
@@ -148,6 +149,7 @@ class PosteriorSample:
 
     def __call__(self, X: ArrayLike) -> Array:
         """The path's values at X, of the shape ``predict(X)`` returns."""
+        check_not_dask(X, "a sample path")
         query = self._posterior.at(self._estimator._validate_X(X))
         terms, mean, cov, W = self._conditional(query)
         root = _jittered_cholesky(cov, self._scale)

@@ -22,7 +22,7 @@ from sklearn.utils.validation import validate_data
 
 from .._core._callables import evaluate_prior_mean, readable, real_array
 from .._core._commit import all_or_nothing
-from .._core._dask import is_dask_array, predict_distributed
+from .._core._dask import check_not_dask, is_dask_array, predict_distributed
 from .._core._sklearn_compat import Interval, StrOptions, _fit_context, _num_samples
 from .._core._typing import Array, ArrayLike, RandomState
 from .._geometry._frames import gen_batches
@@ -339,6 +339,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         if isinstance(n_samples, bool) or not isinstance(n_samples, Integral) or n_samples < 1:
             raise ValueError(f"n_samples must be a positive integer; got {n_samples!r}")
         rng = check_random_state(random_state)
+        check_not_dask(X, "sample_y")
         X = self._validate_X(X)
         posterior = self._posterior_or_prior()
         query = posterior.at(X)

@@ -101,7 +101,13 @@ class ChunkSpec:
     def arrays(self, x, y, alpha):
         """The chunk as float64 arrays, checked finite (errors name X or y)."""
         X = np.asarray(x, dtype=np.float64)
-        Y = np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1)
+        Y = np.asarray(y, dtype=np.float64)
+        if Y.ndim not in (1, 2) or len(Y) != len(X):  # a chunk not of its declared shape
+            raise ValueError(
+                f"a chunk of y computed to shape {Y.shape} beside {len(X)} rows of X: each "
+                "chunk of y must hold the rows of X's chunk, as its dask array declares"
+            )
+        Y = Y.reshape(X.shape[0], -1)
         check_finite(X, "X")
         check_finite(Y, "y")
         floor = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (X.shape[0],))

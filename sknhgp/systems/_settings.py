@@ -66,9 +66,8 @@ def check_constants(system):
     public attributes, and set_params changes them."""
     for name in _numeric_settings(type(system)):
         value = getattr(system, name, 0.0)
-        if type(value) not in _PLAIN and (isinstance(value, bool) or not isinstance(value, Real)):
-            raise ValueError(f"{name} must be a finite number; got {value!r}")
-        if not math.isfinite(value):
+        numeric = type(value) in _PLAIN or (isinstance(value, Real) and not isinstance(value, bool))
+        if not (numeric and math.isfinite(value)):
             raise ValueError(f"{name} must be a finite number; got {value!r}")
     for name in system._positive:
         value = getattr(system, name)

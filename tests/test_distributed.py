@@ -465,3 +465,32 @@ def test_a_chunk_not_of_its_declared_shape_is_refused_not_reshaped():
     )
     with pytest.raises(ValueError, match=r"a chunk of y computed to shape \(4, 25\) beside 25"):
         gp.fit(da.from_array(X, chunks=25), lazy_Y)
+
+
+_READS = []
+
+
+def _counted(block, block_info=None):
+    """The block, its reading recorded when it is the last chunk (one per pass)."""
+    if block_info[None]["chunk-location"][0] == block_info[None]["num-chunks"][0] - 1:
+        _READS.append(1)
+    return block
+
+
+def test_the_inducing_inputs_bounds_cost_one_pass_over_the_data():
+    # X's minimum and maximum were two passes (found by an outside probe)
+    X, Y = disk_problem(100)
+    lazy_X = da.from_array(X, chunks=25).map_blocks(_counted, dtype=float)
+    passes = {}
+    for optimize_inducing in (False, True):
+        _READS.clear()
+        with dask.config.set(scheduler="synchronous"):
+            SparseNonholonomicGPRegressor(
+                KERNEL,
+                constraint=rolling_disk_constraint,
+                inducing_points=X[:8],
+                optimize_inducing=optimize_inducing,
+                optimizer=None,
+            ).fit(lazy_X, da.from_array(Y, chunks=25))
+        passes[optimize_inducing] = len(_READS)
+    assert passes[True] == passes[False] + 1

@@ -9,7 +9,7 @@ from sklearn.utils import check_random_state
 
 from ..._core._callables import real_array
 from ..._core._commit import all_or_nothing
-from ..._core._dask import check_not_dask_frame, is_dask_array
+from ..._core._dask import check_not_dask_frame, dask_modules, is_dask_array
 from ..._core._parameters import store_parameters
 from ..._core._sklearn_compat import HasMethods, Interval, StrOptions
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
@@ -232,7 +232,10 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
                 "subset."
             )
         if self.optimize_inducing:  # within the data's range widened by its width
-            low, high = (np.asarray(v) for v in (data.X.min(axis=0), data.X.max(axis=0)))
+            low, high = data.X.min(axis=0), data.X.max(axis=0)
+            if is_dask_array(data.X):  # both in one pass over the chunks
+                low, high = dask_modules()[0].compute(low, high)
+            low, high = np.asarray(low), np.asarray(high)
             width = np.maximum(high - low, 1e-12)
             parameters.inducing_bounds = np.stack([low - width, high + width], axis=1)
         return parameters

@@ -10,6 +10,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._gp._guards import check_signal
+from sknhgp._linalg._cross_gradient import cross_kernel
 from sknhgp._linalg._noise import signal_kernel, white_noise
 from sknhgp._linalg._output import OutputPrior
 from sknhgp.kernels import ActiveDims
@@ -87,6 +88,9 @@ def test_the_signal_matrix_leaves_a_kernels_own_array_alone():
     kept = gram.copy()
     kernel = C(3.0) * KeptGram(gram) + WhiteKernel(0.1)
     np.testing.assert_allclose(signal_kernel(kernel, np.zeros((4, 1)))[0], 3.0 * kept)
+    np.testing.assert_array_equal(gram, kept)
+    # and the cross kernel's (the sparse bound's k(Z, X), scaled in place)
+    np.testing.assert_allclose(cross_kernel(kernel, np.zeros((4, 1)), np.ones((4, 1))), 3 * kept)
     np.testing.assert_array_equal(gram, kept)
 
 

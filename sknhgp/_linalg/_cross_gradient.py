@@ -24,6 +24,7 @@ from sklearn.gaussian_process.kernels import (
 )
 
 from ..kernels import ActiveDims
+from ._noise import writable_matrix
 
 
 def cross_kernel(kernel, X, Y, out=None):
@@ -55,8 +56,8 @@ def cross_kernel(kernel, X, Y, out=None):
             f"the kernel {kernel!r} returned shape {np.shape(values)} for k(X, Y) of "
             f"{len(X)} and {len(Y)} points; expected {(len(X), len(Y))}"
         )
-    if out is None:
-        return values
+    if out is None:  # scaled in place by a constant factor above
+        return writable_matrix(kernel, values)
     out[...] = values
     return out
 

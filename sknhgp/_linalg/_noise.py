@@ -102,6 +102,12 @@ def signal_kernel(kernel, X, eval_gradient=False):
     return _signal_matrix(kernel, X), K_gradient
 
 
+def writable_matrix(kernel, K):
+    """``K = kernel(...)`` as a float64 array that may be written in place: a
+    kernel we do not know may return an array it keeps (a precomputed Gram)."""
+    return K if type(kernel) in _FRESH and K.dtype == np.float64 else np.array(K, dtype=float)
+
+
 def _signal_matrix(kernel, X):
     """k(X) without its WhiteKernel part, sums and scalings done in place in the
     array of their first part: scikit-learn's ``kernel(X)`` makes an N x N array
@@ -126,9 +132,7 @@ def _signal_matrix(kernel, X):
         return K
     if isinstance(kernel, ActiveDims):
         return _signal_matrix(kernel._inner, kernel._select(X))
-    K = kernel(X)
-    # written in place from here: a kernel we do not know may return an array it keeps
-    K = K if type(kernel) in _FRESH and K.dtype == np.float64 else np.array(K, dtype=float)
+    K = writable_matrix(kernel, kernel(X))
     if _contains_white(kernel):
         K[np.diag_indices(X.shape[0])] -= white_noise(kernel)[0]
     return K

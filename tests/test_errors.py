@@ -114,3 +114,24 @@ def test_predict_rejects_wrong_width_and_both_outputs(data):
         gp.predict(X[:, :2])
     with pytest.raises(RuntimeError, match="At most one"):
         gp.predict(X, return_std=True, return_cov=True)
+
+
+@pytest.mark.parametrize("constraint", [unicycle_constraint, None])
+def test_a_joint_covariance_too_large_says_so(data, monkeypatch, constraint):
+    # numpy's bare MemoryError is what a few 1e5 query points give; simulated here,
+    # since on a machine that overcommits memory the real one may come much later
+    from sknhgp._gp._posterior import FieldPosterior
+
+    X, Y = data
+    gp = NonholonomicGPRegressor(constraint=constraint, optimizer=None).fit(X, Y)
+
+    def too_large(*args, **kwargs):
+        raise MemoryError("Unable to allocate")
+
+    for name in ("covariance", "covariance_per_output", "draws"):
+        monkeypatch.setattr(FieldPosterior, name, too_large)
+    message = r"joint covariance of 10 query points and 3 outputs.*return_std=True"
+    with pytest.raises(MemoryError, match=message):
+        gp.predict(X, return_cov=True)
+    with pytest.raises(MemoryError, match=message):
+        gp.sample_y(X)

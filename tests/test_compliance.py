@@ -375,3 +375,26 @@ def test_set_params_after_fit_leaves_the_fitted_model_as_it_was(unicycle, kind):
         np.testing.assert_array_equal(after_std, std)
         np.testing.assert_array_equal(gp.sample_y(X_test, 2, random_state=0), samples)
     assert gp.get_params()["prior_mean"].gain == 50.0  # the parameter did change
+
+
+@pytest.mark.parametrize("kind", ["exact", "sparse", "adapted"])
+def test_a_fitted_model_does_not_follow_the_system_it_was_given(kind):
+    """``constraint=robot.constraint`` (a bound method, the docs' idiom): changing
+    the robot afterwards leaves the fitted model as it was (the fit deep-copies
+    the method with its object, as clone does)."""
+    from sknhgp.systems import VerticalRollingDisk
+
+    disk = VerticalRollingDisk()
+    X, Y = disk.training_data(random_state=0)
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-3)
+    if kind == "adapted":
+        gp = AdaptedCoordinatesGPRegressor(kernel, basis=disk.basis, optimizer=None)
+    else:
+        estimator = NonholonomicGPRegressor
+        if kind == "sparse":
+            estimator = functools.partial(SparseNonholonomicGPRegressor, n_inducing=10)
+        gp = estimator(kernel, constraint=disk.constraint, optimizer=None)
+    mean = gp.fit(X, Y).predict(X[:5])
+    disk.radius = 2.0
+    np.testing.assert_array_equal(gp.predict(X[:5]), mean)
+    assert (gp.constraint if kind != "adapted" else gp.basis).__self__ is disk  # the parameter

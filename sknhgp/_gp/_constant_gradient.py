@@ -21,6 +21,7 @@ derivative of the Euclidean projector and P_Minv = P_M M^-1,
 """
 
 import copy
+import types
 
 import numpy as np
 from sklearn.base import clone
@@ -40,15 +41,23 @@ def fitted_copy(func):
 
     A :class:`LiveConstraint` (a discovery) is replaced by the constraint it has
     discovered: refitting the discovery must not change an estimator already
-    fitted with it. An object with ``get_params`` is copied too, as scikit-learn
-    copies ``kernel`` into ``kernel_``: ``set_params(prior_mean__gain=...)``
-    reaches the estimator's parameter, never the fitted model. A function or
-    partial is kept as it is."""
+    fitted with it. Anything else but a plain function is deep-copied, as
+    scikit-learn's ``clone`` copies such parameters: an object with
+    ``get_params`` (``set_params(prior_mean__gain=...)`` reaches the estimator's
+    parameter, never the fitted model, as ``kernel`` is copied into
+    ``kernel_``), a callable instance, a partial, and a bound method with its
+    object (``robot.constraint``: setting ``robot.radius`` afterwards must not
+    change the fitted model). One that cannot be copied is kept as it is."""
     if isinstance(func, LiveConstraint):
         func = func.discovered()
     if isinstance(func, Parametric):
         return clone(func)
-    return copy.deepcopy(func) if hasattr(func, "get_params") else func
+    if func is None or isinstance(func, (types.FunctionType, types.BuiltinFunctionType)):
+        return func
+    try:
+        return copy.deepcopy(func)
+    except Exception:  # e.g. an object holding a lock or a connection
+        return func
 
 
 def free_constants(constraint, metric):

@@ -226,7 +226,7 @@ def test_a_coordinates_warning_points_at_the_users_line_and_names_it():
     y = np.sin(X[:, 0]) + 0.01 * rng.normal(size=50)  # does not depend on column 1
     kernel = C(1.0) * RBF([1.0, 1.0], length_scale_bounds=(1e-2, 10.0)) + WhiteKernel(1e-3)
     gp = AdaptedCoordinatesGPRegressor(kernel, basis=lambda Z: np.ones((len(Z), 1, 1)))
-    with pytest.warns(ConvergenceWarning, match="adapted coordinate nu_0") as caught:
+    with pytest.warns(ConvergenceWarning, match="adapted coordinate nu_1") as caught:
         gp.fit(X, y)
     assert {w.filename for w in caught} == {__file__}
 
@@ -250,3 +250,24 @@ def test_a_one_dimensional_prior_mean_for_one_output_of_either_shape():
         flat = clone(estimator).fit(X, y).predict(X[:5])
         column = clone(estimator).fit(X, y[:, None]).predict(X[:5])
         np.testing.assert_allclose(column, flat, rtol=1e-12, atol=1e-14)
+
+
+def test_an_inadmissible_prior_mean_is_not_read_as_y_outside_the_distribution():
+    """The prior mean enters projected (B B^+ mu): a sideways offset in it is not a
+    part of y outside D_q, and y in D_q gives no warning, as for the NH GP."""
+    disk = VerticalRollingDisk()
+    X, y = disk.training_data(random_state=0)
+    sideways = np.zeros_like(y)
+    sideways[:, 0] = 0.5  # x' alone: outside D_q = span(R cos, R sin, 0, 1), (0, 0, 1, 0)
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-3)
+    for gp in (
+        AdaptedCoordinatesGPRegressor(kernel, basis=disk.basis, prior_mean=lambda Z: sideways),
+        NonholonomicGPRegressor(kernel, constraint=disk.constraint, prior_mean=lambda Z: sideways),
+    ):
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", message="The part of y outside")
+            gp.set_params(optimizer=None).fit(X, y)
+    y_off = y.copy()
+    y_off[:, 0] += 0.5  # y itself outside D_q: still said
+    with pytest.warns(UserWarning, match="The part of y outside"):
+        AdaptedCoordinatesGPRegressor(kernel, basis=disk.basis, optimizer=None).fit(X, y_off)

@@ -1290,8 +1290,9 @@ def test_adapted_normalize_y_refuses_coordinates_it_would_lose():
     subnormal (a std of exactly 0 came back). The exact estimators refuse too."""
     system, X, y, _ = unicycle_data()
     gp = make("adapted", basis=system.basis, kernel=unicycle_kernel(), normalize_y=True)
-    with pytest.raises(ValueError, match="adapted coordinate nu_0 has std"):
-        gp.fit(X, y * 1e-160)
+    for tiny in (1e-160, 1e-170):  # at 1e-170 np.std itself underflows to 0
+        with pytest.raises(ValueError, match="adapted coordinate nu_1 has std"):
+            gp.fit(X, y * tiny)
 
 
 @pytest.mark.parametrize("kind", KINDS)

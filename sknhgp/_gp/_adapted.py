@@ -41,11 +41,15 @@ def coordinates_map(B):
     return B_pinv
 
 
-def _check_coordinate_scales(stds):
+def _check_coordinate_scales(nu):
     """A ValueError where scikit-learn's normalisation of a coordinate nu_j would
-    lose it: its std squared (the variances' unit) not a normal float64."""
+    lose it: its std squared (the variances' unit) not a normal float64. The std
+    is taken in units of max |nu_j|: np.std's squares underflow to 0 below 1e-154,
+    which scikit-learn would read as a constant coordinate (and divide by 1)."""
     low, high = np.sqrt(np.finfo(float).tiny), np.sqrt(np.finfo(float).max)
-    for j, std in enumerate(stds):
+    peaks = np.max(np.abs(nu), axis=0)
+    stds = peaks * np.std(nu / np.where(peaks > 0, peaks, 1.0), axis=0)
+    for j, std in enumerate(stds, 1):
         if std != 0 and not low <= std <= high:
             raise ValueError(
                 f"normalize_y=True: the adapted coordinate nu_{j} has std {std:.3g}, whose "
@@ -305,7 +309,7 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         B_pinv = coordinates_map(B)
         nu = np.einsum("imn,in->im", B_pinv, data.Y - data.mu)
         if self.normalize_y:  # scikit-learn divides each coordinate by its std
-            _check_coordinate_scales(np.std(nu, axis=0))
+            _check_coordinate_scales(nu)
         rng = check_random_state(self.random_state)
         estimators = []
         for j in range(nu.shape[1]):
@@ -314,7 +318,11 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
                 warnings.simplefilter("always")
                 estimators[-1].fit(data.X, nu[:, j])
             for w in caught:  # re-issued at the user's line, naming the coordinate
-                warn(f"{w.message} (In the GP of the adapted coordinate nu_{j}.)", w.category)
+                warn(
+                    f"{w.message} (In the GP of the adapted coordinate nu_{j + 1}, "
+                    f"hyperparameters_ nu{j + 1}__*.)",
+                    w.category,
+                )
             if self.verbose:
                 print(
                     f"[{type(self).__name__}] coordinate {j + 1}/{nu.shape[1]}: log marginal "
@@ -382,9 +390,11 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         )
 
     def _check_off_distribution(self, data, B, B_pinv, noise):
-        """The guard rail of the projected estimators, with the implied ambient noise."""
-        residual = data.Y - data.mu
-        off = residual - np.einsum("inm,im->in", B, np.einsum("imn,in->im", B_pinv, residual))
+        """The guard rail of the projected estimators, with the implied ambient noise.
+        The prior mean enters the model projected, B B^+ mu, so the part of y
+        outside the span of B is (I - B B^+) y, whatever mu is."""
+        Y = data.Y
+        off = Y - np.einsum("inm,im->in", B, np.einsum("imn,in->im", B_pinv, Y))
         rank = data.n_outputs - np.linalg.matrix_rank(B)  # constrained directions per point
         kernel = default_kernel() if self.kernel is None else self.kernel
         statistic = off_distribution_statistic(rank, np.sum(off**2, axis=1), noise)

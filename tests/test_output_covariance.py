@@ -537,3 +537,49 @@ def test_the_likelihood_takes_scikit_learns_kernel_theta(structure):
     assert gradient.shape == gp.kernel_.theta.shape
     with pytest.raises(ValueError, match="kernels' 6 log-hyperparameters.*followed by W's"):
         gp.log_marginal_likelihood(gp.kernel_.theta[:-1])
+
+
+def _oblique_problem():
+    """One row of A and a metric, both smooth in q, n = 4 (outside probe 13c)."""
+    rng = np.random.default_rng(0)
+    F, c = rng.normal(size=(3, 1, 4, 2)), rng.normal(size=(3, 1, 4))
+    B = np.random.default_rng(1).normal(size=(4, 4))
+
+    def constraint(X):
+        return (
+            c[0]
+            + np.sin(np.einsum("knd,Nd->Nkn", F[0], X)) * c[1]
+            + np.cos(np.einsum("knd,Nd->Nkn", F[1], X)) * c[2]
+        )
+
+    def metric(X):
+        L = B[None] * (1 + 0.5 * np.sin(1.3 * X[:, :1] + X[:, 1:2]))[:, :, None]
+        return np.einsum("iab,icb->iac", L, L) + 0.3 * np.eye(4)
+
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-1.5, 1.5, size=(25, 2))
+    A, M = constraint(X), metric(X)
+    M_inv = np.linalg.inv(M)
+    P = (
+        np.eye(4)
+        - M_inv @ A.transpose(0, 2, 1) @ np.linalg.pinv(A @ M_inv @ A.transpose(0, 2, 1)) @ A
+    )
+    g = np.stack([np.sin(X @ rng.normal(size=2) + j) * (j + 1) + 1.5 * j for j in range(4)], 1)
+    Y = np.einsum("iab,ib->ia", P, g) + 0.05 * rng.normal(size=(25, 4))
+    return X, Y, constraint, metric
+
+
+def test_a_first_step_where_the_gram_does_not_factor_does_not_end_the_run():
+    """L-BFGS-B's first trial step here goes to the corner of the bounds, where the
+    Gram matrix does not factor. Seen as +inf there, the run stopped at its start
+    (3 evaluations, |gradient| 95, log likelihood -81.8) while W = I at the shared
+    model's optimum gives 38.8: the undefined point must only make it step back."""
+    X, Y, constraint, metric = _oblique_problem()
+    kernel = C(1.0) * RBF([1.0, 1.0]) + WhiteKernel(0.05)
+    common = dict(constraint=constraint, metric=metric)
+    shared = NonholonomicGPRegressor(kernel, **common).fit(X, Y)
+    diagonal = NonholonomicGPRegressor(kernel, output_covariance="diagonal", **common).fit(X, Y)
+    # the diagonal model contains the shared optimum (W = I): its optimum is at least there
+    assert diagonal.log_marginal_likelihood_value_ >= shared.log_marginal_likelihood_value_
+    lml, gradient = diagonal.log_marginal_likelihood(diagonal._packing.vector(), eval_gradient=True)
+    assert np.linalg.norm(gradient) < 1e-2 * (1 + abs(lml))  # a stationary point, not the start

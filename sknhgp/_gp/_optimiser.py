@@ -28,10 +28,10 @@ def maximise(
     optimiser sees as +inf. ``verbose`` 1 prints each run's result, 2 also
     every evaluation.
     """
-    evaluations = 0
+    evaluations, worst = 0, None
 
     def obj_func(vector, eval_gradient=True):
-        nonlocal evaluations
+        nonlocal evaluations, worst
         evaluations += 1
         try:
             value = objective(np.asarray(vector, dtype=np.float64), eval_gradient)
@@ -40,7 +40,13 @@ def maximise(
         if verbose >= 2:
             _print_evaluation(name, evaluations, value, eval_gradient)
         if value is None:
-            return (np.inf, np.zeros_like(vector)) if eval_gradient else np.inf
+            # above every value of the run, not +inf: L-BFGS-B's line search
+            # interpolates between its points, and from +inf it gives up at the
+            # start (where a first trial step into the bounds' corner does not factor)
+            penalty = np.inf if worst is None else worst + abs(worst) + 1.0
+            return (penalty, np.zeros_like(vector)) if eval_gradient else penalty
+        found = -(value[0] if eval_gradient else value)
+        worst = found if worst is None else max(worst, found)
         if eval_gradient:
             return -value[0], -value[1]
         return -value
@@ -50,7 +56,7 @@ def maximise(
     starts += [(parameters.restart(rng), "random start") for _ in range(n_restarts)]
     optima = []
     for run, (start, start_name) in enumerate(starts, 1):
-        evaluations = 0
+        evaluations, worst = 0, None
         started = time.perf_counter()
         vector, value = _minimise(obj_func, start, optimizer, bounds)
         optima.append(_checked(vector, value, start.shape))

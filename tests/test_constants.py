@@ -343,6 +343,18 @@ def test_the_finite_difference_stays_inside_the_bounds():
     assert np.all(np.isfinite(at_bound)) and abs(at_bound[0, 0, 1]) < 1e-2
     inside = RootConstraint(c=1.0).derivative(X, "c")
     assert inside[0, 0, 1] == pytest.approx(1.5, rel=1e-8)
+    # beyond a bound (optimizer=None, or a theta given to log_marginal_likelihood) the
+    # difference stays on the value's side: before, a secant from the bound (3.0 here)
+    beyond = RootConstraint(c=4.5).derivative(X, "c")
+    assert beyond[0, 0, 1] == pytest.approx(1.5 * 4.5**0.5, rel=1e-4)  # one-sided: O(step)
+
+
+def test_an_optimised_constant_must_start_within_its_bounds():
+    X, y = _disk_data(radius=1.3, n_samples=10)
+    outside = DiskRadius(radius=0.1, radius_bounds=(0.3, 3.0))
+    with pytest.raises(ValueError, match=r"constraint.radius = 0.1 is outside radius_bounds"):
+        NonholonomicGPRegressor(constraint=outside).fit(X, y)
+    NonholonomicGPRegressor(constraint=outside, optimizer=None).fit(X, y)  # bounds unused
 
 
 class BufferedRadius(DiskRadius):

@@ -70,7 +70,8 @@ class Parametric(BaseEstimator):
         return free
 
     def derivative(self, X: ArrayLike, name: str) -> Any:
-        """d value / d ``name`` at X, by a central difference (one-sided at a bound).
+        """d value / d ``name`` at X, by a central difference (one-sided at a bound,
+        and beyond one, on the value's own side).
 
         Returns an array of the shape of ``self(X)``, or a pair of arrays when
         ``self(X)`` is the pair (A, b).
@@ -79,8 +80,9 @@ class Parametric(BaseEstimator):
         step = 1e-5 * max(1.0, abs(value))
         bounds = getattr(self, f"{name}_bounds")
         low, high = (-np.inf, np.inf) if isinstance(bounds, str) else bounds
-        # stay inside the bounds, where the value may be undefined beyond them
-        upper, lower = min(value + step, high), max(value - step, low)
+        # stay inside the bounds, where the value may be undefined beyond them (a
+        # value already beyond one is differenced on its own side, one-sided at it)
+        upper, lower = min(value + step, max(high, value)), max(value - step, min(low, value))
         try:  # each call on its own X, its value copied: the next call may reuse a buffer
             plus = _copied(self.set_params(**{name: upper})(np.array(X, copy=True)))
             minus = _copied(self.set_params(**{name: lower})(np.array(X, copy=True)))

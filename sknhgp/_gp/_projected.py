@@ -162,7 +162,16 @@ class BaseProjectedGP(BaseNonholonomicGP):
 
     def _make_parameters(self, data, kernel, constraint, metric):
         prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
-        return Parameters(prior, constraint, metric)
+        parameters = Parameters(prior, constraint, metric)
+        owners = {"constraint": constraint, "metric": metric}
+        for role, name, (low, high) in parameters.constants if self.optimizer else ():
+            value = getattr(owners[role], name)
+            if not low <= value <= high:  # L-BFGS-B would start from the bound instead
+                raise ValueError(
+                    f"{role}.{name} = {value!r} is outside {name}_bounds ({low!r}, "
+                    f"{high!r}): start it within its bounds, or widen them."
+                )
+        return parameters
 
     def _initial_objects(self):
         """Fresh copies of the kernel, constraint and metric to fit."""

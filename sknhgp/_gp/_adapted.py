@@ -260,11 +260,13 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
     Examples
     --------
     >>> import numpy as np
+    >>> from sklearn.gaussian_process.kernels import RBF, WhiteKernel
     >>> from sknhgp import AdaptedCoordinatesGPRegressor
     >>> from sknhgp.systems import Unicycle
     >>> system = Unicycle()
     >>> X, y = system.training_data(random_state=0)
-    >>> gp = AdaptedCoordinatesGPRegressor(basis=system.basis).fit(X, y)
+    >>> kernel = 1.0 * RBF([1.0] * 3) + WhiteKernel(1e-2)  # y is noisy: learn its noise
+    >>> gp = AdaptedCoordinatesGPRegressor(kernel, basis=system.basis).fit(X, y)
     >>> mean = gp.predict(X[:3])
     >>> bool(np.abs(np.einsum("ikn,in->ik", system.constraint(X[:3]), mean)).max() < 1e-12)
     True
@@ -311,25 +313,7 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         if self.normalize_y:  # scikit-learn divides each coordinate by its std
             _check_coordinate_scales(nu)
         rng = check_random_state(self.random_state)
-        estimators = []
-        for j in range(nu.shape[1]):
-            estimators.append(self._coordinate_gp(rng.randint(np.iinfo(np.int32).max)))
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                estimators[-1].fit(data.X, nu[:, j])
-            for w in caught:  # re-issued at the user's line, naming the coordinate
-                warn(
-                    f"{w.message} (In the GP of the adapted coordinate nu_{j + 1}, "
-                    f"hyperparameters_ nu{j + 1}__*.)",
-                    w.category,
-                )
-            if self.verbose:
-                print(
-                    f"[{type(self).__name__}] coordinate {j + 1}/{nu.shape[1]}: log marginal "
-                    f"likelihood {estimators[-1].log_marginal_likelihood_value_:.6g}, "
-                    f"kernel {estimators[-1].kernel_}",
-                    flush=True,
-                )
+        estimators = [self._fit_coordinate(data.X, nu, j, rng) for j in range(nu.shape[1])]
         lml = np.float64(sum(gp.log_marginal_likelihood_value_ for gp in estimators))
         if not (np.isfinite(lml) and all(np.all(np.isfinite(gp.alpha_)) for gp in estimators)):
             raise ValueError(
@@ -368,6 +352,26 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
             },
             "log_marginal_likelihood_value_": lml,
         }
+
+    def _fit_coordinate(self, X, nu, j, rng):
+        """The fitted GP of the coordinate nu_(j+1) (counted from 1, as in hyperparameters_)."""
+        gp = self._coordinate_gp(rng.randint(np.iinfo(np.int32).max))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            gp.fit(X, nu[:, j])
+        for w in caught:  # re-issued at the user's line, naming the coordinate
+            warn(
+                f"{w.message} (In the GP of the adapted coordinate nu_{j + 1}, "
+                f"hyperparameters_ nu{j + 1}__*.)",
+                w.category,
+            )
+        if self.verbose:
+            print(
+                f"[{type(self).__name__}] coordinate {j + 1}/{nu.shape[1]}: log marginal "
+                f"likelihood {gp.log_marginal_likelihood_value_:.6g}, kernel {gp.kernel_}",
+                flush=True,
+            )
+        return gp
 
     @staticmethod
     def _ambient_noise(B_pinv, estimators):

@@ -8,6 +8,7 @@ outside D_q than the fitted noise explains (:func:`off_distribution_statistic`,
 """
 
 import warnings
+from contextlib import contextmanager
 
 import numpy as np
 from scipy.stats import chi2
@@ -179,3 +180,22 @@ def check_off_distribution(statistic, dof, has_white):
         f"constrained directions). {cause}",
         UserWarning,
     )
+
+
+@contextmanager
+def joint_covariance(what, shape, independent):
+    """numpy's bare MemoryError, where the joint covariance of many query points
+    does not fit, said with its size and what to do instead."""
+    try:
+        yield
+    except MemoryError as error:
+        points, outputs = shape
+        entries = float(points) ** 2 * (outputs if independent else outputs**2)
+        raise MemoryError(
+            f"{what} forms the joint covariance of {points} query points and "
+            f"{outputs} outputs, {entries:.3g} float64 numbers "
+            f"({entries * 8 / 2**30:.3g} GiB), and they do not fit in memory. Ask "
+            "for fewer points at a time (draws at separate calls are independent; "
+            "sample_path conditions each call on the last), or predict(X, "
+            "return_std=True) for the marginal std, which is computed in blocks."
+        ) from error

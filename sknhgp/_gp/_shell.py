@@ -10,7 +10,6 @@ optimisation of a model is :mod:`._projected`'s.
 """
 
 import copy
-from contextlib import contextmanager
 from functools import partial
 from numbers import Integral, Real
 from typing import Any, TypeVar
@@ -28,6 +27,7 @@ from .._core._sklearn_compat import Interval, StrOptions, _fit_context, _num_sam
 from .._core._typing import Array, ArrayLike, RandomState
 from .._geometry._frames import gen_batches
 from .._linalg._noise import white_noise
+from ._guards import joint_covariance
 from ._sample_paths import PosteriorSample
 from ._training import TrainingData
 from ._validation import (
@@ -231,7 +231,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         if return_cov:
             query = posterior.at(points)
             mean = posterior.mean(query)
-            with _joint_covariance("predict(return_cov=True)", mean.shape, posterior.independent):
+            with joint_covariance("predict(return_cov=True)", mean.shape, posterior.independent):
                 cov = _covariance_layout(posterior, query, mean.shape[1])
             return _finite(_single(mean), "mean"), _finite(cov, "covariance")
         outputs = predict_in_blocks(posterior, points, return_std, self._block_size())
@@ -346,7 +346,7 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
         posterior = self._posterior_or_prior()
         query = posterior.at(X)
         mean = _finite(posterior.mean(query), "mean")
-        with _joint_covariance("sample_y", mean.shape, posterior.independent):
+        with joint_covariance("sample_y", mean.shape, posterior.independent):
             if posterior.independent:  # scikit-learn's draws, target by target
                 blocks = posterior.covariance_per_output(query)
                 samples = np.stack(
@@ -477,25 +477,6 @@ def _finite(values, what):
 def _single(values):
     """One output: shape (n_samples,), as scikit-learn for y of shape (n, 1) or (n,)."""
     return values[:, 0] if values.shape[1] == 1 else values
-
-
-@contextmanager
-def _joint_covariance(what, shape, independent):
-    """numpy's bare MemoryError, where the joint covariance of many query points
-    does not fit, said with its size and what to do instead."""
-    try:
-        yield
-    except MemoryError as error:
-        points, outputs = shape
-        entries = float(points) ** 2 * (outputs if independent else outputs**2)
-        raise MemoryError(
-            f"{what} forms the joint covariance of {points} query points and "
-            f"{outputs} outputs, {entries:.3g} float64 numbers "
-            f"({entries * 8 / 2**30:.3g} GiB), and they do not fit in memory. Ask "
-            "for fewer points at a time (draws at separate calls are independent; "
-            "sample_path conditions each call on the last), or predict(X, "
-            "return_std=True) for the marginal std, which is computed in blocks."
-        ) from error
 
 
 def _covariance_layout(posterior, query, n):

@@ -1,5 +1,7 @@
 """The sparse NH GP: a lower bound, exact when Z = X, admissible, linear in N."""
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -335,3 +337,51 @@ def test_the_likelihood_at_kernel_theta_keeps_the_fitted_inducing_inputs():
     assert gp.log_marginal_likelihood(theta) == pytest.approx(
         refit.log_marginal_likelihood(theta), rel=1e-10
     )
+
+
+def _unicycle_region(n_rows=500):
+    """The user guide's partial_fit example: a unicycle over [-2, 2]^3, noise 0.01,
+    64 inducing inputs over the whole region."""
+    from sknhgp.systems import Unicycle
+
+    system = Unicycle()
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(n_rows, 3))
+    y = system.true_field(X) + 0.01 * rng.normal(size=(n_rows, 3))
+    return system, X, y, rng.uniform(-2, 2, size=(64, 3))
+
+
+def test_the_exact_start_keeps_the_fit_from_explaining_y_as_noise():
+    """From the given kernel alone (length scales 1, noise 1e-3) the bound's trace
+    term leads to length scales of 1e5 and y explained as noise (bound -822); the
+    exact GP on 256 rows starts the optimiser where the bound is 4525, the bound at
+    the exact GP's optimum on all the rows."""
+    system, X, y, Z = _unicycle_region()
+    kernel = 1.0 * RBF([1.0] * 3) + WhiteKernel(1e-3)
+    common = dict(constraint=system.constraint, inducing_points=Z, random_state=0)
+    with pytest.warns(UserWarning, match="explains y as noise"):
+        alone = SparseNonholonomicGPRegressor(kernel, exact_start=0, **common).fit(X, y)
+    gp = SparseNonholonomicGPRegressor(kernel, **common, verbose=1)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*explains y as noise")
+        gp.fit(X, y)
+    exact = NonholonomicGPRegressor(kernel, constraint=system.constraint).fit(X, y)
+    at_exact_optimum = gp.log_marginal_likelihood(exact.kernel_.theta)
+    # both are optima of smooth functions: equal to their stopping rules
+    assert gp.log_marginal_likelihood_value_ >= at_exact_optimum - 1e-6 * abs(at_exact_optimum)
+    assert gp.log_marginal_likelihood_value_ > alone.log_marginal_likelihood_value_ + 1e3
+    X_test = np.random.default_rng(1).uniform(-2, 2, size=(200, 3))
+    error = np.abs(gp.predict(X_test) - system.true_field(X_test)).mean()
+    assert error < 0.1 * np.abs(system.true_field(X_test)).mean()
+
+
+def test_the_exact_start_is_said_and_seeded(capsys):
+    system, X, y, Z = _unicycle_region(300)
+    kernel = 1.0 * RBF([1.0] * 3) + WhiteKernel(1e-3)
+    make = lambda **kw: SparseNonholonomicGPRegressor(  # noqa: E731
+        kernel, constraint=system.constraint, inducing_points=Z, random_state=0, **kw
+    )
+    first = make(verbose=1, exact_start=50).fit(X, y)
+    printed = capsys.readouterr().out
+    assert "the exact GP on 50 rows" in printed and "from the exact GP on 50 rows" in printed
+    np.testing.assert_array_equal(make(exact_start=50).fit(X, y).kernel_.theta, first.kernel_.theta)

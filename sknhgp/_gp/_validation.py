@@ -22,6 +22,7 @@ BATCH_SETTINGS = frozenset(
         "refit_every",
         "copy_X_train",
         "optimize_inducing",
+        "exact_start",
     }
 )
 

@@ -1,5 +1,6 @@
 """SparseNonholonomicGPRegressor: the estimator on the bound, in process or on dask arrays."""
 
+from dataclasses import replace
 from numbers import Integral
 
 import numpy as np
@@ -7,15 +8,18 @@ from sklearn.cluster import KMeans
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
 
-from ..._core._callables import real_array
+from ..._core._callables import evaluate_prior_mean, real_array
 from ..._core._commit import all_or_nothing
 from ..._core._dask import check_not_dask_frame, dask_modules, is_dask_array
 from ..._core._parameters import store_parameters
 from ..._core._sklearn_compat import HasMethods, Interval, StrOptions
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 from ..._linalg._output import OutputPrior, describe_structure
+from .._exact import ExactModel
+from .._optimiser import maximise
 from .._parameters import Parameters
 from .._projected import BaseProjectedGP
+from .._training import TrainingData
 from .._validation import fit_settings
 from ._distributed import DistributedSparseModel, prepare
 from ._model import SparseModel
@@ -80,6 +84,15 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         no pass over the data (on dask arrays too). ``"independent"`` and
         lists of terms (sums of several kernels) are the exact estimator's:
         fit raises a ValueError for them.
+    exact_start : int, default=256
+        Also run the optimiser from the optimum of the exact GP (the same
+        model: kernel, W, constraint, metric, prior mean, normalisation) on a
+        random subset of this many training rows (all of them if fewer; seeded
+        by ``random_state``), and keep the run of the higher bound. From the
+        given kernel alone, the bound's trace term, large where the inducing
+        inputs do not yet explain k at short length scales, can lead the
+        optimiser to explain y as noise, an optimum far below the one a few
+        hundred rows already find. ``0`` runs from the given kernel only.
     refit_every : int, default=None
         In :meth:`partial_fit`, re-optimise the hyperparameters (from their
         current values and the current inducing inputs, on all the samples so
@@ -135,6 +148,7 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         "n_inducing": [Interval(Integral, 1, None, closed="left")],
         "inducing_points": [StrOptions({"kmeans", "subset"}), "array-like"],
         "optimize_inducing": ["boolean"],
+        "exact_start": [Interval(Integral, 0, None, closed="left")],
     }
 
     def __init__(
@@ -155,7 +169,8 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         n_targets: int | None = None,
         random_state: RandomState = None,
         verbose: int = 0,
-        output_covariance: str = "shared",
+        output_covariance: str | int | ArrayLike = "shared",
+        exact_start: int = 256,
         refit_every: int | None = None,
     ) -> None:
         store_parameters(self, locals())
@@ -243,6 +258,28 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     def _make_model(self, data, parameters):
         return SparseModel(data, parameters)
 
+    def _extra_starts(self, model, parameters, rng):
+        """The optimum of the exact model on ``exact_start`` random rows, as a start
+        (with the given inducing inputs): see ``exact_start``."""
+        if not self.exact_start:
+            return []
+        subset = subset_data(model.data, self.exact_start, rng)
+        exact = Parameters(parameters.prior, parameters.constraint, parameters.metric)
+        what = f"the exact GP on {len(subset.X)} rows"
+        try:
+            optimum = maximise(
+                ExactModel(subset, exact).objective,
+                exact,
+                self.optimizer,
+                0,
+                rng,
+                self.verbose,
+                f"{type(self).__name__}, {what}",
+            )
+        except np.linalg.LinAlgError:  # undefined at its every optimum: no start
+            return []
+        return [(np.concatenate([optimum, parameters.vector()[len(optimum) :]]), f"from {what}")]
+
     def _add_samples(self, X, y):
         """partial_fit's step: add the new samples' terms to the bound's sums."""
         all_or_nothing(self, sparse_partial_fit_attributes, self, X, y)
@@ -258,3 +295,24 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         X_train, y_train, _ = model.joined
         return X_train if name == "X_train_" else y_train
+
+
+def subset_data(data, size, rng):
+    """``size`` random rows of ``data`` (all if fewer) as in-memory
+    :class:`TrainingData`, with its normalisation; of dask arrays, only these rows
+    are computed."""
+    n_rows = data.X.shape[0]
+    rows = np.sort(rng.choice(n_rows, size, replace=False)) if n_rows > size else slice(None)
+    if isinstance(data, TrainingData):
+        return replace(
+            data,
+            X=data.X[rows],
+            Y=data.Y[rows],
+            mu=data.mu[rows],
+            noise_floor=data.noise_floor[rows],
+        )
+    X, Y = dask_modules()[0].compute(data.X[rows], data.Y[rows])
+    # the mean alpha for every row: this model gives a start only
+    X, Y, floor = data.spec.arrays(X, Y, data.mean_noise_floor)
+    mu = evaluate_prior_mean(data.spec.prior_mean, X, data.n_outputs)
+    return TrainingData(X, Y, mu, floor, data.offset, data.scale)

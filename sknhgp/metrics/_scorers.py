@@ -24,11 +24,12 @@ class FieldErrorScorer:
     Examples
     --------
     >>> import numpy as np
+    >>> from sklearn.gaussian_process.kernels import RBF
     >>> from sknhgp import NonholonomicGPRegressor
     >>> from sknhgp.metrics import field_error_scorer
     >>> X = np.linspace(0, 1, 10)[:, None]
-    >>> y = np.c_[X, -X]
-    >>> gp = NonholonomicGPRegressor(alpha=1e-6).fit(X, y)
+    >>> y = np.c_[np.sin(3 * X), np.cos(3 * X)]
+    >>> gp = NonholonomicGPRegressor(RBF(0.5), alpha=1e-6).fit(X, y)
     >>> bool(-1e-3 < field_error_scorer(gp, X, y) <= 0)
     True
     """

@@ -254,3 +254,13 @@ def test_a_diverged_simulation_is_refused(make):
     of the speed); that is no rolling robot's data."""
     with pytest.raises(ValueError, match="simulation diverged.*servo_gain"):
         make(servo_gain=1e9).test_trajectory()
+
+
+@pytest.mark.parametrize("make, gain", [(disk, 1e6), (robot, 200.0), (robot, 500.0)])
+def test_a_servo_that_oscillates_is_refused(make, gain):
+    """Short of blowing up: the disk at servo_gain 1e6 skids at rates 6 times the
+    commanded ones, the robot at 200 turns at 3.7 times (at 500: 2.8 rad/s where 0.28
+    is commanded). They passed a check against ten times (outside probe 13b); a low
+    friction's skid (the test above) stays below the commanded rates."""
+    with pytest.raises(ValueError, match="simulation diverged.*servo_gain"):
+        make(servo_gain=gain).test_trajectory()

@@ -132,15 +132,17 @@ class _Simulated(_System):
 
     def _checked(self, q: Array, velocity: Array, commanded: Array) -> tuple[Array, Array]:
         """(q, velocity), refused where the simulation diverged: servos track the
-        ``commanded`` velocities (along q), so no rate is ten times theirs."""
-        largest, allowed = np.max(np.abs(velocity)), 10 * np.max(np.abs(commanded))
-        if not (np.all(np.isfinite(q)) and largest <= allowed):
-            raise ValueError(
-                f"the MuJoCo simulation diverged (rates up to {largest:.3g}, commanded up to "
-                f"{allowed / 10:.3g}): lower servo_gain = {self.servo_gain!r} or timestep = "
-                f"{self.timestep!r}"
-            )
-        return q, velocity
+        ``commanded`` velocities (along q), so no rate exceeds twice the largest of
+        them (measured: 1.0 times, also when low friction makes the contact skid;
+        a servo too stiff for the time step oscillates to 3.7 times and more)."""
+        scale, largest = np.max(np.abs(commanded)), np.max(np.abs(velocity))
+        if np.all(np.isfinite(q)) and largest <= 2 * scale:
+            return q, velocity
+        raise ValueError(
+            f"the MuJoCo simulation diverged (rates up to {largest:.3g}, commanded up to "
+            f"{scale:.3g}): lower servo_gain = {self.servo_gain!r} or timestep = "
+            f"{self.timestep!r}"
+        )
 
     def _starts(self):
         """The training trajectories' starts, one a row."""

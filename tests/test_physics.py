@@ -182,6 +182,14 @@ def test_a_model_linear_in_the_actuator_features_learns_what_the_kinematic_model
         (PhysicsDifferentialDrive, dict(train_horizon=0.01), "logs", "train_horizon = 0.01"),
         (PhysicsRollingDisk, dict(initial_conditions=[(0, 0, 0)]), "logs", "initial_conditions"),
         (PhysicsDifferentialDrive, dict(initial_conditions=[0, 0]), "logs", "initial_conditions"),
+        # no start at all (probe 13b: an UnboundLocalError, an unpacking error, no logs)
+        (PhysicsRollingDisk, dict(initial_conditions=np.zeros((0, 4))), "logs", "at least one"),
+        (
+            PhysicsDifferentialDrive,
+            dict(initial_conditions=np.zeros((0, 3))),
+            "training_data",
+            "initial_conditions must hold at least one",
+        ),
         (
             PhysicsDifferentialDrive,
             dict(test_initial_condition=(0, 0, 0, 0)),

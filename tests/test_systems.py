@@ -302,12 +302,12 @@ def test_the_rolling_disks_basis_is_its_two_columns():
         (
             lambda: VerticalRollingDisk(initial_conditions=[(0, 0, 0.2)]),
             "training_data",
-            "initial_conditions must hold states of 4 coordinates",
+            "initial_conditions must hold at least one state of 4 coordinates",
         ),
         (
             lambda: Unicycle(test_initial_condition=(0, 0)),
             "test_trajectory",
-            "test_initial_condition must hold states of 3 coordinates",
+            "test_initial_condition must hold at least one state of 3 coordinates",
         ),
         (
             lambda: Unicycle(initial_conditions=[(0, np.nan, 0)]),
@@ -317,7 +317,17 @@ def test_the_rolling_disks_basis_is_its_two_columns():
         (
             lambda: CommandedUnicycle(initial_conditions=[(0, 0)]),
             "training_data",
-            "initial_conditions must hold states of 3 coordinates",
+            "initial_conditions must hold at least one state of 3 coordinates",
+        ),
+        (  # no start at all: an unpacking error, a concatenation of nothing
+            lambda: CommandedUnicycle(initial_conditions=np.zeros((0, 3))),
+            "training_data",
+            "initial_conditions must hold at least one state",
+        ),
+        (
+            lambda: VerticalRollingDisk(initial_conditions=np.zeros((0, 4))),
+            "training_data",
+            "initial_conditions must hold at least one state",
         ),
         (
             lambda: Unicycle(test_initial_condition=[(0, 0, 0), (1, 1, 1)]),

@@ -27,9 +27,10 @@ def starts(value, width, name):
     """``value`` as finite start states of ``width`` coordinates, one or a row each,
     or a ValueError naming the setting ``name``."""
     array = np.asarray(value, dtype=float) if _numeric(value) else None
-    if array is None or array.ndim not in (1, 2) or array.shape[-1] != width:
+    if array is None or array.ndim not in (1, 2) or array.shape[-1] != width or not array.size:
         raise ValueError(
-            f"{name} must hold states of {width} coordinates (one, or one per row); got {value!r}"
+            f"{name} must hold at least one state of {width} coordinates (one, or one "
+            f"per row); got {value!r}"
         )
     if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite; got {value!r}")

@@ -198,11 +198,16 @@ def test_command_rates_sum_back_to_the_commands(seed, n_times, n_inputs):
         ([0.0, 1.0, 2.0], [[0.0], [np.nan], [1.0]], "finite"),
         ([[0.0, 1.0]], np.zeros(2), "t must be 1-D"),
         ([0.0, 1.0], ["a", "b"], "u must be a numeric array"),
+        # probe 13b: the spline's message in a function without one; inf and a RuntimeWarning
+        ([0.0, 1e-12, 1.0], np.zeros(3), "a rate of a jump over no time"),
+        ([0.0, 1e-300], [0.0, 1e300], r"rate at t\[1\] = 1e-300 overflows"),
     ],
 )
 def test_bad_logs_of_command_rates_are_named(t, u, match):
-    with pytest.raises(ValueError, match=match):
-        command_rates(t, u)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # said by the ValueError alone
+        with pytest.raises(ValueError, match=match):
+            command_rates(t, u)
 
 
 def sine_log(t, seed=0, sigma=0.01):

@@ -66,8 +66,11 @@ _CORRELATED = 0.5
 _MIN_GAP = 1e-9
 
 
-def _check_stamps(times):
-    """Strictly increasing stamps, none a repeat of its predecessor to rounding."""
+def _check_stamps(
+    times, breaks="breaks the smoothing spline. Merge such samples (average their Q)"
+):
+    """Strictly increasing stamps, none a repeat of its predecessor to rounding
+    (which ``breaks`` what the caller computes: said in the message)."""
     gaps = np.diff(times)
     if np.any(gaps <= 0):
         raise ValueError("t must be strictly increasing (sort the log, drop repeated stamps)")
@@ -77,8 +80,7 @@ def _check_stamps(times):
         raise ValueError(
             f"t has {close.size} stamp(s) closer to the previous one than {_MIN_GAP:g} of the "
             f"log's duration (t[{k}] = {times[k]!r}, t[{k + 1}] = {times[k + 1]!r}): a sample "
-            "logged twice, to rounding, which breaks the smoothing spline. Merge such samples "
-            "(average their Q) or drop the repeats."
+            f"logged twice, to rounding, which {breaks} or drop the repeats."
         )
 
 
@@ -280,10 +282,17 @@ def command_rates(t: ArrayLike, u: ArrayLike) -> Array:
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(commands))):
         raise ValueError("t and u must be finite; drop or interpolate the missing samples first")
     if times.size > 1:
-        _check_stamps(times)
+        _check_stamps(times, "would be a rate of a jump over no time. Merge such samples")
     rates = np.zeros(commands.shape)
     gaps = np.diff(times).reshape((-1,) + (1,) * (commands.ndim - 1))
-    rates[1:] = np.diff(commands, axis=0) / gaps
+    with np.errstate(over="ignore"):
+        rates[1:] = np.diff(commands, axis=0) / gaps
+    if not np.all(np.isfinite(rates)):
+        k = int(np.flatnonzero(~np.all(np.isfinite(rates.reshape(len(rates), -1)), axis=1))[0])
+        raise ValueError(
+            f"the command's rate at t[{k}] = {float(times[k])!r} overflows float64 (its change over "
+            f"{float(times[k] - times[k - 1])!r}): rescale t or u"
+        )
     return rates
 
 

@@ -144,7 +144,13 @@ class RolloutErrorScorer:
     dims : pair of int, default=(0, 1)
         State columns of the planar position.
     rtol, atol : float, default=1e-6, 1e-8
-        Tolerances of the integration.
+        Tolerances of the integration. The full windows are integrated as one
+        system (one ``predict`` per stage for all of them), so the step size
+        and the error control are shared: a window's integration error depends
+        on which others are scored with it (an outside probe: the true field,
+        whose error is 0, scored 2e-4 on one log alone and 2e-5 among three,
+        against 1e-2 for learned models).
+        Lower them where scores must agree across folds to that level.
 
     Examples
     --------

@@ -1143,6 +1143,19 @@ def test_metric_without_constraint_warning_points_at_the_caller(kind):
     check_attribution(record.list, "metric")
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_warnings_of_a_searchs_fits_point_at_the_search(kind):
+    """GridSearchCV's fits run in joblib's Parallel (in process): their warnings
+    pointed at joblib/parallel.py, not at the line that called the search."""
+    from sklearn.model_selection import GridSearchCV
+
+    system, X, y = disk_data()
+    gp = make(kind, constraint=system.constraint, basis=system.basis, optimizer=None)
+    with pytest.warns(Warning, match=INTERPOLATES) as record:
+        GridSearchCV(gp, {"alpha": [1e-10]}, cv=2).fit(X, y)  # no WhiteKernel: interpolates
+    check_attribution(record.list, INTERPOLATES)
+
+
 # Every warning the package raises in these tests must point at this file.
 @pytest.fixture(autouse=True)
 def no_warning_is_attributed_to_the_package():

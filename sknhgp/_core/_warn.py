@@ -4,17 +4,20 @@ import os
 import sys
 import warnings
 
+import joblib
 import scipy
 import sklearn
 
+# joblib: GridSearchCV's and cross_validate's fits run in its Parallel, in process
 _INTERNAL = tuple(
     os.path.dirname(str(module.__file__)) + os.sep
-    for module in (sys.modules[__name__.partition(".")[0]], sklearn, scipy)
+    for module in (sys.modules[__name__.partition(".")[0]], sklearn, scipy, joblib)
 )
 
 
 def warn(message, category=UserWarning):
-    """``warnings.warn`` with the stacklevel of the first frame outside sknhgp, scikit-learn and scipy.
+    """``warnings.warn`` with the stacklevel of the first frame outside sknhgp,
+    scikit-learn, scipy and joblib.
 
     A fixed stacklevel is wrong as soon as the call comes through a Pipeline,
     GridSearchCV or a helper of ours: the warning must name the user's line.

@@ -22,6 +22,7 @@ mean planar error of the open-loop rollout under them, 5 seeds, with the
 time of each. Run ``python benchmarks/bench_log.py``.
 """
 
+import argparse
 import time
 import warnings
 
@@ -34,6 +35,9 @@ from sknhgp import NonholonomicGPRegressor, rollout
 from sknhgp.data import velocities_from_positions
 from sknhgp.kernels import ActiveDims, control_affine_kernel
 from sknhgp.systems import CommandedUnicycle
+
+# no options: --help says what the script measures (and any other argument is refused)
+argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
 
 robot = CommandedUnicycle()
 SIGMA, TRIM, EVERY = 0.01, 5, 4

@@ -9,10 +9,15 @@ the disk also the error of the field its servos are asked for
 Run ``python benchmarks/bench_physics.py`` (needs ``pip install sknhgp[physics]``).
 """
 
+import argparse
+
 import numpy as np
 
 from sknhgp import rollout
 from sknhgp.systems import PhysicsDifferentialDrive, PhysicsRollingDisk
+
+# no options: --help says what the script measures (and any other argument is refused)
+argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
 
 
 def planar(states, q):

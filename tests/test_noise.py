@@ -121,16 +121,24 @@ def _signal_warnings(record):
 
 def test_an_optimum_that_explains_y_as_noise_says_so():
     """The sparse GP with 30 inducing inputs on the unicycle's states, unconstrained,
-    starts far from its data's length scales and ends with a signal variance of
-    1e-5 of its noise; the exact GP from the same start learns the field."""
+    from the given kernel alone (``exact_start=0``), starts far from its data's
+    length scales and ends with a signal variance of 1e-5 of its noise; the exact GP
+    from the same start learns the field, and so does the sparse GP that also starts
+    from the exact GP's optimum on a subset (the default)."""
     X, y = Unicycle(n_train=300).training_data(random_state=0)
     kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
     params = dict(normalize_y=True, random_state=0)
+    sparse = SparseNonholonomicGPRegressor(kernel, n_inducing=30, exact_start=0, **params)
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        sparse = SparseNonholonomicGPRegressor(kernel, n_inducing=30, **params).fit(X, y)
+        sparse.fit(X, y)
     assert len(_signal_warnings(record)) == 1
     assert sparse.kernel_.k1.k1.constant_value < 1e-3 * sparse.kernel_.k2.noise_level
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        default = sparse.set_params(exact_start=256).fit(X, y)
+    assert not _signal_warnings(record)
+    assert default.kernel_.k1.k1.constant_value > default.kernel_.k2.noise_level
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         exact = NonholonomicGPRegressor(kernel, **params).fit(X, y)
@@ -149,7 +157,8 @@ def test_an_optimum_that_explains_y_as_noise_without_a_white_kernel_says_so():
     params = dict(alpha=0.01, random_state=0)
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        sparse = SparseNonholonomicGPRegressor(n_inducing=20, **params).fit(X, y)
+        sparse = SparseNonholonomicGPRegressor(n_inducing=20, exact_start=0, **params)
+        sparse.fit(X, y)
     assert np.abs(sparse.predict(X)).max() < 1e-3  # the collapse itself
     assert len(_signal_warnings(record)) == 1
     with warnings.catch_warnings(record=True) as record:

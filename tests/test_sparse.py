@@ -226,16 +226,11 @@ def test_inducing_point_choices():
         SparseNonholonomicGPRegressor(inducing_points=np.ones((4, 2)), **base).fit(X3, Y3)
 
 
-# 50 inducing points for the check's 200 samples of a rough 10-d function: a valid
-# but coarse approximation, below the R^2 > 0.5 that this check asks of a regressor
-# (with n_inducing >= n_samples the estimator is exact and passes it).
-_COARSE = "R^2 > 0.5 on 200 rough samples needs more than 50 inducing points"
-
-
-@parametrize_with_checks(
-    [SparseNonholonomicGPRegressor(n_inducing=50)],
-    expected_failed_checks=lambda est: {"check_regressors_train": _COARSE},
-)
+# 50 inducing points for the check's 200 samples of a rough 10-d function: from the
+# given kernel alone the bound's optimum explained y as noise (R^2 < 0.5, an expected
+# failure of check_regressors_train); exact_start's run from the exact GP's optimum
+# on the samples finds the signal.
+@parametrize_with_checks([SparseNonholonomicGPRegressor(n_inducing=50)])
 def test_sklearn_estimator_checks(estimator, check):
     check(estimator)
 

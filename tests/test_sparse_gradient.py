@@ -288,6 +288,7 @@ def test_an_optimiser_that_evaluates_in_threads_gets_each_evaluation_right():
         constraint=CONSTRAINTS["varying rank"],
         inducing_points=Z,
         optimizer=threaded_optimizer,
+        exact_start=0,  # the optimizer would see the exact GP's objective too
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # random targets: off the distribution

@@ -261,10 +261,10 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     def _extra_starts(self, model, parameters, rng):
         """The optimum of the exact model on ``exact_start`` random rows, as a start
         (with the given inducing inputs): see ``exact_start``."""
-        if not self.exact_start:
+        exact = Parameters(parameters.prior, parameters.constraint, parameters.metric)
+        if not self.exact_start or exact.vector().size == 0:  # nothing of the kernel to learn
             return []
         subset = subset_data(model.data, self.exact_start, rng)
-        exact = Parameters(parameters.prior, parameters.constraint, parameters.metric)
         what = f"the exact GP on {len(subset.X)} rows"
         try:
             optimum = maximise(

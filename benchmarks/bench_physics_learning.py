@@ -323,7 +323,26 @@ def table(case, results, choices, n_seeds, n_samples):
             f"({std[1]:.4f}), on 5 more {mean[2]:.4f} ({std[2]:.4f})  no worse than the "
             f"prior in {no_worse[0]}/{n_seeds}, on 5 more in {no_worse[1]}/{n_seeds}"
         )
-    print(f"  kernels chosen by rollout CV: {dict(choices)}", flush=True)
+    print(f"  kernels chosen by rollout CV: {dict(choices)}")
+    # one test trajectory, ten seeds: is the NH GP's difference from the standard GP
+    # more than the seeds' spread? (the standard error of the paired differences)
+    for nh, standard in (
+        ("NH GP, ", "standard GP, "),
+        ("NH GP on prior, ", "standard GP on prior, "),
+    ):
+        label = next((m for m in results if m.startswith(nh)), None)
+        other = label and label.replace(nh, standard, 1)
+        if other in results and n_seeds > 1:
+            a, b = np.array(results[label]), np.array(results[other])
+            spread = (a - b).std(0, ddof=1) / np.sqrt(n_seeds) / b.mean(0)
+            ratios = "; ".join(
+                f"{what} {r:.2f} +- {e:.2f}"
+                for what, r, e in zip(
+                    ("field", "rollout", "on 5 more"), a.mean(0) / b.mean(0), spread
+                )
+            )
+            print(f"  {label.strip(', ')} / {other.strip(', ')} (+- the paired SE): {ratios}")
+    sys.stdout.flush()
 
 
 if __name__ == "__main__":

@@ -564,15 +564,47 @@ def nan_minimum_optimizer(obj_func, initial_theta, bounds):
     return initial_theta, np.nan  # a fine theta, a minimum that is not a number
 
 
+def infinite_minimum_optimizer(obj_func, initial_theta, bounds):
+    return initial_theta, np.inf  # ... or one that says "undefined"
+
+
+def array_minimum_optimizer(obj_func, initial_theta, bounds):
+    return initial_theta, np.array([obj_func(initial_theta)[0]])  # scikit-learn takes it
+
+
+@pytest.mark.parametrize(
+    "optimizer", [nan_minimum_optimizer, infinite_minimum_optimizer, array_minimum_optimizer]
+)
 @pytest.mark.parametrize("kind", ["exact", "sparse"])
-def test_optimizer_returning_a_nan_minimum_is_named(kind):
-    """Not put down to the Gram matrix (as 'undefined at every optimum' was, with
-    advice to raise alpha): the kernel is fine, the optimizer's answer is not."""
+def test_the_minimum_an_optimizer_returns_is_not_trusted(kind, optimizer):
+    """The objective is evaluated again at the returned theta: a NaN minimum was an
+    error, an infinite one 'undefined at every optimum' (put down to the Gram
+    matrix, with advice to raise alpha), while the kernel and the theta are fine."""
     system, X, y, _ = unicycle_data()
-    gp = make(kind, constraint=system.constraint, kernel=unicycle_kernel())
-    with pytest.raises(ValueError, match=r"minimum of the objective that is not a number"):
-        gp.set_params(optimizer=nan_minimum_optimizer).fit(X, y)
-    assert np.isfinite(gp.set_params(optimizer=None).fit(X, y).log_marginal_likelihood_value_)
+    gp = make(kind, constraint=system.constraint, kernel=unicycle_kernel(), optimizer=optimizer)
+    gp.fit(X, y)
+    at_start = make(kind, constraint=system.constraint, kernel=unicycle_kernel(), optimizer=None)
+    assert gp.log_marginal_likelihood_value_ == at_start.fit(X, y).log_marginal_likelihood_value_
+
+
+def test_runs_are_ranked_by_the_objective_at_their_vectors():
+    """Each run's minimum is evaluated again: L-BFGS-B ending abnormally may return
+    the value of another point than its vector (outside probe 14a: a run at 92.2
+    reported -16478 and lost to one at -25.6), and so may a callable. Here every run
+    but the first claims a minimum far below the truth."""
+    returned = []
+
+    def boastful(obj_func, initial_theta, bounds):
+        theta = np.clip(initial_theta + 0.5, bounds[:, 0], bounds[:, 1])
+        returned.append(theta)
+        return theta, obj_func(theta)[0] if len(returned) == 1 else -1e9
+
+    system, X, y, _ = unicycle_data()
+    gp = make("exact", constraint=system.constraint, kernel=unicycle_kernel(), optimizer=boastful)
+    gp.set_params(n_restarts_optimizer=3, random_state=0).fit(X, y)
+    truth = [gp.log_marginal_likelihood(theta) for theta in returned]
+    assert gp.log_marginal_likelihood_value_ == max(truth)
+    np.testing.assert_array_equal(gp.kernel_.theta, returned[int(np.argmax(truth))])
 
 
 @pytest.mark.parametrize("kind", KINDS)

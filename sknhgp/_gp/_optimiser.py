@@ -24,19 +24,20 @@ def maximise(
     for ``verbose``) and from ``n_restarts`` random starts.
 
     ``objective(vector, eval_gradient)`` returns the value (and gradient) and
-    raises :class:`numpy.linalg.LinAlgError` where it is undefined, which the
-    optimiser sees as +inf. ``verbose`` 1 prints each run's result, 2 also
-    every evaluation.
+    raises :class:`numpy.linalg.LinAlgError` where it is undefined (so is a
+    value or gradient that is not finite). The optimiser sees an undefined point
+    as a value above the run's every one, so that it steps back from it. Runs
+    are ranked by the objective evaluated again at the vector each returns:
+    neither L-BFGS-B ending abnormally nor a user's callable is trusted to
+    return the value of its vector. ``verbose`` 1 prints each run's result, 2
+    also every evaluation.
     """
     evaluations, worst = 0, None
 
     def obj_func(vector, eval_gradient=True):
         nonlocal evaluations, worst
         evaluations += 1
-        try:
-            value = objective(np.asarray(vector, dtype=np.float64), eval_gradient)
-        except np.linalg.LinAlgError:
-            value = None
+        value = _defined(objective, vector, eval_gradient)
         if verbose >= 2:
             _print_evaluation(name, evaluations, value, eval_gradient)
         if value is None:
@@ -58,11 +59,23 @@ def maximise(
     for run, (start, start_name) in enumerate(starts, 1):
         evaluations, worst = 0, None
         started = time.perf_counter()
-        vector, value = _minimise(obj_func, start, optimizer, bounds)
-        optima.append(_checked(vector, value, start.shape))
+        vector = _checked(_minimise(obj_func, start, optimizer, bounds), start.shape, bounds)
+        value = _defined(objective, vector, False)
+        optima.append((np.inf if value is None else -value, vector))
         if verbose:
             _print_run(name, run, len(starts), value, evaluations, started, start_name)
     return _best(optima)
+
+
+def _defined(objective, vector, eval_gradient):
+    """``objective`` at ``vector``, or None where it is undefined: it raises
+    LinAlgError, or its value or gradient is not finite."""
+    try:
+        value = objective(np.asarray(vector, dtype=np.float64), eval_gradient)
+    except np.linalg.LinAlgError:
+        return None
+    parts = value if eval_gradient else (value,)
+    return value if all(np.all(np.isfinite(part)) for part in parts) else None
 
 
 def _print_evaluation(name, evaluations, value, eval_gradient):
@@ -75,44 +88,54 @@ def _print_evaluation(name, evaluations, value, eval_gradient):
 
 
 def _minimise(obj_func, start, optimizer, bounds):
-    """One run of the user's optimizer, or of L-BFGS-B warning where it does not converge."""
+    """The vector of one run of the user's optimizer (its returned minimum
+    ignored), or of L-BFGS-B warning where it does not converge."""
     if callable(optimizer):
-        return optimizer(obj_func, start, bounds=bounds)
+        result = optimizer(obj_func, start, bounds=bounds)
+        try:
+            vector, _ = result
+        except (TypeError, ValueError):
+            raise ValueError(
+                "The optimizer must return the pair (theta_opt, func_min); got "
+                f"{type(result).__name__}: check the 'optimizer' callable."
+            ) from None
+        return vector
     result = scipy.optimize.minimize(obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds)
     if not result.success:
         warn(
             f"L-BFGS-B did not converge while fitting the kernel hyperparameters: {result.message}",
             ConvergenceWarning,
         )
-    return result.x, result.fun
+    return result.x
 
 
-def _checked(vector, value, shape):
-    """The run's (minimum, vector) as floats, refused unless the vector is finite
-    and of the start's shape and the minimum a number (+inf: undefined there)."""
+def _checked(vector, shape, bounds):
+    """The run's vector as floats, refused unless finite and of the start's shape
+    (a callable's returned minimum is not used: the objective is evaluated again
+    there); a ConvergenceWarning where it is outside the bounds."""
     vector = np.asarray(vector, dtype=np.float64)
     if vector.shape != shape or not np.all(np.isfinite(vector)):
         raise ValueError(
             f"The optimizer returned parameters {vector!r}; expected a finite array "
             f"of shape {shape}: check the 'optimizer' callable."
         )
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        value = np.nan
-    if np.isnan(value):  # the objective itself is never NaN (undefined is +inf)
-        raise ValueError(
-            "The optimizer returned a minimum of the objective that is not a number "
-            "(func_min of the (theta_opt, func_min) pair): check the 'optimizer' callable."
+    outside = (vector < bounds[:, 0]) | (vector > bounds[:, 1])
+    if np.any(outside):
+        warn(
+            f"The optimizer returned {int(outside.sum())} of {vector.size} parameters "
+            "outside their bounds (the kernel's, in log space, and the learned "
+            "constants'): the fit keeps them; check the 'optimizer' callable.",
+            ConvergenceWarning,
         )
-    return value, vector
+    return vector
 
 
 def _print_run(name, run, n_runs, value, evaluations, started, start_name):
     """Shows one optimiser run's result, for ``verbose`` 1 and more."""
+    shown = "undefined" if value is None else f"{float(value):.6g}"
     print(
         f"[{name}] optimiser run {run}/{n_runs} ({start_name})"
-        + f": log marginal likelihood {-float(value):.6g} after {evaluations} "
+        + f": log marginal likelihood {shown} at its end, after {evaluations} "
         f"evaluations, {time.perf_counter() - started:.1f} s",
         flush=True,
     )

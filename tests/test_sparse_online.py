@@ -194,6 +194,28 @@ def test_refit_every_reoptimises_from_the_current_hyperparameters():
     _assert_same_model(gp, _reference(warm, params).fit(X[:48], y[:48]), X_test)
 
 
+@pytest.mark.parametrize("first, later", [(False, True), (True, False)])
+def test_a_refit_optimises_the_inducing_inputs_as_set_now(first, later):
+    """optimize_inducing may change between partial_fit calls (the docstring says
+    so): the refit followed the first fit's setting (outside probe 14a)."""
+    params, X, y, _ = _problem("unicycle")
+    sizes = []
+
+    def counting(obj_func, initial_theta, bounds):
+        sizes.append(len(initial_theta))
+        return initial_theta, None
+
+    settings = dict(**params, **SPARSE, refit_every=10, exact_start=0, optimizer=counting)
+    gp = SparseNonholonomicGPRegressor(**settings, optimize_inducing=first).fit(X[:30], y[:30])
+    fresh = SparseNonholonomicGPRegressor(**settings, optimize_inducing=later)
+    fresh.fit(X[:30], y[:30])
+    sizes.clear()
+    gp.set_params(optimize_inducing=later).partial_fit(X[30:40], y[30:40])
+    expected = len(fresh._packing.vector())  # a fit's parameters, with the setting now
+    assert sizes == [expected]
+    assert (expected > len(gp.kernel_.theta)) == later
+
+
 class RowCounting:
     """unicycle_constraint, recording how many rows each call sees (in a class
     attribute: the estimator may copy it)."""

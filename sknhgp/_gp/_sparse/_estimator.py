@@ -246,14 +246,20 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
                 "their bounds to 'fixed', or learn them with NonholonomicGPRegressor on a "
                 "subset."
             )
-        if self.optimize_inducing:  # within the data's range widened by its width
-            low, high = data.X.min(axis=0), data.X.max(axis=0)
-            if is_dask_array(data.X):  # both in one pass over the chunks
-                low, high = dask_modules()[0].compute(low, high)
-            low, high = np.asarray(low), np.asarray(high)
-            width = np.maximum(high - low, 1e-12)
-            parameters.inducing_bounds = np.stack([low - width, high + width], axis=1)
+        parameters.inducing_bounds = self._inducing_bounds(data.X)
         return parameters
+
+    def _inducing_bounds(self, X):
+        """The inducing inputs' bounds, (d, 2), with ``optimize_inducing`` (else None):
+        within the range of X widened by its width."""
+        if not self.optimize_inducing:
+            return None
+        low, high = X.min(axis=0), X.max(axis=0)
+        if is_dask_array(X):  # both in one pass over the chunks
+            low, high = dask_modules()[0].compute(low, high)
+        low, high = np.asarray(low), np.asarray(high)
+        width = np.maximum(high - low, 1e-12)
+        return np.stack([low - width, high + width], axis=1)
 
     def _make_model(self, data, parameters):
         return SparseModel(data, parameters)

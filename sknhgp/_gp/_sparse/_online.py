@@ -34,6 +34,7 @@ from ..._core._dask import dask_modules, is_dask_array
 from ..._linalg._noise import _contains_white
 from .._exact_online import _check_explained, batch_data, joined
 from .._guards import check_off_distribution, factor_error
+from .._parameters import Parameters
 from .._posterior import SparsePosterior
 from ._bound import bound_statistics, finished_fit
 from ._distributed import (
@@ -177,7 +178,15 @@ def sparse_partial_fit_attributes(estimator, X, y):
     if every is not None and added >= every and estimator.optimizer is not None:
         if not distributed:
             X_train, y_train, _ = model.joined
-        packing = estimator._packing  # from the current hyperparameters and inducing inputs
+        # from the current hyperparameters and inducing inputs; optimize_inducing as set now
+        fitted = estimator._packing
+        packing = Parameters(
+            fitted.prior,
+            fitted.constraint,
+            fitted.metric,
+            fitted.inducing,
+            estimator._inducing_bounds(model.data.X),
+        )
         one_dimensional = estimator._posterior.one_dimensional
         refit = (DistributedSparseModel if distributed else SparseModel)(model.data, packing)
         posterior, attributes = estimator._infer(refit, model.data, packing, one_dimensional)

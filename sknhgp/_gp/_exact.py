@@ -207,8 +207,13 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         analytic gradient. A callable is called
         as ``optimizer(obj_func, initial_theta, bounds=bounds)`` and returns
         ``(theta_opt, func_min)``; ``obj_func(theta, eval_gradient=True)``
-        returns the negative log marginal likelihood and its gradient.
-        ``None`` keeps the given hyperparameters.
+        returns the negative log marginal likelihood and its gradient. Where
+        the likelihood is undefined (a Gram matrix that does not factor)
+        ``obj_func`` returns a value above every one of the run so far, with a
+        zero gradient, so that a line search steps back. Runs (restarts, other
+        starts) are ranked by the likelihood evaluated again at each
+        ``theta_opt``: ``func_min`` is not used. ``None`` keeps the given
+        hyperparameters.
     n_restarts_optimizer : int, default=0
         Further optimiser runs from log-uniform draws inside the bounds.
     normalize_y : bool, default=False

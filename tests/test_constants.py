@@ -382,3 +382,27 @@ def test_a_constraint_reusing_its_buffer_has_the_derivative_of_a_fresh_one():
 def test_bounds_that_are_not_a_pair_are_named():
     with pytest.raises(ValueError, match=r"radius_bounds must be \(low, high\) or 'fixed'"):
         DiskRadius(1.0, radius_bounds=(0.3, 1.0, 3.0)).free_parameters()
+
+
+class CountedMetric:
+    """A constant diagonal metric that counts its deep copies (class attribute)."""
+
+    copies = 0
+
+    def __call__(self, X):
+        return np.broadcast_to(np.diag([1.0, 1.0, 2.0, 0.5]), (len(X), 4, 4)).copy()
+
+    def __deepcopy__(self, memo):
+        CountedMetric.copies += 1
+        return CountedMetric()
+
+
+def test_the_likelihood_copies_only_the_callable_whose_constants_it_sets():
+    """With the constraint's constants learned, every evaluation copied the metric
+    too (447 copies of a 32 MB metric in one fit; outside review): it is copied
+    once, by the fit, and the constraint at each evaluation."""
+    X, y = _disk_data(radius=1.3, n_samples=30)
+    CountedMetric.copies = 0
+    kernel = C(1.0) * RBF([1.0] * 4) + WhiteKernel(1e-4)
+    NonholonomicGPRegressor(kernel, constraint=DiskRadius(), metric=CountedMetric()).fit(X, y)
+    assert CountedMetric.copies == 1

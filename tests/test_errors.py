@@ -116,14 +116,17 @@ def test_predict_rejects_wrong_width_and_both_outputs(data):
         gp.predict(X, return_std=True, return_cov=True)
 
 
+@pytest.mark.parametrize("estimator", ["exact", "sparse"])
 @pytest.mark.parametrize("constraint", [unicycle_constraint, None])
-def test_a_joint_covariance_too_large_says_so(data, monkeypatch, constraint):
+def test_a_joint_covariance_too_large_says_so(data, monkeypatch, constraint, estimator):
     # numpy's bare MemoryError is what a few 1e5 query points give; simulated here,
     # since on a machine that overcommits memory the real one may come much later
+    from sknhgp import SparseNonholonomicGPRegressor
     from sknhgp._gp._posterior import FieldPosterior
 
     X, Y = data
-    gp = NonholonomicGPRegressor(constraint=constraint, optimizer=None).fit(X, Y)
+    make = NonholonomicGPRegressor if estimator == "exact" else SparseNonholonomicGPRegressor
+    gp = make(constraint=constraint, optimizer=None).fit(X, Y)
 
     def too_large(*args, **kwargs):
         raise MemoryError("Unable to allocate")

@@ -370,13 +370,34 @@ def test_the_exact_start_keeps_the_fit_from_explaining_y_as_noise():
     assert error < 0.1 * np.abs(system.true_field(X_test)).mean()
 
 
-def test_the_exact_start_is_said_and_seeded(capsys):
+def test_the_exact_start_is_said_seeded_and_run_only_to_rescue(capsys):
     system, X, y, Z = _unicycle_region(300)
     kernel = 1.0 * RBF([1.0] * 3) + WhiteKernel(1e-3)
-    make = lambda **kw: SparseNonholonomicGPRegressor(  # noqa: E731
+    make = lambda kernel, **kw: SparseNonholonomicGPRegressor(  # noqa: E731
         kernel, constraint=system.constraint, inducing_points=Z, random_state=0, **kw
     )
-    first = make(verbose=1, exact_start=50).fit(X, y)
+    first = make(kernel, verbose=1, exact_start=50).fit(X, y)  # the run collapses: rescued
     printed = capsys.readouterr().out
-    assert "the exact GP on 50 rows" in printed and "from the exact GP on 50 rows" in printed
-    np.testing.assert_array_equal(make(exact_start=50).fit(X, y).kernel_.theta, first.kernel_.theta)
+    assert "the exact GP on 50 rows" in printed and "(from the exact GP on 50 rows)" in printed
+    again = make(kernel, exact_start=50).fit(X, y)
+    np.testing.assert_array_equal(again.kernel_.theta, first.kernel_.theta)
+    # from the optimum itself the first run ends above the exact start's bound: no run
+    make(first.kernel_, verbose=1, exact_start=50).fit(X, y)
+    printed = capsys.readouterr().out
+    assert "no run from the exact GP on 50 rows" in printed, printed
+
+
+def test_the_exact_starts_rows_are_a_random_subset_of_all():
+    """Not the first rows (a log's first rows are where the robot starts), and no
+    permutation of all N rows to draw them (rng.choice's; 400 MB at 5e7 rows)."""
+    from sknhgp._gp._sparse._estimator import subset_data
+    from sknhgp._gp._training import TrainingData
+
+    N = 10**7
+    X = np.arange(N, dtype=float)[:, None]
+    data = TrainingData(X, X, np.zeros_like(X), np.zeros(N))
+    subset = subset_data(data, 256, np.random.RandomState(0))
+    rows = subset.X[:, 0]
+    assert len(np.unique(rows)) == 256 and np.all(np.diff(rows) > 0)
+    assert rows.max() > N / 2 and rows.min() < N / 2  # spread over all rows
+    np.testing.assert_array_equal(subset.Y, subset.X)

@@ -216,6 +216,19 @@ def test_a_refit_optimises_the_inducing_inputs_as_set_now(first, later):
     assert (expected > len(gp.kernel_.theta)) == later
 
 
+def test_a_refit_starts_from_the_fitted_optimum_alone(capsys):
+    """refit_every re-optimises from the current hyperparameters: no exact start
+    (an exact fit of a subset at every refit; outside review)."""
+    params, X, y, _ = _problem("unicycle")
+    gp = SparseNonholonomicGPRegressor(**params, **SPARSE, refit_every=10, verbose=1)
+    gp.partial_fit(X[:30], y[:30])
+    assert "the exact GP on" in capsys.readouterr().out  # the first fit's
+    gp.partial_fit(X[30:40], y[30:40])  # a refit
+    printed = capsys.readouterr().out
+    assert "optimiser run 1/1 (from the initial hyperparameters)" in printed
+    assert "exact GP" not in printed
+
+
 class RowCounting:
     """unicycle_constraint, recording how many rows each call sees (in a class
     attribute: the estimator may copy it)."""

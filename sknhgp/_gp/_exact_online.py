@@ -186,6 +186,7 @@ def refitted(estimator, data):
     (normalisation kept)."""
     packing = estimator._packing
     model = type(estimator._model)(data, packing)
+    model.warm = True
     one_dimensional = estimator._posterior.one_dimensional
     posterior, attributes = estimator._infer(model, data, packing, one_dimensional)
     return {"_posterior": posterior, **attributes}

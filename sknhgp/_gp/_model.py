@@ -48,6 +48,10 @@ class Model(ABC):
         distributed model's rows live on the workers).
     """
 
+    # a refit from a fitted model's optimum (partial_fit's refit_every): the
+    # optimiser runs from it alone, without the estimator's other starts
+    warm = False
+
     def __init__(self, data, parameters, training=None):
         self.data, self.parameters = data, parameters
         self.training = self._frames() if training is None else training

@@ -1,5 +1,6 @@
 """The optimiser loop: the maximum of an objective over runs from several starts."""
 
+import threading
 import time
 
 import numpy as np
@@ -18,36 +19,45 @@ def maximise(
     verbose=0,
     name="fit",
     extra_starts=(),
+    fallback_starts=(),
 ):
     """The vector of the highest objective over the optimiser runs from the
     current vector, from each of ``extra_starts`` ((vector, what it is) pairs,
-    for ``verbose``) and from ``n_restarts`` random starts.
+    for ``verbose``), from ``n_restarts`` random starts and then from each of
+    ``fallback_starts`` (the same pairs, or a callable returning them) whose
+    objective is above the best of the runs before it: a start that only
+    rescues a run that ended poorly.
 
     ``objective(vector, eval_gradient)`` returns the value (and gradient) and
     raises :class:`numpy.linalg.LinAlgError` where it is undefined (so is a
     value or gradient that is not finite). The optimiser sees an undefined point
     as a value above the run's every one, so that it steps back from it. Runs
-    are ranked by the objective evaluated again at the vector each returns:
-    neither L-BFGS-B ending abnormally nor a user's callable is trusted to
-    return the value of its vector. ``verbose`` 1 prints each run's result, 2
+    are ranked by the objective at the vector each returns, evaluated again
+    unless L-BFGS-B converged: neither L-BFGS-B ending abnormally nor a user's
+    callable is trusted to return the value of its vector. ``verbose`` 1 prints each run's result, 2
     also every evaluation.
     """
     evaluations, worst = 0, None
+    lock = threading.Lock()  # an optimizer may evaluate from several threads
 
     def obj_func(vector, eval_gradient=True):
         nonlocal evaluations, worst
-        evaluations += 1
         value = _defined(objective, vector, eval_gradient)
+        with lock:
+            evaluations += 1
+            if value is not None:
+                found = -(value[0] if eval_gradient else value)
+                worst = found if worst is None else max(worst, found)
+            # an undefined point: above every value of the run, not +inf: L-BFGS-B's
+            # line search interpolates between its points, and from +inf it gives up
+            # at the start (where a first trial step into the bounds' corner does not
+            # factor)
+            penalty = None if worst is None else worst + abs(worst) + 1.0
         if verbose >= 2:
             _print_evaluation(name, evaluations, value, eval_gradient)
         if value is None:
-            # above every value of the run, not +inf: L-BFGS-B's line search
-            # interpolates between its points, and from +inf it gives up at the
-            # start (where a first trial step into the bounds' corner does not factor)
-            penalty = np.inf if worst is None else worst + abs(worst) + 1.0
+            penalty = np.inf if penalty is None else penalty
             return (penalty, np.zeros_like(vector)) if eval_gradient else penalty
-        found = -(value[0] if eval_gradient else value)
-        worst = found if worst is None else max(worst, found)
         if eval_gradient:
             return -value[0], -value[1]
         return -value
@@ -56,14 +66,35 @@ def maximise(
     starts = [(parameters.vector(), "from the initial hyperparameters"), *extra_starts]
     starts += [(parameters.restart(rng), "random start") for _ in range(n_restarts)]
     optima = []
-    for run, (start, start_name) in enumerate(starts, 1):
+
+    def run_from(start, label, run, n_runs):
+        nonlocal evaluations, worst
         evaluations, worst = 0, None
         started = time.perf_counter()
-        vector = _checked(_minimise(obj_func, start, optimizer, bounds), start.shape, bounds)
-        value = _defined(objective, vector, False)
+        vector, value = _minimise(obj_func, start, optimizer, bounds, name)
+        vector = _checked(vector, start.shape, bounds)
+        if value is None:  # not to be trusted: evaluated again at the vector
+            value = _defined(objective, vector, False)
         optima.append((np.inf if value is None else -value, vector))
         if verbose:
-            _print_run(name, run, len(starts), value, evaluations, started, start_name)
+            _print_run(name, run, n_runs, value, evaluations, started, label)
+
+    for run, (start, label) in enumerate(starts, 1):
+        run_from(start, label, run, len(starts))
+    if callable(fallback_starts):
+        fallback_starts = fallback_starts()
+    for start, label in fallback_starts:
+        best = min(optimum[0] for optimum in optima)
+        value = _defined(objective, start, False)
+        if value is not None and -value < best:
+            run_from(start, label, len(optima) + 1, len(optima) + 1)
+        elif verbose:
+            shown = "undefined" if value is None else f"{value:.6g}"
+            print(
+                f"[{name}] no run {label}: its log marginal likelihood, {shown}, is not "
+                f"above the best run's, {-best:.6g}",
+                flush=True,
+            )
     return _best(optima)
 
 
@@ -87,9 +118,12 @@ def _print_evaluation(name, evaluations, value, eval_gradient):
     )
 
 
-def _minimise(obj_func, start, optimizer, bounds):
-    """The vector of one run of the user's optimizer (its returned minimum
-    ignored), or of L-BFGS-B warning where it does not converge."""
+def _minimise(obj_func, start, optimizer, bounds, name):
+    """(vector, objective there) of one run of the user's optimizer or of L-BFGS-B,
+    the objective None unless L-BFGS-B converged (then its minimum is at its
+    vector): a callable's returned minimum is not used, and L-BFGS-B ending
+    abnormally may return the value of another point (a penalty). Warns where
+    L-BFGS-B does not converge, naming the run's model (``name``)."""
     if callable(optimizer):
         result = optimizer(obj_func, start, bounds=bounds)
         try:
@@ -99,14 +133,16 @@ def _minimise(obj_func, start, optimizer, bounds):
                 "The optimizer must return the pair (theta_opt, func_min); got "
                 f"{type(result).__name__}: check the 'optimizer' callable."
             ) from None
-        return vector
+        return vector, None
     result = scipy.optimize.minimize(obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds)
-    if not result.success:
-        warn(
-            f"L-BFGS-B did not converge while fitting the kernel hyperparameters: {result.message}",
-            ConvergenceWarning,
-        )
-    return result.x
+    if result.success and np.isfinite(result.fun):
+        return result.x, -float(result.fun)
+    warn(
+        f"L-BFGS-B did not converge while fitting the kernel hyperparameters of {name}: "
+        f"{result.message}",
+        ConvergenceWarning,
+    )
+    return result.x, None
 
 
 def _checked(vector, shape, bounds):

@@ -113,8 +113,12 @@ class Parameters:
         n_theta, n_constants = self.n_kernel, len(self.constants)
         prior = self.prior.unpack(vector[:n_theta])
         constraint, metric = self.constraint, self.metric
-        if self.constants:
-            constraint, metric = fitted_copy(constraint), fitted_copy(metric)
+        if self.constants:  # new copies of those whose constants this vector sets
+            roles = {role for role, _, _ in self.constants}
+            if "constraint" in roles:
+                constraint = fitted_copy(constraint)
+            if "metric" in roles:
+                metric = fitted_copy(metric)
             owners = {"constraint": constraint, "metric": metric}
             for (role, name, _), value in zip(
                 self.constants, vector[n_theta : n_theta + n_constants]

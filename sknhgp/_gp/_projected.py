@@ -164,7 +164,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
         parameters = Parameters(prior, constraint, metric)
         owners = {"constraint": constraint, "metric": metric}
-        for role, name, (low, high) in parameters.constants if self.optimizer else ():
+        for role, name, (low, high) in parameters.constants if self.optimizer is not None else ():
             value = getattr(owners[role], name)
             if not low <= value <= high:  # L-BFGS-B would start from the bound instead
                 raise ValueError(
@@ -243,13 +243,24 @@ class BaseProjectedGP(BaseNonholonomicGP):
                         rng,
                         self.verbose,
                         type(self).__name__,
-                        extra_starts=self._extra_starts(model, parameters, rng),
+                        # a refit (partial_fit's) starts from the fitted optimum alone
+                        extra_starts=[]
+                        if model.warm
+                        else self._extra_starts(model, parameters, rng),
+                        fallback_starts=[]
+                        if model.warm
+                        else partial(self._fallback_starts, model, parameters, rng),
                     )
             return vector, model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(
                 factor_error(self, parameters.unpack(vector).kernel)
             ) from exc
+
+    def _fallback_starts(self, model, parameters, rng):
+        """Starts run only if the objective there is above the best run's (see
+        :func:`~._optimiser.maximise`): none here."""
+        return []
 
     def _extra_starts(self, model, parameters, rng):
         """Starts beside the given hyperparameters, as (vector, what it is): for

@@ -79,7 +79,7 @@ def _check_stamps(
         k = close[0]
         raise ValueError(
             f"t has {close.size} stamp(s) closer to the previous one than {_MIN_GAP:g} of the "
-            f"log's duration (t[{k}] = {times[k]!r}, t[{k + 1}] = {times[k + 1]!r}): a sample "
+            f"log's duration (t[{k}] = {float(times[k])!r}, t[{k + 1}] = {float(times[k + 1])!r}): a sample "
             f"logged twice, to rounding, which {breaks} or drop the repeats."
         )
 

@@ -7,6 +7,7 @@ import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.gaussian_process.kernels import Kernel
 from sklearn.utils import check_random_state
+from sklearn.utils.random import sample_without_replacement
 
 from ..._core._callables import evaluate_prior_mean, real_array
 from ..._core._commit import all_or_nothing
@@ -24,6 +25,10 @@ from .._validation import fit_settings
 from ._distributed import DistributedSparseModel, prepare
 from ._model import SparseModel
 from ._online import GrownSparseModel, sparse_partial_fit_attributes
+
+# The exact start's subset holds at most this many observed vector entries
+# (rows x outputs): its reduced Gram matrix, at most 1024 x 1024, stays cheap.
+_EXACT_START_OUTPUTS = 1024
 
 
 class SparseNonholonomicGPRegressor(BaseProjectedGP):
@@ -85,14 +90,19 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         lists of terms (sums of several kernels) are the exact estimator's:
         fit raises a ValueError for them.
     exact_start : int, default=256
-        Also run the optimiser from the optimum of the exact GP (the same
-        model: kernel, W, constraint, metric, prior mean, normalisation) on a
-        random subset of this many training rows (all of them if fewer; seeded
-        by ``random_state``), and keep the run of the higher bound. From the
-        given kernel alone, the bound's trace term, large where the inducing
-        inputs do not yet explain k at short length scales, can lead the
-        optimiser to explain y as noise, an optimum far below the one a few
-        hundred rows already find. ``0`` runs from the given kernel only.
+        Fit the exact GP (the same model: kernel, W, constraint, metric, prior
+        mean, normalisation) on a random subset of this many training rows
+        (all of them if fewer, and at most 1024 // n_outputs; seeded by
+        ``random_state``; with the estimator's ``optimizer``), and where the
+        bound at its optimum is above the best run's end, run the optimiser
+        from there too: the higher bound is kept. From the given kernel alone,
+        the bound's trace term, large where the inducing inputs do not yet
+        explain k at short length scales, can lead the optimiser to explain y
+        as noise, an optimum far below the one a few hundred rows already
+        find. It costs the exact fit of the subset (and on dask arrays one
+        pass to gather its rows), and that run where it is made; not in a
+        ``refit_every`` refit, which starts from the fitted optimum alone.
+        ``0``: from the given kernel only.
     refit_every : int, default=None
         In :meth:`partial_fit`, re-optimise the hyperparameters (from their
         current values and the current inducing inputs, on all the samples so
@@ -264,13 +274,15 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     def _make_model(self, data, parameters):
         return SparseModel(data, parameters)
 
-    def _extra_starts(self, model, parameters, rng):
-        """The optimum of the exact model on ``exact_start`` random rows, as a start
-        (with the given inducing inputs): see ``exact_start``."""
+    def _fallback_starts(self, model, parameters, rng):
+        """The optimum of the exact model on a random subset of the rows, with the
+        given inducing inputs: run only where the bound there is above the best
+        run's (see ``exact_start``)."""
         exact = Parameters(parameters.prior, parameters.constraint, parameters.metric)
         if not self.exact_start or exact.vector().size == 0:  # nothing of the kernel to learn
             return []
-        subset = subset_data(model.data, self.exact_start, rng)
+        size = min(self.exact_start, max(1, _EXACT_START_OUTPUTS // model.data.n_outputs))
+        subset = subset_data(model.data, size, rng)
         what = f"the exact GP on {len(subset.X)} rows"
         try:
             optimum = maximise(
@@ -308,7 +320,9 @@ def subset_data(data, size, rng):
     :class:`TrainingData`, with its normalisation; of dask arrays, only these rows
     are computed."""
     n_rows = data.X.shape[0]
-    rows = np.sort(rng.choice(n_rows, size, replace=False)) if n_rows > size else slice(None)
+    rows = slice(None)
+    if n_rows > size:  # not rng.choice: it would permute all N rows
+        rows = np.sort(sample_without_replacement(n_rows, size, random_state=rng))
     if isinstance(data, TrainingData):
         return replace(
             data,

@@ -189,6 +189,7 @@ def sparse_partial_fit_attributes(estimator, X, y):
         )
         one_dimensional = estimator._posterior.one_dimensional
         refit = (DistributedSparseModel if distributed else SparseModel)(model.data, packing)
+        refit.warm = True
         posterior, attributes = estimator._infer(refit, model.data, packing, one_dimensional)
         return {
             "_posterior": posterior,

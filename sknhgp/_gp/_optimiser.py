@@ -30,46 +30,20 @@ def maximise(
 
     ``objective(vector, eval_gradient)`` returns the value (and gradient) and
     raises :class:`numpy.linalg.LinAlgError` where it is undefined (so is a
-    value or gradient that is not finite). The optimiser sees an undefined point
-    as a value above the run's every one, so that it steps back from it. Runs
-    are ranked by the objective at the vector each returns, evaluated again
-    unless L-BFGS-B converged: neither L-BFGS-B ending abnormally nor a user's
-    callable is trusted to return the value of its vector. ``verbose`` 1 prints each run's result, 2
-    also every evaluation.
+    value or gradient that is not finite); the optimiser sees it as
+    :class:`_Minimised`. Runs are ranked by the objective at the vector each
+    returns, evaluated again unless L-BFGS-B converged: neither L-BFGS-B
+    ending abnormally nor a user's callable is trusted to return the value of
+    its vector. ``verbose`` 1 prints each run's result, 2 also every evaluation.
     """
-    evaluations, worst = 0, None
-    lock = threading.Lock()  # an optimizer may evaluate from several threads
-
-    def obj_func(vector, eval_gradient=True):
-        nonlocal evaluations, worst
-        value = _defined(objective, vector, eval_gradient)
-        with lock:
-            evaluations += 1
-            if value is not None:
-                found = -(value[0] if eval_gradient else value)
-                worst = found if worst is None else max(worst, found)
-            # an undefined point: above every value of the run, not +inf: L-BFGS-B's
-            # line search interpolates between its points, and from +inf it gives up
-            # at the start (where a first trial step into the bounds' corner does not
-            # factor)
-            penalty = None if worst is None else worst + abs(worst) + 1.0
-        if verbose >= 2:
-            _print_evaluation(name, evaluations, value, eval_gradient)
-        if value is None:
-            penalty = np.inf if penalty is None else penalty
-            return (penalty, np.zeros_like(vector)) if eval_gradient else penalty
-        if eval_gradient:
-            return -value[0], -value[1]
-        return -value
-
+    obj_func = _Minimised(objective, name, verbose)
     bounds = parameters.bounds()
     starts = [(parameters.vector(), "from the initial hyperparameters"), *extra_starts]
     starts += [(parameters.restart(rng), "random start") for _ in range(n_restarts)]
     optima = []
 
     def run_from(start, label, run, n_runs):
-        nonlocal evaluations, worst
-        evaluations, worst = 0, None
+        obj_func.evaluations, obj_func.worst = 0, None
         started = time.perf_counter()
         vector, value = _minimise(obj_func, start, optimizer, bounds, name)
         vector = _checked(vector, start.shape, bounds)
@@ -77,13 +51,11 @@ def maximise(
             value = _defined(objective, vector, False)
         optima.append((np.inf if value is None else -value, vector))
         if verbose:
-            _print_run(name, run, n_runs, value, evaluations, started, label)
+            _print_run(name, run, n_runs, value, obj_func.evaluations, started, label)
 
     for run, (start, label) in enumerate(starts, 1):
         run_from(start, label, run, len(starts))
-    if callable(fallback_starts):
-        fallback_starts = fallback_starts()
-    for start, label in fallback_starts:
+    for start, label in fallback_starts() if callable(fallback_starts) else fallback_starts:
         best = min(optimum[0] for optimum in optima)
         value = _defined(objective, start, False)
         if value is not None and -value < best:
@@ -96,6 +68,35 @@ def maximise(
                 flush=True,
             )
     return _best(optima)
+
+
+class _Minimised:
+    """The function the optimiser minimises: minus ``objective``. Where the
+    objective is undefined, a value above every one of the run so far, with a
+    zero gradient, not +inf: L-BFGS-B's line search interpolates between its
+    points, and from +inf it gives up at the start (where a first trial step
+    into the bounds' corner does not factor). Thread-safe: an optimizer may
+    evaluate from several threads."""
+
+    def __init__(self, objective, name, verbose):
+        self.objective, self.name, self.verbose = objective, name, verbose
+        self.evaluations, self.worst = 0, None  # of the current run
+        self._lock = threading.Lock()
+
+    def __call__(self, vector, eval_gradient=True):
+        value = _defined(self.objective, vector, eval_gradient)
+        with self._lock:
+            self.evaluations += 1
+            if value is not None:
+                found = -(value[0] if eval_gradient else value)
+                self.worst = found if self.worst is None else max(self.worst, found)
+            penalty = np.inf if self.worst is None else self.worst + abs(self.worst) + 1.0
+            count = self.evaluations
+        if self.verbose >= 2:
+            _print_evaluation(self.name, count, value, eval_gradient)
+        if value is None:
+            return (penalty, np.zeros_like(vector)) if eval_gradient else penalty
+        return (-value[0], -value[1]) if eval_gradient else -value
 
 
 def _defined(objective, vector, eval_gradient):

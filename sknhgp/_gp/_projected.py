@@ -163,14 +163,14 @@ class BaseProjectedGP(BaseNonholonomicGP):
     def _make_parameters(self, data, kernel, constraint, metric):
         prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
         parameters = Parameters(prior, constraint, metric)
-        owners = {"constraint": constraint, "metric": metric}
-        for role, name, (low, high) in parameters.constants if self.optimizer is not None else ():
-            value = getattr(owners[role], name)
-            if not low <= value <= high:  # L-BFGS-B would start from the bound instead
-                raise ValueError(
-                    f"{role}.{name} = {value!r} is outside {name}_bounds ({low!r}, "
-                    f"{high!r}): start it within its bounds, or widen them."
-                )
+        if self.optimizer is not None:  # L-BFGS-B would start from the bound instead
+            start = parameters.vector()[parameters.n_kernel :]
+            for (role, name, (low, high)), value in zip(parameters.constants, start):
+                if not low <= value <= high:
+                    raise ValueError(
+                        f"{role}.{name} = {float(value)!r} is outside {name}_bounds ({low!r}, "
+                        f"{high!r}): start it within its bounds, or widen them."
+                    )
         return parameters
 
     def _initial_objects(self):

@@ -182,8 +182,10 @@ def test_refit_every_reoptimises_from_the_current_hyperparameters():
     np.testing.assert_array_equal(gp.kernel_.theta, theta_first)
     gp.partial_fit(X[36:40], y[36:40])  # 10 added: re-optimised on all 40
     first = SparseNonholonomicGPRegressor(**params, **SPARSE).fit(X[:30], y[:30])
+    # a fit from the current hyperparameters alone (no exact start), as a refit is
     warm = SparseNonholonomicGPRegressor(
-        **{**params, **SPARSE, "kernel": first.kernel_, "inducing_points": first.inducing_points_}
+        **{**params, **SPARSE, "kernel": first.kernel_, "inducing_points": first.inducing_points_},
+        exact_start=0,
     ).fit(X[:40], y[:40])
     assert not np.allclose(gp.kernel_.theta, theta_first)
     np.testing.assert_allclose(gp.kernel_.theta, warm.kernel_.theta, rtol=0, atol=1e-8)

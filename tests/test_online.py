@@ -7,6 +7,7 @@ Cholesky factorisations of the same matrix, whose condition number is below
 log marginal likelihood agree to far better than the 1e-10 relative asked.
 """
 
+import functools
 import pickle
 from dataclasses import replace
 
@@ -554,3 +555,35 @@ def test_a_fit_starts_partial_fits_count_again():
         gp.partial_fit(X[10:20], y[10:20])  # 10 < 15: no re-optimisation for either
     np.testing.assert_array_equal(used.kernel_.theta, fresh.kernel_.theta)
     np.testing.assert_array_equal(used.predict(X), fresh.predict(X))
+
+
+class _Wrapped:
+    """A callable with get_params (a Parametric) holding another callable."""
+
+    def __init__(self, base):
+        self.base = base
+
+    def get_params(self, deep=True):
+        return {"base": self.base}
+
+    def __call__(self, X):
+        return self.base(X)
+
+
+class _Side:
+    def __call__(self, X):
+        return unicycle_constraint(X)
+
+
+@pytest.mark.parametrize(
+    "base", [functools.partial(unicycle_constraint), _Side()], ids=["partial", "instance"]
+)
+def test_partial_fit_right_after_fit_with_a_callable_holding_a_callable(base):
+    """The settings' copy of such a constraint copies the callable inside: not == to
+    the original, it was read as changed by set_params (outside probe 15a)."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, (40, 3))
+    y = np.stack([np.cos(X[:, 2]), np.sin(X[:, 2]), 0.3 * X[:, 1]], 1)
+    gp = NonholonomicGPRegressor(constraint=_Wrapped(base), optimizer=None, alpha=1e-2)
+    gp.fit(X[:20], y[:20]).partial_fit(X[20:], y[20:])
+    assert gp.X_train_.shape == (40, 3)

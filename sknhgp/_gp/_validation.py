@@ -7,6 +7,7 @@ Both the in-process fit (:mod:`._shell`) and the distributed one
 
 import copy
 
+import joblib
 import numpy as np
 from sklearn.gaussian_process.kernels import Kernel
 
@@ -148,8 +149,17 @@ def _same(a, b):
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return np.shape(a) == np.shape(b) and bool(np.array_equal(a, b))
     try:
-        return bool(a == b)
+        if bool(a == b):
+            return True
     except (TypeError, ValueError):  # e.g. a list holding arrays: not known to be equal
+        return False
+    # a copy (made with its owner's parameters) of a partial, a callable instance or
+    # a bound method: not == to its original, the same if it pickles the same
+    if type(a) is not type(b) or not callable(a):
+        return False
+    try:
+        return joblib.hash(a) == joblib.hash(b)
+    except Exception:  # e.g. a lambda: not known to be the same
         return False
 
 

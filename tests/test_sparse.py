@@ -381,10 +381,28 @@ def test_the_exact_start_is_said_seeded_and_run_only_to_rescue(capsys):
     assert "the exact GP on 50 rows" in printed and "(from the exact GP on 50 rows)" in printed
     again = make(kernel, exact_start=50).fit(X, y)
     np.testing.assert_array_equal(again.kernel_.theta, first.kernel_.theta)
-    # from the optimum itself the first run ends above the exact start's bound: no run
+    # from the optimum itself the run does not explain y as noise: no exact fit at all
     make(first.kernel_, verbose=1, exact_start=50).fit(X, y)
     printed = capsys.readouterr().out
-    assert "no run from the exact GP on 50 rows" in printed, printed
+    assert "no exact start: y is not explained as noise" in printed, printed
+    assert "the exact GP on" not in printed
+
+
+@pytest.mark.parametrize("setting", [dict(constraint=None), dict(inducing_points="subset")])
+def test_the_exact_start_rescues_a_collapse_whatever_the_bound_at_its_start(setting):
+    """The bound at the exact GP's optimum can be below the collapsed run's end (-1044
+    against -791 here) while a run from it ends far above (1256): a first version ran
+    from it only where its bound was the higher, and rescued neither (probe 15a)."""
+    from sknhgp.systems import Unicycle
+
+    system = Unicycle(n_train=300)
+    X, y = system.training_data(random_state=0)
+    kernel = 1.0 * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    common = {"constraint": system.constraint, "n_inducing": 20, "random_state": 0, **setting}
+    with pytest.warns(UserWarning, match="explains y as noise"):
+        alone = SparseNonholonomicGPRegressor(kernel, **{**common, "exact_start": 0}).fit(X, y)
+    gp = SparseNonholonomicGPRegressor(kernel, **common).fit(X, y)
+    assert gp.log_marginal_likelihood_value_ > alone.log_marginal_likelihood_value_ + 1e3
 
 
 def test_the_exact_starts_rows_are_a_random_subset_of_all():

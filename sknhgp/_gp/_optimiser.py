@@ -19,14 +19,13 @@ def maximise(
     verbose=0,
     name="fit",
     extra_starts=(),
-    fallback_starts=(),
+    fallback_starts=None,
 ):
     """The vector of the highest objective over the optimiser runs from the
     current vector, from each of ``extra_starts`` ((vector, what it is) pairs,
     for ``verbose``), from ``n_restarts`` random starts and then from each of
-    ``fallback_starts`` (the same pairs, or a callable returning them) whose
-    objective is above the best of the runs before it: a start that only
-    rescues a run that ended poorly.
+    ``fallback_starts(best)``, a callable of the best vector of those runs
+    returning such pairs: starts that only rescue runs that ended poorly.
 
     ``objective(vector, eval_gradient)`` returns the value (and gradient) and
     raises :class:`numpy.linalg.LinAlgError` where it is undefined (so is a
@@ -55,18 +54,9 @@ def maximise(
 
     for run, (start, label) in enumerate(starts, 1):
         run_from(start, label, run, len(starts))
-    for start, label in fallback_starts() if callable(fallback_starts) else fallback_starts:
-        best = min(optimum[0] for optimum in optima)
-        value = _defined(objective, start, False)
-        if value is not None and -value < best:
-            run_from(start, label, len(optima) + 1, len(optima) + 1)
-        elif verbose:
-            shown = "undefined" if value is None else f"{value:.6g}"
-            print(
-                f"[{name}] no run {label}: its log marginal likelihood, {shown}, is not "
-                f"above the best run's, {-best:.6g}",
-                flush=True,
-            )
+    fallbacks = fallback_starts(_best(optima)) if fallback_starts else ()
+    for start, label in fallbacks:
+        run_from(start, label, len(optima) + 1, len(optima) + 1)
     return _best(optima)
 
 

@@ -247,7 +247,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                         extra_starts=[]
                         if model.warm
                         else self._extra_starts(model, parameters, rng),
-                        fallback_starts=[]
+                        fallback_starts=None
                         if model.warm
                         else partial(self._fallback_starts, model, parameters, rng),
                     )
@@ -257,9 +257,9 @@ class BaseProjectedGP(BaseNonholonomicGP):
                 factor_error(self, parameters.unpack(vector).kernel)
             ) from exc
 
-    def _fallback_starts(self, model, parameters, rng):
-        """Starts run only if the objective there is above the best run's (see
-        :func:`~._optimiser.maximise`): none here."""
+    def _fallback_starts(self, model, parameters, rng, best):
+        """Starts run after the others, given their ``best`` vector, to rescue a
+        run that ended poorly (see :func:`~._optimiser.maximise`): none here."""
         return []
 
     def _extra_starts(self, model, parameters, rng):

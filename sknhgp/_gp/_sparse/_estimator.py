@@ -17,6 +17,7 @@ from ..._core._sklearn_compat import HasMethods, Interval, StrOptions
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
 from ..._linalg._output import OutputPrior, describe_structure
 from .._exact import ExactModel
+from .._guards import explains_as_noise
 from .._optimiser import maximise
 from .._parameters import Parameters
 from .._projected import BaseProjectedGP
@@ -90,19 +91,19 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         lists of terms (sums of several kernels) are the exact estimator's:
         fit raises a ValueError for them.
     exact_start : int, default=256
-        Fit the exact GP (the same model: kernel, W, constraint, metric, prior
+        Where the optimiser's runs end explaining y as noise (the fitted
+        signal variance below 1e-3 of the noise, from a start above it), fit
+        the exact GP (the same model: kernel, W, constraint, metric, prior
         mean, normalisation) on a random subset of this many training rows
         (all of them if fewer, and at most 1024 // n_outputs; seeded by
-        ``random_state``; with the estimator's ``optimizer``), and where the
-        bound at its optimum is above the best run's end, run the optimiser
-        from there too: the higher bound is kept. From the given kernel alone,
-        the bound's trace term, large where the inducing inputs do not yet
-        explain k at short length scales, can lead the optimiser to explain y
-        as noise, an optimum far below the one a few hundred rows already
-        find. It costs the exact fit of the subset (and on dask arrays one
-        pass to gather its rows), and that run where it is made; not in a
+        ``random_state``; with the estimator's ``optimizer``) and run the
+        optimiser from its optimum too: the higher bound is kept. The bound's
+        trace term, large where the inducing inputs do not yet explain k at
+        short length scales, can lead the optimiser from the given kernel to
+        that optimum, far below the one a few hundred rows already find. It
+        costs nothing where the runs do not end there; not in a
         ``refit_every`` refit, which starts from the fitted optimum alone.
-        ``0``: from the given kernel only.
+        ``0``: no such start.
     refit_every : int, default=None
         In :meth:`partial_fit`, re-optimise the hyperparameters (from their
         current values and the current inducing inputs, on all the samples so
@@ -274,12 +275,22 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     def _make_model(self, data, parameters):
         return SparseModel(data, parameters)
 
-    def _fallback_starts(self, model, parameters, rng):
-        """The optimum of the exact model on a random subset of the rows, with the
-        given inducing inputs: run only where the bound there is above the best
-        run's (see ``exact_start``)."""
+    def _fallback_starts(self, model, parameters, rng, best):
+        """Where the ``best`` run explains y as noise: the optimum of the exact model
+        on a random subset of the rows, with the given inducing inputs (see
+        ``exact_start``)."""
         exact = Parameters(parameters.prior, parameters.constraint, parameters.metric)
         if not self.exact_start or exact.vector().size == 0:  # nothing of the kernel to learn
+            return []
+        collapsed = explains_as_noise(
+            parameters.prior,
+            parameters.unpack(best).prior,
+            model.data.X,
+            model.data.mean_noise_floor,
+        )
+        if not collapsed:
+            if self.verbose:
+                print(f"[{type(self).__name__}] no exact start: y is not explained as noise")
             return []
         size = min(self.exact_start, max(1, _EXACT_START_OUTPUTS // model.data.n_outputs))
         subset = subset_data(model.data, size, rng)

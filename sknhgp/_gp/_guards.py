@@ -112,13 +112,21 @@ def spread_rows(X, count):
     return np.asarray([X[i] for i in picks])
 
 
-def explains_as_noise(start, optimum, X, floor=0.0):
-    """The optimiser went from a prior with a signal (``start``) to one whose
-    signal variance is a vanishing fraction of its noise (``optimum``): see
-    :func:`check_signal`."""
+def _signal_change(start, optimum, X, floor):
+    """(signal to noise of ``start``, of ``optimum``) if the optimiser went from a
+    prior with a signal to one whose signal variance is a vanishing fraction of
+    its noise, else None."""
     X = spread_rows(X, 256)  # enough for the spread
     before, after = signal_to_noise(start, X, floor), signal_to_noise(optimum, X, floor)
-    return not (before is None or after is None or before < _NOISE_ONLY or after >= _NOISE_ONLY)
+    if before is None or after is None or before < _NOISE_ONLY or after >= _NOISE_ONLY:
+        return None
+    return before, after
+
+
+def explains_as_noise(start, optimum, X, floor=0.0):
+    """The optimiser went from a prior with a signal (``start``) to one that
+    explains y as noise (``optimum``): see :func:`check_signal`."""
+    return _signal_change(start, optimum, X, floor) is not None
 
 
 def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
@@ -130,10 +138,10 @@ def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
     lead there). A start without a signal is the user's choice (a fixed zero
     signal: the prior mean alone), not warned of; with a ``prior_mean`` the
     optimum may be right (the data add nothing to it), and the message says so."""
-    if not explains_as_noise(start, optimum, X, floor):
+    change = _signal_change(start, optimum, X, floor)
+    if change is None:
         return
-    X = spread_rows(X, 256)
-    before, after = signal_to_noise(start, X, floor), signal_to_noise(optimum, X, floor)
+    before, after = change
     warn(
         f"The fitted signal varies over the training inputs by {after:.1e} of the fitted "
         f"noise variance (it was {before:.2g} at the start): the model explains y as "

@@ -47,7 +47,11 @@ def reference_centring(constraint, X, Y, prior_mean=None, metric=None):
     normal = np.einsum("ikn,ikl->nl", P, P)
     c = np.linalg.lstsq(normal, np.einsum("ikn,ik->n", P, residual), rcond=None)[0]
     centred = residual - np.einsum("iab,b->ia", P, c)
-    return c, np.sqrt(np.mean(centred**2)), P, residual
+    scale = np.sqrt(np.mean(centred**2))
+    dims = sum(A.shape[2] - np.linalg.matrix_rank(a) for a in A)  # of D_q, summed
+    if np.linalg.matrix_rank(normal) >= dims:
+        scale = 1.0  # the offset explains every sample's part in D_q: no spread there
+    return c, scale, P, residual
 
 
 @st.composite
@@ -223,3 +227,40 @@ def test_adapted_coordinates_centre_each_coordinate_on_its_mean():
     np.testing.assert_allclose(
         gp.predict(far), np.einsum("inm,m->in", disk.basis(far), nu), atol=1e-10
     )
+
+
+def _constant_metric(q):
+    return np.repeat(np.diag([1.0, 2.0, 0.5])[None], len(q), axis=0)
+
+
+@pytest.mark.parametrize("estimator", [NonholonomicGPRegressor, SparseNonholonomicGPRegressor])
+@pytest.mark.parametrize("case", ["unicycle", "disk", "unicycle with a metric"])
+def test_a_spread_all_outside_the_distribution_sets_no_scale(estimator, case):
+    """Where the offset explains every sample's part in D_q (one sample), the
+    centred residual is the noise outside D_q: a scale from it made the prior
+    std that of the noise (2.8e-7 for a field of size 1.3, with 1e-6 of noise).
+    The scale is 1, as for exactly admissible targets, and the prior far away
+    has the kernel's std."""
+    from sknhgp.systems import Unicycle
+
+    rng = np.random.default_rng(0)
+    metric = None
+    if case.startswith("disk"):
+        system = VerticalRollingDisk()
+        X = np.array([[0.3, -0.2, 0.7, 0.1]])
+    else:
+        system, X = Unicycle(), np.array([[0.3, -0.2, 0.7]])
+        metric = _constant_metric if case.endswith("metric") else None
+    Y = system.true_field(X) + 1e-6 * rng.normal(size=X.shape)
+    gp = estimator(
+        C(1.0) * RBF(1.0),
+        constraint=system.constraint,
+        metric=metric,
+        alpha=1e-2,
+        normalize_y=True,
+        optimizer=None,
+    ).fit(X, Y)
+    assert gp._posterior.scale == 1.0
+    far = np.full((1, X.shape[1]), 50.0)
+    _, std = gp.predict(far, return_std=True)
+    assert std.max() == pytest.approx(1.0, rel=1e-6)

@@ -17,7 +17,10 @@ A single scale, the RMS of the centred residual over all outputs, divides every
 output (a per-output scale would rotate D_q); without a constraint each output
 has its own, its std, as in scikit-learn. A scale at the rounding of the
 centring (at most 256 eps of the residual's peak: a constant's std comes out at
-a few ulps, not 0) is 1, as scikit-learn's zero scale is.
+a few ulps, not 0) is 1, as scikit-learn's zero scale is; so is the scale of
+samples whose parts in D_q the offset explains exactly (one sample: the
+coordinates of D_q at the samples are no more than the offset's independent
+directions, the rank of sum_i P_i^T P_i).
 
 Both are functions of sums over the samples (:func:`offset_sums`,
 :func:`square_sums`), so :func:`normalisation` is one rule for the in-memory
@@ -57,11 +60,12 @@ def offset_sums(frames, residual, unit, shared):
     of the residual where every point shares one frame, else the normal equations."""
     residual = residual / unit
     if shared:
-        return {"sum": residual.sum(axis=0)}
+        return {"sum": residual.sum(axis=0), "dims": frames.n_reduced}
     P = frames.projector()
     return {
         "normal": np.einsum("ikn,ikl->nl", P, P),
         "right": np.einsum("ikn,ik->n", P, residual),
+        "dims": frames.n_reduced,
     }
 
 
@@ -82,13 +86,20 @@ def normalisation(peak, frame, n_samples, summed_offsets, summed_squares, per_ou
     unit = float(np.ldexp(1.0, int(np.frexp(peak)[1]))) if finite and peak > 0 else 1.0
     # huge targets overflow to inf: their mean is inf, which the scale's check names
     sums = summed_offsets(unit, frame is not False or not finite)
+    fitted = None  # the offset's independent directions in D_q, where known
     if "sum" in sums:
         offset = unit * (sums["sum"] / n_samples)
         if finite and frame is not None and not np.array_equal(frame, np.eye(len(frame))):
             # one frame P: P^T P c = P^T mean(r), minimum norm
             offset = np.linalg.lstsq(frame.T @ frame, frame.T @ offset, rcond=None)[0]
+        fitted = np.linalg.matrix_rank(frame) if isinstance(frame, np.ndarray) else None
     else:
         offset = unit * np.linalg.lstsq(sums["normal"], sums["right"], rcond=None)[0]
+        fitted = np.linalg.matrix_rank(sums["normal"])
+    if not per_output and fitted is not None and fitted >= sums["dims"]:
+        # the offset explains every sample's part in D_q (one sample): what is
+        # left is noise outside D_q, which says nothing of the size of f
+        return offset, 1.0
     squares = summed_squares(offset, unit)
     # a spread at the rounding of the centring (a constant's mean is off by a few
     # ulps) is no spread: dividing by it would blow that rounding up to O(1)

@@ -583,3 +583,30 @@ def test_a_first_step_where_the_gram_does_not_factor_does_not_end_the_run():
     assert diagonal.log_marginal_likelihood_value_ >= shared.log_marginal_likelihood_value_
     lml, gradient = diagonal.log_marginal_likelihood(diagonal._packing.vector(), eval_gradient=True)
     assert np.linalg.norm(gradient) < 1e-2 * (1 + abs(lml))  # a stationary point, not the start
+
+
+def _locked(X):
+    """Every velocity forbidden: A = I, D_q = {0} at every point."""
+    return np.tile(np.eye(3), (len(X), 1, 1))
+
+
+@pytest.mark.parametrize("estimator", [NonholonomicGPRegressor, SparseNonholonomicGPRegressor])
+@pytest.mark.parametrize("structure", ["shared", "diagonal", "full", "independent"])
+def test_where_nothing_can_move_every_structure_predicts_the_zero_field(estimator, structure):
+    """D_q = {0} at every training point: the only admissible field is f = 0, with
+    no uncertainty; a learned W has nothing to act on (it reshaped an empty
+    array into its rotated directions and raised numpy's error)."""
+    if estimator is SparseNonholonomicGPRegressor and structure == "independent":
+        pytest.skip("the sparse estimator learns one scalar kernel (it says so)")
+    rng = np.random.default_rng(0)
+    X, Y = rng.uniform(-2, 2, (10, 3)), rng.normal(size=(10, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # y is all outside D_q, and nothing to optimise
+        gp = estimator(
+            C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2),
+            constraint=_locked,
+            output_covariance=structure,
+        ).fit(X, Y)
+    mean, std = gp.predict(X[:4], return_std=True)
+    np.testing.assert_array_equal(mean, 0.0)
+    np.testing.assert_array_equal(std, 0.0)

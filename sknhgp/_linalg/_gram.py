@@ -39,7 +39,7 @@ def factor_gram(terms, noise):
         G = K.copy()
         G[np.diag_indices_from(G)] += noise
         return KroneckerGram(_cholesky(G), frames.uniform_dim, frames.columns[: frames.uniform_dim])
-    if len(terms) == 1 and frames.unmixed.kronecker:
+    if len(terms) == 1 and frames.unmixed.kronecker and frames.uniform_dim:  # D_q != {0}
         return RotatedKroneckerGram.factor(frames, K, noise)
     return dense_gram(terms, noise)
 

@@ -220,3 +220,43 @@ def test_the_signal_check_does_not_depend_on_the_order_of_the_rows():
                 warnings.simplefilter("always")
                 check_signal(start, prior(kernel), X[order])
             assert len(_signal_warnings(record)) == warned
+
+
+def _no_side_slip(X):  # the README's unicycle, q = (x, y, phi)
+    phi = X[:, 2]
+    return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], axis=1)[:, None, :]
+
+
+def test_a_constrained_model_that_explains_y_as_noise_names_the_constraint_first():
+    """Behind a MinMaxScaler the constraint sees headings in [0, 1]: the part of
+    y it leaves outside D_q is of the field's size, the optimiser's noise grows
+    to take it in (past the off-distribution test's reach), and the fit explains
+    y as noise. Its warning names a constraint that does not hold for X as the
+    estimator sees it before the optimiser's start; an unconstrained model's
+    does not."""
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import MinMaxScaler
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(60, 3))
+    speed = 1.0 + 0.3 * np.sin(X[:, 0]) * np.cos(X[:, 1])
+    turn = 0.3 * X[:, 0] + 0.2 * np.sin(X[:, 2])
+    y = np.stack([speed * np.cos(X[:, 2]), speed * np.sin(X[:, 2]), turn], axis=1)
+    y += 0.01 * rng.normal(size=y.shape)
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3), constraint=_no_side_slip, random_state=0
+    )
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        make_pipeline(MinMaxScaler(), gp).fit(X, y)
+    (warned,) = _signal_warnings(record)
+    assert "check first that the constraint sees X and y as it expects" in str(warned.message)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        unconstrained = SparseNonholonomicGPRegressor(
+            C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), n_inducing=30, exact_start=0
+        )
+        unconstrained.set_params(normalize_y=True, random_state=0)
+        unconstrained.fit(*Unicycle(n_train=300).training_data(random_state=0))
+    (warned,) = _signal_warnings(record)
+    assert "constraint" not in str(warned.message)

@@ -326,7 +326,12 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
                     OutputPrior.initial("shared", k, 1) for k in (gp.kernel, gp.kernel_)
                 )
                 check_signal(
-                    start, optimum, data.X, self.prior_mean is not None, data.mean_noise_floor
+                    start,
+                    optimum,
+                    data.X,
+                    self.prior_mean is not None,
+                    data.mean_noise_floor,
+                    constrained=True,  # the basis sees X as the constraint would
                 )
         noise = self._ambient_noise(B_pinv, estimators)
         self._check_off_distribution(data, B, B_pinv, noise + data.noise_floor)

@@ -129,7 +129,7 @@ def explains_as_noise(start, optimum, X, floor=0.0):
     return _signal_change(start, optimum, X, floor) is not None
 
 
-def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
+def check_signal(start, optimum, X, prior_mean=False, floor=0.0, constrained=False):
     """Warn where the optimiser went from a prior with a signal (``start``) to one
     whose signal variance is a vanishing fraction of its noise (``optimum``;
     the noise is the WhiteKernel's plus the mean ``floor``, alpha):
@@ -137,7 +137,11 @@ def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
     start or, for the sparse GP, too few inducing inputs for the length scales
     lead there). A start without a signal is the user's choice (a fixed zero
     signal: the prior mean alone), not warned of; with a ``prior_mean`` the
-    optimum may be right (the data add nothing to it), and the message says so."""
+    optimum may be right (the data add nothing to it), and the message says so.
+    ``constrained``: the model has a constraint (or a basis), which a transform
+    of X or y before the estimator makes wrong; a constraint that does not hold
+    leaves part of y outside D_q, which only noise explains, and this optimum,
+    not the off-distribution test, is often what shows it."""
     change = _signal_change(start, optimum, X, floor)
     if change is None:
         return
@@ -151,7 +155,16 @@ def check_signal(start, optimum, X, prior_mean=False, floor=0.0):
             if prior_mean
             else ""
         )
-        + ". If y has a signal, start the kernel nearer it (a smaller WhiteKernel, "
+        + ". If y has a signal, "
+        + (
+            "check first that the constraint sees X and y as it expects (no scaler or "
+            "column reorder before the estimator in a Pipeline, no transform of y): one "
+            "that does not hold for the data leaves part of y outside D_q, which only "
+            "noise explains. Else "
+            if constrained
+            else ""
+        )
+        + "start the kernel nearer it (a smaller WhiteKernel, "
         "length scales of the inputs' spread), set n_restarts_optimizer, or, for a "
         "sparse model, give it more inducing points.",
         ConvergenceWarning,

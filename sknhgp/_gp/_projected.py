@@ -211,6 +211,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
                 model.data.X,
                 self.prior_mean is not None,
                 model.data.mean_noise_floor,
+                constrained=unpacked.constraint is not None,
             )
         attributes = inference.attributes
         if one_dimensional and np.ndim(attributes.get("alpha_")) == 2:  # scikit-learn's (n,)

@@ -25,6 +25,30 @@ def test_nan_and_inf_in_data(data, where, bad):
         NonholonomicGPRegressor(constraint=unicycle_constraint).fit(X, Y)
 
 
+@pytest.mark.parametrize("where", ["X", "y"])
+@pytest.mark.parametrize("sparse", [False, True], ids=["exact", "sparse"])
+def test_nan_let_through_by_assume_finite_is_named_where_the_fit_fails(data, where, sparse):
+    """scikit-learn's assume_finite=True skips the finiteness check, the user's
+    choice; the Gram matrix then does not factor, and the error names the NaN,
+    not the kernel (it advised a WhiteKernel to a kernel that had one)."""
+    from sklearn import config_context
+    from sklearn.gaussian_process.kernels import WhiteKernel
+
+    from sknhgp import SparseNonholonomicGPRegressor
+
+    X, Y = data
+    (X if where == "X" else Y)[3, 1] = np.nan
+    estimator = SparseNonholonomicGPRegressor if sparse else NonholonomicGPRegressor
+    gp = estimator(C(1.0) * RBF(1.0) + WhiteKernel(1e-3), constraint=unicycle_constraint)
+    with (
+        config_context(assume_finite=True),
+        pytest.raises(
+            np.linalg.LinAlgError, match="contains NaN or inf, which scikit-learn's assume_finite"
+        ),
+    ):
+        gp.fit(X, Y)
+
+
 def test_y_width_must_match_the_constraint(data):
     X, Y = data
     with pytest.raises(ValueError, match=r"has 2 output\(s\) \(the columns of y.*last axis"):

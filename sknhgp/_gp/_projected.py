@@ -255,7 +255,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
             return vector, model.infer(vector)
         except np.linalg.LinAlgError as exc:
             raise np.linalg.LinAlgError(
-                factor_error(self, parameters.unpack(vector).kernel)
+                factor_error(self, parameters.unpack(vector).kernel, model.data)
             ) from exc
 
     def _fallback_starts(self, model, parameters, rng, best):

@@ -320,8 +320,10 @@ class BaseNonholonomicGP(MultiOutputMixin, RegressorMixin, BaseEstimator):
 
         Draws are made in the reduced coordinates h = C(x) g(x) and mapped
         back with U(x), so each one satisfies A(x) f(x) = 0 to rounding.
-        Without a constraint they are scikit-learn's: target by target, with
-        ``rng.multivariate_normal``, so the same ``random_state`` gives the
+        They are of the latent field, without the WhiteKernel's noise (as
+        ``predict``'s std is). Without a constraint they are drawn as
+        scikit-learn draws, target by target, with ``rng.multivariate_normal``:
+        for a kernel without a WhiteKernel the same ``random_state`` gives the
         same draws as :class:`~sklearn.gaussian_process.GaussianProcessRegressor`.
 
         Parameters

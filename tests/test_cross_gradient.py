@@ -49,3 +49,32 @@ def test_input_gradient_matches_a_central_difference(kernel):
         shift[d] = h
         numeric = (kernel(X + shift, Y) - kernel(X - shift, Y)) / (2 * h)
         np.testing.assert_allclose(gradient[:, :, d], numeric, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize(
+    "shift, length_scale",
+    [(0.0, [0.7, 1.1, 2.0]), (40.0, 1.0), (0.0, 0.05), (1e6, 0.3)],
+    ids=[
+        "product",
+        "far from the origin: centred",
+        "short scales: differences",
+        "far, short: differences",
+    ],
+)
+def test_rbf_cross_kernel_keeps_the_relative_accuracy_of_the_differences(shift, length_scale):
+    """k(Z, X) as a product of augmented inputs where its rounding is bounded, by
+    differences where it is not: k to a relative 1e-13 wherever it is above 1e-30
+    (the difference of two sets of inputs many length scales from the origin, or
+    from each other, is the case the expansion alone would lose)."""
+    rng = np.random.default_rng(2)
+    X = shift + rng.uniform(-2, 2, (300, 3))
+    Z = np.vstack([X[:20] + 1e-9, X[20:25]])  # near and on training inputs
+    kernel = RBF(length_scale)
+    expected = np.exp(
+        -0.5 * np.sum(((Z[:, None, :] - X[None, :, :]) / np.asarray(length_scale)) ** 2, axis=2)
+    )
+    K = cross_kernel(kernel, Z, X)
+    shown = expected > 1e-30
+    assert shown.sum() >= 25
+    np.testing.assert_allclose(K[shown], expected[shown], rtol=1e-13)
+    np.testing.assert_array_less(K, 1.0 + 1e-13)

@@ -26,6 +26,10 @@ from sklearn.gaussian_process.kernels import (
 from ..kernels import ActiveDims
 from ._noise import writable_matrix
 
+# The rounding of the RBF's exponent as a product of augmented inputs, in eps,
+# up to which it replaces the pairwise differences (see _rbf_exponent).
+_EXPANSION_ROUNDING = 512.0
+
 
 def cross_kernel(kernel, X, Y, out=None):
     """k(X, Y), as ``kernel(X, Y)``, with fewer temporaries for the common kernels:
@@ -46,9 +50,7 @@ def cross_kernel(kernel, X, Y, out=None):
     if isinstance(kernel, ActiveDims):
         return cross_kernel(kernel.kernel, kernel._select(X), kernel._select(Y), out)
     if type(kernel) is RBF:
-        scale = np.asarray(kernel.length_scale, dtype=float)
-        K = cdist(X / scale, Y / scale, metric="sqeuclidean", out=out)
-        K *= -0.5
+        K = _rbf_exponent(X, Y, np.asarray(kernel.length_scale, dtype=float), out)
         return np.exp(K, out=K)
     values = kernel(X, Y)
     if np.shape(values) != (len(X), len(Y)):  # nor broadcast into out
@@ -60,6 +62,28 @@ def cross_kernel(kernel, X, Y, out=None):
         return writable_matrix(kernel, values)
     out[...] = values
     return out
+
+
+def _rbf_exponent(X, Y, scale, out=None):
+    """-|x - y|^2 / 2 of the scaled inputs x / l, y / l, for every pair.
+
+    As one product of the inputs, centred on X's mean and augmented by two
+    columns, x . y - |x|^2 / 2 - |y|^2 / 2 (a GEMM, several times faster than
+    cdist's loop over pairs), where that product's rounding, at most
+    (d + 2) eps (|x|^2 + |y|^2), stays below ``_EXPANSION_ROUNDING`` eps: a
+    relative error of k as small as cdist's own. Past it (inputs many length
+    scales from the centre), cdist's differences.
+    """
+    shift = X.mean(axis=0)
+    X, Y = (X - shift) / scale, (Y - shift) / scale
+    x2, y2 = np.einsum("ij,ij->i", X, X), np.einsum("ij,ij->i", Y, Y)
+    if (X.shape[1] + 2) * (x2.max(initial=0.0) + y2.max(initial=0.0)) > _EXPANSION_ROUNDING:
+        E = cdist(X, Y, metric="sqeuclidean", out=out)
+        E *= -0.5
+        return E
+    left = np.hstack([X, -0.5 * x2[:, None], np.ones((len(X), 1))])
+    right = np.hstack([Y, np.ones((len(Y), 1)), -0.5 * y2[:, None]])
+    return np.matmul(left, right.T, out=out)
 
 
 def cross_kernel_gradient(kernel, X, Y):

@@ -5,7 +5,7 @@ from functools import partial
 
 import numpy as np
 from scipy.linalg import cholesky
-from scipy.linalg.blas import dgemm, dtrmm
+from scipy.linalg.blas import dtrmm
 from scipy.linalg.lapack import dtrtri
 
 from ..._linalg._cross_gradient import (
@@ -203,26 +203,35 @@ def bound_statistics(rows, at, keep=None, block=None):
     }
 
 
-def _combined_products(W_stacked, Kw, functions, arena):
-    """g[:, i] = W'(i) a_i = sum_r functions[r, i] W'_r a_i, for every column a_i
-    of Kw, by chunks of columns: a chunk's r products are combined while they
-    are in cache (a block's would be r times the size of Kw, read back from memory)."""
-    n_functions, (n_u, width) = len(functions), Kw.shape
-    g = arena("g", Kw.shape)
-    if n_functions == 0:  # D_q = {0} everywhere: no function of P, nothing to sum
-        g[...] = 0.0
-        return g
-    step = max(1, _CHUNK_ENTRIES // (n_functions * n_u))
+def _whitened_adjoint(adjoint, Kw, rows, D, arena):
+    """adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i), W'(i) = sum_r f_r(i) W'_r,
+    for every column a_i of Kw, and a_i^T (beta_w v_i + W'(i) a_i), which the
+    adjoint of D_i reads.
+
+    By chunks of columns, each one GEMM of [W'_1 ... W'_r beta_w] with the
+    chunk's a_i 2 D_i f_r(i), stacked over r, and D_i v_i: the r products are
+    combined inside the GEMM, and the chunk is dotted with a_i while it is in
+    cache.
+    """
+    functions, (n_u, width) = rows.functions, Kw.shape
+    n_functions, n = len(functions), rows.V.shape[1]
+    adj = arena("adj_Kw", Kw.shape)
+    weights = 2.0 * D * functions  # (r, B)
+    DV = (D[:, None] * rows.V).T  # (n, B)
+    dotted = np.empty(width)  # a_i^T adj_i / D_i = a_i^T beta_w v_i + 2 a_i^T W'(i) a_i
+    projected = np.empty(width)  # a_i^T beta_w v_i
+    step = max(1, _CHUNK_ENTRIES // ((n_functions + 1) * n_u + n))
     for start in range(0, width, step):
         columns = slice(start, min(start + step, width))
-        shape = (n_functions * n_u, columns.stop - columns.start)
-        products = np.matmul(W_stacked, Kw[:, columns], out=arena("products", shape))
-        products = products.reshape(n_functions, n_u, -1)
-        total = np.multiply(products[0], functions[0, columns], out=g[:, columns])
-        for product, function in zip(products[1:], functions[1:, columns]):
-            product *= function
-            total += product
-    return g
+        a = Kw[:, columns]
+        stacked = arena("stacked", (n_functions * n_u + n, columns.stop - columns.start))
+        for r, weight in enumerate(weights[:, columns]):
+            np.multiply(a, weight, out=stacked[r * n_u : (r + 1) * n_u])
+        stacked[n_functions * n_u :] = DV[:, columns]
+        total = np.matmul(adjoint.combination, stacked, out=adj[:, columns])
+        dotted[columns] = np.einsum("pi,pi->i", a, total)
+        projected[columns] = np.einsum("ji,ij->i", adjoint.beta_w.T @ a, rows.V[columns])
+    return adj, 0.5 * (dotted / D + projected)
 
 
 def _row_traces(rows, adjoint):
@@ -248,7 +257,8 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
     (K_uf or None, Kw) from it, and an :class:`Arena` for its products, if at hand).
 
     The bound's adjoint of Kw is adj_Kw[:, i] = D_i (beta_w v_i + 2 W'(i) a_i),
-    W'(i) = sum_r f_r(i) W'_r: stacked products by chunks of the block. The
+    W'(i) = sum_r f_r(i) W'_r: one GEMM by chunk of the block (see
+    :func:`_whitened_adjoint`). The
     kernel's parameters see adj_uf = L^-T adj_Kw, one triangular product,
     contracted in closed form with the kernel's derivatives
     (:func:`~sknhgp._linalg._kernel_gradient.contract`), never a (M_u, B, p) tensor.
@@ -260,7 +270,10 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
     and so is the kernel's term, its adjoint formed as sum_r f_r (L^-T W'_r) Kw:
     near the optimum of the disk's 2e4 points with 32 inducing points, such a
     gradient moved by 8e-5 with the split of the rows into blocks or dask
-    chunks, the whitened one by 2e-7.
+    chunks, the whitened one by 2e-7. A product with L^-T [W'_1 ... W'_r beta_w]
+    formed first (the noise's term then from the first pass's sums) saves the
+    triangular product, but its gradient differed from the whitened one by
+    2.3e-4 there (by 5e-6 of a gradient of 3e5 at cond(K_uu) = 1e3).
     """
     adjoint = solution.adjoint
     at = adjoint.at
@@ -273,21 +286,10 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
         K = cross_kernel(at.kernel, at.Z, rows.X, out=arena("K", shape)) if K is None else K
     D = 1.0 / (at.noise_var + rows.noise_floor)
     traces = _row_traces(rows, adjoint)
-    g = _combined_products(adjoint.W_stacked, Kw, rows.functions, arena)  # W'(i) a_i
     k_diag, dk_diag = _diag_gradient(at, rows.X)
     k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
-    # u = beta_w V^T + g, in g's memory: products accumulated in place (by the
-    # transposes, so that BLAS reads g in its order); the adjoint of D_i reads a_i^T u_i
-    u = dgemm(1.0, rows.V, adjoint.beta_w, beta=1.0, c=g.T, trans_b=True, overwrite_c=1).T
-    adj_D = (
-        np.einsum("pi,pi->i", u, Kw)
-        - 0.5 * rows.z_energy
-        + 0.5 * rows.m / D
-        - 0.5 * traces * k_diag
-    )
-    # adj_Kw = D (beta_w V^T + 2 g) = D (2 u - beta_w V^T), in u's memory
-    adj_Kw = dgemm(-1.0, rows.V, adjoint.beta_w, beta=2.0, c=u.T, trans_b=True, overwrite_c=1).T
-    adj_Kw *= D
+    adj_Kw, quadratic = _whitened_adjoint(adjoint, Kw, rows, D, arena)
+    adj_D = quadratic - 0.5 * rows.z_energy + 0.5 * rows.m / D - 0.5 * traces * k_diag
     adj_uf = unwhitened(at, adj_Kw)
     sums = {
         "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * traces) @ dk_diag,

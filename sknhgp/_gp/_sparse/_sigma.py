@@ -43,7 +43,7 @@ class Adjoint:
     Sigma, in the forms that take one product per block (see :func:`~._bound.gradient_statistics`)."""
 
     at: Whitening
-    W_stacked: np.ndarray  # W'_r stacked, (r M_u, M_u)
+    combination: np.ndarray  # [W'_1 ... W'_r beta_w], (M_u, r M_u + n)
     beta_w: np.ndarray  # the adjoint of c_w: Sigma_w^{-1} c_w (L^T from h's coordinates), (M_u, n)
     H: np.ndarray  # sum_i adj_Kw[:, i] a_i^T, (M_u, M_u), from the first pass's sums
     inducing: bool  # also d bound / d Z
@@ -190,7 +190,9 @@ def _adjoint(at, W, beta_w, sums, pairs, inducing):
     trace_weights = _trace_weights(mix, first, second, output_covariance)
     W_functions += 0.5 * trace_weights[:, None, None] * np.eye(len(beta_w))
     H = beta_w @ sums["c_w"].T + 2.0 * np.einsum("rpq,rqs->ps", W_functions, sums["parts"])
-    return Adjoint(at, W_functions.reshape(-1, len(beta_w)), beta_w, H, inducing, trace_weights)
+    side_by_side = W_functions.transpose(1, 0, 2).reshape(len(beta_w), -1)
+    combination = np.hstack([side_by_side, beta_w])
+    return Adjoint(at, combination, beta_w, H, inducing, trace_weights)
 
 
 def _functions_adjoint(W, pairs):

@@ -30,8 +30,11 @@ def test_nan_and_inf_in_data(data, where, bad):
 def test_nan_let_through_by_assume_finite_is_named_where_the_fit_fails(data, where, sparse):
     """scikit-learn's assume_finite=True skips the finiteness check, the user's
     choice; the Gram matrix then does not factor, and the error names the NaN,
-    not the kernel (it advised a WhiteKernel to a kernel that had one)."""
+    not the kernel (it advised a WhiteKernel to a kernel that had one); the
+    optimiser's warning says the likelihood was undefined wherever it looked
+    (it quoted scipy's "NORM OF PROJECTED GRADIENT <= PGTOL", a convergence)."""
     from sklearn import config_context
+    from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process.kernels import WhiteKernel
 
     from sknhgp import SparseNonholonomicGPRegressor
@@ -42,6 +45,7 @@ def test_nan_let_through_by_assume_finite_is_named_where_the_fit_fails(data, whe
     gp = estimator(C(1.0) * RBF(1.0) + WhiteKernel(1e-3), constraint=unicycle_constraint)
     with (
         config_context(assume_finite=True),
+        pytest.warns(ConvergenceWarning, match="undefined .* at every point it evaluated"),
         pytest.raises(
             np.linalg.LinAlgError, match="contains NaN or inf, which scikit-learn's assume_finite"
         ),

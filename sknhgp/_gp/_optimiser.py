@@ -128,9 +128,15 @@ def _minimise(obj_func, start, optimizer, bounds, name):
     result = scipy.optimize.minimize(obj_func, start, method="L-BFGS-B", jac=True, bounds=bounds)
     if result.success and np.isfinite(result.fun):
         return result.x, -float(result.fun)
+    if not np.isfinite(result.fun):  # scipy's message would say it converged
+        problem = (
+            "the log marginal likelihood was undefined (a Gram matrix that does not "
+            "factor, or a value that is not finite) at every point it evaluated"
+        )
+    else:
+        problem = str(result.message)
     warn(
-        f"L-BFGS-B did not converge while fitting the kernel hyperparameters of {name}: "
-        f"{result.message}",
+        f"L-BFGS-B did not converge while fitting the kernel hyperparameters of {name}: {problem}",
         ConvergenceWarning,
     )
     return result.x, None

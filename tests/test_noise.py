@@ -2,6 +2,7 @@
 optimum that explains y as noise is reported."""
 
 import warnings
+from functools import partial
 
 import numpy as np
 import pytest
@@ -260,3 +261,33 @@ def test_a_constrained_model_that_explains_y_as_noise_names_the_constraint_first
         unconstrained.fit(*Unicycle(n_train=300).training_data(random_state=0))
     (warned,) = _signal_warnings(record)
     assert "constraint" not in str(warned.message)
+
+
+@pytest.mark.parametrize("scale", [1e-80, 1e80])
+@pytest.mark.parametrize("sparse", [False, True], ids=["exact", "sparse"])
+def test_the_noise_gradient_holds_at_any_units_of_y(scale, sparse):
+    """y times c with every variance times c^2 is the same model: the gradient in
+    the log-hyperparameters is the same numbers. The off-distribution term's
+    energy / s^4 and the sparse bound's D^2 overflowed (or underflowed) there
+    from |c| ~ 1e77, and the optimiser stopped at its start."""
+    system = Unicycle()
+    X, y = system.training_data(random_state=0)
+    X, y = X[:60], y[:60]
+
+    def kernel(c2):
+        return C(0.5 * c2, (1e-5 * c2, 1e5 * c2)) * RBF([1.0, 1.2, 0.8]) + WhiteKernel(
+            1e-3 * c2, (1e-8 * c2, 1e1 * c2)
+        )
+
+    if sparse:
+        make = partial(SparseNonholonomicGPRegressor, inducing_points=X[::3])
+    else:
+        make = NonholonomicGPRegressor
+    gradients = []
+    for c in (1.0, scale):
+        gp = make(kernel(c * c), constraint=system.constraint, alpha=1e-10 * c * c, optimizer=None)
+        gp.fit(X, c * y)
+        value, gradient = gp.log_marginal_likelihood(gp.kernel_.theta, eval_gradient=True)
+        assert np.isfinite(value) and np.all(np.isfinite(gradient))
+        gradients.append(gradient)
+    np.testing.assert_allclose(gradients[1], gradients[0], rtol=1e-9, atol=1e-9)

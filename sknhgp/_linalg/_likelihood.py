@@ -40,7 +40,7 @@ def off_distribution_term(rank, noise, off_energy):
     noisy = (rank > 0) & (noise > 0)
     rank, s2, energy = rank[noisy], noise[noisy], off_energy[noisy]
     value = -0.5 * np.sum(energy / s2 + rank * (LOG_2PI + np.log(s2)))
-    return value, 0.5 * np.sum(energy / s2**2 - rank / s2)
+    return value, 0.5 * np.sum((energy / s2 - rank) / s2)  # s2**2 would overflow
 
 
 def log_likelihood(gram, alpha, z, frames, noise, off_energy):

@@ -293,7 +293,7 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
     adj_uf = unwhitened(at, adj_Kw)
     sums = {
         "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * traces) @ dk_diag,
-        "noise": -np.sum(adj_D * D**2),  # dD/ds^2 = -D^2
+        "noise": -np.sum(adj_D * D * D),  # dD/ds^2 = -D^2 (D**2 would overflow first)
     }
     if adjoint.inducing:  # k(z_p, x_i) moves with z_p
         sums["Z"] = contract_inputs(at.kernel, at.Z, rows.X, adj_uf, K)

@@ -271,3 +271,29 @@ def test_an_inadmissible_prior_mean_is_not_read_as_y_outside_the_distribution():
     y_off[:, 0] += 0.5  # y itself outside D_q: still said
     with pytest.warns(UserWarning, match="The part of y outside"):
         AdaptedCoordinatesGPRegressor(kernel, basis=disk.basis, optimizer=None).fit(X, y_off)
+
+
+def test_the_off_distribution_test_reads_alpha_in_the_coordinates_units():
+    """scikit-learn adds alpha to each coordinate's GP in its normalised units; the
+    test of the part of y outside span B added it in the units of y, so its
+    verdict changed with the units of y (no warning for y, 9.9e5 times the
+    energy for y in thousandths). Its statistic is the same in any units now."""
+    from sknhgp.systems import Unicycle
+
+    system = Unicycle()
+    X, y = system.training_data(random_state=0)
+    X, y = X[:60], y[:60]
+    y = y + 0.03 * np.random.default_rng(0).normal(size=y.shape)  # off span B too
+    kernel = C(0.5, "fixed") * RBF([1.0, 1.2, 0.8], "fixed")
+    ratios = []
+    for c in (1e-3, 1.0, 1e3):
+        gp = AdaptedCoordinatesGPRegressor(
+            kernel, basis=system.basis, optimizer=None, normalize_y=True, alpha=1e-3
+        )
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
+            gp.fit(X, c * y)
+        (warned,) = [w for w in record if "outside D_q" in str(w.message)]
+        ratios.append(float(str(warned.message).split(" times")[0].split()[-1]))
+    assert ratios[0] == pytest.approx(ratios[1], rel=1e-6)
+    assert ratios[2] == pytest.approx(ratios[1], rel=1e-6)

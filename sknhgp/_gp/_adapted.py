@@ -334,7 +334,9 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
                     constrained=True,  # the basis sees X as the constraint would
                 )
         noise = self._ambient_noise(B_pinv, estimators)
-        self._check_off_distribution(data, B, B_pinv, noise + data.noise_floor)
+        # alpha enters each coordinate's GP in its (normalised) units, as its noise does
+        floor = data.noise_floor * self._ambient_noise(B_pinv, estimators, white=False)
+        self._check_off_distribution(data, B, B_pinv, noise + floor)
         posterior = _AdaptedPosterior(
             estimators,
             None,
@@ -379,8 +381,10 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         return gp
 
     @staticmethod
-    def _ambient_noise(B_pinv, estimators):
-        """The ambient noise variance sigma^2 that the coordinates' noise implies.
+    def _ambient_noise(B_pinv, estimators, white=True):
+        """The ambient noise variance sigma^2 that the coordinates' noise implies
+        (``white=False``: that a variance of 1 in every coordinate's units implies,
+        the factor of alpha, which scikit-learn adds in the normalised units).
 
         Ambient noise sigma^2 I gives nu = B^+ y the noise covariance
         sigma^2 (B^T B)^-1, so coordinate j's noise variance (in the units of
@@ -392,7 +396,7 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         return float(
             np.mean(
                 [
-                    white_noise(gp.kernel_)[0] * gp._y_train_std**2 / gain
+                    (white_noise(gp.kernel_)[0] if white else 1.0) * gp._y_train_std**2 / gain
                     for gp, gain in zip(estimators, gains)
                 ]
             )

@@ -48,7 +48,10 @@ def rank_tolerance(singular_values, shape):
 
     The tolerance is the one of :func:`numpy.linalg.matrix_rank`:
     ``max(k, n) * eps * s_max`` for each k x n matrix A(q_i). Relative, so that
-    a constraint is as well resolved whatever the units of its rows.
+    a constraint is as well resolved whatever the units of A as a whole; but a
+    row (a direction of the row space) below that tolerance of the largest
+    counts as zero: rows in units 1e16 apart are not resolved, nor are rows
+    that vanish only to rounding mistaken for constraints.
     """
     k, n = shape
     s_max = singular_values.max(axis=-1, initial=0.0)

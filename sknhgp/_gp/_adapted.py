@@ -224,7 +224,9 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
         is scikit-learn's default ``ConstantKernel(1.0) * RBF(1.0)``.
     basis : callable
         ``basis(X) -> B`` of shape (n_samples, n, m), columns spanning D_q
-        (e.g. a system's ``basis`` method).
+        (e.g. a system's ``basis`` method). B^+ is numpy's ``pinv`` of each
+        B(q_i): a column direction below about 1e-15 of the largest counts as
+        zero, so give the columns units of comparable size.
     prior_mean : callable, default=None
         Nominal model ``prior_mean(X) -> (n_samples, n)``; its adapted
         coordinates B^+ mu are the GP's prior mean, so it is projected.

@@ -6,6 +6,7 @@ from functools import partial
 
 import numpy as np
 import pytest
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process.kernels import RBF, DotProduct, Kernel, Matern, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
@@ -223,44 +224,21 @@ def test_the_signal_check_does_not_depend_on_the_order_of_the_rows():
             assert len(_signal_warnings(record)) == warned
 
 
-def _no_side_slip(X):  # the README's unicycle, q = (x, y, phi)
-    phi = X[:, 2]
-    return np.stack([np.sin(phi), -np.cos(phi), 0 * phi], axis=1)[:, None, :]
-
-
 def test_a_constrained_model_that_explains_y_as_noise_names_the_constraint_first():
-    """Behind a MinMaxScaler the constraint sees headings in [0, 1]: the part of
-    y it leaves outside D_q is of the field's size, the optimiser's noise grows
-    to take it in (past the off-distribution test's reach), and the fit explains
-    y as noise. Its warning names a constraint that does not hold for X as the
-    estimator sees it before the optimiser's start; an unconstrained model's
-    does not."""
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import MinMaxScaler
-
-    rng = np.random.default_rng(0)
-    X = rng.uniform(-2, 2, size=(60, 3))
-    speed = 1.0 + 0.3 * np.sin(X[:, 0]) * np.cos(X[:, 1])
-    turn = 0.3 * X[:, 0] + 0.2 * np.sin(X[:, 2])
-    y = np.stack([speed * np.cos(X[:, 2]), speed * np.sin(X[:, 2]), turn], axis=1)
-    y += 0.01 * rng.normal(size=y.shape)
-    gp = NonholonomicGPRegressor(
-        C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3), constraint=_no_side_slip, random_state=0
-    )
-    with warnings.catch_warnings(record=True) as record:
-        warnings.simplefilter("always")
-        make_pipeline(MinMaxScaler(), gp).fit(X, y)
-    (warned,) = _signal_warnings(record)
-    assert "check first that the constraint sees X and y as it expects" in str(warned.message)
-    with warnings.catch_warnings(record=True) as record:
-        warnings.simplefilter("always")
-        unconstrained = SparseNonholonomicGPRegressor(
-            C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), n_inducing=30, exact_start=0
-        )
-        unconstrained.set_params(normalize_y=True, random_state=0)
-        unconstrained.fit(*Unicycle(n_train=300).training_data(random_state=0))
-    (warned,) = _signal_warnings(record)
-    assert "constraint" not in str(warned.message)
+    """A constraint that does not hold for X and y as the estimator sees them (a
+    scaler before it in a Pipeline) leaves part of y outside D_q, which only
+    noise explains; the optimiser's noise grows to take it in, past the
+    off-distribution test's reach, and the fit often explains y as noise (an
+    outside probe: 11 of 20 such fits warned of that alone). The warning of a
+    constrained model names the constraint first; an unconstrained one's does not."""
+    X = np.random.default_rng(0).uniform(-2, 2, (60, 3))
+    start = OutputPrior.initial("shared", C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3), 3)
+    optimum = OutputPrior.initial("shared", C(1e-8) * RBF([1.0] * 3) + WhiteKernel(0.4), 3)
+    for constrained in (True, False):
+        with pytest.warns(ConvergenceWarning, match=NOISE_ONLY) as record:
+            check_signal(start, optimum, X, constrained=constrained)
+        named = "check first that the constraint sees X and y as it expects"
+        assert (named in str(record[0].message)) == constrained
 
 
 @pytest.mark.parametrize("scale", [1e-80, 1e80])

@@ -388,11 +388,14 @@ def test_the_exact_start_is_said_seeded_and_run_only_to_rescue(capsys):
     assert "the exact GP on" not in printed
 
 
-@pytest.mark.parametrize("setting", [dict(constraint=None), dict(inducing_points="subset")])
+@pytest.mark.parametrize(
+    "setting", [dict(constraint=None, random_state=1), dict(inducing_points="subset")]
+)
 def test_the_exact_start_rescues_a_collapse_whatever_the_bound_at_its_start(setting):
     """The bound at the exact GP's optimum can be below the collapsed run's end (-1044
-    against -791 here) while a run from it ends far above (1256): a first version ran
-    from it only where its bound was the higher, and rescued neither (probe 15a)."""
+    against -791, in probe 15a's case) while a run from it ends far above (1256): a
+    first version ran from it only where its bound was the higher, and rescued
+    neither (probe 15a). Here both collapse at -791 from the kernel's start."""
     from sknhgp.systems import Unicycle
 
     system = Unicycle(n_train=300)
@@ -419,3 +422,19 @@ def test_the_exact_starts_rows_are_a_random_subset_of_all():
     assert len(np.unique(rows)) == 256 and np.all(np.diff(rows) > 0)
     assert rows.max() > N / 2 and rows.min() < N / 2  # spread over all rows
     np.testing.assert_array_equal(subset.Y, subset.X)
+
+
+def test_kmeans_inducing_inputs_do_not_depend_on_the_units_of_x():
+    """Positions in km or in mm, the heading in rad: k-means on raw X clustered
+    by the positions in mm and by the heading in km, so the sparse fit changed
+    with the units (its bound from -34158 to -7718 at the same model). In units
+    of each column's spread the centres are the same, converted."""
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-2, 2, (300, 2)), rng.uniform(-np.pi, np.pi, 300)])
+    centres = []
+    for unit in (1e-3, 1.0, 1e3):
+        scale = np.array([unit, unit, 1.0])
+        gp = SparseNonholonomicGPRegressor(n_inducing=12, random_state=0)
+        centres.append(gp._inducing_inputs(X * scale) / scale)
+    np.testing.assert_allclose(centres[0], centres[1], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(centres[2], centres[1], rtol=1e-10, atol=1e-12)

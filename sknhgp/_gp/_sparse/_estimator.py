@@ -60,8 +60,10 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         Number M_u of inducing inputs (all training points if fewer); ignored
         when ``inducing_points`` is an array.
     inducing_points : {"kmeans", "subset"} or array-like, default="kmeans"
-        How to choose Z: k-means centres of the training inputs (of a random
-        subset of 40 per centre on large data; seeded by ``random_state``), a
+        How to choose Z: k-means centres of the training inputs, each column
+        in units of its standard deviation (so the same centres whatever units
+        X is in; of a random subset of 40 per centre on large data; seeded by
+        ``random_state``), a
         random subset of them, or the given array of
         shape (n_inducing, n_features). This is where the optimisation of the
         inducing inputs starts.
@@ -237,7 +239,11 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
         )
         sample = np.asarray(sample, dtype=np.float64)
         seed = rng.randint(np.iinfo(np.int32).max)
-        return KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample).cluster_centers_
+        # in units of each column's spread: the same centres whatever units X is in
+        spread = sample.std(axis=0)
+        spread[spread == 0] = 1.0
+        kmeans = KMeans(self.n_inducing, n_init=1, random_state=seed).fit(sample / spread)
+        return kmeans.cluster_centers_ * spread
 
     def _make_parameters(self, data, kernel, constraint, metric):
         prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)

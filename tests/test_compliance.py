@@ -398,3 +398,42 @@ def test_a_fitted_model_does_not_follow_the_system_it_was_given(kind):
     disk.radius = 2.0
     np.testing.assert_array_equal(gp.predict(X[:5]), mean)
     assert (gp.constraint if kind != "adapted" else gp.basis).__self__ is disk  # the parameter
+
+
+def test_bound_warnings_are_scikit_learns_and_leave_the_warning_filters_alone():
+    """The warnings of hyperparameters at a bound are scikit-learn's words, made
+    without catching its warnings: catching swaps the process's filters and
+    showwarning, which threads share (before Python 3.14)."""
+    import warnings
+
+    from sknhgp._gp._guards import _bound_messages
+
+    kernel = C(1e-5, (1e-5, 1e5)) * RBF([1e5, 1.0], (1e-2, 1e5)) + WhiteKernel(1.0, "fixed")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        kernel._check_bounds_params()
+    assert [str(w.message) for w in caught] == _bound_messages(kernel)
+    assert len(caught) == 2
+
+
+def test_fits_in_threads_leave_the_warning_filters_as_they_were():
+    """Four ConstraintDiscovery fits in threads left a global 'ignore' filter: two
+    threads inside catch_warnings at once restore each other's filters. The
+    package's captures take turns now."""
+    import warnings
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sknhgp.constraints import ConstraintDiscovery, TrigonometricLibrary
+    from sknhgp.systems import Unicycle
+
+    system = Unicycle()
+    X, y = system.training_data(random_state=0)
+    library = TrigonometricLibrary(angles=[2])
+    before = list(warnings.filters)
+
+    def fit(seed):
+        return ConstraintDiscovery(library, coordinates=system.coordinates).fit(X[:60], y[:60])
+
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(fit, range(4)))
+    assert warnings.filters == before

@@ -28,17 +28,11 @@ def gpr_mean(gp, X):
     return y_mean
 
 
-def check_kernel_bounds(kernel):
-    """Warn of hyperparameters close to their bounds, as scikit-learn's fit does."""
-    kernel._check_bounds_params()
-
-
 __all__ = [
     "HasMethods",
     "Interval",
     "StrOptions",
     "_fit_context",
     "_num_samples",
-    "check_kernel_bounds",
     "gpr_mean",
 ]

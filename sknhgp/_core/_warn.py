@@ -2,7 +2,9 @@
 
 import os
 import sys
+import threading
 import warnings
+from contextlib import contextmanager
 
 import joblib
 import scipy
@@ -26,3 +28,19 @@ def warn(message, category=UserWarning):
     while frame is not None and frame.f_code.co_filename.startswith(_INTERNAL):
         frame, level = frame.f_back, level + 1
     warnings.warn(message, category, stacklevel=level)
+
+
+# warnings.catch_warnings swaps the process's filters and showwarning, and two
+# threads inside it at once restore each other's (before Python 3.14): a
+# threaded grid search left an "always" filter and a showwarning writing to a
+# dead list, every later warning lost. The package's captures take turns.
+_CAPTURE = threading.RLock()
+
+
+@contextmanager
+def captured(action="always"):
+    """The warnings raised meanwhile, as ``warnings.catch_warnings(record=True)``
+    with ``action`` for all of them, one thread at a time."""
+    with _CAPTURE, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter(action)
+        yield caught

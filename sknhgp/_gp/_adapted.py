@@ -1,6 +1,5 @@
 """The paper's adapted-coordinates variant: independent GPs on nu = B(q)^+ y."""
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,7 +13,7 @@ from .._core._callables import evaluate_basis, evaluate_prior_mean
 from .._core._parameters import store_parameters
 from .._core._sklearn_compat import gpr_mean
 from .._core._typing import ArrayLike, Field, Optimizer, RandomState
-from .._core._warn import warn
+from .._core._warn import captured, warn
 from .._linalg._noise import _contains_white, white_noise
 from .._linalg._output import OutputPrior
 from ._attributes import kernel_hyperparameters
@@ -365,8 +364,7 @@ class AdaptedCoordinatesGPRegressor(BaseNonholonomicGP):
     def _fit_coordinate(self, X, nu, j, rng):
         """The fitted GP of the coordinate nu_(j+1) (counted from 1, as in hyperparameters_)."""
         gp = self._coordinate_gp(rng.randint(np.iinfo(np.int32).max))
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with captured() as caught:
             gp.fit(X, nu[:, j])
         for w in caught:  # re-issued at the user's line, naming the coordinate
             warn(

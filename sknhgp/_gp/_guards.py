@@ -7,14 +7,12 @@ outside D_q than the fitted noise explains (:func:`off_distribution_statistic`,
 :func:`check_off_distribution`).
 """
 
-import warnings
 from contextlib import contextmanager
 
 import numpy as np
 from scipy.stats import chi2
 from sklearn.exceptions import ConvergenceWarning
 
-from .._core._sklearn_compat import check_kernel_bounds
 from .._core._warn import warn
 from .._linalg._noise import signal_kernel, white_noise
 
@@ -45,17 +43,39 @@ def factor_error(estimator, kernel, data=None):
     )
 
 
+def _bound_messages(kernel):
+    """The warnings scikit-learn's fit gives of hyperparameters close to their
+    bounds (``Kernel._check_bounds_params``), as messages: no warning is caught
+    and given again (catching swaps the process's filters, which threads share)."""
+    close = np.isclose(kernel.bounds, np.atleast_2d(kernel.theta).T)
+    messages, index = [], 0
+    for hyperparameter in kernel.hyperparameters:
+        if hyperparameter.fixed:
+            continue
+        for dim in range(hyperparameter.n_elements):
+            for side, (which, change) in enumerate(
+                (("lower", "Decreasing"), ("upper", "Increasing"))
+            ):
+                if close[index, side]:
+                    messages.append(
+                        f"The optimal value found for dimension {dim} of parameter "
+                        f"{hyperparameter.name} is close to the specified {which} bound "
+                        f"{hyperparameter.bounds[dim][side]}. {change} the bound and calling "
+                        "fit again may find a better value."
+                    )
+                    break
+            index += 1
+    return messages
+
+
 def check_bounds(prior, parameters, vector):
     """Warn of hyperparameters, output covariances and learned constants at a
     bound (as scikit-learn does of a kernel's)."""
     for r, kernel in enumerate(prior.kernels):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            check_kernel_bounds(kernel)
-        # re-issued so that they name the user's line, and the term beyond the first
+        # at the user's line, with the term beyond the first
         term = f" (In kernels_[{r}], the term {r} of output_covariance.)" if r else ""
-        for w in caught:
-            warn(str(w.message) + term, w.category)
+        for message in _bound_messages(kernel):
+            warn(message + term, ConvergenceWarning)
     for r, (covariance, values) in enumerate(zip(prior.covariances, prior.values)):
         _check_covariance_bounds(covariance, values, r if len(prior.kernels) > 1 else None)
     n_theta = parameters.n_kernel

@@ -26,7 +26,6 @@ is fixed at +-1, and each coefficient left fitted costs log N / 2 of the
 marginal likelihood (BIC), in the choice of the rows and of k.
 """
 
-import warnings
 from numbers import Integral, Real
 from typing import Any
 
@@ -42,7 +41,7 @@ from .._core._commit import all_or_nothing
 from .._core._parameters import store_parameters
 from .._core._sklearn_compat import Interval
 from .._core._typing import Array, ArrayLike
-from .._core._warn import warn
+from .._core._warn import captured, warn
 from .._geometry._parametric import LiveConstraint
 from .._gp._exact import NonholonomicGPRegressor
 from ._data_checks import warn_quiet_rows, without_repeats
@@ -366,8 +365,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
         # scikit-learn's jitter 1e-10 in the units of y: a fixed 1e-10 is the noise
         # itself for velocities of 1e-4 (it hid the unicycle's constraint there)
         alpha = 1e-10 * (float(np.mean(y**2)) or 1.0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with captured("ignore"):
             return self._gp(self._kernel(X.shape[1], y), None, alpha).fit(X, y)
 
     def _select(self, X, y, base, candidates, terms, theta_domain, notes):
@@ -396,8 +394,7 @@ class ConstraintDiscovery(LiveConstraint, BaseEstimator):
             gp = self._gp(fixed, terms.constraint(rows), base.alpha).fit(X, y)
             return float(gp.log_marginal_likelihood_value_)
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with captured("ignore"):
             best, lml = beam_search(
                 vectors, cost, largest, score, refitted, terms.theta, theta_domain
             )

@@ -70,7 +70,7 @@ def conditional_reference(estimator, first, second, values):
 
 def path_conditional(path, points):
     """The path's own conditional mean and covariance of f(points), before drawing."""
-    terms, mean, cov, _ = path._conditional(path._posterior.at(points))
+    terms, mean, cov, _, _ = path._conditional(path._posterior.at(points))
     return terms.mean.ravel() + terms.lift @ mean, terms.lift @ cov @ terms.lift.T
 
 
@@ -307,3 +307,22 @@ def test_the_fitted_posterior_keeps_its_kernel_when_kernel_is_changed():
 def test_a_path_of_something_else_is_named():
     with pytest.raises(TypeError, match="estimator must be an sknhgp estimator"):
         PosteriorSample(object())
+
+
+def test_a_path_called_from_threads_takes_turns_and_stays_one_function(fitted):
+    """Each call reads and grows the path's factor: from 4 threads, calls raised
+    numpy's shape errors and left it inconsistent (n_revealed_ 42 with a factor
+    of 27 points), broken for every later call. They take turns now, and the
+    path answers again what it revealed (to its nugget)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    path = fitted.sample_path(0)
+    points = [X[i : i + 3] + 0.01 * i for i in range(0, 40)]
+    with ThreadPoolExecutor(4) as pool:
+        values = list(pool.map(path, points))
+    assert path.n_revealed_ == 120
+    assert len(path._L) == len(path._noise)  # the factor and the draws agree
+    again = path(points[7])
+    np.testing.assert_allclose(again, values[7], atol=1e-3 * np.abs(values[7]).max())
+    restored = pickle.loads(pickle.dumps(path))  # the lock is not pickled, but made again
+    np.testing.assert_array_equal(restored(points[3]), path(points[3]))

@@ -14,6 +14,7 @@ the jitter that keeps the growing factor positive definite, and would reveal
 Runge-Kutta scheme on t_eval.
 """
 
+import threading
 from numbers import Integral
 from typing import Any
 
@@ -131,37 +132,50 @@ class PosteriorSample:
         self._noise = np.zeros(0)  # the whitened draws: h = L @ noise
         self._scale = 1e-300  # the largest prior variance of h seen: the nugget's unit
         self.n_revealed_ = 0
+        self._lock = threading.Lock()  # a call reads and grows the path: one at a time
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state["_lock"]
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     def _conditional(self, query):
         """The terms of the query, the conditional mean and covariance of their
-        reduced coordinates h given the revealed values, and W = L^-1 Cov(h_old, h)."""
+        reduced coordinates h given the revealed values, W = L^-1 Cov(h_old, h),
+        and the nugget's unit with the query's prior variance."""
         terms = self._posterior.path_terms(query)
         cov = self._posterior.path_cross(terms, terms)
         # the posterior covariance is the prior's minus what the data explain:
         # its rounding, which the nugget must exceed, is relative to the prior's
-        self._scale = max(self._scale, self._posterior.prior_variance(query))
+        scale = max(self._scale, self._posterior.prior_variance(query))
         if self._revealed is None:
             W = np.zeros((0, cov.shape[0]))
         else:
             cross = self._posterior.path_cross(self._revealed, terms)
             W = solve_triangular(self._L, cross, lower=True, check_finite=False)
-        return terms, W.T @ self._noise, cov - W.T @ W, W
+        return terms, W.T @ self._noise, cov - W.T @ W, W, scale
 
     def __call__(self, X: ArrayLike) -> Array:
-        """The path's values at X, of the shape ``predict(X)`` returns."""
+        """The path's values at X, of the shape ``predict(X)`` returns. Calls from
+        several threads take turns (each conditions on the ones before)."""
         check_not_dask(X, "a sample path")
         query = self._posterior.at(self._estimator._validate_X(X))
-        terms, mean, cov, W = self._conditional(query)
-        root = _jittered_cholesky(cov, self._scale)
-        noise = self._rng.standard_normal(len(cov))
-        h = mean + root @ noise
-        # the factor of the joint covariance grows by the block row [W^T, root]
-        size = len(self._L)
-        L = np.zeros((size + len(cov),) * 2)
-        L[:size, :size], L[size:, :size], L[size:, size:] = self._L, W.T, root
-        self._L, self._noise = L, np.concatenate([self._noise, noise])
-        self._revealed = terms if self._revealed is None else self._revealed.concat(terms)
-        self.n_revealed_ += query.X.shape[0]
+        with self._lock:
+            terms, mean, cov, W, scale = self._conditional(query)
+            root = _jittered_cholesky(cov, scale)
+            noise = self._rng.standard_normal(len(cov))
+            h = mean + root @ noise
+            # the factor of the joint covariance grows by the block row [W^T, root]
+            size = len(self._L)
+            L = np.zeros((size + len(cov),) * 2)
+            L[:size, :size], L[size:, :size], L[size:, size:] = self._L, W.T, root
+            self._L, self._noise, self._scale = L, np.concatenate([self._noise, noise]), scale
+            self._revealed = terms if self._revealed is None else self._revealed.concat(terms)
+            self.n_revealed_ += query.X.shape[0]
         values = terms.mean + (terms.lift @ h).reshape(terms.mean.shape)
         return values[:, 0] if values.shape[1] == 1 else values  # predict's shape
 

@@ -587,3 +587,49 @@ def test_partial_fit_right_after_fit_with_a_callable_holding_a_callable(base):
     gp = NonholonomicGPRegressor(constraint=_Wrapped(base), optimizer=None, alpha=1e-2)
     gp.fit(X[:20], y[:20]).partial_fit(X[20:], y[20:])
     assert gp.X_train_.shape == (40, 3)
+
+
+def test_a_batch_of_the_wrong_width_is_named_before_the_prior_mean_is_asked():
+    """y that lost a column, with a prior_mean: the error blamed the prior_mean
+    (evaluated at y's width first, "must return (20, 2); got (20, 3)")."""
+    from sknhgp import SparseNonholonomicGPRegressor
+    from sknhgp.systems import Unicycle
+
+    system = Unicycle()
+    X, y = system.training_data(random_state=0)
+    for estimator in (NonholonomicGPRegressor, SparseNonholonomicGPRegressor):
+        gp = estimator(
+            C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-3),
+            constraint=system.constraint,
+            prior_mean=system.true_field,
+            optimizer=None,
+        ).fit(X[:40], y[:40])
+        with pytest.raises(ValueError, match=r"y has 2 output\(s\) .* give partial_fit targets"):
+            gp.partial_fit(X[40:60], y[40:60, :2])
+
+
+def test_the_inducing_inputs_an_optimizer_returns_are_copied():
+    """An optimizer that iterates in its own buffer and returns it: the fitted
+    model kept that array as its inducing inputs, and the optimizer's next fit
+    moved them (the first model's predictions by 1.2)."""
+    from sknhgp import SparseNonholonomicGPRegressor
+    from sknhgp.systems import Unicycle
+
+    class Buffered:
+        def __init__(self):
+            self.x = None
+
+        def __call__(self, objective, start, bounds):
+            self.x = np.array(start) if self.x is None else self.x
+            self.x[...] = start
+            return self.x, objective(self.x, eval_gradient=False)
+
+    system = Unicycle()
+    X, y = system.training_data(random_state=0)
+    optimizer = Buffered()
+    common = dict(constraint=system.constraint, n_inducing=10, optimize_inducing=True)
+    first = SparseNonholonomicGPRegressor(optimizer=optimizer, random_state=0, **common)
+    first.fit(X[:60], y[:60])
+    kept = first.inducing_points_.copy()
+    SparseNonholonomicGPRegressor(optimizer=optimizer, random_state=1, **common).fit(X[60:], y[60:])
+    np.testing.assert_array_equal(first.inducing_points_, kept)

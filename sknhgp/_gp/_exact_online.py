@@ -31,14 +31,17 @@ from ._training import Training
 def batch_data(estimator, X, y):
     """(X, y, TrainingData) of a new batch in the normalisation of the fitted model
     (read from its posterior: neither the model nor the samples so far are read)."""
-    X, y, raw = estimator._training_data(X, y, reset=False)
     fitted = estimator._posterior
-    if raw.n_outputs != fitted.n_outputs or (y.ndim == 1) != fitted.one_dimensional:
-        shape = () if fitted.one_dimensional else (fitted.n_outputs,)
-        raise ValueError(
-            f"y has {raw.n_outputs} output(s) of shape {y.shape[1:]}, but the model was "
-            f"fitted on y of shape {shape}: give partial_fit targets of the fitted shape."
-        )
+    given = np.shape(y)  # before the prior mean is evaluated at y's outputs
+    if len(given) in (1, 2):
+        outputs = given[1] if len(given) == 2 else 1
+        if outputs != fitted.n_outputs or (len(given) == 1) != fitted.one_dimensional:
+            shape = () if fitted.one_dimensional else (fitted.n_outputs,)
+            raise ValueError(
+                f"y has {outputs} output(s) of shape {given[1:]}, but the model was fitted "
+                f"on y of shape {shape}: give partial_fit targets of the fitted shape."
+            )
+    X, y, raw = estimator._training_data(X, y, reset=False)
     return X, y, replace(raw, offset=fitted.offset, scale=fitted.scale)
 
 

@@ -145,8 +145,9 @@ def _minimise(obj_func, start, optimizer, bounds, name):
 def _checked(vector, shape, bounds):
     """The run's vector as floats, refused unless finite and of the start's shape
     (a callable's returned minimum is not used: the objective is evaluated again
-    there); a ConvergenceWarning where it is outside the bounds."""
-    vector = np.asarray(vector, dtype=np.float64)
+    there); a ConvergenceWarning where it is outside the bounds. A copy: the
+    callable may reuse its array, which the fitted model must not share."""
+    vector = np.array(vector, dtype=np.float64)
     if vector.shape != shape or not np.all(np.isfinite(vector)):
         raise ValueError(
             f"The optimizer returned parameters {vector!r}; expected a finite array "

@@ -383,10 +383,11 @@ def _raising(X):
 def test_a_local_cluster_gives_the_in_process_fit():
     distributed = pytest.importorskip("distributed")
     X, Y = disk_problem(20000)
-    # 32 inducing points: K_uu's condition number (2e9 here) bounds how well the
-    # gradient, hence where the optimiser stops, is known (48 points: 1e11, 6e-6)
+    # 32 inducing points: K_uu's condition number (1.7e9 here) bounds how well the
+    # gradient, hence where the optimiser stops, is known (48 points: 1e11, 6e-6;
+    # the centres of random_state=0, at 3.9e10, let the optima lie 1.5e-6 apart)
     params = dict(
-        constraint=rolling_disk_constraint, n_inducing=32, random_state=0, optimizer=converged
+        constraint=rolling_disk_constraint, n_inducing=32, random_state=1, optimizer=converged
     )
     local = SparseNonholonomicGPRegressor(DISK_KERNEL, **params).fit(X, Y)
     fixed = dict(params, optimizer=None)

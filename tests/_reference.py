@@ -340,3 +340,32 @@ def parametrize_with_checks(estimators, **kwargs):
     mark = estimator_checks.parametrize_with_checks(estimators, **kwargs)
     names, values = mark.args
     return pytest.mark.parametrize(names, list(values), **mark.kwargs)
+
+
+# scikit-learn's estimator checks that fit y of one column (or 1-D y): a model of
+# a field with two or more outputs, or discovery on velocities, cannot take it
+# and says so. Each test module adds the checks of its own kind of estimator.
+CHECKS_THAT_FIT_ONE_COLUMN = [
+    "check_dict_unchanged",
+    "check_dont_overwrite_parameters",
+    "check_dtype_object",
+    "check_estimators_dtypes",
+    "check_estimators_fit_returns_self",
+    "check_estimators_nan_inf",
+    "check_estimators_overwrite_params",
+    "check_estimators_pickle",
+    "check_f_contiguous_array_estimator",
+    "check_fit2d_1feature",
+    "check_fit2d_1sample",
+    "check_fit2d_predict1d",
+    "check_fit_check_is_fitted",
+    "check_fit_idempotent",
+    "check_fit_score_takes_y",
+    "check_methods_sample_order_invariance",
+    "check_methods_subset_invariance",
+    "check_n_features_in",
+    "check_n_features_in_after_fitting",
+    "check_pipeline_consistency",
+    "check_positive_only_tag_during_fit",
+    "check_readonly_memmap_input",
+]

@@ -15,7 +15,13 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer
 from sklearn.utils.estimator_checks import check_param_validation
 
-from _reference import SmoothConstraint, parametrize_with_checks, unicycle_constraint, violation
+from _reference import (
+    CHECKS_THAT_FIT_ONE_COLUMN,
+    SmoothConstraint,
+    parametrize_with_checks,
+    unicycle_constraint,
+    violation,
+)
 from sknhgp import (
     AdaptedCoordinatesGPRegressor,
     NonholonomicGPRegressor,
@@ -35,40 +41,19 @@ class PlanarHeading:
 # y and the constraint's last axis). The properties they check are tested below
 # with two-output data instead.
 _NEEDS_TWO_OUTPUTS = "fits y with one (or five) outputs; the constraint has two"
-CONSTRAINED_EXPECTED_FAILURES = {
-    name: _NEEDS_TWO_OUTPUTS
-    for name in [
-        "check_dict_unchanged",
-        "check_dont_overwrite_parameters",
-        "check_dtype_object",
-        "check_estimators_dtypes",
-        "check_estimators_fit_returns_self",
-        "check_estimators_nan_inf",
-        "check_estimators_overwrite_params",
+CONSTRAINED_EXPECTED_FAILURES = dict.fromkeys(
+    CHECKS_THAT_FIT_ONE_COLUMN
+    + [
         "check_estimators_partial_fit_n_features",
-        "check_estimators_pickle",
-        "check_f_contiguous_array_estimator",
-        "check_fit2d_1feature",
-        "check_fit2d_1sample",
-        "check_fit2d_predict1d",
-        "check_fit_check_is_fitted",
-        "check_fit_idempotent",
-        "check_fit_score_takes_y",
-        "check_methods_sample_order_invariance",
-        "check_methods_subset_invariance",
-        "check_n_features_in",
-        "check_n_features_in_after_fitting",
-        "check_pipeline_consistency",
-        "check_positive_only_tag_during_fit",
-        "check_readonly_memmap_input",
         "check_regressor_data_not_an_array",
         "check_regressor_multioutput",
         "check_regressors_int",
         "check_regressors_no_decision_function",
         "check_regressors_train",
         "check_supervised_y_2d",
-    ]
-}
+    ],
+    _NEEDS_TWO_OUTPUTS,
+)
 
 
 def _expected_failures(estimator):

@@ -15,7 +15,7 @@ from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.utils._param_validation import InvalidParameterError
 
-from _reference import parametrize_with_checks, violation
+from _reference import CHECKS_THAT_FIT_ONE_COLUMN, parametrize_with_checks, violation
 from sknhgp import AdaptedCoordinatesGPRegressor, NonholonomicGPRegressor
 from sknhgp.constraints import (
     ConstraintDiscovery,
@@ -735,33 +735,7 @@ def test_a_log_given_twice_is_the_log_given_once():
 # of two or more coordinates, and says so (ValueError naming y's shape). The
 # checks' properties are tested above with velocities instead.
 _NEEDS_VELOCITIES = "fits y of one column; discovery needs velocities of n >= 2 coordinates"
-DISCOVERY_EXPECTED_FAILURES = {
-    name: _NEEDS_VELOCITIES
-    for name in [
-        "check_dict_unchanged",
-        "check_dont_overwrite_parameters",
-        "check_dtype_object",
-        "check_estimators_dtypes",
-        "check_estimators_fit_returns_self",
-        "check_estimators_nan_inf",
-        "check_estimators_overwrite_params",
-        "check_estimators_pickle",
-        "check_f_contiguous_array_estimator",
-        "check_fit2d_1feature",
-        "check_fit2d_1sample",
-        "check_fit2d_predict1d",
-        "check_fit_check_is_fitted",
-        "check_fit_idempotent",
-        "check_fit_score_takes_y",
-        "check_methods_sample_order_invariance",
-        "check_methods_subset_invariance",
-        "check_n_features_in",
-        "check_n_features_in_after_fitting",
-        "check_pipeline_consistency",
-        "check_positive_only_tag_during_fit",
-        "check_readonly_memmap_input",
-    ]
-}
+DISCOVERY_EXPECTED_FAILURES = dict.fromkeys(CHECKS_THAT_FIT_ONE_COLUMN, _NEEDS_VELOCITIES)
 
 
 @parametrize_with_checks(

@@ -166,3 +166,28 @@ def test_a_joint_covariance_too_large_says_so(data, monkeypatch, constraint, est
         gp.predict(X, return_cov=True)
     with pytest.raises(MemoryError, match=message):
         gp.sample_y(X)
+
+
+@pytest.mark.parametrize("sparse", [False, True], ids=["exact", "sparse"])
+def test_nan_let_through_by_assume_finite_is_named_in_partial_fit_too(data, sparse):
+    """The same for a batch: partial_fit's error named the kernel, and the model
+    stays as it was."""
+    from sklearn import config_context
+    from sklearn.gaussian_process.kernels import WhiteKernel
+
+    from sknhgp import SparseNonholonomicGPRegressor
+
+    X, Y = data
+    estimator = SparseNonholonomicGPRegressor if sparse else NonholonomicGPRegressor
+    gp = estimator(
+        C(1.0) * RBF(1.0) + WhiteKernel(1e-3), constraint=unicycle_constraint, optimizer=None
+    ).fit(X[:6], Y[:6])
+    before = gp.predict(X)
+    batch = Y[6:].copy()
+    batch[1, 0] = np.nan
+    with (
+        config_context(assume_finite=True),
+        pytest.raises(np.linalg.LinAlgError, match=r"partial_fit contains NaN or inf"),
+    ):
+        gp.partial_fit(X[6:], batch)
+    np.testing.assert_array_equal(gp.predict(X), before)

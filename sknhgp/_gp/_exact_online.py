@@ -207,7 +207,10 @@ def partial_fit_attributes(estimator, X, y):
         try:
             attributes = added_samples(estimator, batch, data, y.ndim == 1)
         except np.linalg.LinAlgError as exc:
-            raise np.linalg.LinAlgError(factor_error(estimator, estimator._packing.kernel)) from exc
+            kernel = estimator._packing.kernel
+            raise np.linalg.LinAlgError(
+                factor_error(estimator, kernel, batch, "partial_fit")
+            ) from exc
     return {
         **attributes,
         "X_train_": data.X,

@@ -22,16 +22,17 @@ _OFF_DISTRIBUTION_P_VALUE = 1e-6
 _NOISE_ONLY = 1e-3
 
 
-def factor_error(estimator, kernel, data=None):
+def factor_error(estimator, kernel, data=None, method="fit"):
     """The message of a Gram matrix that did not factor; NaN or inf in the
-    in-memory training ``data`` (which scikit-learn's ``assume_finite=True``
-    lets through validation) is named instead, as the cause it then is."""
+    in-memory training ``data`` given to ``method`` (which scikit-learn's
+    ``assume_finite=True`` lets through validation) is named instead, as the
+    cause it then is."""
     arrays = () if data is None else (data.X, data.Y)
     if all(isinstance(a, np.ndarray) for a in arrays) and not all(
         np.isfinite(a).all() for a in arrays
     ):
         return (
-            f"X or y of {type(estimator).__name__}.fit contains NaN or inf, which "
+            f"X or y of {type(estimator).__name__}.{method} contains NaN or inf, which "
             "scikit-learn's assume_finite=True (set_config or config_context) let "
             "through validation; the Gram matrix did not factor. Remove or impute them."
         )

@@ -201,7 +201,8 @@ def sparse_partial_fit_attributes(estimator, X, y):
     try:
         attributes = added_rows(estimator, batch)
     except np.linalg.LinAlgError as exc:
-        raise np.linalg.LinAlgError(factor_error(estimator, estimator._packing.kernel)) from exc
+        kernel = estimator._packing.kernel
+        raise np.linalg.LinAlgError(factor_error(estimator, kernel, batch, "partial_fit")) from exc
     # in memory the model joins the batches when X_train_ is read (see _add_samples)
     samples = {"X_train_": X_train, "y_train_": y_train} if distributed else {}
     return {**attributes, **samples, "_model": model, "_added_since_optimised": added}

@@ -48,8 +48,9 @@ def _check_t_eval(t_eval: Any) -> Array:
     return t_eval
 
 
-def _check_velocity(value, name, X, n):
-    """``name``'s output at X as a float array of shape (n_points, n), or a clear error.
+def _check_velocity(value, name, X, n, start_name="q0"):
+    """``name``'s output at X (the array it was called on) as a float array of
+    shape (n_points, n), or a clear error naming where n comes from.
 
     A 1-D single-output model predicts shape (n_points,): accepted when n == 1.
     """
@@ -59,8 +60,9 @@ def _check_velocity(value, name, X, n):
         velocity = velocity[:, None]
     if velocity.shape != expected:
         raise ValueError(
-            f"{name}(X) must return an array of shape (n_points, n) = {expected} "
-            f"for X of shape {X.shape}; got shape {velocity.shape}"
+            f"{name}(X) must return an array of shape (n_points, n) = {expected}, n the "
+            f"{n} state(s) of {start_name}, for X of shape {X.shape}; got shape "
+            f"{velocity.shape}"
             + ("" if isinstance(value, np.ndarray) else f" from a {type(value).__name__}")
         )
     return velocity
@@ -206,7 +208,8 @@ def _rollout(
         columns = state.reshape(n_traj, n, -1)
         # a fresh copy: the field cannot write into the integrator's state
         points = np.array(columns.transpose(0, 2, 1).reshape(-1, n), copy=True)
-        velocity = _check_velocity(inputs.evaluate(field, t, points, name), name, points, n)
+        value, X = inputs.evaluate(field, t, points, name)
+        velocity = _check_velocity(value, name, X, n, start_name)
         finite = np.isfinite(velocity).all(axis=1)
         if not finite.all():
             # stop here: solve_ivp would shrink its step without end
@@ -262,7 +265,7 @@ class _Inputs:
         self.sequence = sequence
 
     def evaluate(self, field, t, points, name):
-        """``field`` at X = [points, u(t)]. Its first failure names ``control`` when
+        """(``field`` at X, X) for X = [points, u(t)]. Its first failure names ``control`` when
         inputs are appended, since their number is the likeliest reason a field
         rejects X; any failure says at which time of the rollout it came."""
         X = self.append(t, points)
@@ -282,7 +285,7 @@ class _Inputs:
                 exc.add_note(f"(raised by {name}(X) at t = {t:.6g} of the rollout)")
             raise
         self.evaluated = True
-        return value
+        return value, X
 
     def append(self, t, points):
         """X = [points, u(t)] for points (n_traj * k, n) in trajectory-major order."""

@@ -326,3 +326,14 @@ def test_a_path_called_from_threads_takes_turns_and_stays_one_function(fitted):
     np.testing.assert_allclose(again, values[7], atol=1e-3 * np.abs(values[7]).max())
     restored = pickle.loads(pickle.dumps(path))  # the lock is not pickled, but made again
     np.testing.assert_array_equal(restored(points[3]), path(points[3]))
+
+
+def test_a_path_keeps_its_own_copy_of_the_points_it_was_asked(fitted):
+    """The caller may reuse its array: the path's earlier values stay what they were."""
+    path = fitted.sample_path(random_state=0)
+    query = np.array(FIRST[:2])
+    first = path(query)
+    query += 0.1  # the caller's buffer, reused
+    again = path(FIRST[:2])
+    # repeated calls agree to the nugget, std 1e-5 of the prior's (1.0 here)
+    np.testing.assert_allclose(again, first, atol=1e-4)

@@ -376,3 +376,35 @@ def test_atol_may_be_one_per_state_component():
         rollout(lambda X: -X, starts, t, atol=[1e-8, 1e-8, 1e-8])
     with pytest.raises(ValueError, match="atol"):
         rollout(lambda X: -X, starts, t, atol=[1e-8, -1.0])
+
+
+def test_evaluate_on_test_trajectory_keeps_its_reference_from_the_field():
+    """A field that writes into its argument, or reuses the array it returns
+    (rollout calls it again), changes neither the reference states nor F."""
+    system = Unicycle(test_horizon=2.0)
+    buffer = {}
+
+    def writing(X):
+        F = system.true_field(X.copy())
+        X[:, 2] += 1.0
+        return F
+
+    def reusing(X):
+        out = buffer.setdefault(X.shape, np.empty(X.shape))
+        out[...] = system.true_field(X)
+        return out
+
+    truth = system.test_trajectory().states
+    for field in (writing, reusing):
+        metrics, curves = evaluate_on_test_trajectory(system, field)
+        np.testing.assert_array_equal(curves["true_trajectory"], truth)
+        assert metrics["mean field error"] < 1e-12
+        assert metrics["max constraint violation"] < 1e-12
+        assert metrics["mean planar error"] < 1e-6  # the true field, rolled out
+
+
+def test_a_field_of_the_wrong_width_with_inputs_names_the_x_it_was_given():
+    with pytest.raises(
+        ValueError, match=r"\(1, 2\), n the 2 state\(s\) of q0, for X of shape \(1, 4\)"
+    ):
+        rollout(lambda X: X[:, :3], [1.0, 0.0], [0.0, 1.0], control=np.zeros((2, 2)))

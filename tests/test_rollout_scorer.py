@@ -11,7 +11,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV, GroupKFold, cross_validate
 
 from sknhgp import NonholonomicGPRegressor
-from sknhgp.metrics import RolloutErrorScorer
+from sknhgp.metrics import ConstraintViolationScorer, RolloutErrorScorer
 
 DT = 0.1
 
@@ -184,3 +184,42 @@ def test_a_pipeline_selecting_columns_by_name_sees_dataframes():
         ColumnTransformer([("u", "passthrough", ["u0", "u1"])]), LinearRegression()
     ).fit(X, y)
     assert -1e-9 < RolloutErrorScorer(DT, n_states=2, window=5)(model, X) <= 0
+
+
+def test_a_wrong_n_states_names_the_estimator_and_n_states():
+    # Field returns two velocities: with n_states=3 the rollout expects three
+    scorer = RolloutErrorScorer(DT, n_states=3)
+    with pytest.raises(
+        ValueError,
+        match=r"^estimator\.predict\(X\) must return .*\(1, 3\), n the 3 "
+        r"state\(s\) of X\[:, :n_states\], for X of shape \(1, 4\)",
+    ):
+        scorer(Field(), integrator_log(5))
+
+
+@pytest.mark.parametrize(
+    "constraint, error, message",
+    [
+        (np.ones((1, 1, 2)), TypeError, "constraint must be callable"),
+        (lambda X: 1 / 0, ValueError, r"constraint\(X\) raised ZeroDivisionError"),
+        (lambda X: (np.ones((len(X), 1, 2)),) * 3, ValueError, r"must return A of shape \(n_s"),
+        (lambda X: np.ones((len(X), 1, 3)), ValueError, r"A of shape \(5, 'k', 2\) for pre"),
+        (lambda X: np.full((len(X), 1, 2), np.nan), ValueError, "returned NaN or inf"),
+    ],
+    ids=["not callable", "raises", "three-tuple", "wrong n", "NaN"],
+)
+def test_a_bad_constraint_of_the_violation_scorer_is_named(constraint, error, message):
+    X = integrator_log(5)[:, :2]
+    with pytest.raises(error, match=message):
+        ConstraintViolationScorer(constraint)(Field(), np.hstack([X, X]))
+
+
+def test_the_violation_scorer_passes_the_constraint_a_copy_of_x():
+    def writing(X):
+        A = np.tile([[[1.0, -1.0]]], (len(X), 1, 1))
+        X[:] = np.nan  # the scorer's X, were it given
+        return A
+
+    X = integrator_log(5)
+    assert ConstraintViolationScorer(writing)(Field(), X) == pytest.approx(-1.5)  # u1 - u2
+    assert np.isfinite(X).all()

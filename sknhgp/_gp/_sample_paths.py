@@ -163,7 +163,8 @@ class PosteriorSample:
         """The path's values at X, of the shape ``predict(X)`` returns. Calls from
         several threads take turns (each conditions on the ones before)."""
         check_not_dask(X, "a sample path")
-        query = self._posterior.at(self._estimator._validate_X(X))
+        # a copy: the path keeps these points, and the caller may reuse its array
+        query = self._posterior.at(np.array(self._estimator._validate_X(X), copy=True))
         with self._lock:
             terms, mean, cov, W, scale = self._conditional(query)
             root = _jittered_cholesky(cov, scale)
@@ -189,8 +190,8 @@ def _runge_kutta(field, starts, t_eval, inputs, substeps):
 
     def rhs(t, Q):
         points = Q.copy()
-        velocity = inputs.evaluate(field, t, points, "sample path")
-        return _check_velocity(velocity, "sample path", points, n)
+        velocity, X = inputs.evaluate(field, t, points, "sample path")
+        return _check_velocity(velocity, "sample path", X, n, "the starts")
 
     states = np.empty((n_traj, len(t_eval), n))
     states[:, 0] = Q = starts

@@ -4,7 +4,7 @@ from typing import Any
 
 import numpy as np
 
-from .._core._callables import real_array
+from .._core._callables import _call, real_array
 from .._core._typing import Array, ArrayLike, Field
 from .._rollout import rollout
 
@@ -276,7 +276,9 @@ def evaluate_on_test_trajectory(
             "rollout_second_order and compare with its test_trajectory()"
         )
     t, q_true = trajectory
-    F = np.asarray(field(q_true))
+    # the field sees a copy of the reference and its output is ours: it may write
+    # into its argument or reuse the array it returns (rollout calls it again)
+    F = _call(field, "field", q_true)
     q_hat = rollout(field, q_true[0], t)
     curves = {
         "t": t,

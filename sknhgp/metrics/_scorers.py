@@ -5,10 +5,10 @@ from typing import Any
 
 import numpy as np
 
-from .._core._callables import readable, real_array
+from .._core._callables import evaluate_constraint, readable, real_array
 from .._core._checks import is_integer, positive
 from .._core._typing import Array, ArrayLike, Constraint
-from .._rollout import rollout
+from .._rollout import _rollout
 from ._errors import _as_values, field_error, planar_error
 
 
@@ -88,22 +88,23 @@ class ConstraintViolationScorer:
         self.constraint = constraint
 
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
+        if not callable(self.constraint):
+            raise TypeError(
+                "constraint must be callable, X -> A or (A, b); got "
+                f"{type(self.constraint).__name__}"
+            )
         F = _as_values(estimator.predict(X), "estimator.predict(X)")
         if F.ndim == 1:
             F = F[:, None]
-        value = self.constraint(np.array(X, dtype=float))
-        A, b = value if isinstance(value, tuple) else (value, None)
-        A = _as_values(A, "constraint(X)", 3, 1, finite=False)  # checked below, with b
-        b = None if b is None else _as_values(b, "b of constraint(X)", 1, 1, finite=False)
+        X = _as_values(X, "X", min_ndim=2, finite=False)
+        # the estimators' own check: a copy of X, (A, b) only as a pair, a raise named
+        A, b = evaluate_constraint(self.constraint, X)
         b = np.zeros(A.shape[:2]) if b is None else b
-        if A.shape[0::2] != F.shape or b.shape != A.shape[:2]:
+        if A.shape[0::2] != F.shape:
             raise ValueError(
-                f"constraint(X) must return A of shape {(F.shape[0], 'k', F.shape[1])} (and b "
-                f"of shape (n_samples, k)) for predictions of shape {F.shape}; got A of "
-                f"shape {A.shape} and b of shape {b.shape}"
+                f"constraint(X) must return A of shape {(F.shape[0], 'k', F.shape[1])} for "
+                f"predictions of shape {F.shape}; got A of shape {A.shape}"
             )
-        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
-            raise ValueError("constraint(X) returned NaN or inf: the violation is undefined")
         residual = np.einsum("ikn,in->ik", A, F) - b
         return -float(np.mean(np.linalg.norm(residual, axis=-1)))
 
@@ -222,10 +223,12 @@ class RolloutErrorScorer:
         (n_logs, n_times, n_columns), shape (n_logs, n_times)."""
         t = self.dt * np.arange(logs.shape[1])
         inputs = logs[:, :, n_states:] if n_states < logs.shape[2] else None
-        states = rollout(
+        states = _rollout(
             predict,
             logs[:, 0, :n_states],
             t,
+            name="estimator.predict",
+            start_name="X[:, :n_states]",
             control=inputs,
             rtol=self.rtol,
             atol=self.atol,

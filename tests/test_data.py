@@ -241,6 +241,16 @@ def test_a_spline_that_still_misses_the_motion_is_warned_of(monkeypatch):
         velocities_from_positions(t, sine_log(t))
 
 
+def test_a_spline_that_cannot_be_fitted_names_the_stamps_gaps(monkeypatch):
+    def ill_posed(x, y, *args, **kwargs):
+        raise ValueError("Seems like the problem is ill-posed")  # scipy's message
+
+    monkeypatch.setattr(_data, "make_smoothing_spline", ill_posed)
+    t = np.r_[np.arange(0, 10, 0.1), 30.0 + np.arange(0, 10, 0.1)]
+    with pytest.raises(ValueError, match=r"column 0 .* gaps range from 0.1 to 20.1 \(t\[99\]"):
+        velocities_from_positions(t, sine_log(t))
+
+
 def test_a_log_whose_gaps_no_spline_can_span_is_refused_with_where_to_split_it():
     # two 30 s sessions at 50 Hz a day apart: scipy's banded factor fails
     session = np.arange(1500) * 0.02
@@ -270,3 +280,27 @@ def test_a_finer_unit_that_cannot_be_fitted_keeps_the_last_units_spline(monkeypa
         result = velocities_from_positions(t, sine_log(t))
     for got, want in zip(result, expected):
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("pause", [3e5, 1e7, 1e9])
+def test_sessions_apart_in_one_log_are_refused_naming_the_pause(pause):
+    """Past a million times the median spacing no spline spans the pause: at 1e7 s
+    (1e8 spacings) it was fitted with both sessions' motion smoothed to v = 0, and
+    at 1e9 s the 0.1 s stamps were blamed as samples logged twice."""
+    session = np.arange(0, 10, 0.1)
+    t = np.r_[session, 10 + pause + session]
+    Q = np.sin(np.r_[session, session])[:, None]
+    with pytest.raises(ValueError, match=r"t pauses for .* from t\[99\] = 9\.9 to t\[100\]"):
+        velocities_from_positions(t, Q)
+    # each session alone is smoothed as any log
+    _, v, _ = velocities_from_positions(session, Q[:100], trim=5)
+    assert np.abs(v[:, 0] - np.cos(session[5:-5])).max() < 0.01
+
+
+def test_a_pause_the_spline_spans_is_smoothed_over():
+    session = np.arange(0, 10, 0.1)
+    t = np.r_[session, 1e3 + session]  # 1e4 spacings
+    Q = np.r_[np.sin(session), np.sin(session)][:, None]
+    _, v, _ = velocities_from_positions(t, Q, trim=5)
+    inner = np.r_[5:95, 105:190]  # away from the ends and from the pause
+    assert np.abs(v[inner - 5, 0] - np.cos(t[inner] - np.where(inner >= 100, 1e3, 0))).max() < 0.01

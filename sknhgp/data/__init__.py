@@ -61,6 +61,10 @@ _SPAN = 100.0
 # unit, whose weight is 1000 times larger, up to this many times.
 _REFINEMENTS = 5
 _CORRELATED = 0.5
+# A gap longer than this many times the median spacing is a pause between
+# sessions: at 3e6 the spline is ill-posed, at 1e8 it is fitted with the
+# motion on both sides smoothed away (10 s at 10 Hz on either side of it).
+_PAUSE = 1e6
 # Stamps closer than this fraction of the duration are one sample logged twice
 # to the spline (whose weights go as 1 / gap^3): its velocities break near 1e-12.
 _MIN_GAP = 1e-9
@@ -81,6 +85,22 @@ def _check_stamps(
             f"t has {close.size} stamp(s) closer to the previous one than {_MIN_GAP:g} of the "
             f"log's duration (t[{k}] = {float(times[k])!r}, t[{k + 1}] = {float(times[k + 1])!r}): a sample "
             f"logged twice, to rounding, which {breaks} or drop the repeats."
+        )
+
+
+def _check_pauses(times):
+    """No gap a spline cannot span: past ``_PAUSE`` times the median spacing its
+    fit fails, or worse, smooths the motion on both sides away (velocities near
+    0, only the too-smooth warning to tell)."""
+    gaps = np.diff(times)
+    k = int(np.argmax(gaps))
+    typical = float(np.median(gaps))
+    if typical > 0 and gaps[k] > _PAUSE * typical:
+        raise ValueError(
+            f"t pauses for {float(gaps[k]):.3g} from t[{k}] = {float(times[k])!r} to "
+            f"t[{k + 1}] = {float(times[k + 1])!r}, {gaps[k] / typical:.2g} times the median "
+            f"spacing of its stamps (more than {_PAUSE:g}): no smoothing spline spans such a "
+            "pause. Split the log there and smooth each session alone."
         )
 
 
@@ -126,9 +146,9 @@ def velocities_from_positions(
     or one with a long pause) would be smoothed away; its sign is a residual
     Q - q correlated from one sample to the next, and such a coordinate is
     fitted again in a unit 10 times finer (up to 1e5 times), with a
-    UserWarning if none resolves it. Sessions hours apart in one log (gaps a
-    million times the closest stamps) no spline can span: a ValueError names
-    the gap; smooth each session alone.
+    UserWarning if none resolves it. Sessions hours apart in one log (a gap
+    over a million times the median spacing of the stamps) no spline can span:
+    a ValueError names the gap; smooth each session alone.
 
     Examples
     --------
@@ -154,6 +174,8 @@ def velocities_from_positions(
         )
     if not (np.all(np.isfinite(times)) and np.all(np.isfinite(values))):
         raise ValueError("t and Q must be finite; drop or interpolate the missing samples first")
+    if np.all(np.diff(times) > 0):  # else _check_stamps says so first
+        _check_pauses(times)
     _check_stamps(times)
     if (
         isinstance(trim, bool)

@@ -18,8 +18,8 @@ systems the control-affine kernel on [q, u]. It prints, per system, each
 model's mean error and its ratio to the best standard GP, and the NH GP with
 the recommended output covariance against that best.
 
-With ``--sparse M`` the sparse NH GP (M inducing points, k-means) joins, for
-the structures of one kernel (shared, diagonal, full).
+With ``--sparse M`` the sparse NH GP (M inducing points, k-means) joins, with
+every structure asked for.
 
 Usage: python benchmarks/bench_accuracy.py [--seeds 10] [--jobs 2]
 [--structures shared diagonal full lmc2 independent] [--sparse M]
@@ -105,8 +105,6 @@ def models(system, kernel, structures, n_inducing=None, seed=0):
             kernel(), constraint=system.constraint, normalize_y=True, output_covariance=spec
         )
     for name in structures if n_inducing else ():
-        if name in ("independent", "lmc2"):  # sums of kernels: the exact estimator's
-            continue
         out[f"sparse NH, {name}"] = SparseNonholonomicGPRegressor(
             kernel(),
             constraint=system.constraint,

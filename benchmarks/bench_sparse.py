@@ -17,7 +17,10 @@ hyperparameters and the noise (best of 5), float64, the inducing inputs given
    symmetric products of nonnegative weights, are half as many multiply-adds);
    its floor is one GEMM of that size, (r M x N)(N x M). Then
    the same bound with a learned diagonal and full output covariance W, as a
-   ratio to the shared W's time: W enters after the pass over the rows.
+   ratio to the shared W's time: W enters after the pass over the rows; and
+   with sums of kernels, two full terms (LMC) and one kernel per output
+   (``"independent"``, 4 terms): R terms stack R M rows on the cross kernel,
+   so the pass's products grow as R^2.
 
 Each evaluation is timed as the optimiser makes it, inside the model's
 ``optimising()`` context, where the blocks' arrays are reused from one
@@ -169,7 +172,9 @@ def disk(sizes, rng):
             f"GEMM floor ({r * M} x {N})({N} x {M}) of {1e3 * floor:6.1f} ms (r = {r})",
             flush=True,
         )
-        for structure in ("diagonal", "full"):  # W enters after the pass over the rows
+        # W enters after the pass over the rows; each further kernel (a sum of
+        # terms) stacks M more rows on the cross kernel the pass reads
+        for structure in ("diagonal", "full", ["full", "full"], "independent"):
             learned = SparseNonholonomicGPRegressor(
                 kernel,
                 constraint=system.constraint,

@@ -8,6 +8,8 @@ no code with sknhgp.
 import numpy as np
 import scipy.optimize
 from hypothesis import strategies as st
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 
 def rolling_disk_constraint(X, radius=1.0):
@@ -82,6 +84,40 @@ def constraint_fields(draw):
     d = draw(st.integers(1, 3))
     seed = draw(st.integers(0, 2**32 - 1))
     return SmoothConstraint(seed, d, n, k, rank, drop=draw(st.booleans())), d
+
+
+@st.composite
+def covariances(draw, n):
+    """A random PSD W of size n, of random rank (a low rank makes it singular)."""
+    rank = draw(st.integers(1, n))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    B = rng.normal(size=(n, rank))
+    return B @ B.T
+
+
+@st.composite
+def coregional_problems(draw):
+    """A random constraint field, data, query points, 1 or 2 terms (k_r, W_r) and a noise."""
+    constraint, d = draw(constraint_fields())
+    n = constraint.coefficients.shape[2]
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    N, N_test = draw(st.integers(2, 8)), draw(st.integers(1, 4))
+    X, X_test = rng.normal(size=(N, d)), rng.normal(size=(N_test, d))
+    Y = rng.normal(size=(N, n))
+    n_terms = draw(st.integers(1, 2))
+    terms = [
+        (C(draw(st.floats(0.3, 3.0))) * RBF(draw(st.floats(0.3, 3.0))), draw(covariances(n)))
+        for _ in range(n_terms)
+    ]
+    noise = draw(st.floats(1e-2, 1.0))
+    return constraint, X, Y, X_test, terms, noise
+
+
+def fixed_terms(terms, noise):
+    """The estimator of the terms (k_r, W_r) with fixed hyperparameters."""
+    kernel = terms[0][0] + WhiteKernel(noise, "fixed")
+    spec = [terms[0][1]] + [(W, k) for k, W in terms[1:]]
+    return kernel, spec if len(terms) > 1 else terms[0][1]
 
 
 class Nominal:

@@ -21,7 +21,8 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.model_selection import GridSearchCV
 
 from _reference import (
-    constraint_fields,
+    coregional_problems,
+    fixed_terms,
     naive_coregional_posterior,
     relative_error,
     rolling_disk_constraint,
@@ -35,45 +36,12 @@ ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
 EQUAL = 1e-8  # relative agreement with the naive reference
 
 
-@st.composite
-def covariances(draw, n):
-    """A random PSD W of size n, of random rank (a low rank makes it singular)."""
-    rank = draw(st.integers(1, n))
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    B = rng.normal(size=(n, rank))
-    return B @ B.T
-
-
-@st.composite
-def problems(draw):
-    constraint, d = draw(constraint_fields())
-    n = constraint.coefficients.shape[2]
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    N, N_test = draw(st.integers(2, 8)), draw(st.integers(1, 4))
-    X, X_test = rng.normal(size=(N, d)), rng.normal(size=(N_test, d))
-    Y = rng.normal(size=(N, n))
-    n_terms = draw(st.integers(1, 2))
-    terms = [
-        (C(draw(st.floats(0.3, 3.0))) * RBF(draw(st.floats(0.3, 3.0))), draw(covariances(n)))
-        for _ in range(n_terms)
-    ]
-    noise = draw(st.floats(1e-2, 1.0))
-    return constraint, X, Y, X_test, terms, noise
-
-
-def _fixed(terms, noise):
-    """The estimator of the terms (k_r, W_r) with fixed hyperparameters."""
-    kernel = terms[0][0] + WhiteKernel(noise, "fixed")
-    spec = [terms[0][1]] + [(W, k) for k, W in terms[1:]]
-    return kernel, spec if len(terms) > 1 else terms[0][1]
-
-
 @settings(deadline=None)
-@given(problems(), st.booleans())
+@given(coregional_problems(), st.booleans())
 def test_equals_the_naive_ambient_reference(problem, with_constraint):
     constraint, X, Y, X_test, terms, noise = problem
     constraint = constraint if with_constraint else None
-    kernel, spec = _fixed(terms, noise)
+    kernel, spec = fixed_terms(terms, noise)
     gp = NonholonomicGPRegressor(
         kernel, constraint=constraint, output_covariance=spec, alpha=0.0, optimizer=None
     ).fit(X, Y)
@@ -89,10 +57,10 @@ def test_equals_the_naive_ambient_reference(problem, with_constraint):
 
 
 @settings(deadline=None, max_examples=20)
-@given(problems())
+@given(coregional_problems())
 def test_means_samples_covariances_and_paths_are_admissible(problem):
     constraint, X, Y, X_test, terms, noise = problem
-    kernel, spec = _fixed(terms, noise)
+    kernel, spec = fixed_terms(terms, noise)
     gp = NonholonomicGPRegressor(
         kernel, constraint=constraint, output_covariance=spec, optimizer=None
     ).fit(X, Y)
@@ -294,17 +262,6 @@ def test_bad_output_covariances_are_named(structure, error, match):
     with pytest.raises(error, match=match):
         gp.fit(X, Y)
     assert not hasattr(gp, "kernel_")  # the failed fit left nothing behind
-
-
-def test_combinations_not_supported_say_so():
-    rng = np.random.default_rng(0)
-    X, Y = rng.normal(size=(10, 4)), rng.normal(size=(10, 4))
-    with pytest.raises(ValueError, match="a sum of 4 kernels"):
-        SparseNonholonomicGPRegressor(
-            RBF() + WhiteKernel(),
-            constraint=rolling_disk_constraint,
-            output_covariance="independent",
-        ).fit(X, Y)
 
 
 @pytest.mark.parametrize("constrained", [True, False])

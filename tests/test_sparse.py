@@ -102,7 +102,7 @@ def test_blocks_do_not_change_the_bound():
     whole, blocked = (
         sparse_bound(
             InMemoryRows.of(X, model.training, model.data.noise_floor, block=size),
-            gp.kernel_,
+            [(gp.kernel_, None)],
             gp.inducing_points_,
             True,
         )

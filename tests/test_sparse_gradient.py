@@ -103,11 +103,12 @@ def reference_gradient(rows, kernel, Z, inducing=False):
     noise_var, noise_grad = white_noise(kernel)
     K_uu, dK_uu = signal_kernel(kernel, Z, True)
     L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
-    at = Whitening(kernel, Z, _inverse_factor(L_uu), noise_var, noise_grad)
+    at = Whitening((kernel,), Z, (_inverse_factor(L_uu),), noise_var, noise_grad, (None,))
     sums = rows.total(partial(bound_statistics, at=at))
     solution = whitened_solution(sums, at, rows.pairs)
-    beta_w, L_inv = solution.beta_w, at.L_inv
-    W_functions = _functions_adjoint(_sigma_adjoint(solution.L_w, beta_w), rows.pairs)
+    beta_w, L_inv = solution.beta_w.reshape(len(Z), -1), at.L_invs[0]
+    W = _sigma_adjoint(solution.L_w, solution.beta_w).reshape(beta_w.shape * 2)
+    W_functions = _functions_adjoint(W, rows.pairs)
 
     def block(rows):
         K_uf, dK_uf = cross_kernel_gradient(kernel, Z, rows.X)
@@ -189,7 +190,7 @@ def test_the_bound_gradient_is_the_tensor_implementations(data, seed, name, per_
     model = gp._model
     Z = gp.inducing_points_ + 0.05
     rows = InMemoryRows.of(X, model.training, model.data.noise_floor, block=16)
-    fit = sparse_bound(rows, gp.kernel_, Z, True, inducing_gradient=True)
+    fit = sparse_bound(rows, [(gp.kernel_, None)], Z, True, inducing_gradient=True)
     expected = reference_gradient(rows, gp.kernel_, Z, inducing=True)
     p = gp.kernel_.theta.size
     scale = np.abs(expected[:p]).max()
@@ -248,7 +249,9 @@ def test_keeping_the_cross_kernels_changes_nothing(budget, whitened, kernels, mo
     monkeypatch.setattr(_sparse, "whitened_cross", counted("whitened", _sparse.whitened_cross))
     monkeypatch.setattr(_sparse, "cross_kernel", counted("kernel", _sparse.cross_kernel))
     with rows.reusing():  # twice, in the same arrays
-        fits = [sparse_bound(rows, gp.kernel_, gp.inducing_points_, True, True) for _ in "ab"]
+        fits = [
+            sparse_bound(rows, [(gp.kernel_, None)], gp.inducing_points_, True, True) for _ in "ab"
+        ]
     assert calls == {"whitened": 2 * whitened, "kernel": 2 * kernels}
     np.testing.assert_array_equal(fits[0].gradient, fits[1].gradient)
     fit = fits[0]
@@ -263,7 +266,9 @@ def test_the_gradient_does_not_depend_on_the_chunks_of_its_products(entries, mon
     model = gp._model
     rows = InMemoryRows.of(X, model.training, model.data.noise_floor, block=16)
     monkeypatch.setattr(_sparse, "_CHUNK_ENTRIES", entries)
-    fit = sparse_bound(rows, gp.kernel_, gp.inducing_points_, True, inducing_gradient=True)
+    fit = sparse_bound(
+        rows, [(gp.kernel_, None)], gp.inducing_points_, True, inducing_gradient=True
+    )
     expected = reference_gradient(rows, gp.kernel_, gp.inducing_points_, inducing=True)
     np.testing.assert_allclose(fit.gradient, expected, rtol=1e-9, atol=1e-12)
 

@@ -1,5 +1,8 @@
 """The sparse GP with an output covariance: K = P(q) k(q, q') W P(q'), W = L L^T.
 
+With several terms, K = P(q) [sum_r k_r(q, q') W_r] P(q') (LMC, "independent"),
+the inducing values are every term's h_r(Z), W_r = L_r L_r^T.
+
 With the inducing inputs at the training inputs Titsias' bound is the exact
 log marginal likelihood, and the sparse posterior the exact one, up to the
 jitter the bound adds to K_uu (1e-10 of its largest entry, eps below): both
@@ -13,14 +16,19 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
 from _reference import (
     central_differences,
+    coregional_problems,
+    fixed_terms,
+    naive_coregional_posterior,
     relative_error,
     rolling_disk_constraint,
     rolling_disk_field,
+    sample_major,
     violation,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
@@ -48,12 +56,23 @@ def pair(structure, constraint, **params):
     return X, exact, sparse
 
 
+def on_the_disk(structure, **params):
+    """The sparse GP's parameters on the disk with an output covariance."""
+    return dict(
+        constraint=rolling_disk_constraint, output_covariance=structure, random_state=0, **params
+    )
+
+
 def random_w(n=4, seed=0):
     B = np.random.default_rng(seed).normal(size=(n, n))
     return B @ B.T + 0.1 * np.eye(n)
 
 
-@pytest.mark.parametrize("structure", ["diagonal", "full", 2], ids=str)
+# sums of kernels: one per output, two learned terms, a fixed W beside a term of its own kernel
+SUMS = ["independent", ["full", "diagonal"], [random_w(seed=1), (1, C(0.5) * RBF(2.0))]]
+
+
+@pytest.mark.parametrize("structure", ["diagonal", "full", 2, *SUMS], ids=str)
 @pytest.mark.parametrize("constraint", [rolling_disk_constraint, None], ids=["disk", "none"])
 def test_the_bound_at_the_data_is_the_exact_likelihood_and_gradient(structure, constraint):
     _, exact, sparse = pair(structure, constraint)
@@ -66,7 +85,7 @@ def test_the_bound_at_the_data_is_the_exact_likelihood_and_gradient(structure, c
     np.testing.assert_allclose(bound_gradient, gradient, atol=CLOSE * np.abs(gradient).max())
 
 
-@pytest.mark.parametrize("structure", ["diagonal", "full", 1], ids=str)
+@pytest.mark.parametrize("structure", ["diagonal", "full", 1, *SUMS[:2]], ids=str)
 def test_the_gradient_in_w_and_the_inducing_inputs_matches_finite_differences(structure):
     X, Y = problem()
     gp = SparseNonholonomicGPRegressor(
@@ -87,10 +106,13 @@ def test_the_gradient_in_w_and_the_inducing_inputs_matches_finite_differences(st
     np.testing.assert_allclose(gradient, numeric, atol=1e-5 * np.abs(gradient).max())
 
 
+@pytest.mark.parametrize(
+    "structure", [random_w(), *SUMS], ids=["fixed", "independent", "lmc", "mixed"]
+)
 @pytest.mark.parametrize("constraint", [rolling_disk_constraint, None], ids=["disk", "none"])
-def test_the_posterior_with_a_w_is_the_exact_one_and_admissible(constraint):
+def test_the_posterior_with_a_w_is_the_exact_one_and_admissible(structure, constraint):
     X_test = np.random.default_rng(5).uniform(-2, 2, size=(6, 4))
-    _, exact, sparse = pair(random_w(), constraint)
+    _, exact, sparse = pair(structure, constraint)
     mean, cov = exact.predict(X_test, return_cov=True)
     sparse_mean, sparse_cov = sparse.predict(X_test, return_cov=True)
     assert relative_error(sparse_mean, mean) < CLOSE
@@ -110,12 +132,7 @@ def test_the_posterior_with_a_w_is_the_exact_one_and_admissible(constraint):
 
 def test_a_learned_w_is_fitted_described_and_grows_with_partial_fit():
     X, Y = problem(N=60)
-    params = dict(
-        constraint=rolling_disk_constraint,
-        output_covariance="diagonal",
-        n_inducing=20,
-        random_state=0,
-    )
+    params = on_the_disk("diagonal", n_inducing=20)
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         gp = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
@@ -141,27 +158,96 @@ def test_a_learned_w_is_fitted_described_and_grows_with_partial_fit():
     assert relative_error(online.predict(X_test), refit.predict(X_test)) < 1e-10
 
 
-@pytest.mark.parametrize("structure", ["independent", ["full", "diagonal"]], ids=str)
-def test_sums_of_kernels_are_the_exact_estimators_and_say_so(structure):
-    X, Y = problem()
-    gp = SparseNonholonomicGPRegressor(KERNEL, output_covariance=structure, n_inducing=5)
-    with pytest.raises(ValueError, match="a sum of .* kernels.*NonholonomicGPRegressor"):
-        gp.fit(X, Y)
-    assert not hasattr(gp, "kernel_")
+def jitter_on_the_cross_covariance(terms, X, X_test):
+    """max over the queries of sum_r eps_r |W_r| |(K_r + eps_r I)^{-1} k_r(X, x*)|:
+    with Z = X and K_uu = K_r + eps_r I the sparse cross-covariance to x* is the
+    exact one less eps_r k_r(x*, X) (K_r + eps_r I)^{-1} (times P W_r P)."""
+    total = np.zeros(len(X_test))
+    for k, W in terms:
+        K = k(X)
+        eps = 1e-10 * np.max(np.diag(K))  # for N <= 8 the first jitter always factors
+        weights = np.linalg.solve(K + eps * np.eye(len(X)), k(X, X_test))
+        total += eps * np.max(np.linalg.eigvalsh(W)) * np.linalg.norm(weights, axis=0)
+    return total.max()
 
 
-@pytest.mark.parametrize("structure", ["diagonal", "full"])
+@settings(deadline=None, max_examples=25)
+@given(coregional_problems())
+def test_sums_of_terms_on_random_constraint_fields_are_the_formula_and_admissible(problem):
+    """Inducing inputs at the data: the naive ambient posterior (to the jitter's
+    effect); a few of them: every mean, sample, covariance and path admissible."""
+    constraint, X, Y, X_test, terms, noise = problem
+    kernel, spec = fixed_terms(terms, noise)
+    common = dict(constraint=constraint, output_covariance=spec, optimizer=None, alpha=0.0)
+    gp = SparseNonholonomicGPRegressor(kernel, inducing_points=X, **common).fit(X, Y)
+    mean_ref, cov_ref, lml_ref = naive_coregional_posterior(terms, constraint, X, Y, X_test, noise)
+    mean, cov = gp.predict(X_test, return_cov=True)
+    mean = mean.reshape(mean_ref.shape)
+    # the jitter 1e-10 max k_r(z, z) on each K_uu moves the Gram by 1e-10 of the
+    # prior variance: the posterior by O(N n 1e-10 prior / noise) in units of y and prior
+    prior = max(np.max(k.diag(X)) * np.max(np.linalg.eigvalsh(W)) for k, W in terms)
+    close = 1e-9 * len(X) * Y.shape[1] * max(1.0, prior / noise)
+    # and the cross-covariance to the queries by eps_r k_r(x*, Z) (K_r + eps_r)^{-1},
+    # the noiseless kriging weights: large where the data cluster (K_r near singular)
+    cross = jitter_on_the_cross_covariance(terms, X, X_test)
+    mean_close = close * np.abs(Y).max() + 2 * cross * np.linalg.norm(Y) / noise
+    assert np.abs(mean - mean_ref).max() < mean_close
+    cov_close = close * prior + 4 * cross * np.sqrt(Y.size) * prior / noise
+    assert np.abs(sample_major(cov, mean) - cov_ref).max() < cov_close
+    lml = gp.log_marginal_likelihood_value_
+    assert lml <= lml_ref + close * max(abs(lml_ref), 1.0)  # a lower bound
+    assert abs(lml - lml_ref) < close * max(abs(lml_ref), 1.0)
+    few = SparseNonholonomicGPRegressor(kernel, inducing_points=X[: max(1, len(X) // 2)], **common)
+    few.fit(X, Y)
+    A = constraint(X_test)
+    mean, cov = few.predict(X_test, return_cov=True)
+    n = mean.shape[1]
+    assert violation(A, mean) < ADMISSIBLE
+    assert violation(A, cov.reshape(len(X_test), n, len(X_test) * n)) < ADMISSIBLE
+    assert violation(A, few.sample_y(X_test, 3, random_state=0)) < ADMISSIBLE
+    path = few.sample_path(random_state=0)
+    assert violation(A, path(X_test)) < ADMISSIBLE
+    # a path's values carry a nugget of std 1e-5 of the largest prior std
+    scale = max(np.max(k.diag(X_test)) * np.max(np.diag(W)) for k, W in terms)
+    np.testing.assert_allclose(path(X_test[:1]), path(X_test)[:1], atol=1e-4 * np.sqrt(scale))
+
+
+@pytest.mark.parametrize("structure", SUMS[:2], ids=["independent", "lmc"])
+def test_a_sum_of_terms_is_learned_described_and_grows_with_partial_fit(structure):
+    X, Y = problem(N=60)
+    params = on_the_disk(structure, n_inducing=20)
+    gp = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
+    start = SparseNonholonomicGPRegressor(KERNEL, **{**params, "optimizer": None}).fit(X, Y)
+    assert gp.log_marginal_likelihood_value_ > start.log_marginal_likelihood_value_
+    assert len(gp.kernels_) == (4 if structure == "independent" else 2)
+    assert gp.kernels_[0].k2.noise_level < 0.1  # the data's noise is 0.1^2: a signal is learned
+    # every term's kernel moved from its start: each has hyperparameters of its own
+    for fitted, initial in zip(gp.kernels_, start.kernels_):
+        assert not np.allclose(fitted.theta, initial.theta)
+    scales = gp.hyperparameters_["output_scales"]
+    if structure == "independent":  # one scale per output, each its own
+        assert scales.shape == (4,) and np.all(scales > 0) and np.ptp(np.log(scales)) > 1
+    else:
+        assert len(scales) == 2 and all(s.shape == (4,) for s in scales)
+    # partial_fit at the learned hyperparameters equals a fit of all the samples there
+    W, kernels = gp.output_covariance_, gp.kernels_
+    fixed = dict(params, optimizer=None, inducing_points=gp.inducing_points_)
+    fixed["output_covariance"] = [W[0], *zip(W[1:], kernels[1:])]  # the terms, fixed
+    online = SparseNonholonomicGPRegressor(kernels[0], **fixed)
+    online.partial_fit(X[:40], Y[:40]).partial_fit(X[40:], Y[40:])
+    refit = SparseNonholonomicGPRegressor(kernels[0], **fixed).fit(X, Y)
+    X_test = np.random.default_rng(4).uniform(-2, 2, size=(5, 4))
+    assert relative_error(online.predict(X_test), refit.predict(X_test)) < 1e-10
+    # the same model, its W's factored otherwise (eigenvectors for L): equal to rounding
+    assert relative_error(refit.predict(X_test), gp.predict(X_test)) < 1e-8
+
+
+@pytest.mark.parametrize("structure", ["diagonal", "full", "independent"])
 def test_a_w_on_dask_arrays_is_the_in_process_bound_and_gradient(structure):
     da = pytest.importorskip("dask.array")
     dask = pytest.importorskip("dask")
     X, Y = problem(N=150)
-    params = dict(
-        constraint=rolling_disk_constraint,
-        output_covariance=structure,
-        n_inducing=10,
-        random_state=0,
-        optimizer=None,
-    )
+    params = on_the_disk(structure, n_inducing=10, optimizer=None)
     local = SparseNonholonomicGPRegressor(KERNEL, **params).fit(X, Y)
     with dask.config.set(scheduler="synchronous"):
         spread = SparseNonholonomicGPRegressor(KERNEL, **params).fit(

@@ -113,7 +113,7 @@ class PathTerms:
 
     X: np.ndarray
     frames: object  # Frames of the points (None for the adapted GPs)
-    factors: tuple  # (scalar factor or None, reduced factor): see path_factors
+    factors: tuple  # (the sparse terms' stacked R_r or None, reduced factor): see path_factors
     mean: np.ndarray  # (N', n), the units of y
     lift: np.ndarray  # (N' n, M'): f - mean = lift @ h, the units of y
 
@@ -139,8 +139,6 @@ class LatentPosterior:
     ``terms`` are the prior's (k_r, L_r), g ~ GP(0, sum_r k_r L_r L_r^T) (L_r
     None for W = I, see :mod:`._output`); ``weights`` one array per term.
     """
-
-    explained_sign = -1.0  # the data's part of Cov(h): subtracted (exact) or added (sparse)
 
     def __init__(self, terms, support, weights):
         self.terms, self.support, self.weights = terms, support, weights
@@ -172,15 +170,11 @@ class LatentPosterior:
 
     def path_cross(self, a, b):
         """Cov(h(X_a), h(X_b)) of the reduced coordinates of two sets of points,
-        from their :meth:`path_factors`: gram(k - S_a^T S_b) -/+ F_a^T F_b."""
-        (scalar_a, reduced_a), (scalar_b, reduced_b) = a.factors, b.factors
-        if scalar_a is not None:  # the sparse posterior: one term, W = L L^T
-            K = _cross(self.kernel, a.X, b.X) - scalar_a.T @ scalar_b
-            L = self.terms[0][1]
-            prior = a.frames.mixed(L).gram(K, b.frames.mixed(L))
-        else:
-            prior = self.prior_gram(a.X, a.frames, b.X, b.frames)
-        return prior + self.explained_sign * (reduced_a.T @ reduced_b)
+        from their :meth:`path_factors`: the prior's less what the data explain,
+        V_a^T V_b (the sparse posterior's own form is its :meth:`SparsePosterior.path_cross`)."""
+        (_, reduced_a), (_, reduced_b) = a.factors, b.factors
+        prior = self.prior_gram(a.X, a.frames, b.X, b.frames)
+        return prior - reduced_a.T @ reduced_b
 
     def mean(self, X, frames):
         """The projected posterior mean P(x) E[g(x)], (N', n), normalised units."""
@@ -283,46 +277,72 @@ class ExactPosterior(LatentPosterior):
 
 
 class SparsePosterior(LatentPosterior):
-    """Posterior of g from Titsias' bound: u = g(Z) ~ N(K_uu Sigma^-1 c, K_uu Sigma^-1 K_uu).
+    """Posterior of g from Titsias' bound: u = h(Z) ~ N(K_uu Sigma^-1 c, K_uu Sigma^-1 K_uu).
 
-    Cov(h) = gram(K'' - Q'') + E^T E with the Nystrom part R = L_uu^-1 K_u'
-    (Q'' = R^T R) and E = L_Sigma^-1 [k(Z, x) C(x)^T], the posterior of u.
-    With an output covariance W = L L^T (``factor``) g = L h', and u, Sigma
-    and beta are those of h'; the frames' coupling C(x) becomes C(x) L.
+    Cov(h) = sum_r gram_r(K_r'' - Q_r'') + E^T E with each term's Nystrom part
+    R_r = L_uu,r^-1 K_r,u' (Q_r'' = R_r^T R_r) and E = L_Sigma^-1 H, H the
+    terms' k_r(Z, x) C_r(x)^T stacked: the posterior of u. With output
+    covariances W_r = L_r L_r^T (g = sum_r L_r h_r) u, Sigma and beta are
+    those of the h_r; the frames' coupling C(x) becomes C(x) L_r in term r.
     """
 
-    def __init__(self, kernel, Z, L_uu, L_sigma, beta, factor=None):
-        super().__init__([(kernel, factor)], Z, [beta])
-        self.L_uu, self.L_sigma, self.factor = L_uu, L_sigma, factor
-        self.width = beta.size  # M_u rho rows of L_Sigma
+    def __init__(self, terms, Z, L_uus, L_sigma, betas):
+        super().__init__(terms, Z, betas)
+        self.L_uus, self.L_sigma = L_uus, L_sigma
+        self.width = sum(beta.size for beta in betas)  # rows of L_Sigma
 
-    explained_sign = 1.0
+    @classmethod
+    def of(cls, fit):
+        """The posterior of a :class:`~._sparse._bound.SparseFit`."""
+        at = fit.at
+        return cls(list(zip(at.kernels, at.factors)), at.Z, fit.L_uus, fit.L_sigma, fit.betas)
 
     def path_factors(self, X, frames):
-        """(R, E): Cov(h, h') = gram(k - R^T R') + E^T E'."""
-        return self._factors(X, frames.mixed(self.factor))
+        """(R, E): Cov(h, h') = sum_r gram_r(k_r - R_r^T R_r') + E^T E', the terms'
+        R_r stacked."""
+        R, E, _ = self._factors(X, frames)
+        return np.vstack(R), E
 
-    def _factors(self, X, mixed):
-        """(R, E) at X, whose ``mixed`` frames have the coupling C(x) L, (M', rho)."""
-        K_ux = _cross(self.kernel, self.support, X)
-        R = solve_triangular(self.L_uu, K_ux, lower=True, check_finite=False)
-        n_u, n = self.weights[0].shape
-        # rows (p, a), columns: reduced coordinates b of the query points
-        H = K_ux[:, None, mixed.owner] * mixed.coupling.T[None, :, :]
-        E = solve_triangular(self.L_sigma, H.reshape(n_u * n, -1), lower=True, check_finite=False)
-        return R, E
+    def _factors(self, X, frames):
+        """([R_r], E, [mixed_r]) at X, ``mixed_r`` the frames with the coupling C(x) L_r."""
+        Rs, Hs, mixed = [], [], []
+        for (kernel, L), L_uu in zip(self.terms, self.L_uus):
+            mixed.append(frames.mixed(L))
+            K_ux = _cross(kernel, self.support, X)
+            Rs.append(solve_triangular(L_uu, K_ux, lower=True, check_finite=False))
+            # rows (p, a), columns: reduced coordinates b of the query points
+            H = K_ux[:, None, mixed[-1].owner] * mixed[-1].coupling.T[None, :, :]
+            Hs.append(H.reshape(H.shape[0] * H.shape[1], H.shape[2]))
+        E = solve_triangular(self.L_sigma, np.vstack(Hs), lower=True, check_finite=False)
+        return Rs, E, mixed
+
+    def path_cross(self, a, b):
+        (R_a, E_a), (R_b, E_b) = a.factors, b.factors
+        prior = 0.0
+        for (kernel, L), term in zip(self.terms, self._term_rows()):
+            K = _cross(kernel, a.X, b.X) - R_a[term].T @ R_b[term]
+            prior = prior + a.frames.mixed(L).gram(K, b.frames.mixed(L))
+        return prior + E_a.T @ E_b
+
+    def _term_rows(self):
+        n_u = len(self.support)
+        return [slice(r * n_u, (r + 1) * n_u) for r in range(len(self.terms))]
 
     def variance(self, X, frames):
-        mixed = frames.mixed(self.factor)
-        R, E = self._factors(X, mixed)
-        k_diag = signal_diag(self.kernel, X) - np.sum(R**2, axis=0)
-        return k_diag[:, None] * mixed.projector_diagonal() + frames.lift_energy(E.T)
+        Rs, E, mixed = self._factors(X, frames)
+        prior = sum(
+            (signal_diag(kernel, X) - np.sum(R**2, axis=0))[:, None] * frame.projector_diagonal()
+            for (kernel, _), R, frame in zip(self.terms, Rs, mixed)
+        )
+        return prior + frames.lift_energy(E.T)
 
     def covariance(self, X, frames):
-        mixed = frames.mixed(self.factor)
-        R, E = self._factors(X, mixed)
-        K = signal_kernel(self.kernel, X)[0]
-        return ReducedCovariance(mixed.gram(K - R.T @ R, mixed) + E.T @ E, frames)
+        Rs, E, mixed = self._factors(X, frames)
+        prior = sum(
+            frame.gram(signal_kernel(kernel, X)[0] - R.T @ R, frame)
+            for (kernel, _), R, frame in zip(self.terms, Rs, mixed)
+        )
+        return ReducedCovariance(prior + E.T @ E, frames)
 
 
 @dataclass

@@ -278,6 +278,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
             OutputPrior.initial("shared", parameters.kernel, n),
             parameters.constraint,
             parameters.metric,
+            parameters.inducing,
+            parameters.inducing_bounds,
         )
         if shared.vector().size == 0:  # a fixed kernel: the shared model is its start
             return []

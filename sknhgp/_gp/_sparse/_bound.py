@@ -58,42 +58,45 @@ def _inverse_factor(L):
 class SparseFit:
     """What the bound at one theta leaves for prediction (and for adding rows)."""
 
-    L_uu: np.ndarray  # Cholesky of K_uu + jitter
-    L_sigma: np.ndarray  # Cholesky of Sigma, (M_u rho) x (M_u rho)
-    beta: np.ndarray  # Sigma^{-1} c, shape (M_u, rho): the inducing values of h (g = L h)
+    L_uus: list  # Cholesky of every term's K_uu + jitter
+    L_sigma: np.ndarray  # Cholesky of Sigma, sum_r M_u rho_r square
+    betas: list  # Sigma^{-1} c, (M_u, rho_r) per term: h_r's inducing values (g = sum_r L_r h_r)
     log_likelihood: float
-    gradient: np.ndarray | None  # in the kernel's theta (and Z)
+    gradient: np.ndarray | None  # in the kernels' thetas (and Z)
     off_distribution: tuple  # (statistic, dof) of check_off_distribution
-    at: "Whitening | None" = None  # the kernel, Z and L_uu^-1 the sums were taken with
+    at: "Whitening | None" = None  # the kernels, Z and L_uu^-1 the sums were taken with
     sums: "BoundSums | None" = None  # the rows' sums, to which more rows add
-    factor_gradient: np.ndarray | None = None  # d bound / d L, (n, rho), with a factor L
+    factor_gradients: list | None = None  # d bound / d L_r, (n, rho_r), per term (None: W_r = I)
 
 
 def whitened_cross(rows, at, whitened=None, kernel=None):
-    """The block's cross kernel K_uf = k(Z, X) and Kw = L_uu^{-1} K_uf (columns a_i).
+    """The block's cross kernel K_uf = k(Z, X) and Kw = L_uu^{-1} K_uf (columns a_i),
+    each term's k_r(Z, X) in its rows (see :class:`~._sigma.Whitening`).
 
-    Kw is one triangular product (half a general one), by the transposes so
-    that BLAS reads K_uf in place. ``whitened`` and ``kernel`` are arrays of
-    their shape to fill; given Kw's alone, K_uf is made in it and overwritten
-    (None is returned for it).
+    Kw is one triangular product per term (half a general one), by the
+    transposes so that BLAS reads K_uf in place. ``whitened`` and ``kernel``
+    are arrays of their shape to fill; given Kw's alone, K_uf is made in it and
+    overwritten (None is returned for it).
     """
     if whitened is None:
-        K = cross_kernel(at.kernel, at.Z, rows.X, out=kernel)
-        return K, dtrmm(1.0, at.L_inv, K.T, side=1, lower=1, trans_a=1).T
-    if kernel is None:
-        K = None
-        cross_kernel(at.kernel, at.Z, rows.X, out=whitened)
-    else:
-        K = cross_kernel(at.kernel, at.Z, rows.X, out=kernel)
-        np.copyto(whitened, K)
-    dtrmm(1.0, at.L_inv, whitened.T, side=1, lower=1, trans_a=1, overwrite_b=1)
-    return K, whitened
+        whitened, kernel = np.empty((2, at.n_stacked, len(rows.X)))
+    for k_r, L_inv, term in zip(at.kernels, at.L_invs, at.term_rows()):
+        if kernel is None:
+            cross_kernel(k_r, at.Z, rows.X, out=whitened[term])
+        else:
+            cross_kernel(k_r, at.Z, rows.X, out=kernel[term])
+            np.copyto(whitened[term], kernel[term])
+        dtrmm(1.0, L_inv, whitened[term].T, side=1, lower=1, trans_a=1, overwrite_b=1)
+    return kernel, whitened
 
 
 def unwhitened(at, adj_Kw):
     """L_uu^-T adj_Kw: the adjoint of K_uf from that of Kw (``adj_Kw`` C-ordered,
-    overwritten). One triangular product, by the transposes, as in :func:`whitened_cross`."""
-    return dtrmm(1.0, at.L_inv, adj_Kw.T, side=1, lower=1, overwrite_b=1).T
+    overwritten). One triangular product per term, by the transposes, as in
+    :func:`whitened_cross`."""
+    for L_inv, term in zip(at.L_invs, at.term_rows()):
+        dtrmm(1.0, L_inv, adj_Kw[term].T, side=1, lower=1, overwrite_b=1)
+    return adj_Kw
 
 
 def weighted_grams(A, weights, half=None):
@@ -182,18 +185,23 @@ def bound_statistics(rows, at, keep=None, block=None):
     scalars; ``keep`` (a :class:`Kept`) receives the ``block``-th block's cross kernel."""
     noise = at.noise_var + rows.noise_floor
     D = 1.0 / noise
-    K, Kw = whitened_cross(rows, at, *(() if keep is None else keep.room(block, len(at.Z))))
+    K, Kw = whitened_cross(rows, at, *(() if keep is None else keep.room(block, at.n_stacked)))
     half = None
     if keep is not None:
         keep.keep(block, K, Kw)
         half = keep.arena("half", Kw.shape)
     off_value, off_weight = off_distribution_term(rows.rank, noise, rows.off_energy)
-    k_diag = at.kernel.diag(rows.X) if at.stationary_diag is None else at.stationary_diag[0]
-    prior = D * (k_diag - at.noise_var)  # D_i k(q_i, q_i)
+    # D_i k_r(q_i, q_i) of every term (the first's without the noise)
+    priors = [
+        D * (kernel.diag(rows.X) if diag is None else diag[0])
+        for kernel, diag in zip(at.kernels, at.stationary_diags)
+    ]
+    priors[0] -= D * at.noise_var
     return {
         "parts": weighted_grams(Kw, rows.functions * D, half),  # sum_i D_i f_r(i) a_i a_i^T
         "c_w": Kw @ (D[:, None] * rows.V),
-        "prior_functions": rows.functions @ prior,  # sum_i D_i k(q_i, q_i) functions[r, i]
+        # sum_i D_i k_t(q_i, q_i) functions[r, i] of every term t, (R, r)
+        "prior_functions": np.stack([rows.functions @ prior for prior in priors]),
         "data": np.sum(D * rows.z_energy),
         "log_noise": np.sum(rows.m * np.log(noise)),
         "n_reduced": np.sum(rows.m),
@@ -235,19 +243,22 @@ def _whitened_adjoint(adjoint, Kw, rows, D, arena):
 
 
 def _row_traces(rows, adjoint):
-    """tr(C_i W C_i^T) of each row: the reduced prior variance per unit of k
-    (``rows.traces`` exactly, for W = I)."""
-    if adjoint.at.factor is None:
-        return rows.traces
-    return adjoint.trace_weights @ rows.functions
+    """tr(C_i W_r C_i^T) of each row and term, (R, B): the reduced prior
+    variance per unit of k_r (``rows.traces`` exactly, for W_r = I)."""
+    return np.stack(
+        [
+            rows.traces if L is None else weights @ rows.functions
+            for L, weights in zip(adjoint.at.factors, adjoint.trace_weights)
+        ]
+    )
 
 
-def _diag_gradient(at, X):
+def _diag_gradient(kernel, stationary, X):
     """k(x_i, x_i) and its gradient in theta, shapes (B,) and (B, p) (for a
-    stationary kernel the one point's of ``at``, the same at every x)."""
-    if at.stationary_diag is None:
-        return diag_kernel_gradient(at.kernel, X)
-    k, dk = at.stationary_diag
+    stationary kernel ``stationary``, the one point's, the same at every x)."""
+    if stationary is None:
+        return diag_kernel_gradient(kernel, X)
+    k, dk = stationary
     return np.broadcast_to(k, (len(X),)), np.broadcast_to(dk, (len(X), dk.shape[1]))
 
 
@@ -278,29 +289,46 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
     adjoint = solution.adjoint
     at = adjoint.at
     arena = Arena() if arena is None else arena
-    shape = (len(at.Z), len(rows.X))
+    shape = (at.n_stacked, len(rows.X))
     if kept is None:
         K, Kw = whitened_cross(rows, at, arena("Kw", shape), arena("K", shape))
     else:
         K, Kw = kept
-        K = cross_kernel(at.kernel, at.Z, rows.X, out=arena("K", shape)) if K is None else K
+        if K is None:
+            K = arena("K", shape)
+            for kernel, term in zip(at.kernels, at.term_rows()):
+                cross_kernel(kernel, at.Z, rows.X, out=K[term])
     D = 1.0 / (at.noise_var + rows.noise_floor)
-    traces = _row_traces(rows, adjoint)
-    k_diag, dk_diag = _diag_gradient(at, rows.X)
-    k_diag, dk_diag = k_diag - at.noise_var, dk_diag - at.noise_grad
+    traces = _row_traces(rows, adjoint)  # (R, B)
+    diagonals = [
+        _diag_gradient(kernel, stationary, rows.X)
+        for kernel, stationary in zip(at.kernels, at.stationary_diags)
+    ]
+    k_first, dk_first = diagonals[0]  # the noise is the first term's
+    diagonals[0] = (k_first - at.noise_var, dk_first - at.noise_grad)
     adj_Kw, quadratic = _whitened_adjoint(adjoint, Kw, rows, D, arena)
-    adj_D = quadratic - 0.5 * rows.z_energy + 0.5 * rows.m / D - 0.5 * traces * k_diag
+    prior = sum(trace * k for trace, (k, _) in zip(traces, diagonals))
+    adj_D = quadratic - 0.5 * rows.z_energy + 0.5 * rows.m / D - 0.5 * prior
     adj_uf = unwhitened(at, adj_Kw)
+    terms = list(zip(at.kernels, at.term_rows(), traces, diagonals))
     sums = {
-        "kernel": contract(at.kernel, at.Z, adj_uf, K, rows.X) - 0.5 * (D * traces) @ dk_diag,
+        "kernel": np.concatenate(
+            [
+                contract(kernel, at.Z, adj_uf[term], K[term], rows.X) - 0.5 * (D * trace) @ dk
+                for kernel, term, trace, (_, dk) in terms
+            ]
+        ),
         "noise": -np.sum(adj_D * D * D),  # dD/ds^2 = -D^2 (D**2 would overflow first)
     }
-    if adjoint.inducing:  # k(z_p, x_i) moves with z_p
-        sums["Z"] = contract_inputs(at.kernel, at.Z, rows.X, adj_uf, K)
+    if adjoint.inducing:  # k_r(z_p, x_i) moves with z_p
+        sums["Z"] = sum(
+            contract_inputs(kernel, at.Z, rows.X, adj_uf[term], K[term])
+            for kernel, term, _, _ in terms
+        )
     return sums
 
 
-def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False, factor=None):
+def sparse_bound(rows, terms, Z, eval_gradient=False, inducing_gradient=False):
     """Collapsed evidence lower bound of the sparse NH GP and its gradient.
 
     Parameters
@@ -309,25 +337,26 @@ def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False, 
         The training points: ``rows.total(statistics)`` sums a function of
         :class:`BoundRows` over all of them, and ``rows.min_noise_floor`` is
         the smallest alpha.
-    kernel : Kernel
-        The scalar kernel, with its WhiteKernel noise.
+    terms : list of (Kernel, ndarray of shape (n, rho_r) or None)
+        The prior's terms (k_r, L_r): g = sum_r L_r h_r, h_r ~ GP(0, k_r I)
+        (None: L_r = I); the first kernel carries the WhiteKernel noise. The
+        rows' sums do not depend on the L_r: they enter Sigma_w by a
+        congruence of its blocks (see :func:`solved`).
     Z : ndarray of shape (M_u, d)
-        The inducing inputs.
+        The inducing inputs, shared by the terms.
     eval_gradient : bool
-        Also the gradient in the kernel's log-hyperparameters and, with
-        ``inducing_gradient``, in Z (raveled) after them; with a ``factor``,
-        d bound / d factor in the fit's ``factor_gradient``.
-    factor : ndarray of shape (n, rho), default=None
-        L of a learned output covariance W = L L^T: g = L h, h ~ GP(0, k I_rho).
-        The rows' sums do not depend on it: it enters Sigma_w by the
-        congruence (I (x) L)^T S (I (x) L) (see :func:`solved`).
+        Also the gradient in the kernels' log-hyperparameters (concatenated)
+        and, with ``inducing_gradient``, in Z (raveled) after them; and
+        d bound / d L_r in the fit's ``factor_gradients``.
     """
-    noise_var, noise_grad = white_noise(kernel)
+    kernels, factors = zip(*terms)
+    noise_var, noise_grad = white_noise(kernels[0])
     if noise_var + rows.min_noise_floor <= 0:
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
-    K_uu, dK_uu = signal_kernel(kernel, Z, eval_gradient)
-    L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
-    at = Whitening(kernel, Z, _inverse_factor(L_uu), noise_var, noise_grad, factor)
+    factored = [_factor_inducing(*signal_kernel(kernel, Z, eval_gradient)) for kernel in kernels]
+    L_uus, dK_uus, jitters = (list(part) for part in zip(*factored))
+    L_invs = tuple(_inverse_factor(L_uu) for L_uu in L_uus)
+    at = Whitening(kernels, Z, L_invs, noise_var, noise_grad, factors)
     first = partial(bound_statistics, at=at)
     solve = partial(
         whitened_solution,
@@ -343,16 +372,16 @@ def sparse_bound(rows, kernel, Z, eval_gradient=False, inducing_gradient=False, 
     gradient = None
     if eval_gradient:
         gradient = _bound_gradient(
-            gradient_sums, solution.adjoint, dK_uu, jitter if inducing_gradient else None
+            gradient_sums, solution.adjoint, dK_uus, jitters if inducing_gradient else None
         )
         gradient[: len(noise_grad)] += noise_grad * sums["off_weight"]
-    return finished_fit(L_uu, at, solution, gradient)
+    return finished_fit(L_uus, at, solution, gradient)
 
 
-def finished_fit(L_uu, at, solution, gradient=None):
+def finished_fit(L_uus, at, solution, gradient=None):
     """The :class:`SparseFit` of a :class:`WhitenedSolution`: the bound from its
     sums, and Sigma's factor and beta unwhitened."""
-    sums = solution.sums
+    sums, layout = solution.sums, solution.layout
     bound = (
         -0.5 * sums.data
         + 0.5 * np.sum(solution.whitened**2)
@@ -363,24 +392,28 @@ def finished_fit(L_uu, at, solution, gradient=None):
         + sums.off_value
     )
     statistic, dof = sums.off_distribution
-    n_u, n = solution.beta_w.shape
-    # L_Sigma = (L_uu (x) I_n) L_w: one product of L_uu with L_w's rows grouped by
-    # inducing point, a factor n fewer flops than with the Kronecker product itself
-    L_sigma = (L_uu @ solution.L_w.reshape(n_u, -1)).reshape(solution.L_w.shape)
+    # L_Sigma = (blockdiag_r L_uu,r (x) I_rho_r) L_w: for each term one product of
+    # L_uu,r with its rows of L_w grouped by inducing point, a factor rho_r fewer
+    # flops than with the Kronecker product itself
+    L_sigma = np.empty_like(solution.L_w)
+    for L_uu, rows in zip(L_uus, layout.h):
+        part = solution.L_w[rows]
+        L_sigma[rows] = (L_uu @ part.reshape(layout.n_u, -1)).reshape(part.shape)
+    betas = [L_inv.T @ beta for L_inv, beta in zip(at.L_invs, layout.split(solution.beta_w))]
     return SparseFit(
-        L_uu,
+        L_uus,
         L_sigma,
-        at.L_inv.T @ solution.beta_w,
+        betas,
         float(bound),
         gradient,
         (float(statistic), int(dof)),
         at,
         sums,
-        solution.factor_gradient,
+        solution.factor_gradients,
     )
 
 
-def _bound_gradient(sums, adjoint, dK_uu, jitter=None):
+def _bound_gradient(sums, adjoint, dK_uus, jitters=None):
     """Gradient of the bound (without the off-distribution term), in whitened form.
 
     The bound depends on K_uf and K_uu only through the whitened cross kernel
@@ -391,29 +424,35 @@ def _bound_gradient(sums, adjoint, dK_uu, jitter=None):
     the gradient is sum((L^-T adj_Kw) * dK_uf) - sum(Phi(L^-1 dK_uu L^-T) * adj_Kw Kw^T).
     Through K_uu^{-1} instead (the textbook adjoint of K_uu), the second term
     loses its digits once K_uu is nearly singular: 10% error at cond 1e14.
-    ``sums`` are the blocks' :func:`gradient_statistics`.
+    ``sums`` are the blocks' :func:`gradient_statistics`. With several terms
+    K_uu is block diagonal: each term's theta sees its own block of H.
 
-    Returns the gradient in the kernel's log-hyperparameters, followed, given
-    the ``jitter`` of K_uu, by the one in the inducing inputs Z, which
-    needs the adjoint of K_uu itself, -L^-T Phi(adj_Kw Kw^T) L^-1 (symmetrised):
-    moving one z_p is a large step in whitened coordinates when K_uu is nearly
-    singular, and this part stays a difference of large terms.
+    Returns the gradient in the kernels' log-hyperparameters, followed, given
+    the ``jitters`` of every term's K_uu, by the one in the inducing inputs Z,
+    which needs the adjoint of K_uu itself, -L^-T Phi(adj_Kw Kw^T) L^-1
+    (symmetrised): moving one z_p is a large step in whitened coordinates when
+    K_uu is nearly singular, and this part stays a difference of large terms.
     """
     at = adjoint.at
-    L_inv, H = at.L_inv, adjoint.H
-    grad = sums["kernel"] + sums["noise"] * at.noise_grad
-    # Kw moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
-    H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
-    for k in range(dK_uu.shape[2]):
-        grad[k] -= np.sum((L_inv @ dK_uu[:, :, k] @ L_inv.T) * H_lower)
-    if jitter is None:
-        return grad
-    inducing = sums["Z"]
-    adj_uu = -L_inv.T @ H_lower @ L_inv
-    adj_uu = 0.5 * (adj_uu + adj_uu.T)
-    # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
-    dK_zz = cross_kernel_input_gradient(at.kernel, at.Z, at.Z)  # d k(z_p, z_q) / d z_p
-    inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, dK_zz)
-    factor, largest = jitter
-    inducing[largest] += factor * np.trace(adj_uu) * 2 * dK_zz[largest, largest]
-    return np.concatenate([grad, inducing.ravel()])
+    grad = sums["kernel"].copy()
+    grad[: len(at.noise_grad)] += sums["noise"] * at.noise_grad
+    inducing = None if jitters is None else sums["Z"].copy()
+    start = 0
+    terms = zip(at.kernels, at.L_invs, dK_uus, at.term_rows())
+    for r, (kernel, L_inv, dK_uu, term) in enumerate(terms):
+        H = adjoint.H[term, term]
+        # Kw moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
+        H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
+        for k in range(dK_uu.shape[2]):
+            grad[start + k] -= np.sum((L_inv @ dK_uu[:, :, k] @ L_inv.T) * H_lower)
+        start += dK_uu.shape[2]
+        if inducing is None:
+            continue
+        adj_uu = -L_inv.T @ H_lower @ L_inv
+        adj_uu = 0.5 * (adj_uu + adj_uu.T)
+        # K_uu[p, q] moves with z_p and z_q; the jitter with k(z_l, z_l), l its largest
+        dK_zz = cross_kernel_input_gradient(kernel, at.Z, at.Z)  # d k(z_p, z_q) / d z_p
+        inducing += np.einsum("pq,pqd->pd", adj_uu + adj_uu.T, dK_zz)
+        factor, largest = jitters[r]
+        inducing[largest] += factor * np.trace(adj_uu) * 2 * dK_zz[largest, largest]
+    return grad if inducing is None else np.concatenate([grad, inducing.ravel()])

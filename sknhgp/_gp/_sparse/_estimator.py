@@ -15,7 +15,7 @@ from ..._core._dask import check_not_dask_frame, dask_modules, is_dask_array
 from ..._core._parameters import store_parameters
 from ..._core._sklearn_compat import HasMethods, Interval, StrOptions
 from ..._core._typing import ArrayLike, Constraint, Field, Optimizer, RandomState
-from ..._linalg._output import OutputPrior, describe_structure
+from ..._linalg._output import OutputPrior
 from .._exact import ExactModel
 from .._guards import explains_as_noise
 from .._optimiser import maximise
@@ -42,7 +42,8 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     inputs Z. Fitting costs O(N r M_u^2) time and O(n^2 M_u^2 + r M_u B) memory
     (B training points per block), linear in N; r <= n (n + 1) / 2 is the
     number of independent functions among the entries of P(q) (5 for the
-    rolling disk). Predictions are projected at
+    rolling disk); a sum of R kernels (``output_covariance``) has R M_u
+    inducing values per output in place of M_u. Predictions are projected at
     the query points, so the mean, the std and every sample are exactly
     admissible whatever the approximation. With Z = X the bound is the exact
     log marginal likelihood, up to a jitter on K_uu (1e-10 of its largest
@@ -79,19 +80,22 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     n_restarts_optimizer, normalize_y, copy_X_train, random_state, verbose
         As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
         the choice of the inducing inputs.
-    output_covariance : {"shared", "diagonal", "full"}, int or ndarray, default="shared"
-        The covariance W of the outputs of the latent field g, as in
-        :class:`NonholonomicGPRegressor`, for one scalar kernel:
-        :math:`K_{NH}(q, q') = P(q)\, k(q, q') W\, P(q')`. ``"shared"`` is
-        the paper's W = I; ``"diagonal"`` learns a scale per output,
-        ``"full"`` any positive definite W, an int r a W of rank r, all by the
-        bound with its closed-form gradient; an (n, n) array is a fixed W.
-        With W = L L^T the model is g = L h, h ~ GP(0, k I_r): the bound's
-        sums over the training rows do not depend on L, which enters the
-        (M_u r) x (M_u r) matrix Sigma by a congruence, so a learned W adds
-        no pass over the data (on dask arrays too). ``"independent"`` and
-        lists of terms (sums of several kernels) are the exact estimator's:
-        fit raises a ValueError for them.
+    output_covariance : {"shared", "diagonal", "full", "independent"}, int, ndarray or list, default="shared"
+        The covariance of the outputs of the latent field g, as in
+        :class:`NonholonomicGPRegressor`:
+        :math:`K_{NH}(q, q') = P(q) [\sum_r k_r(q, q') W_r] P(q')`.
+        ``"shared"`` is the paper's one kernel with W = I; ``"diagonal"``
+        learns a scale per output, ``"full"`` any positive definite W, an int
+        r a W of rank r; an (n, n) array is a fixed W; ``"independent"`` one
+        kernel of its own per output, a list one term per entry (LMC). All
+        are learned by the bound with its closed-form gradient. With
+        W_r = L_r L_r^T the model is g = sum_r L_r h_r,
+        h_r ~ GP(0, k_r I): the inducing values are every h_r(Z) (the terms
+        share Z), the bound's sums over the training rows do not depend on
+        the L_r, which enter the matrix Sigma of size sum_r M_u rho_r by a
+        congruence, so a learned W adds no pass over the data (on dask
+        arrays too). Each further term stacks M_u more rows on the cross
+        kernel: R terms cost about R^2 times one term's pass over the rows.
     exact_start : int, default=256
         Where the optimiser's runs end explaining y as noise (the fitted
         signal variance below 1e-3 of the noise, from a start above it), fit
@@ -247,14 +251,6 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
 
     def _make_parameters(self, data, kernel, constraint, metric):
         prior = OutputPrior.initial(self.output_covariance, kernel, data.n_outputs)
-        if len(prior.kernels) > 1:
-            raise ValueError(
-                f"{type(self).__name__} learns one scalar kernel with an output covariance "
-                f"W ('shared', 'diagonal', 'full', a rank or a fixed W); got "
-                f"{describe_structure(self.output_covariance)}, a sum of "
-                f"{len(prior.kernels)} kernels. Use NonholonomicGPRegressor (exact) for "
-                "'independent' and for lists of terms."
-            )
         parameters = Parameters(prior, constraint, metric, self._inducing_inputs(data.X))
         if parameters.constants:
             raise ValueError(

@@ -23,7 +23,7 @@ class SparseModel(Model):
 
     def __init__(self, data, parameters, training=None):
         super().__init__(data, parameters, training)
-        self.rows = self._rows(block_rows(len(parameters.inducing)))
+        self.rows = self._rows(block_rows(len(parameters.prior.kernels) * len(parameters.inducing)))
 
     def _rows(self, block):
         """The row source the bound sums over, ``block`` rows at a time."""
@@ -37,34 +37,31 @@ class SparseModel(Model):
         unpacked = self.parameters.unpack(vector)
         fit = sparse_bound(
             self.rows,
-            unpacked.kernel,
+            unpacked.prior.terms(),
             unpacked.inducing,
             eval_gradient,
             inducing_gradient=eval_gradient and self.parameters.includes_inducing(vector),
-            factor=unpacked.prior.factors()[0],
         )
         return unpacked, fit
 
     def objective(self, vector, eval_gradient=False):
-        """The bound at ``vector`` (and its gradient: the kernel's theta, the output
-        covariance's parameters, then the inducing inputs, as the vector packs them)."""
+        """The bound at ``vector`` (and its gradient: the kernels' thetas, the output
+        covariances' parameters, then the inducing inputs, as the vector packs them)."""
         unpacked, fit = self._bound(vector, eval_gradient)
         if not eval_gradient:
             return fit.log_likelihood
         prior, n_theta = unpacked.prior, unpacked.prior.n_theta
         theta, inducing = fit.gradient[:n_theta], fit.gradient[n_theta:]
-        gradient = prior.gradient([theta], [fit.factor_gradient])
+        gradient = prior.gradient([theta], fit.factor_gradients)
         return fit.log_likelihood, np.concatenate([gradient, inducing])
 
     def infer(self, vector):
         """The :class:`~.._model.Inference` of the sparse posterior at ``vector``
         (its objective is the bound), with ``inducing_points_`` and the bound's sums."""
         unpacked, fit = self._bound(vector, False)
-        if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
+        if not (np.isfinite(fit.log_likelihood) and all(np.isfinite(b).all() for b in fit.betas)):
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
-        latent = SparsePosterior(
-            unpacked.kernel, unpacked.inducing, fit.L_uu, fit.L_sigma, fit.beta, fit.at.factor
-        )
+        latent = SparsePosterior.of(fit)
         return Inference(
             unpacked,
             latent,

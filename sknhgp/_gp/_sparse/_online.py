@@ -127,16 +127,14 @@ def added_rows(estimator, batch):
     _check_explained(estimator._packing.kernel, batch, new)
     if at.noise_var + np.min(batch.noise_floor) <= 0:
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
-    rows = InMemoryRows.of(batch.X, new, batch.noise_floor, block_rows(len(at.Z)))
+    rows = InMemoryRows.of(batch.X, new, batch.noise_floor, block_rows(at.n_stacked))
     grown = sums + BoundSums.of(rows.total(partial(bound_statistics, at=at)), rows.pairs)
-    latent = estimator._posterior.latent
-    fit = finished_fit(latent.L_uu, at, solved(grown, at.factor))
-    if not (np.isfinite(fit.log_likelihood) and np.all(np.isfinite(fit.beta))):
+    fit = finished_fit(estimator._posterior.latent.L_uus, at, solved(grown, at.factors))
+    if not (np.isfinite(fit.log_likelihood) and all(np.isfinite(b).all() for b in fit.betas)):
         raise np.linalg.LinAlgError("the updated bound or posterior weights are not finite")
     check_off_distribution(*fit.off_distribution, _contains_white(estimator._packing.kernel))
-    posterior = SparsePosterior(at.kernel, at.Z, latent.L_uu, fit.L_sigma, fit.beta, at.factor)
     return {
-        "_posterior": replace(estimator._posterior, latent=posterior),
+        "_posterior": replace(estimator._posterior, latent=SparsePosterior.of(fit)),
         "log_marginal_likelihood_value_": np.float64(fit.log_likelihood),
         "_bound_sums": (at, grown),
     }

@@ -7,7 +7,9 @@ With the inducing inputs at the training inputs Titsias' bound is the exact
 log marginal likelihood, and the sparse posterior the exact one, up to the
 jitter the bound adds to K_uu (1e-10 of its largest entry, eps below): both
 differ from the exact GP's by O(N n eps / noise) in the bound and O(eps /
-noise) in the posterior. So the exact estimator with the same W, itself
+noise) in the posterior where the data are spread (clustered data move a
+query's cross-covariance by eps times its kriging weights, which can be large:
+jitter_on_the_cross_covariance). So the exact estimator with the same W, itself
 checked against the naive ambient formula (test_output_covariance.py), is the
 reference here.
 """

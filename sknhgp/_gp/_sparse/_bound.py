@@ -68,6 +68,12 @@ class SparseFit:
     sums: "BoundSums | None" = None  # the rows' sums, to which more rows add
     factor_gradients: list | None = None  # d bound / d L_r, (n, rho_r), per term (None: W_r = I)
 
+    def is_finite(self):
+        """The bound and every posterior weight are finite numbers."""
+        return bool(
+            np.isfinite(self.log_likelihood) and all(np.isfinite(b).all() for b in self.betas)
+        )
+
 
 def whitened_cross(rows, at, whitened=None, kernel=None):
     """The block's cross kernel K_uf = k(Z, X) and Kw = L_uu^{-1} K_uf (columns a_i),

@@ -59,7 +59,7 @@ class SparseModel(Model):
         """The :class:`~.._model.Inference` of the sparse posterior at ``vector``
         (its objective is the bound), with ``inducing_points_`` and the bound's sums."""
         unpacked, fit = self._bound(vector, False)
-        if not (np.isfinite(fit.log_likelihood) and all(np.isfinite(b).all() for b in fit.betas)):
+        if not fit.is_finite():
             raise np.linalg.LinAlgError("the bound or the posterior weights are not finite")
         latent = SparsePosterior.of(fit)
         return Inference(

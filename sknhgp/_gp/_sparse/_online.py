@@ -130,7 +130,7 @@ def added_rows(estimator, batch):
     rows = InMemoryRows.of(batch.X, new, batch.noise_floor, block_rows(at.n_stacked))
     grown = sums + BoundSums.of(rows.total(partial(bound_statistics, at=at)), rows.pairs)
     fit = finished_fit(estimator._posterior.latent.L_uus, at, solved(grown, at.factors))
-    if not (np.isfinite(fit.log_likelihood) and all(np.isfinite(b).all() for b in fit.betas)):
+    if not fit.is_finite():
         raise np.linalg.LinAlgError("the updated bound or posterior weights are not finite")
     check_off_distribution(*fit.off_distribution, _contains_white(estimator._packing.kernel))
     return {

@@ -31,6 +31,7 @@ from _reference import (
     violation,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+from sknhgp._linalg._output import OutputCovariance
 
 ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
 EQUAL = 1e-8  # relative agreement with the naive reference
@@ -245,7 +246,11 @@ def test_normalize_y_makes_the_model_equivariant_to_the_units_of_y():
         ([], ValueError, "empty list"),
         ([("full", "not a kernel")], TypeError, r"output_covariance\[0\]"),
         (["full", ("full", RBF() + WhiteKernel())], ValueError, "first term's kernel only"),
-        ([["full"]], ValueError, "output_covariance must be"),
+        ([["full"]], ValueError, r"output_covariance\[0\] must be"),
+        # a list's bad term is named by its index
+        (["full", np.eye(3)], ValueError, r"output_covariance\[1\]: a fixed W must have shape"),
+        (["full", "diagonal", 5], ValueError, r"output_covariance\[2\]=5: a rank must be"),
+        (["full", np.diag([1.0, -1.0, 1.0, 1.0])], ValueError, r"\[1\]: the fixed W is not pos"),
         (["full", "independent"], ValueError, r"output_covariance\[1\]: 'independent' is one"),
         ([("diagonal", RBF())], ValueError, r"output_covariance\[0\] has a kernel of its own"),
         (("full", RBF([2.0] * 4)), ValueError, "'output_covariance' parameter"),  # not a list
@@ -313,7 +318,7 @@ def _no_side_slip(X):
         (["full", np.eye(4)], r"\(n_outputs, n_outputs\) = \(3, 3\); got \(4, 4\)"),
         (4, "a rank must be between 1 and the number of outputs, 3"),
         (["full", 5], "a rank must be between 1 and the number of outputs, 3"),
-        (["full", "diagnal"], "output_covariance must be"),
+        (["full", "diagnal"], r"output_covariance\[1\] must be"),
     ],
     ids=repr,
 )
@@ -463,7 +468,7 @@ def test_independent_outputs_end_no_lower_than_the_shared_model(constraint, caps
     assert gp.log_marginal_likelihood_value_ >= shared.log_marginal_likelihood_value_ - 1e-6
     out = capsys.readouterr().out
     assert "the shared model] optimiser run 1/1" in out
-    assert "run 2/2 (from the shared model's optimum)" in out
+    assert "run 2/2 (from the optimum of the shared model)" in out
 
 
 def test_independent_outputs_of_a_fixed_kernel_learn_their_scales():
@@ -567,3 +572,74 @@ def test_where_nothing_can_move_every_structure_predicts_the_zero_field(estimato
     mean, std = gp.predict(X[:4], return_std=True)
     np.testing.assert_array_equal(mean, 0.0)
     np.testing.assert_array_equal(std, 0.0)
+
+
+@pytest.mark.parametrize("structure", ["diagonal", "full", 1, 2])
+def test_a_faint_term_is_its_start_scaled(structure):
+    """OutputCovariance.faint(s): the packed W of s times the start's W (a list's
+    extra terms start there from the first term's optimum)."""
+    covariance = OutputCovariance(structure, 3)
+    start = covariance.factor(covariance.initial())
+    faint = covariance.factor(covariance.faint(1e-2))
+    np.testing.assert_allclose(faint @ faint.T, 1e-2 * (start @ start.T), rtol=1e-12)
+    assert np.all(covariance.bounds()[:, 0] <= covariance.faint(1e-2))
+
+
+def test_a_term_that_is_not_learned_has_no_faint_start():
+    assert OutputCovariance("shared", 3).faint(1e-2) is None
+    assert OutputCovariance(np.eye(3), 3).faint(1e-2) is None
+
+
+@pytest.mark.parametrize("estimator", [NonholonomicGPRegressor, SparseNonholonomicGPRegressor])
+@pytest.mark.parametrize(
+    "structure, joint",
+    [
+        ("diagonal", False),
+        ("independent", False),
+        (np.diag([1.0, 2.0, 3.0]), False),
+        ("full", True),
+        (["full", "diagonal"], True),
+        (2, True),
+    ],
+    ids=["diagonal", "independent", "fixed diagonal", "full", "lmc", "rank 2"],
+)
+def test_without_a_constraint_the_layouts_follow_the_structure_not_the_fit(
+    estimator, structure, joint
+):
+    """A learned full W starts at I, so optimizer=None ends diagonal: its layout was
+    scikit-learn's (N, N, n) there and (N, n, N, n) after an optimiser run."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(25, 2))
+    Y = np.c_[np.sin(X[:, 0]), np.cos(X[:, 1]), np.sin(X[:, 0]) + 0.1 * X[:, 1]]
+    Y = Y + 0.05 * rng.normal(size=Y.shape)
+    extra = {"n_inducing": 10} if estimator is SparseNonholonomicGPRegressor else {}
+    X_test = rng.uniform(-2, 2, size=(5, 2))
+    for optimizer in (None, "fmin_l_bfgs_b"):
+        gp = estimator(
+            C(1.0) * RBF([1.0] * 2) + WhiteKernel(0.05),
+            output_covariance=structure,
+            optimizer=optimizer,
+            random_state=0,
+            **extra,
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            gp.fit(X, Y)
+        _, cov = gp.predict(X_test, return_cov=True)
+        assert cov.shape == ((5, 3, 5, 3) if joint else (5, 5, 3))
+
+
+def test_clone_kernel_false_sets_every_terms_kernel():
+    rng = np.random.default_rng(0)
+    X, Y = rng.uniform(-2, 2, size=(30, 3)), rng.normal(size=(30, 3))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * RBF([1.0] * 3) + WhiteKernel(0.05),
+        constraint=unicycle_constraint,
+        output_covariance=["full", (1, C(0.5) * RBF(2.0))],
+        optimizer=None,
+    ).fit(X, Y)
+    sizes = [kernel.theta.size for kernel in gp.kernels_]
+    theta = np.concatenate([kernel.theta for kernel in gp.kernels_]) + 0.5
+    gp.log_marginal_likelihood(theta, clone_kernel=False)
+    np.testing.assert_array_equal(gp.kernel_.theta, theta[: sizes[0]])
+    np.testing.assert_array_equal(gp.kernels_[1].theta, theta[sizes[0] :])

@@ -34,6 +34,7 @@ from _reference import (
     violation,
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
+from sknhgp.systems import Unicycle
 
 NOISE = 0.1
 KERNEL = C(1.0) * RBF([1.0] * 4) + WhiteKernel(NOISE)
@@ -264,3 +265,34 @@ def test_a_w_on_dask_arrays_is_the_in_process_bound_and_gradient(structure):
     # sums in another order: rounding of the sums, as test_distributed's in-process checks
     assert spread_value == pytest.approx(value, rel=1e-12)
     np.testing.assert_allclose(spread_gradient, gradient, rtol=1e-9, atol=1e-9 * abs(value))
+
+
+def test_a_list_of_terms_ends_no_lower_than_its_first_term_alone():
+    """The unicycle's two-term fit [I, (rank 1, own kernel)] ended at a bound of
+    -37.8, the noise 16x the first term's fit (159.3), which the model contains
+    with its second term off: the optimiser also starts from the first term's
+    optimum, the second term at 1e-2 of its start (W = 11^T for rank 1)."""
+    system = Unicycle(n_train=60)
+    X, Y = system.training_data(random_state=1)
+    Y = Y + 0.05 * np.random.default_rng(0).normal(size=Y.shape)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(0.05)
+    common = dict(constraint=system.constraint, n_inducing=15, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # length scales at their bounds
+        one = SparseNonholonomicGPRegressor(kernel, output_covariance=np.eye(3), **common)
+        one.fit(X, Y)
+        terms = [np.eye(3), (1, C(0.5) * RBF(2.0))]
+        two = SparseNonholonomicGPRegressor(kernel, output_covariance=terms, **common).fit(X, Y)
+    # the start: the first term's optimum (the same run as ``one``'s), the second faint
+    faint = [np.eye(3), (1e-2 * np.ones((3, 3)), C(0.5) * RBF(2.0))]
+    start = SparseNonholonomicGPRegressor(
+        one.kernel_,
+        constraint=system.constraint,
+        output_covariance=faint,
+        optimizer=None,
+        inducing_points=one.inducing_points_,
+    ).fit(X, Y)
+    assert start.log_marginal_likelihood_value_ > 150  # near the first term's 159
+    # L-BFGS-B from there only climbs; ranked by the bound at the runs' ends
+    assert two.log_marginal_likelihood_value_ >= start.log_marginal_likelihood_value_
+    assert two.noise_variance_ < 2 * one.noise_variance_

@@ -262,7 +262,11 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         one get a copy of ``kernel`` without its WhiteKernel, the r-th with its
         length scales multiplied by 3**r (so that the terms differ). The
         noise belongs to the first term's kernel, ``kernel`` (a first entry
-        with a kernel of its own needs ``kernel=None``). W's overall scale trades off
+        with a kernel of its own needs ``kernel=None``). Where every term after
+        the first has a learned W, the optimiser also runs from the optimum of
+        the first term alone (fitted first), the others faint (W at 1e-2 of
+        its start), and keeps the better: the list's likelihood is then not
+        far below its first term's. W's overall scale trades off
         with a ConstantKernel's: ``hyperparameters_`` reports both. With
         ``normalize_y`` W is learned in the units of the normalised targets
         (centred by the least-squares offset, divided by one RMS scale), so
@@ -272,7 +276,9 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         A constant) and there is one term, G = K (x) U^T W U + noise is factored
         along the eigenvectors of U^T W U: m Choleskys of N x N. Without a
         constraint the outputs are independent (scikit-learn's layouts) only
-        where every W is diagonal.
+        where the structure keeps every W diagonal ("shared", "diagonal",
+        "independent", fixed diagonal W's): a learned "full" W has the joint
+        layouts even where its fit ends diagonal.
     refit_every : int, default=None
         In :meth:`partial_fit`, re-optimise the hyperparameters (from their
         current values, on all the samples so far) once this many samples

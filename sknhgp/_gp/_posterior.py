@@ -39,10 +39,6 @@ def _prior_kernel(kernel, X, Y):
     return signal_kernel(kernel, X)[0] if Y is X and len(X) else _cross(kernel, X, Y)
 
 
-def _is_diagonal(W):
-    return not np.any(W[~np.eye(W.shape[0], dtype=bool)])
-
-
 def _root(cov):
     """A square root R R^T = cov of a PSD matrix (negative rounding clipped)."""
     eigenvalues, eigenvectors = np.linalg.eigh(cov)
@@ -148,11 +144,6 @@ class LatentPosterior:
     def shared(self):
         """One term with W = I: the paper's kernel and its Kronecker shortcuts."""
         return len(self.terms) == 1 and self.terms[0][1] is None
-
-    @property
-    def uncorrelated(self):
-        """Every W_r is diagonal: without a constraint the outputs are independent."""
-        return all(L is None or _is_diagonal(L @ L.T) for _, L in self.terms)
 
     def prior_gram(self, X, frames, Y, other):
         """Cov(h(X), h(Y)) under the prior: sum_r gram_r(k_r(X, Y)), (M, M')."""
@@ -374,12 +365,13 @@ class FieldPosterior:
     # the unfitted prior's: check(n_outputs) refuses its output covariance for a
     # query's number of outputs as a fit would (a rank above it, a W of another size)
     check: object = None
+    uncorrelated: bool = True  # the output covariance's structure keeps W diagonal
 
     @property
     def independent(self):
-        """The outputs are independent GPs (no constraint, no correlation in W):
-        scikit-learn's layouts apply."""
-        return self.constraint is None and self.latent.uncorrelated
+        """The outputs are independent GPs (no constraint, a structure of diagonal
+        W's): scikit-learn's layouts apply."""
+        return self.constraint is None and self.uncorrelated
 
     def at(self, X):
         """Evaluate the frames and the prior mean at X (callables see a copy of X)."""

@@ -22,7 +22,13 @@ from .._core._sklearn_compat import Interval, StrOptions, _fit_context
 from .._core._typing import Array, ArrayLike, Constraint, Field, Optimizer, RandomState
 from .._core._warn import warn
 from .._linalg._noise import _contains_white, white_noise
-from .._linalg._output import OutputPrior, check_one_first_kernel, is_independent, prior_terms
+from .._linalg._output import (
+    OutputPrior,
+    check_one_first_kernel,
+    is_independent,
+    is_uncorrelated,
+    prior_terms,
+)
 from ._attributes import _normalisation_attributes, _per_output, kernel_hyperparameters
 from ._constant_gradient import fitted_copy
 from ._guards import check_bounds, check_off_distribution, check_signal, factor_error
@@ -33,6 +39,7 @@ from ._shell import BaseNonholonomicGP, default_kernel
 from ._validation import check_kernel, check_unchanged_since_fit
 
 _Projected = TypeVar("_Projected", bound="BaseProjectedGP")
+_FAINT = 1e-2  # a list's extra terms start at this fraction of their W from the first's optimum
 
 
 class BaseProjectedGP(BaseNonholonomicGP):
@@ -226,6 +233,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
             one_dimensional,
             data.offset,
             data.scale,
+            uncorrelated=is_uncorrelated(self.output_covariance),
         )
         normalised = one_dimensional and self.normalize_y
         return posterior, _fitted_attributes(model, data, parameters, inference, normalised)
@@ -264,39 +272,57 @@ class BaseProjectedGP(BaseNonholonomicGP):
         return []
 
     def _extra_starts(self, model, parameters, rng):
-        """Starts beside the given hyperparameters, as (vector, what it is): for
-        ``"independent"``, the optimum of the shared model (one kernel, W = I,
-        fitted from the given one) in each of the n copies of the kernel, the
-        point of the per-output model that is the shared one. The run from the
-        given copies can end below the shared model's optimum (the
-        control-affine kernel's many constants lead there), the run from it
-        cannot, and the better of the two is kept."""
-        if not is_independent(self.output_covariance):
+        """Starts beside the given hyperparameters, as (vector, what it is), from
+        the optimum of a smaller model the sum of kernels contains: for
+        ``"independent"`` the shared model (one kernel, W = I, fitted from the
+        given one) in each of the n copies of the kernel; for a list of terms
+        the first term alone, every other term faint (its W at ``_FAINT`` of its
+        start). The run from the given terms can end far below that optimum
+        (the control-affine kernel's many constants, or the noise, lead
+        there); the run from it cannot, and the better of the two is kept."""
+        prior, n = parameters.prior, parameters.prior.covariances[0].n
+        if is_independent(self.output_covariance):
+            alone, what = OutputPrior.initial("shared", parameters.kernel, n), "the shared model"
+
+            def grown(fitted):  # every copy of the kernel at the shared optimum, w_a = 1
+                return OutputPrior.initial(self.output_covariance, fitted.kernel, n).vector()
+
+        elif len(prior.kernels) > 1 and all(
+            c.faint(_FAINT) is not None for c in prior.covariances[1:]
+        ):
+            alone = OutputPrior(prior.kernels[:1], prior.covariances[:1], prior.values[:1])
+            what = "the first term alone"
+
+            def grown(fitted):  # the kernels' thetas, then the W's parameters
+                others = prior.kernels[1:], prior.covariances[1:]
+                return np.concatenate(
+                    [fitted.kernel.theta, *(k.theta for k in others[0]), fitted.values[0]]
+                    + [c.faint(_FAINT) for c in others[1]]
+                )
+
+        else:
             return []
-        n = parameters.prior.covariances[0].n
-        shared = Parameters(
-            OutputPrior.initial("shared", parameters.kernel, n),
+        one = Parameters(
+            alone,
             parameters.constraint,
             parameters.metric,
             parameters.inducing,
             parameters.inducing_bounds,
         )
-        if shared.vector().size == 0:  # a fixed kernel: the shared model is its start
+        if one.vector().size == 0:  # a fixed kernel: that model is the given start
             return []
         optimum = maximise(
-            model.with_parameters(shared).objective,
-            shared,
+            model.with_parameters(one).objective,
+            one,
             self.optimizer,
             0,
             rng,
             self.verbose,
-            f"{type(self).__name__}, the shared model",
+            f"{type(self).__name__}, {what}",
         )
-        kernel = shared.unpack(optimum).kernel
-        prior = OutputPrior.initial(self.output_covariance, kernel, n).vector()
-        # the learned constants (and inducing inputs) where the shared model left them
-        start = np.concatenate([prior, optimum[shared.n_kernel :]])
-        return [(start, "from the shared model's optimum")]
+        # the learned constants (and inducing inputs) where that model left them
+        start = np.concatenate([grown(one.unpack(optimum).prior), optimum[one.n_kernel :]])
+        return [(start, f"from the optimum of {what}")]
 
     def _prior(self):
         self._validate_params()  # as a fit would: the unfitted estimator predicts with them
@@ -312,6 +338,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
             self.n_targets,
             self.n_targets == 1,
             check=partial(OutputPrior.initial, self.output_covariance, kernel),
+            uncorrelated=is_uncorrelated(self.output_covariance),
         )
 
     def log_marginal_likelihood(
@@ -339,7 +366,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
             Also return the gradient with respect to theta (needs theta).
         clone_kernel : bool, default=True
             False also sets ``kernel_.theta`` to theta's kernel part, as
-            scikit-learn does. The fitted posterior is not recomputed, and
+            scikit-learn does (with several terms, every ``kernels_[r].theta``
+            to its part). The fitted posterior is not recomputed, and
             it keeps its own kernel: ``predict`` and sample paths do not change
             (scikit-learn's would mix the new kernel with the old weights).
 
@@ -364,8 +392,11 @@ class BaseProjectedGP(BaseNonholonomicGP):
             raise ValueError(f"theta must be finite log-hyperparameters; got {theta}")
         full = self._packing.complete(theta)
         size = theta.size
-        if not clone_kernel:
-            self.kernel_.theta = full[: self.kernel_.theta.size]
+        if not clone_kernel:  # every term's kernel (kernel_ is the first), in theta's order
+            start = 0
+            for kernel in self.kernels_:
+                kernel.theta = full[start : start + kernel.theta.size]
+                start += kernel.theta.size
         try:
             with np.errstate(all="ignore"):  # an overflow is -inf below, not a warning
                 value = self._model.objective(full, eval_gradient)

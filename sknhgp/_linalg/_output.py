@@ -17,6 +17,7 @@ An :class:`OutputCovariance` is one W and its packing (the parameters the
 optimiser moves); an :class:`OutputPrior` is the list of terms (k_r, W_r).
 """
 
+import itertools
 from numbers import Integral
 
 import numpy as np
@@ -68,9 +69,11 @@ class OutputCovariance:
         An ``_Axis(a)``: W = w e_a e_a^T, log w learned (a term of ``"independent"``).
     n : int
         The number of outputs.
+    name : str, default="output_covariance"
+        What the errors call it (``output_covariance[r]`` for a list's term).
     """
 
-    def __init__(self, structure, n):
+    def __init__(self, structure, n, name="output_covariance"):
         self.structure, self.n = structure, n
         self.fixed = None
         if isinstance(structure, _Axis):
@@ -78,7 +81,7 @@ class OutputCovariance:
             rank = 1
         elif isinstance(structure, np.ndarray):
             self.kind = "fixed"
-            self.fixed = _factor_of_fixed(structure, n)
+            self.fixed = _factor_of_fixed(structure, n, name)
             rank = self.fixed.shape[1]
         elif isinstance(structure, str) and structure in STRUCTURES:
             self.kind = "triangular" if structure == "full" else structure
@@ -87,12 +90,11 @@ class OutputCovariance:
             self.kind = "triangular"
             if not 1 <= structure <= n:
                 raise ValueError(
-                    f"output_covariance={structure}: a rank must be between 1 and the "
-                    f"number of outputs, {n}."
+                    f"{name}={structure}: a rank must be between 1 and the number of outputs, {n}."
                 )
             rank = int(structure)
         else:
-            raise _unknown(structure)
+            raise _unknown(structure, name)
         self.rank = rank
         rows, cols = np.tril_indices(n, m=rank) if self._triangular else (None, None)
         self._rows, self._cols = rows, cols
@@ -123,6 +125,17 @@ class OutputCovariance:
         if self._triangular and self.rank < self.n:
             start[self._rows >= self.rank] = 1.0 / np.sqrt(self.rank)
         return start
+
+    def faint(self, scale):
+        """The packed parameters of ``scale`` times the start's W (see :meth:`initial`),
+        a term nearly switched off; None where W is not learned (fixed, or I)."""
+        if self.n_params == 0:
+            return None
+        if not self._triangular:  # log w
+            return self.initial() + np.log(scale)
+        diagonal = self._diagonal_mask()  # log L[i, i]; the entries below L[i, j]
+        start = self.initial()
+        return np.where(diagonal, start + 0.5 * np.log(scale), start * np.sqrt(scale))
 
     def bounds(self):
         if self.kind in ("diagonal", "axis"):
@@ -191,30 +204,30 @@ def _is_rank(structure):
     return isinstance(structure, Integral) and not isinstance(structure, bool)
 
 
-def _unknown(structure):
+def _unknown(structure, name="output_covariance"):
     return ValueError(
-        f"output_covariance must be 'shared', 'diagonal', 'full', 'independent', "
+        f"{name} must be 'shared', 'diagonal', 'full', 'independent', "
         f"a rank (int), an (n, n) array or a list of these; got {structure!r}."
     )
 
 
-def _factor_of_fixed(W, n):
-    """L with L L^T = W for a fixed symmetric positive semidefinite W, or a clear error."""
-    W = real_array(W, "output_covariance: a fixed W must be", ValueError)
+def _factor_of_fixed(W, n, name="output_covariance"):
+    """L with L L^T = W for a fixed symmetric positive semidefinite W, or a clear
+    error that calls it ``name``."""
+    W = real_array(W, f"{name}: a fixed W must be", ValueError)
     if W.shape != (n, n):
         raise ValueError(
-            f"output_covariance: a fixed W must have shape (n_outputs, n_outputs) = "
-            f"({n}, {n}); got {W.shape}."
+            f"{name}: a fixed W must have shape (n_outputs, n_outputs) = ({n}, {n}); got {W.shape}."
         )
     if not np.all(np.isfinite(W)):
-        raise ValueError("output_covariance: the fixed W has NaN or infinite entries.")
+        raise ValueError(f"{name}: the fixed W has NaN or infinite entries.")
     if not np.allclose(W, W.T, rtol=1e-12, atol=1e-12 * np.max(np.abs(W), initial=0.0)):
-        raise ValueError("output_covariance: the fixed W is not symmetric.")
+        raise ValueError(f"{name}: the fixed W is not symmetric.")
     values, vectors = np.linalg.eigh(0.5 * (W + W.T))
     peak = np.max(np.abs(values), initial=0.0)
     if peak == 0 or values.min() < -_PSD_TOLERANCE * peak:
         raise ValueError(
-            "output_covariance: the fixed W is not positive semidefinite (eigenvalues "
+            f"{name}: the fixed W is not positive semidefinite (eigenvalues "
             f"{np.array2string(values, precision=3)}); give a covariance matrix, or a "
             "structure to learn ('diagonal', 'full', a rank)."
         )
@@ -245,6 +258,24 @@ def _independent_entries(kernel, n):
 
 def is_independent(spec):
     return isinstance(spec, str) and spec == INDEPENDENT
+
+
+def is_uncorrelated(spec):
+    """``output_covariance=spec`` keeps g's outputs uncorrelated whatever is
+    learned: W = I, diagonal W's (``"independent"``'s too), a fixed diagonal W,
+    or a list of these. Decided by the structure, not by the values a fit
+    learns, so that the layouts of a model without a constraint (scikit-learn's
+    for uncorrelated outputs) do not change with the optimiser's end."""
+    if is_independent(spec):
+        return True
+    for entry in spec if isinstance(spec, list) else [spec]:
+        structure = entry[0] if isinstance(entry, tuple) and len(entry) == 2 else entry
+        if isinstance(structure, np.ndarray):
+            if structure.ndim != 2 or np.any(structure[~np.eye(len(structure), dtype=bool)]):
+                return False
+        elif not (isinstance(structure, str) and structure in ("shared", "diagonal")):
+            return False  # "full", a rank
+    return True
 
 
 def _entries(spec, kernel, n):
@@ -309,18 +340,24 @@ def prior_terms(spec, kernel):
     if is_independent(spec):
         return [(clone(kernel), None)]
     terms = []
-    for structure, own in _entries(spec, kernel, None):
+    for (structure, own), name in zip(_entries(spec, kernel, None), _term_names(spec)):
         if isinstance(structure, np.ndarray):  # checked as in a fit (its n: its own rows)
-            terms.append(
-                (own, _factor_of_fixed(structure, len(structure) if structure.ndim else 0))
-            )
+            n = len(structure) if structure.ndim else 0
+            terms.append((own, _factor_of_fixed(structure, n, name)))
         elif (isinstance(structure, str) and structure in STRUCTURES) or (
             _is_rank(structure) and structure >= 1
         ):
             terms.append((own, None))
         else:
-            raise _unknown(structure)
+            raise _unknown(structure, name)
     return terms
+
+
+def _term_names(spec):
+    """What the errors call each term: output_covariance[r] in a list."""
+    if isinstance(spec, list):
+        return [f"output_covariance[{r}]" for r in range(len(spec))]
+    return itertools.repeat("output_covariance")
 
 
 class OutputPrior:
@@ -342,7 +379,10 @@ class OutputPrior:
     def initial(cls, spec, kernel, n):
         """The prior of ``output_covariance=spec`` before fitting (W = I where learned)."""
         entries = _entries(spec, kernel, n)
-        covariances = [OutputCovariance(structure, n) for structure, _ in entries]
+        covariances = [
+            OutputCovariance(structure, n, name)
+            for (structure, _), name in zip(entries, _term_names(spec))
+        ]
         return cls([k for _, k in entries], covariances, [c.initial() for c in covariances])
 
     @property

@@ -43,7 +43,10 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     (B training points per block), linear in N; r <= n (n + 1) / 2 is the
     number of independent functions among the entries of P(q) (5 for the
     rolling disk); a sum of R kernels (``output_covariance``) has R M_u
-    inducing values per output in place of M_u. Predictions are projected at
+    inducing values per output in place of M_u: O(N r R^2 M_u^2) time and
+    O(R^2 n^2 M_u^2) memory (``"independent"`` has R = n: with n = 8 and M_u =
+    256 one (R n M_u)^2 matrix of the bound's sums is 2.1 GB, so give it fewer
+    inducing inputs). Predictions are projected at
     the query points, so the mean, the std and every sample are exactly
     admissible whatever the approximation. With Z = X the bound is the exact
     log marginal likelihood, up to a jitter on K_uu (1e-10 of its largest

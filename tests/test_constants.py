@@ -185,7 +185,9 @@ def _disk_data(radius, n_samples=120, noise=1e-4, seed=0):
     return X, F + noise * rng.normal(size=F.shape)
 
 
-@pytest.mark.parametrize("output_covariance", ["shared", "diagonal", "independent"])
+@pytest.mark.parametrize(
+    "output_covariance", ["shared", "diagonal", "independent", ["diagonal", "full"]]
+)
 def test_recovers_the_wheel_radius_from_noise_free_data(output_covariance):
     X, y = _disk_data(radius=1.3)
     kernel = C(1.0) * RBF([1.0] * 4, (1e-2, 1e3)) + WhiteKernel(1e-6, (1e-10, 1))

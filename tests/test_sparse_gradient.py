@@ -104,7 +104,7 @@ def reference_gradient(rows, kernel, Z, inducing=False):
     K_uu, dK_uu = signal_kernel(kernel, Z, True)
     L_uu, dK_uu, jitter = _factor_inducing(K_uu, dK_uu)
     at = Whitening((kernel,), Z, (_inverse_factor(L_uu),), noise_var, noise_grad, (None,))
-    sums = rows.total(partial(bound_statistics, at=at))
+    sums = rows.total(partial(bound_statistics, at=at, pairs=rows.pairs))
     solution = whitened_solution(sums, at, rows.pairs)
     beta_w, L_inv = solution.beta_w.reshape(len(Z), -1), at.L_invs[0]
     W = _sigma_adjoint(solution.L_w, solution.beta_w).reshape(beta_w.shape * 2)
@@ -302,3 +302,41 @@ def test_an_optimiser_that_evaluates_in_threads_gets_each_evaluation_right():
             expected, expected_gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
             assert -value == expected
             np.testing.assert_array_equal(-gradient, expected_gradient)
+
+
+@pytest.mark.parametrize("constraint", list(CONSTRAINTS), ids=str)
+@pytest.mark.parametrize("axes", [(0, 1, 2, 3), (2, 0, 2)], ids=["one per output", "repeated"])
+def test_terms_of_one_output_each_are_the_general_sums(constraint, axes, monkeypatch):
+    """W_r = s_r^2 e_a e_a^T ("independent"): the sums of one entry of P_i per pair
+    of terms (_axes.py) against the general ones, forced by a zero second column
+    in each L_r (the same W_r): bound, gradient in the kernels and Z, d / d s_r."""
+    kernel = C(1.0) * RBF([1.0, 1.5]) + WhiteKernel(0.05)
+    gp, X = fitted(kernel, CONSTRAINTS[constraint], N=50, n_inducing=7)
+    model = gp._model
+    rows = InMemoryRows.of(X, model.training, model.data.noise_floor, block=16)
+    rng = np.random.default_rng(1)
+    kernels = [kernel] + [C(rng.uniform(0.5, 2)) * RBF(rng.uniform(0.5, 2, 2)) for _ in axes[1:]]
+    factors = []
+    for axis in axes:
+        L = np.zeros((4, 1))
+        L[axis, 0] = rng.uniform(0.5, 2.0)
+        factors.append(L)
+    calls = {"axis": 0}
+    grams = _sparse.axis_grams
+    monkeypatch.setattr(
+        _sparse, "axis_grams", lambda *a: calls.__setitem__("axis", calls["axis"] + 1) or grams(*a)
+    )
+    Z = gp.inducing_points_
+    by_axes = sparse_bound(rows, list(zip(kernels, factors)), Z, True, True)
+    assert calls["axis"] == 4  # the blocks of 50 rows, 16 at a time: this path was taken
+    padded = [np.hstack([L, np.zeros_like(L)]) for L in factors]
+    general = sparse_bound(rows, list(zip(kernels, padded)), Z, True, True)
+    assert calls["axis"] == 4
+    scale = max(1.0, abs(general.log_likelihood))
+    assert abs(by_axes.log_likelihood - general.log_likelihood) < 1e-12 * scale
+    np.testing.assert_allclose(by_axes.gradient, general.gradient, rtol=1e-9, atol=1e-9 * scale)
+    # d / d s_r: the entry of L_r on its axis (the others are not parameters)
+    for axis, mine, theirs in zip(axes, by_axes.factor_gradients, general.factor_gradients):
+        np.testing.assert_allclose(mine[axis, 0], theirs[axis, 0], rtol=1e-9, atol=1e-9 * scale)
+    for mine, theirs in zip(by_axes.betas, general.betas):
+        np.testing.assert_allclose(mine[:, 0], theirs[:, 0], rtol=1e-9, atol=1e-12)

@@ -17,7 +17,14 @@ from ..._linalg._kernel_gradient import contract, contract_inputs
 from ..._linalg._likelihood import LOG_2PI, off_distribution_term
 from ..._linalg._noise import signal_kernel, white_noise
 from .._guards import off_distribution_statistic
-from ._sigma import BoundSums, Whitening, whitened_solution
+from ._axes import (
+    AxisAdjoint,
+    axis_grams,
+    axis_mix,
+    axis_whitened_adjoint,
+    whitened_solution_of,
+)
+from ._sigma import BoundSums, Whitening
 
 # Added to K_uu, relative to its largest entry: the smallest of these that factors.
 _JITTERS = (1e-10, 1e-8, 1e-6)
@@ -186,9 +193,11 @@ class Kept:
         return arrays
 
 
-def bound_statistics(rows, at, keep=None, block=None):
+def bound_statistics(rows, at, pairs, keep=None, block=None):
     """One block's sums of the bound: the whitened Sigma's parts, c_w and the
-    scalars; ``keep`` (a :class:`Kept`) receives the ``block``-th block's cross kernel."""
+    scalars; ``keep`` (a :class:`Kept`) receives the ``block``-th block's cross
+    kernel. With terms of one output each (``at.axes``) the parts are the
+    Grams of :func:`~._axes.axis_grams`, P_i[a_r, a_s] from ``pairs``' mix."""
     noise = at.noise_var + rows.noise_floor
     D = 1.0 / noise
     K, Kw = whitened_cross(rows, at, *(() if keep is None else keep.room(block, at.n_stacked)))
@@ -203,8 +212,12 @@ def bound_statistics(rows, at, keep=None, block=None):
         for kernel, diag in zip(at.kernels, at.stationary_diags)
     ]
     priors[0] -= D * at.noise_var
+    if at.axes is None:
+        parts = weighted_grams(Kw, rows.functions * D, half)  # sum_i D_i f_r(i) a_i a_i^T
+    else:
+        parts = axis_grams(Kw, (axis_mix(pairs, at.axes) @ rows.functions) * D, half)
     return {
-        "parts": weighted_grams(Kw, rows.functions * D, half),  # sum_i D_i f_r(i) a_i a_i^T
+        "parts": parts,
         "c_w": Kw @ (D[:, None] * rows.V),
         # sum_i D_i k_t(q_i, q_i) functions[r, i] of every term t, (R, r)
         "prior_functions": np.stack([rows.functions @ prior for prior in priors]),
@@ -312,7 +325,11 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
     ]
     k_first, dk_first = diagonals[0]  # the noise is the first term's
     diagonals[0] = (k_first - at.noise_var, dk_first - at.noise_grad)
-    adj_Kw, quadratic = _whitened_adjoint(adjoint, Kw, rows, D, arena)
+    H = None
+    if isinstance(adjoint, AxisAdjoint):
+        adj_Kw, quadratic, H = axis_whitened_adjoint(adjoint, Kw, rows, D, arena)
+    else:
+        adj_Kw, quadratic = _whitened_adjoint(adjoint, Kw, rows, D, arena)
     prior = sum(trace * k for trace, (k, _) in zip(traces, diagonals))
     adj_D = quadratic - 0.5 * rows.z_energy + 0.5 * rows.m / D - 0.5 * prior
     adj_uf = unwhitened(at, adj_Kw)
@@ -326,6 +343,8 @@ def gradient_statistics(rows, solution, kept=None, arena=None):
         ),
         "noise": -np.sum(adj_D * D * D),  # dD/ds^2 = -D^2 (D**2 would overflow first)
     }
+    if H is not None:  # H's diagonal blocks, where the first pass's sums do not give them
+        sums["H"] = H
     if adjoint.inducing:  # k_r(z_p, x_i) moves with z_p
         sums["Z"] = sum(
             contract_inputs(kernel, at.Z, rows.X, adj_uf[term], K[term])
@@ -363,9 +382,9 @@ def sparse_bound(rows, terms, Z, eval_gradient=False, inducing_gradient=False):
     L_uus, dK_uus, jitters = (list(part) for part in zip(*factored))
     L_invs = tuple(_inverse_factor(L_uu) for L_uu in L_uus)
     at = Whitening(kernels, Z, L_invs, noise_var, noise_grad, factors)
-    first = partial(bound_statistics, at=at)
+    first = partial(bound_statistics, at=at, pairs=rows.pairs)
     solve = partial(
-        whitened_solution,
+        whitened_solution_of,
         at=at,
         pairs=rows.pairs,
         inducing=inducing_gradient if eval_gradient else None,
@@ -446,7 +465,7 @@ def _bound_gradient(sums, adjoint, dK_uus, jitters=None):
     start = 0
     terms = zip(at.kernels, at.L_invs, dK_uus, at.term_rows())
     for r, (kernel, L_inv, dK_uu, term) in enumerate(terms):
-        H = adjoint.H[term, term]
+        H = sums["H"][r] if adjoint.H is None else adjoint.H[term, term]
         # Kw moves with K_uu through L_uu: d bound = -sum(Phi(L^-1 dK_uu L^-T) * H)
         H_lower = np.tril(H, -1) + 0.5 * np.diag(np.diag(H))
         for k in range(dK_uu.shape[2]):

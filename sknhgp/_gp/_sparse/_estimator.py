@@ -44,9 +44,9 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     number of independent functions among the entries of P(q) (5 for the
     rolling disk); a sum of R kernels (``output_covariance``) has R M_u
     inducing values per output in place of M_u: O(N r R^2 M_u^2) time and
-    O(R^2 n^2 M_u^2) memory (``"independent"`` has R = n: with n = 8 and M_u =
-    256 one (R n M_u)^2 matrix of the bound's sums is 2.1 GB, so give it fewer
-    inducing inputs). Predictions are projected at
+    O(R^2 n^2 M_u^2) memory. Terms of one output each (``"independent"``,
+    fixed W_r = w e_a e_a^T) see one entry of P(q) per pair of terms: O(N R^2
+    M_u^2) time and O(R^2 M_u^2) memory. Predictions are projected at
     the query points, so the mean, the std and every sample are exactly
     admissible whatever the approximation. With Z = X the bound is the exact
     log marginal likelihood, up to a jitter on K_uu (1e-10 of its largest

@@ -36,6 +36,7 @@ from .._exact_online import _check_explained, batch_data, joined
 from .._guards import check_off_distribution, factor_error
 from .._parameters import Parameters
 from .._posterior import SparsePosterior
+from ._axes import bound_sums, solve
 from ._bound import bound_statistics, finished_fit
 from ._distributed import (
     DistributedData,
@@ -45,7 +46,6 @@ from ._distributed import (
 )
 from ._model import SparseModel
 from ._rows import InMemoryRows, block_rows
-from ._sigma import BoundSums, solved
 
 
 class Batches:
@@ -128,8 +128,9 @@ def added_rows(estimator, batch):
     if at.noise_var + np.min(batch.noise_floor) <= 0:
         raise np.linalg.LinAlgError("the sparse bound needs a positive noise variance")
     rows = InMemoryRows.of(batch.X, new, batch.noise_floor, block_rows(at.n_stacked))
-    grown = sums + BoundSums.of(rows.total(partial(bound_statistics, at=at)), rows.pairs)
-    fit = finished_fit(estimator._posterior.latent.L_uus, at, solved(grown, at.factors))
+    new_sums = rows.total(partial(bound_statistics, at=at, pairs=rows.pairs))
+    grown = sums + bound_sums(new_sums, rows.pairs, at)
+    fit = finished_fit(estimator._posterior.latent.L_uus, at, solve(grown, at.factors))
     if not fit.is_finite():
         raise np.linalg.LinAlgError("the updated bound or posterior weights are not finite")
     check_off_distribution(*fit.off_distribution, _contains_white(estimator._packing.kernel))

@@ -53,6 +53,12 @@ class Whitening:
         return [slice(r * n_u, (r + 1) * n_u) for r in range(len(self.kernels))]
 
     @cached_property
+    def axes(self):
+        """(a_r, s_r) of every term when each W_r = s_r^2 e_a e_a^T (``"independent"``'s
+        terms; see :mod:`._axes`), else None."""
+        return axes_of(self.factors)
+
+    @cached_property
     def stationary_diags(self):
         """(k_r(x, x), its gradient in theta_r) of one point, shapes (1,) and (1, p_r),
         per term: the same at every x for a stationary kernel, None for any other."""
@@ -60,6 +66,20 @@ class Whitening:
             diag_kernel_gradient(kernel, self.Z[:1]) if kernel.is_stationary() else None
             for kernel in self.kernels
         )
+
+
+def axes_of(factors):
+    """(axis, scale) of every factor L_r = s_r e_a (one nonzero entry) of two or
+    more terms, else None: the sums of :mod:`._axes` then apply."""
+    if len(factors) < 2:
+        return None
+    axes = []
+    for L in factors:
+        if L is None or L.shape[1] != 1 or np.count_nonzero(L) != 1:
+            return None
+        axis = int(np.flatnonzero(L[:, 0])[0])
+        axes.append((axis, float(L[axis, 0])))
+    return tuple(axes)
 
 
 class TermLayout:

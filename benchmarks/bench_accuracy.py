@@ -55,6 +55,7 @@ STRUCTURES = {
     "full": "full",
     "lmc2": ["full", "full"],
     "independent": "independent",
+    "pooled": "pooled",
 }
 
 

@@ -79,7 +79,14 @@ def test_means_samples_covariances_and_paths_are_admissible(problem):
     np.testing.assert_allclose(path(X_test[:1]), path(X_test)[:1], atol=1e-4 * np.sqrt(scale))
 
 
-STRUCTURES = ["diagonal", "full", 2, ["full", ("diagonal", 2.0 * RBF(0.7))], "independent"]
+STRUCTURES = [
+    "diagonal",
+    "full",
+    2,
+    ["full", ("diagonal", 2.0 * RBF(0.7))],
+    "independent",
+    "pooled",
+]
 
 
 @pytest.mark.parametrize("structure", STRUCTURES, ids=str)
@@ -206,10 +213,19 @@ def test_an_output_covariance_survives_clone_pickle_and_a_grid_search():
     estimator = NonholonomicGPRegressor(
         C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2), constraint=unicycle_constraint
     )
-    grid = {"output_covariance": ["shared", "diagonal", "full", ["full", "full"], "independent"]}
+    grid = {
+        "output_covariance": [
+            "shared",
+            "diagonal",
+            "full",
+            ["full", "full"],
+            "independent",
+            "pooled",
+        ]
+    }
     search = GridSearchCV(estimator, grid, cv=2).fit(X, Y)
     assert search.best_params_["output_covariance"] in grid["output_covariance"]
-    assert len(search.cv_results_["params"]) == 5
+    assert len(search.cv_results_["params"]) == len(grid["output_covariance"])
     fitted = clone(estimator).set_params(output_covariance=["full", "full"]).fit(X, Y)
     assert clone(fitted).get_params()["output_covariance"] == ["full", "full"]
     restored = pickle.loads(pickle.dumps(fitted))
@@ -251,7 +267,8 @@ def test_normalize_y_makes_the_model_equivariant_to_the_units_of_y():
         (["full", np.eye(3)], ValueError, r"output_covariance\[1\]: a fixed W must have shape"),
         (["full", "diagonal", 5], ValueError, r"output_covariance\[2\]=5: a rank must be"),
         (["full", np.diag([1.0, -1.0, 1.0, 1.0])], ValueError, r"\[1\]: the fixed W is not pos"),
-        (["full", "independent"], ValueError, r"output_covariance\[1\]: 'independent' is one"),
+        (["full", "independent"], ValueError, r"output_covariance\[1\]: 'independent' is a sum"),
+        (["pooled"], ValueError, r"output_covariance\[0\]: 'pooled' is a sum"),
         ([("diagonal", RBF())], ValueError, r"output_covariance\[0\] has a kernel of its own"),
         (("full", RBF([2.0] * 4)), ValueError, "'output_covariance' parameter"),  # not a list
         (np.eye(4) + 0.5j * (np.eye(4, k=1) - np.eye(4, k=-1)), ValueError, "real array"),
@@ -553,13 +570,11 @@ def _locked(X):
 
 
 @pytest.mark.parametrize("estimator", [NonholonomicGPRegressor, SparseNonholonomicGPRegressor])
-@pytest.mark.parametrize("structure", ["shared", "diagonal", "full", "independent"])
+@pytest.mark.parametrize("structure", ["shared", "diagonal", "full", "independent", "pooled"])
 def test_where_nothing_can_move_every_structure_predicts_the_zero_field(estimator, structure):
     """D_q = {0} at every training point: the only admissible field is f = 0, with
     no uncertainty; a learned W has nothing to act on (it reshaped an empty
     array into its rotated directions and raised numpy's error)."""
-    if estimator is SparseNonholonomicGPRegressor and structure == "independent":
-        pytest.skip("the sparse estimator learns one scalar kernel (it says so)")
     rng = np.random.default_rng(0)
     X, Y = rng.uniform(-2, 2, (10, 3)), rng.normal(size=(10, 3))
     with warnings.catch_warnings():
@@ -643,3 +658,45 @@ def test_clone_kernel_false_sets_every_terms_kernel():
     gp.log_marginal_likelihood(theta, clone_kernel=False)
     np.testing.assert_array_equal(gp.kernel_.theta, theta[: sizes[0]])
     np.testing.assert_array_equal(gp.kernels_[1].theta, theta[sizes[0] :])
+
+
+def test_the_unfitted_pooled_prior_is_twice_the_shared_prior():
+    """'pooled' starts with W = I on its shared term and w_a = 1 on each own term:
+    k I + sum_a k e_a e_a^T = 2 k I."""
+    X = np.random.default_rng(2).uniform(-2, 2, size=(4, 3))
+    kernel = C(1.5) * RBF([1.0] * 3)
+    pooled = NonholonomicGPRegressor(
+        kernel, constraint=unicycle_constraint, n_targets=3, output_covariance="pooled"
+    )
+    shared = clone(pooled).set_params(kernel=C(3.0) * RBF([1.0] * 3), output_covariance="shared")
+    np.testing.assert_allclose(
+        pooled.predict(X, return_cov=True)[1], shared.predict(X, return_cov=True)[1], rtol=1e-12
+    )
+
+
+def test_pooled_outputs_end_no_lower_than_their_faint_start_and_are_described():
+    """'pooled' = a shared term (diagonal W) and one term of its own per output;
+    the optimiser also runs from the shared term's optimum, the own terms faint
+    (w_a = 1e-2, copies of its kernel): it ends no lower than that point."""
+    X, Y = _three_outputs(9)
+    kernel = C(1.0) * RBF([1.0] * 3) + WhiteKernel(1e-2)
+    common = dict(constraint=unicycle_constraint, normalize_y=True)
+    gp = NonholonomicGPRegressor(kernel, output_covariance="pooled", **common).fit(X, Y)
+    first = NonholonomicGPRegressor(kernel, output_covariance="diagonal", **common).fit(X, Y)
+    signal = first.kernel_.k1  # C * RBF, without the noise
+    faint = [first.output_covariance_] + [
+        (np.diag(np.eye(3)[a]) * 1e-2, clone(signal)) for a in range(3)
+    ]
+    start = NonholonomicGPRegressor(
+        first.kernel_, output_covariance=faint, optimizer=None, **common
+    ).fit(X, Y)
+    # the same point (its W's factored otherwise here): equal but for rounding
+    rounding = 1e-10 * abs(start.log_marginal_likelihood_value_)
+    assert gp.log_marginal_likelihood_value_ >= start.log_marginal_likelihood_value_ - rounding
+    assert len(gp.kernels_) == 4 and gp.output_covariance_.shape == (4, 3, 3)
+    for a, W in enumerate(gp.output_covariance_[1:]):  # each own term on its output
+        np.testing.assert_array_equal(np.flatnonzero(W), [4 * a])
+    scales = gp.hyperparameters_["output_scales"]
+    assert len(scales) == 4 and all(s.shape == (3,) for s in scales)
+    X_test = np.random.default_rng(1).uniform(-2, 2, size=(5, 3))
+    assert violation(unicycle_constraint(X_test), gp.predict(X_test)) < ADMISSIBLE

@@ -110,7 +110,9 @@ def test_the_gradient_in_w_and_the_inducing_inputs_matches_finite_differences(st
 
 
 @pytest.mark.parametrize(
-    "structure", [random_w(), *SUMS], ids=["fixed", "independent", "lmc", "mixed"]
+    "structure",
+    [random_w(), *SUMS, "pooled"],
+    ids=["fixed", "independent", "lmc", "mixed", "pooled"],
 )
 @pytest.mark.parametrize("constraint", [rolling_disk_constraint, None], ids=["disk", "none"])
 def test_the_posterior_with_a_w_is_the_exact_one_and_admissible(structure, constraint):

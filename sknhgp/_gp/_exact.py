@@ -237,7 +237,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
     verbose : int, default=0
         1 prints the result of each optimiser run (its log marginal
         likelihood, evaluations and time); 2 also every evaluation.
-    output_covariance : {"shared", "diagonal", "full", "independent"}, int, ndarray or list, default="shared"
+    output_covariance : {"shared", "diagonal", "full", "independent", "pooled"}, int, ndarray or list, default="shared"
         The covariance W of the outputs of the latent field g, so that the
         prior is :math:`K_{NH}(q, q') = P(q)\, [\sum_r k_r(q, q') W_r]\, P(q')`
         (the intrinsic and linear models of coregionalisation inside the
@@ -256,6 +256,11 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         optimum of the shared model (fitted first, from ``kernel``), the
         per-output model's point that is the shared one, and keeps the
         better: with L-BFGS-B its likelihood is never below the shared model's.
+        ``"pooled"`` is ``"independent"`` with a shared term beside it: a
+        term of ``kernel`` with a learned diagonal W, what the outputs have
+        in common, and n terms of copies of its signal part, what each has
+        alone (n + 1 kernels); its optimiser also runs from the shared term's
+        optimum, the own terms faint (w_a = 1e-2), and keeps the better.
         An (n, n) array is a fixed W. A list gives one term each (the linear model of
         coregionalisation): an entry is one of the above, or a pair
         ``(structure, kernel)`` with a scalar kernel of its own; terms without

@@ -26,6 +26,7 @@ from .._linalg._output import (
     OutputPrior,
     check_one_first_kernel,
     is_independent,
+    is_pooled,
     is_uncorrelated,
     prior_terms,
 )
@@ -57,7 +58,7 @@ class BaseProjectedGP(BaseNonholonomicGP):
         "constraint": [None, callable],
         "metric": [None, callable],
         "output_covariance": [
-            StrOptions({"shared", "diagonal", "full", "independent"}),
+            StrOptions({"shared", "diagonal", "full", "independent", "pooled"}),
             Interval(Integral, 1, None, closed="left"),
             np.ndarray,
             list,
@@ -275,17 +276,19 @@ class BaseProjectedGP(BaseNonholonomicGP):
         """Starts beside the given hyperparameters, as (vector, what it is), from
         the optimum of a smaller model the sum of kernels contains: for
         ``"independent"`` the shared model (one kernel, W = I, fitted from the
-        given one) in each of the n copies of the kernel; for a list of terms
-        the first term alone, every other term faint (its W at ``_FAINT`` of its
-        start). The run from the given terms can end far below that optimum
-        (the control-affine kernel's many constants, or the noise, lead
-        there); the run from it cannot, and the better of the two is kept."""
-        prior, n = parameters.prior, parameters.prior.covariances[0].n
-        if is_independent(self.output_covariance):
+        given one) in each of the n copies of the kernel; for ``"pooled"`` and
+        a list of terms the first term alone, every other term faint (its W at
+        ``_FAINT`` of its start; ``"pooled"``'s own terms copies of the first
+        term's kernel there). The run from the given terms can end far below
+        that optimum (the control-affine kernel's many constants, or the noise,
+        lead there); the run from it cannot, and the better of the two is kept."""
+        spec, prior = self.output_covariance, parameters.prior
+        n = prior.covariances[0].n
+        if is_independent(spec):
             alone, what = OutputPrior.initial("shared", parameters.kernel, n), "the shared model"
 
             def grown(fitted):  # every copy of the kernel at the shared optimum, w_a = 1
-                return OutputPrior.initial(self.output_covariance, fitted.kernel, n).vector()
+                return OutputPrior.initial(spec, fitted.kernel, n)
 
         elif len(prior.kernels) > 1 and all(
             c.faint(_FAINT) is not None for c in prior.covariances[1:]
@@ -293,12 +296,12 @@ class BaseProjectedGP(BaseNonholonomicGP):
             alone = OutputPrior(prior.kernels[:1], prior.covariances[:1], prior.values[:1])
             what = "the first term alone"
 
-            def grown(fitted):  # the kernels' thetas, then the W's parameters
-                others = prior.kernels[1:], prior.covariances[1:]
-                return np.concatenate(
-                    [fitted.kernel.theta, *(k.theta for k in others[0]), fitted.values[0]]
-                    + [c.faint(_FAINT) for c in others[1]]
-                )
+            def grown(fitted):
+                kernels = [fitted.kernel, *prior.kernels[1:]]
+                if is_pooled(spec):  # its own terms: copies of the shared term's kernel
+                    kernels = OutputPrior.initial(spec, fitted.kernel, n).kernels
+                faint = [c.faint(_FAINT) for c in prior.covariances[1:]]
+                return OutputPrior(kernels, prior.covariances, [fitted.values[0], *faint])
 
         else:
             return []
@@ -321,7 +324,8 @@ class BaseProjectedGP(BaseNonholonomicGP):
             f"{type(self).__name__}, {what}",
         )
         # the learned constants (and inducing inputs) where that model left them
-        start = np.concatenate([grown(one.unpack(optimum).prior), optimum[one.n_kernel :]])
+        start = grown(one.unpack(optimum).prior).vector()
+        start = np.concatenate([start, optimum[one.n_kernel :]])
         return [(start, f"from the optimum of {what}")]
 
     def _prior(self):

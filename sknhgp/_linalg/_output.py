@@ -30,6 +30,7 @@ from ._noise import _contains_white, signal_diag, signal_part
 STRUCTURES = ("shared", "diagonal", "full")
 # One term per output, each with a scalar kernel of its own: W_a = w_a e_a e_a^T.
 INDEPENDENT = "independent"
+POOLED = "pooled"
 
 # Bounds of the learned entries: log w of a diagonal W and log L_jj of a
 # Cholesky factor (W's diagonal then spans the same 1e-5 .. 1e5), and the
@@ -206,7 +207,7 @@ def _is_rank(structure):
 
 def _unknown(structure, name="output_covariance"):
     return ValueError(
-        f"{name} must be 'shared', 'diagonal', 'full', 'independent', "
+        f"{name} must be 'shared', 'diagonal', 'full', 'independent', 'pooled', "
         f"a rank (int), an (n, n) array or a list of these; got {structure!r}."
     )
 
@@ -256,17 +257,26 @@ def _independent_entries(kernel, n):
     return [(_Axis(a), clone(kernel if a == 0 else signal_part(kernel))) for a in range(n)]
 
 
+def _pooled_entries(kernel, n):
+    """``"pooled"``: a term of ``kernel`` with a learned diagonal W that the outputs
+    share, and ``"independent"``'s n terms (copies of its signal part) beside it."""
+    own = [(_Axis(a), clone(signal_part(kernel))) for a in range(n or 0)]
+    return [("diagonal", clone(kernel)), *own]
+
+
 def is_independent(spec):
     return isinstance(spec, str) and spec == INDEPENDENT
 
 
+def is_pooled(spec):
+    return isinstance(spec, str) and spec == POOLED
+
+
 def is_uncorrelated(spec):
-    """``output_covariance=spec`` keeps g's outputs uncorrelated whatever is
-    learned: W = I, diagonal W's (``"independent"``'s too), a fixed diagonal W,
-    or a list of these. Decided by the structure, not by the values a fit
-    learns, so that the layouts of a model without a constraint (scikit-learn's
-    for uncorrelated outputs) do not change with the optimiser's end."""
-    if is_independent(spec):
+    """``output_covariance=spec`` keeps g's outputs uncorrelated whatever is learned
+    (W = I, diagonal or fixed diagonal W's, or a list of these): by the structure,
+    so that the layouts without a constraint do not change with the optimiser's end."""
+    if is_independent(spec) or is_pooled(spec):
         return True
     for entry in spec if isinstance(spec, list) else [spec]:
         structure = entry[0] if isinstance(entry, tuple) and len(entry) == 2 else entry
@@ -287,17 +297,17 @@ def _entries(spec, kernel, n):
     multiplied by 3**r. The observation noise (a WhiteKernel) belongs to the
     first term's kernel only.
     """
-    if is_independent(spec):
-        return _independent_entries(kernel, n)
+    if is_independent(spec) or is_pooled(spec):
+        return (_independent_entries if is_independent(spec) else _pooled_entries)(kernel, n)
     entries = list(spec) if isinstance(spec, list) else [spec]
     if not entries:
         raise ValueError("output_covariance: an empty list has no term; give at least one.")
     terms = []
     for r, entry in enumerate(entries):
         structure, own = entry if isinstance(entry, tuple) and len(entry) == 2 else (entry, None)
-        if is_independent(structure):
+        if is_independent(structure) or is_pooled(structure):
             raise ValueError(
-                f"output_covariance[{r}]: 'independent' is one term per output by itself; "
+                f"output_covariance[{r}]: {structure!r} is a sum of terms by itself; "
                 "give it alone, not in a list."
             )
         if own is not None and not isinstance(own, Kernel):
@@ -339,6 +349,8 @@ def prior_terms(spec, kernel):
     (``"independent"``'s identical copies of ``kernel`` sum to k I: the shared prior)."""
     if is_independent(spec):
         return [(clone(kernel), None)]
+    if is_pooled(spec):  # W = I, and the copies' k I
+        return [(clone(kernel), None), (clone(signal_part(kernel)), None)]
     terms = []
     for (structure, own), name in zip(_entries(spec, kernel, None), _term_names(spec)):
         if isinstance(structure, np.ndarray):  # checked as in a fit (its n: its own rows)

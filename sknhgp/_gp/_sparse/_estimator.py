@@ -83,14 +83,15 @@ class SparseNonholonomicGPRegressor(BaseProjectedGP):
     n_restarts_optimizer, normalize_y, copy_X_train, random_state, verbose
         As in :class:`NonholonomicGPRegressor`; ``random_state`` also seeds
         the choice of the inducing inputs.
-    output_covariance : {"shared", "diagonal", "full", "independent"}, int, ndarray or list, default="shared"
+    output_covariance : {"shared", "diagonal", "full", "independent", "pooled"}, int, ndarray or list, default="shared"
         The covariance of the outputs of the latent field g, as in
         :class:`NonholonomicGPRegressor`:
         :math:`K_{NH}(q, q') = P(q) [\sum_r k_r(q, q') W_r] P(q')`.
         ``"shared"`` is the paper's one kernel with W = I; ``"diagonal"``
         learns a scale per output, ``"full"`` any positive definite W, an int
         r a W of rank r; an (n, n) array is a fixed W; ``"independent"`` one
-        kernel of its own per output, a list one term per entry (LMC). All
+        kernel of its own per output, ``"pooled"`` those beside a shared one,
+        a list one term per entry (LMC). All
         are learned by the bound with its closed-form gradient. With
         W_r = L_r L_r^T the model is g = sum_r L_r h_r,
         h_r ~ GP(0, k_r I): the inducing values are every h_r(Z) (the terms

@@ -281,7 +281,8 @@ def is_uncorrelated(spec):
     for entry in spec if isinstance(spec, list) else [spec]:
         structure = entry[0] if isinstance(entry, tuple) and len(entry) == 2 else entry
         if isinstance(structure, np.ndarray):
-            if structure.ndim != 2 or np.any(structure[~np.eye(len(structure), dtype=bool)]):
+            square = structure.ndim == 2 and structure.shape[0] == structure.shape[1]
+            if not square or np.any(structure[~np.eye(len(structure), dtype=bool)]):
                 return False
         elif not (isinstance(structure, str) and structure in ("shared", "diagonal")):
             return False  # "full", a rank

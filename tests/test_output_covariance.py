@@ -696,7 +696,10 @@ def test_pooled_outputs_end_no_lower_than_their_faint_start_and_are_described():
     assert len(gp.kernels_) == 4 and gp.output_covariance_.shape == (4, 3, 3)
     for a, W in enumerate(gp.output_covariance_[1:]):  # each own term on its output
         np.testing.assert_array_equal(np.flatnonzero(W), [4 * a])
-    scales = gp.hyperparameters_["output_scales"]
-    assert len(scales) == 4 and all(s.shape == (3,) for s in scales)
+    # each output's prior std, of both parts together and of each
+    described = gp.hyperparameters_
+    shared, own = described["shared_scales"], described["own_scales"]
+    assert shared.shape == own.shape == (3,) and np.all(own > 0)
+    np.testing.assert_allclose(described["output_scales"] ** 2, shared**2 + own**2, rtol=1e-12)
     X_test = np.random.default_rng(1).uniform(-2, 2, size=(5, 3))
     assert violation(unicycle_constraint(X_test), gp.predict(X_test)) < ADMISSIBLE

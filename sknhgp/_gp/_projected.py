@@ -30,7 +30,12 @@ from .._linalg._output import (
     is_uncorrelated,
     prior_terms,
 )
-from ._attributes import _normalisation_attributes, _per_output, kernel_hyperparameters
+from ._attributes import (
+    _normalisation_attributes,
+    _per_output,
+    kernel_hyperparameters,
+    output_description,
+)
 from ._constant_gradient import fitted_copy
 from ._guards import check_bounds, check_off_distribution, check_signal, factor_error
 from ._optimiser import maximise
@@ -481,7 +486,7 @@ def _hyperparameters(unpacked, data, noise, constants):
             for r, kernel in enumerate(unpacked.prior.kernels[1:], 1)
             for name, value in kernel_hyperparameters(kernel).items()
         },
-        **({} if unpacked.prior.shared else unpacked.prior.describe(data.scale, data.X)),
+        **({} if unpacked.prior.shared else output_description(unpacked.prior, data.scale, data.X)),
         "noise_variance": noise,
         "target_scale": _per_output(data.scale),
         **constants,

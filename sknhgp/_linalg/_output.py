@@ -25,7 +25,7 @@ from sklearn.base import clone
 from sklearn.gaussian_process.kernels import Kernel
 
 from .._core._callables import real_array
-from ._noise import _contains_white, signal_diag, signal_part
+from ._noise import _contains_white, signal_part
 
 STRUCTURES = ("shared", "diagonal", "full")
 # One term per output, each with a scalar kernel of its own: W_a = w_a e_a e_a^T.
@@ -474,27 +474,3 @@ class OutputPrior:
         for covariance, value, dL in zip(self.covariances, self.values, factor_terms):
             parts.append(covariance.gradient(value, dL) if covariance.n_params else np.zeros(0))
         return np.concatenate(parts)
-
-    # ------------------------------------------------------------ description
-    def describe(self, scale, X):
-        """``hyperparameters_`` entries: each output's prior std (before the
-        projection; sqrt(k_r(x, x) W_aa) in the units of y, at the first
-        training input, which a stationary kernel does not depend on) and W as
-        a correlation matrix. W's scale and a ConstantKernel's trade off; their
-        product, which these read, is what the data determine."""
-        scale = np.broadcast_to(np.asarray(scale, dtype=float), (self.covariances[0].n,))
-        described = []
-        for kernel, W in zip(self.kernels, self.matrices()):
-            variance = float(signal_diag(kernel, X[:1])[0]) if len(X) else 1.0
-            std = np.sqrt(np.diag(W))
-            safe = np.where(std > 0, std, 1.0)
-            described.append((std * np.sqrt(max(variance, 0.0)) * scale, W / np.outer(safe, safe)))
-        if len(described) == 1:
-            return {"output_scales": described[0][0], "output_correlation": described[0][1]}
-        if all(c.kind == "axis" for c in self.covariances):  # "independent": term a is output a
-            scales = np.array([s[c.axis] for (s, _), c in zip(described, self.covariances)])
-            return {"output_scales": scales, "output_correlation": np.eye(scales.size)}
-        return {
-            "output_scales": [s for s, _ in described],
-            "output_correlation": [c for _, c in described],
-        }

@@ -21,8 +21,13 @@ the recommended output covariance against that best.
 With ``--sparse M`` the sparse NH GP (M inducing points, k-means) joins, with
 every structure asked for.
 
+With ``--angles-kept`` the NH GPs use Gauss' principle's metric with 1e3 on
+the system's angles (the constraint corrects the positions' rates, not an
+angle's; see bench_metric.py).
+
 Usage: python benchmarks/bench_accuracy.py [--seeds 10] [--jobs 2]
-[--structures shared diagonal full lmc2 independent] [--sparse M]
+[--structures shared diagonal full lmc2 independent pooled] [--sparse M]
+[--angles-kept]
 """
 
 import argparse
@@ -37,6 +42,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel as C
 from sklearn.multioutput import MultiOutputRegressor
 
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor, rollout
+from sknhgp.constraints import DiagonalMetric
 from sknhgp.kernels import ActiveDims, control_affine_kernel, torus_kernel
 from sknhgp.metrics import evaluate_on_test_trajectory, field_error
 from sknhgp.systems import (
@@ -87,9 +93,18 @@ def systems():
     }
 
 
-def models(system, kernel, structures, n_inducing=None, seed=0):
-    """name -> estimator (with ``n_inducing``, the sparse NH GP too, for the
-    structures of one kernel)."""
+def angles_kept(system):
+    """Gauss' principle's metric with 1e3 on the system's angles, 1 on the rest:
+    the constraint corrects the positions' rates, never an angle's."""
+    weights = np.ones(len(system.coordinates))
+    weights[list(system.angles)] = 1e3
+    return DiagonalMetric(weights)
+
+
+def models(system, kernel, structures, n_inducing=None, seed=0, keep_angles=False):
+    """name -> estimator (with ``n_inducing``, the sparse NH GP too; with
+    ``keep_angles`` the NH GPs' metric is :func:`angles_kept`)."""
+    metric = angles_kept(system) if keep_angles else None
     out = {
         "independent GPs": MultiOutputRegressor(
             GaussianProcessRegressor(kernel(), normalize_y=True)
@@ -103,12 +118,17 @@ def models(system, kernel, structures, n_inducing=None, seed=0):
     for name in structures:
         spec = STRUCTURES[name]
         out[f"NH, {name}"] = NonholonomicGPRegressor(
-            kernel(), constraint=system.constraint, normalize_y=True, output_covariance=spec
+            kernel(),
+            constraint=system.constraint,
+            metric=metric,
+            normalize_y=True,
+            output_covariance=spec,
         )
     for name in structures if n_inducing else ():
         out[f"sparse NH, {name}"] = SparseNonholonomicGPRegressor(
             kernel(),
             constraint=system.constraint,
+            metric=metric,
             normalize_y=True,
             output_covariance=STRUCTURES[name],
             n_inducing=n_inducing,
@@ -130,11 +150,12 @@ def errors(system, predict):
     return metrics["mean field error"], metrics["mean planar error"]
 
 
-def run(name, seed, structures, n_inducing=None):
+def run(name, seed, structures, n_inducing=None, keep_angles=False):
     system, kernel = systems()[name]
     X, y = system.training_data(random_state=seed)
     out = {}
-    for model_name, model in models(system, kernel, structures, n_inducing, seed).items():
+    candidates = models(system, kernel, structures, n_inducing, seed, keep_angles)
+    for model_name, model in candidates.items():
         start = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -166,11 +187,17 @@ def main():
         metavar="M",
         help="also the sparse NH GP with M inducing points",
     )
+    parser.add_argument(
+        "--angles-kept",
+        action="store_true",
+        help="the NH GPs with Gauss' principle's metric, 1e3 on the angles",
+    )
     args = parser.parse_args()
     started = time.perf_counter()
     tasks = [(name, seed) for name in args.systems for seed in range(args.seeds)]
     results = Parallel(n_jobs=args.jobs, verbose=0)(
-        delayed(run)(name, seed, args.structures, args.sparse) for name, seed in tasks
+        delayed(run)(name, seed, args.structures, args.sparse, args.angles_kept)
+        for name, seed in tasks
     )
     table = {}
     for name, _, out in results:

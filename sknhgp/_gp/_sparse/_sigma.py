@@ -49,8 +49,7 @@ class Whitening:
 
     def term_rows(self):
         """The slice of every term's rows in the stacked cross kernel."""
-        n_u = len(self.Z)
-        return [slice(r * n_u, (r + 1) * n_u) for r in range(len(self.kernels))]
+        return term_slices(len(self.Z), len(self.kernels))
 
     @cached_property
     def axes(self):
@@ -66,6 +65,11 @@ class Whitening:
             diag_kernel_gradient(kernel, self.Z[:1]) if kernel.is_stationary() else None
             for kernel in self.kernels
         )
+
+
+def term_slices(n_u, n_terms):
+    """The rows of each of ``n_terms`` terms of ``n_u`` stacked rows each."""
+    return [slice(r * n_u, (r + 1) * n_u) for r in range(n_terms)]
 
 
 def axes_of(factors):
@@ -93,7 +97,7 @@ class TermLayout:
         self.matrices = [np.eye(n) if L is None else L for L in factors]
         ends = np.cumsum([0] + [n_u * L.shape[1] for L in self.matrices])
         self.h = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
-        self.g = [slice(r * n_u, (r + 1) * n_u) for r in range(len(factors))]
+        self.g = term_slices(n_u, len(factors))
 
     @classmethod
     def of(cls, c_w, factors):

@@ -46,11 +46,6 @@ _PSD_TOLERANCE = 1e-10
 _LENGTH_SCALE_SPREAD = 3.0
 
 
-def describe_structure(value):
-    """A short text of one term's structure, for messages."""
-    return "a fixed matrix" if isinstance(value, np.ndarray) else repr(value)
-
-
 class _Axis(int):
     """The structure of the a-th term of ``"independent"``: W = w e_a e_a^T, log w learned."""
 

@@ -261,6 +261,7 @@ class NonholonomicGPRegressor(BaseProjectedGP):
         in common, and n terms of copies of its signal part, what each has
         alone (n + 1 kernels); its optimiser also runs from the shared term's
         optimum, the own terms faint (w_a = 1e-2), and keeps the better.
+        With one output both parts are one GP: use ``"shared"``.
         An (n, n) array is a fixed W. A list gives one term each (the linear model of
         coregionalisation): an entry is one of the above, or a pair
         ``(structure, kernel)`` with a scalar kernel of its own; terms without

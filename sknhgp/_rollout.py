@@ -107,7 +107,11 @@ def rollout(
         a feedback policy, called with the current states Q of all
         trajectories; an array of shape (n_times, p) (the same for every
         trajectory) or (n_trajectories, n_times, p) is an input sequence on
-        ``t_eval``, linear in between.
+        ``t_eval``, linear in between, and is integrated from one time of
+        ``t_eval`` to the next, so that no step of the integrator passes over
+        what the inputs do. The integrator sees a policy only where it calls
+        it: where the field is constant (a robot at rest, or driving straight)
+        its steps grow long, so give ``max_step`` if a policy acts briefly.
     method, rtol, atol, **options
         Passed to :func:`scipy.integrate.solve_ivp` (not ``t_eval`` nor
         ``vectorized``, which ``rollout`` sets). ``atol`` is a number or one
@@ -225,21 +229,43 @@ def _rollout(
         # a copy: solve_ivp keeps it, and the field may reuse the array it returned
         return velocity.reshape(state.shape).copy()
 
-    solution = solve_ivp(
-        rhs,
-        (t_eval[0], t_eval[-1]),
-        starts.ravel(),
-        method=method,
-        t_eval=t_eval,
-        rtol=rtol,
-        atol=atol,
-        vectorized=True,
-        **options,
-    )
-    if not solution.success:
-        raise RuntimeError(f"solve_ivp failed: {solution.message}")
-    states = solution.y.reshape(n_traj, n, -1).transpose(0, 2, 1)
+    options = dict(method=method, rtol=rtol, atol=atol, vectorized=True, **options)
+    if inputs.sequence is None:
+        states = _solve(rhs, t_eval, starts.ravel(), t_eval=t_eval, **options).y
+    else:
+        states = _solve_by_samples(rhs, t_eval, starts.ravel(), options)
+    states = states.reshape(n_traj, n, -1).transpose(0, 2, 1)
     return states[0] if q0.ndim == 1 else states
+
+
+def _solve(rhs, span, y0, **options):
+    """solve_ivp from span[0] to span[-1], or a RuntimeError that says where it failed."""
+    solution = solve_ivp(rhs, (span[0], span[-1]), y0, **options)
+    if not solution.success:
+        raise RuntimeError(
+            f"solve_ivp failed between t = {span[0]:.6g} and {span[-1]:.6g}: {solution.message}"
+        )
+    return solution
+
+
+def _solve_by_samples(rhs, t_eval, y0, options):
+    """The states at t_eval, (len(y0), n_times), integrated from one sample to the next.
+
+    Logged inputs are linear between the samples and kink at them. One
+    integration over all of t_eval steps across samples: where the field is
+    constant (a robot at rest, or driving straight) its error estimate is zero
+    and its step grows past whatever the inputs do meanwhile. Each interval
+    on its own is smooth, and its first step tried is the whole interval.
+    """
+    options = dict(options)
+    first_step = options.pop("first_step", None) or np.inf
+    states = np.empty((len(y0), len(t_eval)))
+    states[:, 0] = y0
+    for i in range(1, len(t_eval)):
+        span = t_eval[i - 1 : i + 1]
+        step = min(first_step, span[1] - span[0])
+        states[:, i] = _solve(rhs, span, states[:, i - 1], first_step=step, **options).y[:, -1]
+    return states
 
 
 class _Inputs:

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as C
 
@@ -258,3 +260,25 @@ def test_a_policy_giving_the_wrong_number_of_inputs_is_named(fitted, p):
         rollout_samples(gp, np.zeros(3), t, 2, control=policy)
     with pytest.raises(ValueError, match=f"{p} input column.*control must give them"):
         rollout(gp.predict, np.zeros(3), t, control=np.zeros((3, p)))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    pulses=st.lists(st.tuples(st.integers(0, 99), st.floats(-2, 2)), min_size=1, max_size=4),
+    drift=st.sampled_from([0.0, 0.02]),
+    spacing=st.sampled_from(["uniform", "irregular"]),
+)
+def test_an_input_sequence_is_integrated_sample_by_sample(pulses, drift, spacing):
+    # q' = u with u at rest (or a constant drift) but for short pulses: the
+    # integrator's error estimate is zero on the constant stretches, and in one
+    # integration its step grew past a pulse of one sample (q(10) = 0, not 0.1)
+    rng = np.random.default_rng(len(pulses))
+    steps = np.full(100, 0.1) if spacing == "uniform" else rng.uniform(0.02, 0.2, 100)
+    t = np.concatenate([[0.0], np.cumsum(steps)])
+    u = np.full((101, 1), drift)
+    for sample, value in pulses:
+        u[sample + 1] = value
+    q = rollout(lambda X: X[:, 1:], [0.0], t, control=u)
+    # the exact integral of the piecewise linear input: the trapezoid rule
+    exact = np.concatenate([[0.0], np.cumsum(0.5 * (u[1:, 0] + u[:-1, 0]) * np.diff(t))])
+    np.testing.assert_allclose(q[:, 0], exact, rtol=0, atol=1e-9 * (1 + np.abs(u).sum()))

@@ -191,8 +191,8 @@ def test_a_wrong_n_states_names_the_estimator_and_n_states():
     scorer = RolloutErrorScorer(DT, n_states=3)
     with pytest.raises(
         ValueError,
-        match=r"^estimator\.predict\(X\) must return .*\(1, 3\), n the 3 "
-        r"state\(s\) of X\[:, :n_states\], for X of shape \(1, 4\)",
+        match=r"^estimator\.predict\(X\) must return .*\(5, 3\), n the 3 "
+        r"state\(s\) of X\[:, :n_states\], for X of shape \(5, 4\)",
     ):
         scorer(Field(), integrator_log(5))
 
@@ -223,3 +223,32 @@ def test_the_violation_scorer_passes_the_constraint_a_copy_of_x():
     X = integrator_log(5)
     assert ConstraintViolationScorer(writing)(Field(), X) == pytest.approx(-1.5)  # u1 - u2
     assert np.isfinite(X).all()
+
+
+def test_a_short_manoeuvre_after_a_rest_is_scored():
+    # at rest the integrator's error estimate is zero: one integration over the
+    # log stepped past the manoeuvre, and the true field scored as one that
+    # never moves (probe 20)
+    u = np.zeros((61, 2))
+    u[40:44] = (1.0, 0.5)
+    q = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (u[1:] + u[:-1]) * DT, axis=0)])
+    X = np.hstack([q, u])
+    scorer = RolloutErrorScorer(DT, n_states=2)
+    assert -1e-9 < scorer(Field(), X) <= 0
+
+    class Still:
+        def predict(self, X):
+            return np.zeros((len(X), 2))
+
+    assert scorer(Still(), X) < -0.1
+
+
+def test_a_transposed_prediction_is_refused_even_with_as_many_windows_as_states():
+    # two windows of ten rows, two states: the rollout's one call per stage asks
+    # two points, and a transposed (2, 2) output fitted its shape (probe 20)
+    class Transposed:
+        def predict(self, X):
+            return Field().predict(X).T
+
+    with pytest.raises(ValueError, match=r"estimator.predict\(X\) must return"):
+        RolloutErrorScorer(DT, n_states=2, window=10)(Transposed(), integrator_log(20))

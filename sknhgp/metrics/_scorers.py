@@ -8,7 +8,7 @@ import numpy as np
 from .._core._callables import evaluate_constraint, readable, real_array
 from .._core._checks import is_integer, positive
 from .._core._typing import Array, ArrayLike, Constraint
-from .._rollout import _rollout
+from .._rollout import _absolute_tolerance, _check_options, _check_velocity, _rollout
 from ._errors import _as_values, field_error, planar_error
 
 
@@ -127,11 +127,18 @@ class RolloutErrorScorer:
     velocities. A field can fit the velocities well and roll out badly;
     this is the score that sees it.
 
-    Cross-validate over whole trajectories, ``GroupKFold`` with the trajectory
-    ids as ``groups`` (shuffled samples would score the rollout on scattered
-    rows), and choose ``window`` to divide the length of every trajectory so
-    that no window straddles two of them (the scorer cannot see where a
-    trajectory ends). The rows must stay in time order: no shuffling split.
+    Cross-validate over whole trajectories, with the trajectory ids as
+    ``groups`` (shuffled samples would score the rollout on scattered rows).
+    The scorer cannot see where a trajectory ends: with ``window=None`` hold
+    out one trajectory per fold (``LeaveOneGroupOut``, or ``GroupKFold`` with
+    as many splits as trajectories), or choose ``window`` to divide the
+    length of every trajectory, so that no rollout runs from one log into the
+    next. The rows must stay in time order (no shuffling split), one every
+    ``dt``: resample a log with dropped or repeated samples first. Inputs are
+    replayed linear between the rows, and integrated from one row to the next.
+    With ``GridSearchCV``, ``error_score="raise"`` makes a fold that cannot be
+    scored (a trajectory of one row) an error rather than a NaN for every
+    candidate.
 
     Parameters
     ----------
@@ -187,6 +194,9 @@ class RolloutErrorScorer:
         predict = _predict_as_fitted(estimator, X)
         X = _as_values(X, "X", min_ndim=2, finite=False)  # _check names the rows
         n_states, window = self._check(X)
+        # once at the rows themselves: the rollout asks one state per window, and
+        # where the windows are as many as the states a transposed output fits
+        _check_velocity(predict(X.copy()), "estimator.predict", X, n_states, "X[:, :n_states]")
         full = len(X) // window * window
         batches = [X[:full].reshape(-1, window, X.shape[1]), X[None, full:]]
         # the full windows in one rollout call (one predict per stage for all)
@@ -199,7 +209,7 @@ class RolloutErrorScorer:
 
     def _check(self, X: Array) -> tuple[int, int]:
         """(n_states, window) checked against X, or a clear error."""
-        positive(self.dt, "dt")  # the sample period, s; rollout checks rtol and atol
+        positive(self.dt, "dt")  # the sample period, s
         if len(X) < 2:
             raise ValueError(f"X must hold at least 2 rows to roll out; got {len(X)}")
         if (bad := ~np.isfinite(X).all(axis=1)).any():
@@ -216,6 +226,8 @@ class RolloutErrorScorer:
         window = len(X) if self.window is None else self.window
         if not is_integer(window) or window < 2:
             raise ValueError(f"window must be an integer of at least 2 rows; got {self.window!r}")
+        _check_options({}, self.rtol)
+        _absolute_tolerance(self.atol, int(n_states), 1)
         return int(n_states), int(window)
 
     def _errors(self, predict: Any, logs: Array, n_states: int) -> Array:

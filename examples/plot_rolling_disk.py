@@ -22,8 +22,10 @@ and compare six models:
   hyperparameters shared by the outputs;
 * ``NonholonomicGPRegressor(constraint=disk.constraint)``: the NH GP, kernel in
   ambient coordinates;
-* the same with ``output_covariance="diagonal"``: K_NH = P(q) k(q, q') W P(q')
-  with a scale per output, W = diag(w), learned (user guide, "Output covariance");
+* the same with ``output_covariance="pooled"``, the package's recommendation: a
+  kernel the outputs share (with a learned scale per output) plus a kernel of
+  each output's own, K_NH = P(q) [k(q, q') W + sum_a k_a(q, q') w_a e_a e_a^T] P(q')
+  (user guide, "Output covariance");
 * ``AdaptedCoordinatesGPRegressor(basis=disk.basis)``: the NH GP as the paper
   trains it, one GP per adapted coordinate, mapped back through B(q).
 
@@ -107,7 +109,7 @@ COLOURS = {
     "standard GP (per output)": "tab:orange",
     "standard GP (shared)": "tab:brown",
     "NH GP": "tab:blue",
-    "NH GP, learned W": "tab:purple",
+    "NH GP, pooled": "tab:purple",
     "NH GP, adapted coordinates": "tab:green",
 }
 
@@ -131,8 +133,8 @@ def make_models(disk, kernel):
         ),
         "standard GP (shared)": NonholonomicGPRegressor(kernel, normalize_y=True),
         "NH GP": NonholonomicGPRegressor(kernel, constraint=disk.constraint, normalize_y=True),
-        "NH GP, learned W": NonholonomicGPRegressor(
-            kernel, constraint=disk.constraint, normalize_y=True, output_covariance="diagonal"
+        "NH GP, pooled": NonholonomicGPRegressor(
+            kernel, constraint=disk.constraint, normalize_y=True, output_covariance="pooled"
         ),
         "NH GP, adapted coordinates": AdaptedCoordinatesGPRegressor(
             kernel, basis=disk.basis, normalize_y=True
@@ -317,7 +319,7 @@ print(table(headline))
 standard_planar = np.mean(
     [run["mean planar error"] for run in headline["standard GP (per output)"]]
 )
-for model in ("NH GP", "NH GP, learned W", "NH GP, adapted coordinates"):
+for model in ("NH GP", "NH GP, pooled", "NH GP, adapted coordinates"):
     planar = np.mean([run["mean planar error"] for run in headline[model]])
     print(
         f"{model} / standard GP (per output), mean planar error: "

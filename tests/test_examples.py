@@ -76,9 +76,9 @@ def test_headline_trajectory_errors(disk_demo):
         assert result[model]["final planar error"] < result[STANDARD]["final planar error"]
 
 
-def test_the_learned_output_covariance_is_admissible_and_beats_the_standard_gp(disk_demo):
+def test_the_pooled_output_covariance_is_admissible_and_beats_the_standard_gp(disk_demo):
     result = means(disk_demo[0]["headline"])
-    learned = result["NH GP, learned W"]
+    learned = result["NH GP, pooled"]
     assert learned["max constraint violation"] <= 1e-12
     assert learned["mean planar error"] < result[STANDARD]["mean planar error"]
     assert learned["mean field error"] < result[STANDARD]["mean field error"]

@@ -16,6 +16,9 @@ configuration: the NH GP on the prior whose kernel is chosen by
 ``GridSearchCV`` with :class:`sknhgp.metrics.RolloutErrorScorer` over the
 training trajectories (``GroupKFold``, one trajectory held out per fold), the
 candidates including a kernel of zero signal variance, the prior alone.
+For the disk also the standard and the NH GP alone with the recommended
+output covariance, ``"pooled"``, and the NH GP alone with ``"shared"`` or
+``"pooled"`` chosen by the same rollout CV.
 
 For the robot also the GPs of the robot's frame on the prior, linear in its
 ``actuator_features`` (the command rates, for the servos' lag, and the
@@ -95,11 +98,28 @@ class Disk:
         return [(q, velocity) for _, q, velocity in runs]
 
     def extra(self, X, y, groups):
-        """More variants, fitted: none for the disk."""
-        return {}
+        """The GPs alone with the recommended output covariance, ``"pooled"``, and the
+        NH GP alone with ``"shared"`` or ``"pooled"``, whichever held-out rollouts prefer."""
+        (name, kernel), system = next(iter(self.kernels().items())), self.system
+        alone = {"normalize_y": True, "n_restarts_optimizer": self.restarts, "random_state": 0}
+        pooled = {"output_covariance": "pooled", **alone}
+        nh = NonholonomicGPRegressor(kernel + WhiteKernel(1e-3), constraint=system.constraint)
+        search = GridSearchCV(
+            nh.set_params(**alone),
+            {"output_covariance": ["shared", "pooled"]},
+            scoring=RolloutErrorScorer(dt=self.stride * system.dt, n_states=self.n_states),
+            cv=GroupKFold(n_splits=3),
+        )
+        return {
+            f"standard GP, pooled, {name}": clone(nh).set_params(constraint=None, **pooled),
+            f"NH GP, pooled, {name}": clone(nh).set_params(**pooled),
+            "NH GP, shared or pooled by rollout CV": search,
+        }
 
     def candidates(self, model):
-        """The names of a search's candidate kernels."""
+        """The names of a search's candidates."""
+        if "output_covariance" in model.param_grid:
+            return model.param_grid["output_covariance"]
         return ["zero signal (prior alone)", *self.kernels()]
 
     def more_tests(self):
@@ -169,13 +189,9 @@ class Robot(Disk):
         return {
             "standard GP (robot's frame) on prior, actuator features": frame_gp(
                 body_frame, actuator
-            ).fit(X, y),
-            "NH GP (adapted) on prior, actuator features": frame_gp(system.basis, actuator).fit(
-                X, y
             ),
-            "recommended: the same, or the prior alone by rollout CV": search.fit(
-                X, y, groups=groups
-            ),
+            "NH GP (adapted) on prior, actuator features": frame_gp(system.basis, actuator),
+            "recommended: the same, or the prior alone by rollout CV": search,
         }
 
     def more_tests(self):
@@ -236,7 +252,9 @@ def variants(case, X, y, groups):
     search = select(case, X, y, groups)
     fitted["NH GP on prior, kernel by rollout CV"] = search
     fitted["strict: as above, the prior unless better in every fold"] = strict(search, X, y)
-    fitted.update(case.extra(X, y, groups))
+    for label, model in case.extra(X, y, groups).items():
+        searches = isinstance(model, GridSearchCV)
+        fitted[label] = model.fit(X, y, groups=groups) if searches else model.fit(X, y)
     return fitted
 
 
@@ -329,6 +347,7 @@ def table(case, results, choices, n_seeds, n_samples):
     for nh, standard in (
         ("NH GP, ", "standard GP, "),
         ("NH GP on prior, ", "standard GP on prior, "),
+        ("NH GP, pooled, ", "standard GP, pooled, "),
     ):
         label = next((m for m in results if m.startswith(nh)), None)
         other = label and label.replace(nh, standard, 1)

@@ -32,6 +32,7 @@ from _reference import (
 )
 from sknhgp import NonholonomicGPRegressor, SparseNonholonomicGPRegressor
 from sknhgp._linalg._output import OutputCovariance
+from sknhgp.kernels import torus_kernel
 
 ADMISSIBLE = 1e-10  # ||A f|| relative to ||A|| ||f||
 EQUAL = 1e-8  # relative agreement with the naive reference
@@ -79,6 +80,20 @@ def test_means_samples_covariances_and_paths_are_admissible(problem):
     np.testing.assert_allclose(path(X_test[:1]), path(X_test)[:1], atol=1e-4 * np.sqrt(scale))
 
 
+def assert_gradient_matches_finite_differences(gp, rng):
+    """The likelihood's gradient at a random point near the fitted one."""
+    theta = gp._packing.vector() + 0.3 * rng.normal(size=gp._packing.vector().size)
+    _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
+    h = 1e-6
+    numeric = [
+        (gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e))
+        / (2 * h)
+        for e in np.eye(theta.size)
+    ]
+    # central differences: O(h^2) truncation and O(eps |lml| / h) rounding
+    np.testing.assert_allclose(gradient, numeric, atol=1e-5 * np.abs(gradient).max())
+
+
 STRUCTURES = [
     "diagonal",
     "full",
@@ -101,16 +116,28 @@ def test_the_gradient_in_every_parameter_matches_finite_differences(structure, c
         output_covariance=structure,
         optimizer=None,
     ).fit(X, Y)
-    theta = gp._packing.vector() + 0.3 * rng.normal(size=gp._packing.vector().size)
-    _, gradient = gp.log_marginal_likelihood(theta, eval_gradient=True)
-    h = 1e-6
-    numeric = [
-        (gp.log_marginal_likelihood(theta + h * e) - gp.log_marginal_likelihood(theta - h * e))
-        / (2 * h)
-        for e in np.eye(theta.size)
-    ]
-    # central differences: O(h^2) truncation and O(eps |lml| / h) rounding
-    np.testing.assert_allclose(gradient, numeric, atol=1e-5 * np.abs(gradient).max())
+    assert_gradient_matches_finite_differences(gp, rng)
+
+
+@pytest.mark.parametrize("structure", [["diagonal", "full"], "pooled"], ids=str)
+def test_terms_of_a_kernel_with_scalar_length_scales_keep_them_scalar(structure):
+    # a later term's copy of the kernel has its length scales times 3; a scalar
+    # one came back as shape (1,), and the periodic kernel's closed-form
+    # gradient then had a row too many: every list failed on the disk's torus kernel
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-3, 3, size=(25, 4))
+    Y = rng.normal(size=(25, 4))
+    gp = NonholonomicGPRegressor(
+        C(1.0) * torus_kernel([2, 3], length_scales=0.8) + WhiteKernel(1e-1),
+        constraint=rolling_disk_constraint,
+        output_covariance=structure,
+        optimizer=None,
+    ).fit(X, Y)
+    for kernel in gp.kernels_[1:]:
+        for name, value in kernel.get_params().items():
+            if name.endswith("length_scale"):
+                assert np.ndim(value) == 0
+    assert_gradient_matches_finite_differences(gp, rng)
 
 
 def test_an_identity_w_is_the_paper_kernel():

@@ -240,7 +240,8 @@ def _spread(kernel, factor):
         if h.name.endswith("length_scale") and not h.fixed:
             low, high = np.log(np.asarray(h.bounds, dtype=float).T)
             value = np.log(np.asarray(params[h.name], dtype=float) * factor)
-            updates[h.name] = np.exp(np.clip(value, low, high))
+            # bounds are (n_elements, 2): keep a scalar length scale a scalar
+            updates[h.name] = np.exp(np.clip(value, low, high)).reshape(np.shape(value))
     kernel.set_params(**{k: (float(v) if v.ndim == 0 else v) for k, v in updates.items()})
     return kernel
 

@@ -92,8 +92,22 @@ def test_survives_pickle_and_says_what_it_is():
     X = integrator_log(10)
     assert again(Field((0.3, 0.0)), X) == scorer(Field((0.3, 0.0)), X)
     assert repr(again) == (
-        "RolloutErrorScorer(dt=0.1, n_states=2, window=5, dims=(0, 1), rtol=1e-06, atol=1e-08)"
+        "RolloutErrorScorer(dt=0.1, n_states=2, window=5, dims=(0, 1), rtol=1e-06, atol=1e-08, "
+        "method='RK45')"
     )
+
+
+def test_a_stiff_field_is_scored_with_an_implicit_method():
+    class Stiff:  # q' = -1e6 (q - 1): the planar states relax to (1, 1) at once
+        def predict(self, X):
+            return -1e6 * (X - 1.0)
+
+    X = np.ones((11, 2))
+    X[0] = 0.0
+    # RK45 crawls through it in steps of about 1e-6 (27 s over 1 s, an outside probe)
+    score = RolloutErrorScorer(DT, method="Radau")(Stiff(), X)
+    # the log jumps to (1, 1) at the first sample; the rollout is there within 1e-5 s
+    assert -1e-4 < score <= 0
 
 
 def exact_prior(X):

@@ -159,6 +159,11 @@ class RolloutErrorScorer:
         whose error is 0, scored 2e-4 on one log alone and 2e-5 among three,
         against 1e-2 for learned models).
         Lower them where scores must agree across folds to that level.
+    method : str, default="RK45"
+        The integrator of :func:`scipy.integrate.solve_ivp`: an implicit one
+        ("Radau", "BDF", "LSODA") for a stiff field, which an explicit one
+        would crawl through (an outside probe: q' = -1e6 (q - 1) over 1 s
+        took 27 s with RK45).
 
     Examples
     --------
@@ -182,6 +187,7 @@ class RolloutErrorScorer:
         dims: tuple[int, int] = (0, 1),
         rtol: float = 1e-6,
         atol: float = 1e-8,
+        method: str = "RK45",
     ) -> None:
         self.dt = dt
         self.n_states = n_states
@@ -189,6 +195,7 @@ class RolloutErrorScorer:
         self.dims = dims
         self.rtol = rtol
         self.atol = atol
+        self.method = method
 
     def __call__(self, estimator: Any, X: ArrayLike, y: ArrayLike | None = None) -> float:
         predict = _predict_as_fitted(estimator, X)
@@ -244,13 +251,15 @@ class RolloutErrorScorer:
             control=inputs,
             rtol=self.rtol,
             atol=self.atol,
+            method=self.method,
         )
         return planar_error(states, logs[:, :, :n_states], self.dims)
 
     def __repr__(self):
         return (
             f"RolloutErrorScorer(dt={self.dt!r}, n_states={self.n_states!r}, "
-            f"window={self.window!r}, dims={self.dims!r}, rtol={self.rtol!r}, atol={self.atol!r})"
+            f"window={self.window!r}, dims={self.dims!r}, rtol={self.rtol!r}, atol={self.atol!r}, "
+            f"method={self.method!r})"
         )
 
 

@@ -258,10 +258,13 @@ def _lag_correlation(residual):
 def command_rates(t: ArrayLike, u: ArrayLike) -> Array:
     """How fast the commands changed: (u_k - u_{k-1}) / (t_k - t_{k-1}) at every sample.
 
-    A robot's servos lag its commands, so its velocity at t_k depends on how
-    the command changed, not on u_k alone. These rates, as input columns
-    beside [q, u], let a GP learn the lag (the user guide's "Learning a real
-    robot on top of its kinematic model" has a kernel linear in them). With
+    A robot lags its commands (its servos, and its chassis on the contact),
+    so its velocity at t_k depends on how the command changed, not on u_k
+    alone. These rates, as input columns beside [q, u], let a GP learn the
+    lag (the user guide's "Learning a real robot on top of its kinematic
+    model" has a kernel linear in them). Give one log at a time: at the join
+    of two logs the difference spans both (a log that restarts its clock is
+    refused, one whose stamps go on is not). With
     commands held between samples (zero-order hold, as :func:`read_rosbag`
     gives them) a rate is the command's jump over the sample interval, which
     need not be regular. The first sample's rate is 0: the command before the

@@ -184,7 +184,10 @@ class PhysicsRollingDisk(_Simulated):
         Keyword only, the kinematic disk's protocol (three 10 s trajectories
         sampled at dt = 0.05, 120 samples with noise 0.03, a 25 s test from
         (0, 0, 0.2, 0.1)). Every trajectory starts rolling at the commanded
-        rates. The training states are simulated ones, not perturbed.
+        rates. The training states are simulated ones, not perturbed, and the
+        disk's motion has nothing random: the test starts where the first
+        training trajectory does, so its first ``train_horizon`` seconds are
+        that trajectory's states (the paper's protocol extrapolates past them).
 
     Examples
     --------

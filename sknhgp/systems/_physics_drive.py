@@ -23,9 +23,12 @@ class PhysicsDifferentialDrive(_Simulated):
     chassis moves on x, y, z slides and a vertical hinge; q = (x, y, phi), the
     axle's midpoint and the heading. The inputs u = (left, right) are the
     commanded wheel rates (rad/s), tracked by velocity servos (torque
-    ``servo_gain`` (u - rate), no limit), so the wheels lag the commands; the
-    wheels (spheres of radius r: one contact point below the axle, as a thin
-    wheel's) roll by friction, so the robot slips a little sideways. The
+    ``servo_gain`` (u - rate), no limit); the wheels (spheres of radius r:
+    one contact point below the axle, as a thin wheel's) roll by friction, so
+    the robot slips a little sideways, and while the commands change the
+    chassis lags its wheels: the contact skids, more the stiffer the servo
+    (most of the kinematic model's yaw-rate error; the wheels themselves
+    follow their commands closely). The
     kinematic model (``nominal_field``), exact radius and track and no lag, is
 
     .. math::
@@ -55,7 +58,8 @@ class PhysicsDifferentialDrive(_Simulated):
     previous_command : bool, default=False
         Keyword only. Append the command of one sample earlier, u(t - dt), to
         the inputs (X = [q, u, u(t - dt)], and the test commands have four
-        columns): the servos lag, so q' depends on how the command changes,
+        columns): the chassis lags its wheels while the commands change, so
+        q' depends on how the command changes,
         not only on its value, and a model that sees only u cannot learn it.
         :meth:`actuator_features` turns these inputs into the command rates.
 
@@ -157,12 +161,15 @@ class PhysicsDifferentialDrive(_Simulated):
     def actuator_features(self, X: ArrayLike) -> Array:
         """X = [q, u, u(t - dt)] with what the actuators do to the motion appended.
 
-        The servos lag, so q' departs from the kinematic model by about the
-        command's rate, and turning loads the wheels, by about the commanded
-        lateral acceleration v w. Both are zero while the robot drives
-        straight at a steady command, where the kinematic model is right: a
-        model linear in them (on top of ``nominal_field``) cannot bias a
-        steady drive. Use it as the first step of a pipeline (a
+        While the commands change the chassis lags its wheels, so q' departs
+        from the kinematic model by about the command's rate, and turning
+        loads the wheels, by about the commanded lateral acceleration v w.
+        Both are zero while the robot drives straight at a steady command,
+        where the kinematic model is right: a model linear in them (on top of
+        ``nominal_field``, without centring: ``normalize_y=False``) cannot bias
+        a steady drive. X must be [q, u, u(t - dt)] with u the wheel rates: a
+        bag's [x, y, heading, v, w, v', w'] has as many columns and another
+        meaning. Use it as the first step of a pipeline (a
         :class:`~sklearn.preprocessing.FunctionTransformer`); see the user
         guide's section on learning a real robot.
 
@@ -247,7 +254,8 @@ class PhysicsDifferentialDrive(_Simulated):
         -------
         t : ndarray of shape (n_times,)
         trajectories : list of (q, u)
-            For each start, the states (n_times, 3) and the commands (n_times, 2).
+            For each start, the states (n_times, 3) and the commands (n_times, 2),
+            or (n_times, 4) with u(t - dt) appended if ``previous_command``.
         """
         t, runs = self._runs(check_random_state(random_state))
         return t, [(q, u) for q, u, _ in runs]

@@ -304,3 +304,16 @@ def test_a_pause_the_spline_spans_is_smoothed_over():
     _, v, _ = velocities_from_positions(t, Q, trim=5)
     inner = np.r_[5:95, 105:190]  # away from the ends and from the pause
     assert np.abs(v[inner - 5, 0] - np.cos(t[inner] - np.where(inner >= 100, 1e3, 0))).max() < 0.01
+
+
+def test_a_wrapped_heading_not_named_an_angle_is_warned_of():
+    # the spline smoothed the 2 pi jumps of a wrapped heading into yaw rates up
+    # to 54 rad/s off, silently (probe 21)
+    t, q, measured = log(0, (0.0, 0.0, 3.0))
+    assert np.any(np.abs(np.diff(measured[:, 2])) > 1.5 * np.pi)  # the log wraps
+    with pytest.warns(UserWarning, match=r"column 2 stays within \[-pi, pi\]"):
+        velocities_from_positions(t, measured)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        velocities_from_positions(t, measured, angles=[2])
+        velocities_from_positions(t, q)  # unwrapped: no jump

@@ -184,6 +184,7 @@ def velocities_from_positions(
     ):
         raise ValueError(f"trim must be an integer in [0, {(times.size - 2) // 2}]; got {trim!r}")
     columns = checked_columns(angles, "angles", values.shape[1], of="Q")
+    _warn_of_wrapped_angles(values, columns)
     values[:, columns] = np.unwrap(values[:, columns], axis=0)
     # and each coordinate in its own unit: the spline's search and sums
     # neither overflow at positions of 1e200 nor lose the residual at 1e-200
@@ -199,6 +200,23 @@ def velocities_from_positions(
         noise[j] = spread[j] * np.sqrt(np.mean((measured - fitted) ** 2))
     kept = slice(trim, times.size - trim)
     return smoothed[kept], velocity[kept], noise
+
+
+def _warn_of_wrapped_angles(values, angles):
+    """Warn of a column not in ``angles`` that looks like a wrapped angle: within
+    [-pi, pi] and jumping by more than 1.5 pi between two samples (the spline
+    would smooth the jump into a rate of tens of rad/s)."""
+    others = np.setdiff1d(np.arange(values.shape[1]), angles)
+    inside = np.all(np.abs(values[:, others]) <= np.pi + 1e-9, axis=0)
+    jumps = np.any(np.abs(np.diff(values[:, others], axis=0)) > 1.5 * np.pi, axis=0)
+    for j in others[inside & jumps]:
+        warnings.warn(
+            f"Q's column {j} stays within [-pi, pi] and jumps by more than 1.5 pi between "
+            f"two samples: if it is a wrapped angle, give angles=[..., {j}] (it is smoothed "
+            "as a coordinate, and its jump as a rate)",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def _smoothed(times, measured, column):

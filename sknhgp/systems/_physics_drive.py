@@ -28,8 +28,8 @@ class PhysicsDifferentialDrive(_Simulated):
     the robot slips a little sideways, and while the commands change the
     chassis lags its wheels: the contact skids, more the stiffer the servo
     (most of the kinematic model's yaw-rate error; the wheels themselves
-    follow their commands closely). The
-    kinematic model (``nominal_field``), exact radius and track and no lag, is
+    follow their commands closely). The kinematic model (``nominal_field``),
+    exact radius and track and no lag, is
 
     .. math::
         v = r (u_l + u_r) / 2, \quad \omega = r (u_r - u_l) / b, \quad
@@ -59,8 +59,8 @@ class PhysicsDifferentialDrive(_Simulated):
         Keyword only. Append the command of one sample earlier, u(t - dt), to
         the inputs (X = [q, u, u(t - dt)], and the test commands have four
         columns): the chassis lags its wheels while the commands change, so
-        q' depends on how the command changes,
-        not only on its value, and a model that sees only u cannot learn it.
+        q' depends on how the command changes, not only on its value, and a
+        model that sees only u cannot learn it.
         :meth:`actuator_features` turns these inputs into the command rates.
 
     Examples

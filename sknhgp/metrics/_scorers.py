@@ -8,7 +8,7 @@ import numpy as np
 from .._core._callables import evaluate_constraint, readable, real_array
 from .._core._checks import is_integer, positive
 from .._core._typing import Array, ArrayLike, Constraint
-from .._rollout import _absolute_tolerance, _check_options, _check_velocity, _rollout
+from .._rollout import _absolute_tolerance, _check_velocity, _rollout
 from ._errors import _as_values, field_error, planar_error
 
 
@@ -233,7 +233,7 @@ class RolloutErrorScorer:
         window = len(X) if self.window is None else self.window
         if not is_integer(window) or window < 2:
             raise ValueError(f"window must be an integer of at least 2 rows; got {self.window!r}")
-        _check_options({}, self.rtol)
+        positive(self.rtol, "rtol")
         _absolute_tolerance(self.atol, int(n_states), 1)
         return int(n_states), int(window)
 
